@@ -1,0 +1,1 @@
+"""The bundled software-in-the-loop vehicle: the paper's full hybrid dynamics behind MAVLink."""

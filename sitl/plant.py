@@ -1,0 +1,216 @@
+"""The full hybrid plant of the paper (Sec. IV), integrated at 1 kHz or finer.
+
+- Flight: m xi_dd = f R e_z - m g e_z; M eta_dd + C eta_dot = Psi^T tau.
+- Ground (both wheels down, xi_z = 0): the constraint forces of eq. (6) hold z, stop lateral
+  skid and keep roll at 0. The vertical constraint is one-sided: when f R_zz > m g the drone
+  lifts off at the start of that step.
+- Touchdown: the step that would cross z = 0 is split at the exact contact time (bisection on the
+  integrator), the impulse of eqs. (8)-(9) is applied there, and the rest of the step continues
+  from the post-impact state. A rebound slower than `rest_speed` comes to rest.
+
+Integration is RK4 with the inputs held over a step. The kernels are numba functions over a
+(12,) state [xi, eta, xi_dot, eta_dot] in the paper's z-up frame.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from twdrone_mav.model import (coriolis_matrix, ground_forces, mass_matrix, matvec, psi_matrix,
+                               rotation, solve, touchdown_velocity)
+from twdrone_mav.obstacles import clearance, pack_obstacles
+
+REST_SPEED = 0.01  # m/s: a rebound slower than this stays on the ground (no Zeno bouncing)
+
+
+@njit(cache=True)
+def derivative(x, f, tau, on_ground, m, g, J):
+    """dx/dt for the flight or the ground-constrained dynamics."""
+    eta = x[3:6]
+    eta_dot = x[9:12]
+    xi_dot = x[6:9]
+    R = rotation(eta)
+    force = f * R[:, 2]
+    force[2] -= m * g
+    acc = force / m
+    P = psi_matrix(eta)
+    M = mass_matrix(eta, J)
+    rhs = matvec(P.T.copy(), tau) - matvec(coriolis_matrix(eta, eta_dot, J), eta_dot)
+    eta_dd = np.zeros(3)
+    if on_ground:
+        lam1, lam2 = ground_forces(eta[0], eta_dot[0], xi_dot, force, m)
+        lam1 = force[2]  # bilateral while in contact: lift-off is decided at step start
+        sps, cps = math.sin(eta[0]), math.cos(eta[0])
+        acc[0] += sps * lam2 / m
+        acc[1] -= cps * lam2 / m
+        acc[2] -= lam1 / m
+        eta_dd[0:2] = solve(M[0:2, 0:2].copy(), rhs[0:2].copy())
+    else:
+        eta_dd[:] = solve(M, rhs)
+    dx = np.empty(12)
+    dx[0:3] = xi_dot
+    dx[3:6] = eta_dot
+    dx[6:9] = acc
+    dx[9:12] = eta_dd
+    return dx
+
+
+@njit(cache=True)
+def rk4(x, f, tau, on_ground, m, g, J, h):
+    k1 = derivative(x, f, tau, on_ground, m, g, J)
+    k2 = derivative(x + 0.5 * h * k1, f, tau, on_ground, m, g, J)
+    k3 = derivative(x + 0.5 * h * k2, f, tau, on_ground, m, g, J)
+    k4 = derivative(x + h * k3, f, tau, on_ground, m, g, J)
+    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+@njit(cache=True)
+def project_ground(x):
+    """Enforce the ground constraints exactly (removes the integrator's drift)."""
+    x[2] = 0.0
+    x[8] = 0.0
+    x[5] = 0.0
+    x[11] = 0.0
+    c, s = math.cos(x[3]), math.sin(x[3])
+    v = c * x[6] + s * x[7]
+    x[6] = v * c
+    x[7] = v * s
+
+
+@njit(cache=True)
+def lifts_off(x, f, m, g):
+    """True when the one-sided constraint would pull the drone down (lambda_1 > 0)."""
+    return f * math.cos(x[4]) * math.cos(x[5]) - m * g > 0.0
+
+
+@njit(cache=True)
+def plant_step(x, on_ground, f, tau, m, g, J, e, h, rest_speed):
+    """Advance the state by h. Returns (x_next, on_ground, touched_down, contact_speed)."""
+    if on_ground and lifts_off(x, f, m, g):
+        on_ground = False
+    if on_ground:
+        xn = rk4(x, f, tau, True, m, g, J, h)
+        project_ground(xn)
+        return xn, True, False, 0.0
+    xn = rk4(x, f, tau, False, m, g, J, h)
+    if xn[2] >= 0.0:
+        return xn, False, False, 0.0
+    # The step crosses the ground: find the contact time by bisection on the integrator.
+    lo, hi = 0.0, h
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if rk4(x, f, tau, False, m, g, J, mid)[2] >= 0.0:
+            lo = mid
+        else:
+            hi = mid
+    xc = rk4(x, f, tau, False, m, g, J, lo)
+    contact_speed = -xc[8]
+    xc[6:9] = touchdown_velocity(xc[6:9].copy(), xc[3:6], e)
+    xc[2] = 0.0
+    xc[5] = 0.0   # eta+ = T3 eta-
+    xc[11] = 0.0  # eta_dot+ = T3 eta_dot-
+    rest = h - lo
+    if xc[8] < rest_speed:
+        project_ground(xc)
+        if lifts_off(xc, f, m, g):
+            return rk4(xc, f, tau, False, m, g, J, rest), False, True, contact_speed
+        xn = rk4(xc, f, tau, True, m, g, J, rest)
+        project_ground(xn)
+        return xn, True, True, contact_speed
+    return rk4(xc, f, tau, False, m, g, J, rest), False, True, contact_speed
+
+
+class Plant:
+    """The simulated vehicle: state, contact mode, collisions and a clock.
+
+    `step(f, tau)` advances one plant step with thrust f (N, clipped to [0, thrust_max]) and body
+    torque tau (N m, FLU, clipped to +-torque_max). Collisions with the inflated obstacles are
+    checked after every step: `collisions` counts entries, `min_clearance` keeps the closest
+    approach per obstacle.
+    """
+
+    def __init__(self, vehicle, obstacles=(), dt=0.001, x0=None, rest_speed=REST_SPEED):
+        self.vehicle = vehicle
+        self.m, self.g, self.e = vehicle.m, vehicle.g, vehicle.e
+        self.J = np.array(vehicle.J, dtype=float)
+        self.thrust_max = vehicle.thrust_max
+        self.torque_max = np.array(vehicle.torque_max, dtype=float)
+        self.dt = dt
+        self.rest_speed = rest_speed
+        self.obstacles = pack_obstacles(obstacles, vehicle.d, vehicle.l)
+        self.x = np.zeros(12) if x0 is None else np.array(x0, dtype=float)
+        self.on_ground = bool(self.x[2] <= 0.0 and self.x[8] <= 0.0)
+        if self.on_ground:
+            project_ground(self.x)
+        self.t = 0.0
+        self.steps = 0
+        self.touchdowns = 0
+        self.collisions = 0
+        self.in_collision = False
+        self.min_clearance = np.full(len(self.obstacles), np.inf)
+        self.max_altitude = float(self.x[2])
+        self.flight_time = 0.0
+        self.ground_time = 0.0
+        self._check_obstacles()
+
+    def step(self, f, tau):
+        """Advance one plant step; returns True when this step entered an obstacle."""
+        f = min(max(float(f), 0.0), self.thrust_max)
+        tau = np.clip(np.asarray(tau, dtype=float), -self.torque_max, self.torque_max)
+        was_ground = self.on_ground
+        self.x, self.on_ground, touched, _ = plant_step(
+            self.x, self.on_ground, f, tau, self.m, self.g, self.J, self.e, self.dt, self.rest_speed)
+        self.touchdowns += int(touched)
+        self.steps += 1
+        self.t = self.steps * self.dt
+        if was_ground and self.on_ground:
+            self.ground_time += self.dt
+        else:
+            self.flight_time += self.dt
+        self.max_altitude = max(self.max_altitude, float(self.x[2]))
+        return self._check_obstacles()
+
+    def _check_obstacles(self):
+        entered = False
+        inside = False
+        for i in range(len(self.obstacles)):
+            c = clearance(self.x[0], self.x[1], self.x[2], self.obstacles[i])
+            self.min_clearance[i] = min(self.min_clearance[i], c)
+            inside |= c < 0.0
+        if inside and not self.in_collision:
+            self.collisions += 1
+            entered = True
+        self.in_collision = inside
+        return entered
+
+    # Convenience views (copies: the plant owns its state).
+    @property
+    def xi(self):
+        return self.x[0:3].copy()
+
+    @property
+    def eta(self):
+        return self.x[3:6].copy()
+
+    @property
+    def xi_dot(self):
+        return self.x[6:9].copy()
+
+    @property
+    def eta_dot(self):
+        return self.x[9:12].copy()
+
+    def body_rates(self):
+        """Omega = Psi(eta) eta_dot (FLU)."""
+        return matvec(psi_matrix(self.x[3:6]), self.x[9:12])
+
+    def ground_lambda(self, f):
+        """[lambda_1, lambda_2] the ground would exert now under thrust f (0, 0 in the air)."""
+        if not self.on_ground:
+            return 0.0, 0.0
+        R = rotation(self.x[3:6])
+        force = f * R[:, 2]
+        force[2] -= self.m * self.g
+        return ground_forces(self.x[3], self.x[9], self.x[6:9], force, self.m)

@@ -1,0 +1,341 @@
+"""Typed configuration: TOML loading, ``--set`` overrides and validation.
+
+Every section is a frozen dataclass; loading walks the fields, so an unknown key, a wrong type or
+an impossible value is a ``ConfigError`` that names the dotted key and what is allowed.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "paper.toml"
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range."""
+
+
+Vec3 = tuple[float, float, float]
+Vec4 = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    m: float
+    J: Vec3
+    d: float
+    l: float
+    e: float
+    g: float = 9.81
+    alpha: float = 1.5
+    thrust_max: float = 18.4
+    torque_max: Vec3 = (0.5, 0.5, 0.5)
+
+    def check(self):
+        _positive(self, "vehicle", "m", "d", "l", "g", "thrust_max")
+        _all_positive("vehicle.J", self.J)
+        _all_positive("vehicle.torque_max", self.torque_max)
+        _in_range("vehicle.e", self.e, 0.0, 1.0)
+        if self.alpha < 1.0:
+            raise ConfigError(f"vehicle.alpha must be >= 1 (got {self.alpha})")
+
+
+@dataclass(frozen=True)
+class Planner:
+    K: int = 1500
+    k_aux: int = 300
+    horizon: int = 100
+    dt: float = 0.02
+    lambda_: float = 10.0
+    sigma: Vec4 = (2.25, 0.03, 0.03, 0.03)
+    w_xi: Vec3 = (9000.0, 12000.0, 3000.0)
+    w_xi_dot: Vec3 = (9000.0, 12000.0, 1500.0)
+    w_xi_term: Vec3 = (7500.0, 10000.0, 2750.0)
+    w_xi_dot_term: Vec3 = (2500.0, 2500.0, 1250.0)
+    w_u: Vec4 = (3.2, 1.6, 1.6, 1.6)
+    w_obs: float = 1.0e6
+    thrust_min: float = 0.0
+    thrust_max: float = 18.4
+    angle_max: float = 0.6
+    yaw_step_max: float = 0.6
+    seed: int = 0
+    noise_pool: int = 1 << 22
+
+    def check(self):
+        _positive(self, "planner", "K", "horizon", "dt", "lambda_", "angle_max", "yaw_step_max",
+                  "thrust_max")
+        if not 0 <= self.k_aux <= self.K:
+            raise ConfigError(f"planner.k_aux must be in [0, planner.K = {self.K}] (got {self.k_aux})")
+        _all_positive("planner.sigma", self.sigma)
+        for name in ("w_xi", "w_xi_dot", "w_xi_term", "w_xi_dot_term", "w_u"):
+            _all_nonneg(f"planner.{name}", getattr(self, name))
+        if self.w_obs < 0:
+            raise ConfigError(f"planner.w_obs must be >= 0 (got {self.w_obs})")
+        if not 0 <= self.thrust_min < self.thrust_max:
+            raise ConfigError("planner.thrust_min must be in [0, planner.thrust_max)")
+        if self.angle_max >= math.pi / 2:
+            raise ConfigError(f"planner.angle_max must be < pi/2 (got {self.angle_max})")
+        if self.seed < 0:
+            raise ConfigError(f"planner.seed must be >= 0 (got {self.seed})")
+        if self.noise_pool < 4 * self.horizon * 4:
+            raise ConfigError("planner.noise_pool must hold at least 16 * planner.horizon numbers")
+
+
+@dataclass(frozen=True)
+class Aux:
+    k_xi: Vec3 = (1.0, 1.0, 1.0)
+    k_xi_dot: Vec3 = (1.0, 1.0, 1.0)
+
+    def check(self):
+        _all_nonneg("aux.k_xi", self.k_xi)
+        _all_nonneg("aux.k_xi_dot", self.k_xi_dot)
+
+
+@dataclass(frozen=True)
+class Attitude:
+    k_eta: Vec3 = (400.0, 400.0, 400.0)
+    k_eta_dot: Vec3 = (40.0, 40.0, 40.0)
+    rate_hz: float = 500.0
+
+    def check(self):
+        _all_positive("attitude.k_eta", self.k_eta)
+        _all_positive("attitude.k_eta_dot", self.k_eta_dot)
+        _positive(self, "attitude", "rate_hz")
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    center: Vec3
+    axis: Vec3
+    radius: float
+    type: str = "cylinder"
+    length: float = 0.0  # 0 = infinite
+
+    def check(self, key="scenario.obstacles[]"):
+        if self.type != "cylinder":
+            raise ConfigError(f"{key}.type must be \"cylinder\" (got {self.type!r})")
+        if not self.radius > 0:
+            raise ConfigError(f"{key}.radius must be > 0 (got {self.radius})")
+        if self.length < 0:
+            raise ConfigError(f"{key}.length must be >= 0, 0 meaning infinite (got {self.length})")
+        if math.hypot(*self.axis) < 1e-9:
+            raise ConfigError(f"{key}.axis must be a non-zero vector")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    start: Vec3 = (0.0, 0.0, 0.0)
+    goal: Vec3 = (3.0, 0.5, 0.0)
+    accel: float = 0.5
+    vmax: float = 0.5
+    duration: float = 10.0
+    obstacles: tuple[Obstacle, ...] = ()
+
+    def check(self):
+        _positive(self, "scenario", "accel", "vmax", "duration")
+        for i, ob in enumerate(self.obstacles):
+            ob.check(f"scenario.obstacles[{i}]")
+
+
+@dataclass(frozen=True)
+class Sitl:
+    plant_dt: float = 0.001
+    telemetry_hz: float = 100.0
+    setpoint_timeout: float = 0.5
+
+    def check(self):
+        _positive(self, "sitl", "plant_dt", "telemetry_hz", "setpoint_timeout")
+        if self.plant_dt > 0.001:
+            raise ConfigError(f"sitl.plant_dt must be <= 0.001 s (1 kHz or finer; got {self.plant_dt})")
+
+
+@dataclass(frozen=True)
+class Link:
+    connection: str = "udpin:127.0.0.1:14540"
+    system_id: int = 1
+    component_id: int = 191
+    autopilot: str = "sitl"
+    output: str = "attitude"
+    telemetry_hz: float = 100.0
+    heartbeat_timeout: float = 5.0
+    telemetry_timeout: float = 0.2
+    signing_key_file: str = ""
+
+    def check(self):
+        _in_range("link.system_id", self.system_id, 1, 255)
+        _in_range("link.component_id", self.component_id, 1, 255)
+        if self.autopilot not in ("sitl", "px4", "ardupilot"):
+            raise ConfigError(f"link.autopilot must be one of sitl, px4, ardupilot (got {self.autopilot!r})")
+        if self.output not in ("attitude", "torque"):
+            raise ConfigError(f"link.output must be \"attitude\" or \"torque\" (got {self.output!r})")
+        _positive(self, "link", "telemetry_hz", "heartbeat_timeout", "telemetry_timeout")
+
+
+@dataclass(frozen=True)
+class Log:
+    dir: str = "runs/latest"
+    queue_size: int = 4096
+    flush_interval: float = 0.5
+    chunk_size: int = 262144
+    raw_mavlink: bool = True
+
+    def check(self):
+        _positive(self, "log", "queue_size", "chunk_size")
+        _in_range("log.flush_interval", self.flush_interval, 0.01, 1.0)
+
+
+@dataclass(frozen=True)
+class Config:
+    vehicle: Vehicle
+    planner: Planner = field(default_factory=Planner)
+    aux: Aux = field(default_factory=Aux)
+    attitude: Attitude = field(default_factory=Attitude)
+    scenario: Scenario = field(default_factory=Scenario)
+    sitl: Sitl = field(default_factory=Sitl)
+    link: Link = field(default_factory=Link)
+    log: Log = field(default_factory=Log)
+
+    def check(self):
+        for f in dataclasses.fields(self):
+            getattr(self, f.name).check()
+
+    def to_dict(self) -> dict:
+        """The resolved config as plain TOML-style data (``lambda_`` written as ``lambda``)."""
+        return _to_plain(self)
+
+    def replace(self, **sections) -> "Config":
+        return dataclasses.replace(self, **sections)
+
+
+# TOML keys that are not Python identifiers.
+_KEY_TO_FIELD = {"lambda": "lambda_"}
+_FIELD_TO_KEY = {v: k for k, v in _KEY_TO_FIELD.items()}
+
+
+def load_config(path: str | Path | None = None, overrides: typing.Iterable[str] = ()) -> Config:
+    """Load a TOML config, apply ``key.path=value`` overrides, build and validate it."""
+    path = Path(path) if path else DEFAULT_CONFIG
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    for item in overrides:
+        apply_override(data, item)
+    return config_from_dict(data)
+
+
+def config_from_dict(data: dict) -> Config:
+    cfg = _build(Config, data, "")
+    cfg.check()
+    return cfg
+
+
+def apply_override(data: dict, item: str) -> None:
+    """Apply one ``a.b=value`` override in place; the value is parsed as TOML, else as a string."""
+    key, sep, raw = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ConfigError(f"--set expects key=value (got {item!r})")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    node = data
+    parts = key.split(".")
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"--set {key}: {part} is not a section")
+    node[parts[-1]] = value
+
+
+def _build(cls, data, prefix):
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix or 'config'} must be a table")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in data.items():
+        name = _KEY_TO_FIELD.get(key, key)
+        dotted = f"{prefix}{key}"
+        if name not in names:
+            allowed = ", ".join(sorted(_FIELD_TO_KEY.get(n, n) for n in names))
+            raise ConfigError(f"unknown key {dotted!r} (allowed here: {allowed})")
+        kwargs[name] = _coerce(hints[name], value, dotted)
+    for f in dataclasses.fields(cls):
+        if f.name not in kwargs and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigError(f"missing key {prefix}{_FIELD_TO_KEY.get(f.name, f.name)!r}")
+    return cls(**kwargs)
+
+
+def _coerce(hint, value, key):
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint):
+        return _build(hint, value, key + ".")
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, list):
+            raise ConfigError(f"{key} must be a list (got {type(value).__name__})")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(args[0], v, f"{key}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{key} must have {len(args)} elements (got {len(value)})")
+        return tuple(_coerce(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} must be true or false (got {value!r})")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key} must be an integer (got {value!r})")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key} must be a number (got {value!r})")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key} must be finite (got {value!r})")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} must be a string (got {value!r})")
+        return value
+    raise TypeError(f"unsupported config type {hint} for {key}")
+
+
+def _to_plain(obj):
+    if dataclasses.is_dataclass(obj):
+        return {_FIELD_TO_KEY.get(f.name, f.name): _to_plain(getattr(obj, f.name))
+                for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple):
+        return [_to_plain(v) for v in obj]
+    return obj
+
+
+def _positive(section, prefix, *names):
+    for name in names:
+        value = getattr(section, name)
+        if not value > 0:
+            raise ConfigError(f"{prefix}.{_FIELD_TO_KEY.get(name, name)} must be > 0 (got {value})")
+
+
+def _all_positive(key, values):
+    for i, v in enumerate(values):
+        if not v > 0:
+            raise ConfigError(f"{key}[{i}] must be > 0 (got {v})")
+
+
+def _all_nonneg(key, values):
+    for i, v in enumerate(values):
+        if not v >= 0:
+            raise ConfigError(f"{key}[{i}] must be >= 0 (got {v})")
+
+
+def _in_range(key, value, lo, hi):
+    if not lo <= value <= hi:
+        raise ConfigError(f"{key} must be in [{lo}, {hi}] (got {value})")
