@@ -1,0 +1,93 @@
+"""The `twdrone` command line (DESIGN.md section 4). Each subcommand lives in its own module;
+this file only parses arguments and turns the project's errors into `Type: message`, exit 1."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .params import ConfigError
+
+
+def _add_config_args(p):
+    p.add_argument("--config", default=None, help="TOML config (default: config/paper.toml)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value by dotted path, e.g. planner.k_aux=0 (repeatable)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="twdrone", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("sim", help="run the paper scenario against the bundled SITL over MAVLink")
+    _add_config_args(p)
+    p.add_argument("--out", default=None, help="output directory (default: log.dir of the config)")
+    p.add_argument("--seed", type=int, default=None, help="planner seed (default: planner.seed)")
+    p.add_argument("--realtime", action="store_true", help="wall-clock SITL instead of lockstep")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--no-plots", action="store_true", help="skip writing the PNG figures")
+
+    p = sub.add_parser("sitl", help="run the SITL vehicle alone, as a MAVLink autopilot")
+    _add_config_args(p)
+    p.add_argument("--listen", default="udpin:127.0.0.1:14540", help="MAVLink URL to serve on")
+    p.add_argument("--lockstep", action="store_true", help="advance one control period per setpoint")
+
+    p = sub.add_parser("run", help="run the controller against any MAVLink vehicle")
+    _add_config_args(p)
+    p.add_argument("--connect", required=True, help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or /dev/tty*:BAUD")
+    p.add_argument("--out", default=None, help="output directory (default: log.dir of the config)")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+
+    p = sub.add_parser("replay", help="re-run the planner on a logged run; recover truncated logs")
+    p.add_argument("log", help="an MCAP log written by twdrone sim/run")
+    p.add_argument("--check", action="store_true", help="exit non-zero unless every command matches bit for bit")
+    p.add_argument("--repair", default=None, metavar="OUT.mcap", help="write a repaired copy of a truncated log")
+
+    p = sub.add_parser("plot", help="the paper's figures from a log, as PNG")
+    p.add_argument("log")
+    p.add_argument("--out", default=None, help="output directory (default: beside the log)")
+
+    p = sub.add_parser("bench", help="planner timing over a grid of K and T")
+    p.add_argument("--json", action="store_true", help="print a JSON list of rows")
+    p.add_argument("--repeats", type=int, default=30, help="timed planning steps per grid point")
+    p.add_argument("--quick", action="store_true", help="a small grid (for smoke tests)")
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "sim":
+            from .sim import main_sim
+            return main_sim(args)
+        if args.command == "sitl":
+            from sitl.__main__ import main_sitl
+            return main_sitl(args)
+        if args.command == "run":
+            from .loop import main_run
+            return main_run(args)
+        if args.command == "replay":
+            from .replay import main_replay
+            return main_replay(args)
+        if args.command == "plot":
+            from .plots import main_plot
+            return main_plot(args)
+        if args.command == "bench":
+            from .bench import main_bench
+            return main_bench(args)
+    except ConfigError as exc:
+        print(f"ConfigError: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a clean one-line error for the project's own error types
+        from .errors import TwdroneError
+        if isinstance(exc, TwdroneError):
+            print(f"{type(exc).__name__}: {exc}", file=sys.stderr)
+            return 1
+        raise
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

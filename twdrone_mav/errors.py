@@ -1,0 +1,29 @@
+"""The project's exception tree (the CLI prints these as `Type: message`, exit 1).
+
+    TwdroneError
+    ├── LinkError          a MAVLink connection failed or says too little (no heartbeat, no telemetry)
+    │   └── LinkTimeout    nothing came within the named timeout
+    ├── VehicleRefused     the vehicle would not arm or switch mode (with its COMMAND_ACK result)
+    └── LogError           an MCAP log is unreadable or not a twdrone log
+ConfigError (params.py) is a ValueError and is reported the same way.
+"""
+
+
+class TwdroneError(Exception):
+    """Base of every error the CLI reports without a traceback."""
+
+
+class LinkError(TwdroneError):
+    pass
+
+
+class LinkTimeout(LinkError):
+    pass
+
+
+class VehicleRefused(TwdroneError):
+    pass
+
+
+class LogError(TwdroneError):
+    pass
