@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from .model import phi_matrix, psi_matrix
+
 _S = np.array([1.0, -1.0, -1.0])
 
 
@@ -92,3 +94,38 @@ def thrust_to_normalized(f, thrust_max):
 
 def normalized_to_thrust(t, thrust_max):
     return min(max(t, 0.0), 1.0) * thrust_max
+
+
+def body_rates_frd_to_flu(pqr):
+    """Body rates (p, q, r) about FRD axes -> Omega about FLU axes: (p, -q, -r); self-inverse."""
+    return np.asarray(pqr, dtype=float) * _S
+
+
+body_rates_flu_to_frd = body_rates_frd_to_flu
+
+
+def euler_rates_from_body_rates(eta, omega):
+    """eta_dot = Phi(eta) Omega (ZYX; any right-handed pair of frames, e.g. NWU/FLU or NED/FRD).
+
+    Singular at theta = +-pi/2, where the result is not finite.
+    """
+    return phi_matrix(np.asarray(eta, dtype=float)) @ np.asarray(omega, dtype=float)
+
+
+def body_rates_from_euler_rates(eta, eta_dot):
+    """Omega = Psi(eta) eta_dot, the inverse of euler_rates_from_body_rates."""
+    return psi_matrix(np.asarray(eta, dtype=float)) @ np.asarray(eta_dot, dtype=float)
+
+
+def quaternion_to_rotation(q):
+    """Unit quaternion [w, x, y, z] -> rotation matrix (body -> world, same frames as q)."""
+    w, x, y, z = (float(c) for c in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not n > 0 or not math.isfinite(n):
+        raise ValueError(f"not a valid quaternion: {q!r}")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
