@@ -146,9 +146,11 @@ class Sitl:
     plant_dt: float = 0.001
     telemetry_hz: float = 100.0
     setpoint_timeout: float = 0.5
+    accept_system_id: int = 0  # 0: commands and setpoints from any system id; else only this one
 
     def check(self):
         _positive(self, "sitl", "plant_dt", "telemetry_hz", "setpoint_timeout")
+        _in_range("sitl.accept_system_id", self.accept_system_id, 0, 255)
         if self.plant_dt > 0.001:
             raise ConfigError(f"sitl.plant_dt must be <= 0.001 s (1 kHz or finer; got {self.plant_dt})")
 
@@ -161,6 +163,7 @@ class Link:
     autopilot: str = "sitl"
     output: str = "attitude"
     telemetry_hz: float = 100.0
+    torque_rate_hz: float = 250.0
     heartbeat_timeout: float = 5.0
     telemetry_timeout: float = 0.2
     signing_key_file: str = ""
@@ -172,7 +175,8 @@ class Link:
             raise ConfigError(f"link.autopilot must be one of sitl, px4, ardupilot (got {self.autopilot!r})")
         if self.output not in ("attitude", "torque"):
             raise ConfigError(f"link.output must be \"attitude\" or \"torque\" (got {self.output!r})")
-        _positive(self, "link", "telemetry_hz", "heartbeat_timeout", "telemetry_timeout")
+        _positive(self, "link", "telemetry_hz", "torque_rate_hz", "heartbeat_timeout",
+                  "telemetry_timeout")
 
 
 @dataclass(frozen=True)
