@@ -129,3 +129,15 @@ def quaternion_to_rotation(q):
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
     ])
+
+
+def velocity_nwu_to_body_frd(eta, v_nwu):
+    """World velocity (NWU) -> the same velocity in body FRD axes: S R(eta)^T v (ODOMETRY's vx..vz)."""
+    from .model import rotation
+    return rotation(np.asarray(eta, dtype=float)).T @ np.asarray(v_nwu, dtype=float) * _S
+
+
+def velocity_body_frd_to_nwu(eta, v_frd):
+    """Inverse of velocity_nwu_to_body_frd: R(eta) S v_frd."""
+    from .model import rotation
+    return rotation(np.asarray(eta, dtype=float)) @ (np.asarray(v_frd, dtype=float) * _S)
