@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from .model import phi_matrix, psi_matrix
+from .model import phi_matrix, psi_matrix, rotation
 
 _S = np.array([1.0, -1.0, -1.0])
 
@@ -133,11 +133,9 @@ def quaternion_to_rotation(q):
 
 def velocity_nwu_to_body_frd(eta, v_nwu):
     """World velocity (NWU) -> the same velocity in body FRD axes: S R(eta)^T v (ODOMETRY's vx..vz)."""
-    from .model import rotation
     return rotation(np.asarray(eta, dtype=float)).T @ np.asarray(v_nwu, dtype=float) * _S
 
 
 def velocity_body_frd_to_nwu(eta, v_frd):
     """Inverse of velocity_nwu_to_body_frd: R(eta) S v_frd."""
-    from .model import rotation
     return rotation(np.asarray(eta, dtype=float)) @ (np.asarray(v_frd, dtype=float) * _S)
