@@ -11,7 +11,7 @@ import math
 import numpy as np
 from numba import njit
 
-OBSTACLE_COLUMNS = 8
+OBSTACLE_COLUMNS = 9
 
 
 def inflation(d: float, l: float) -> float:
@@ -20,15 +20,16 @@ def inflation(d: float, l: float) -> float:
 
 
 def pack_obstacles(obstacles, d: float, l: float) -> np.ndarray:
-    """Config obstacles -> (N, 8) float64 array with unit axes and inflated radii."""
+    """Config obstacles -> (N, 9) float64 array with unit axes."""
     rows = np.zeros((len(obstacles), OBSTACLE_COLUMNS))
     pad = inflation(d, l)
     for i, ob in enumerate(obstacles):
         axis = np.asarray(ob.axis, dtype=float)
         rows[i, 0:3] = ob.center
         rows[i, 3:6] = axis / np.linalg.norm(axis)
-        rows[i, 6] = ob.radius + pad
+        rows[i, 6] = ob.radius
         rows[i, 7] = 0.5 * ob.length if ob.length > 0 else np.inf
+        rows[i, 8] = pad
     return rows
 
 
@@ -36,8 +37,8 @@ def pack_obstacles(obstacles, d: float, l: float) -> np.ndarray:
 def clearance(p0, p1, p2, ob):
     """Signed distance of the point to the inflated cylinder's surface (negative = inside).
 
-    Radial excess q and axial excess h: outside both it is sqrt(q^2 + h^2) (the rim), inside it is
-    the larger (less negative) of the two.
+    Distance to the solid cylinder from the radial excess q and the axial excess h: past the rim
+    sqrt(q^2 + h^2), else the larger of the two (negative inside); minus the inflation.
     """
     dx, dy, dz = p0 - ob[0], p1 - ob[1], p2 - ob[2]
     s = dx * ob[3] + dy * ob[4] + dz * ob[5]
@@ -45,8 +46,8 @@ def clearance(p0, p1, p2, ob):
     q = math.sqrt(rx * rx + ry * ry + rz * rz) - ob[6]
     h = abs(s) - ob[7]
     if q > 0.0 and h > 0.0:
-        return math.sqrt(q * q + h * h)
-    return max(q, h)
+        return math.sqrt(q * q + h * h) - ob[8]
+    return max(q, h) - ob[8]
 
 
 @njit(cache=True)

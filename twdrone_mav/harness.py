@@ -1,0 +1,82 @@
+"""Closed loop without MAVLink: planner + attitude law + the SITL's plant in one process.
+
+Used by tests and benchmarks to verify the method before (and independently of) the link. The
+loop is the same as over MAVLink in lockstep: every planner.dt the planner sees the plant's state,
+then the attitude law runs at attitude.rate_hz on the plant's state until the next cycle.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sitl.plant import Plant
+
+from .attitude import attitude_torque
+from .mppi import Planner
+
+
+@dataclass
+class RunResult:
+    reached_goal: bool
+    final_distance: float
+    final_speed: float
+    collisions: int
+    min_clearance: list
+    max_altitude: float
+    flight_time: float
+    cycles: int
+    plan_ms: list = field(default_factory=list)
+    states: np.ndarray | None = None   # (cycles, 12) states seen by the planner
+    commands: np.ndarray | None = None  # (cycles, 4) [f, psi_d, theta_d, phi_d]
+    modes: list = field(default_factory=list)
+
+    @property
+    def success(self) -> bool:
+        return self.reached_goal and self.collisions == 0
+
+
+def goal_reached(x, goal, tol_pos=0.1, tol_speed=0.05) -> tuple[bool, float, float]:
+    dist = float(np.linalg.norm(x[0:3] - np.asarray(goal)))
+    speed = float(np.linalg.norm(x[6:9]))
+    return dist <= tol_pos and speed <= tol_speed, dist, speed
+
+
+def run_closed_loop(cfg, seed: int | None = None, duration: float | None = None,
+                    planner: Planner | None = None) -> RunResult:
+    """Fly the config's scenario in process; returns the outcome measured on the plant."""
+    planner = planner or Planner(cfg, seed=seed)
+    plant = Plant(cfg.vehicle, cfg.scenario.obstacles, dt=cfg.sitl.plant_dt,
+                  x0=_start_state(cfg))
+    J = np.asarray(cfg.vehicle.J, dtype=float)
+    k_eta = np.asarray(cfg.attitude.k_eta, dtype=float)
+    k_eta_dot = np.asarray(cfg.attitude.k_eta_dot, dtype=float)
+    steps_per_cycle = int(round(cfg.planner.dt / cfg.sitl.plant_dt))
+    steps_per_att = max(1, int(round(1.0 / (cfg.attitude.rate_hz * cfg.sitl.plant_dt))))
+    duration = cfg.scenario.duration if duration is None else duration
+    n_cycles = int(round(duration / cfg.planner.dt))
+    states, commands, modes, plan_ms = [], [], [], []
+    zero = np.zeros(3)
+    tau = np.zeros(3)
+    for c in range(n_cycles):
+        x = plant.x.copy()
+        res = planner.plan(x, c * cfg.planner.dt, c)
+        states.append(x)
+        commands.append(res.u)
+        modes.append(res.mode)
+        plan_ms.append(res.stats["plan_ms"])
+        for s in range(steps_per_cycle):
+            if s % steps_per_att == 0:
+                tau = attitude_torque(plant.x[3:6].copy(), plant.x[9:12].copy(), res.eta_d, zero,
+                                      J, k_eta, k_eta_dot)
+            plant.step(res.f, tau)
+    ok, dist, speed = goal_reached(plant.x, cfg.scenario.goal)
+    return RunResult(ok, dist, speed, plant.collisions, plant.min_clearance.tolist(),
+                     plant.max_altitude, plant.flight_time, n_cycles, plan_ms,
+                     np.array(states), np.array(commands), modes)
+
+
+def _start_state(cfg):
+    x0 = np.zeros(12)
+    x0[0:3] = cfg.scenario.start
+    return x0

@@ -1,0 +1,277 @@
+"""MPPI with the mode-switched input space and the auxiliary-controller prior (paper Sec. V-A).
+
+`Planner.plan(x, t, step)` reads as the paper's cycle:
+    select mode -> input space -> aux rollout -> sample around the priors -> roll out and score
+    -> softmax weights -> weighted update -> shift (warm start).
+
+Noise: a pool of standard normals drawn once from the seed; sample k of planning step s reads a
+window of it at an offset given by a counter-based hash of (seed, s, k). No generator state lives
+in a thread, so a step is bit-identical for any thread count, and a replay only needs (seed, s).
+Reductions (softmax, weighted sums) run serially over k in a fixed order.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from .aux import FLIGHT_SPACE, GROUND_SPACE, aux_rollout
+from .model import FLIGHT, MODE_NAMES, predict_step, select_mode, switch_altitude
+from .obstacles import in_collision, pack_obstacles
+from .reference import TrapezoidReference
+
+N_TERMS = 6
+TERM_NAMES = ("tracking", "velocity", "input", "control", "collision", "terminal")
+SPACE_NAMES = ("ground", "flight")
+
+
+@njit(cache=True)
+def mix64(z):
+    """splitmix64 finaliser: a counter-based hash (uint64 -> uint64)."""
+    z = (z + np.uint64(0x9E3779B97F4A7C15))
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@njit(cache=True)
+def noise_offsets(seed, step, K, span):
+    """Start offsets into the noise pool for each sample of one planning step (in [0, span))."""
+    out = np.empty(K, dtype=np.int64)
+    base = mix64(np.uint64(seed) * np.uint64(0x100000001B3) + np.uint64(step))
+    for k in range(K):
+        out[k] = np.int64(mix64(base ^ np.uint64(k + 1)) % np.uint64(span))
+    return out
+
+
+@njit(cache=True)
+def sample_input(prior, pool, off, std, lo, hi, j, i):
+    """u_{j,k,i} = clip(prior_{j,i} + std_i * N(0,1)); fixed components have lo = hi."""
+    v = prior[j, i] + std[i] * pool[off + 4 * j + i]
+    return min(max(v, lo[i]), hi[i])
+
+
+@njit(cache=True)
+def rollout_cost(x0, prior, pool, off, std, lo, hi, ref, w, obstacles, phys, terms):
+    """Roll one sample out with F and return its cost; the six cost terms go into terms (6,).
+
+    w: (18,) packed weights [w_xi 3, w_xi_dot 3, w_xi_term 3, w_xi_dot_term 3, w_u 4, w_obs, 0];
+    the control term (lambda/2) u^T Sigma^-1 u uses phys[5:9] = lambda / (2 sigma).
+    phys: [m, g, e, dt, rest_speed, c_f, c_psi, c_theta, c_phi].
+    """
+    T = prior.shape[0]
+    m, g, e, dt, rest = phys[0], phys[1], phys[2], phys[3], phys[4]
+    x = x0.copy()
+    xn = np.empty(12)
+    u = np.empty(4)
+    for t in range(N_TERMS):
+        terms[t] = 0.0
+    for j in range(T):
+        for i in range(4):
+            u[i] = sample_input(prior, pool, off, std, lo, hi, j, i)
+        # running cost L(x_j, u_j) on the state the input is applied to
+        for a in range(3):
+            ep = x[a] - ref[j, a]
+            ev = x[6 + a] - ref[j, 3 + a]
+            terms[0] += w[a] * ep * ep
+            terms[1] += w[3 + a] * ev * ev
+        for i in range(4):
+            terms[2] += w[12 + i] * u[i] * u[i]
+            terms[3] += phys[5 + i] * u[i] * u[i]
+        if in_collision(x[0], x[1], x[2], obstacles):
+            terms[4] += w[16]
+        predict_step(x, u, m, g, e, dt, rest, xn)
+        x[:] = xn
+    for a in range(3):
+        ep = x[a] - ref[T, a]
+        ev = x[6 + a] - ref[T, 3 + a]
+        terms[5] += w[6 + a] * ep * ep + w[9 + a] * ev * ev
+    total = 0.0
+    for t in range(N_TERMS):
+        total += terms[t]
+    return total
+
+
+@njit(cache=True, parallel=True)
+def score_samples(x0, u_aux, u_prev, k_aux, pool, offsets, std, lo, hi, ref, w, obstacles, phys,
+                  costs, terms):
+    """Costs (K,) and cost terms (K, 6) of all samples; samples k < k_aux sample around u_aux."""
+    K = costs.shape[0]
+    for k in prange(K):
+        prior = u_aux if k < k_aux else u_prev
+        costs[k] = rollout_cost(x0, prior, pool, offsets[k], std, lo, hi, ref, w, obstacles, phys,
+                                terms[k])
+
+
+@njit(cache=True)
+def softmax_weights(costs, lam, weights):
+    """w_k = exp(-(S_k - min S) / lambda) / sum: finite even when every sample collides."""
+    cmin = costs[0]
+    for k in range(costs.shape[0]):
+        cmin = min(cmin, costs[k])
+    total = 0.0
+    for k in range(costs.shape[0]):
+        weights[k] = math.exp(-(costs[k] - cmin) / lam)
+        total += weights[k]
+    for k in range(costs.shape[0]):
+        weights[k] /= total
+    return cmin
+
+
+@njit(cache=True, parallel=True)
+def weighted_update(weights, u_aux, u_prev, k_aux, pool, offsets, std, lo, hi, out):
+    """u*_j = sum_k w_k u_{j,k}; parallel over j, serial (fixed order) over k."""
+    T = out.shape[0]
+    K = weights.shape[0]
+    for j in prange(T):
+        for i in range(4):
+            acc = 0.0
+            for k in range(K):
+                prior = u_aux if k < k_aux else u_prev
+                acc += weights[k] * sample_input(prior, pool, offsets[k], std, lo, hi, j, i)
+            out[j, i] = acc
+
+
+@njit(cache=True)
+def predict_trajectory(x0, u_seq, phys):
+    """States (T+1, 12) of the input sequence under F (the plan the planner expects)."""
+    T = u_seq.shape[0]
+    xs = np.empty((T + 1, 12))
+    xs[0] = x0
+    xn = np.empty(12)
+    for j in range(T):
+        predict_step(xs[j], u_seq[j], phys[0], phys[1], phys[2], phys[3], phys[4], xn)
+        xs[j + 1] = xn
+    return xs
+
+
+@dataclass
+class PlanResult:
+    """One planning step's output (all in the paper frame)."""
+    u: np.ndarray            # (4,) [f, psi_d, theta_d, phi_d] to apply now
+    mode: int                # eq. (4)
+    space: int               # GROUND_SPACE or FLIGHT_SPACE (eq. 11)
+    u_seq: np.ndarray        # (T, 4) the optimal sequence u*
+    trajectory: np.ndarray   # (T+1, 3) predicted positions of u*
+    stats: dict
+
+    @property
+    def f(self) -> float:
+        return float(self.u[0])
+
+    @property
+    def eta_d(self) -> np.ndarray:
+        return self.u[1:4].copy()
+
+
+class Planner:
+    """MPPI planner built once from the config; `plan()` then only computes.
+
+    State x (12,) = [xi, eta, xi_dot, eta_dot], t = the reference time (s since the run's start),
+    step = the planning-step index (selects the noise; replay passes the logged one).
+    """
+
+    def __init__(self, cfg, seed: int | None = None):
+        p, v = cfg.planner, cfg.vehicle
+        self.cfg = cfg
+        self.K, self.k_aux, self.T, self.dt = p.K, p.k_aux, p.horizon, p.dt
+        self.lam = p.lambda_
+        self.seed = p.seed if seed is None else seed
+        self.z_switch = v.alpha * switch_altitude(v.d, v.l)
+        self.m, self.g = v.m, v.g
+        self.reference = TrapezoidReference(cfg.scenario.start, cfg.scenario.goal,
+                                            cfg.scenario.accel, cfg.scenario.vmax)
+        self.obstacles = pack_obstacles(cfg.scenario.obstacles, v.d, v.l)
+        sigma = np.asarray(p.sigma, dtype=float)
+        self.std = np.sqrt(sigma)
+        # a rebound slower than g dt would touch down again within one step: it rests instead
+        self.phys = np.array([v.m, v.g, v.e, p.dt, v.g * p.dt, *(self.lam / (2.0 * sigma))])
+        self.w = np.concatenate([p.w_xi, p.w_xi_dot, p.w_xi_term, p.w_xi_dot_term, p.w_u,
+                                 [p.w_obs, 0.0]]).astype(float)
+        self.k_xi = np.asarray(cfg.aux.k_xi, dtype=float)
+        self.k_xi_dot = np.asarray(cfg.aux.k_xi_dot, dtype=float)
+        self.thrust = (p.thrust_min, p.thrust_max)
+        self.angle_max, self.yaw_step = p.angle_max, p.yaw_step_max
+        rng = np.random.default_rng(self.seed)
+        self.pool = rng.standard_normal(p.noise_pool)
+        self.span = p.noise_pool - 4 * self.T
+        self.costs = np.empty(self.K)
+        self.terms = np.empty((self.K, N_TERMS))
+        self.weights = np.empty(self.K)
+        self.u_aux = np.zeros((self.T, 4))
+        self.u_prev = np.zeros((self.T, 4))
+        self.u_prev[:, 0] = v.m * v.g * 0.0  # start from zero thrust: the drone rests on the ground
+        self.space_prev = GROUND_SPACE
+
+    # -- the steps of one cycle -------------------------------------------------------------
+    def input_space(self, x):
+        mode = select_mode(x[2], self.z_switch)
+        return mode, (FLIGHT_SPACE if mode == FLIGHT else GROUND_SPACE)
+
+    def limits(self, x, space):
+        """Input bounds (4,) lo, hi; a component fixed by the input space has lo = hi = 0."""
+        a = self.angle_max
+        lo = np.array([self.thrust[0], x[3] - self.yaw_step, -a, -a])
+        hi = np.array([self.thrust[1], x[3] + self.yaw_step, a, a])
+        if space == FLIGHT_SPACE:
+            lo[1] = hi[1] = 0.0
+        else:
+            lo[3] = hi[3] = 0.0
+        return lo, hi
+
+    def horizon_reference(self, t):
+        return self.reference.sample(t + self.dt * np.arange(self.T + 1))
+
+    def plan(self, x, t, step: int) -> PlanResult:
+        t0 = time.perf_counter()
+        x = np.asarray(x, dtype=float).copy()
+        mode, space = self.input_space(x)
+        if mode == 0:  # O-Ground: the state lies on the constraint manifold
+            x[2] = 0.0
+            x[8] = max(x[8], 0.0)
+        lo, hi = self.limits(x, space)
+        ref = self.horizon_reference(t)
+        u_prev = np.clip(self.u_prev, lo, hi)
+        aux_rollout(x, ref, self.k_xi, self.k_xi_dot, space, self.m, self.g, self.phys[2],
+                    self.dt, self.phys[4], lo, hi, self.u_aux)
+        offsets = noise_offsets(self.seed, step, self.K, self.span)
+        score_samples(x, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.std, lo, hi,
+                      ref, self.w, self.obstacles, self.phys, self.costs, self.terms)
+        cmin = softmax_weights(self.costs, self.lam, self.weights)
+        u_star = np.empty((self.T, 4))
+        weighted_update(self.weights, self.u_aux, u_prev, self.k_aux, self.pool, offsets,
+                        self.std, lo, hi, u_star)
+        self.u_prev = shift(u_star)
+        self.space_prev = space
+        traj = predict_trajectory(x, u_star, self.phys)[:, 0:3]
+        best = int(np.argmin(self.costs))
+        stats = {
+            "min_cost": float(cmin),
+            "mean_cost": float(self.costs.mean()),
+            "ess": float(1.0 / np.sum(self.weights ** 2)),
+            "collide_frac": float(np.mean(self.terms[:, 4] > 0.0)),
+            "aux_weight": float(self.weights[:self.k_aux].sum()),
+            "cost_terms": {n: float(self.terms[best, i]) for i, n in enumerate(TERM_NAMES)},
+            "plan_ms": 1e3 * (time.perf_counter() - t0),
+        }
+        return PlanResult(u_star[0].copy(), mode, space, u_star, traj, stats)
+
+    def warm_start_crc(self) -> int:
+        """A checksum of the warm start, logged so a replay can tell where it diverged."""
+        import zlib
+        return zlib.crc32(np.ascontiguousarray(self.u_prev).tobytes())
+
+
+def shift(u):
+    """Warm start: drop the applied input, repeat the last one."""
+    out = np.empty_like(u)
+    out[:-1] = u[1:]
+    out[-1] = u[-1]
+    return out
+
+
+def mode_name(mode: int) -> str:
+    return MODE_NAMES[mode]
