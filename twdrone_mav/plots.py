@@ -1,0 +1,260 @@
+"""The paper's figures from a log, as PNG (matplotlib's Agg canvas; no pyplot, no global state).
+
+position.png  x, y, z vs the reference        attitude.png  psi, theta, phi vs eta_d
+thrust.png    f over time                     modes.png     the mode timeline
+path_top.png  x-y path with the obstacles     path_side.png x-z path with the obstacles
+Time is the vehicle time t_sim from the first record. Modes have one colour each everywhere:
+the path is drawn in the colour of the mode it was flown in, time plots shade the non-O-Ground
+spans.
+"""
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Polygon
+
+MODES = ("O-Ground", "N-Ground", "Flight")
+MODE_COLORS = {"O-Ground": "tab:blue", "N-Ground": "tab:orange", "Flight": "tab:red"}
+_AXES = "xyz"
+
+
+def main_plot(args) -> int:
+    """``twdrone plot LOG.mcap [--out DIR]``: writes the figures beside the log (or in DIR)."""
+    from .log import read_config, read_cycles
+
+    records = read_cycles(args.log)
+    config = read_config(args.log)
+    out = args.out or os.path.dirname(os.path.abspath(args.log))
+    for path in write_plots(records, config, out):
+        print(path)
+    return 0
+
+
+def write_plots(records, obstacles_or_config, out_dir) -> list[str]:
+    """Write the figures of ``records`` (cycle record dicts) to ``out_dir``; returns the paths.
+
+    ``obstacles_or_config``: a config dict (as in the log's metadata), a params.Config, or a list
+    of obstacles (config Obstacle dataclasses or dicts with center, axis, radius, length).
+    """
+    if not records:
+        raise ValueError("no cycle records to plot")
+    obstacles, scenario, inflation = _scene(obstacles_or_config)
+    d = _arrays(records)
+    os.makedirs(out_dir, exist_ok=True)
+    figures = {
+        "position.png": _position(d),
+        "attitude.png": _attitude(d),
+        "thrust.png": _thrust(d),
+        "path_top.png": _path(d, obstacles, scenario, inflation, (0, 1)),
+        "path_side.png": _path(d, obstacles, scenario, inflation, (0, 2)),
+        "modes.png": _modes(d),
+    }
+    paths = []
+    for name, fig in figures.items():
+        path = os.path.join(out_dir, name)
+        FigureCanvasAgg(fig)
+        fig.savefig(path, dpi=120)
+        paths.append(path)
+    return paths
+
+
+# ---- data ---------------------------------------------------------------------------------------
+def _get(obj, key, default=None):
+    return obj.get(key, default) if isinstance(obj, dict) else getattr(obj, key, default)
+
+
+def _scene(src):
+    """(obstacles, scenario, inflation) from a config dict, a Config, or a list of obstacles."""
+    if isinstance(src, (list, tuple)):
+        return list(src), None, 0.0
+    scenario = _get(src, "scenario") or {}
+    vehicle = _get(src, "vehicle") or {}
+    d, l = _get(vehicle, "d"), _get(vehicle, "l")
+    inflation = 0.5 * math.hypot(d, l) if d is not None and l is not None else 0.0
+    return list(_get(scenario, "obstacles", ()) or ()), scenario, inflation
+
+
+def _vec(rec, *keys, n=3):
+    node = rec
+    for k in keys:
+        node = node.get(k) if isinstance(node, dict) else None
+        if node is None:
+            return [math.nan] * n
+    return [math.nan if v is None else float(v) for v in node]
+
+
+def _scalar(rec, *keys):
+    node = rec
+    for k in keys:
+        node = node.get(k) if isinstance(node, dict) else None
+    return math.nan if node is None else float(node)
+
+
+def _arrays(records) -> dict:
+    t_sim = np.array([_scalar(r, "t_sim") for r in records])
+    return {
+        "t": t_sim - t_sim[0],
+        "xi": np.array([_vec(r, "state", "xi") for r in records]),
+        "eta": np.array([_vec(r, "state", "eta") for r in records]),
+        "xi_d": np.array([_vec(r, "reference", "xi_d") for r in records]),
+        "eta_d": np.array([_vec(r, "command", "eta_d") for r in records]),
+        "f": np.array([_scalar(r, "command", "f") for r in records]),
+        "mode": [r.get("mode", "O-Ground") for r in records],
+    }
+
+
+def _spans(modes):
+    """[(mode, first index, last index)] of the runs of equal mode."""
+    spans, start = [], 0
+    for i in range(1, len(modes) + 1):
+        if i == len(modes) or modes[i] != modes[start]:
+            spans.append((modes[start], start, i - 1))
+            start = i
+    return spans
+
+
+# ---- figures --------------------------------------------------------------------------------------
+def _shade_modes(ax, d):
+    t = d["t"]
+    for mode, a, b in _spans(d["mode"]):
+        if mode != "O-Ground":
+            ax.axvspan(t[a], t[min(b + 1, len(t) - 1)], color=MODE_COLORS.get(mode, "grey"),
+                       alpha=0.12, lw=0)
+
+
+def _mode_legend():
+    from matplotlib.patches import Patch
+    return [Patch(color=MODE_COLORS[m], alpha=0.3, label=m) for m in MODES[1:]]
+
+
+def _traces(d, actual, desired, labels, unit, title, desired_label):
+    fig = Figure(figsize=(8, 6.5))
+    axes = fig.subplots(3, 1, sharex=True)
+    for k, ax in enumerate(axes):
+        _shade_modes(ax, d)
+        ax.plot(d["t"], d[actual][:, k], color="k", lw=1.2, label=labels[k])
+        ax.plot(d["t"], d[desired][:, k], color="tab:green", lw=1.0, ls="--", label=desired_label)
+        ax.set_ylabel(f"{labels[k]} [{unit}]")
+        ax.grid(alpha=0.3)
+        ax.legend(handles=ax.get_legend_handles_labels()[0] + _mode_legend(),
+                  loc="upper left", fontsize=7, ncol=4)
+    axes[-1].set_xlabel("t [s]")
+    axes[0].set_title(title)
+    fig.tight_layout()
+    return fig
+
+
+def _position(d):
+    return _traces(d, "xi", "xi_d", ["x", "y", "z"], "m", "Position vs reference", "reference")
+
+
+def _attitude(d):
+    return _traces(d, "eta", "eta_d", ["psi", "theta", "phi"], "rad", "Attitude vs commanded eta_d",
+                   "eta_d")
+
+
+def _thrust(d):
+    fig = Figure(figsize=(8, 3))
+    ax = fig.subplots()
+    _shade_modes(ax, d)
+    ax.plot(d["t"], d["f"], color="k", lw=1.2)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("f [N]")
+    ax.set_title("Thrust")
+    ax.grid(alpha=0.3)
+    ax.legend(handles=_mode_legend(), loc="upper left", fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def _modes(d):
+    fig = Figure(figsize=(8, 2))
+    ax = fig.subplots()
+    t = d["t"]
+    for mode, a, b in _spans(d["mode"]):
+        row = MODES.index(mode) if mode in MODES else 0
+        ax.broken_barh([(t[a], max(t[min(b + 1, len(t) - 1)] - t[a], 1e-3))], (row - 0.4, 0.8),
+                       color=MODE_COLORS.get(mode, "grey"))
+    ax.set_yticks(range(len(MODES)), MODES)
+    ax.set_ylim(-0.6, len(MODES) - 0.4)
+    ax.set_xlim(t[0], t[-1] if t[-1] > t[0] else t[0] + 1)
+    ax.set_xlabel("t [s]")
+    ax.set_title("Mode (eq. 4)")
+    ax.grid(alpha=0.3, axis="x")
+    fig.tight_layout()
+    return fig
+
+
+def _path(d, obstacles, scenario, inflation, plane):
+    i, j = plane
+    fig = Figure(figsize=(8, 4.5))
+    ax = fig.subplots()
+    xi = d["xi"]
+    for mode, a, b in _spans(d["mode"]):
+        seg = xi[a:min(b + 2, len(xi)), :][:, [i, j]]
+        ax.add_collection(LineCollection([seg], colors=MODE_COLORS.get(mode, "grey"), linewidths=2,
+                                         zorder=3))
+    for m in MODES:
+        ax.plot([], [], color=MODE_COLORS[m], lw=2, label=m)
+    ax.plot(d["xi_d"][:, i], d["xi_d"][:, j], color="tab:green", ls="--", lw=1, label="reference",
+            zorder=2)
+    if j == 2:
+        ax.axhline(0.0, color="0.5", lw=0.8, zorder=1)  # z = 0: both wheels on the ground
+    if scenario:
+        for key, marker in (("start", "o"), ("goal", "*")):
+            p = _get(scenario, key)
+            if p is not None:
+                ax.plot(p[i], p[j], marker=marker, color="k", ms=9, ls="", label=key, zorder=4)
+    pts = np.vstack([xi[:, [i, j]], d["xi_d"][:, [i, j]]])
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    lo, hi = (pts.min(0), pts.max(0)) if len(pts) else (np.zeros(2), np.ones(2))
+    span = max(float(np.max(hi - lo)), 0.5)
+    for ob in obstacles:
+        for patch in _obstacle_patches(ob, plane, inflation, 10 * span):
+            ax.add_patch(patch)
+    pad = 0.15 * span
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.set_ylim(min(lo[1] - pad, -0.05) if j == 2 else lo[1] - pad, hi[1] + pad)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel(f"{_AXES[i]} [m]")
+    ax.set_ylabel(f"{_AXES[j]} [m]")
+    ax.set_title("Path, top view (x-y)" if j == 1 else "Path, side view (x-z)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def _obstacle_patches(ob, plane, inflation, far):
+    """A cylinder seen along the remaining axis: a circle if its axis points that way, else a band
+    (its outline projected on the plane; infinite cylinders run ``far`` each way)."""
+    i, j = plane
+    c = np.asarray(_get(ob, "center"), dtype=float)
+    a = np.asarray(_get(ob, "axis"), dtype=float)
+    a = a / np.linalg.norm(a)
+    r = float(_get(ob, "radius"))
+    length = float(_get(ob, "length", 0.0) or 0.0)
+    half = 0.5 * length if length > 0 else far
+    out = []
+    for rad, style in ((r, dict(color="0.35", alpha=0.9)),
+                       (r + inflation, dict(fill=False, ls=":", ec="0.35"))):
+        if rad <= r and style.get("fill") is False:
+            continue
+        a2 = np.array([a[i], a[j]])
+        n = float(np.linalg.norm(a2))
+        if n < 1e-6:  # the axis points out of the plane: a circle
+            out.append(Circle((c[i], c[j]), rad, **style))
+            continue
+        u = a2 / n
+        v = np.array([-u[1], u[0]])
+        c2 = np.array([c[i], c[j]])
+        e = u * half * n  # the projected half length
+        w = v * rad
+        corners = [c2 - e - w, c2 + e - w, c2 + e + w, c2 - e + w]
+        out.append(Polygon(corners, closed=True, **style))
+    return out
