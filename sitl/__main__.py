@@ -1,0 +1,91 @@
+"""`twdrone sitl` / `python -m sitl`: run the SITL vehicle as a MAVLink autopilot.
+
+    python -m sitl [--config F] [--set k=v ...] [--listen URL] [--lockstep] [--truth FILE]
+
+Prints one line, `twdrone-sitl: listening on URL (...)`, once the socket is bound (with the real
+port when URL asked for port 0). SIGTERM and SIGINT stop it cleanly: the ground-truth file is
+written a last time and the socket closed.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from twdrone_mav.params import load_config
+from twdrone_mav.signing import load_signing_key
+
+TRUTH_PERIOD = 1.0  # s of wall time between ground-truth writes
+
+
+def write_truth(path: str | Path, truth: dict) -> None:
+    """Write the ground-truth JSON atomically (tmp file in the same folder, then os.replace)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(truth, indent=1, allow_nan=False))
+    os.replace(tmp, path)
+
+
+def bound_url(server, listen: str) -> str:
+    """The listen URL with the port the socket really got (udpin:...:0 binds a free port)."""
+    port = getattr(server.conn, "port", None)
+    if listen.startswith("udpin:") and hasattr(port, "getsockname"):
+        host, number = port.getsockname()[:2]
+        return f"udpin:{host}:{number}"
+    return listen
+
+
+def make_server(args, cfg=None):
+    from sitl.server import SitlServer
+    cfg = cfg or load_config(args.config, args.overrides)
+    key = load_signing_key(cfg.link.signing_key_file) if cfg.link.signing_key_file else None
+    return SitlServer(cfg, args.listen, lockstep=args.lockstep, key=key)
+
+
+class _TruthWriter:
+    """on_tick hook: writes the truth file every TRUTH_PERIOD of wall time."""
+
+    def __init__(self, path):
+        self.path = path
+        self.next = 0.0
+
+    def __call__(self, server):
+        now = time.monotonic()
+        if self.path and now >= self.next:
+            write_truth(self.path, server.truth())
+            self.next = now + TRUTH_PERIOD
+
+
+def main_sitl(args) -> int:
+    server = make_server(args)
+    stop = threading.Event()
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            previous[sig] = signal.signal(sig, lambda *_: stop.set())
+    truth_path = getattr(args, "truth", None)
+    mode = "lockstep" if args.lockstep else "real time"
+    signed = ", signed" if server.signed else ""
+    print(f"twdrone-sitl: listening on {bound_url(server, args.listen)} ({mode}{signed})", flush=True)
+    try:
+        server.serve(stop.is_set, on_tick=_TruthWriter(truth_path))
+    finally:
+        if truth_path:
+            write_truth(truth_path, server.truth())
+        server.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0
+
+
+def main(argv=None) -> int:
+    from twdrone_mav.cli import main as cli_main
+    return cli_main(["sitl", *(sys.argv[1:] if argv is None else argv)])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
