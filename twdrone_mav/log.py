@@ -201,6 +201,7 @@ class McapLogger:
         self._messages = 0
         self._queue_max = 0
         self._failed = False
+        self._closed = False
         self._error: str | None = None
         self._thread: threading.Thread | None = None
         self._file = None
@@ -249,7 +250,7 @@ class McapLogger:
         return self._put(direction, (direction, t_wall, bytes(raw)))
 
     def _put(self, kind, item) -> bool:
-        if self._failed or self._thread is None:
+        if self._failed or self._closed or self._thread is None:
             self._dropped[kind] += 1
             return False
         try:
@@ -287,6 +288,7 @@ class McapLogger:
         """
         if self._stats is not None:
             return dict(self._stats)
+        self._closed = True
         if self._thread is not None:
             deadline = time.monotonic() + timeout
             while self._thread.is_alive() and time.monotonic() < deadline:

@@ -1,0 +1,344 @@
+"""The MCAP log: content, Foxglove schemas, non-blocking queue, recovery after kill -9, plots."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from log_synthetic import make_record, mavlink_packets
+from twdrone_mav import foxglove as fg
+from twdrone_mav.errors import LogError
+from twdrone_mav.log import (CYCLE_SCHEMA, MAVLINK_SCHEMA, McapLogger, read_config, read_cycles,
+                             read_log, read_metadata, repair_log)
+from twdrone_mav.model import rotation
+from twdrone_mav.plots import main_plot, write_plots
+
+N = 200
+OFFICIAL = Path(__file__).resolve().parents[2] / "shared" / "foxglove-schemas"
+if not OFFICIAL.is_dir():
+    OFFICIAL = Path("/work/shared/foxglove-schemas")
+FOXGLOVE_TOPICS = {"/scene/obstacles": "SceneUpdate", "/tf": "FrameTransform",
+                   "/vehicle/pose": "PoseInFrame", "/reference/pose": "PoseInFrame",
+                   "/planner/path": "PosesInFrame"}
+T0 = 1.7e9
+
+
+def _records(n=N, **kw):
+    return [make_record(i, n, t_wall=T0 + 0.02 * i, **kw) for i in range(n)]
+
+
+def _write(path, cfg, records, packets=(), **kw):
+    logger = McapLogger.from_config(path, cfg, {"seed": 7, "command": "pytest"}) if not kw else \
+        McapLogger(path, cfg.to_dict(), {}, cfg.scenario.obstacles, **kw)
+    logger.start()
+    for rec in records:
+        for raw in packets:
+            logger.log_mavlink("rx", rec["t_wall"], raw)
+        assert logger.log_cycle(rec)
+        if packets:
+            logger.log_mavlink("tx", rec["t_wall"] + 0.001, packets[0])
+    return logger.close()
+
+
+@pytest.fixture(scope="module")
+def logged(tmp_path_factory, cfg):
+    path = tmp_path_factory.mktemp("log") / "log.mcap"
+    records = _records()
+    stats = _write(path, cfg, records, mavlink_packets(1))
+    return path, records, stats
+
+
+def _summary(path):
+    with open(path, "rb") as f:
+        return make_reader(f).get_summary()
+
+
+def _topic_counts(path):
+    s = _summary(path)
+    return {ch.topic: s.statistics.channel_message_counts.get(cid, 0) for cid, ch in s.channels.items()}
+
+
+def test_one_cycle_record_per_cycle_in_order(logged):
+    path, records, stats = logged
+    assert stats["cycles_written"] == N and stats["cycles_dropped"] == 0 and stats["error"] is None
+    assert stats["mavlink_written"] == 4 * N and stats["bytes"] == os.path.getsize(path)
+    cycles = read_cycles(path)
+    assert [c["cycle"] for c in cycles] == list(range(N))
+    assert cycles == records  # JSON round-trips every float exactly
+    assert jsonschema.Draft202012Validator(CYCLE_SCHEMA).is_valid(cycles[0])
+
+
+def test_file_has_a_valid_summary(logged):
+    path, _, stats = logged
+    summary = _summary(path)
+    assert summary is not None and summary.statistics.chunk_count >= 1
+    assert summary.statistics.message_count == stats["messages"]
+    counts = _topic_counts(path)
+    assert counts["/twdrone/cycle"] == N and counts["/tf"] == N and counts["/planner/path"] == N
+    assert counts["/mavlink/rx"] == 3 * N and counts["/mavlink/tx"] == N
+    assert counts["/scene/obstacles"] == 1
+    with open(path, "rb") as f:  # the index-based reader sees the same messages
+        n = sum(1 for _ in make_reader(f).iter_messages(topics=["/twdrone/cycle"]))
+    assert n == N
+
+
+def test_foxglove_topics_follow_the_official_schemas(logged):
+    path, _, _ = logged
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        seen = {}
+        for schema, channel, message in reader.iter_messages(topics=list(FOXGLOVE_TOPICS)):
+            name = FOXGLOVE_TOPICS[channel.topic]
+            official = json.loads((OFFICIAL / f"{name}.json").read_text())
+            assert schema.name == official["title"] == f"foxglove.{name}"
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            assert json.loads(schema.data) == official
+            jsonschema.validate(json.loads(message.data), official)
+            seen[channel.topic] = seen.get(channel.topic, 0) + 1
+    assert set(seen) == set(FOXGLOVE_TOPICS)
+
+
+def test_cycle_and_mavlink_messages_follow_their_schemas(logged):
+    path, _, _ = logged
+    _, messages = read_log(path)
+    validators = {"/twdrone/cycle": jsonschema.Draft202012Validator(CYCLE_SCHEMA),
+                  "/mavlink/rx": jsonschema.Draft202012Validator(MAVLINK_SCHEMA),
+                  "/mavlink/tx": jsonschema.Draft202012Validator(MAVLINK_SCHEMA)}
+    for topic, _, msg in messages:
+        if topic in validators:
+            msg = {k: v for k, v in msg.items() if k != "raw"}
+            validators[topic].validate(msg)
+
+
+def test_log_time_is_t_wall_and_tf_is_the_state(logged):
+    path, records, _ = logged
+    _, messages = read_log(path)
+    tfs = [(t, m) for topic, t, m in messages if topic == "/tf"]
+    assert [t for t, _ in tfs] == [round(r["t_wall"] * 1e9) for r in records]
+    t, tf = tfs[150]
+    rec = records[150]
+    assert tf["parent_frame_id"] == "world" and tf["child_frame_id"] == "base_link"
+    assert [tf["translation"][k] for k in "xyz"] == rec["state"]["xi"]
+    assert tf["timestamp"] == {"sec": t // 10**9, "nsec": t % 10**9}
+    q = tf["rotation"]
+    assert np.allclose(_quat_matrix(q), rotation(np.array(rec["state"]["eta"])), atol=1e-12)
+    path_msg = next(m for topic, _, m in read_log(path)[1] if topic == "/planner/path")
+    assert len(path_msg["poses"]) == len(records[0]["plan"]["positions"])
+
+
+def _quat_matrix(q):
+    x, y, z, w = q["x"], q["y"], q["z"], q["w"]
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+@pytest.mark.parametrize("axis", [(0, 0, 1), (0, 1, 0), (1, 0, 0), (0, 0, -1), (1, -2, 0.5)])
+def test_cylinder_local_z_is_the_axis(axis):
+    a = np.array(axis, dtype=float) / np.linalg.norm(axis)
+    R = _quat_matrix(fg.quaternion_z_to(axis))
+    assert np.allclose(R @ [0, 0, 1], a) or np.allclose(R @ [0, 0, 1], -a)
+    assert np.allclose(R.T @ R, np.eye(3))
+
+
+def test_scene_has_the_obstacles(logged, cfg):
+    path, _, _ = logged
+    scene = next(m for topic, _, m in read_log(path)[1] if topic == "/scene/obstacles")
+    assert len(scene["entities"]) == len(cfg.scenario.obstacles)
+    lying = scene["entities"][0]["cylinders"][0]  # config/paper.toml: axis y, infinite
+    assert lying["size"]["z"] == fg.INFINITE_DRAW_LENGTH and lying["size"]["x"] == pytest.approx(0.1)
+    assert [lying["pose"]["position"][k] for k in "xyz"] == list(cfg.scenario.obstacles[0].center)
+
+
+def test_metadata_holds_config_versions_run_and_stats(logged, cfg):
+    path, _, _ = logged
+    assert read_config(path) == cfg.to_dict()
+    meta = read_metadata(path)
+    import twdrone_mav
+    assert meta["twdrone.versions"]["twdrone_mav"] == twdrone_mav.__version__
+    assert {"numpy", "numba", "pymavlink", "python"} <= set(meta["twdrone.versions"])
+    assert meta["twdrone.run"] == {"seed": "7", "command": "pytest"}
+    assert meta["twdrone.stats"]["cycles_written"] == str(N)
+    assert meta["twdrone.stats"]["cycles_dropped"] == "0"
+
+
+def test_raw_mavlink_can_be_refed(logged):
+    from pymavlink.dialects.v20 import common
+    path, _, _ = logged
+    packets = mavlink_packets(1)
+    rx = [m for topic, _, m in read_log(path)[1] if topic == "/mavlink/rx"]
+    assert [m["raw"] for m in rx[:3]] == packets
+    assert [m["name"] for m in rx[:3]] == ["ATTITUDE", "LOCAL_POSITION_NED", "HEARTBEAT"]
+    assert rx[0]["msgid"] == common.MAVLINK_MSG_ID_ATTITUDE and rx[0]["sysid"] == 1
+    parser = common.MAVLink(None)
+    msgs = [parser.parse_char(m["raw"]) for m in rx[:3]]
+    assert [m.get_type() for m in msgs] == ["ATTITUDE", "LOCAL_POSITION_NED", "HEARTBEAT"]
+
+
+def test_nan_and_unencodable_records_do_not_stop_the_writer(tmp_path, cfg):
+    records = _records(5)
+    records[1]["state"]["xi"][0] = float("nan")
+    records[2]["command"]["f"] = np.float64(1.5)
+    records[2]["plan"]["positions"] = np.zeros((3, 3))
+    records[3]["safety"] = object()
+    path = tmp_path / "odd.mcap"
+    logger = McapLogger(path, cfg.to_dict(), {}, cfg.scenario.obstacles).start()
+    for rec in records:
+        logger.log_cycle(rec)
+    stats = logger.close()
+    assert stats["cycles_written"] == 4 and stats["cycles_dropped"] == 1 and stats["unencodable"] == 1
+    assert "cannot encode" in stats["error"]
+    cycles = read_cycles(path)
+    assert [c["cycle"] for c in cycles] == [0, 1, 2, 4]
+    assert cycles[1]["state"]["xi"][0] is None and cycles[2]["command"]["f"] == 1.5
+    assert _topic_counts(path)["/tf"] == 3  # no transform for the NaN state
+
+
+def test_full_queue_drops_and_counts_instead_of_blocking(tmp_path, cfg, caplog):
+    path = tmp_path / "stalled.mcap"
+    logger = McapLogger(path, cfg.to_dict(), {}, (), queue_size=8, flush_interval=0.1)
+    release = threading.Event()
+    handle = logger._handle
+    logger._handle = lambda item: (release.wait(), handle(item))  # a writer stalled on I/O
+    logger.start()
+    records, raw = _records(40), mavlink_packets(1)[0]
+    t0 = time.perf_counter()
+    mav_ok = [logger.log_mavlink("rx", T0, raw) for _ in range(20)]
+    cyc_ok = [logger.log_cycle(rec) for rec in records]
+    elapsed = time.perf_counter() - t0
+    assert elapsed < 0.5  # 60 calls against a stalled writer: none waited
+    # 8 slots, the last 2 kept for cycles: MAVLink is refused first, cycles get the reserve
+    assert 5 <= sum(mav_ok) <= 7 and 1 <= sum(cyc_ok) <= 3
+    assert sum(mav_ok) + sum(cyc_ok) <= 9
+    release.set()
+    with caplog.at_level("WARNING", logger="twdrone_mav.log"):
+        stats = logger.close()
+    assert stats["cycles_written"] == sum(cyc_ok) and stats["cycles_dropped"] == 40 - sum(cyc_ok)
+    assert stats["mavlink_dropped"] == 20 - sum(mav_ok) and stats["dropped"] > 0
+    assert "dropped" in caplog.text
+    assert len(read_cycles(path)) == sum(cyc_ok)
+    assert read_metadata(path)["twdrone.stats"]["cycles_dropped"] == str(40 - sum(cyc_ok))
+    # calls after close are refused and counted, never raise
+    assert logger.log_cycle(records[0]) is False
+
+
+def test_flushed_by_time_while_running(tmp_path, cfg):
+    path = tmp_path / "live.mcap"
+    logger = McapLogger(path, cfg.to_dict(), {}, cfg.scenario.obstacles, flush_interval=0.1).start()
+    for rec in _records(10):
+        logger.log_cycle(rec)
+    time.sleep(0.4)
+    assert [c["cycle"] for c in read_cycles(path)] == list(range(10))  # no footer yet
+    logger.close()
+
+
+_CHILD = r"""
+import sys, time
+sys.path.insert(0, {tests!r})
+from log_synthetic import make_record, mavlink_packets
+from twdrone_mav.log import McapLogger
+from twdrone_mav.params import load_config
+cfg = load_config()
+logger = McapLogger({path!r}, cfg.to_dict(), {{}}, cfg.scenario.obstacles, flush_interval=0.1,
+                    chunk_size=1 << 24)
+logger.start()
+packets = mavlink_packets(1)
+print("ready", flush=True)
+i, t0 = 0, time.monotonic()
+while True:
+    for raw in packets:
+        logger.log_mavlink("rx", time.time(), raw)
+    logger.log_cycle(make_record(i, 10000))
+    i += 1
+    time.sleep(max(0.0, t0 + 0.02 * i - time.monotonic()))
+"""
+
+
+def test_kill_9_recovery(tmp_path):
+    path = tmp_path / "killed.mcap"
+    code = _CHILD.format(tests=str(Path(__file__).parent), path=str(path))
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, env=env)
+    try:
+        assert child.stdout.readline().strip() == b"ready"
+        time.sleep(2.5)
+        t_kill = time.time()
+        child.send_signal(signal.SIGKILL)
+        child.wait(10)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    cycles = read_cycles(path)
+    assert [c["cycle"] for c in cycles] == list(range(len(cycles)))  # none lost before the cut
+    assert len(cycles) > 50
+    assert cycles[-1]["t_wall"] > t_kill - 1.0  # everything older than ~1 s came back
+    assert path.read_bytes()[-8:] != b"\x89MCAP0\r\n"  # really cut short: no footer, no magic
+    fixed = tmp_path / "fixed.mcap"
+    result = repair_log(path, fixed)
+    assert result["truncated"] and result["cycles"] == len(cycles)
+    summary = _summary(fixed)
+    assert summary is not None
+    assert _topic_counts(fixed)["/twdrone/cycle"] == len(cycles)
+    assert summary.statistics.message_count == result["messages"]
+    assert read_cycles(fixed) == cycles
+    assert read_config(fixed) == read_config(path)
+    assert repair_log(fixed, tmp_path / "again.mcap")["truncated"] is False
+
+
+def test_unreadable_files_raise_log_error_naming_the_file(tmp_path, cfg):
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a log\n" * 10)
+    for bad in (text, tmp_path / "missing.mcap"):
+        with pytest.raises(LogError, match=bad.name):
+            read_cycles(bad)
+    foreign = tmp_path / "foreign.mcap"
+    with open(foreign, "wb") as f:
+        w = Writer(f)
+        w.start()
+        ch = w.register_channel("/chatter", "json", w.register_schema("x", "jsonschema", b"{}"))
+        w.add_message(ch, log_time=1, data=b"{}", publish_time=1)
+        w.finish()
+    with pytest.raises(LogError, match="foreign.mcap.*not a twdrone log"):
+        read_log(foreign)
+    empty = tmp_path / "empty.mcap"
+    McapLogger(empty, cfg.to_dict(), {}, ()).start().close()
+    with pytest.raises(LogError, match="empty.mcap.*no /twdrone/cycle"):
+        read_cycles(empty)
+    with pytest.raises(LogError, match="notes.mcap"):
+        repair_log(text, tmp_path / "out.mcap")
+
+
+def _png_ok(path):
+    data = Path(path).read_bytes()
+    return data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
+
+
+def test_plots_are_built_from_the_log(logged, tmp_path, cfg):
+    path, records, _ = logged
+    out = tmp_path / "from_log"
+    assert main_plot(argparse.Namespace(log=str(path), out=str(out))) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted(["position.png", "attitude.png", "thrust.png", "path_top.png",
+                            "path_side.png", "modes.png"])
+    assert all(_png_ok(p) for p in out.iterdir())
+    # the same figures straight from the records: the log held everything the plots need
+    direct = write_plots(records, cfg.to_dict(), tmp_path / "direct")
+    assert all(Path(p).read_bytes() == (out / Path(p).name).read_bytes() for p in direct)
+    # different records give different figures
+    other = write_plots(_records(scale=0.7), cfg.to_dict(), tmp_path / "other")
+    assert all(Path(p).read_bytes() != (out / Path(p).name).read_bytes()
+               for p in other if Path(p).name in ("position.png", "path_top.png", "path_side.png"))
+    # obstacles may also come as a list, and default out dir is beside the log
+    assert all(_png_ok(p) for p in write_plots(records[:20], list(cfg.scenario.obstacles), tmp_path / "l"))
