@@ -398,7 +398,7 @@ def test_start_offboard_streams_setpoints_before_switching(fake, link):
 
 def test_land_and_disarm_on_the_ground_just_disarms(fake, link):
     link.arm()
-    assert wait_until(lambda: link.vehicle_status().armed)
+    assert wait_until(lambda: link.vehicle_status().armed and link.vehicle_status().on_ground)
     report = link.land_and_disarm(timeout=1.0)
     assert report.disarmed and report.landed and not report.problems
     assert not any(c.command == mavlink.MAV_CMD_NAV_LAND for c in fake.of_type("COMMAND_LONG"))
@@ -505,3 +505,29 @@ def test_signing_key_loader(tmp_path):
         load_signing_key(bad)
     with pytest.raises(LinkError, match=str(short.name)):
         make_link("udpout:127.0.0.1:9", signing_key_file=str(short)).open()
+
+
+def test_open_failures_name_the_url():
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()                                   # nobody listens there now
+    with pytest.raises(LinkError, match=f"cannot open tcp:127.0.0.1:{port}"):
+        make_link(f"tcp:127.0.0.1:{port}").open()
+    with pytest.raises(LinkError, match="cannot open /dev/ttyNOSUCHDEVICE"):
+        make_link("/dev/ttyNOSUCHDEVICE:921600").open()
+
+
+def test_land_and_disarm_without_a_vehicle_reports_instead_of_raising():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    try:
+        with make_link(f"udpout:127.0.0.1:{s.getsockname()[1]}") as lk:
+            lk_cmd = lk.command
+            lk.command = lambda *a, **k: lk_cmd(*a, ack_timeout=0.05, retries=0)
+            report = lk.land_and_disarm(timeout=0.1)
+    finally:
+        s.close()
+    assert not report.disarmed
+    assert any("no HEARTBEAT" in p for p in report.problems)
+    assert any("no COMMAND_ACK" in p for p in report.problems)

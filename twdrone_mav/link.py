@@ -27,6 +27,7 @@ Wire conventions: MAVLink 2; targets (link.system_id, 1); PX4 custom mode main <
 from __future__ import annotations
 
 import collections
+import contextlib
 import math
 import re
 import threading
@@ -397,7 +398,10 @@ class Link:
             xi, xi_dot, eta, omega = p.a, p.b, a.a, a.b
         else:
             return None
-        eta_dot = frames.euler_rates_from_body_rates(eta, omega)
+        try:
+            eta_dot = frames.euler_rates_from_body_rates(eta, omega)
+        except ZeroDivisionError:               # exactly at theta = +-pi/2
+            eta_dot = np.full(3, math.nan)
         x = np.concatenate((xi, eta, xi_dot, eta_dot))
         valid = bool(finite and np.all(np.isfinite(x)))
         return StateSample(t, x, rx, valid)
@@ -406,6 +410,7 @@ class Link:
 
     def _io_loop(self) -> None:
         conn, mav = self._conn, self._mav
+        rx_guard = self._tx_lock if mav.signing.secret_key is not None else contextlib.nullcontext()
         next_hb = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
@@ -431,7 +436,9 @@ class Link:
                 continue
             t_wall, now = time.time(), time.monotonic()
             try:
-                msgs = mav.parse_buffer(data) or ()
+                # With signing, parsing updates the signing timestamp that sends increment.
+                with rx_guard:
+                    msgs = mav.parse_buffer(data) or ()
             except Exception:  # noqa: BLE001 - the parser must never kill the reader
                 mav.buf, mav.buf_index = bytearray(), 0
                 with self._lock:
@@ -706,6 +713,8 @@ class Link:
         """
         problems: list[str] = []
         st = self.vehicle_status()
+        if st.heartbeats == 0:
+            problems.append(f"no HEARTBEAT from system {self._sysid} on {self.url}; its state is unknown")
         landed = st.on_ground
         if st.armed and not landed:
             try:
@@ -724,7 +733,7 @@ class Link:
             if not self._wait_for(settled, timeout):
                 problems.append(f"vehicle {self._sysid} did not report ON_GROUND within {timeout:.1f} s")
             landed = self.vehicle_status().on_ground
-        disarmed = not self.vehicle_status().armed
+        disarmed = st.heartbeats > 0 and not self.vehicle_status().armed
         if not disarmed:
             try:
                 self.disarm()
