@@ -32,9 +32,9 @@ from twdrone_mav.attitude import attitude_torque
 from twdrone_mav.obstacles import clearance
 from sitl.plant import Plant
 
-LAND_SPEED = 0.5            # m/s: the failsafe's target descent rate
+LAND_SPEED = 0.7            # m/s: the failsafe's target descent rate (PX4's MPC_LAND_SPEED)
 LAND_GAIN = 0.5             # 1/(m/s): thrust/(m g) per m/s of descent-rate error
-LAND_THRUST = (0.8, 1.05)   # thrust range of the failsafe, in units of m g
+LAND_THRUST = (0.6, 1.2)    # thrust range of the failsafe, in units of m g
 LAND_DISARM_DELAY = 0.5     # s of sim time on the ground before the failsafe disarms
 FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: disarm even in the air
 

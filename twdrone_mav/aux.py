@@ -44,10 +44,10 @@ def aux_input(x, ref, k_xi, k_xi_dot, space, m, g, u):
 
 
 @njit(cache=True)
-def aux_rollout(x0, ref, k_xi, k_xi_dot, space, m, g, e, dt, rest_speed, lo, hi, out_u):
+def aux_rollout(x0, ref, k_xi, k_xi_dot, space, att, m, g, e, dt, rest_speed, lo, hi, out_u):
     """Roll the auxiliary controller out over the horizon with the prediction model F.
 
-    ref: (T+1, 6) reference; lo/hi: (4,) input limits (yaw limits relative to x0's yaw);
+    ref: (T+1, 6) reference; att: the prediction model's attitude option (model.predict); lo/hi: (4,) input limits (yaw limits relative to x0's yaw);
     out_u: (T, 4) the auxiliary input sequence u_aux, clipped to the limits.
     """
     T = out_u.shape[0]
@@ -59,5 +59,5 @@ def aux_rollout(x0, ref, k_xi, k_xi_dot, space, m, g, e, dt, rest_speed, lo, hi,
         for i in range(4):
             u[i] = min(max(u[i], lo[i]), hi[i])
         out_u[j, :] = u
-        predict_step(x, u, m, g, e, dt, rest_speed, xn)
+        predict_step(x, u, att, m, g, e, dt, rest_speed, xn)
         x[:] = xn

@@ -295,11 +295,11 @@ class Link:
         if not self._wait_for(ready, timeout):
             last = self._compose_locked_safe()
             seen = "none yet" if last is None else f"the last is stamped {last.t_vehicle:.3f} s"
-            want = "any telemetry" if t_vehicle is None else f"telemetry stamped after {after:.3f} s"
+            want = "state telemetry" if t_vehicle is None else f"telemetry stamped after {after:.3f} s"
             raise LinkTimeout(
                 f"no {want} from system {self._sysid} on {self.url} within {timeout:.3g} s ({seen}); "
-                f"is the vehicle streaming ODOMETRY or LOCAL_POSITION_NED + ATTITUDE, and in lockstep "
-                f"does it answer each setpoint?{self._diagnosis()}")
+                f"is the vehicle streaming ODOMETRY or LOCAL_POSITION_NED + ATTITUDE? (in lockstep it "
+                f"sends one set per setpoint: call request_state() for the first){self._diagnosis()}")
         return box[-1]
 
     def _wait_for(self, predicate, timeout: float) -> bool:
@@ -741,6 +741,24 @@ class Link:
             except (VehicleRefused, LinkError) as exc:
                 problems.append(str(exc))
         return StopReport(landed, disarmed, tuple(problems))
+
+    def request_message(self, name: str, **kw) -> str:
+        """MAV_CMD_REQUEST_MESSAGE for one message by name (e.g. "ODOMETRY"); returns the
+        MAV_RESULT name (or "TIMEOUT"). The vehicle sends the message once, after its ACK."""
+        msgid = getattr(mavlink, f"MAVLINK_MSG_ID_{name}", None)
+        if msgid is None:
+            raise ValueError(f"unknown MAVLink message {name!r}")
+        try:
+            return _enum_name("MAV_RESULT", self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, (msgid,), **kw))
+        except LinkTimeout:
+            return "TIMEOUT"
+
+    def request_state(self, **kw) -> dict[str, str]:
+        """Ask for one current telemetry set without advancing a lockstep vehicle: requests
+        ODOMETRY, LOCAL_POSITION_NED, ATTITUDE_QUATERNION and EXTENDED_SYS_STATE once each;
+        follow with wait_state_after(None). Returns {message: MAV_RESULT name or "TIMEOUT"}."""
+        return {name: self.request_message(name, **kw)
+                for name in ("ODOMETRY", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "EXTENDED_SYS_STATE")}
 
     def request_rates(self, hz: float | None = None, **kw) -> dict[str, str]:
         """MAV_CMD_SET_MESSAGE_INTERVAL for the state messages at hz (default link.telemetry_hz)

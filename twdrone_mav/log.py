@@ -29,10 +29,10 @@ import logging
 import math
 import os
 import platform
-import queue
 import struct
 import threading
 import time
+from collections import deque
 from importlib import metadata as _pkg_metadata
 
 from mcap.exceptions import EndOfFile, McapError
@@ -104,6 +104,7 @@ MAVLINK_SCHEMA = {
 }
 
 _STOP = object()
+POLL_INTERVAL = 0.01  # s the writer sleeps when the queue is empty
 
 
 def versions() -> dict:
@@ -192,7 +193,8 @@ class McapLogger:
         self._inflation = inflation or 0.0
         self._flush_interval = float(flush_interval)
         self._chunk_size = int(chunk_size)
-        self._queue = queue.Queue(maxsize=queue_size)
+        self._queue: deque = deque()  # bounded by hand: len() then append(), no locks
+        self._queue_size = int(queue_size)
         self._mavlink_limit = queue_size - max(1, queue_size // 4)
         self._offered = {"cycle": 0, "rx": 0, "tx": 0}
         self._dropped = {"cycle": 0, "rx": 0, "tx": 0}
@@ -244,7 +246,7 @@ class McapLogger:
         if direction not in MAVLINK_TOPICS:
             raise ValueError(f"direction must be 'rx' or 'tx' (got {direction!r})")
         self._offered[direction] += 1
-        if self._queue.qsize() >= self._mavlink_limit:
+        if len(self._queue) >= self._mavlink_limit:
             self._dropped[direction] += 1
             return False
         return self._put(direction, (direction, t_wall, bytes(raw)))
@@ -253,19 +255,22 @@ class McapLogger:
         if self._failed or self._closed or self._thread is None:
             self._dropped[kind] += 1
             return False
-        try:
-            self._queue.put_nowait(item)
-        except queue.Full:
+        if len(self._queue) >= self._queue_size:
             self._dropped[kind] += 1
             return False
+        self._queue.append(item)  # atomic; with several producers the bound may be passed by one each
         return True
 
-    def stats(self) -> dict:
-        """Counts so far (written counts lag behind the queue while the writer runs)."""
+    def stats(self, final: bool = False) -> dict:
+        """Counts so far (written counts lag behind the queue while the writer runs). ``final``:
+        the queue is drained, so whatever was offered and not written counts as dropped."""
         if self._stats is not None:
             return dict(self._stats)
         size = os.path.getsize(self.path) if os.path.exists(self.path) else 0
-        lost = {k: self._dropped[k] + self._unencodable[k] for k in self._dropped}
+        if final:
+            lost = {k: self._offered[k] - self._written[k] for k in self._offered}
+        else:
+            lost = {k: self._dropped[k] + self._unencodable[k] for k in self._dropped}
         return {
             "path": self.path,
             "written": sum(self._written.values()), "dropped": sum(lost.values()),
@@ -290,17 +295,11 @@ class McapLogger:
             return dict(self._stats)
         self._closed = True
         if self._thread is not None:
-            deadline = time.monotonic() + timeout
-            while self._thread.is_alive() and time.monotonic() < deadline:
-                try:
-                    self._queue.put(_STOP, timeout=0.1)
-                    break
-                except queue.Full:
-                    continue
-            self._thread.join(max(0.0, deadline - time.monotonic()))
+            self._queue.append(_STOP)
+            self._thread.join(timeout)
             if self._thread.is_alive():
                 self._error = self._error or f"writer did not finish within {timeout} s"
-        stats = self.stats()
+        stats = self.stats(final=True)
         self._stats = stats
         if stats["dropped"]:
             _LOG.warning("%s: dropped %d cycle records and %d MAVLink messages (log queue full or "
@@ -344,23 +343,23 @@ class McapLogger:
         self._messages += 1
 
     def _run(self):
+        """Poll the queue rather than wait on it: a waiting writer would wake on every append and
+        take the interpreter from the control thread; polling lets it work in batches and give
+        the interpreter back (sleep(0)) after every item."""
         try:
             self._names = _mavlink_names()
             last_flush = time.monotonic()
             while True:
-                wait = self._flush_interval - (time.monotonic() - last_flush)
-                try:
-                    item = self._queue.get(timeout=max(wait, 0.001))
-                except queue.Empty:
-                    item = None
+                item = self._queue.popleft() if self._queue else None
                 if item is _STOP:
                     break
                 if item is not None:
-                    self._queue_max = max(self._queue_max, self._queue.qsize() + 1)
+                    self._queue_max = max(self._queue_max, len(self._queue) + 1)
                     self._handle(item)
                 if time.monotonic() - last_flush >= self._flush_interval:
                     self._writer.flush()
                     last_flush = time.monotonic()
+                time.sleep(0.0 if item is not None else min(POLL_INTERVAL, self._flush_interval / 4))
             self._finish()
         except Exception as exc:  # the control loop must go on; the failure is in the stats
             self._failed = True
@@ -406,7 +405,7 @@ class McapLogger:
         self._add(MAVLINK_TOPICS[direction], t_ns(t_wall), msg)
 
     def _finish(self):
-        stats = self.stats()
+        stats = self.stats(final=True)
         keep = ("cycles_offered", "cycles_written", "cycles_dropped", "mavlink_offered",
                 "mavlink_written", "mavlink_dropped", "unencodable", "messages", "queue_max")
         self._writer.add_metadata("twdrone.stats", {k: str(stats[k]) for k in keep})

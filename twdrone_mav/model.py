@@ -226,50 +226,103 @@ def ground_forces(psi, psi_dot, xi_dot, force, m):
 
 
 @njit(cache=True)
-def predict_step(x, u, m, g, e, dt, rest_speed, out):
-    """One step of the planner's prediction model F (eq. 10): F_eul, or F_cnt at touchdown.
+def sincos_small(a):
+    """(sin a, cos a) by their Taylor series, accurate to 1e-9 for |a| <= pi/2.
 
-    x: (12,) state; u: (4,) input [f, psi_d, theta_d, phi_d]; out: (12,) next state.
-    The thrust acts along R(eta_j) (the attitude reaches eta_d one step later); on the ground
-    (xi_z = 0) the one-sided constraint forces apply. A touchdown whose rebound speed is below
-    rest_speed comes to rest (no discrete-time chatter on the ground).
+    The planner's angles are clipped well inside that range; a polynomial is several times
+    cheaper than two libm calls in the innermost loop.
     """
-    z, vz = x[2], x[8]
-    if z > 0.0 and z + vz * dt <= 0.0:
-        # F_cnt: advance exactly to contact, apply the impulse of eqs. (8)-(9).
-        dtb = -z / vz
-        for i in range(3):
-            out[i] = x[i] + x[6 + i] * dtb
-        out[2] = 0.0
-        v = touchdown_velocity(x[6:9].copy(), x[3:6], e)
-        if v[2] < rest_speed:
-            v[2] = 0.0
-        out[6], out[7], out[8] = v[0], v[1], v[2]
-        out[3], out[4], out[5] = u[1], u[2], 0.0
-        out[9] = (u[1] - x[3]) / dtb
-        out[10] = (u[2] - x[4]) / dtb
-        out[11] = 0.0
-        return
-    eta = x[3:6]
-    R = rotation(eta)
-    f = u[0]
-    force = np.empty(3)
-    for i in range(3):
-        force[i] = f * R[i, 2]
-    force[2] -= m * g
-    acc = force / m
-    if z <= 0.0:
-        lam1, lam2 = ground_forces(eta[0], x[9], x[6:9], force, m)
-        sps, cps = math.sin(eta[0]), math.cos(eta[0])
-        # -A_xi^T lambda / m
-        acc[0] -= -sps * lam2 / m
-        acc[1] -= cps * lam2 / m
-        acc[2] -= lam1 / m
-    for i in range(3):
-        out[i] = x[i] + x[6 + i] * dt
-        out[6 + i] = x[6 + i] + acc[i] * dt
-    if out[2] < 0.0:  # resting on the ground with a downward net force
-        out[2] = 0.0
-    for i in range(3):
-        out[3 + i] = u[1 + i]
-        out[9 + i] = (u[1 + i] - x[3 + i]) / dt
+    a2 = a * a
+    s = a * (1.0 + a2 * (-1.0 / 6 + a2 * (1.0 / 120 + a2 * (-1.0 / 5040 + a2 * (
+        1.0 / 362880 + a2 * (-1.0 / 39916800 + a2 * (1.0 / 6227020800)))))))
+    c = 1.0 + a2 * (-0.5 + a2 * (1.0 / 24 + a2 * (-1.0 / 720 + a2 * (1.0 / 40320 + a2 * (
+        -1.0 / 3628800 + a2 * (1.0 / 479001600 + a2 * (-1.0 / 87178291200)))))))
+    return s, c
+
+
+@njit(cache=True)
+def transition(px, py, pz, vx, vy, vz, psi_rate, cps, sps, cth, sth, cph, sph, f,
+               m, g, e, dt, rest_speed):
+    """The translational part of F (eq. 10) for one sample, on scalars.
+
+    The attitude of step j is given by its sines and cosines; thrust f acts along R(eta_j) e_z.
+    Returns (px, py, pz, vx, vy, vz, h, contact): h is the time the step covered (dt, or
+    dt_bar = -z / z_dot when F_cnt applies) and contact is True at a touchdown.
+    """
+    if pz > 0.0 and pz + vz * dt <= 0.0:
+        # F_cnt: advance exactly to contact; eq. (9) removes the body-lateral velocity (the body
+        # y axis of R(T3 eta) is the horizontal n = [-sin psi, cos psi, 0]) and bounces z.
+        h = -pz / vz
+        lat = -sps * vx + cps * vy
+        vx2, vy2 = vx + sps * lat, vy - cps * lat
+        vz2 = -e * vz
+        if vz2 < rest_speed:
+            vz2 = 0.0
+        return px + vx * h, py + vy * h, 0.0, vx2, vy2, vz2, h, True
+    fx = f * (cph * sth * cps + sph * sps)
+    fy = f * (cph * sth * sps - sph * cps)
+    fz = f * (cph * cth) - m * g
+    if pz <= 0.0:
+        # one-sided ground constraint (eq. 6): lambda_1 = F_z only while it presses down
+        lam1 = min(fz, 0.0)
+        lam2 = (-sps * fx + cps * fy) - m * psi_rate * (cps * vx + sps * vy)
+        fx += sps * lam2
+        fy -= cps * lam2
+        fz -= lam1
+    pz2 = pz + vz * dt
+    if pz2 < 0.0:
+        pz2 = 0.0
+    return (px + vx * dt, py + vy * dt, pz2, vx + fx / m * dt, vy + fy / m * dt,
+            vz + fz / m * dt, dt, False)
+
+
+INSTANT_ATTITUDE = np.full((3, 4), -1.0)  # att argument for the paper's eta_{j+1} = eta_d
+
+
+@njit(cache=True)
+def angle_trig(a, ref, c_ref, s_ref):
+    """(cos a, sin a) from a - ref and the trig of ref (the cheap series when |a - ref| < 1.5)."""
+    d = a - ref
+    if abs(d) < 1.5:
+        sd, cd = sincos_small(d)
+        return c_ref * cd - s_ref * sd, s_ref * cd + c_ref * sd
+    return math.cos(a), math.sin(a)
+
+
+@njit(cache=True)
+def predict(px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth, uph,
+            psi0, c0, s0, att, m, g, e, dt, rest_speed):
+    """One step of the prediction model F on scalars: the 12 state values after input u.
+
+    Translation by `transition` (F_eul / F_cnt). Attitude: att[0, 0] < 0 selects the paper's
+    eq. (10), eta_{j+1} = eta_d and eta_dot = (eta_d - eta_j) / dt; otherwise att (3, 4) holds per
+    axis the exact one-step transition [a00, a01, a10, a11] of the attitude law's closed loop
+    eta_dd = -K (eta - eta_d) - K_d eta_dot. psi0 with (c0, s0) = (cos, sin) psi0 anchors the yaw
+    series. Roll and roll rate vanish at a touchdown (eq. 8).
+    """
+    cps, sps = angle_trig(psi, psi0, c0, s0)
+    sth, cth = sincos_small(th)
+    sph, cph = sincos_small(ph)
+    px, py, pz, vx, vy, vz, h, contact = transition(
+        px, py, pz, vx, vy, vz, psi_r, cps, sps, cth, sth, cph, sph, f, m, g, e, dt, rest_speed)
+    if att[0, 0] < 0.0:
+        psi_r, th_r, ph_r = (upsi - psi) / h, (uth - th) / h, (uph - ph) / h
+        psi, th, ph = upsi, uth, uph
+    else:
+        ea, eb, ec = psi - upsi, th - uth, ph - uph
+        psi, psi_r = upsi + att[0, 0] * ea + att[0, 1] * psi_r, att[0, 2] * ea + att[0, 3] * psi_r
+        th, th_r = uth + att[1, 0] * eb + att[1, 1] * th_r, att[1, 2] * eb + att[1, 3] * th_r
+        ph, ph_r = uph + att[2, 0] * ec + att[2, 1] * ph_r, att[2, 2] * ec + att[2, 3] * ph_r
+    if contact:
+        ph, ph_r = 0.0, 0.0
+    return px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r
+
+
+@njit(cache=True)
+def predict_step(x, u, att, m, g, e, dt, rest_speed, out):
+    """`predict` on (12,) arrays: x -> out under u = [f, psi_d, theta_d, phi_d]."""
+    r = predict(x[0], x[1], x[2], x[6], x[7], x[8], x[3], x[4], x[5], x[9], x[10], x[11],
+                u[0], u[1], u[2], u[3], x[3], math.cos(x[3]), math.sin(x[3]), att,
+                m, g, e, dt, rest_speed)
+    out[0], out[1], out[2], out[6], out[7], out[8] = r[0], r[1], r[2], r[3], r[4], r[5]
+    out[3], out[4], out[5], out[9], out[10], out[11] = r[6], r[7], r[8], r[9], r[10], r[11]

@@ -19,8 +19,8 @@ import numpy as np
 from numba import njit, prange
 
 from .aux import FLIGHT_SPACE, GROUND_SPACE, aux_rollout
-from .model import FLIGHT, MODE_NAMES, predict_step, select_mode, switch_altitude
-from .obstacles import in_collision, pack_obstacles
+from .model import FLIGHT, INSTANT_ATTITUDE, MODE_NAMES, predict, select_mode, switch_altitude
+from .obstacles import clearance, pack_obstacles
 from .reference import TrapezoidReference
 
 N_TERMS = 6
@@ -55,55 +55,67 @@ def sample_input(prior, pool, off, std, lo, hi, j, i):
 
 
 @njit(cache=True)
-def rollout_cost(x0, prior, pool, off, std, lo, hi, ref, w, obstacles, phys, terms):
+def rollout_cost(x0, space, prior, pool, off, std, lo, hi, ref, w, obstacles, phys, att, terms,
+                 positions):
     """Roll one sample out with F and return its cost; the six cost terms go into terms (6,).
 
+    Running cost L(x_j, u_j) for j < T on the state the input is applied to, terminal cost on x_T.
     w: (18,) packed weights [w_xi 3, w_xi_dot 3, w_xi_term 3, w_xi_dot_term 3, w_u 4, w_obs, 0];
-    the control term (lambda/2) u^T Sigma^-1 u uses phys[5:9] = lambda / (2 sigma).
-    phys: [m, g, e, dt, rest_speed, c_f, c_psi, c_theta, c_phi].
+    phys: [m, g, e, dt, rest_speed, lambda/(2 sigma) (4)].
+    att: (3, 4) per-axis attitude transition [a00, a01, a10, a11] over one dt, or att[0, 0] < 0
+    for the paper's instant attitude (model.predict).
+    positions: (T+1, 3) to record the trajectory into, or (0, 3) not to.
     """
     T = prior.shape[0]
     m, g, e, dt, rest = phys[0], phys[1], phys[2], phys[3], phys[4]
-    x = x0.copy()
-    xn = np.empty(12)
-    u = np.empty(4)
-    for t in range(N_TERMS):
-        terms[t] = 0.0
+    px, py, pz, vx, vy, vz = x0[0], x0[1], x0[2], x0[6], x0[7], x0[8]
+    psi0 = x0[3]
+    c0, s0 = math.cos(psi0), math.sin(psi0)
+    psi, th, ph = x0[3], x0[4], x0[5]
+    psi_r, th_r, ph_r = x0[9], x0[10], x0[11]
+    record = positions.shape[0] > 0
+    c_track = c_vel = c_in = c_ctl = c_col = 0.0
     for j in range(T):
-        for i in range(4):
-            u[i] = sample_input(prior, pool, off, std, lo, hi, j, i)
-        # running cost L(x_j, u_j) on the state the input is applied to
-        for a in range(3):
-            ep = x[a] - ref[j, a]
-            ev = x[6 + a] - ref[j, 3 + a]
-            terms[0] += w[a] * ep * ep
-            terms[1] += w[3 + a] * ev * ev
-        for i in range(4):
-            terms[2] += w[12 + i] * u[i] * u[i]
-            terms[3] += phys[5 + i] * u[i] * u[i]
-        if in_collision(x[0], x[1], x[2], obstacles):
-            terms[4] += w[16]
-        predict_step(x, u, m, g, e, dt, rest, xn)
-        x[:] = xn
-    for a in range(3):
-        ep = x[a] - ref[T, a]
-        ev = x[6 + a] - ref[T, 3 + a]
-        terms[5] += w[6 + a] * ep * ep + w[9 + a] * ev * ev
-    total = 0.0
-    for t in range(N_TERMS):
-        total += terms[t]
-    return total
+        if record:
+            positions[j, 0], positions[j, 1], positions[j, 2] = px, py, pz
+        f = sample_input(prior, pool, off, std, lo, hi, j, 0)
+        upsi = sample_input(prior, pool, off, std, lo, hi, j, 1)
+        uth = sample_input(prior, pool, off, std, lo, hi, j, 2)
+        uph = sample_input(prior, pool, off, std, lo, hi, j, 3)
+        e0, e1, e2 = px - ref[j, 0], py - ref[j, 1], pz - ref[j, 2]
+        d0, d1, d2 = vx - ref[j, 3], vy - ref[j, 4], vz - ref[j, 5]
+        c_track += w[0] * e0 * e0 + w[1] * e1 * e1 + w[2] * e2 * e2
+        c_vel += w[3] * d0 * d0 + w[4] * d1 * d1 + w[5] * d2 * d2
+        c_in += w[12] * f * f + w[13] * upsi * upsi + w[14] * uth * uth + w[15] * uph * uph
+        c_ctl += phys[5] * f * f + phys[6] * upsi * upsi + phys[7] * uth * uth + phys[8] * uph * uph
+        for o in range(obstacles.shape[0]):
+            if clearance(px, py, pz, obstacles[o]) < 0.0:
+                c_col += w[16]
+                break
+        px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r = predict(
+            px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth, uph,
+            psi0, c0, s0, att, m, g, e, dt, rest)
+    if record:
+        positions[T, 0], positions[T, 1], positions[T, 2] = px, py, pz
+    e0, e1, e2 = px - ref[T, 0], py - ref[T, 1], pz - ref[T, 2]
+    d0, d1, d2 = vx - ref[T, 3], vy - ref[T, 4], vz - ref[T, 5]
+    c_term = (w[6] * e0 * e0 + w[7] * e1 * e1 + w[8] * e2 * e2
+              + w[9] * d0 * d0 + w[10] * d1 * d1 + w[11] * d2 * d2)
+    terms[0], terms[1], terms[2] = c_track, c_vel, c_in
+    terms[3], terms[4], terms[5] = c_ctl, c_col, c_term
+    return c_track + c_vel + c_in + c_ctl + c_col + c_term
 
 
 @njit(cache=True, parallel=True)
-def score_samples(x0, u_aux, u_prev, k_aux, pool, offsets, std, lo, hi, ref, w, obstacles, phys,
-                  costs, terms):
+def score_samples(x0, space, u_aux, u_prev, k_aux, pool, offsets, std, lo, hi, ref, w, obstacles,
+                  phys, att, costs, terms):
     """Costs (K,) and cost terms (K, 6) of all samples; samples k < k_aux sample around u_aux."""
     K = costs.shape[0]
+    no_record = np.empty((0, 3))
     for k in prange(K):
         prior = u_aux if k < k_aux else u_prev
-        costs[k] = rollout_cost(x0, prior, pool, offsets[k], std, lo, hi, ref, w, obstacles, phys,
-                                terms[k])
+        costs[k] = rollout_cost(x0, space, prior, pool, offsets[k], std, lo, hi, ref, w,
+                                obstacles, phys, att, terms[k], no_record)
 
 
 @njit(cache=True)
@@ -130,22 +142,23 @@ def weighted_update(weights, u_aux, u_prev, k_aux, pool, offsets, std, lo, hi, o
         for i in range(4):
             acc = 0.0
             for k in range(K):
+                if weights[k] == 0.0:  # exactly zero adds exactly nothing: skipping keeps the bits
+                    continue
                 prior = u_aux if k < k_aux else u_prev
                 acc += weights[k] * sample_input(prior, pool, offsets[k], std, lo, hi, j, i)
             out[j, i] = acc
 
 
 @njit(cache=True)
-def predict_trajectory(x0, u_seq, phys):
-    """States (T+1, 12) of the input sequence under F (the plan the planner expects)."""
+def predict_trajectory(x0, space, u_seq, phys, att):
+    """Positions (T+1, 3) the planner expects under u_seq: rollout_cost's model without noise."""
     T = u_seq.shape[0]
-    xs = np.empty((T + 1, 12))
-    xs[0] = x0
-    xn = np.empty(12)
-    for j in range(T):
-        predict_step(xs[j], u_seq[j], phys[0], phys[1], phys[2], phys[3], phys[4], xn)
-        xs[j + 1] = xn
-    return xs
+    out = np.empty((T + 1, 3))
+    terms = np.zeros(N_TERMS)
+    rollout_cost(x0, space, u_seq, np.zeros(4 * T, dtype=np.float32), 0, np.zeros(4),
+                 np.full(4, -np.inf), np.full(4, np.inf), np.zeros((T + 1, 6)), np.zeros(18),
+                 np.zeros((0, 9)), phys, att, terms, out)
+    return out
 
 
 @dataclass
@@ -195,8 +208,12 @@ class Planner:
         self.k_xi_dot = np.asarray(cfg.aux.k_xi_dot, dtype=float)
         self.thrust = (p.thrust_min, p.thrust_max)
         self.angle_max, self.yaw_step = p.angle_max, p.yaw_step_max
+        if p.attitude_model == "second_order":
+            self.att = attitude_transition(cfg.attitude.k_eta, cfg.attitude.k_eta_dot, p.dt)
+        else:
+            self.att = INSTANT_ATTITUDE.copy()
         rng = np.random.default_rng(self.seed)
-        self.pool = rng.standard_normal(p.noise_pool)
+        self.pool = rng.standard_normal(p.noise_pool, dtype=np.float32)
         self.span = p.noise_pool - 4 * self.T
         self.costs = np.empty(self.K)
         self.terms = np.empty((self.K, N_TERMS))
@@ -235,18 +252,18 @@ class Planner:
         lo, hi = self.limits(x, space)
         ref = self.horizon_reference(t)
         u_prev = np.clip(self.u_prev, lo, hi)
-        aux_rollout(x, ref, self.k_xi, self.k_xi_dot, space, self.m, self.g, self.phys[2],
+        aux_rollout(x, ref, self.k_xi, self.k_xi_dot, space, self.att, self.m, self.g, self.phys[2],
                     self.dt, self.phys[4], lo, hi, self.u_aux)
         offsets = noise_offsets(self.seed, step, self.K, self.span)
-        score_samples(x, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.std, lo, hi,
-                      ref, self.w, self.obstacles, self.phys, self.costs, self.terms)
+        score_samples(x, space, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.std, lo, hi,
+                      ref, self.w, self.obstacles, self.phys, self.att, self.costs, self.terms)
         cmin = softmax_weights(self.costs, self.lam, self.weights)
         u_star = np.empty((self.T, 4))
         weighted_update(self.weights, self.u_aux, u_prev, self.k_aux, self.pool, offsets,
                         self.std, lo, hi, u_star)
         self.u_prev = shift(u_star)
         self.space_prev = space
-        traj = predict_trajectory(x, u_star, self.phys)[:, 0:3]
+        traj = predict_trajectory(x, space, u_star, self.phys, self.att)
         best = int(np.argmin(self.costs))
         stats = {
             "min_cost": float(cmin),
@@ -263,6 +280,32 @@ class Planner:
         """A checksum of the warm start, logged so a replay can tell where it diverged."""
         import zlib
         return zlib.crc32(np.ascontiguousarray(self.u_prev).tobytes())
+
+
+def attitude_transition(k_eta, k_eta_dot, dt):
+    """(3, 4) rows [a00, a01, a10, a11] = expm([[0, 1], [-k, -kd]] dt) per axis.
+
+    For a constant target eta_d, e = eta - eta_d and eta_dot evolve as [e, eta_dot]' = A [e, eta_dot]
+    under the attitude law's closed loop eta_dd = -k e - kd eta_dot.
+    """
+    out = np.empty((3, 4))
+    for i, (k, kd) in enumerate(zip(k_eta, k_eta_dot)):
+        out[i] = expm2(np.array([[0.0, 1.0], [-k, -kd]]) * dt).ravel()
+    return out
+
+
+def expm2(A):
+    """Matrix exponential of a small matrix: scaling and squaring with a Taylor series."""
+    s = max(0, int(np.ceil(np.log2(max(np.abs(A).sum(), 1e-300)))) + 1)
+    B = A / 2.0 ** s
+    E = np.eye(len(A))
+    term = np.eye(len(A))
+    for n in range(1, 20):
+        term = term @ B / n
+        E = E + term
+    for _ in range(s):
+        E = E @ E
+    return E
 
 
 def shift(u):

@@ -64,6 +64,7 @@ class Planner:
     yaw_step_max: float = 0.6
     seed: int = 0
     noise_pool: int = 1 << 22
+    attitude_model: str = "second_order"
 
     def check(self):
         _positive(self, "planner", "K", "horizon", "dt", "lambda_", "angle_max", "yaw_step_max",
@@ -77,10 +78,14 @@ class Planner:
             raise ConfigError(f"planner.w_obs must be >= 0 (got {self.w_obs})")
         if not 0 <= self.thrust_min < self.thrust_max:
             raise ConfigError("planner.thrust_min must be in [0, planner.thrust_max)")
-        if self.angle_max >= math.pi / 2:
-            raise ConfigError(f"planner.angle_max must be < pi/2 (got {self.angle_max})")
+        for name in ("angle_max", "yaw_step_max"):
+            if getattr(self, name) >= math.pi / 2:
+                raise ConfigError(f"planner.{name} must be < pi/2 (got {getattr(self, name)})")
         if self.seed < 0:
             raise ConfigError(f"planner.seed must be >= 0 (got {self.seed})")
+        if self.attitude_model not in ("second_order", "instant"):
+            raise ConfigError("planner.attitude_model must be \"second_order\" or \"instant\" "
+                              f"(got {self.attitude_model!r})")
         if self.noise_pool < 4 * self.horizon * 4:
             raise ConfigError("planner.noise_pool must hold at least 16 * planner.horizon numbers")
 
