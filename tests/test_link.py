@@ -531,3 +531,20 @@ def test_land_and_disarm_without_a_vehicle_reports_instead_of_raising():
     assert not report.disarmed
     assert any("no HEARTBEAT" in p for p in report.problems)
     assert any("no COMMAND_ACK" in p for p in report.problems)
+
+
+def test_accepted_commands_update_the_status_before_the_next_heartbeat(fake, link):
+    fake.heartbeat = lambda mav=None: None      # the vehicle's heartbeat is slow (1 Hz)
+    link.set_offboard()
+    link.arm()
+    st = link.vehicle_status()
+    assert st.armed and st.offboard
+    link.disarm()
+    assert not link.vehicle_status().armed
+
+
+def test_request_state_asks_for_one_set(fake, link):
+    out = link.request_state()
+    asked = {int(c.param1) for c in fake.of_type("COMMAND_LONG") if c.command == mavlink.MAV_CMD_REQUEST_MESSAGE}
+    assert mavlink.MAVLINK_MSG_ID_ODOMETRY in asked and mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED in asked
+    assert set(out.values()) == {"MAV_RESULT_ACCEPTED"}

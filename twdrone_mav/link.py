@@ -122,9 +122,9 @@ class VehicleStatus:
     """The vehicle's last HEARTBEAT and EXTENDED_SYS_STATE."""
     heartbeats: int          # count of vehicle HEARTBEATs received since open()
     t_heartbeat: float       # time.monotonic() of the last one (nan if none)
-    armed: bool
+    armed: bool              # the last HEARTBEAT's, or our last accepted arm/disarm if newer
     base_mode: int
-    custom_mode: int
+    custom_mode: int         # likewise after an accepted mode switch
     system_status: int       # MAV_STATE
     offboard: bool           # in the offboard-like mode of link.autopilot
     landed_state: int        # MAV_LANDED_STATE (0 = undefined / never reported)
@@ -649,9 +649,11 @@ class Link:
     def arm(self, force: bool = False) -> None:
         """MAV_CMD_COMPONENT_ARM_DISARM(1); VehicleRefused with the MAV_RESULT name if denied."""
         self._command_ok("arm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, FORCE_MAGIC if force else 0))
+        self._assume(armed=True)
 
     def disarm(self, force: bool = False) -> None:
         self._command_ok("disarm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0, FORCE_MAGIC if force else 0))
+        self._assume(armed=False)
 
     def set_offboard(self) -> None:
         """Switch to the offboard-like mode: PX4/SITL OFFBOARD (main 6), ArduPilot GUIDED_NOGPS."""
@@ -663,6 +665,19 @@ class Link:
     def _set_mode(self, what: str, main: int, sub: int) -> None:
         self._command_ok(what, mavlink.MAV_CMD_DO_SET_MODE,
                          (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub))
+        self._assume(custom_mode=main if self.cfg.autopilot == "ardupilot" else main << 16 | sub << 24)
+
+    def _assume(self, armed: bool | None = None, custom_mode: int | None = None) -> None:
+        """An accepted command updates the vehicle status at once (the next HEARTBEAT, at 1 Hz,
+        overrides it), so a stop path right after arm() knows the vehicle is armed."""
+        with self._cond:
+            if armed is not None:
+                flag = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+                self._base_mode = (self._base_mode | flag) if armed else (self._base_mode & ~flag)
+            if custom_mode is not None:
+                self._base_mode |= mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                self._custom_mode = custom_mode
+            self._cond.notify_all()
 
     def start_offboard(self, send_setpoint: Callable[[], None], *, count: int = 10,
                        period: float = 0.05, keepalive: bool = True) -> None:
