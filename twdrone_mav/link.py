@@ -303,6 +303,8 @@ class Link:
         return box[-1]
 
     def _wait_for(self, predicate, timeout: float) -> bool:
+        if self._mav is None:
+            raise LinkError(f"link to {self.url} is not open; call open() first")
         deadline = time.monotonic() + timeout
         with self._cond:
             while not predicate():
