@@ -16,7 +16,8 @@ Telemetry -> state. ODOMETRY, when the vehicle streams it, gives the whole state
 otherwise LOCAL_POSITION_NED gives (xi, xi_dot) and ATTITUDE / ATTITUDE_QUATERNION give
 (eta, Omega). A state's vehicle time is the older of its parts' stamps (time_boot_ms, or
 ODOMETRY.time_usec), so in lockstep ``wait_state_after(t)`` returns only once every part of the
-telemetry set stamped after t has arrived. Non-finite telemetry is kept but flags the state
+telemetry set stamped after t has arrived. A lockstep vehicle sends telemetry only after a
+setpoint: ``request_state()`` (MAV_CMD_REQUEST_MESSAGE) fetches the first set without advancing. Non-finite telemetry is kept but flags the state
 invalid (and is counted); it is never silently used.
 
 Wire conventions: MAVLink 2; targets (link.system_id, 1); PX4 custom mode main << 16 | sub << 24
@@ -529,15 +530,17 @@ class Link:
         q = tuple(m.q)
         eta, ok = _quat_to_eta(q)
         v = np.array([m.vx, m.vy, m.vz], dtype=float)
-        if m.child_frame_id == mavlink.MAV_FRAME_BODY_FRD:
-            v = frames.quaternion_to_rotation(q) @ v if ok else np.full(3, math.nan)
-        elif m.child_frame_id not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_NED):
+        if m.child_frame_id == mavlink.MAV_FRAME_BODY_FRD:       # PX4 and the SITL: body axes
+            v_nwu = frames.velocity_body_frd_to_nwu(eta, v) if ok else np.full(3, math.nan)
+        elif m.child_frame_id in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_NED):
+            v_nwu = frames.vec_ned_to_nwu(v)
+        else:
             self._counts["odometry_frame_unsupported"] += 1
             return
         ok = ok and getattr(m, "quality", 0) != -1
         xi = frames.vec_ned_to_nwu((m.x, m.y, m.z))
         omega = frames.body_rates_frd_to_flu((m.rollspeed, m.pitchspeed, m.yawspeed))
-        self._store(self._odom, m.time_usec * 1e-6, now, (xi, eta), (frames.vec_ned_to_nwu(v), omega), ok)
+        self._store(self._odom, m.time_usec * 1e-6, now, (xi, eta), (v_nwu, omega), ok)
 
     def _on_extended_sys_state(self, m, now):
         self._landed_state = m.landed_state
