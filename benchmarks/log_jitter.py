@@ -3,7 +3,8 @@ cycle, run without logging and then with the MCAP logger taking a cycle record a
 MAVLink traffic of a real run (100 Hz ATTITUDE + LOCAL_POSITION_NED in, one SET_ATTITUDE_TARGET
 out per cycle, 1 Hz heartbeats both ways).
 
-Reported per run: wake-up jitter (how late each cycle started against its schedule) p50/p99/max,
+The two runs alternate in blocks (--blocks), so that load from elsewhere on the machine hits
+both alike. Reported per run: wake-up jitter (how late each cycle started against its schedule) p50/p99/max,
 deadline misses (a cycle that ended after the next one should have started), the time the log
 calls took on the control thread, records dropped, and log bytes per minute.
 
@@ -120,32 +121,46 @@ def main(argv=None):
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--rate", type=int, default=50)
     ap.add_argument("--compute-ms", type=float, default=2.0)
+    ap.add_argument("--blocks", type=int, default=4, help="alternating blocks per run")
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
     args = ap.parse_args(argv)
     cfg = load_config()
     traffic = packets()
-    rows = []
+    runs = {name: {"late": [], "calls": [], "misses": 0, "bytes": 0, "dropped": 0}
+            for name in ("no log", "log cycles + raw MAVLink")}
+    block = args.seconds / args.blocks
     with tempfile.TemporaryDirectory() as tmp:
-        for name in ("no log", "log cycles + raw MAVLink"):
-            logger = None
-            if name != "no log":
-                logger = McapLogger.from_config(os.path.join(tmp, "bench.mcap"), cfg, {"benchmark": "log_jitter"})
-                logger.start()
-            late, calls, misses = run(args.seconds, args.rate, args.compute_ms, logger, traffic)
-            stats = logger.close() if logger else {"bytes": 0, "dropped": 0, "duration_s": args.seconds}
-            rows.append({
-                "run": name, "cycles": len(late),
-                "jitter_p50_ms": pct(late, 50), "jitter_p99_ms": pct(late, 99), "jitter_max_ms": pct(late, 100),
-                "deadline_misses": misses,
-                "log_call_p50_us": pct(calls, 50) * 1e3, "log_call_p99_us": pct(calls, 99) * 1e3,
-                "log_call_max_us": pct(calls, 100) * 1e3,
-                "dropped": stats["dropped"],
-                "log_mb_per_min": stats["bytes"] / 1e6 / args.seconds * 60.0,
-            })
+        for b in range(args.blocks):  # alternate, so that a noisy neighbour hits both alike
+            for name, acc in runs.items():
+                logger = None
+                if name != "no log":
+                    logger = McapLogger.from_config(os.path.join(tmp, f"bench{b}.mcap"), cfg,
+                                                    {"benchmark": "log_jitter"})
+                    logger.start()
+                late, calls, misses = run(block, args.rate, args.compute_ms, logger, traffic)
+                acc["late"] += late
+                acc["calls"] += calls
+                acc["misses"] += misses
+                if logger is not None:
+                    stats = logger.close()
+                    acc["bytes"] += stats["bytes"]
+                    acc["dropped"] += stats["dropped"]
+    rows = []
+    for name, acc in runs.items():
+        late, calls = acc["late"], acc["calls"]
+        rows.append({
+            "run": name, "cycles": len(late),
+            "jitter_p50_ms": pct(late, 50), "jitter_p99_ms": pct(late, 99), "jitter_max_ms": pct(late, 100),
+            "deadline_misses": acc["misses"],
+            "log_call_p50_us": pct(calls, 50) * 1e3, "log_call_p99_us": pct(calls, 99) * 1e3,
+            "log_call_max_us": pct(calls, 100) * 1e3,
+            "dropped": acc["dropped"],
+            "log_mb_per_min": acc["bytes"] / 1e6 / args.seconds * 60.0,
+        })
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
-    print(f"{args.rate} Hz loop, {args.compute_ms} ms busy compute per cycle, {args.seconds:g} s per run "
+    print(f"{args.rate} Hz loop, {args.compute_ms} ms busy compute per cycle, {args.seconds:g} s per run in {args.blocks} alternating blocks "
           f"(python {sys.version.split()[0]}, {os.cpu_count()} CPUs)")
     print(f"{'run':<26} {'jitter p50/p99/max [ms]':>24} {'misses':>7} {'log call p50/p99/max [us]':>27} "
           f"{'dropped':>8} {'MB/min':>7}")

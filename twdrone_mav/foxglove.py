@@ -116,16 +116,14 @@ def pose_in_frame(position, eta, t_ns: int) -> dict:
 def poses_in_frame(positions, t_ns: int) -> dict:
     """foxglove.PosesInFrame in ``world``: a path of positions, orientations along the path's heading.
 
-    Positions are rounded to 0.1 mm: this is a picture, and it keeps the log small.
+    Positions are rounded to 1 mm (orientations to 1e-3): this is a picture, and it keeps the log
+    small; the exact path is in the cycle record.
     """
-    p = np.round(np.asarray(positions, dtype=float).reshape(-1, 3), 4)
-    poses = []
-    for i in range(p.shape[0]):
-        j = min(i + 1, p.shape[0] - 1)
-        k = j - 1 if j == i else i
-        dx, dy = p[j, 0] - p[k, 0], p[j, 1] - p[k, 1]
-        yaw = math.atan2(dy, dx) if dx * dx + dy * dy > 1e-12 else 0.0
-        poses.append({"position": {"x": p[i, 0].item(), "y": p[i, 1].item(), "z": p[i, 2].item()},
-                      "orientation": {"x": 0.0, "y": 0.0, "z": round(math.sin(0.5 * yaw), 4),
-                                      "w": round(math.cos(0.5 * yaw), 4)}})
+    p = np.round(np.asarray(positions, dtype=float).reshape(-1, 3), 3)
+    d = np.diff(p[:, :2], axis=0)
+    d = np.vstack([d, d[-1:]]) if len(d) else np.zeros((len(p), 2))  # the last pose keeps the heading
+    yaw = np.where(np.hypot(d[:, 0], d[:, 1]) > 1e-9, np.arctan2(d[:, 1], d[:, 0]), 0.0)
+    qz, qw = np.round(np.sin(0.5 * yaw), 3).tolist(), np.round(np.cos(0.5 * yaw), 3).tolist()
+    poses = [{"position": {"x": x, "y": y, "z": z}, "orientation": {"x": 0.0, "y": 0.0, "z": c, "w": w}}
+             for (x, y, z), c, w in zip(p.tolist(), qz, qw)]
     return {"timestamp": time_msg(t_ns), "frame_id": WORLD_FRAME, "poses": poses}

@@ -231,6 +231,8 @@ class McapLogger:
             self._t_start = time.time()
             self._open_writer()
         except OSError as exc:
+            if self._file is not None:
+                self._file.close()
             raise LogError(f"{self.path}: cannot write the log: {exc.strerror or exc}") from None
         self._thread = threading.Thread(target=self._run, name="twdrone-mcap-writer", daemon=True)
         self._thread.start()
@@ -386,6 +388,7 @@ class McapLogger:
         t_wall = rec.get("t_wall")
         t = t_ns(t_wall) if isinstance(t_wall, (int, float)) and math.isfinite(t_wall) else t_ns(time.time())
         self._add(CYCLE_TOPIC, t, rec)
+        time.sleep(0)  # give the interpreter back between messages: at most one encoding waits
         state = rec.get("state") or {}
         xi, eta = state.get("xi"), state.get("eta")
         if xi is not None and eta is not None and _finite(xi) and _finite(eta):
@@ -396,7 +399,9 @@ class McapLogger:
             self._add(REFERENCE_TOPIC, t, fg.pose_in_frame(xi_d, None, t))
         positions = (rec.get("plan") or {}).get("positions")
         if positions is not None and len(positions) and all(_finite(p) for p in positions):
-            self._add(PATH_TOPIC, t, fg.poses_in_frame(positions, t))
+            path = fg.poses_in_frame(positions, t)
+            time.sleep(0)
+            self._add(PATH_TOPIC, t, path)
 
     def _write_mavlink(self, direction: str, t_wall: float, raw: bytes):
         head = mavlink_header(raw)
