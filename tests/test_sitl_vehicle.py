@@ -84,7 +84,17 @@ class Client:
                 return m
         return None
 
+    def drain(self):
+        """Read what is queued (a client that stops reading overflows its socket buffer)."""
+        while self.conn.recv_msg() is not None:
+            pass
+
+    def idle(self, seconds):
+        """Keep reading, without sending, for `seconds`."""
+        self.recv("COMMAND_ACK", seconds, lambda m: False)
+
     def command(self, cmd, *params, confirmation=0, target_component=1, timeout=1.0):
+        self.drain()
         p = list(params) + [math.nan] * (7 - len(params))
         self.conn.mav.command_long_send(1, target_component, cmd, confirmation, *p)
         ack = self.recv("COMMAND_ACK", timeout, lambda m: m.command == cmd)
@@ -329,7 +339,7 @@ def test_offboard_denied_without_setpoints_and_command_acks(cfg, make):
     assert heartbeat(c) is not None
     assert c.set_mode(Mode.OFFBOARD) == Result.DENIED
     c.attitude(0.0)
-    time.sleep(cfg.sitl.setpoint_timeout + 0.1)
+    c.idle(cfg.sitl.setpoint_timeout + 0.1)
     assert c.set_mode(Mode.OFFBOARD) == Result.DENIED  # the stream went stale
     assert c.command(31010, 1, 2) == mavlink.MAV_RESULT_UNSUPPORTED  # MAV_CMD_USER_1... unknown
     # Arming: target_component 0 means any; a retry gets the same ACK again.
@@ -345,9 +355,7 @@ def test_offboard_denied_without_setpoints_and_command_acks(cfg, make):
     # Message intervals and single requests.
     lpn = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
     assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, lpn, -1) == Result.ACCEPTED
-    time.sleep(0.05)
-    while c.conn.recv_msg() is not None:  # drain what was sent before
-        pass
+    c.idle(0.05)
     assert c.recv("LOCAL_POSITION_NED", 0.3) is None
     assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, lpn) == Result.ACCEPTED
     assert c.recv("LOCAL_POSITION_NED", 0.5) is not None
