@@ -115,9 +115,8 @@ class SitlServer:
         self.attitude_steps = steps_per(cfg.planner.dt, dt)
         self.torque_steps = steps_per(1.0 / cfg.link.torque_rate_hz, dt)
         tel = 1.0 / cfg.sitl.telemetry_hz
-        self.sim_streams = Streams({name: tel for name in SIM_STREAMS})
-        self.sim_streams.defaults["EXTENDED_SYS_STATE"] = 1.0 / EXTENDED_SYS_STATE_HZ
-        self.sim_streams.interval["EXTENDED_SYS_STATE"] = 1.0 / EXTENDED_SYS_STATE_HZ
+        self.sim_streams = Streams({name: 1.0 / EXTENDED_SYS_STATE_HZ if name == "EXTENDED_SYS_STATE"
+                                    else tel for name in SIM_STREAMS})
         self.wall_streams = Streams({"SYS_STATUS": 1.0 / SYS_STATUS_HZ})
         self._next_heartbeat = 0.0
         self._pacer = None  # (wall t0, plant steps at t0) while real time runs

@@ -258,6 +258,12 @@ def test_lockstep_climb_and_land(cfg, make):
     s, c = make(cfg, lockstep=True)
     dt = cfg.planner.dt
     step = lambda thrust: c.step(lambda: c.attitude(thrust), dt)  # noqa: E731
+    assert heartbeat(c) is not None
+    # REQUEST_MESSAGE gives the current state without advancing.
+    assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_ODOMETRY) == 0
+    odo = c.recv("ODOMETRY", 0.5)
+    assert odo is not None and odo.time_usec == 0 and s.server.vehicle.plant.steps == 0
+    assert odo.frame_id == mavlink.MAV_FRAME_LOCAL_NED and odo.child_frame_id == mavlink.MAV_FRAME_BODY_FRD
     _arm_and_offboard(c, step)
     t_start = s.server.vehicle.plant.t
     time.sleep(0.1)  # wall time passes, sim time does not
