@@ -22,7 +22,7 @@ import pytest
 import sitl.server as server_mod  # sets MAVLINK20 before pymavlink is imported
 from pymavlink import mavutil
 from sitl.server import SitlServer
-from sitl.vehicle import LAND_DISARM_DELAY, Mode, Result, Vehicle
+from sitl.vehicle import Mode, Result, Vehicle
 from twdrone_mav import frames
 from twdrone_mav.params import Obstacle, load_config
 from twdrone_mav.signing import SigningKeyError, load_signing_key
