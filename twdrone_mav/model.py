@@ -225,7 +225,12 @@ def ground_forces(psi, psi_dot, xi_dot, force, m):
     return lam1, lam2
 
 
-@njit(cache=True)
+# Fast-math without nnan/ninf: contraction and reassociation change no result between threads
+# (every sample runs the same instructions), and NaN/inf stay well-defined.
+FAST = {"contract", "arcp", "reassoc", "nsz", "afn"}
+
+
+@njit(cache=True, fastmath=FAST, inline="always", error_model="numpy")
 def sincos_small(a):
     """(sin a, cos a) by their Taylor series, accurate to 1e-9 for |a| <= pi/2.
 
@@ -240,81 +245,82 @@ def sincos_small(a):
     return s, c
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST, inline="always", error_model="numpy")
 def transition(px, py, pz, vx, vy, vz, psi_rate, cps, sps, cth, sth, cph, sph, f,
                m, g, e, dt, rest_speed):
-    """The translational part of F (eq. 10) for one sample, on scalars.
+    """The translational part of F (eq. 10) for one sample, on scalars, without branches.
 
     The attitude of step j is given by its sines and cosines; thrust f acts along R(eta_j) e_z.
     Returns (px, py, pz, vx, vy, vz, h, contact): h is the time the step covered (dt, or
-    dt_bar = -z / z_dot when F_cnt applies) and contact is True at a touchdown.
+    dt_bar = -z / z_dot when F_cnt applies) and contact is True at a touchdown. Both branches
+    are computed and selected, so the planner's loop over samples vectorises.
     """
-    if pz > 0.0 and pz + vz * dt <= 0.0:
-        # F_cnt: advance exactly to contact; eq. (9) removes the body-lateral velocity (the body
-        # y axis of R(T3 eta) is the horizontal n = [-sin psi, cos psi, 0]) and bounces z.
-        h = -pz / vz
-        lat = -sps * vx + cps * vy
-        vx2, vy2 = vx + sps * lat, vy - cps * lat
-        vz2 = -e * vz
-        if vz2 < rest_speed:
-            vz2 = 0.0
-        return px + vx * h, py + vy * h, 0.0, vx2, vy2, vz2, h, True
+    contact = (pz > 0.0) & (pz + vz * dt <= 0.0)
+    ground = pz <= 0.0
+    # F_eul, with the one-sided ground constraint of eq. (6) when xi_z = 0
     fx = f * (cph * sth * cps + sph * sps)
     fy = f * (cph * sth * sps - sph * cps)
     fz = f * (cph * cth) - m * g
-    if pz <= 0.0:
-        # one-sided ground constraint (eq. 6): lambda_1 = F_z only while it presses down
-        lam1 = min(fz, 0.0)
-        lam2 = (-sps * fx + cps * fy) - m * psi_rate * (cps * vx + sps * vy)
-        fx += sps * lam2
-        fy -= cps * lam2
-        fz -= lam1
-    pz2 = pz + vz * dt
-    if pz2 < 0.0:
-        pz2 = 0.0
-    return (px + vx * dt, py + vy * dt, pz2, vx + fx / m * dt, vy + fy / m * dt,
-            vz + fz / m * dt, dt, False)
+    lam1 = min(fz, 0.0) if ground else 0.0
+    lam2 = ((-sps * fx + cps * fy) - m * psi_rate * (cps * vx + sps * vy)) if ground else 0.0
+    k = dt / m
+    ex, ey, ez = px + vx * dt, py + vy * dt, max(pz + vz * dt, 0.0)
+    evx = vx + (fx + sps * lam2) * k
+    evy = vy + (fy - cps * lam2) * k
+    evz = vz + (fz - lam1) * k
+    # F_cnt: advance exactly to contact; eq. (9) removes the body-lateral velocity (the body y
+    # axis of R(T3 eta) is the horizontal n = [-sin psi, cos psi, 0]) and bounces z
+    hc = -pz / vz if contact else dt
+    lat = -sps * vx + cps * vy
+    bounce = -e * vz
+    bounce = bounce if bounce >= rest_speed else 0.0
+    return ((px + vx * hc) if contact else ex, (py + vy * hc) if contact else ey,
+            0.0 if contact else ez, (vx + sps * lat) if contact else evx,
+            (vy - cps * lat) if contact else evy, bounce if contact else evz, hc, contact)
 
 
-INSTANT_ATTITUDE = np.full((3, 4), -1.0)  # att argument for the paper's eta_{j+1} = eta_d
+# The attitude part of F as per-axis coefficients [a00, a01, a10, a11, instant]:
+#   eta+ = eta_d + a00 e + a01 eta_dot,  eta_dot+ = a10 e + a11 eta_dot - instant e / h,
+# with e = eta - eta_d and h the step's duration. The paper's eq. (10) is a = 0, instant = 1.
+INSTANT_ATTITUDE = np.array([[0.0, 0.0, 0.0, 0.0, 1.0]] * 3)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST, inline="always", error_model="numpy")
 def angle_trig(a, ref, c_ref, s_ref):
-    """(cos a, sin a) from a - ref and the trig of ref (the cheap series when |a - ref| < 1.5)."""
-    d = a - ref
-    if abs(d) < 1.5:
-        sd, cd = sincos_small(d)
-        return c_ref * cd - s_ref * sd, s_ref * cd + c_ref * sd
-    return math.cos(a), math.sin(a)
+    """(cos a, sin a) from d = a - ref and the trig of ref, for |d| <= 2 pi: the series at d / 4
+    and two double-angle steps (no branch, no libm call)."""
+    s, c = sincos_small(0.25 * (a - ref))
+    s, c = 2.0 * s * c, c * c - s * s
+    s, c = 2.0 * s * c, c * c - s * s
+    return c_ref * c - s_ref * s, s_ref * c + c_ref * s
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST, inline="always", error_model="numpy")
 def predict(px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth, uph,
             psi0, c0, s0, att, m, g, e, dt, rest_speed):
     """One step of the prediction model F on scalars: the 12 state values after input u.
 
-    Translation by `transition` (F_eul / F_cnt). Attitude: att[0, 0] < 0 selects the paper's
-    eq. (10), eta_{j+1} = eta_d and eta_dot = (eta_d - eta_j) / dt; otherwise att (3, 4) holds per
-    axis the exact one-step transition [a00, a01, a10, a11] of the attitude law's closed loop
-    eta_dd = -K (eta - eta_d) - K_d eta_dot. psi0 with (c0, s0) = (cos, sin) psi0 anchors the yaw
-    series. Roll and roll rate vanish at a touchdown (eq. 8).
+    Translation by `transition` (F_eul / F_cnt). Attitude by the coefficients att (3, 5) (see
+    INSTANT_ATTITUDE): the paper's eta_{j+1} = eta_d, or the exact one-step transition of the
+    attitude law's closed loop eta_dd = -K (eta - eta_d) - K_d eta_dot. psi0 with (c0, s0) =
+    (cos, sin) psi0 anchors the yaw series. Roll and roll rate vanish at a touchdown (eq. 8).
+    No branches: the planner vectorises this over samples.
     """
     cps, sps = angle_trig(psi, psi0, c0, s0)
     sth, cth = sincos_small(th)
     sph, cph = sincos_small(ph)
     px, py, pz, vx, vy, vz, h, contact = transition(
         px, py, pz, vx, vy, vz, psi_r, cps, sps, cth, sth, cph, sph, f, m, g, e, dt, rest_speed)
-    if att[0, 0] < 0.0:
-        psi_r, th_r, ph_r = (upsi - psi) / h, (uth - th) / h, (uph - ph) / h
-        psi, th, ph = upsi, uth, uph
-    else:
-        ea, eb, ec = psi - upsi, th - uth, ph - uph
-        psi, psi_r = upsi + att[0, 0] * ea + att[0, 1] * psi_r, att[0, 2] * ea + att[0, 3] * psi_r
-        th, th_r = uth + att[1, 0] * eb + att[1, 1] * th_r, att[1, 2] * eb + att[1, 3] * th_r
-        ph, ph_r = uph + att[2, 0] * ec + att[2, 1] * ph_r, att[2, 2] * ec + att[2, 3] * ph_r
-    if contact:
-        ph, ph_r = 0.0, 0.0
+    ea, eb, ec = psi - upsi, th - uth, ph - uph
+    inv_h = 1.0 / h
+    psi, psi_r = (upsi + att[0, 0] * ea + att[0, 1] * psi_r,
+                  att[0, 2] * ea + att[0, 3] * psi_r - att[0, 4] * ea * inv_h)
+    th, th_r = (uth + att[1, 0] * eb + att[1, 1] * th_r,
+                att[1, 2] * eb + att[1, 3] * th_r - att[1, 4] * eb * inv_h)
+    ph, ph_r = (uph + att[2, 0] * ec + att[2, 1] * ph_r,
+                att[2, 2] * ec + att[2, 3] * ph_r - att[2, 4] * ec * inv_h)
+    ph = 0.0 if contact else ph
+    ph_r = 0.0 if contact else ph_r
     return px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r
 
 

@@ -19,8 +19,8 @@ import numpy as np
 from numba import njit, prange
 
 from .aux import FLIGHT_SPACE, GROUND_SPACE, aux_rollout
-from .model import FLIGHT, INSTANT_ATTITUDE, MODE_NAMES, predict, select_mode, switch_altitude
-from .obstacles import clearance, pack_obstacles
+from .model import FAST, FLIGHT, INSTANT_ATTITUDE, MODE_NAMES, predict, select_mode, switch_altitude
+from .obstacles import cylinder_clearance, in_collision, pack_obstacles
 from .reference import TrapezoidReference
 
 N_TERMS = 6
@@ -54,7 +54,7 @@ def sample_input(prior, pool, off, std, lo, hi, j, i):
     return min(max(v, lo[i]), hi[i])
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST)
 def rollout_cost(x0, space, prior, pool, off, std, lo, hi, ref, w, obstacles, phys, att, terms,
                  positions):
     """Roll one sample out with F and return its cost; the six cost terms go into terms (6,).
@@ -62,8 +62,7 @@ def rollout_cost(x0, space, prior, pool, off, std, lo, hi, ref, w, obstacles, ph
     Running cost L(x_j, u_j) for j < T on the state the input is applied to, terminal cost on x_T.
     w: (18,) packed weights [w_xi 3, w_xi_dot 3, w_xi_term 3, w_xi_dot_term 3, w_u 4, w_obs, 0];
     phys: [m, g, e, dt, rest_speed, lambda/(2 sigma) (4)].
-    att: (3, 4) per-axis attitude transition [a00, a01, a10, a11] over one dt, or att[0, 0] < 0
-    for the paper's instant attitude (model.predict).
+    att: (3, 5) the attitude part of F (model.INSTANT_ATTITUDE, attitude_transition).
     positions: (T+1, 3) to record the trajectory into, or (0, 3) not to.
     """
     T = prior.shape[0]
@@ -88,10 +87,8 @@ def rollout_cost(x0, space, prior, pool, off, std, lo, hi, ref, w, obstacles, ph
         c_vel += w[3] * d0 * d0 + w[4] * d1 * d1 + w[5] * d2 * d2
         c_in += w[12] * f * f + w[13] * upsi * upsi + w[14] * uth * uth + w[15] * uph * uph
         c_ctl += phys[5] * f * f + phys[6] * upsi * upsi + phys[7] * uth * uth + phys[8] * uph * uph
-        for o in range(obstacles.shape[0]):
-            if clearance(px, py, pz, obstacles[o]) < 0.0:
-                c_col += w[16]
-                break
+        if in_collision(px, py, pz, obstacles):
+            c_col += w[16]
         px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r = predict(
             px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth, uph,
             psi0, c0, s0, att, m, g, e, dt, rest)
@@ -106,16 +103,91 @@ def rollout_cost(x0, space, prior, pool, off, std, lo, hi, ref, w, obstacles, ph
     return c_track + c_vel + c_in + c_ctl + c_col + c_term
 
 
+LANES = 16  # samples advanced together: the loops over lanes are what the compiler vectorises
+
+
+@njit(cache=True, fastmath=FAST)
+def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, std, lo, hi, ref, w,
+                obstacles, phys, att, costs, terms):
+    """rollout_cost for the LANES samples base .. base + LANES - 1, as structure-of-arrays.
+
+    Each horizon step runs three loops over the lanes (sample and running cost, collision test,
+    model step) whose bodies have no branches, so they compile to SIMD code; every lane runs the
+    same instructions, so a sample's result does not depend on its block or thread.
+    """
+    L = LANES
+    T = u_prev.shape[0]
+    m, g, e, dt, rest = phys[0], phys[1], phys[2], phys[3], phys[4]
+    psi0 = x0[3]
+    c0, s0 = math.cos(psi0), math.sin(psi0)
+    sd0, sd1, sd2, sd3 = std[0], std[1], std[2], std[3]
+    lo0, lo1, lo2, lo3 = lo[0], lo[1], lo[2], lo[3]
+    hi0, hi1, hi2, hi3 = hi[0], hi[1], hi[2], hi[3]
+    S = np.empty((12, L))      # px py pz vx vy vz psi th ph psi_r th_r ph_r
+    U = np.empty((4, L))
+    C = np.zeros((N_TERMS, L))
+    hit = np.empty(L)
+    use_aux = np.empty(L, dtype=np.bool_)
+    off = np.empty(L, dtype=np.int64)
+    for b in range(L):
+        S[0, b], S[1, b], S[2, b], S[3, b], S[4, b], S[5, b] = x0[0], x0[1], x0[2], x0[6], x0[7], x0[8]
+        S[6, b], S[7, b], S[8, b], S[9, b], S[10, b], S[11, b] = x0[3], x0[4], x0[5], x0[9], x0[10], x0[11]
+        use_aux[b] = base + b < k_aux
+        off[b] = offsets[base + b]
+    for j in range(T):
+        r0, r1, r2, r3, r4, r5 = ref[j, 0], ref[j, 1], ref[j, 2], ref[j, 3], ref[j, 4], ref[j, 5]
+        pa0, pa1, pa2, pa3 = u_aux[j, 0], u_aux[j, 1], u_aux[j, 2], u_aux[j, 3]
+        pp0, pp1, pp2, pp3 = u_prev[j, 0], u_prev[j, 1], u_prev[j, 2], u_prev[j, 3]
+        for b in range(L):
+            o = off[b] + 4 * j
+            a = use_aux[b]
+            U[0, b] = min(max((pa0 if a else pp0) + sd0 * pool[o], lo0), hi0)
+            U[1, b] = min(max((pa1 if a else pp1) + sd1 * pool[o + 1], lo1), hi1)
+            U[2, b] = min(max((pa2 if a else pp2) + sd2 * pool[o + 2], lo2), hi2)
+            U[3, b] = min(max((pa3 if a else pp3) + sd3 * pool[o + 3], lo3), hi3)
+            e0, e1, e2 = S[0, b] - r0, S[1, b] - r1, S[2, b] - r2
+            d0, d1, d2 = S[3, b] - r3, S[4, b] - r4, S[5, b] - r5
+            C[0, b] += w[0] * e0 * e0 + w[1] * e1 * e1 + w[2] * e2 * e2
+            C[1, b] += w[3] * d0 * d0 + w[4] * d1 * d1 + w[5] * d2 * d2
+            uf, up, ut, ur = U[0, b], U[1, b], U[2, b], U[3, b]
+            C[2, b] += w[12] * uf * uf + w[13] * up * up + w[14] * ut * ut + w[15] * ur * ur
+            C[3, b] += phys[5] * uf * uf + phys[6] * up * up + phys[7] * ut * ut + phys[8] * ur * ur
+            hit[b] = 0.0
+        for q in range(obstacles.shape[0]):
+            cx, cy, cz = obstacles[q, 0], obstacles[q, 1], obstacles[q, 2]
+            ax, ay, az = obstacles[q, 3], obstacles[q, 4], obstacles[q, 5]
+            rad, half, pad = obstacles[q, 6], obstacles[q, 7], obstacles[q, 8]
+            for b in range(L):
+                c = cylinder_clearance(S[0, b], S[1, b], S[2, b], cx, cy, cz, ax, ay, az, rad, half,
+                                       pad)
+                hit[b] = 1.0 if c < 0.0 else hit[b]
+        for b in range(L):
+            C[4, b] += w[16] * hit[b]
+            (S[0, b], S[1, b], S[2, b], S[3, b], S[4, b], S[5, b], S[6, b], S[7, b], S[8, b],
+             S[9, b], S[10, b], S[11, b]) = predict(
+                S[0, b], S[1, b], S[2, b], S[3, b], S[4, b], S[5, b], S[6, b], S[7, b], S[8, b],
+                S[9, b], S[10, b], S[11, b], U[0, b], U[1, b], U[2, b], U[3, b],
+                psi0, c0, s0, att, m, g, e, dt, rest)
+    for b in range(L):
+        e0, e1, e2 = S[0, b] - ref[T, 0], S[1, b] - ref[T, 1], S[2, b] - ref[T, 2]
+        d0, d1, d2 = S[3, b] - ref[T, 3], S[4, b] - ref[T, 4], S[5, b] - ref[T, 5]
+        C[5, b] = (w[6] * e0 * e0 + w[7] * e1 * e1 + w[8] * e2 * e2
+                   + w[9] * d0 * d0 + w[10] * d1 * d1 + w[11] * d2 * d2)
+    for b in range(L):
+        total = 0.0
+        for t in range(N_TERMS):
+            terms[base + b, t] = C[t, b]
+            total += C[t, b]
+        costs[base + b] = total
+
+
 @njit(cache=True, parallel=True)
 def score_samples(x0, space, u_aux, u_prev, k_aux, pool, offsets, std, lo, hi, ref, w, obstacles,
                   phys, att, costs, terms):
-    """Costs (K,) and cost terms (K, 6) of all samples; samples k < k_aux sample around u_aux."""
-    K = costs.shape[0]
-    no_record = np.empty((0, 3))
-    for k in prange(K):
-        prior = u_aux if k < k_aux else u_prev
-        costs[k] = rollout_cost(x0, space, prior, pool, offsets[k], std, lo, hi, ref, w,
-                                obstacles, phys, att, terms[k], no_record)
+    """Costs and cost terms of all samples (arrays padded to a multiple of LANES)."""
+    for blk in prange(costs.shape[0] // LANES):
+        score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, blk * LANES, std, lo, hi, ref,
+                    w, obstacles, phys, att, costs, terms)
 
 
 @njit(cache=True)
@@ -156,7 +228,7 @@ def predict_trajectory(x0, space, u_seq, phys, att):
     out = np.empty((T + 1, 3))
     terms = np.zeros(N_TERMS)
     rollout_cost(x0, space, u_seq, np.zeros(4 * T, dtype=np.float32), 0, np.zeros(4),
-                 np.full(4, -np.inf), np.full(4, np.inf), np.zeros((T + 1, 6)), np.zeros(18),
+                 np.full(4, -1e30), np.full(4, 1e30), np.zeros((T + 1, 6)), np.zeros(18),
                  np.zeros((0, 9)), phys, att, terms, out)
     return out
 
@@ -215,8 +287,11 @@ class Planner:
         rng = np.random.default_rng(self.seed)
         self.pool = rng.standard_normal(p.noise_pool, dtype=np.float32)
         self.span = p.noise_pool - 4 * self.T
-        self.costs = np.empty(self.K)
-        self.terms = np.empty((self.K, N_TERMS))
+        self.K_pad = -(-self.K // LANES) * LANES
+        self._costs = np.empty(self.K_pad)
+        self._terms = np.empty((self.K_pad, N_TERMS))
+        self.costs = self._costs[:self.K]
+        self.terms = self._terms[:self.K]
         self.weights = np.empty(self.K)
         self.u_aux = np.zeros((self.T, 4))
         self.u_prev = np.zeros((self.T, 4))
@@ -254,9 +329,9 @@ class Planner:
         u_prev = np.clip(self.u_prev, lo, hi)
         aux_rollout(x, ref, self.k_xi, self.k_xi_dot, space, self.att, self.m, self.g, self.phys[2],
                     self.dt, self.phys[4], lo, hi, self.u_aux)
-        offsets = noise_offsets(self.seed, step, self.K, self.span)
+        offsets = noise_offsets(self.seed, step, self.K_pad, self.span)
         score_samples(x, space, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.std, lo, hi,
-                      ref, self.w, self.obstacles, self.phys, self.att, self.costs, self.terms)
+                      ref, self.w, self.obstacles, self.phys, self.att, self._costs, self._terms)
         cmin = softmax_weights(self.costs, self.lam, self.weights)
         u_star = np.empty((self.T, 4))
         weighted_update(self.weights, self.u_aux, u_prev, self.k_aux, self.pool, offsets,
@@ -283,14 +358,14 @@ class Planner:
 
 
 def attitude_transition(k_eta, k_eta_dot, dt):
-    """(3, 4) rows [a00, a01, a10, a11] = expm([[0, 1], [-k, -kd]] dt) per axis.
+    """(3, 5) rows [a00, a01, a10, a11, 0] with [[a00, a01], [a10, a11]] = expm([[0, 1], [-k, -kd]] dt).
 
     For a constant target eta_d, e = eta - eta_d and eta_dot evolve as [e, eta_dot]' = A [e, eta_dot]
     under the attitude law's closed loop eta_dd = -k e - kd eta_dot.
     """
-    out = np.empty((3, 4))
+    out = np.zeros((3, 5))
     for i, (k, kd) in enumerate(zip(k_eta, k_eta_dot)):
-        out[i] = expm2(np.array([[0.0, 1.0], [-k, -kd]]) * dt).ravel()
+        out[i, 0:4] = expm2(np.array([[0.0, 1.0], [-k, -kd]]) * dt).ravel()
     return out
 
 

@@ -2,7 +2,8 @@
 
 The test is on the CoG, against the cylinder inflated by sqrt(d^2 + l^2) / 2 (paper Sec. VI), so a
 cylinder is packed as an array row: [cx, cy, cz, ax, ay, az, radius + inflation, half_length]
-(half_length = inf for an infinite cylinder).
+(half_length = INFINITE_LENGTH for an infinite cylinder: a finite stand-in, so kernels
+compiled with fast-math flags never meet an inf).
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import numpy as np
 from numba import njit
 
 OBSTACLE_COLUMNS = 9
+INFINITE_LENGTH = 1e30
 
 
 def inflation(d: float, l: float) -> float:
@@ -28,26 +30,33 @@ def pack_obstacles(obstacles, d: float, l: float) -> np.ndarray:
         rows[i, 0:3] = ob.center
         rows[i, 3:6] = axis / np.linalg.norm(axis)
         rows[i, 6] = ob.radius
-        rows[i, 7] = 0.5 * ob.length if ob.length > 0 else np.inf
+        rows[i, 7] = 0.5 * ob.length if ob.length > 0 else INFINITE_LENGTH
         rows[i, 8] = pad
     return rows
 
 
-@njit(cache=True)
-def clearance(p0, p1, p2, ob):
+@njit(cache=True, inline="always")
+def cylinder_clearance(p0, p1, p2, cx, cy, cz, ax, ay, az, radius, half_length, pad):
     """Signed distance of the point to the inflated cylinder's surface (negative = inside).
 
     Distance to the solid cylinder from the radial excess q and the axial excess h: past the rim
-    sqrt(q^2 + h^2), else the larger of the two (negative inside); minus the inflation.
+    sqrt(q^2 + h^2), else the larger of the two (negative inside); minus the inflation. Scalars
+    only, so the planner's loop over samples can vectorise it.
     """
-    dx, dy, dz = p0 - ob[0], p1 - ob[1], p2 - ob[2]
-    s = dx * ob[3] + dy * ob[4] + dz * ob[5]
-    rx, ry, rz = dx - s * ob[3], dy - s * ob[4], dz - s * ob[5]
-    q = math.sqrt(rx * rx + ry * ry + rz * rz) - ob[6]
-    h = abs(s) - ob[7]
-    if q > 0.0 and h > 0.0:
-        return math.sqrt(q * q + h * h) - ob[8]
-    return max(q, h) - ob[8]
+    dx, dy, dz = p0 - cx, p1 - cy, p2 - cz
+    s = dx * ax + dy * ay + dz * az
+    rx, ry, rz = dx - s * ax, dy - s * ay, dz - s * az
+    q = math.sqrt(rx * rx + ry * ry + rz * rz) - radius
+    h = abs(s) - half_length
+    rim = math.sqrt(max(q, 0.0) ** 2 + max(h, 0.0) ** 2)
+    return (rim if (q > 0.0) & (h > 0.0) else max(q, h)) - pad
+
+
+@njit(cache=True)
+def clearance(p0, p1, p2, ob):
+    """cylinder_clearance for a packed obstacle row."""
+    return cylinder_clearance(p0, p1, p2, ob[0], ob[1], ob[2], ob[3], ob[4], ob[5], ob[6], ob[7],
+                              ob[8])
 
 
 @njit(cache=True)
