@@ -269,7 +269,7 @@ class Planner:
         self.m, self.g = v.m, v.g
         self.reference = TrapezoidReference(cfg.scenario.start, cfg.scenario.goal,
                                             cfg.scenario.accel, cfg.scenario.vmax)
-        self.obstacles = pack_obstacles(cfg.scenario.obstacles, v.d, v.l)
+        self.obstacles = pack_obstacles(cfg.scenario.obstacles, v.d, v.l, p.obstacle_margin)
         sigma = np.asarray(p.sigma, dtype=float)
         self.std = np.sqrt(sigma)
         # a rebound slower than g dt would touch down again within one step: it rests instead
@@ -350,6 +350,16 @@ class Planner:
             "plan_ms": 1e3 * (time.perf_counter() - t0),
         }
         return PlanResult(u_star[0].copy(), mode, space, u_star, traj, stats)
+
+    def warmup(self):
+        """Compile (or load from numba's cache) every kernel with one throwaway step; the warm
+        start is restored, so the first real step is unaffected."""
+        saved = self.u_prev.copy(), self.space_prev
+        for z in (0.0, 1.0):  # both input spaces
+            x = np.zeros(12)
+            x[2] = z
+            self.plan(x, 0.0, 0)
+        self.u_prev, self.space_prev = saved
 
     def warm_start_crc(self) -> int:
         """A checksum of the warm start, logged so a replay can tell where it diverged."""

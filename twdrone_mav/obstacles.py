@@ -21,10 +21,10 @@ def inflation(d: float, l: float) -> float:
     return 0.5 * math.hypot(d, l)
 
 
-def pack_obstacles(obstacles, d: float, l: float) -> np.ndarray:
-    """Config obstacles -> (N, 9) float64 array with unit axes."""
+def pack_obstacles(obstacles, d: float, l: float, margin: float = 0.0) -> np.ndarray:
+    """Config obstacles -> (N, 9) float64 array with unit axes; margin adds to the inflation."""
     rows = np.zeros((len(obstacles), OBSTACLE_COLUMNS))
-    pad = inflation(d, l)
+    pad = inflation(d, l) + margin
     for i, ob in enumerate(obstacles):
         axis = np.asarray(ob.axis, dtype=float)
         rows[i, 0:3] = ob.center

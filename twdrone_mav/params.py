@@ -65,6 +65,7 @@ class Planner:
     seed: int = 0
     noise_pool: int = 1 << 22
     attitude_model: str = "second_order"
+    obstacle_margin: float = 0.02
 
     def check(self):
         _positive(self, "planner", "K", "horizon", "dt", "lambda_", "angle_max", "yaw_step_max",
@@ -83,6 +84,8 @@ class Planner:
                 raise ConfigError(f"planner.{name} must be < pi/2 (got {getattr(self, name)})")
         if self.seed < 0:
             raise ConfigError(f"planner.seed must be >= 0 (got {self.seed})")
+        if not 0.0 <= self.obstacle_margin < 1.0:
+            raise ConfigError(f"planner.obstacle_margin must be in [0, 1) m (got {self.obstacle_margin})")
         if self.attitude_model not in ("second_order", "instant"):
             raise ConfigError("planner.attitude_model must be \"second_order\" or \"instant\" "
                               f"(got {self.attitude_model!r})")

@@ -1,0 +1,304 @@
+"""The companion's control loop (DESIGN.md 1): telemetry -> mode selector + MPPI -> setpoints.
+
+One cycle every planner.dt on a drift-free schedule (next deadline = previous + dt). MAVLink is
+read by the link's own thread and logging runs on the logger's thread, so a cycle only computes.
+
+- Lockstep (bundled SITL): each cycle waits for the telemetry of the previous setpoint, so the run
+  is deterministic and as fast as the planner allows.
+- Real time: the cycle plans on the latest telemetry. A planning step that ends after the next
+  deadline is an overrun: the command sent is the previous plan, shifted by the cycles that went
+  by (what the vehicle was already flying); the late solution still becomes the warm start.
+- Safe action: telemetry older than link.telemetry_timeout, or a state that is not finite, stops
+  planning: the vehicle is held level with thrust 0.85 m g (a gentle descent). Telemetry missing
+  for TELEMETRY_LOST_S ends the run with land and disarm.
+- output = "torque": the companion closes the attitude loop: at link.torque_rate_hz in its own
+  thread in real time, or per SITL step in lockstep.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .attitude import attitude_torque
+from .errors import LinkError, LinkTimeout
+from .model import MODE_NAMES
+from .mppi import SPACE_NAMES, Planner
+from .record import state_dict, vec
+
+SAFE_THRUST_FRACTION = 0.85   # of m g: level and descend slowly while telemetry is bad
+TELEMETRY_LOST_S = 1.0        # bad telemetry this long ends the run (land, disarm)
+FIRST_STATE_TIMEOUT_S = 60.0  # the SITL compiles its kernels on its first step
+LOCKSTEP_STEP_TIMEOUT_S = 5.0
+
+
+@dataclass
+class LoopResult:
+    cycles: int = 0
+    planned: int = 0
+    overruns: int = 0
+    safe_cycles: int = 0
+    plan_ms: list = field(default_factory=list)
+    jitter_ms: list = field(default_factory=list)
+    stopped_by: str = "duration"
+    t_vehicle_start: float = math.nan
+    t_vehicle_end: float = math.nan
+    stop_report: object = None
+    last_state: object = None
+
+
+class CompanionLoop:
+    """Runs the controller against one vehicle; `run()` returns a LoopResult.
+
+    logger: an object with log_cycle(record) (McapLogger) or None. status: a callable taking
+    (record) for the live status line, or None. stop(): ends the run at the next cycle.
+    """
+
+    def __init__(self, cfg, link, *, lockstep: bool, seed: int | None = None, logger=None,
+                 status=None, duration: float | None = None, land_at_end: bool = True):
+        self.cfg = cfg
+        self.link = link
+        self.lockstep = lockstep
+        self.logger = logger
+        self.status = status
+        self.duration = cfg.scenario.duration if duration is None else duration
+        self.land_at_end = land_at_end
+        self.planner = Planner(cfg, seed=seed)
+        self.dt = cfg.planner.dt
+        self.torque = cfg.link.output == "torque"
+        self.sub_steps = max(1, int(round(self.dt * cfg.link.torque_rate_hz))) if self.torque else 1
+        self.J = np.asarray(cfg.vehicle.J, dtype=float)
+        self.k_eta = np.asarray(cfg.attitude.k_eta, dtype=float)
+        self.k_eta_dot = np.asarray(cfg.attitude.k_eta_dot, dtype=float)
+        self.hover = cfg.vehicle.m * cfg.vehicle.g
+        self._stop = threading.Event()
+        self._setpoint = (0.0, np.zeros(3))          # (f, eta_d) for the real-time torque thread
+        self._setpoint_lock = threading.Lock()
+        self._prev_seq = None
+        self._t_last = None                           # vehicle stamp of the last state used
+
+    def stop(self):
+        self._stop.set()
+
+    # ---------------------------------------------------------------- the run
+
+    def run(self) -> LoopResult:
+        res = LoopResult()
+        self.planner.warmup()  # compile before arming: the vehicle's setpoint timeout is wall time
+        self.link.wait_heartbeat()
+        first = self._first_state()
+        self._enter_offboard(first)
+        att_thread = None
+        if self.torque and not self.lockstep:
+            att_thread = threading.Thread(target=self._torque_loop, name="attitude", daemon=True)
+            att_thread.start()
+        try:
+            self._cycles(res)
+        finally:
+            self._stop.set()
+            if att_thread is not None:
+                att_thread.join(timeout=1.0)
+            if self.land_at_end:
+                res.stop_report = self.link.land_and_disarm()
+        return res
+
+    def _first_state(self):
+        if self.lockstep:
+            self.link.request_state()
+        else:
+            self.link.request_rates()
+        timeout = FIRST_STATE_TIMEOUT_S if self.lockstep else max(2.0, self.cfg.link.heartbeat_timeout)
+        try:
+            sample = self.link.wait_state_after(None, timeout=timeout)
+        except LinkTimeout:
+            raise LinkError(f"no telemetry (ODOMETRY, or LOCAL_POSITION_NED + ATTITUDE) from system "
+                            f"{self.cfg.link.system_id} on {self.cfg.link.connection} within "
+                            f"{timeout:.0f} s: refusing to arm") from None
+        if not sample.valid:
+            raise LinkError("the vehicle's telemetry is not finite (NaN/inf): refusing to arm")
+        return sample
+
+    def _enter_offboard(self, first):
+        level = np.array([first.x[3], 0.0, 0.0])
+
+        def idle():
+            self._send(0.0, level, first.x, first.t_vehicle)
+
+        self.link.start_offboard(idle, keepalive=not self.lockstep)
+
+    def _cycles(self, res: LoopResult):
+        n_cycles = int(round(self.duration / self.dt))
+        t0_wall = time.monotonic()
+        deadline = t0_wall
+        bad_since = None
+        sample = self.link.latest_state()
+        self._t_last = sample.t_vehicle
+        res.t_vehicle_start = sample.t_vehicle
+        step = 0
+        while step < n_cycles and not self._stop.is_set():
+            if self.lockstep:
+                if step > 0:
+                    sample = self.link.wait_state_after(self._t_last, timeout=LOCKSTEP_STEP_TIMEOUT_S)
+                now = time.monotonic()
+            else:
+                now = _sleep_until(deadline)
+                res.jitter_ms.append(1e3 * (now - deadline))
+                sample = self.link.latest_state()
+            t_wall = time.time()
+            problem = self._check(sample, now)
+            if problem:
+                bad_since = bad_since if bad_since is not None else now
+                record = self._safe_cycle(step, sample, problem, t_wall)
+                res.safe_cycles += 1
+                if now - bad_since > TELEMETRY_LOST_S:
+                    res.stopped_by = f"telemetry lost ({problem})"
+                    self._log(record)
+                    break
+            else:
+                bad_since = None
+                record = self._plan_cycle(step, sample, t_wall, res, deadline)
+            self._log(record)
+            res.cycles += 1
+            res.t_vehicle_end = sample.t_vehicle
+            res.last_state = sample.x
+            step += 1
+            deadline += self.dt
+            if not self.lockstep and time.monotonic() > deadline + self.dt:
+                missed = int((time.monotonic() - deadline) // self.dt)
+                deadline += missed * self.dt  # skip the deadlines already gone; stay on the grid
+        if self._stop.is_set() and res.stopped_by == "duration":
+            res.stopped_by = "stopped"
+
+    def _check(self, sample, now) -> str | None:
+        if not sample.valid or not np.all(np.isfinite(sample.x)):
+            return "nan state"
+        if not self.lockstep and now - sample.t_received > self.cfg.link.telemetry_timeout:
+            return "stale telemetry"
+        return None
+
+    def _plan_cycle(self, step, sample, t_wall, res, deadline):
+        x = sample.x
+        t_plan = sample.t_vehicle - res.t_vehicle_start
+        crc = self.planner.warm_start_crc()
+        plan = self.planner.plan(x, t_plan, step)
+        u = plan.u
+        overrun = not self.lockstep and time.monotonic() > deadline + self.dt
+        if overrun and self._prev_seq is not None:
+            late = min(int((time.monotonic() - deadline) // self.dt), len(self._prev_seq) - 1)
+            u = self._prev_seq[late]
+            res.overruns += 1
+        self._prev_seq = plan.u_seq
+        f, eta_d = float(u[0]), u[1:4].copy()
+        tau = self._send(f, eta_d, x, sample.t_vehicle)
+        res.planned += 1
+        res.plan_ms.append(plan.stats["plan_ms"])
+        ref = self.planner.reference.sample([t_plan])[0]
+        return {
+            "cycle": step, "t_sim": sample.t_vehicle, "t_wall": t_wall, "t_plan": t_plan,
+            "state": state_dict(x),
+            "reference": {"xi_d": vec(ref[0:3]), "xi_dot_d": vec(ref[3:6])},
+            "mode": MODE_NAMES[plan.mode], "input_space": SPACE_NAMES[plan.space],
+            "command": {"f": f, "eta_d": vec(eta_d), "tau": None if tau is None else vec(tau),
+                        "thrust_norm": min(max(f / self.cfg.vehicle.thrust_max, 0.0), 1.0)},
+            "planner": {**{k: plan.stats[k] for k in ("min_cost", "mean_cost", "ess", "collide_frac",
+                                                       "plan_ms", "aux_weight")},
+                        "overrun": bool(overrun), "cost_terms": plan.stats["cost_terms"]},
+            "plan": {"positions": plan.trajectory.round(4).tolist()},
+            "replay": {"seed": self.planner.seed, "step": step, "u_prev_crc": crc},
+            "safety": None,
+        }
+
+    def _safe_cycle(self, step, sample, problem, t_wall):
+        x = sample.x if np.all(np.isfinite(sample.x)) else None
+        yaw = float(x[3]) if x is not None else 0.0
+        eta_d = np.array([yaw, 0.0, 0.0])
+        f = SAFE_THRUST_FRACTION * self.hover
+        tau = self._send(f, eta_d, x, sample.t_vehicle)
+        nan3 = [None, None, None]
+        return {
+            "cycle": step, "t_sim": _finite_or_none(sample.t_vehicle), "t_wall": t_wall,
+            "t_plan": None,
+            "state": state_dict(x) if x is not None else {"xi": nan3, "eta": nan3, "xi_dot": nan3,
+                                                          "eta_dot": nan3},
+            "reference": None, "mode": None, "input_space": None,
+            "command": {"f": f, "eta_d": vec(eta_d), "tau": None if tau is None else vec(tau),
+                        "thrust_norm": f / self.cfg.vehicle.thrust_max},
+            "planner": None, "plan": None, "replay": None, "safety": problem,
+        }
+
+    # ---------------------------------------------------------------- output
+
+    def _send(self, f, eta_d, x, t_vehicle):
+        """Send this cycle's setpoint(s); returns the last torque sent (output = torque)."""
+        t_ms = int(max(t_vehicle, 0.0) * 1e3) if math.isfinite(t_vehicle) else 0
+        if not self.torque:
+            self.link.send_attitude(f, eta_d, t_ms)
+            self._t_last = t_vehicle
+            return None
+        if not self.lockstep:
+            with self._setpoint_lock:
+                self._setpoint = (f, eta_d.copy())
+            return None
+        tau = None
+        for s in range(self.sub_steps):
+            if s > 0:
+                sample = self.link.wait_state_after(self._t_last, timeout=LOCKSTEP_STEP_TIMEOUT_S)
+                x, t_vehicle = sample.x, sample.t_vehicle
+            tau = self._torque(x, f, eta_d)
+            self.link.send_torque(tau, f, int(t_vehicle * 1e3))
+            self._t_last = t_vehicle
+        return tau
+
+    def _torque(self, x, f, eta_d):
+        if x is None or not np.all(np.isfinite(x)):
+            return np.zeros(3)
+        return attitude_torque(x[3:6].copy(), x[9:12].copy(), eta_d, np.zeros(3), self.J,
+                               self.k_eta, self.k_eta_dot)
+
+    def _torque_loop(self):
+        """Real time, output = torque: the attitude law at link.torque_rate_hz on the latest state."""
+        period = 1.0 / self.cfg.link.torque_rate_hz
+        deadline = time.monotonic()
+        while not self._stop.is_set():
+            _sleep_until(deadline)
+            deadline += period
+            sample = self.link.latest_state()
+            with self._setpoint_lock:
+                f, eta_d = self._setpoint
+            stale = time.monotonic() - sample.t_received > self.cfg.link.telemetry_timeout
+            x = None if (stale or not sample.valid) else sample.x
+            tau = self._torque(x, f, eta_d)
+            try:
+                self.link.send_torque(tau, f, int(max(sample.t_vehicle, 0.0) * 1e3)
+                                      if math.isfinite(sample.t_vehicle) else 0)
+            except (LinkError, ValueError):
+                pass  # the control thread sees the same link failure and handles it
+            if time.monotonic() > deadline + period:
+                deadline = time.monotonic()
+
+    def _log(self, record):
+        if self.logger is not None:
+            self.logger.log_cycle(record)
+        if self.status is not None:
+            self.status(record)
+
+
+def _sleep_until(deadline: float) -> float:
+    now = time.monotonic()
+    if deadline > now:
+        time.sleep(deadline - now)
+        now = time.monotonic()
+    return now
+
+
+def _finite_or_none(v):
+    return float(v) if v is not None and math.isfinite(v) else None
+
+
+def main_run(args) -> int:
+    """`twdrone run --connect URL`: the loop against any vehicle (real time)."""
+    from .session import run_session
+    return run_session(args, connect=args.connect, lockstep=False)

@@ -1,0 +1,173 @@
+"""One controller run against one vehicle: config, output folder, log, link, loop, summary.
+
+Shared by `twdrone sim` (the bundled SITL, whose ground truth makes the summary) and
+`twdrone run` (any vehicle; the summary then comes from the vehicle's own telemetry).
+SIGINT/SIGTERM end the loop at the next cycle; the vehicle is landed and disarmed where the
+run asks for it and the log is always closed.
+"""
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .link import Link
+from .log import McapLogger
+from .loop import CompanionLoop
+from .params import load_config
+
+
+def load_run_config(args, connect: str | None = None):
+    overrides = list(args.overrides)
+    if getattr(args, "seed", None) is not None:
+        overrides.append(f"planner.seed={args.seed}")
+    if connect:
+        overrides.append(f'link.connection="{connect}"')
+    return load_config(args.config, overrides)
+
+
+def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
+                land_at_end: bool = True, write_figures: bool = True) -> tuple[dict, Path]:
+    """Run the loop; returns (summary, out_dir). truth_reader() -> the SITL's truth dict or None."""
+    cfg = cfg or load_run_config(args, connect)
+    out = Path(getattr(args, "out", None) or cfg.log.dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "log.mcap"
+    logger = McapLogger.from_config(log_path, cfg, {
+        "command": " ".join(sys.argv), "lockstep": lockstep, "connect": connect,
+        "seed": cfg.planner.seed, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}).start()
+    on_raw = logger.log_mavlink if cfg.log.raw_mavlink else None
+    link = Link(cfg.link, cfg.vehicle, on_raw=on_raw)
+    status = None if getattr(args, "quiet", False) else StatusLine()
+    loop = CompanionLoop(cfg, link, lockstep=lockstep, logger=logger, status=status,
+                         land_at_end=land_at_end)
+    previous = {s: signal.signal(s, lambda *_: loop.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
+    error = None
+    try:
+        link.open()
+        result = loop.run()
+    except BaseException as exc:
+        error = exc
+        result = None
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+        if status is not None:
+            status.close()
+        log_stats = logger.close()
+        link_counters = link.counters()
+        link.close()
+    if error is not None:
+        raise error
+    truth = truth_reader() if truth_reader else None
+    summary = make_summary(cfg, result, truth, log_stats, link_counters)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    if write_figures:
+        from .log import read_cycles
+        from .plots import write_plots
+        summary["plots"] = write_plots(read_cycles(log_path), cfg, out)
+    return summary, out
+
+
+def make_summary(cfg, result, truth, log_stats, link_counters) -> dict:
+    """summary.json (DESIGN.md 4): from the SITL's ground truth where there is one."""
+    goal = np.asarray(cfg.scenario.goal, dtype=float)
+    plan = np.asarray(result.plan_ms) if result.plan_ms else np.zeros(1)
+    summary = {"source": "sitl ground truth" if truth else "vehicle telemetry"}
+    if truth:
+        x = np.asarray(truth["state"], dtype=float)
+        summary.update({
+            "collisions": int(truth["collisions"]),
+            "collided": truth["collisions"] > 0,
+            "min_clearance_m": truth["min_clearance"],
+            "max_altitude_m": truth["max_altitude"],
+            "flight_time_s": truth["flight_time"],
+            "ground_time_s": truth["ground_time"],
+        })
+    else:
+        x = getattr(result, "last_state", None)
+        x = np.full(12, np.nan) if x is None else x
+        summary.update({"collisions": None, "collided": None, "min_clearance_m": None,
+                        "max_altitude_m": None, "flight_time_s": None, "ground_time_s": None})
+    dist = float(np.linalg.norm(x[0:3] - goal))
+    speed = float(np.linalg.norm(x[6:9]))
+    summary.update({
+        "reached_goal": bool(dist <= 0.1 and speed <= 0.05),
+        "final_distance_m": dist if math.isfinite(dist) else None,
+        "final_speed_m_s": speed if math.isfinite(speed) else None,
+        "duration_s": (result.t_vehicle_end - result.t_vehicle_start)
+        if math.isfinite(result.t_vehicle_end) else 0.0,
+        "cycles": result.cycles,
+        "planned_cycles": result.planned,
+        "safe_action_cycles": result.safe_cycles,
+        "plan_ms": {"p50": float(np.percentile(plan, 50)), "p99": float(np.percentile(plan, 99)),
+                    "max": float(plan.max())},
+        "overruns": result.overruns,
+        "stopped_by": result.stopped_by,
+        "seed": cfg.planner.seed,
+        "log": {k: log_stats.get(k) for k in ("path", "cycles_written", "cycles_dropped",
+                                               "mavlink_dropped", "bytes")},
+        "link": link_counters,
+        "version": __version__,
+        "config": cfg.to_dict(),
+    })
+    if result.jitter_ms:
+        j = np.asarray(result.jitter_ms)
+        summary["loop_jitter_ms"] = {"p50": float(np.percentile(j, 50)),
+                                     "p99": float(np.percentile(j, 99)), "max": float(j.max())}
+    return summary
+
+
+def print_summary(summary: dict, out: Path, file=sys.stdout):
+    rows = [
+        ("reached goal", summary["reached_goal"]),
+        ("final distance", f"{summary['final_distance_m']:.3f} m" if summary["final_distance_m"] is not None else "-"),
+        ("collisions", summary["collisions"]),
+        ("min clearance", ", ".join(f"{c:+.3f}" for c in summary["min_clearance_m"])
+         if summary["min_clearance_m"] else "-"),
+        ("max altitude", f"{summary['max_altitude_m']:.3f} m" if summary["max_altitude_m"] is not None else "-"),
+        ("flight / ground", f"{summary['flight_time_s']:.2f} s / {summary['ground_time_s']:.2f} s"
+         if summary["flight_time_s"] is not None else "-"),
+        ("cycles (overruns)", f"{summary['cycles']} ({summary['overruns']})"),
+        ("plan ms p50/p99/max", "{p50:.2f} / {p99:.2f} / {max:.2f}".format(**summary["plan_ms"])),
+        ("stopped by", summary["stopped_by"]),
+        ("output", str(out)),
+    ]
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        print(f"  {k:<{width}}  {v}", file=file)
+
+
+class StatusLine:
+    """A live one-line status on stderr (sim time, mode, position, planning ms), ~4 Hz."""
+
+    def __init__(self, period: float = 0.25):
+        self.period = period
+        self.next = 0.0
+        self.tty = sys.stderr.isatty()
+
+    def __call__(self, record):
+        now = time.monotonic()
+        if now < self.next:
+            return
+        self.next = now + self.period
+        xi = record["state"]["xi"]
+        pos = "(" + ", ".join("-" if v is None else f"{v:+.2f}" for v in xi) + ")"
+        ms = record["planner"]["plan_ms"] if record.get("planner") else float("nan")
+        t = record["t_sim"] if record["t_sim"] is not None else float("nan")
+        line = (f"t={t:6.2f}s  {record['mode'] or record['safety']:<9} xi={pos}  "
+                f"plan {ms:5.2f} ms  cycle {record['cycle']}")
+        if self.tty:
+            print("\r" + line, end="", file=sys.stderr, flush=True)
+        elif record["cycle"] % 50 == 0:
+            print(line, file=sys.stderr, flush=True)
+
+    def close(self):
+        if self.tty:
+            print(file=sys.stderr)
