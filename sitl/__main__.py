@@ -60,8 +60,26 @@ class _TruthWriter:
             self.next = now + TRUTH_PERIOD
 
 
+def warm_up_kernels(cfg) -> None:
+    """Compile (or load from numba's cache) the plant and the attitude law before serving, so the
+    first setpoint is answered at once and no client's command times out behind a compile."""
+    import numpy as np
+
+    from sitl.plant import Plant
+    from twdrone_mav.attitude import attitude_torque
+
+    plant = Plant(cfg.vehicle, cfg.scenario.obstacles, cfg.sitl.plant_dt, np.zeros(12))
+    x = plant.x
+    attitude_torque(x[3:6].copy(), x[9:12].copy(), np.zeros(3), np.zeros(3),
+                    np.asarray(cfg.vehicle.J, dtype=float), np.ones(3), np.ones(3))
+    plant.step(0.0, np.zeros(3))
+    airborne = Plant(cfg.vehicle, (), cfg.sitl.plant_dt, np.r_[0, 0, 0.0005, np.zeros(5), -1.0, 0, 0, 0])
+    airborne.step(0.0, np.zeros(3))  # the touchdown path
+
+
 def main_sitl(args) -> int:
     server = make_server(args)
+    warm_up_kernels(server.cfg if hasattr(server, "cfg") else load_config(args.config, args.overrides))
     stop = threading.Event()
     previous = {}
     if threading.current_thread() is threading.main_thread():

@@ -43,7 +43,7 @@ def aux_input(x, ref, k_xi, k_xi_dot, space, m, g, u):
         u[3] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def aux_rollout(x0, ref, k_xi, k_xi_dot, space, att, m, g, e, dt, rest_speed, lo, hi, out_u):
     """Roll the auxiliary controller out over the horizon with the prediction model F.
 

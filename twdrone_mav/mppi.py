@@ -37,7 +37,7 @@ def mix64(z):
     return z ^ (z >> np.uint64(31))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def noise_offsets(seed, step, K, span):
     """Start offsets into the noise pool for each sample of one planning step (in [0, span))."""
     out = np.empty(K, dtype=np.int64)
@@ -181,7 +181,7 @@ def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, std, lo, h
         costs[base + b] = total
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def score_samples(x0, space, u_aux, u_prev, k_aux, pool, offsets, std, lo, hi, ref, w, obstacles,
                   phys, att, costs, terms):
     """Costs and cost terms of all samples (arrays padded to a multiple of LANES)."""
@@ -190,7 +190,7 @@ def score_samples(x0, space, u_aux, u_prev, k_aux, pool, offsets, std, lo, hi, r
                     w, obstacles, phys, att, costs, terms)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def softmax_weights(costs, lam, weights):
     """w_k = exp(-(S_k - min S) / lambda) / sum: finite even when every sample collides."""
     cmin = costs[0]
@@ -205,7 +205,7 @@ def softmax_weights(costs, lam, weights):
     return cmin
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def weighted_update(weights, u_aux, u_prev, k_aux, pool, offsets, std, lo, hi, out):
     """u*_j = sum_k w_k u_{j,k}; parallel over j, serial (fixed order) over k."""
     T = out.shape[0]
@@ -221,7 +221,7 @@ def weighted_update(weights, u_aux, u_prev, k_aux, pool, offsets, std, lo, hi, o
             out[j, i] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def predict_trajectory(x0, space, u_seq, phys, att):
     """Positions (T+1, 3) the planner expects under u_seq: rollout_cost's model without noise."""
     T = u_seq.shape[0]

@@ -60,9 +60,9 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
             signal.signal(s, h)
         if status is not None:
             status.close()
-        log_stats = logger.close()
         link_counters = link.counters()
-        link.close()
+        link.close()  # first: no traffic reaches the tap of a closed logger
+        log_stats = logger.close()
     if error is not None:
         raise error
     truth = truth_reader() if truth_reader else None
