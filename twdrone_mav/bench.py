@@ -1,0 +1,92 @@
+"""`twdrone bench`: planning-step timing over a grid of K and T, with the NumPy baseline.
+
+Each grid point builds a Planner (k_aux = K / 5 as in the paper) and times `plan()` on states
+taken from the paper scenario (on the ground before the first post, and in flight over the lying
+cylinder), after one untimed warm-up. The naive NumPy implementation of the same step
+(mppi_reference) is timed at K = 1500, T = 100 in the same run, as the ratio baseline.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+
+import numba
+import numpy as np
+
+from .mppi import Planner
+from .mppi_reference import reference_step
+from .params import load_config
+
+GRID_K = (500, 1500, 6000)
+GRID_T = (50, 100)
+STATES = (
+    # on the ground, driving toward the first post
+    (np.array([0.35, 0.05, 0.0, 0.17, 0.05, 0.0, 0.45, 0.07, 0.0, 0.0, 0.0, 0.0]), 1.5),
+    # in flight, over the lying cylinder
+    (np.array([1.95, 0.3, 0.45, 0.0, 0.02, -0.01, 0.5, 0.05, 0.0, 0.0, 0.0, 0.0]), 4.6),
+)
+
+
+def time_planner(cfg, K, T, repeats):
+    k_aux = K // 5
+    c = load_config(None, [f"planner.K={K}", f"planner.k_aux={k_aux}", f"planner.horizon={T}"]) \
+        if cfg is None else cfg
+    planner = Planner(c)
+    planner.warmup()
+    times = []
+    for i in range(repeats):
+        x, t = STATES[i % len(STATES)]
+        t0 = time.perf_counter()
+        planner.plan(x, t, i)
+        times.append(time.perf_counter() - t0)
+    return _row("numba", K, T, times)
+
+
+def time_reference(K, T, repeats):
+    cfg = load_config(None, [f"planner.K={K}", f"planner.k_aux={K // 5}", f"planner.horizon={T}"])
+    planner = Planner(cfg)
+    times = []
+    for i in range(repeats):
+        x, t = STATES[i % len(STATES)]
+        t0 = time.perf_counter()
+        reference_step(planner, x, t, i)
+        times.append(time.perf_counter() - t0)
+    return _row("numpy", K, T, times)
+
+
+def _row(impl, K, T, times):
+    ms = 1e3 * np.asarray(times)
+    p50 = float(np.percentile(ms, 50))
+    return {"impl": impl, "K": K, "T": T, "p50_ms": round(p50, 3),
+            "p99_ms": round(float(np.percentile(ms, 99)), 3),
+            "ns_per_sample_step": round(p50 * 1e6 / (K * T), 2), "repeats": len(times)}
+
+
+def run_bench(repeats=30, quick=False):
+    grid_k = (500, 1500) if quick else GRID_K
+    grid_t = (50,) if quick else GRID_T
+    rows = [time_planner(None, K, T, repeats) for K in grid_k for T in grid_t]
+    base_k, base_t = (500, 50) if quick else (1500, 100)
+    rows.append(time_reference(base_k, base_t, max(3, repeats // 6)))
+    return rows
+
+
+def main_bench(args) -> int:
+    rows = run_bench(args.repeats, args.quick)
+    if args.json:
+        print(json.dumps(rows, indent=1))
+        return 0
+    print(f"planning step, {numba.get_num_threads()} numba threads, {os.cpu_count()} cpus, "
+          f"{platform.machine()}, {time.strftime('%Y-%m-%d %H:%M')}")
+    print(f"{'impl':<6} {'K':>5} {'T':>4} {'p50 ms':>8} {'p99 ms':>8} {'ns/sample-step':>15}")
+    for r in rows:
+        print(f"{r['impl']:<6} {r['K']:>5} {r['T']:>4} {r['p50_ms']:>8.3f} {r['p99_ms']:>8.3f} "
+              f"{r['ns_per_sample_step']:>15.2f}")
+    base = rows[-1]
+    fast = next((r for r in rows if r["impl"] == "numba" and r["K"] == base["K"] and r["T"] == base["T"]), None)
+    if fast:
+        print(f"numba / numpy speed-up at K={base['K']}, T={base['T']}: "
+              f"{base['p50_ms'] / fast['p50_ms']:.1f}x (medians)")
+    return 0
