@@ -186,6 +186,7 @@ class CompanionLoop:
         plan = self.planner.plan(x, t_plan, step)
         u = plan.u
         overrun = not self.lockstep and time.monotonic() > deadline + self.dt
+        late = None  # index into the previous plan of the input sent instead (overrun; replay)
         if overrun and self._prev_seq is not None:
             late = min(int((time.monotonic() - deadline) // self.dt), len(self._prev_seq) - 1)
             u = self._prev_seq[late]
@@ -205,7 +206,7 @@ class CompanionLoop:
                         "thrust_norm": min(max(f / self.cfg.vehicle.thrust_max, 0.0), 1.0)},
             "planner": {**{k: plan.stats[k] for k in ("min_cost", "mean_cost", "ess", "collide_frac",
                                                        "plan_ms", "aux_weight")},
-                        "overrun": bool(overrun), "cost_terms": plan.stats["cost_terms"]},
+                        "overrun": bool(overrun), "late": late, "cost_terms": plan.stats["cost_terms"]},
             "plan": {"positions": plan.trajectory.round(4).tolist()},
             "replay": {"seed": self.planner.seed, "step": step, "u_prev_crc": crc},
             "safety": None,

@@ -14,6 +14,7 @@ world frame (NWU, z up; angles eta = [psi, theta, phi]). Keys:
     input_space  str     "ground" | "flight" (eq. 11)
     command      {f: N, eta_d: [3], tau: [3] | None, thrust_norm: 0..1}
     planner      {min_cost, mean_cost, ess, collide_frac, plan_ms, overrun: bool,
+                  late: int | None  (overrun: the command sent was the previous plan's u_seq[late]),
                   cost_terms: {tracking, velocity, input, control, collision, terminal}}  (best sample)
     plan         {positions: [[x, y, z], ...]}  the optimal trajectory over the horizon
     replay       {seed: int, step: int, u_prev_crc: int}  what a replay needs to re-run the step
