@@ -309,7 +309,7 @@ def _fmt(v, unit="", spec=".3f"):
     return "-" if v is None else f"{v:{spec}}{unit}"
 
 
-def print_log_summary(summary: dict, file=sys.stdout):
+def print_log_summary(summary: dict, file=None):
     plan = summary["plan_ms"]
     safe = ", ".join(f"{k}: {n}" for k, n in summary["safe_actions"].items())
     rows = [
@@ -332,7 +332,7 @@ def print_log_summary(summary: dict, file=sys.stdout):
     _rows(rows, file)
 
 
-def print_report(rep: ReplayReport, file=sys.stdout):
+def print_report(rep: ReplayReport, file=None):
     rows = [
         ("replayed", f"{rep.replayed} of {rep.planned} planned cycles (skipped: {rep.skipped_safe} "
          f"safe-action, {rep.skipped_null} null state)"),
@@ -347,6 +347,7 @@ def print_report(rep: ReplayReport, file=sys.stdout):
          f"{rep.crc_mismatches} mismatches, first at cycle {rep.first_crc_mismatch}"),
         ("diagnosis", rep.diagnosis()),
     ]
+    file = file or sys.stdout
     _rows(rows, file)
     for d in rep.diffs[:5]:
         print(f"    cycle {d.cycle}: |df| {d.df:.3e} N, |d eta_d| {d.deta:.3e} rad"
@@ -354,6 +355,7 @@ def print_report(rep: ReplayReport, file=sys.stdout):
 
 
 def _rows(rows, file):
+    file = file or sys.stdout
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
         print(f"  {k:<{width}}  {v}", file=file)
