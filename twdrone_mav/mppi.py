@@ -15,6 +15,7 @@ import math
 import time
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -297,6 +298,8 @@ class Planner:
         self.u_prev = np.zeros((self.T, 4))
         self.u_prev[:, 0] = v.m * v.g * 0.0  # start from zero thrust: the drone rests on the ground
         self.space_prev = GROUND_SPACE
+        self.threads = min(p.threads, numba.config.NUMBA_NUM_THREADS) if p.threads else \
+            numba.config.NUMBA_NUM_THREADS
 
     # -- the steps of one cycle -------------------------------------------------------------
     def input_space(self, x):
@@ -319,6 +322,7 @@ class Planner:
 
     def plan(self, x, t, step: int) -> PlanResult:
         t0 = time.perf_counter()
+        numba.set_num_threads(self.threads)  # per calling thread; the result does not depend on it
         x = np.asarray(x, dtype=float).copy()
         mode, space = self.input_space(x)
         if mode == 0:  # O-Ground: the state lies on the constraint manifold

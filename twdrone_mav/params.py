@@ -66,6 +66,7 @@ class Planner:
     noise_pool: int = 1 << 22
     attitude_model: str = "second_order"
     obstacle_margin: float = 0.02
+    threads: int = 0
 
     def check(self):
         _positive(self, "planner", "K", "horizon", "dt", "lambda_", "angle_max", "yaw_step_max",
@@ -84,6 +85,8 @@ class Planner:
                 raise ConfigError(f"planner.{name} must be < pi/2 (got {getattr(self, name)})")
         if self.seed < 0:
             raise ConfigError(f"planner.seed must be >= 0 (got {self.seed})")
+        if self.threads < 0:
+            raise ConfigError(f"planner.threads must be >= 0, 0 meaning every core (got {self.threads})")
         if not 0.0 <= self.obstacle_margin < 1.0:
             raise ConfigError(f"planner.obstacle_margin must be in [0, 1) m (got {self.obstacle_margin})")
         if self.attitude_model not in ("second_order", "instant"):

@@ -1,0 +1,101 @@
+"""Render benchmarks/results/*.json as the README's markdown tables.
+
+    python benchmarks/render_results.py            # prints the tables
+
+Inputs: bench.json (`twdrone bench --json`), inprocess_*.json (benchmarks/inprocess_sweeps.sh),
+sim_*.json (benchmarks/sim_sweep.py --json), log_jitter.json (benchmarks/log_jitter.py --json).
+"""
+import json
+import statistics
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+INPROCESS = [
+    ("default", "defaults (`config/paper.toml`)"),
+    ("no_aux", "`planner.k_aux=0` (the paper's ablation)"),
+    ("instant_model", "`planner.attitude_model=\"instant\"` (the paper's F)"),
+    ("no_margin", "`planner.obstacle_margin=0` (the paper's inflation only)"),
+    ("paper_gains_second_order", "the paper's attitude gains 20/10, second-order F"),
+    ("paper_literal", "`config/paper_literal.toml` (gains 20/10, instant F, no margin)"),
+    ("paper_literal_no_aux", "`config/paper_literal.toml`, `k_aux=0`"),
+]
+
+
+def load(name):
+    path = RESULTS / name
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def inprocess_table():
+    lines = ["| variant | success | reached goal | collided | flew over the lying cylinder | final distance (median) |",
+             "|---|---|---|---|---|---|"]
+    for key, label in INPROCESS:
+        d = load(f"inprocess_{key}.json")
+        if not d:
+            continue
+        runs = d["runs"]
+        n = len(runs)
+        med = statistics.median(r["final_distance_m"] for r in runs)
+        lines.append(f"| {label} | {d['successes']}/{n} | {d['reached']}/{n} | {d['collided']}/{n} | "
+                     f"{sum(r['flew_over'] for r in runs)}/{n} | {med:.3f} m |")
+    return "\n".join(lines)
+
+
+def bench_table():
+    rows = load("bench.json")
+    if not rows:
+        return ""
+    lines = ["| impl | K | T | p50 ms | p99 ms | ns / sample-step |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['impl']} | {r['K']} | {r['T']} | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | "
+                     f"{r['ns_per_sample_step']:.1f} |")
+    base = rows[-1]
+    fast = next(r for r in rows if r["impl"] == "numba" and r["K"] == base["K"] and r["T"] == base["T"])
+    lines.append("")
+    lines.append(f"numba / NumPy speed-up at K = {base['K']}, T = {base['T']}: "
+                 f"{base['p50_ms'] / fast['p50_ms']:.0f}x (medians).")
+    return "\n".join(lines)
+
+
+def sim_tables():
+    out = []
+    for path in sorted(RESULTS.glob("sim_*.json")):
+        d = json.loads(path.read_text())
+        out.append(f"`{path.name}`:\n")
+        out.append(render_sim(d))
+    return "\n".join(out)
+
+
+def render_sim(d):
+    variants = d["variants"] if isinstance(d, dict) and "variants" in d else d
+    lines = ["| variant | success | reached goal | collided | flew over | final distance (median) | plan ms p50 | overruns |",
+             "|---|---|---|---|---|---|---|---|"]
+    for v in variants:
+        rows = v["rows"]
+        n = len(rows)
+        succ = sum(r["reached_goal"] and not r["collided"] for r in rows)
+        reached = sum(r["reached_goal"] for r in rows)
+        coll = sum(bool(r["collided"]) for r in rows)
+        flew = sum((r.get("max_altitude_m") or 0) > 0.414 for r in rows)
+        med = statistics.median(r["final_distance_m"] for r in rows)
+        plan = statistics.median(r["plan_ms_p50"] for r in rows)
+        over = sum(r.get("overruns", 0) for r in rows)
+        cyc = sum(r.get("cycles", 0) for r in rows)
+        lines.append(f"| {v['name']} | {succ}/{n} | {reached}/{n} | {coll}/{n} | {flew}/{n} | {med:.3f} m | "
+                     f"{plan:.2f} | {over}/{cyc} ({100.0 * over / max(cyc, 1):.2f} %) |")
+    return "\n".join(lines)
+
+
+def jitter_table():
+    d = load("log_jitter.json")
+    if not d:
+        return ""
+    return "```\n" + json.dumps(d, indent=1) + "\n```"
+
+
+if __name__ == "__main__":
+    for title, body in (("In process", inprocess_table()), ("Over MAVLink", sim_tables()),
+                        ("Planner timing", bench_table()), ("Logging", jitter_table())):
+        if body:
+            print(f"### {title}\n\n{body}\n")
