@@ -1,0 +1,548 @@
+"""The planner against first principles (issue: cost and weight math, the prediction model F, the
+auxiliary controller, input-space switching, the NumPy oracle, determinism, the closed loop)."""
+import dataclasses
+import hashlib
+import math
+import os
+import subprocess
+import sys
+
+import numba
+import numpy as np
+import pytest
+
+from twdrone_mav.aux import FLIGHT_SPACE, GROUND_SPACE, aux_input
+from twdrone_mav.harness import run_closed_loop
+from twdrone_mav.model import (FLIGHT, GROUND_TOLERANCE, INSTANT_ATTITUDE, N_GROUND, O_GROUND,
+                               angle_trig, predict_step, sincos_small)
+from twdrone_mav.mppi import (LANES, N_TERMS, Planner, attitude_transition, expm2, noise_offsets,
+                              rollout_cost, sample_input, score_samples, shift, softmax_weights)
+from twdrone_mav.mppi_reference import reference_step
+from twdrone_mav.obstacles import inflation, pack_obstacles
+from twdrone_mav.params import Obstacle
+
+M, G, E, DT = 0.938, 9.81, 0.1, 0.02
+REST = G * DT
+
+
+def state(**kw):
+    idx = {"x": 0, "y": 1, "z": 2, "psi": 3, "theta": 4, "phi": 5, "vx": 6, "vy": 7, "vz": 8,
+           "psi_dot": 9, "theta_dot": 10, "phi_dot": 11}
+    x = np.zeros(12)
+    for k, v in kw.items():
+        x[idx[k]] = v
+    return x
+
+
+def step(x, u, att=INSTANT_ATTITUDE):
+    out = np.empty(12)
+    predict_step(x, np.asarray(u, dtype=float), att, M, G, E, DT, REST, out)
+    return out
+
+
+def with_planner(cfg, **changes):
+    return cfg.replace(planner=dataclasses.replace(cfg.planner, **changes))
+
+
+# -- 1. softmax weights -----------------------------------------------------------------------
+
+def test_softmax_weights_hand_computed():
+    w = np.empty(3)
+    cmin = softmax_weights(np.array([0.0, 10.0, 20.0]), 10.0, w)
+    expect = np.exp([0.0, -1.0, -2.0])
+    np.testing.assert_allclose(w, expect / expect.sum(), rtol=1e-15)
+    assert cmin == 0.0
+    # shifting every cost by a constant (1e6: every sample collides) changes no weight
+    w2 = np.empty(3)
+    assert softmax_weights(np.array([1e6, 1e6 + 10.0, 1e6 + 20.0]), 10.0, w2) == 1e6
+    np.testing.assert_allclose(w2, w, rtol=1e-12)
+
+
+@pytest.mark.parametrize("costs", [
+    np.random.default_rng(1).uniform(1e6, 1e8, 1500),   # all samples collide
+    np.full(1500, 1e8),                                  # huge, equal
+    np.full(7, 1e300),                                   # exp(-S/lambda) alone would underflow
+    np.array([3e8, 1e6, 5e7, 1e6 + 1e-3]),
+])
+def test_softmax_weights_finite_when_all_collide(costs):
+    w = np.empty(len(costs))
+    softmax_weights(costs, 10.0, w)
+    assert np.all(np.isfinite(w)) and not np.any(np.isnan(w))
+    assert w.sum() == pytest.approx(1.0, abs=1e-12)
+    ess = 1.0 / np.sum(w ** 2)
+    assert 1.0 - 1e-12 <= ess <= len(costs) + 1e-9
+    assert w[np.argmin(costs)] == w.max()
+    if np.all(costs == costs[0]):
+        np.testing.assert_allclose(w, 1.0 / len(costs), rtol=1e-14)
+
+
+# -- 2. cost terms on a hand-computed case ----------------------------------------------------
+
+T_SMALL = 6
+W_XI, W_XI_DOT = [2.0, 3.0, 5.0], [7.0, 11.0, 13.0]
+W_TERM, W_DTERM = [17.0, 19.0, 23.0], [29.0, 31.0, 37.0]
+W_U, W_OBS = [0.5, 41.0, 43.0, 47.0], 1e6
+LAM, SIGMA = 10.0, np.array([2.25, 0.03, 0.03, 0.03])
+CTL = LAM / (2 * SIGMA)
+
+
+def score(x0, u_aux, u_prev, k_aux, obstacles, att=INSTANT_ATTITUDE):
+    """score_samples with no noise (std = 0) for one block of LANES samples; ref fixed at (1, 0, 0)."""
+    T = len(u_aux)
+    ref = np.zeros((T + 1, 6))
+    ref[:, 0] = 1.0
+    w = np.array([*W_XI, *W_XI_DOT, *W_TERM, *W_DTERM, *W_U, W_OBS, 0.0])
+    phys = np.array([M, G, E, DT, REST, *CTL])
+    lo = np.array([0.0, -1.0, -0.6, 0.0])
+    hi = np.array([2 * M * G, 1.0, 0.6, 0.0])
+    pool = np.random.default_rng(0).standard_normal(4 * T + 8).astype(np.float32)
+    offsets = np.zeros(LANES, dtype=np.int64)
+    costs, terms = np.empty(LANES), np.empty((LANES, N_TERMS))
+    std = np.zeros(4)
+    score_samples(x0, GROUND_SPACE, u_aux, u_prev, k_aux, pool, offsets, std, lo, hi, ref, w,
+                  obstacles, phys, att, costs, terms)
+    # the scalar rollout (predict_trajectory's model) gives the same terms for each prior
+    for k, prior in ((0, u_aux), (LANES - 1, u_prev)):
+        t1 = np.empty(N_TERMS)
+        c1 = rollout_cost(x0, GROUND_SPACE, prior, pool, 0, std, lo, hi, ref, w, obstacles, phys,
+                          att, t1, np.zeros((0, 3)))
+        np.testing.assert_allclose(t1, terms[k], rtol=1e-12, atol=1e-12)
+        assert c1 == pytest.approx(costs[k], rel=1e-12)
+    return costs, terms
+
+
+def test_cost_terms_at_rest_and_with_constant_thrust():
+    T, f = T_SMALL, 4.0  # f < m g: the drone stays on the ground
+    x0 = state()
+    zero = np.zeros((T, 4))
+    thrust = np.zeros((T, 4))
+    thrust[:, 0] = f
+    k_aux = 5  # samples 0..4 around u_aux (zero), 5..15 around u_prev (thrust)
+    costs, terms = score(x0, zero, thrust, k_aux, np.zeros((0, 9)))
+    at_rest = [T * W_XI[0] * 1.0, 0.0, 0.0, 0.0, 0.0, W_TERM[0] * 1.0]
+    pushed = [T * W_XI[0], 0.0, T * W_U[0] * f * f, T * LAM / (2 * SIGMA[0]) * f * f, 0.0, W_TERM[0]]
+    for k in range(LANES):
+        expect = at_rest if k < k_aux else pushed
+        np.testing.assert_allclose(terms[k], expect, rtol=1e-14)
+        assert costs[k] == pytest.approx(sum(expect), rel=1e-14)
+
+
+def test_collision_term_counts_every_running_step():
+    T = T_SMALL
+    obstacles = pack_obstacles([Obstacle(center=(0.0, 0.0, 0.0), axis=(0, 0, 1), radius=0.05)],
+                               0.28, 0.35)
+    costs, terms = score(state(), np.zeros((T, 4)), np.zeros((T, 4)), 16, obstacles)
+    np.testing.assert_allclose(terms[:, 4], T * W_OBS, rtol=0)
+    np.testing.assert_allclose(costs, T * W_OBS + T * W_XI[0] + W_TERM[0], rtol=1e-15)
+    # just outside the inflated cylinder: no collision
+    clear = 0.05 + inflation(0.28, 0.35) + 1e-6
+    costs, terms = score(state(y=clear), np.zeros((T, 4)), np.zeros((T, 4)), 16, obstacles)
+    assert np.all(terms[:, 4] == 0.0)
+
+
+def test_cost_terms_driving_forward_by_hand():
+    """Pitch theta and thrust f on the ground along heading psi: forward Euler by hand."""
+    T, f, th, psi = T_SMALL, 4.0, 0.3, 0.5
+    x0 = state(psi=psi, theta=th)
+    u = np.tile([f, psi, th, 0.0], (T, 1))
+    costs, terms = score(x0, u, u, 16, np.zeros((0, 9)))
+    a = f * math.sin(th) / M
+    h = np.array([math.cos(psi), math.sin(psi)])
+    track = vel = 0.0
+    for j in range(T):
+        p = a * DT * DT * j * (j - 1) / 2 * h
+        v = a * DT * j * h
+        track += W_XI[0] * (p[0] - 1) ** 2 + W_XI[1] * p[1] ** 2
+        vel += W_XI_DOT[0] * v[0] ** 2 + W_XI_DOT[1] * v[1] ** 2
+    p, v = a * DT * DT * T * (T - 1) / 2 * h, a * DT * T * h
+    term = W_TERM[0] * (p[0] - 1) ** 2 + W_TERM[1] * p[1] ** 2 + W_DTERM[0] * v[0] ** 2 + W_DTERM[1] * v[1] ** 2
+    inp = T * (W_U[0] * f * f + W_U[1] * psi * psi + W_U[2] * th * th)
+    ctl = T * (CTL[0] * f * f + CTL[1] * psi * psi + CTL[2] * th * th)
+    np.testing.assert_allclose(terms, np.tile([track, vel, inp, ctl, 0.0, term], (LANES, 1)),
+                               rtol=1e-11)
+
+
+# -- 3. the prediction model F against physics ------------------------------------------------
+
+def test_ground_drive_is_exact_euler_and_stays_down():
+    f, th, psi = 6.0, 0.4, -0.8
+    assert f * math.cos(th) < M * G
+    x = state(psi=psi, theta=th)
+    u = [f, psi, th, 0.0]
+    a = f * math.sin(th) / M
+    h = np.array([math.cos(psi), math.sin(psi)])
+    for n in range(1, 80):
+        x = step(x, u)
+        assert x[2] == 0.0 and x[8] == 0.0
+        np.testing.assert_allclose(x[6:8], n * a * DT * h, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(x[0:2], a * DT * DT * n * (n - 1) / 2 * h, rtol=1e-12, atol=1e-15)
+
+
+def test_ground_yaw_rate_turns_the_velocity():
+    """The A_xi-dot term: yaw rate w at speed v gives the centripetal dv = w v dt along n."""
+    v, w = 0.8, 1.5
+    x = state(vx=v, psi_dot=w)
+    x1 = step(x, [0.0, 0.0, 0.0, 0.0])
+    assert x1[6] == pytest.approx(v, abs=1e-15)
+    assert x1[7] == pytest.approx(w * v * DT, rel=1e-12)
+    assert x1[2] == 0.0 and x1[8] == 0.0
+
+
+def test_lift_off_when_vertical_thrust_exceeds_weight():
+    th = 0.3
+    below = M * G / math.cos(th) * 0.999
+    x = state(theta=th)
+    for _ in range(20):
+        x = step(x, [below, 0.0, th, 0.0])
+        assert x[2] == 0.0 and x[8] == 0.0
+    f = M * G / math.cos(th) * 1.2
+    x = step(state(theta=th), [f, 0.0, th, 0.0])
+    az = f * math.cos(th) / M - G
+    assert x[2] == 0.0 and x[8] == pytest.approx(az * DT, rel=1e-12)
+    x = step(x, [f, 0.0, th, 0.0])
+    assert x[2] == pytest.approx(az * DT * DT, rel=1e-12)
+    assert x[8] == pytest.approx(2 * az * DT, rel=1e-12)
+
+
+def test_free_fall_is_forward_euler():
+    z0 = 1.0
+    x = state(z=z0)
+    n = 0
+    while x[2] + x[8] * DT > 0.0:
+        x = step(x, [0.0, 0.0, 0.0, 0.0])
+        n += 1
+        assert x[2] == pytest.approx(z0 - G * DT * DT * n * (n - 1) / 2, abs=1e-12)
+        assert x[8] == pytest.approx(-G * DT * n, rel=1e-12)
+    assert n == max(k for k in range(100) if z0 - G * DT * DT * k * (k - 1) / 2 > 0)
+
+
+@pytest.mark.parametrize("vz, bounce", [(-3.0, 0.3), (-1.0, 0.0)])  # 0.1 < g dt: rests
+def test_touchdown_lands_at_zero_removes_lateral_and_bounces(vz, bounce):
+    psi, z = 0.7, 0.01
+    h = np.array([math.cos(psi), math.sin(psi), 0.0])
+    n = np.array([-math.sin(psi), math.cos(psi), 0.0])
+    v = 0.6 * h + 0.4 * n + [0.0, 0.0, vz]
+    x = state(x=0.2, y=-0.1, z=z, psi=psi, theta=0.1, phi=0.25, vx=v[0], vy=v[1], vz=v[2],
+              phi_dot=2.0)
+    u = [5.0, psi + 0.05, 0.2, 0.3]
+    x1 = step(x, u)
+    hc = -z / vz
+    assert x1[2] == 0.0
+    np.testing.assert_allclose(x1[0:2], [0.2 + v[0] * hc, -0.1 + v[1] * hc], rtol=1e-14)
+    assert x1[6:9] @ n == pytest.approx(0.0, abs=1e-12)
+    assert x1[6:9] @ h == pytest.approx(0.6, rel=1e-12)
+    assert x1[8] == pytest.approx(bounce, abs=1e-15)
+    assert x1[5] == 0.0 and x1[11] == 0.0          # roll and roll rate vanish (T3)
+    assert x1[3] == u[1] and x1[4] == u[2]
+    assert x1[9] == pytest.approx(0.05 / hc, rel=1e-12)   # (eta_d - eta) / dt_bar
+    assert x1[10] == pytest.approx(0.1 / hc, rel=1e-12)
+
+
+def analytic_pd(k, kd, e0, v0, t):
+    """e(t), e_dot(t) of e_dd = -k e - kd e_dot (complex roots allowed)."""
+    disc = kd * kd - 4 * k
+    if disc == 0:
+        r = -kd / 2
+        c = v0 - r * e0
+        return (e0 + c * t) * math.exp(r * t), (c + r * (e0 + c * t)) * math.exp(r * t)
+    sq = np.sqrt(complex(disc))
+    r1, r2 = (-kd + sq) / 2, (-kd - sq) / 2
+    a, b = (r2 * e0 - v0) / (r2 - r1), -(r1 * e0 - v0) / (r2 - r1)
+    e = a * np.exp(r1 * t) + b * np.exp(r2 * t)
+    ed = a * r1 * np.exp(r1 * t) + b * r2 * np.exp(r2 * t)
+    return e.real, ed.real
+
+
+def test_second_order_attitude_matches_analytic_response():
+    k, kd = [400.0, 20.0, 100.0], [40.0, 10.0, 4.0]  # critically, over- and under-damped
+    att = attitude_transition(k, kd, DT)
+    eta0, rate0 = np.array([0.1, -0.2, 0.3]), np.array([0.5, 0.0, -1.0])
+    eta_d = np.array([0.4, 0.25, -0.2])
+    x = state(z=50.0, psi=eta0[0], theta=eta0[1], phi=eta0[2], psi_dot=rate0[0],
+              theta_dot=rate0[1], phi_dot=rate0[2])
+    for n in range(1, 61):
+        x = step(x, [M * G, *eta_d], att)
+        for i in range(3):
+            e, ed = analytic_pd(k[i], kd[i], eta0[i] - eta_d[i], rate0[i], n * DT)
+            assert x[3 + i] == pytest.approx(eta_d[i] + e, abs=1e-12)
+            assert x[9 + i] == pytest.approx(ed, abs=1e-11)
+
+
+def test_expm2_against_closed_forms():
+    for wt in (0.3, 2.0, 40.0):
+        c, s = math.cos(wt), math.sin(wt)
+        np.testing.assert_allclose(expm2(np.array([[0.0, -wt], [wt, 0.0]])), [[c, -s], [s, c]],
+                                   atol=1e-12)
+    for kd, t in ((40.0, 0.02), (10.0, 0.5), (4.0, 3.0)):
+        k, r = kd * kd / 4, -kd / 2   # double root r: expm = e^{rt} (I + (A - rI) t)
+        got = expm2(np.array([[0.0, 1.0], [-k, -kd]]) * t)
+        expect = math.exp(r * t) * np.array([[1 - r * t, t], [-r * r * t, 1 + r * t]])
+        np.testing.assert_allclose(got, expect, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(expm2(np.zeros((2, 2))), np.eye(2))
+
+
+# -- 4. series trig ---------------------------------------------------------------------------
+
+def test_sincos_small_and_angle_trig_accuracy():
+    worst = 0.0
+    for a in np.linspace(-math.pi / 2, math.pi / 2, 4001):
+        s, c = sincos_small(a)
+        worst = max(worst, abs(s - math.sin(a)), abs(c - math.cos(a)))
+    assert worst < 1e-9
+    worst = 0.0
+    for ref in (0.0, 1.0, -2.5, 3.1, 40.0):
+        cr, sr = math.cos(ref), math.sin(ref)
+        for d in np.linspace(-1.0, 1.0, 801):   # the planner's range: |psi - psi0| <= yaw limit
+            c, s = angle_trig(ref + d, ref, cr, sr)
+            worst = max(worst, abs(c - math.cos(ref + d)), abs(s - math.sin(ref + d)))
+    assert worst < 1e-13
+    worst = 0.0
+    for d in np.linspace(-2 * math.pi, 2 * math.pi, 2001):  # the documented range
+        c, s = angle_trig(1.0 + d, 1.0, math.cos(1.0), math.sin(1.0))
+        worst = max(worst, abs(c - math.cos(1.0 + d)), abs(s - math.sin(1.0 + d)))
+    assert worst < 5e-9   # the d/4 series' 7e-10 grows by the two double-angle steps
+
+
+# -- 5. the auxiliary controller alone ---------------------------------------------------------
+
+def aux_only(cfg, x, ref, space, att, seconds):
+    kx, kd = np.asarray(cfg.aux.k_xi, float), np.asarray(cfg.aux.k_xi_dot, float)
+    u = np.empty(4)
+    path = []
+    for _ in range(int(round(seconds / DT))):
+        aux_input(x, ref, kx, kd, space, M, G, u)
+        u[0] = min(max(u[0], 0.0), 2 * M * G)
+        u[1] = min(max(u[1], x[3] - 0.6), x[3] + 0.6) if space == GROUND_SPACE else u[1]
+        u[2:] = np.clip(u[2:], -0.6, 0.6)
+        x = step(x, u, att)
+        path.append(x.copy())
+    return np.array(path)
+
+
+def attitude_models(cfg):
+    return {"instant": INSTANT_ATTITUDE.copy(),
+            "second_order": attitude_transition(cfg.attitude.k_eta, cfg.attitude.k_eta_dot, DT)}
+
+
+@pytest.mark.parametrize("model", ["instant", "second_order"])
+def test_aux_controller_flies_to_reference(cfg, model):
+    ref = np.array([0.5, -0.3, 1.2, 0.0, 0.0, 0.0])
+    path = aux_only(cfg, state(z=1.0), ref, FLIGHT_SPACE, attitude_models(cfg)[model], 15.0)
+    assert np.linalg.norm(path[-1, 0:3] - ref[0:3]) < 0.005
+    assert np.linalg.norm(path[-1, 6:9]) < 0.005
+    assert np.all(path[:, 2] > 0.9)                       # never near the ground
+    assert np.all(path[:, 3] == 0.0)                      # yaw locked in Flight
+    assert np.max(np.abs(path[:, 4:6])) < 0.1             # gentle tilt, well inside +-0.6
+    # the PD's direction: the first move is toward the reference
+    assert path[25, 0] > 0 and path[25, 1] < 0 and path[25, 2] > 1.0
+
+
+@pytest.mark.parametrize("model", ["instant", "second_order"])
+def test_aux_controller_on_ground_steers_toward_reference(cfg, model):
+    """What the ground law gets right: roll 0, yaw turns toward the reference, drives at it."""
+    ref = np.array([1.0, 0.5, 0.0, 0.0, 0.0, 0.0])
+    path = aux_only(cfg, state(), ref, GROUND_SPACE, attitude_models(cfg)[model], 2.0)
+    assert np.all(path[:, 5] == 0.0)
+    bearing = math.atan2(0.5, 1.0)
+    assert 0.0 < path[10, 3] < bearing + 0.3        # turned left, toward the reference
+    d = np.hypot(path[:, 0] - 1.0, path[:, 1] - 0.5)
+    assert d[-1] < 0.6 * math.hypot(1.0, 0.5)
+
+
+GROUND_AUX_BUG = pytest.mark.xfail(strict=True, reason=(
+    "aux.py ground space: f = m |mu + g e_z| counts the lateral demand mu_lat, which roll 0 cannot "
+    "realise, so f cos(theta_d) > m g and the model lifts off (5.6 mm instant, 6.8 cm second "
+    "order); and the yaw-steering law orbits the reference (0.2 m / 1.1 m radius after 30 s) "
+    "instead of converging. Remove this marker when aux_input's ground law is fixed."))
+
+
+@GROUND_AUX_BUG
+def test_aux_ground_thrust_does_not_exceed_weight():
+    """On the ground (mu_z = 0) with roll held at 0, only the pitch can tilt the thrust: a
+    vertical thrust above m g lifts the drone off, so f cos(theta_d) must not exceed m g."""
+    u = np.empty(4)
+    kx = kd = np.ones(3)
+    for ref in ([1.0, 0.0, 0.0], [1.0, 0.5, 0.0], [0.0, 1.0, 0.0]):
+        aux_input(state(), np.array([*ref, 0, 0, 0.0]), kx, kd, GROUND_SPACE, M, G, u)
+        assert u[0] * math.cos(u[2]) <= M * G * (1 + 1e-12), ref
+
+
+@GROUND_AUX_BUG
+@pytest.mark.parametrize("model", ["instant", "second_order"])
+def test_aux_controller_drives_to_reference_on_ground(cfg, model):
+    ref = np.array([1.0, 0.5, 0.0, 0.0, 0.0, 0.0])
+    path = aux_only(cfg, state(), ref, GROUND_SPACE, attitude_models(cfg)[model], 30.0)
+    assert np.max(path[:, 2]) <= GROUND_TOLERANCE   # stays "on the ground" for the selector
+    assert np.hypot(path[-1, 0] - 1.0, path[-1, 1] - 0.5) < 0.05
+    assert np.hypot(path[-1, 6], path[-1, 7]) < 0.05
+
+
+# -- 6. input-space switching ------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def planner(cfg):
+    p = Planner(cfg)
+    p.warmup()
+    return p
+
+
+def sampled_inputs(p, x, u_prev, step_):
+    """All K sampled sequences (K, T, 4) as the kernel draws them (sample_input for every k)."""
+    mode, space = p.input_space(x)
+    lo, hi = p.limits(x, space)
+    offs = noise_offsets(p.seed, step_, p.K_pad, p.span)[:p.K]
+    prior = np.clip(u_prev, lo, hi)
+    idx = offs[:, None] + np.arange(4 * p.T)[None, :]
+    U = np.clip(prior[None] + p.pool[idx].astype(float).reshape(p.K, p.T, 4) * p.std, lo, hi)
+    for k in (0, 1, p.K - 1):
+        for j in (0, p.T - 1):
+            for i in range(4):
+                assert sample_input(prior, p.pool, offs[k], p.std, lo, hi, j, i) == U[k, j, i]
+    return U
+
+
+def test_mode_selector_picks_the_input_space(planner):
+    assert planner.input_space(state(z=0.0)) == (O_GROUND, GROUND_SPACE)
+    assert planner.input_space(state(z=0.1)) == (N_GROUND, GROUND_SPACE)
+    assert planner.input_space(state(z=0.2)) == (FLIGHT, FLIGHT_SPACE)
+
+
+@pytest.mark.parametrize("z, space", [(0.0, GROUND_SPACE), (0.1, GROUND_SPACE), (0.6, FLIGHT_SPACE)])
+def test_input_space_fixes_the_right_component(cfg, z, space):
+    p = Planner(cfg)
+    psi = 0.4
+    x = state(x=1.0, z=z, psi=psi, vx=0.3)
+    p.u_prev = np.tile([9.0, 0.2, 0.1, 0.15], (p.T, 1))   # a warm start with every component set
+    U = sampled_inputs(p, x, p.u_prev, 3)
+    res = p.plan(x, 2.0, 3)
+    assert res.space == space
+    fixed, free = (3, 1) if space == GROUND_SPACE else (1, 3)
+    assert np.all(U[:, :, fixed] == 0.0) and np.all(res.u_seq[:, fixed] == 0.0)
+    assert np.all(p.u_aux[:, fixed] == 0.0)
+    assert np.std(U[:, :, free]) > 0.05 and np.any(res.u_seq[:, free] != 0.0)
+    if space == GROUND_SPACE:   # yaw limited relative to the current heading
+        assert np.all(np.abs(U[:, :, 1] - psi) <= p.yaw_step + 1e-15)
+    assert np.all(np.abs(U[:, :, 2:]) <= p.angle_max)
+    assert np.all((U[:, :, 0] >= p.thrust[0]) & (U[:, :, 0] <= p.thrust[1]))
+
+
+# -- 7. the kernel against the NumPy oracle ----------------------------------------------------
+
+ORACLE_STATES = [
+    (state(), 0.0),                                                   # at rest, start
+    (state(x=0.9, y=0.1, psi=0.2, theta=0.05, vx=0.45, vy=0.08), 2.5),  # driving
+    (state(x=1.2, y=0.15, z=0.1, psi=0.1, vx=0.4, vz=-0.3, phi=0.05), 3.0),  # N-Ground, landing
+    (state(x=1.7, y=0.2, z=0.45, theta=0.1, phi=-0.05, vx=0.5, vz=0.1), 4.0),  # flight, cylinder
+]
+
+
+@pytest.mark.parametrize("model", ["second_order", "instant"])
+def test_kernel_matches_numpy_oracle(cfg, model):
+    p = Planner(with_planner(cfg, attitude_model=model), seed=5)
+    for n, (x, t) in enumerate(ORACLE_STATES):
+        u_ref, costs_ref, terms_ref = reference_step(p, x, t, n)
+        res = p.plan(x, t, n)
+        np.testing.assert_allclose(p.costs, costs_ref, rtol=1e-9)
+        np.testing.assert_allclose(p.terms, terms_ref, rtol=1e-9, atol=1e-6)
+        np.testing.assert_allclose(res.u_seq, u_ref, rtol=0, atol=1e-9)
+    assert np.any(p.terms[:, 4] > 0)   # the last state has colliding samples: the term is tested
+
+
+# -- 8. determinism ----------------------------------------------------------------------------
+
+def plan_bytes(cfg, n_steps=3):
+    p = Planner(cfg)
+    x = state(x=0.3, vx=0.2)
+    out = []
+    for s in range(n_steps):
+        res = p.plan(x, s * DT, s)
+        out.append(res.u_seq.tobytes() + p.costs.tobytes())
+    return out
+
+
+def test_bit_identical_across_thread_counts(cfg):
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = plan_bytes(cfg)
+        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        two = plan_bytes(cfg)
+    finally:
+        numba.set_num_threads(before)
+    assert one == two
+
+
+def test_noise_depends_on_seed_and_step_only():
+    a = noise_offsets(0, 7, 1504, 4_000_000)
+    np.testing.assert_array_equal(a, noise_offsets(0, 7, 1504, 4_000_000))
+    assert np.mean(a == noise_offsets(0, 8, 1504, 4_000_000)) < 0.01
+    assert np.mean(a == noise_offsets(1, 7, 1504, 4_000_000)) < 0.01
+    assert len(np.unique(a)) > 1490 and a.min() >= 0 and a.max() < 4_000_000
+    np.testing.assert_array_equal(noise_offsets(0, 7, 100, 4_000_000), a[:100])
+
+
+SUBPROCESS = """
+import hashlib, numpy as np
+from twdrone_mav.params import load_config
+from twdrone_mav.mppi import Planner
+import numba
+p = Planner(load_config())
+x = np.zeros(12); x[0] = 0.3; x[6] = 0.2
+h = hashlib.sha256()
+for s in range(3):
+    r = p.plan(x, 0.02 * s, s)
+    h.update(r.u_seq.tobytes()); h.update(p.costs.tobytes())
+print(numba.get_num_threads(), h.hexdigest())
+"""
+
+
+def test_bit_identical_across_processes_and_thread_env(cfg):
+    digests = {}
+    for threads in ("1", None):
+        env = dict(os.environ)
+        env.pop("NUMBA_NUM_THREADS", None)
+        if threads:
+            env["NUMBA_NUM_THREADS"] = threads
+        out = subprocess.run([sys.executable, "-c", SUBPROCESS], env=env, capture_output=True,
+                             text=True, check=True, timeout=120).stdout.split()
+        digests[out[0]] = out[1]
+    assert "1" in digests and len(digests) == 2, digests   # really ran with two thread counts
+    assert len(set(digests.values())) == 1
+    h = hashlib.sha256()
+    for b in plan_bytes(cfg):
+        h.update(b)
+    assert h.hexdigest() == digests["1"]
+
+
+# -- 9. warm start -----------------------------------------------------------------------------
+
+def test_shift_drops_first_and_repeats_last():
+    u = np.arange(12.0).reshape(3, 4)
+    np.testing.assert_array_equal(shift(u), [[4, 5, 6, 7], [8, 9, 10, 11], [8, 9, 10, 11]])
+
+
+def test_warm_start_is_the_shifted_solution_and_warmup_keeps_it(cfg):
+    p = Planner(cfg)
+    x = state(x=0.5, vx=0.3)
+    res = p.plan(x, 1.0, 0)
+    np.testing.assert_array_equal(p.u_prev, shift(res.u_seq))
+    saved = p.u_prev.copy()
+    p.warmup()
+    np.testing.assert_array_equal(p.u_prev, saved)
+    assert p.space_prev == GROUND_SPACE
+    # the next step from the restored warm start equals one taken without the warmup
+    q = Planner(cfg)
+    q.plan(x, 1.0, 0)
+    np.testing.assert_array_equal(p.plan(x, 1.02, 1).u_seq, q.plan(x, 1.02, 1).u_seq)
+
+
+# -- 10. the closed loop on the paper scenario -------------------------------------------------
+
+def test_closed_loop_paper_scenario(cfg):
+    r = run_closed_loop(cfg, seed=0)
+    assert r.reached_goal, (r.final_distance, r.final_speed)
+    assert r.final_distance < 0.1 and r.final_speed < 0.05
+    assert r.collisions == 0 and min(r.min_clearance) > 0.0
+    top = 0.14 + 0.05 + inflation(0.28, 0.35)   # the lying cylinder's inflated top: 0.414 m
+    assert r.max_altitude > top
+    assert FLIGHT in r.modes and r.modes[0] == O_GROUND and r.modes[-1] == O_GROUND
