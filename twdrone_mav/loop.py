@@ -9,8 +9,9 @@ read by the link's own thread and logging runs on the logger's thread, so a cycl
   deadline is an overrun: the command sent is the previous plan, shifted by the cycles that went
   by (what the vehicle was already flying); the late solution still becomes the warm start.
 - Safe action: telemetry older than link.telemetry_timeout, or a state that is not finite, stops
-  planning: the vehicle is held level with thrust 0.85 m g (a gentle descent). Telemetry missing
-  for TELEMETRY_LOST_S ends the run with land and disarm.
+  planning: the vehicle is held level (at the last known heading) with thrust 0.85 m g (a gentle
+  descent). Telemetry missing for TELEMETRY_LOST_S ends the run with land and disarm.
+- A stop() (Ctrl-C) before the vehicle is armed returns without arming it.
 - output = "torque": the companion closes the attitude loop: at link.torque_rate_hz in its own
   thread in real time, or per SITL step in lockstep.
 """
@@ -79,6 +80,7 @@ class CompanionLoop:
         self._setpoint_lock = threading.Lock()
         self._prev_seq = None
         self._t_last = None                           # vehicle stamp of the last state used
+        self._last_yaw = 0.0                          # of the last finite state (safe action)
 
     def stop(self):
         self._stop.set()
@@ -90,6 +92,10 @@ class CompanionLoop:
         self.planner.warmup()  # compile before arming: the vehicle's setpoint timeout is wall time
         self.link.wait_heartbeat()
         first = self._first_state()
+        self._last_yaw = float(first.x[3])
+        if self._stop.is_set():  # stopped (Ctrl-C) while connecting: never arm
+            res.stopped_by = "stopped"
+            return res
         self._enter_offboard(first)
         att_thread = None
         if self.torque and not self.lockstep:
@@ -149,21 +155,24 @@ class CompanionLoop:
                 sample = self.link.latest_state()
             t_wall = time.time()
             problem = self._check(sample, now)
+            lost = False
             if problem:
                 bad_since = bad_since if bad_since is not None else now
                 record = self._safe_cycle(step, sample, problem, t_wall)
                 res.safe_cycles += 1
                 if now - bad_since > TELEMETRY_LOST_S:
                     res.stopped_by = f"telemetry lost ({problem})"
-                    self._log(record)
-                    break
+                    lost = True  # this cycle still counts: it was sent and logged
             else:
                 bad_since = None
                 record = self._plan_cycle(step, sample, t_wall, res, deadline)
             self._log(record)
             res.cycles += 1
-            res.t_vehicle_end = sample.t_vehicle
-            res.last_state = sample.x
+            if sample.valid:  # the summary (vehicle telemetry) reports the last finite state
+                res.t_vehicle_end = sample.t_vehicle
+                res.last_state = sample.x
+            if lost:
+                break
             step += 1
             deadline += self.dt
             if not self.lockstep and time.monotonic() > deadline + self.dt:
@@ -181,6 +190,7 @@ class CompanionLoop:
 
     def _plan_cycle(self, step, sample, t_wall, res, deadline):
         x = sample.x
+        self._last_yaw = float(x[3])
         t_plan = sample.t_vehicle - res.t_vehicle_start
         crc = self.planner.warm_start_crc()
         plan = self.planner.plan(x, t_plan, step)
@@ -214,8 +224,9 @@ class CompanionLoop:
 
     def _safe_cycle(self, step, sample, problem, t_wall):
         x = sample.x if np.all(np.isfinite(sample.x)) else None
-        yaw = float(x[3]) if x is not None else 0.0
-        eta_d = np.array([yaw, 0.0, 0.0])
+        if math.isfinite(sample.x[3]):
+            self._last_yaw = float(sample.x[3])
+        eta_d = np.array([self._last_yaw, 0.0, 0.0])  # level at the last known heading
         f = SAFE_THRUST_FRACTION * self.hover
         tau = self._send(f, eta_d, x, sample.t_vehicle)
         nan3 = [None, None, None]
@@ -301,5 +312,7 @@ def _finite_or_none(v):
 
 def main_run(args) -> int:
     """`twdrone run --connect URL`: the loop against any vehicle (real time)."""
-    from .session import run_session
-    return run_session(args, connect=args.connect, lockstep=False)
+    from .session import print_summary, run_session
+    summary, out = run_session(args, connect=args.connect, lockstep=False)
+    print_summary(summary, out)
+    return 0  # the run completed (also when stopped by Ctrl-C): summary.json says how

@@ -110,6 +110,7 @@ def make_summary(cfg, result, truth, log_stats, link_counters) -> dict:
                     "max": float(plan.max())},
         "overruns": result.overruns,
         "stopped_by": result.stopped_by,
+        "stop": _stop_report(result.stop_report),
         "seed": cfg.planner.seed,
         "log": {k: log_stats.get(k) for k in ("path", "cycles_written", "cycles_dropped",
                                                "mavlink_dropped", "bytes")},
@@ -122,6 +123,14 @@ def make_summary(cfg, result, truth, log_stats, link_counters) -> dict:
         summary["loop_jitter_ms"] = {"p50": float(np.percentile(j, 50)),
                                      "p99": float(np.percentile(j, 99)), "max": float(j.max())}
     return summary
+
+
+def _stop_report(report):
+    """land_and_disarm()'s outcome (None where the run did not land: lockstep sims)."""
+    if report is None:
+        return None
+    return {"landed": bool(report.landed), "disarmed": bool(report.disarmed),
+            "problems": list(report.problems)}
 
 
 def print_summary(summary: dict, out: Path, file=sys.stdout):
@@ -137,6 +146,8 @@ def print_summary(summary: dict, out: Path, file=sys.stdout):
         ("cycles (overruns)", f"{summary['cycles']} ({summary['overruns']})"),
         ("plan ms p50/p99/max", "{p50:.2f} / {p99:.2f} / {max:.2f}".format(**summary["plan_ms"])),
         ("stopped by", summary["stopped_by"]),
+        *([("stop problems", " | ".join(summary["stop"]["problems"]))]
+          if summary.get("stop") and summary["stop"]["problems"] else []),
         ("output", str(out)),
     ]
     width = max(len(k) for k, _ in rows)

@@ -43,8 +43,11 @@ class SitlProcess:
     def __enter__(self):
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self._log = open(self.log_path, "w")
+        # its own process group: a terminal's Ctrl-C (SIGINT to the foreground group) reaches only
+        # us, so the controller lands and disarms against a live SITL before stopping it
         self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=self._log, text=True,
-                                     env=env, cwd=Path(__file__).resolve().parent.parent)
+                                     env=env, cwd=Path(__file__).resolve().parent.parent,
+                                     process_group=0)
         self.url = self._wait_for_port()
         # keep draining its stdout so the child never blocks on a full pipe
         threading.Thread(target=self._drain, daemon=True).start()
