@@ -349,25 +349,23 @@ def test_aux_controller_on_ground_steers_toward_reference(cfg, model):
     assert d[-1] < 0.6 * math.hypot(1.0, 0.5)
 
 
-GROUND_AUX_BUG = pytest.mark.xfail(strict=True, reason=(
-    "aux.py ground space: f = m |mu + g e_z| counts the lateral demand mu_lat, which roll 0 cannot "
-    "realise, so f cos(theta_d) > m g and the model lifts off (5.6 mm instant, 6.8 cm second "
-    "order); and the yaw-steering law orbits the reference (0.2 m / 1.1 m radius after 30 s) "
-    "instead of converging. Remove this marker when aux_input's ground law is fixed."))
-
-
-@GROUND_AUX_BUG
 def test_aux_ground_thrust_does_not_exceed_weight():
     """On the ground (mu_z = 0) with roll held at 0, only the pitch can tilt the thrust: a
-    vertical thrust above m g lifts the drone off, so f cos(theta_d) must not exceed m g."""
+    vertical thrust above m g lifts the drone off. F applies the thrust at the state's attitude
+    (which lags eta_d), so f cos(theta) cos(phi) there must not exceed m g; and the commanded
+    pitch must not ask for more either."""
     u = np.empty(4)
     kx = kd = np.ones(3)
-    for ref in ([1.0, 0.0, 0.0], [1.0, 0.5, 0.0], [0.0, 1.0, 0.0]):
-        aux_input(state(), np.array([*ref, 0, 0, 0.0]), kx, kd, GROUND_SPACE, M, G, u)
-        assert u[0] * math.cos(u[2]) <= M * G * (1 + 1e-12), ref
+    for ref in ([1.0, 0.0, 0.0], [1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.2, 0.0]):
+        for theta in (0.0, 0.3, -0.2):
+            x = state()
+            x[4] = theta
+            aux_input(x, np.array([*ref, 0, 0, 0.0]), kx, kd, GROUND_SPACE, M, G, u)
+            assert u[0] * math.cos(theta) <= M * G * (1 + 1e-12), (ref, theta)
+            assert u[0] * math.cos(theta) >= M * G * (1 - 1e-12), (ref, theta)  # gravity compensated
+            assert abs(u[2]) < 0.5 * math.pi and u[3] == 0.0
 
 
-@GROUND_AUX_BUG
 @pytest.mark.parametrize("model", ["instant", "second_order"])
 def test_aux_controller_drives_to_reference_on_ground(cfg, model):
     ref = np.array([1.0, 0.5, 0.0, 0.0, 0.0, 0.0])

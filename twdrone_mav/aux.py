@@ -4,9 +4,13 @@ mu = -K_xi (xi - xi_d) - K_xi_dot (xi_dot - xi_dot_d), n = |mu + g e_z|, f = m n
 - Flight (u = [f, 0, theta_d, phi_d]): theta_d = atan(mu_x / (mu_z + g)), phi_d = asin(-mu_y / n),
   yaw 0, exactly as the paper writes it.
 - Ground (u = [f, psi_d, theta_d, 0]): roll is 0, so the lateral demand cannot tilt the thrust; it
-  steers the yaw toward it instead: psi_d = psi + asin(mu_lat / n), and the pitch acts along the
-  vehicle's heading: theta_d = atan(mu_fwd / (mu_z + g)), mu_fwd / mu_lat being mu in the yaw frame
-  (DESIGN.md 3: the paper's literal asin(-mu_y / n) as yaw would steer away from the reference).
+  steers the heading instead (DESIGN.md 3: the paper's literal asin(-mu_y / n) as a yaw steers
+  away from the reference). psi_d points the axle's normal along the horizontal demand
+  [mu_x, mu_y], driving backward rather than turning round when the demand lies behind, and holds
+  the yaw once the demand is below STEER_DEADBAND (its direction is then noise). The pitch acts
+  along the heading, theta_d = atan(mu_fwd / (mu_z + g)), and the thrust compensates gravity at
+  the attitude it acts at in F (eta_j, which lags eta_d): f = m (mu_z + g) / (cos theta cos phi).
+  The lateral demand, which no thrust can produce with roll 0, is not turned into lift.
 """
 from __future__ import annotations
 
@@ -15,10 +19,11 @@ import math
 import numpy as np
 from numba import njit
 
-from .model import predict_step
+from .model import predict_step, wrap_angle
 
 GROUND_SPACE = 0
 FLIGHT_SPACE = 1
+STEER_DEADBAND = 0.02  # m/s^2 of horizontal demand below which the ground law holds its yaw
 
 
 @njit(cache=True)
@@ -27,18 +32,24 @@ def aux_input(x, ref, k_xi, k_xi_dot, space, m, g, u):
     mx = -k_xi[0] * (x[0] - ref[0]) - k_xi_dot[0] * (x[6] - ref[3])
     my = -k_xi[1] * (x[1] - ref[1]) - k_xi_dot[1] * (x[7] - ref[4])
     mz = -k_xi[2] * (x[2] - ref[2]) - k_xi_dot[2] * (x[8] - ref[5])
-    n = math.sqrt(mx * mx + my * my + (mz + g) ** 2)
-    u[0] = m * n
     if space == FLIGHT_SPACE:
+        n = math.sqrt(mx * mx + my * my + (mz + g) ** 2)
+        u[0] = m * n
         u[1] = 0.0
         u[2] = math.atan(mx / (mz + g))
         u[3] = math.asin(max(-1.0, min(1.0, -my / n)))
     else:
         psi = x[3]
-        c, s = math.cos(psi), math.sin(psi)
-        fwd = c * mx + s * my
-        lat = -s * mx + c * my
-        u[1] = psi + math.asin(max(-1.0, min(1.0, lat / n)))
+        turn = 0.0
+        if math.hypot(mx, my) > STEER_DEADBAND:
+            turn = wrap_angle(math.atan2(my, mx) - psi)
+            if turn > 0.5 * math.pi:      # demand behind: reverse instead of turning round
+                turn -= math.pi
+            elif turn < -0.5 * math.pi:
+                turn += math.pi
+        fwd = math.cos(psi) * mx + math.sin(psi) * my
+        u[0] = m * (mz + g) / (math.cos(x[4]) * math.cos(x[5]))
+        u[1] = psi + turn
         u[2] = math.atan(fwd / (mz + g))
         u[3] = 0.0
 

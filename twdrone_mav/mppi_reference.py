@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .aux import FLIGHT_SPACE
+from .aux import FLIGHT_SPACE, STEER_DEADBAND
 from .mppi import noise_offsets
 
 
@@ -130,14 +130,18 @@ def reference_aux(p, x0, ref, space, lo, hi):
     for j in range(p.T):
         xj = x[0]
         mu = -p.k_xi * (xj[0:3] - ref[j, 0:3]) - p.k_xi_dot * (xj[6:9] - ref[j, 3:6])
-        n = np.sqrt(mu[0] ** 2 + mu[1] ** 2 + (mu[2] + g) ** 2)
         if space == FLIGHT_SPACE:
+            n = np.sqrt(mu[0] ** 2 + mu[1] ** 2 + (mu[2] + g) ** 2)
             u = [m * n, 0.0, np.arctan(mu[0] / (mu[2] + g)), np.arcsin(np.clip(-mu[1] / n, -1, 1))]
         else:
+            # heading along the horizontal demand (reverse when it lies behind), pitch along it
             psi = xj[3]
+            turn = 0.0
+            if np.hypot(mu[0], mu[1]) > STEER_DEADBAND:
+                turn = np.angle(np.exp(1j * (np.arctan2(mu[1], mu[0]) - psi)))
+                turn = turn - np.pi if turn > np.pi / 2 else (turn + np.pi if turn < -np.pi / 2 else turn)
             fwd = np.cos(psi) * mu[0] + np.sin(psi) * mu[1]
-            lat = -np.sin(psi) * mu[0] + np.cos(psi) * mu[1]
-            u = [m * n, psi + np.arcsin(np.clip(lat / n, -1, 1)), np.arctan(fwd / (mu[2] + g)), 0.0]
+            u = [m * (mu[2] + g) / (np.cos(xj[4]) * np.cos(xj[5])), psi + turn, np.arctan(fwd / (mu[2] + g)), 0.0]
         out[j] = np.clip(u, lo, hi)
         x = reference_predict(p, x, out[j][None, :])
     return out
