@@ -47,11 +47,12 @@ STATE_STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "ODOME
 
 
 # -- helpers ---------------------------------------------------------------------------------
-def sim(out: Path, *extra, timeout=150):
+def sim(out: Path, *extra, timeout=150, env=None):
     """`twdrone sim --out OUT --quiet --no-plots EXTRA...`; returns (completed process, summary)."""
     t0 = time.monotonic()
     proc = subprocess.run([*CLI, "sim", "--out", str(out), "--quiet", "--no-plots", *extra],
-                          cwd=REPO, capture_output=True, text=True, timeout=timeout)
+                          cwd=REPO, capture_output=True, text=True, timeout=timeout,
+                          env=None if env is None else {**os.environ, **env})
     print(f"twdrone sim {' '.join(extra)}: {time.monotonic() - t0:.1f} s wall, rc {proc.returncode}")
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc, json.loads((out / "summary.json").read_text())
@@ -225,33 +226,42 @@ def test_sim_lockstep_torque_output(tmp_path):
 
 
 # -- 3: real time ----------------------------------------------------------------------------
-# The loop's timing, not the planner's speed, is under test: a third of the samples keeps the
-# planning time well inside the 20 ms period even with this 2-core machine shared (with the full
-# K = 1500 and other jobs running, planning alone takes ~20 ms here and most cycles overrun;
-# benchmarks/sim_sweep.py --realtime measures the default config).
+# The loop's timing, not the planner's speed, is under test: a third of the samples, on one
+# numba thread, keeps planning well inside the 20 ms period even with this 2-core machine shared.
+# (Measured here with another job using 1.2 cores: the default K = 1500 on 2 threads planned in
+# ~20 ms p50 and overran 50-75 % of the cycles; K = 500 on 2 threads 3-50 %, with p99 ~25-45 ms
+# as a parallel kernel waits for its descheduled thread; K = 500 on 1 thread 0 %, p99 ~10 ms.
+# benchmarks/sim_sweep.py --realtime measures the default config.)
 REALTIME_PLANNER = ("--set", "planner.K=500", "--set", "planner.k_aux=100")
+REALTIME_ENV = {"NUMBA_NUM_THREADS": "1"}
 
 
 def test_sim_realtime_keeps_the_cycle_rate(tmp_path):
     duration, dt = 4.0, 0.02
-    _, s = sim(tmp_path, "--realtime", "--set", f"scenario.duration={duration}", *REALTIME_PLANNER)
+    _, s = sim(tmp_path, "--realtime", "--set", f"scenario.duration={duration}", *REALTIME_PLANNER,
+               env=REALTIME_ENV)
     n = round(duration / dt)
     overrun_pct = 100.0 * s["overruns"] / max(s["cycles"], 1)
     print(f"real time: {s['cycles']} cycles, {s['overruns']} overruns ({overrun_pct:.1f} %), "
           f"duration {s['duration_s']:.3f} s, jitter ms {s['loop_jitter_ms']}, "
           f"plan ms {s['plan_ms']}")
-    assert abs(s["cycles"] - n) <= 0.02 * n
-    assert s["duration_s"] == pytest.approx(duration, rel=0.1)  # deadlines skipped make it longer
-    assert set(s["loop_jitter_ms"]) == {"p50", "p99", "max"}
-    assert s["loop_jitter_ms"]["p50"] < 1e3 * dt
-    assert overrun_pct < 20.0  # DESIGN's <= 1 % is for an idle machine, not this shared one
-    assert s["stopped_by"] == "duration" and s["safe_action_cycles"] == 0
-    assert s["stop"] == {"landed": True, "disarmed": True, "problems": []}
     truth = json.loads((tmp_path / "sitl_truth.json").read_text())
-    assert truth["on_ground"] and not truth["armed"] and truth["counters"]["failsafes"] == 0
     records = read_cycles(tmp_path / "log.mcap")
+    wall = records[-1]["t_wall"] - records[0]["t_wall"]
+    print(f"  loop wall span {wall:.3f} s; SITL lag resyncs {truth['counters']['lag_resyncs']} "
+          f"(the SITL's own sim time falls behind under load: duration_s is vehicle time)")
+    assert abs(s["cycles"] - n) <= 0.02 * n
     assert len(records) == s["cycles"]
+    # skipped deadlines (a planning step longer than 2 dt) make the run longer, never shorter
+    assert duration - dt - 0.01 <= wall < 1.1 * duration, wall
+    assert set(s["loop_jitter_ms"]) == {"p50", "p99", "max"}
+    assert s["loop_jitter_ms"]["p50"] < 1e3 * dt, s["loop_jitter_ms"]
+    assert overrun_pct < 20.0  # DESIGN's <= 1 % is for an idle machine, not this shared one
     assert sum(r["planner"]["overrun"] for r in records) == s["overruns"]
+    assert s["stopped_by"] == "duration" and s["safe_action_cycles"] == 0, s["stopped_by"]
+    assert s["stop"] == {"landed": True, "disarmed": True, "problems": []}, s["stop"]
+    assert truth["on_ground"] and not truth["armed"], truth
+    assert truth["counters"]["failsafes"] == 0, truth["counters"]
 
 
 # -- 4: stale telemetry ----------------------------------------------------------------------
