@@ -1,7 +1,7 @@
 """Success rate of the paper scenario over seeds, end to end over MAVLink: `twdrone sim` per run.
 
     python benchmarks/sim_sweep.py [--seeds 10] [--variant NAME:KEY=VAL,KEY=VAL ...]
-                                   [--realtime] [--out-root DIR] [--json FILE] [--config F]
+                                   [--realtime] [--out-root DIR] [--json [FILE]] [--config F]
 
 Unlike paper_sweep.py (the closed loop in one process), every run here is the real product:
 `python -m twdrone_mav.cli sim --seed N --out DIR/<variant>/seed<N> --quiet --no-plots`, i.e. the
@@ -9,7 +9,7 @@ bundled SITL as a child process, the companion loop over MAVLink on loopback, lo
 --realtime. Each run's summary.json is read back; per variant a markdown table (seed, reached,
 collided, final distance, max altitude, flight time, plan ms p50; with --realtime also overruns
 and loop jitter) and a success line (success = reached the goal without a collision) are
-printed. --json FILE writes every row (and the machine) as JSON.
+printed. --json writes every row (and the machine) as JSON to OUT_ROOT/sweep.json (or FILE).
 
 Default variants: "attitude" (the default config), "torque" (link.output="torque"), "no-aux"
 (planner.k_aux=0, the paper's ablation). A variant's values are TOML, as for `--set`:
@@ -154,7 +154,8 @@ def main(argv=None) -> int:
                     + ", ".join(v.split(":")[0] for v in DEFAULT_VARIANTS) + ")")
     ap.add_argument("--realtime", action="store_true", help="wall-clock sims; report overruns")
     ap.add_argument("--out-root", default="/tmp/twdrone_sweep", help="run folders: ROOT/VARIANT/seedN")
-    ap.add_argument("--json", default=None, metavar="FILE", help="write every row as JSON to FILE ('-': stdout)")
+    ap.add_argument("--json", nargs="?", const="", default=None, metavar="FILE",
+                    help="write every row as JSON to FILE (default OUT_ROOT/sweep.json; '-': stdout)")
     ap.add_argument("--config", default=None, help="base TOML config (default: config/paper.toml)")
     args = ap.parse_args(argv)
     if args.seeds < 1:
@@ -180,7 +181,7 @@ def main(argv=None) -> int:
         print(success_line(name, overrides, rows, args.realtime), flush=True)
     print("\n" + "\n".join(success_line(r["variant"], r["overrides"], r["rows"], args.realtime)
                            for r in results))
-    if args.json:
+    if args.json is not None:
         doc = {"seeds": args.seeds, "realtime": args.realtime, "config": args.config,
                "machine": f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus".strip(),
                "date": time.strftime("%Y-%m-%d"), "wall_s": round(time.monotonic() - t0, 1),
@@ -189,7 +190,10 @@ def main(argv=None) -> int:
         if args.json == "-":
             print(text)
         else:
-            Path(args.json).write_text(text + "\n")
+            path = Path(args.json) if args.json else out_root / "sweep.json"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text + "\n")
+            print(f"\nrows: {path}")
     return 0
 
 

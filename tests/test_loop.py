@@ -232,14 +232,12 @@ def test_sim_lockstep_torque_output(tmp_path):
 # ~20 ms p50 and overran 50-75 % of the cycles; K = 500 on 2 threads 3-50 %, with p99 ~25-45 ms
 # as a parallel kernel waits for its descheduled thread; K = 500 on 1 thread 0 %, p99 ~10 ms.
 # benchmarks/sim_sweep.py --realtime measures the default config.)
-REALTIME_PLANNER = ("--set", "planner.K=500", "--set", "planner.k_aux=100")
-REALTIME_ENV = {"NUMBA_NUM_THREADS": "1"}
+REALTIME_PLANNER = ("--set", "planner.K=500", "--set", "planner.k_aux=100", "--set", "planner.threads=1")
 
 
 def test_sim_realtime_keeps_the_cycle_rate(tmp_path):
     duration, dt = 4.0, 0.02
-    _, s = sim(tmp_path, "--realtime", "--set", f"scenario.duration={duration}", *REALTIME_PLANNER,
-               env=REALTIME_ENV)
+    _, s = sim(tmp_path, "--realtime", "--set", f"scenario.duration={duration}", *REALTIME_PLANNER)
     n = round(duration / dt)
     overrun_pct = 100.0 * s["overruns"] / max(s["cycles"], 1)
     print(f"real time: {s['cycles']} cycles, {s['overruns']} overruns ({overrun_pct:.1f} %), "
