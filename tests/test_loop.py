@@ -571,6 +571,42 @@ def test_sigint_stops_lands_disarms_and_exits_0(tmp_path, start_sitl, procs):
     assert truth["counters"]["failsafes"] == 0  # landed on command, not by the failsafe
 
 
+def test_ctrl_c_in_a_terminal_lands_twdrone_sim_against_a_live_sitl(tmp_path):
+    """A terminal's Ctrl-C signals the whole foreground process group: the SITL child must not
+    die with the controller, or the landing waits 10 s for a vehicle that is gone."""
+    out = tmp_path / "sim"
+    proc = subprocess.Popen([*CLI, "sim", "--out", str(out), "--quiet", "--no-plots", "--realtime",
+                             "--set", "scenario.duration=30"], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        truth_path = out / "sitl_truth.json"
+
+        def armed():
+            try:
+                return json.loads(truth_path.read_text())["armed"]
+            except (OSError, ValueError, KeyError):
+                return False
+
+        assert wait_until(armed, 60.0), "never armed"
+        time.sleep(1.0)
+        t0 = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)  # what the terminal does
+        stdout, stderr = proc.communicate(timeout=30)
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+    print(f"Ctrl-C to exit: {took:.1f} s")
+    assert proc.returncode == 0, stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stopped_by"] == "stopped"
+    assert summary["stop"] == {"landed": True, "disarmed": True, "problems": []}, summary["stop"]
+    truth = json.loads(truth_path.read_text())
+    assert truth["on_ground"] and not truth["armed"] and truth["counters"]["failsafes"] == 0
+    assert took < 8.0
+
+
 # -- 9: signing ----------------------------------------------------------------------------------
 def test_sim_signed_end_to_end(tmp_path):
     key = tmp_path / "mavlink.key"
