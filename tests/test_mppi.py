@@ -23,6 +23,7 @@ from twdrone_mav.params import Obstacle
 
 M, G, E, DT = 0.938, 9.81, 0.1, 0.02
 REST = G * DT
+Z_SWITCH = 1.5 * (math.hypot(0.14, 0.175) - 0.14)  # alpha xi_z,sw of the paper (0.1261 m)
 
 
 def state(**kw):
@@ -349,28 +350,38 @@ def test_aux_controller_on_ground_steers_toward_reference(cfg, model):
     assert d[-1] < 0.6 * math.hypot(1.0, 0.5)
 
 
-def test_aux_ground_thrust_does_not_exceed_weight():
-    """On the ground (mu_z = 0) with roll held at 0, only the pitch can tilt the thrust: a
-    vertical thrust above m g lifts the drone off. F applies the thrust at the state's attitude
-    (which lags eta_d), so f cos(theta) cos(phi) there must not exceed m g; and the commanded
-    pitch must not ask for more either."""
+def test_aux_ground_law_steers_the_heading_and_compensates_gravity():
+    """Ground space: roll 0; the heading turns toward the horizontal demand (reversing when it lies
+    behind); the pitch acts along the heading; the thrust is the paper's m |mu + g e_z|, so with
+    the heading aligned the vertical thrust balances gravity exactly."""
     u = np.empty(4)
     kx = kd = np.ones(3)
-    for ref in ([1.0, 0.0, 0.0], [1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.2, 0.0]):
-        for theta in (0.0, 0.3, -0.2):
-            x = state()
-            x[4] = theta
-            aux_input(x, np.array([*ref, 0, 0, 0.0]), kx, kd, GROUND_SPACE, M, G, u)
-            assert u[0] * math.cos(theta) <= M * G * (1 + 1e-12), (ref, theta)
-            assert u[0] * math.cos(theta) >= M * G * (1 - 1e-12), (ref, theta)  # gravity compensated
-            assert abs(u[2]) < 0.5 * math.pi and u[3] == 0.0
+    # demand straight ahead: no turn, f cos(theta_d) = m g exactly
+    aux_input(state(), np.array([1.0, 0, 0, 0, 0, 0.0]), kx, kd, GROUND_SPACE, M, G, u)
+    assert u[1] == 0.0 and u[3] == 0.0
+    assert u[0] * math.cos(u[2]) == pytest.approx(M * G, rel=1e-12)
+    assert u[2] == pytest.approx(math.atan(1.0 / G), rel=1e-12)
+    # demand to the left: turn left by atan2(0.5, 1)
+    aux_input(state(), np.array([1.0, 0.5, 0, 0, 0, 0.0]), kx, kd, GROUND_SPACE, M, G, u)
+    assert u[1] == pytest.approx(math.atan2(0.5, 1.0), abs=1e-12)
+    assert u[0] == pytest.approx(M * math.sqrt(1.25 + G * G), rel=1e-12)
+    # demand behind and slightly right: reverse (pitch back), small turn, not a U-turn
+    aux_input(state(), np.array([-1.0, -0.2, 0, 0, 0, 0.0]), kx, kd, GROUND_SPACE, M, G, u)
+    assert u[1] == pytest.approx(math.atan2(-0.2, -1.0) + math.pi, abs=1e-12)
+    assert u[2] < 0.0
+    # no demand: hold the yaw, hover thrust
+    aux_input(state(psi=0.7), np.array([0, 0, 0, 0, 0, 0.0]), kx, kd, GROUND_SPACE, M, G, u)
+    assert u[1] == 0.7 and u[2] == 0.0 and u[0] == pytest.approx(M * G, rel=1e-12)
 
 
 @pytest.mark.parametrize("model", ["instant", "second_order"])
 def test_aux_controller_drives_to_reference_on_ground(cfg, model):
     ref = np.array([1.0, 0.5, 0.0, 0.0, 0.0, 0.0])
     path = aux_only(cfg, state(), ref, GROUND_SPACE, attitude_models(cfg)[model], 30.0)
-    assert np.max(path[:, 2]) <= GROUND_TOLERANCE   # stays "on the ground" for the selector
+    # the lateral demand lifts it a little while the heading turns (the paper's thrust), never
+    # out of N-Ground, and it ends on the ground
+    assert np.max(path[:, 2]) < 0.5 * Z_SWITCH
+    assert path[-1, 2] <= GROUND_TOLERANCE
     assert np.hypot(path[-1, 0] - 1.0, path[-1, 1] - 0.5) < 0.05
     assert np.hypot(path[-1, 6], path[-1, 7]) < 0.05
 

@@ -8,9 +8,11 @@ mu = -K_xi (xi - xi_d) - K_xi_dot (xi_dot - xi_dot_d), n = |mu + g e_z|, f = m n
   away from the reference). psi_d points the axle's normal along the horizontal demand
   [mu_x, mu_y], driving backward rather than turning round when the demand lies behind, and holds
   the yaw once the demand is below STEER_DEADBAND (its direction is then noise). The pitch acts
-  along the heading, theta_d = atan(mu_fwd / (mu_z + g)), and the thrust compensates gravity at
-  the attitude it acts at in F (eta_j, which lags eta_d): f = m (mu_z + g) / (cos theta cos phi).
-  The lateral demand, which no thrust can produce with roll 0, is not turned into lift.
+  along the heading, theta_d = atan(mu_fwd / (mu_z + g)); the thrust is the paper's gravity
+  compensation f = m n. Its lateral part, which roll 0 cannot realise, lifts f cos(theta) a little
+  above m g while the heading turns: the prior's samples sit just above lift-off, which is what
+  lets them leave the ground (measured: 10/10 paper-scenario seeds with it, 8/10 with a thrust
+  that balances gravity exactly; README, design).
 """
 from __future__ import annotations
 
@@ -32,9 +34,9 @@ def aux_input(x, ref, k_xi, k_xi_dot, space, m, g, u):
     mx = -k_xi[0] * (x[0] - ref[0]) - k_xi_dot[0] * (x[6] - ref[3])
     my = -k_xi[1] * (x[1] - ref[1]) - k_xi_dot[1] * (x[7] - ref[4])
     mz = -k_xi[2] * (x[2] - ref[2]) - k_xi_dot[2] * (x[8] - ref[5])
+    n = math.sqrt(mx * mx + my * my + (mz + g) ** 2)
+    u[0] = m * n
     if space == FLIGHT_SPACE:
-        n = math.sqrt(mx * mx + my * my + (mz + g) ** 2)
-        u[0] = m * n
         u[1] = 0.0
         u[2] = math.atan(mx / (mz + g))
         u[3] = math.asin(max(-1.0, min(1.0, -my / n)))
@@ -48,7 +50,6 @@ def aux_input(x, ref, k_xi, k_xi_dot, space, m, g, u):
             elif turn < -0.5 * math.pi:
                 turn += math.pi
         fwd = math.cos(psi) * mx + math.sin(psi) * my
-        u[0] = m * (mz + g) / (math.cos(x[4]) * math.cos(x[5]))
         u[1] = psi + turn
         u[2] = math.atan(fwd / (mz + g))
         u[3] = 0.0

@@ -141,7 +141,8 @@ def reference_aux(p, x0, ref, space, lo, hi):
                 turn = np.angle(np.exp(1j * (np.arctan2(mu[1], mu[0]) - psi)))
                 turn = turn - np.pi if turn > np.pi / 2 else (turn + np.pi if turn < -np.pi / 2 else turn)
             fwd = np.cos(psi) * mu[0] + np.sin(psi) * mu[1]
-            u = [m * (mu[2] + g) / (np.cos(xj[4]) * np.cos(xj[5])), psi + turn, np.arctan(fwd / (mu[2] + g)), 0.0]
+            n = np.sqrt(mu[0] ** 2 + mu[1] ** 2 + (mu[2] + g) ** 2)
+            u = [m * n, psi + turn, np.arctan(fwd / (mu[2] + g)), 0.0]
         out[j] = np.clip(u, lo, hi)
         x = reference_predict(p, x, out[j][None, :])
     return out
