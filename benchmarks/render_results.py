@@ -82,9 +82,33 @@ def render_sim(d):
         plan = statistics.median(r["plan_ms_p50"] for r in rows)
         over = sum(r.get("overruns", 0) for r in rows)
         cyc = sum(r.get("cycles", 0) for r in rows)
-        lines.append(f"| {v['name']} | {succ}/{n} | {reached}/{n} | {coll}/{n} | {flew}/{n} | {med:.3f} m | "
+        lines.append(f"| {v['variant']} | {succ}/{n} | {reached}/{n} | {coll}/{n} | {flew}/{n} | {med:.3f} m | "
                      f"{plan:.2f} | {over}/{cyc} ({100.0 * over / max(cyc, 1):.2f} %) |")
     return "\n".join(lines)
+
+
+def log_size_line():
+    """MB of log per minute of flight, from the lockstep MAVLink sweep's runs."""
+    d = load("sim_lockstep.json")
+    if not d:
+        return ""
+    rates = []
+    for v in d["variants"]:
+        for r in v["rows"]:
+            size, dur = r.get("log_bytes"), r.get("duration_s")
+            if size is None and "out" in r:
+                p = Path(r["out"]) / "summary.json"
+                if p.exists():
+                    s = json.loads(p.read_text())
+                    size, dur = s["log"]["bytes"], s["duration_s"]
+            if size and dur:
+                rates.append((v["variant"], size / 1e6 / (dur / 60.0)))
+    out = []
+    for name in dict.fromkeys(n for n, _ in rates):
+        vals = [x for n, x in rates if n == name]
+        out.append(f"{name}: {statistics.median(vals):.1f} MB per minute (median of {len(vals)} runs, "
+                   f"{min(vals):.1f}-{max(vals):.1f})")
+    return "Log size (zstd chunks, raw MAVLink included): " + "; ".join(out) + "."
 
 
 def jitter_table():
@@ -96,6 +120,7 @@ def jitter_table():
 
 if __name__ == "__main__":
     for title, body in (("In process", inprocess_table()), ("Over MAVLink", sim_tables()),
-                        ("Planner timing", bench_table()), ("Logging", jitter_table())):
+                        ("Planner timing", bench_table()), ("Logging", jitter_table()),
+                        ("Log size", log_size_line())):
         if body:
             print(f"### {title}\n\n{body}\n")

@@ -104,6 +104,8 @@ def run_one(variant: str, overrides: list[str], seed: int, out_root: Path, realt
         "overruns": s["overruns"],
         "overrun_pct": 100.0 * s["overruns"] / cycles,
         "stopped_by": s["stopped_by"],
+        "duration_s": s["duration_s"],
+        "log_bytes": (s.get("log") or {}).get("bytes"),
     })
     if "loop_jitter_ms" in s:
         row["jitter_ms_p99"] = s["loop_jitter_ms"]["p99"]
