@@ -17,6 +17,7 @@ read by the link's own thread and logging runs on the logger's thread, so a cycl
 """
 from __future__ import annotations
 
+import collections
 import math
 import threading
 import time
@@ -26,8 +27,8 @@ import numpy as np
 
 from .attitude import attitude_torque
 from .errors import LinkError, LinkTimeout
-from .model import MODE_NAMES
-from .mppi import SPACE_NAMES, Planner
+from .model import INSTANT_ATTITUDE, MODE_NAMES, predict_step
+from .mppi import SPACE_NAMES, Planner, attitude_transition
 from .record import state_dict, vec
 
 SAFE_THRUST_FRACTION = 0.85   # of m g: level and descend slowly while telemetry is bad
@@ -79,6 +80,8 @@ class CompanionLoop:
         self._setpoint = (0.0, np.zeros(3))          # (f, eta_d) for the real-time torque thread
         self._setpoint_lock = threading.Lock()
         self._prev_seq = None
+        self._plan_s = collections.deque(maxlen=25)   # recent planning times (latency estimate)
+        self._last_cmd = np.zeros(4)                  # [f, eta_d] the vehicle is flying now
         self._t_last = None                           # vehicle stamp of the last state used
         self._last_yaw = 0.0                          # of the last finite state (safe action)
 
@@ -129,6 +132,7 @@ class CompanionLoop:
 
     def _enter_offboard(self, first):
         level = np.array([first.x[3], 0.0, 0.0])
+        self._last_cmd = np.array([0.0, *level])
 
         def idle():
             self._send(0.0, level, first.x, first.t_vehicle)
@@ -189,11 +193,12 @@ class CompanionLoop:
         return None
 
     def _plan_cycle(self, step, sample, t_wall, res, deadline):
-        x = sample.x
-        self._last_yaw = float(x[3])
-        t_plan = sample.t_vehicle - res.t_vehicle_start
+        self._last_yaw = float(sample.x[3])
+        x, delay = self._compensate_latency(sample)
+        t_plan = sample.t_vehicle - res.t_vehicle_start + delay
         crc = self.planner.warm_start_crc()
         plan = self.planner.plan(x, t_plan, step)
+        self._plan_s.append(plan.stats["plan_ms"] * 1e-3)
         u = plan.u
         overrun = not self.lockstep and time.monotonic() > deadline + self.dt
         late = None  # index into the previous plan of the input sent instead (overrun; replay)
@@ -203,13 +208,15 @@ class CompanionLoop:
             res.overruns += 1
         self._prev_seq = plan.u_seq
         f, eta_d = float(u[0]), u[1:4].copy()
-        tau = self._send(f, eta_d, x, sample.t_vehicle)
+        tau = self._send(f, eta_d, sample.x, sample.t_vehicle)
+        self._last_cmd = np.array([f, *eta_d])
         res.planned += 1
         res.plan_ms.append(plan.stats["plan_ms"])
         ref = self.planner.reference.sample([t_plan])[0]
         return {
             "cycle": step, "t_sim": sample.t_vehicle, "t_wall": t_wall, "t_plan": t_plan,
             "state": state_dict(x),
+            "measured": state_dict(sample.x) if delay else None, "latency_s": delay,
             "reference": {"xi_d": vec(ref[0:3]), "xi_dot_d": vec(ref[3:6])},
             "mode": MODE_NAMES[plan.mode], "input_space": SPACE_NAMES[plan.space],
             "command": {"f": f, "eta_d": vec(eta_d), "tau": None if tau is None else vec(tau),
@@ -221,6 +228,24 @@ class CompanionLoop:
             "replay": {"seed": self.planner.seed, "step": step, "u_prev_crc": crc},
             "safety": None,
         }
+
+    def _compensate_latency(self, sample):
+        """Real time: the command acts `delay` after the measured state (the telemetry's age plus
+        the planning time, median of the last cycles). Predict the state that far ahead with the
+        planner's own model F under the command the vehicle is flying, and plan from there.
+        Lockstep: the vehicle waits for the command, so there is no delay."""
+        if self.lockstep or not self.cfg.link.latency_compensation:
+            return sample.x, 0.0
+        plan_s = float(np.median(self._plan_s)) if self._plan_s else 0.0
+        delay = min(max(time.monotonic() - sample.t_received, 0.0) + plan_s, self.dt)
+        if delay <= 0.0:
+            return sample.x, 0.0
+        att = (attitude_transition(self.cfg.attitude.k_eta, self.cfg.attitude.k_eta_dot, delay)
+               if self.cfg.planner.attitude_model == "second_order" else INSTANT_ATTITUDE)
+        v = self.cfg.vehicle
+        out = np.empty(12)
+        predict_step(sample.x, self._last_cmd, att, v.m, v.g, v.e, delay, v.g * self.dt, out)
+        return out, delay
 
     def _safe_cycle(self, step, sample, problem, t_wall):
         x = sample.x if np.all(np.isfinite(sample.x)) else None

@@ -178,6 +178,7 @@ class Link:
     heartbeat_timeout: float = 5.0
     telemetry_timeout: float = 0.2
     signing_key_file: str = ""
+    latency_compensation: bool = True
 
     def check(self):
         _in_range("link.system_id", self.system_id, 1, 255)
