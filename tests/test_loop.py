@@ -312,7 +312,8 @@ def test_stale_telemetry_holds_level_then_ends_the_run(start_sitl):
     assert reaction < timeout + dt + 0.1, f"the safe action came {reaction:.3f} s after the cut"
     assert TELEMETRY_LOST_S - dt < safe[-1]["t_wall"] - t_stale < TELEMETRY_LOST_S + 3 * dt + 0.1
     # level, at the last heading seen, 0.85 m g
-    yaw = records[first - 1]["state"]["eta"][0]
+    last = records[first - 1]  # the heading measured last (state is the latency-compensated input)
+    yaw = (last.get("measured") or last["state"])["eta"][0]
     for r in safe:
         assert r["command"]["f"] == pytest.approx(SAFE_THRUST_FRACTION * cfg.vehicle.m * cfg.vehicle.g)
         assert r["command"]["eta_d"] == pytest.approx([yaw, 0.0, 0.0], abs=0.02)

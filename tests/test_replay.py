@@ -204,6 +204,15 @@ def _group_alive(pgid: int) -> list[int]:
     return alive
 
 
+def _why_it_ended(out, proc):
+    """For a failure message: how the sim ended, from its summary (if it wrote one)."""
+    try:
+        s = json.loads((out / "summary.json").read_text())
+        return f"exit {proc.poll()}, stopped_by={s['stopped_by']!r}, cycles={s['cycles']}"
+    except (OSError, ValueError, KeyError):
+        return f"exit {proc.poll()}, no summary"
+
+
 def test_kill_9_of_a_realtime_run_is_recovered_and_replays(tmp_path, capsys):
     out = tmp_path / "killed"
     log = out / "log.mcap"
@@ -219,7 +228,8 @@ def test_kill_9_of_a_realtime_run_is_recovered_and_replays(tmp_path, capsys):
             time.sleep(0.1)
         t_log = time.monotonic()
         while True:  # ~4 s after the log appeared, once cycles are being written
-            assert proc.poll() is None and time.monotonic() < deadline, "no cycles were logged"
+            assert proc.poll() is None and time.monotonic() < deadline, (
+                "no cycles were logged: " + _why_it_ended(out, proc))
             if time.monotonic() - t_log >= 4.0:
                 try:
                     if read_cycles(log):
