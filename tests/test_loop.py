@@ -235,9 +235,13 @@ def test_sim_lockstep_torque_output(tmp_path):
 REALTIME_PLANNER = ("--set", "planner.K=500", "--set", "planner.k_aux=100", "--set", "planner.threads=1")
 
 
-def test_sim_realtime_keeps_the_cycle_rate(tmp_path):
+@pytest.mark.parametrize("output", ["attitude", "torque"])
+def test_sim_realtime_keeps_the_cycle_rate(tmp_path, output):
+    """Real time, both outputs (with "torque" the companion's attitude thread must already stream
+    when offboard is asked for, or the vehicle refuses it)."""
     duration, dt = 4.0, 0.02
-    _, s = sim(tmp_path, "--realtime", "--set", f"scenario.duration={duration}", *REALTIME_PLANNER)
+    _, s = sim(tmp_path, "--realtime", "--set", f"scenario.duration={duration}", *REALTIME_PLANNER,
+               "--set", f'link.output="{output}"')
     n = round(duration / dt)
     overrun_pct = 100.0 * s["overruns"] / max(s["cycles"], 1)
     print(f"real time: {s['cycles']} cycles, {s['overruns']} overruns ({overrun_pct:.1f} %), "

@@ -99,12 +99,15 @@ class CompanionLoop:
         if self._stop.is_set():  # stopped (Ctrl-C) while connecting: never arm
             res.stopped_by = "stopped"
             return res
-        self._enter_offboard(first)
         att_thread = None
         if self.torque and not self.lockstep:
+            # the torque stream must already run when offboard is asked for (the PX4 rule)
+            with self._setpoint_lock:
+                self._setpoint = (0.0, np.array([first.x[3], 0.0, 0.0]))
             att_thread = threading.Thread(target=self._torque_loop, name="attitude", daemon=True)
             att_thread.start()
         try:
+            self._enter_offboard(first)
             self._cycles(res)
         finally:
             self._stop.set()
