@@ -85,6 +85,9 @@ def main_sitl(args) -> int:
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGINT):
             previous[sig] = signal.signal(sig, lambda *_: stop.set())
+    parent = getattr(args, "parent", None)
+    if parent:
+        threading.Thread(target=_watch_parent, args=(parent, stop), daemon=True).start()
     truth_path = getattr(args, "truth", None)
     mode = "lockstep" if args.lockstep else "real time"
     signed = ", signed" if server.signed else ""
@@ -98,6 +101,14 @@ def main_sitl(args) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return 0
+
+
+def _watch_parent(pid: int, stop: threading.Event, period: float = 0.5) -> None:
+    """Stop when the process that started us is gone (`twdrone sim` killed with kill -9 would
+    otherwise leave an orphaned real-time SITL running)."""
+    while not stop.wait(period):
+        if os.getppid() != pid:
+            stop.set()
 
 
 def main(argv=None) -> int:

@@ -188,6 +188,20 @@ def test_a_truncated_log_replays_its_cycles_and_repairs(lockstep_run, tmp_path, 
     assert rc == 0 and "no footer" not in out
 
 
+def _running_with(text: str) -> list[int]:
+    """Running processes whose command line contains text."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit() and int(d.name) != os.getpid():
+            try:
+                if text in (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace") \
+                        and (d / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
+                    found.append(int(d.name))
+            except OSError:
+                continue
+    return found
+
+
 def _group_alive(pgid: int) -> list[int]:
     """Processes of the group that are still running (not gone, not zombies)."""
     alive = []
@@ -238,13 +252,16 @@ def test_kill_9_of_a_realtime_run_is_recovered_and_replays(tmp_path, capsys):
                     pass
             time.sleep(0.25)
         t_kill = time.time()
-        os.killpg(pgid, signal.SIGKILL)  # the controller and its SITL child, outright
+        os.killpg(pgid, signal.SIGKILL)  # the controller, outright
         proc.wait(10)
+        # the SITL child runs in its own process group (a terminal's Ctrl-C must not kill it
+        # before the controller has landed); it notices its parent is gone and exits
         for _ in range(50):
-            if not _group_alive(pgid):
+            if not _group_alive(pgid) and not _running_with(str(out)):
                 break
             time.sleep(0.1)
-        assert not _group_alive(pgid), "the SITL child outlived the kill"
+        assert not _group_alive(pgid), "the controller outlived the kill"
+        assert not _running_with(str(out)), "the SITL child outlived its killed parent"
     finally:
         if proc.poll() is None or _group_alive(pgid):
             try:
@@ -252,6 +269,8 @@ def test_kill_9_of_a_realtime_run_is_recovered_and_replays(tmp_path, capsys):
             except ProcessLookupError:
                 pass
             proc.wait(10)
+        for pid in _running_with(str(out)):  # never leave a real-time SITL behind
+            os.kill(pid, signal.SIGKILL)
     run = load_log(log)
     assert not run.complete
     cycles = run.cycles

@@ -30,6 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)
     p.add_argument("--listen", default="udpin:127.0.0.1:14540", help="MAVLink URL to serve on")
     p.add_argument("--lockstep", action="store_true", help="advance one control period per setpoint")
+    p.add_argument("--parent", type=int, default=None, metavar="PID",
+                   help="exit when process PID (the one that started the SITL) is gone")
     p.add_argument("--truth", default=None, metavar="FILE",
                    help="write the ground truth as JSON to FILE every second and on exit")
 

@@ -29,7 +29,7 @@ class SitlProcess:
         self.truth_path = out / "sitl_truth.json"
         self.log_path = out / "sitl.log"
         cmd = [sys.executable, "-m", "sitl", "--listen", "udpin:127.0.0.1:0",
-               "--truth", str(self.truth_path)]
+               "--truth", str(self.truth_path), "--parent", str(os.getpid())]
         if args.config:
             cmd += ["--config", args.config]
         for item in args.overrides:
