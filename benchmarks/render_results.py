@@ -112,10 +112,16 @@ def log_size_line():
 
 
 def jitter_table():
-    d = load("log_jitter.json")
-    if not d:
+    rows = load("log_jitter.json")
+    if not rows:
         return ""
-    return "```\n" + json.dumps(d, indent=1) + "\n```"
+    lines = ["| run | cycles | jitter p50 / p99 / max (ms) | deadline misses | log call p50 / p99 (us) | dropped |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['run']} | {r['cycles']} | {r['jitter_p50_ms']:.2f} / {r['jitter_p99_ms']:.2f} / "
+                     f"{r['jitter_max_ms']:.2f} | {r['deadline_misses']} | {r['log_call_p50_us']:.1f} / "
+                     f"{r['log_call_p99_us']:.1f} | {r['dropped']} |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
