@@ -69,8 +69,10 @@ def sim_tables():
 
 def render_sim(d):
     variants = d["variants"] if isinstance(d, dict) and "variants" in d else d
-    lines = ["| variant | success | reached goal | collided | flew over | final distance (median) | plan ms p50 | overruns |",
-             "|---|---|---|---|---|---|---|---|"]
+    realtime = isinstance(d, dict) and d.get("realtime")
+    head = "| variant | success | reached goal | collided | flew over | final distance (median) | plan ms p50 | overruns |"
+    lines = [head + (" loop jitter p99 ms (median) | compensated latency ms (median) |" if realtime else ""),
+             "|---|---|---|---|---|---|---|---|" + ("---|---|" if realtime else "")]
     for v in variants:
         rows = v["rows"]
         n = len(rows)
@@ -82,8 +84,14 @@ def render_sim(d):
         plan = statistics.median(r["plan_ms_p50"] for r in rows)
         over = sum(r.get("overruns", 0) for r in rows)
         cyc = sum(r.get("cycles", 0) for r in rows)
-        lines.append(f"| {v['variant']} | {succ}/{n} | {reached}/{n} | {coll}/{n} | {flew}/{n} | {med:.3f} m | "
-                     f"{plan:.2f} | {over}/{cyc} ({100.0 * over / max(cyc, 1):.2f} %) |")
+        line = (f"| {v['variant']} | {succ}/{n} | {reached}/{n} | {coll}/{n} | {flew}/{n} | {med:.3f} m | "
+                f"{plan:.2f} | {over}/{cyc} ({100.0 * over / max(cyc, 1):.2f} %) |")
+        if realtime:
+            jit = [r["jitter_ms_p99"] for r in rows if "jitter_ms_p99" in r]
+            lat = [r["latency_ms_p50"] for r in rows if "latency_ms_p50" in r]
+            line += (f" {statistics.median(jit):.2f} |" if jit else " - |")
+            line += (f" {statistics.median(lat):.1f} |" if lat else " - |")
+        lines.append(line)
     return "\n".join(lines)
 
 

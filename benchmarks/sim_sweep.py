@@ -109,6 +109,8 @@ def run_one(variant: str, overrides: list[str], seed: int, out_root: Path, realt
     })
     if "loop_jitter_ms" in s:
         row["jitter_ms_p99"] = s["loop_jitter_ms"]["p99"]
+    if "latency_compensated_ms" in s:
+        row["latency_ms_p50"] = s["latency_compensated_ms"]["p50"]
     return row
 
 

@@ -12,7 +12,6 @@ import os
 import platform
 import time
 
-import numba
 import numpy as np
 
 from .mppi import Planner
@@ -29,11 +28,13 @@ STATES = (
 )
 
 
-def time_planner(cfg, K, T, repeats):
-    k_aux = K // 5
-    c = load_config(None, [f"planner.K={K}", f"planner.k_aux={k_aux}", f"planner.horizon={T}"]) \
-        if cfg is None else cfg
-    planner = Planner(c)
+def grid_config(K, T, threads=0):
+    return load_config(None, [f"planner.K={K}", f"planner.k_aux={K // 5}", f"planner.horizon={T}",
+                              f"planner.threads={threads}"])
+
+
+def time_planner(K, T, repeats, threads=0):
+    planner = Planner(grid_config(K, T, threads))
     planner.warmup()
     times = []
     for i in range(repeats):
@@ -41,12 +42,11 @@ def time_planner(cfg, K, T, repeats):
         t0 = time.perf_counter()
         planner.plan(x, t, i)
         times.append(time.perf_counter() - t0)
-    return _row("numba", K, T, times)
+    return {**_row("numba", K, T, times), "threads": planner.threads}
 
 
 def time_reference(K, T, repeats):
-    cfg = load_config(None, [f"planner.K={K}", f"planner.k_aux={K // 5}", f"planner.horizon={T}"])
-    planner = Planner(cfg)
+    planner = Planner(grid_config(K, T))
     times = []
     for i in range(repeats):
         x, t = STATES[i % len(STATES)]
@@ -64,21 +64,21 @@ def _row(impl, K, T, times):
             "ns_per_sample_step": round(p50 * 1e6 / (K * T), 2), "repeats": len(times)}
 
 
-def run_bench(repeats=30, quick=False):
+def run_bench(repeats=30, quick=False, threads=0):
     grid_k = (500, 1500) if quick else GRID_K
     grid_t = (50,) if quick else GRID_T
-    rows = [time_planner(None, K, T, repeats) for K in grid_k for T in grid_t]
+    rows = [time_planner(K, T, repeats, threads) for K in grid_k for T in grid_t]
     base_k, base_t = (500, 50) if quick else (1500, 100)
     rows.append(time_reference(base_k, base_t, max(3, repeats // 6)))
     return rows
 
 
 def main_bench(args) -> int:
-    rows = run_bench(args.repeats, args.quick)
+    rows = run_bench(args.repeats, args.quick, args.threads)
     if args.json:
         print(json.dumps(rows, indent=1))
         return 0
-    print(f"planning step, {numba.get_num_threads()} numba threads, {os.cpu_count()} cpus, "
+    print(f"planning step, {rows[0]['threads']} numba threads, {os.cpu_count()} cpus, "
           f"{platform.machine()}, {time.strftime('%Y-%m-%d %H:%M')}")
     print(f"{'impl':<6} {'K':>5} {'T':>4} {'p50 ms':>8} {'p99 ms':>8} {'ns/sample-step':>15}")
     for r in rows:

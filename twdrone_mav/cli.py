@@ -54,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print a JSON list of rows")
     p.add_argument("--repeats", type=int, default=30, help="timed planning steps per grid point")
     p.add_argument("--quick", action="store_true", help="a small grid (for smoke tests)")
+    p.add_argument("--threads", type=int, default=0, help="numba threads (planner.threads; 0 = every core)")
     return parser
 
 

@@ -45,6 +45,7 @@ class LoopResult:
     safe_cycles: int = 0
     plan_ms: list = field(default_factory=list)
     jitter_ms: list = field(default_factory=list)
+    latency_ms: list = field(default_factory=list)
     stopped_by: str = "duration"
     t_vehicle_start: float = math.nan
     t_vehicle_end: float = math.nan
@@ -199,6 +200,8 @@ class CompanionLoop:
         self._last_yaw = float(sample.x[3])
         x, delay = self._compensate_latency(sample)
         t_plan = sample.t_vehicle - res.t_vehicle_start + delay
+        if delay:
+            res.latency_ms.append(1e3 * delay)
         crc = self.planner.warm_start_crc()
         plan = self.planner.plan(x, t_plan, step)
         self._plan_s.append(plan.stats["plan_ms"] * 1e-3)

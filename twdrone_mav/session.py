@@ -118,6 +118,10 @@ def make_summary(cfg, result, truth, log_stats, link_counters) -> dict:
         "version": __version__,
         "config": cfg.to_dict(),
     })
+    if result.latency_ms:
+        lat = np.asarray(result.latency_ms)
+        summary["latency_compensated_ms"] = {"p50": float(np.percentile(lat, 50)),
+                                             "p99": float(np.percentile(lat, 99))}
     if result.jitter_ms:
         j = np.asarray(result.jitter_ms)
         summary["loop_jitter_ms"] = {"p50": float(np.percentile(j, 50)),
