@@ -54,7 +54,12 @@ def bench_table():
     fast = next(r for r in rows if r["impl"] == "numba" and r["K"] == base["K"] and r["T"] == base["T"])
     lines.append("")
     lines.append(f"numba / NumPy speed-up at K = {base['K']}, T = {base['T']}: "
-                 f"{base['p50_ms'] / fast['p50_ms']:.0f}x (medians).")
+                 f"{base['p50_ms'] / fast['p50_ms']:.0f}x (medians, {fast.get('threads', '?')} threads).")
+    one = load("bench_threads1.json")
+    if one:
+        r = next(r for r in one if r["impl"] == "numba" and r["K"] == 1500 and r["T"] == 100)
+        lines.append(f"With one numba thread (`twdrone bench --threads 1`): K = 1500, T = 100 p50 "
+                     f"{r['p50_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms.")
     return "\n".join(lines)
 
 
