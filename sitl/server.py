@@ -459,7 +459,10 @@ class SitlServer:
 
     def _send_sys_status(self):
         errors = min(self.counters["garbage"] + self.counters["nan"], 0xFFFF)
-        self.conn.mav.sys_status_send(_SYS_SENSORS, _SYS_SENSORS, _SYS_SENSORS, 0, 0xFFFF, -1, -1,
+        # health also says "no geofence breach" (there is no fence): GCSs such as MAVProxy
+        # otherwise announce a breach
+        health = _SYS_SENSORS | mavlink.MAV_SYS_STATUS_GEOFENCE
+        self.conn.mav.sys_status_send(_SYS_SENSORS, _SYS_SENSORS, health, 0, 0xFFFF, -1, -1,
                                       0, errors, 0, 0, 0, 0)
 
     def _send_autopilot_version(self):
