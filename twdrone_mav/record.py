@@ -8,6 +8,8 @@ world frame (NWU, z up; angles eta = [psi, theta, phi]). Keys:
     t_sim        float   vehicle time of the state (s; sim time in lockstep)
     t_wall       float   time.time() when the cycle started
     state        {xi: [3], eta: [3], xi_dot: [3], eta_dot: [3]}   the state the planner saw
+    measured     the telemetry's state, when real-time latency compensation predicted `state`
+                 from it (else None); latency_s: float, the delay it compensated (0 in lockstep)
     reference    {xi_d: [3], xi_dot_d: [3]}                      at t_plan
     t_plan       float   the reference time the planner used (s since the run's start)
     mode         str     "O-Ground" | "N-Ground" | "Flight" (eq. 4)
