@@ -60,7 +60,8 @@ def rollout_cost(x0, space, prior, pool, off, std, lo, hi, ref, w, obstacles, ph
                  positions):
     """Roll one sample out with F and return its cost; the six cost terms go into terms (6,).
 
-    Running cost L(x_j, u_j) for j < T on the state the input is applied to, terminal cost on x_T.
+    The readable one-sample form (predict_trajectory uses it); score_block computes the same over
+    LANES samples at once, and the tests check that the two agree. Running cost L(x_j, u_j) for j < T on the state the input is applied to, terminal cost on x_T.
     w: (18,) packed weights [w_xi 3, w_xi_dot 3, w_xi_term 3, w_xi_dot_term 3, w_u 4, w_obs, 0];
     phys: [m, g, e, dt, rest_speed, lambda/(2 sigma) (4)].
     att: (3, 5) the attitude part of F (model.INSTANT_ATTITUDE, attitude_transition).
@@ -295,8 +296,7 @@ class Planner:
         self.terms = self._terms[:self.K]
         self.weights = np.empty(self.K)
         self.u_aux = np.zeros((self.T, 4))
-        self.u_prev = np.zeros((self.T, 4))
-        self.u_prev[:, 0] = v.m * v.g * 0.0  # start from zero thrust: the drone rests on the ground
+        self.u_prev = np.zeros((self.T, 4))  # first warm start: no thrust, level (it rests)
         self.space_prev = GROUND_SPACE
         self.threads = min(p.threads, numba.config.NUMBA_NUM_THREADS) if p.threads else \
             numba.config.NUMBA_NUM_THREADS
