@@ -44,7 +44,10 @@ def lockstep_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def realtime_run(tmp_path_factory):
-    return _sim(tmp_path_factory.mktemp("realtime"), "--realtime")
+    # a planner far too slow for the 20 ms period (about 44 ms a step on one thread here), so
+    # the run has overruns for certain and the replay of shifted commands is always exercised
+    return _sim(tmp_path_factory.mktemp("realtime"), "--realtime", "--set", "planner.K=12000",
+                "--set", "planner.k_aux=2400", "--set", "planner.threads=1")
 
 
 def _replay(capsys, *argv):
@@ -132,9 +135,8 @@ def test_overrun_shift_is_inferred_from_logs_without_late(realtime_run, tmp_path
     assert all("late" not in (c.get("planner") or {}) for c in read_cycles(old))
     _, summary, report = replay_log(old)
     assert report.ok
+    assert summary["overruns"] > 0 and report.shifted > 0
     assert report.late_inferred == report.shifted
-    if summary["overruns"] == 0:
-        pytest.skip("this real-time run had no overruns")
 
 
 def test_a_command_one_ulp_off_fails_the_check(lockstep_run, tmp_path, capsys):
