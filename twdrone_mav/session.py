@@ -160,12 +160,13 @@ def print_summary(summary: dict, out: Path, file=sys.stdout):
 
 
 class StatusLine:
-    """A live one-line status on stderr (sim time, mode, position, planning ms), ~4 Hz."""
+    """A live status on stderr (sim time, mode, position, planning ms): one line redrawn ~4 Hz on a
+    terminal, a line every 2 s otherwise."""
 
     def __init__(self, period: float = 0.25):
-        self.period = period
-        self.next = 0.0
         self.tty = sys.stderr.isatty()
+        self.period = period if self.tty else 2.0  # a log file gets a line every 2 s
+        self.next = 0.0
 
     def __call__(self, record):
         now = time.monotonic()
@@ -180,7 +181,7 @@ class StatusLine:
                 f"plan {ms:5.2f} ms  cycle {record['cycle']}")
         if self.tty:
             print("\r" + line, end="", file=sys.stderr, flush=True)
-        elif record["cycle"] % 50 == 0:
+        else:
             print(line, file=sys.stderr, flush=True)
 
     def close(self):
