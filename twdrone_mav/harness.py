@@ -14,6 +14,7 @@ from sitl.plant import Plant
 
 from .attitude import attitude_torque
 from .mppi import Planner
+from .reference import goal_reached
 
 
 @dataclass
@@ -34,12 +35,6 @@ class RunResult:
     @property
     def success(self) -> bool:
         return self.reached_goal and self.collisions == 0
-
-
-def goal_reached(x, goal, tol_pos=0.1, tol_speed=0.05) -> tuple[bool, float, float]:
-    dist = float(np.linalg.norm(x[0:3] - np.asarray(goal)))
-    speed = float(np.linalg.norm(x[6:9]))
-    return dist <= tol_pos and speed <= tol_speed, dist, speed
 
 
 def run_closed_loop(cfg, seed: int | None = None, duration: float | None = None,

@@ -5,6 +5,16 @@ import math
 
 import numpy as np
 
+GOAL_DISTANCE_M = 0.1   # "reached the goal": within this of it ...
+GOAL_SPEED_M_S = 0.05   # ... and below this speed (DESIGN.md 4, summary.json)
+
+
+def goal_reached(x, goal) -> tuple[bool, float, float]:
+    """(reached, distance, speed) of the 12-state x against the goal position."""
+    dist = float(np.linalg.norm(np.asarray(x[0:3], dtype=float) - np.asarray(goal, dtype=float)))
+    speed = float(np.linalg.norm(np.asarray(x[6:9], dtype=float)))
+    return bool(dist <= GOAL_DISTANCE_M and speed < GOAL_SPEED_M_S), dist, speed
+
 
 class TrapezoidReference:
     """xi_d(t), xi_dot_d(t): accelerate at `accel` to `vmax`, cruise, decelerate to rest at the goal.

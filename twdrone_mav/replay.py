@@ -34,9 +34,8 @@ from .errors import LogError
 from .log import _Scan, read_log, repair_log
 from .params import ConfigError, config_from_dict
 from .record import CYCLE_TOPIC, state_from_dict
+from .reference import goal_reached
 
-GOAL_DISTANCE_M = 0.1   # reached goal: within this of the goal ...
-GOAL_SPEED_M_S = 0.05   # ... and below this speed, on the last logged state (DESIGN.md 4)
 
 
 # ---------------------------------------------------------------------------------- reading
@@ -104,14 +103,11 @@ def log_summary(run: LoggedRun, cfg) -> dict:
     planner = [r["planner"] for r in planned if r.get("planner")]
     plan_ms = np.array([p["plan_ms"] for p in planner if isinstance(p.get("plan_ms"), (int, float))])
     states = [x for x in (_finite_state(r) for r in cycles) if x is not None]
-    goal = np.asarray(cfg.scenario.goal, dtype=float)
     if states:
-        last = states[-1]
-        dist = float(np.linalg.norm(last[0:3] - goal))
-        speed = float(np.linalg.norm(last[6:9]))
+        reached, dist, speed = goal_reached(states[-1], cfg.scenario.goal)
         max_alt = float(max(x[2] for x in states))
     else:
-        dist = speed = max_alt = None
+        reached, dist, speed, max_alt = False, None, None, None
     idx = [r.get("cycle") for r in cycles]
     t_sim = [r["t_sim"] for r in cycles if isinstance(r.get("t_sim"), (int, float))]
     modes = Counter(r.get("mode") for r in cycles if r.get("mode"))
@@ -129,7 +125,7 @@ def log_summary(run: LoggedRun, cfg) -> dict:
         "safe_action_cycles": sum(safety.values()),
         "safe_actions": dict(safety),
         "null_state_cycles": sum(_finite_state(r) is None for r in cycles),
-        "reached_goal": bool(dist is not None and dist <= GOAL_DISTANCE_M and speed < GOAL_SPEED_M_S),
+        "reached_goal": reached,
         "final_distance_m": dist,
         "final_speed_m_s": speed,
         "max_altitude_m": max_alt,

@@ -21,6 +21,7 @@ from .link import Link
 from .log import McapLogger
 from .loop import CompanionLoop
 from .params import load_config
+from .reference import goal_reached
 
 
 def load_run_config(args, connect: str | None = None):
@@ -95,10 +96,9 @@ def make_summary(cfg, result, truth, log_stats, link_counters) -> dict:
         x = np.full(12, np.nan) if x is None else x
         summary.update({"collisions": None, "collided": None, "min_clearance_m": None,
                         "max_altitude_m": None, "flight_time_s": None, "ground_time_s": None})
-    dist = float(np.linalg.norm(x[0:3] - goal))
-    speed = float(np.linalg.norm(x[6:9]))
+    reached, dist, speed = goal_reached(x, goal)
     summary.update({
-        "reached_goal": bool(dist <= 0.1 and speed <= 0.05),
+        "reached_goal": reached,
         "final_distance_m": dist if math.isfinite(dist) else None,
         "final_speed_m_s": speed if math.isfinite(speed) else None,
         "duration_s": (result.t_vehicle_end - result.t_vehicle_start)
