@@ -464,6 +464,14 @@ class _Scan:
                 yield rec
 
 
+
+def log_is_complete(path) -> bool:
+    """True when the log ends with its footer (closed cleanly); False when it was cut short."""
+    scan = _Scan(path, emit_chunks=True)  # no decompression: only whether the footer is there
+    for _ in scan:
+        pass
+    return scan.complete
+
 def _decode(channel: Channel, data: bytes):
     if channel.message_encoding != "json":
         return data

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import LogError
-from .log import _Scan, read_log, repair_log
+from .log import log_is_complete, read_log, repair_log
 from .params import ConfigError, config_from_dict
 from .record import CYCLE_TOPIC, state_from_dict
 from .reference import goal_reached
@@ -62,10 +62,7 @@ def load_log(path) -> LoggedRun:
         config = json.loads(meta["twdrone.config"]["json"])
     except (KeyError, ValueError):
         raise LogError(f"{path}: the twdrone.config metadata is missing or not JSON") from None
-    scan = _Scan(path, emit_chunks=True)  # no decompression: only whether the footer is there
-    for _ in scan:
-        pass
-    return LoggedRun(path, meta, config, cycles, scan.complete, meta.get("twdrone.stats"))
+    return LoggedRun(path, meta, config, cycles, log_is_complete(path), meta.get("twdrone.stats"))
 
 
 def rebuild_config(run: LoggedRun):
