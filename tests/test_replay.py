@@ -13,13 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
 
 from twdrone_mav.cli import main as cli_main
 from twdrone_mav.errors import LogError
-from twdrone_mav.log import McapLogger, read_cycles
+from twdrone_mav.log import McapLogger, read_cycles, repair_log
 from twdrone_mav.record import CYCLE_TOPIC
 from twdrone_mav.replay import load_log, replay_log
 
@@ -59,31 +56,8 @@ def _replay(capsys, *argv):
 
 
 def _rewrite(src: Path, dst: Path, edit):
-    """Copy an MCAP log record by record; edit(cycle_record) may change a cycle record in place."""
-    cycle_channels = set()
-    with open(src, "rb") as fi, open(dst, "wb") as fo:
-        w = Writer(fo, compression=CompressionType.ZSTD)
-        w.start(profile="twdrone", library="test_replay")
-        schemas, channels = {}, {}
-        for rec in StreamReader(fi).records:
-            if isinstance(rec, Schema):
-                schemas[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
-            elif isinstance(rec, Channel):
-                channels[rec.id] = w.register_channel(rec.topic, rec.message_encoding,
-                                                      schemas.get(rec.schema_id, 0), rec.metadata)
-                if rec.topic == CYCLE_TOPIC:
-                    cycle_channels.add(rec.id)
-            elif isinstance(rec, Metadata):
-                w.add_metadata(rec.name, dict(rec.metadata))
-            elif isinstance(rec, Message):
-                data = rec.data
-                if rec.channel_id in cycle_channels:
-                    msg = json.loads(data)
-                    edit(msg)
-                    data = json.dumps(msg, separators=(",", ":")).encode()
-                w.add_message(channels[rec.channel_id], log_time=rec.log_time, data=data,
-                              publish_time=rec.publish_time, sequence=rec.sequence)
-        w.finish()
+    """Copy an MCAP log; edit(cycle_record) may change a cycle record in place."""
+    repair_log(src, dst, edit_cycle=edit)
 
 
 def _check_against_summary(summary, run_summary, report):

@@ -531,9 +531,11 @@ def read_cycles(path) -> list[dict]:
     return cycles
 
 
-def repair_log(src, dst) -> dict:
+def repair_log(src, dst, edit_cycle=None) -> dict:
     """Write a complete MCAP copy (with summary and indexes) of everything readable in ``src``.
 
+    edit_cycle(record), if given, may change each cycle record in place before it is written
+    (deriving one log from another, e.g. to test replay against a tampered copy).
     Returns {"messages", "metadata", "cycles", "truncated" (src had no footer), "path"}.
     """
     src, dst = os.fspath(src), os.fspath(dst)
@@ -560,7 +562,12 @@ def repair_log(src, dst) -> dict:
                 w.add_metadata(rec.name, dict(rec.metadata))
                 counts["metadata"] += 1
             elif isinstance(rec, Message) and rec.channel_id in channel_ids:
-                w.add_message(channel_ids[rec.channel_id], log_time=rec.log_time, data=rec.data,
+                data = rec.data
+                if edit_cycle is not None and rec.channel_id in cycle_channels:
+                    record = json.loads(data)
+                    edit_cycle(record)
+                    data = json.dumps(record, separators=(",", ":"), allow_nan=False).encode()
+                w.add_message(channel_ids[rec.channel_id], log_time=rec.log_time, data=data,
                               publish_time=rec.publish_time, sequence=rec.sequence)
                 counts["messages"] += 1
                 counts["cycles"] += rec.channel_id in cycle_channels
