@@ -5,7 +5,6 @@ M eta_ddot + C eta_dot = Psi^T tau the closed loop is eta_ddot = -K_eta e - K_et
 """
 from __future__ import annotations
 
-import numpy as np
 from numba import njit
 
 from .model import coriolis_matrix, matvec, psi_matrix, solve, wrap_angle

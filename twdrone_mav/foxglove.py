@@ -8,7 +8,6 @@ takes the message time in integer nanoseconds and is a pure function of its argu
 from __future__ import annotations
 
 import json
-import math
 from importlib import resources
 
 import numpy as np
