@@ -31,6 +31,7 @@ from twdrone_mav.link import Link, StateSample, StopReport
 from twdrone_mav.log import read_cycles
 from twdrone_mav.loop import SAFE_THRUST_FRACTION, TELEMETRY_LOST_S, CompanionLoop
 from twdrone_mav.params import load_config
+from twdrone_mav.sim import stop_process
 
 REPO = Path(__file__).resolve().parent.parent
 CLI = [sys.executable, "-m", "twdrone_mav.cli"]
@@ -133,13 +134,8 @@ class SitlProcess:
 
     def stop(self):
         if self.proc.poll() is None:
-            os.kill(self.proc.pid, signal.SIGCONT)
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+            os.kill(self.proc.pid, signal.SIGCONT)  # a test may have paused it with SIGSTOP
+        stop_process(self.proc)
         self.proc.stdout.close()
         self.err.close()
 

@@ -22,6 +22,17 @@ from .session import load_run_config, print_summary, run_session
 SITL_START_TIMEOUT_S = 30.0
 
 
+def stop_process(proc, timeout: float = 10.0) -> None:
+    """SIGTERM a child (the SITL writes its last truth and closes), SIGKILL it if it hangs."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
 class SitlProcess:
     """The bundled SITL as a child process; a context manager that always stops it."""
 
@@ -79,13 +90,8 @@ class SitlProcess:
             return None
 
     def stop(self):
-        if self.proc and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        if self.proc:
+            stop_process(self.proc)
 
     def __exit__(self, *exc):
         self.stop()
