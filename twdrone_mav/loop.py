@@ -145,8 +145,7 @@ class CompanionLoop:
 
     def _cycles(self, res: LoopResult):
         n_cycles = int(round(self.duration / self.dt))
-        t0_wall = time.monotonic()
-        deadline = t0_wall
+        deadline = time.monotonic()
         bad_since = None
         sample = self.link.latest_state()
         self._t_last = sample.t_vehicle

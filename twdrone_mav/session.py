@@ -49,13 +49,9 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     loop = CompanionLoop(cfg, link, lockstep=lockstep, logger=logger, status=status,
                          land_at_end=land_at_end)
     previous = {s: signal.signal(s, lambda *_: loop.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
-    error = None
     try:
         link.open()
         result = loop.run()
-    except BaseException as exc:
-        error = exc
-        result = None
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
@@ -64,8 +60,6 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
         link_counters = link.counters()
         link.close()  # first: no traffic reaches the tap of a closed logger
         log_stats = logger.close()
-    if error is not None:
-        raise error
     truth = truth_reader() if truth_reader else None
     summary = make_summary(cfg, result, truth, log_stats, link_counters)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
