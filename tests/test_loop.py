@@ -294,9 +294,10 @@ def test_sim_realtime_keeps_the_cycle_rate(tmp_path, output):
     assert wall >= duration - dt - 0.05, wall
     assert set(s["loop_jitter_ms"]) == {"p50", "p99", "max"} and s["loop_jitter_ms"]["p50"] >= 0
     planned = [r for r in records if r["planner"] is not None]
-    # summary "overruns" counts the overruns that sent the previous plan shifted: all but one on
-    # the first planned cycle, which has no previous plan (it then sends its own, late)
-    assert sum(r["planner"]["late"] is not None for r in planned) == s["overruns"]
+    # summary "overruns" counts every overrun; each sent the previous plan shifted ("late"),
+    # except one on the first planned cycle, which has no previous plan (it sends its own, late)
+    first_late = int(planned[0]["planner"]["overrun"])
+    assert sum(r["planner"]["late"] is not None for r in planned) + first_late == s["overruns"]
     assert all((r["planner"]["late"] is not None) == r["planner"]["overrun"] for r in planned[1:])
     assert planned[0]["planner"]["late"] is None
     print(f"  safe-action cycles {s['safe_action_cycles']}")

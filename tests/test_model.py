@@ -7,7 +7,8 @@ import pytest
 from twdrone_mav.model import (FLIGHT, N_GROUND, O_GROUND, coriolis_matrix, mass_matrix,
                                phi_matrix, psi_matrix, psi_dot_matrix, rotation, select_mode,
                                switch_altitude, touchdown_velocity)
-from twdrone_mav.obstacles import clearance, in_collision, inflation, pack_obstacles
+from twdrone_mav.obstacles import (clearance, cylinder_inside, in_collision, inflation,
+                                   pack_obstacles)
 from twdrone_mav.params import Obstacle
 from twdrone_mav.reference import TrapezoidReference
 
@@ -113,6 +114,26 @@ def test_cylinder_clearance_any_axis_and_finite_length():
     inf = pack_obstacles([Obstacle(center=(0, 0, 0), axis=(0, 0, 1), radius=0.05)], 0.28, 0.35)
     assert in_collision(0.0, 0.2, 100.0, inf)       # infinite: no flying over a vertical one
     assert not in_collision(0.0, 0.28, 0.0, inf)
+
+
+@pytest.mark.parametrize("radius, length", [(0.1, 2.0), (0.05, 0.0), (0.3, 0.2), (0.0, 1.0)])
+def test_the_planners_inside_test_is_clearance_below_zero(radius, length):
+    """cylinder_inside (no square root: the planner's indicator) agrees with the distance
+    clearance < 0 around finite and infinite cylinders, oblique axes, the rim included; points
+    within 1e-9 of the surface, where rounding may decide either way, are left out."""
+    rng = np.random.default_rng(7)
+    obs = pack_obstacles([Obstacle(center=(1, 2, 0.5), axis=(1, 2, 0.5), radius=radius,
+                                   length=length)], 0.28, 0.35)
+    ob = obs[0]
+    pts = np.array([1, 2, 0.5]) + rng.uniform(-1.5, 1.5, (20000, 3))
+    c = np.array([clearance(*p, ob) for p in pts])
+    inside = np.array([cylinder_inside(*p, *ob) for p in pts])
+    far = np.abs(c) > 1e-9
+    assert np.array_equal(inside[far], c[far] < 0.0)
+    assert 100 < inside.sum() < len(pts) - 100            # both sides were sampled
+    rim = far & (np.abs(np.array([p - ob[:3] for p in pts]) @ ob[3:6]) > ob[7])
+    if length > 0:
+        assert inside[rim].any() and not inside[rim].all()   # the rounded caps were met
 
 
 def test_trapezoid_reference():

@@ -11,13 +11,13 @@ import numba
 import numpy as np
 import pytest
 
-from twdrone_mav.aux import FLIGHT_SPACE, GROUND_SPACE, aux_input
+from twdrone_mav.aux import FLIGHT_SPACE, GROUND_SPACE, aux_input, aux_rollout
 from twdrone_mav.harness import run_closed_loop
 from twdrone_mav.model import (FLIGHT, GROUND_TOLERANCE, INSTANT_ATTITUDE, N_GROUND, O_GROUND,
                                angle_trig, predict_step, sincos_small)
 from twdrone_mav.mppi import (COLLISION_TERM, LANES, N_TERMS, N_WEIGHTS, Planner,
                               attitude_transition, expm2, noise_offsets, rollout_cost, sample_noise,
-                              score_samples, shift, softmax_weights)
+                              sample_inputs, score_samples, shift, softmax_weights)
 from twdrone_mav.mppi_reference import reference_step
 from twdrone_mav.obstacles import inflation, pack_obstacles
 from twdrone_mav.params import Obstacle
@@ -100,15 +100,17 @@ def score(x0, u_aux, u_prev, k_aux, obstacles, att=INSTANT_ATTITUDE, w_energy=0.
     phys = np.array([M, G, E, DT, REST, *CTL, 1.0 / (M * G)])
     lo = np.array([0.0, -1.0, -0.6, 0.0])
     hi = np.array([2 * M * G, 1.0, 0.6, 0.0])
-    pool = np.random.default_rng(0).standard_normal(4 * T + 8).astype(np.float32)
-    offsets = np.zeros(LANES, dtype=np.int64)
+    pool = np.random.default_rng(0).standard_normal(4 * T * LANES + LANES).astype(np.float32)
+    offsets = np.arange(LANES, dtype=np.int64)   # one block at the pool's start
     costs, terms = np.empty(LANES), np.empty((LANES, N_TERMS))
-    samples = np.empty((LANES, T, 4))
     noise = np.array([0.0, 0.0, 0.0, 0.0, 0.9, math.sqrt(1 - 0.81)])   # std = 0: no noise
     score_samples(x0, GROUND_SPACE, u_aux, u_prev, k_aux, pool, offsets, noise, u_last, lo, hi,
-                  ref, w, obstacles, phys, att, costs, terms, samples, np.zeros(1, dtype=np.int64))
-    np.testing.assert_array_equal(samples[:k_aux], np.broadcast_to(np.clip(u_aux, lo, hi),
-                                                                   (k_aux, T, 4)))
+                  ref, w, obstacles, phys, att, costs, terms, np.zeros(1, dtype=np.int64))
+    drawn = np.empty((LANES, T, 4))
+    for k in range(LANES):
+        sample_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, k, drawn[k])
+    np.testing.assert_array_equal(drawn[:k_aux], np.broadcast_to(np.clip(u_aux, lo, hi),
+                                                                 (k_aux, T, 4)))
     # the scalar rollout (predict_trajectory's model) gives the same terms for each prior
     for k, prior in ((0, u_aux), (LANES - 1, u_prev)):
         t1 = np.empty(N_TERMS)
@@ -435,7 +437,7 @@ def sampled_inputs(p, x, u_prev, step_):
     lo, hi = p.limits(x, space)
     offs = noise_offsets(p.seed, step_, p.K_pad, p.span)[:p.K]
     prior = np.clip(u_prev, lo, hi)
-    idx = offs[:, None] + np.arange(4 * p.T)[None, :]
+    idx = offs[:, None] + LANES * np.arange(4 * p.T)[None, :]
     n = p.pool[idx].astype(float).reshape(p.K, p.T, 4)
     a = p.cfg.planner.noise_corr
     eps = np.empty_like(n)
@@ -463,7 +465,7 @@ def test_input_space_fixes_the_right_component(cfg, z, space):
     p.u_prev = np.tile([9.0, 0.2, 0.1, 0.15], (p.T, 1))   # a warm start with every component set
     U = sampled_inputs(p, x, p.u_prev, 3)
     res = p.plan(x, 2.0, 3)
-    np.testing.assert_allclose(p._samples[p.k_aux:p.K], U, rtol=0, atol=1e-12)  # what it scored
+    np.testing.assert_allclose(p.scored_inputs()[p.k_aux:p.K], U, rtol=0, atol=1e-12)  # what it scored
     assert res.space == space
     fixed, free = (3, 1) if space == GROUND_SPACE else (1, 3)
     assert np.all(U[:, :, fixed] == 0.0) and np.all(res.u_seq[:, fixed] == 0.0)
@@ -536,12 +538,38 @@ def test_bit_identical_across_thread_counts(cfg):
     assert out[1] == out[2]
 
 
+def test_a_samples_bits_do_not_depend_on_its_lane_or_block(cfg):
+    """The SIMD kernel runs every lane through the same instructions (no scalar remainder, no
+    lane-dependent path): the same noise in lane 3 of block 0 and lane 11 of block 1 (aux
+    prior), and in lane 0 of block 2 and lane 7 of block 3 (warm start), gives the same cost and
+    terms, bit for bit."""
+    p = Planner(with_planner(cfg, K=64, k_aux=32))   # blocks 0-1 aux, blocks 2-3 warm start
+    x = state(x=1.7, z=0.3, theta=0.1, vx=0.5, vz=0.1)  # in flight near the lying cylinder
+    lo, hi = p.limits(x, FLIGHT_SPACE)
+    ref = p.horizon_reference(4.0)
+    p.u_prev = np.tile([p.m * p.g, 0.0, 0.05, 0.02], (p.T, 1))
+    aux_rollout(x, ref, p.k_xi, p.k_xi_dot, FLIGHT_SPACE, p.att, p.m, p.g, p.phys[2], p.dt,
+                p.phys[4], lo, hi, p.u_aux)
+    offsets = noise_offsets(p.seed, 5, p.K_pad, p.span)
+    lanes = np.arange(LANES)   # a block reads its lanes side by side from its first offset:
+    offsets[LANES:2 * LANES] = offsets[3] - 11 + lanes             # lane 11 of block 1 = lane 3
+    offsets[3 * LANES:4 * LANES] = offsets[2 * LANES] - 7 + lanes  # lane 7 of block 3 = 0 of 2
+    costs, terms = np.empty(p.K_pad), np.empty((p.K_pad, N_TERMS))
+    score_samples(x, FLIGHT_SPACE, p.u_aux, p.u_prev, p.k_aux, p.pool, offsets, p.noise, p.u_last,
+                  lo, hi, ref, p.w, p.obstacles, p.phys, p.att, costs, terms,
+                  np.arange(p.K_pad // LANES))
+    for a, b in ((3, 11 + LANES), (2 * LANES, 3 * LANES + 7)):
+        assert costs[a] == costs[b] and np.array_equal(terms[a], terms[b])
+    assert costs[3] != costs[4] and costs[3] != costs[2 * LANES]   # other windows, other priors
+
+
 def test_noise_depends_on_seed_and_step_only():
     a = noise_offsets(0, 7, 1504, 4_000_000)
     np.testing.assert_array_equal(a, noise_offsets(0, 7, 1504, 4_000_000))
     assert np.mean(a == noise_offsets(0, 8, 1504, 4_000_000)) < 0.01
     assert np.mean(a == noise_offsets(1, 7, 1504, 4_000_000)) < 0.01
-    assert len(np.unique(a)) > 1490 and a.min() >= 0 and a.max() < 4_000_000
+    assert len(np.unique(a)) > 1490 and a.min() >= 0 and a.max() < 4_000_000 + LANES
+    assert np.array_equal(a[1:LANES] - a[0], np.arange(1, LANES))   # a block's lanes side by side
     np.testing.assert_array_equal(noise_offsets(0, 7, 100, 4_000_000), a[:100])
 
 

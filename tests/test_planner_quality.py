@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from twdrone_mav.guide import BLOCKED, GuideReference, ramp, required_lift
-from twdrone_mav.mppi import Planner, sample_noise
+from twdrone_mav.mppi import LANES, Planner, sample_noise
 from twdrone_mav.obstacles import clearance, pack_obstacles
 from twdrone_mav.params import ConfigError, load_config
 from twdrone_mav.quality import (control_quality, energy_vs_hover, ground_fraction, roughness,
@@ -81,7 +81,7 @@ def test_noise_autocorrelation_matches_the_ar1_design(a):
     eps = np.empty((n_seq, T, 4))
     out = np.empty((T, 4))
     for k in range(n_seq):
-        sample_noise(pool, 4 * T * k, noise, T, out)
+        sample_noise(pool, 4 * T * LANES * (k // LANES) + k % LANES, noise, T, out)  # disjoint
         eps[k] = out
     z = eps / std                                              # unit variance at every step
     np.testing.assert_allclose(z.var(axis=(0, 2)), 1.0, atol=0.08)

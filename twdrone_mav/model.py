@@ -304,7 +304,8 @@ def predict(px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth
     INSTANT_ATTITUDE): the paper's eta_{j+1} = eta_d, or the exact one-step transition of the
     attitude law's closed loop eta_dd = -K (eta - eta_d) - K_d eta_dot. psi0 with (c0, s0) =
     (cos, sin) psi0 anchors the yaw series. Roll and roll rate vanish at a touchdown (eq. 8).
-    No branches: the planner vectorises this over samples.
+    No branches: the planner vectorises this over samples. att may be an array or nested tuples
+    (att[i][j] reads either; the planner's lane loops pass tuples, values no store can alias).
     """
     cps, sps = angle_trig(psi, psi0, c0, s0)
     sth, cth = sincos_small(th)
@@ -313,12 +314,12 @@ def predict(px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth
         px, py, pz, vx, vy, vz, psi_r, cps, sps, cth, sth, cph, sph, f, m, g, e, dt, rest_speed)
     ea, eb, ec = psi - upsi, th - uth, ph - uph
     inv_h = 1.0 / h
-    psi, psi_r = (upsi + att[0, 0] * ea + att[0, 1] * psi_r,
-                  att[0, 2] * ea + att[0, 3] * psi_r - att[0, 4] * ea * inv_h)
-    th, th_r = (uth + att[1, 0] * eb + att[1, 1] * th_r,
-                att[1, 2] * eb + att[1, 3] * th_r - att[1, 4] * eb * inv_h)
-    ph, ph_r = (uph + att[2, 0] * ec + att[2, 1] * ph_r,
-                att[2, 2] * ec + att[2, 3] * ph_r - att[2, 4] * ec * inv_h)
+    psi, psi_r = (upsi + att[0][0] * ea + att[0][1] * psi_r,
+                  att[0][2] * ea + att[0][3] * psi_r - att[0][4] * ea * inv_h)
+    th, th_r = (uth + att[1][0] * eb + att[1][1] * th_r,
+                att[1][2] * eb + att[1][3] * th_r - att[1][4] * eb * inv_h)
+    ph, ph_r = (uph + att[2][0] * ec + att[2][1] * ph_r,
+                att[2][2] * ec + att[2][3] * ph_r - att[2][4] * ec * inv_h)
     ph = 0.0 if contact else ph
     ph_r = 0.0 if contact else ph_r
     return px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r

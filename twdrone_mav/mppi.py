@@ -4,9 +4,11 @@
     select mode -> input space -> aux rollout -> sample around the priors -> roll out and score
     -> temperature -> softmax weights -> weighted update -> smooth -> shift (warm start).
 
-Noise: a pool of standard normals drawn once from the seed; sample k of planning step s reads a
-window of it at an offset given by a counter-based hash of (seed, s, k), coloured along the
-horizon by an AR(1) filter (`planner.noise_corr`: eps_j = a eps_{j-1} + sqrt(1 - a^2) n_j, unit
+Noise: a pool of standard normals drawn once from the seed; the samples of planning step s come
+in blocks of LANES, and block n reads a window of the pool at an offset given by a counter-based
+hash of (seed, s, n), its lanes interleaved (lane b's normal i of step j at offset + b +
+LANES (4 j + i), so the kernel loads all lanes of a step with one contiguous read), coloured
+along the horizon by an AR(1) filter (`planner.noise_corr`: eps_j = a eps_{j-1} + sqrt(1 - a^2) n_j, unit
 variance, autocorrelation a^lag). No generator state lives in a thread, so a step is
 bit-identical for any thread count, and a replay only needs (seed, s). Reductions (softmax,
 weighted sums) run serially over k in a fixed order.
@@ -25,7 +27,7 @@ from .aux import FLIGHT_SPACE, GROUND_SPACE, aux_rollout
 from .guide import make_reference
 from .model import (FAST, FLIGHT, GROUND_TOLERANCE, INSTANT_ATTITUDE, MODE_NAMES, predict,
                     select_mode, switch_altitude)
-from .obstacles import cylinder_clearance, in_collision, pack_obstacles
+from .obstacles import cylinder_inside, in_collision, pack_obstacles
 from .smoothing import SequenceSmoother
 from .temperature import TEMPERATURE_RULES, choose_temperature, softmax_weights  # noqa: F401
 
@@ -34,6 +36,7 @@ TERM_NAMES = ("tracking", "velocity", "input", "control", "energy", "rate", "col
               "terminal")
 COLLISION_TERM = TERM_NAMES.index("collision")
 SPACE_NAMES = ("ground", "flight")
+LANES = 16  # samples advanced together: the loops over lanes are what the compiler vectorises
 
 
 @njit(cache=True)
@@ -47,11 +50,13 @@ def mix64(z):
 
 @njit(cache=True, nogil=True)
 def noise_offsets(seed, step, K, span):
-    """Start offsets into the noise pool for each sample of one planning step (in [0, span))."""
+    """Where each sample of one planning step starts in the noise pool: its block's hashed
+    offset (in [0, span)) plus its lane; its normals then follow LANES apart (sample_noise)."""
     out = np.empty(K, dtype=np.int64)
     base = mix64(np.uint64(seed) * np.uint64(0x100000001B3) + np.uint64(step))
     for k in range(K):
-        out[k] = np.int64(mix64(base ^ np.uint64(k + 1)) % np.uint64(span))
+        block = np.int64(mix64(base ^ np.uint64(k // LANES + 1)) % np.uint64(span))
+        out[k] = block + k % LANES
     return out
 
 
@@ -69,11 +74,12 @@ def clip(v, lo, hi):
 
 @njit(cache=True)
 def sample_noise(pool, off, noise, T, out):
-    """out (T, 4): one sample's coloured noise, eps scaled by the std (noise = [std 4, a, b])."""
+    """out (T, 4): one sample's coloured noise, eps scaled by the std (noise = [std 4, a, b]),
+    from its normals at off + LANES (4 j + i)."""
     for i in range(4):
         eps = 0.0
         for j in range(T):
-            eps = colour(eps, pool[off + 4 * j + i], noise[4], noise[5], j)
+            eps = colour(eps, pool[off + LANES * (4 * j + i)], noise[4], noise[5], j)
             out[j, i] = noise[i] * eps
 
 
@@ -90,7 +96,7 @@ def running_cost(w, phys, e0, e1, e2, d0, d1, d2, uf, up, ut, ur, qf, qp, qt, qr
     sum w_du (u - q)^2. Where the reference flies (the guide's climb over a bar) the flight is
     needed, and charging its energy there would only argue against the climb.
     """
-    x = max(uf, 0.0) * phys[9] * drive
+    x = max(uf * phys[9] * drive, 0.0)  # >= 0 visibly: LLVM then emits sqrt as an instruction
     rf, rp, rt, rr = uf - qf, up - qp, ut - qt, ur - qr
     return (w[0] * e0 * e0 + w[1] * e1 * e1 + w[2] * e2 * e2,
             w[3] * d0 * d0 + w[4] * d1 * d1 + w[5] * d2 * d2,
@@ -164,19 +170,32 @@ def rollout_cost(x0, space, prior, eps, u_last, lo, hi, ref, w, obstacles, phys,
 N_WEIGHTS = 22  # rollout_cost's packed w
 ANYTIME_CHUNK = 8           # blocks scored between two looks at the deadline (anytime planning)
 ANYTIME_MIN_FRACTION = 0.25  # of the blocks, always scored whatever the deadline
-LANES = 16  # samples advanced together: the loops over lanes are what the compiler vectorises
+# x0 = [xi, eta, xi_dot, eta_dot] in the order of score_block's state rows (px py pz vx vy vz psi
+# th ph psi_r th_r ph_r)
+STATE_ORDER = (0, 1, 2, 6, 7, 8, 3, 4, 5, 9, 10, 11)
 
 
-@njit(cache=True, fastmath=FAST)
+# scratch rows of score_block: one flat array, row r of lane b at r * LANES + b
+ROW_STATE, ROW_U, ROW_N, ROW_C, ROW_HIT, ROW_AUX = 0, 12, 16, 20, 28, 29
+SCRATCH_ROWS = 30
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
 def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo, hi, ref,
-                w, obstacles, phys, att, costs, terms, samples):
+                w, obstacles, phys, att, costs, terms):
     """rollout_cost for the LANES samples base .. base + LANES - 1, as structure-of-arrays.
 
-    Each horizon step runs three loops over the lanes (sample and running cost, collision test,
-    model step) whose bodies have no branches, so they compile to SIMD code; every lane runs the
-    same instructions, so a sample's result does not depend on its block or thread.
-    noise: [std 4, a, b] of the AR(1) noise (colour); u_last: (4,) the input before u_0;
-    samples: (K, T, 4) receives each sample's inputs, for the weighted update.
+    Each horizon step runs two loops over the lanes (the collision test; sample, running cost
+    and model step) whose bodies have no branches, so they compile to SIMD code; every lane runs
+    the same instructions, so a sample's result does not depend on its block or thread.
+    What makes LLVM vectorise them (README, "Speed"): the lane loops write only the scratch
+    array X, one allocation indexed r * LANES + b with a constant LANES (so LLVM proves the rows
+    apart without runtime checks), and read besides only the pool, whose lanes lie side by side
+    (one runtime overlap check); the weights and constants come in as tuples;
+    error_model="numpy" takes the division checks (and their exception branches) out of the
+    model step.
+    noise: [std 4, a, b] of the AR(1) noise (colour); u_last: (4,) the input before u_0.
+    The inputs are not stored: the weighted update draws them again (sample_inputs).
     """
     L = LANES
     T = u_prev.shape[0]
@@ -186,19 +205,24 @@ def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_l
     sd0, sd1, sd2, sd3 = noise[0], noise[1], noise[2], noise[3]
     lo0, lo1, lo2, lo3 = lo[0], lo[1], lo[2], lo[3]
     hi0, hi1, hi2, hi3 = hi[0], hi[1], hi[2], hi[3]
-    S = np.empty((12, L))      # px py pz vx vy vz psi th ph psi_r th_r ph_r
-    U = np.empty((4, L))       # this step's input, then (after the model step) the previous one
-    N = np.zeros((4, L))       # the AR(1) noise state
-    C = np.zeros((N_TERMS, L))
-    hit = np.empty(L)
-    use_aux = np.empty(L, dtype=np.bool_)
-    off = np.empty(L, dtype=np.int64)
+    # the weights and constants as tuples: values in registers, which the lane loops read with
+    # no possible alias to the scratch they write (arrays there need runtime overlap checks,
+    # and past LLVM's limit of 8 the loop stays scalar)
+    w = (w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], w[9], w[10], w[11], w[12], w[13],
+         w[14], w[15], w[16], w[17], w[18], w[19], w[20], w[21])
+    phys = (m, g, e, dt, rest, phys[5], phys[6], phys[7], phys[8], phys[9])
+    att = ((att[0, 0], att[0, 1], att[0, 2], att[0, 3], att[0, 4]),
+           (att[1, 0], att[1, 1], att[1, 2], att[1, 3], att[1, 4]),
+           (att[2, 0], att[2, 1], att[2, 2], att[2, 3], att[2, 4]))
+    w_obs = w[16]
+    X = np.zeros(SCRATCH_ROWS * L)
+    o = offsets[base]   # the block's window: lane b's normal i of step j at o + b + L (4 j + i)
     for b in range(L):
-        S[0, b], S[1, b], S[2, b], S[3, b], S[4, b], S[5, b] = x0[0], x0[1], x0[2], x0[6], x0[7], x0[8]
-        S[6, b], S[7, b], S[8, b], S[9, b], S[10, b], S[11, b] = x0[3], x0[4], x0[5], x0[9], x0[10], x0[11]
-        U[0, b], U[1, b], U[2, b], U[3, b] = u_last[0], u_last[1], u_last[2], u_last[3]
-        use_aux[b] = base + b < k_aux
-        off[b] = offsets[base + b]
+        for t in range(12):
+            X[(ROW_STATE + t) * L + b] = x0[STATE_ORDER[t]]
+        for i in range(4):
+            X[(ROW_U + i) * L + b] = u_last[i]
+        X[ROW_AUX * L + b] = 1.0 if base + b < k_aux else 0.0
     for j in range(T):
         r0, r1, r2, r3, r4, r5 = ref[j, 0], ref[j, 1], ref[j, 2], ref[j, 3], ref[j, 4], ref[j, 5]
         drive = ref[j, 6]
@@ -206,64 +230,70 @@ def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_l
         pp0, pp1, pp2, pp3 = u_prev[j, 0], u_prev[j, 1], u_prev[j, 2], u_prev[j, 3]
         ca = 0.0 if j == 0 else noise[4]   # colour(): eps_0 = n_0, then a eps + b n
         cb = 1.0 if j == 0 else noise[5]
+        # this step's normals of all lanes, a view: indices b >= 0 need no wraparound select
+        nj = pool[o + 4 * j * L:o + 4 * (j + 1) * L]
+        # the collision test on the state the input is applied to
         for b in range(L):
-            o = off[b] + 4 * j
-            a = use_aux[b]
-            N[0, b] = ca * N[0, b] + cb * pool[o]
-            N[1, b] = ca * N[1, b] + cb * pool[o + 1]
-            N[2, b] = ca * N[2, b] + cb * pool[o + 2]
-            N[3, b] = ca * N[3, b] + cb * pool[o + 3]
-            uf = min(max((pa0 if a else pp0) + sd0 * N[0, b], lo0), hi0)
-            up = min(max((pa1 if a else pp1) + sd1 * N[1, b], lo1), hi1)
-            ut = min(max((pa2 if a else pp2) + sd2 * N[2, b], lo2), hi2)
-            ur = min(max((pa3 if a else pp3) + sd3 * N[3, b], lo3), hi3)
-            c = running_cost(w, phys, S[0, b] - r0, S[1, b] - r1, S[2, b] - r2,
-                             S[3, b] - r3, S[4, b] - r4, S[5, b] - r5, uf, up, ut, ur,
-                             U[0, b], U[1, b], U[2, b], U[3, b], drive)
-            C[0, b] += c[0]
-            C[1, b] += c[1]
-            C[2, b] += c[2]
-            C[3, b] += c[3]
-            C[4, b] += c[4]
-            C[5, b] += c[5]
-            U[0, b], U[1, b], U[2, b], U[3, b] = uf, up, ut, ur
-            samples[base + b, j, 0], samples[base + b, j, 1] = uf, up
-            samples[base + b, j, 2], samples[base + b, j, 3] = ut, ur
-            hit[b] = 0.0
+            X[ROW_HIT * L + b] = 0.0
         for q in range(obstacles.shape[0]):
             cx, cy, cz = obstacles[q, 0], obstacles[q, 1], obstacles[q, 2]
             ax, ay, az = obstacles[q, 3], obstacles[q, 4], obstacles[q, 5]
             rad, half, pad = obstacles[q, 6], obstacles[q, 7], obstacles[q, 8]
             for b in range(L):
-                c = cylinder_clearance(S[0, b], S[1, b], S[2, b], cx, cy, cz, ax, ay, az, rad, half,
-                                       pad)
-                hit[b] = 1.0 if c < 0.0 else hit[b]
+                inside = cylinder_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, ax, ay, az, rad,
+                                         half, pad)
+                X[ROW_HIT * L + b] = 1.0 if inside else X[ROW_HIT * L + b]
         for b in range(L):
-            C[6, b] += w[16] * hit[b]
-            (S[0, b], S[1, b], S[2, b], S[3, b], S[4, b], S[5, b], S[6, b], S[7, b], S[8, b],
-             S[9, b], S[10, b], S[11, b]) = predict(
-                S[0, b], S[1, b], S[2, b], S[3, b], S[4, b], S[5, b], S[6, b], S[7, b], S[8, b],
-                S[9, b], S[10, b], S[11, b], U[0, b], U[1, b], U[2, b], U[3, b],
-                psi0, c0, s0, att, m, g, e, dt, rest)
+            n0 = ca * X[ROW_N * L + b] + cb * nj[b]
+            n1 = ca * X[(ROW_N + 1) * L + b] + cb * nj[L + b]
+            n2 = ca * X[(ROW_N + 2) * L + b] + cb * nj[2 * L + b]
+            n3 = ca * X[(ROW_N + 3) * L + b] + cb * nj[3 * L + b]
+            X[ROW_N * L + b], X[(ROW_N + 1) * L + b] = n0, n1
+            X[(ROW_N + 2) * L + b], X[(ROW_N + 3) * L + b] = n2, n3
+            a = X[ROW_AUX * L + b] > 0.5
+            uf = min(max((pa0 if a else pp0) + sd0 * n0, lo0), hi0)
+            up = min(max((pa1 if a else pp1) + sd1 * n1, lo1), hi1)
+            ut = min(max((pa2 if a else pp2) + sd2 * n2, lo2), hi2)
+            ur = min(max((pa3 if a else pp3) + sd3 * n3, lo3), hi3)
+            px, py, pz = X[b], X[L + b], X[2 * L + b]
+            vx, vy, vz = X[3 * L + b], X[4 * L + b], X[5 * L + b]
+            c = running_cost(w, phys, px - r0, py - r1, pz - r2, vx - r3, vy - r4, vz - r5,
+                             uf, up, ut, ur, X[ROW_U * L + b], X[(ROW_U + 1) * L + b],
+                             X[(ROW_U + 2) * L + b], X[(ROW_U + 3) * L + b], drive)
+            X[ROW_C * L + b] += c[0]
+            X[(ROW_C + 1) * L + b] += c[1]
+            X[(ROW_C + 2) * L + b] += c[2]
+            X[(ROW_C + 3) * L + b] += c[3]
+            X[(ROW_C + 4) * L + b] += c[4]
+            X[(ROW_C + 5) * L + b] += c[5]
+            X[(ROW_C + 6) * L + b] += w_obs * X[ROW_HIT * L + b]
+            X[ROW_U * L + b], X[(ROW_U + 1) * L + b] = uf, up
+            X[(ROW_U + 2) * L + b], X[(ROW_U + 3) * L + b] = ut, ur
+            (X[b], X[L + b], X[2 * L + b], X[3 * L + b], X[4 * L + b], X[5 * L + b],
+             X[6 * L + b], X[7 * L + b], X[8 * L + b], X[9 * L + b], X[10 * L + b],
+             X[11 * L + b]) = predict(
+                px, py, pz, vx, vy, vz, X[6 * L + b], X[7 * L + b], X[8 * L + b], X[9 * L + b],
+                X[10 * L + b], X[11 * L + b], uf, up, ut, ur, psi0, c0, s0, att, m, g, e, dt, rest)
     for b in range(L):
-        C[7, b] = terminal_cost(w, S[0, b] - ref[T, 0], S[1, b] - ref[T, 1], S[2, b] - ref[T, 2],
-                                S[3, b] - ref[T, 3], S[4, b] - ref[T, 4], S[5, b] - ref[T, 5])
+        X[(ROW_C + 7) * L + b] = terminal_cost(
+            w, X[b] - ref[T, 0], X[L + b] - ref[T, 1], X[2 * L + b] - ref[T, 2],
+            X[3 * L + b] - ref[T, 3], X[4 * L + b] - ref[T, 4], X[5 * L + b] - ref[T, 5])
     for b in range(L):
         total = 0.0
         for t in range(N_TERMS):
-            terms[base + b, t] = C[t, b]
-            total += C[t, b]
+            terms[base + b, t] = X[(ROW_C + t) * L + b]
+            total += X[(ROW_C + t) * L + b]
         costs[base + b] = total
 
 
 @njit(cache=True, parallel=True, nogil=True)
 def score_samples(x0, space, u_aux, u_prev, k_aux, pool, offsets, noise, u_last, lo, hi, ref, w,
-                  obstacles, phys, att, costs, terms, samples, blocks):
-    """Costs, cost terms and inputs of the samples of the given blocks (LANES samples each; the
-    arrays are padded to a multiple of LANES)."""
+                  obstacles, phys, att, costs, terms, blocks):
+    """Costs and cost terms of the samples of the given blocks (LANES samples each; the arrays
+    are padded to a multiple of LANES)."""
     for n in prange(blocks.shape[0]):
         score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, blocks[n] * LANES, noise,
-                    u_last, lo, hi, ref, w, obstacles, phys, att, costs, terms, samples)
+                    u_last, lo, hi, ref, w, obstacles, phys, att, costs, terms)
 
 
 def interleaved_blocks(K_pad: int, k_aux: int) -> np.ndarray:
@@ -276,33 +306,80 @@ def interleaved_blocks(K_pad: int, k_aux: int) -> np.ndarray:
     return np.array([b for _, b in sorted(rank)], dtype=np.int64)
 
 
-UPDATE_CHUNKS = 4  # horizon slices of the weighted update, one thread each
+@njit(cache=True, fastmath=FAST, nogil=True)
+def sample_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, k, out):
+    """Sample k's inputs (T, 4) into out, as score_block draws them (the same expressions):
+    u_j = clip(prior_j + std AR(1) noise), the readable one-sample form of add_block_inputs."""
+    T = u_prev.shape[0]
+    prior = u_aux if k < k_aux else u_prev
+    for i in range(4):
+        n = 0.0
+        for j in range(T):
+            ca = 0.0 if j == 0 else noise[4]
+            cb = 1.0 if j == 0 else noise[5]
+            n = ca * n + cb * pool[offsets[k] + LANES * (4 * j + i)]
+            out[j, i] = min(max(prior[j, i] + noise[i] * n, lo[i]), hi[i])
+
+
+@njit(cache=True, fastmath=FAST, nogil=True, error_model="numpy")
+def add_block_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, base, weights, out):
+    """out += sum_b w_{base+b} u_{base+b} over the block's lanes: the inputs drawn again as
+    score_block draws them, the lanes side by side (SIMD), the sum over lanes in a fixed order."""
+    L = LANES
+    T = u_prev.shape[0]
+    K = weights.shape[0]
+    o = offsets[base]
+    W = np.zeros(L)   # lanes past K (padding) weigh nothing
+    A = np.zeros(L)
+    for b in range(L):
+        if base + b < K:
+            W[b] = weights[base + b]
+        A[b] = 1.0 if base + b < k_aux else 0.0
+    N = np.zeros(4 * L)
+    for j in range(T):
+        ca = 0.0 if j == 0 else noise[4]
+        cb = 1.0 if j == 0 else noise[5]
+        for i in range(4):
+            pa, pp, sd, lo_i, hi_i = u_aux[j, i], u_prev[j, i], noise[i], lo[i], hi[i]
+            q = o + L * (4 * j + i)
+            nji = pool[q:q + L]   # a view: indices b >= 0 need no wraparound select
+            acc = 0.0
+            for b in range(L):
+                n = ca * N[i * L + b] + cb * nji[b]
+                N[i * L + b] = n
+                u = min(max((pa if A[b] > 0.5 else pp) + sd * n, lo_i), hi_i)
+                acc += W[b] * u
+            out[j, i] += acc
+
+
+UPDATE_CHUNKS = 8  # fixed slices of the blocks, summed apart and then in order
 
 
 @njit(cache=True, parallel=True, nogil=True)
-def weighted_update(weights, samples, out):
-    """u*_j = sum_k w_k u_{j,k}; parallel over slices of the horizon, serial (fixed order) over k.
-
-    Within a slice the loop runs over k outside and j inside, so each sample's inputs are read
-    as one contiguous run (samples is (K, T, 4)); every u*_j still adds its terms in the order
-    k = 0, 1, ..., so the result does not depend on the slicing or the thread count.
+def weighted_update(weights, u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, out):
+    """u*_j = sum_k w_k u_{j,k}, the inputs drawn again block by block (add_block_inputs)
+    rather than stored while scoring (K x T x 4 doubles, 4.8 MB at K = 1500: writing and
+    reading them back cost more). Blocks whose weights are all exactly zero add exactly nothing
+    and are skipped. The blocks are cut into UPDATE_CHUNKS fixed slices, each summed in block
+    order (in parallel), then the slices in order, so the result does not depend on the thread
+    count.
     """
     T = out.shape[0]
     K = weights.shape[0]
-    n = min(T, UPDATE_CHUNKS)
-    for c in prange(n):
-        j0, j1 = c * T // n, (c + 1) * T // n
-        for j in range(j0, j1):
-            out[j, 0] = out[j, 1] = out[j, 2] = out[j, 3] = 0.0
-        for k in range(K):
-            wk = weights[k]
-            if wk == 0.0:  # exactly zero adds exactly nothing: skipping keeps the bits
-                continue
-            for j in range(j0, j1):
-                out[j, 0] += wk * samples[k, j, 0]
-                out[j, 1] += wk * samples[k, j, 1]
-                out[j, 2] += wk * samples[k, j, 2]
-                out[j, 3] += wk * samples[k, j, 3]
+    n_blocks = -(-K // LANES)
+    part = np.zeros((UPDATE_CHUNKS, T, 4))
+    for c in prange(UPDATE_CHUNKS):
+        for blk in range(c * n_blocks // UPDATE_CHUNKS, (c + 1) * n_blocks // UPDATE_CHUNKS):
+            base = blk * LANES
+            if np.any(weights[base:min(base + LANES, K)] != 0.0):
+                add_block_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, base,
+                                 weights, part[c])
+    for j in range(T):
+        for i in range(4):
+            total = 0.0
+            for c in range(UPDATE_CHUNKS):
+                total += part[c, j, i]
+            out[j, i] = total
 
 
 @njit(cache=True, nogil=True)
@@ -382,11 +459,10 @@ class Planner:
             self.att = INSTANT_ATTITUDE.copy()
         rng = np.random.default_rng(self.seed)
         self.pool = rng.standard_normal(p.noise_pool, dtype=np.float32)
-        self.span = p.noise_pool - 4 * self.T
+        self.span = p.noise_pool - 4 * self.T * LANES
         self.K_pad = -(-self.K // LANES) * LANES
         self._costs = np.empty(self.K_pad)
         self._terms = np.empty((self.K_pad, N_TERMS))
-        self._samples = np.empty((self.K_pad, self.T, 4))  # every sample's inputs (the update)
         self.block_order = interleaved_blocks(self.K_pad, self.k_aux)
         self.min_blocks = max(1, int(math.ceil(ANYTIME_MIN_FRACTION * len(self.block_order))))
         self.costs = self._costs[:self.K]
@@ -448,8 +524,7 @@ class Planner:
                     self.dt, self.phys[4], lo, hi, self.u_aux)
         offsets = noise_offsets(self.seed, step, self.K_pad, self.span)
         args = (x, space, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, u_last,
-                lo, hi, ref, self.w, self.obstacles, self.phys, self.att, self._costs, self._terms,
-                self._samples)
+                lo, hi, ref, self.w, self.obstacles, self.phys, self.att, self._costs, self._terms)
         n_blocks = len(self.block_order) if blocks is None else int(blocks)
         if deadline is None or blocks is not None:
             score_samples(*args, self.block_order[:n_blocks])
@@ -472,7 +547,9 @@ class Planner:
             self.weights[:] = 0.0
             self.weights[used] = w_used
         u_star = np.empty((self.T, 4))
-        weighted_update(self.weights, self._samples, u_star)
+        weighted_update(self.weights, self.u_aux, u_prev, self.k_aux, self.pool, offsets,
+                        self.noise, lo, hi, u_star)
+        self._drawn = (u_prev, offsets, lo, hi)
         if self.smoother is not None:
             u_star = np.clip(self.smoother(near_yaw(self.past, x[3]), u_star), lo, hi)
         self.u_prev = shift(u_star)
@@ -496,6 +573,15 @@ class Planner:
             "plan_ms": 1e3 * (time.perf_counter() - t0),
         }
         return PlanResult(u_star[0].copy(), mode, space, u_star, traj, stats)
+
+    def scored_inputs(self) -> np.ndarray:
+        """(K, T, 4): every sample's inputs in the last plan(), drawn again (tests, analysis)."""
+        u_prev, offsets, lo, hi = self._drawn
+        out = np.empty((self.K, self.T, 4))
+        for k in range(self.K):
+            sample_inputs(self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, lo, hi,
+                          k, out[k])
+        return out
 
     def _used_samples(self, n_blocks):
         """Indices (ascending) of the samples of the first n_blocks blocks, or None for all."""

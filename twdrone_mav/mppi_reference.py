@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .aux import FLIGHT_SPACE, STEER_DEADBAND
-from .mppi import noise_offsets
+from .mppi import LANES, noise_offsets
 
 
 def reference_step(planner, x, t, step):
@@ -50,7 +50,7 @@ def wrap_yaw(u, psi):
 
 def coloured_noise(p, offsets):
     """(K, T, 4): std x the AR(1) process e_0 = n_0, e_j = a e_{j-1} + sqrt(1 - a^2) n_j."""
-    idx = offsets[:, None] + np.arange(4 * p.T)[None, :]
+    idx = offsets[:, None] + LANES * np.arange(4 * p.T)[None, :]   # lanes interleaved
     n = p.pool[idx].astype(float).reshape(len(offsets), p.T, 4)
     a = p.cfg.planner.noise_corr
     e = np.empty_like(n)

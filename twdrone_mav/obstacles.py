@@ -52,6 +52,28 @@ def cylinder_clearance(p0, p1, p2, cx, cy, cz, ax, ay, az, radius, half_length, 
     return (rim if (q > 0.0) & (h > 0.0) else max(q, h)) - pad
 
 
+@njit(cache=True, inline="always")
+def cylinder_inside(p0, p1, p2, cx, cy, cz, ax, ay, az, radius, half_length, pad):
+    """cylinder_clearance(...) < 0 without a square root (the planner's collision indicator).
+
+    With rr the squared radial distance and h the axial excess: off the rim (rr <= radius^2 or
+    h <= 0) the point is inside when rr < (radius + pad)^2 and h < pad; on the rim when
+    (sqrt(rr) - radius)^2 + h^2 < pad^2, i.e. A = rr + radius^2 + h^2 - pad^2 < 2 radius sqrt(rr):
+    A < 0, or A^2 < 4 radius^2 rr. Scalars and selects only, so the lane loops vectorise it.
+    """
+    dx, dy, dz = p0 - cx, p1 - cy, p2 - cz
+    s = dx * ax + dy * ay + dz * az
+    rx, ry, rz = dx - s * ax, dy - s * ay, dz - s * az
+    rr = rx * rx + ry * ry + rz * rz
+    h = abs(s) - half_length
+    r2 = radius * radius
+    outer = radius + pad
+    a = rr + r2 + h * h - pad * pad
+    rim = (rr > r2) & (h > 0.0)
+    on_rim = (a < 0.0) | (a * a < 4.0 * r2 * rr)
+    return on_rim if rim else (rr < outer * outer) & (h < pad)
+
+
 @njit(cache=True)
 def clearance(p0, p1, p2, ob):
     """cylinder_clearance for a packed obstacle row."""
@@ -63,6 +85,8 @@ def clearance(p0, p1, p2, ob):
 def in_collision(p0, p1, p2, obstacles):
     """True when the CoG lies inside any inflated obstacle (the paper's indicator 1_obs)."""
     for i in range(obstacles.shape[0]):
-        if clearance(p0, p1, p2, obstacles[i]) < 0.0:
+        ob = obstacles[i]
+        if cylinder_inside(p0, p1, p2, ob[0], ob[1], ob[2], ob[3], ob[4], ob[5], ob[6], ob[7],
+                           ob[8]):
             return True
     return False

@@ -121,8 +121,9 @@ class Planner:
         if self.attitude_model not in ("second_order", "instant"):
             raise ConfigError("planner.attitude_model must be \"second_order\" or \"instant\" "
                               f"(got {self.attitude_model!r})")
-        if self.noise_pool < 4 * self.horizon * 4:
-            raise ConfigError("planner.noise_pool must hold at least 16 * planner.horizon numbers")
+        if self.noise_pool < 4 * self.horizon * 16 + 16:  # a block of 16 lanes' window (mppi)
+            raise ConfigError("planner.noise_pool must hold at least 64 * planner.horizon + 16 "
+                              "numbers")
         if self.temperature not in TEMPERATURE_RULES:
             raise ConfigError(f"planner.temperature must be one of {', '.join(TEMPERATURE_RULES)} "
                               f"(got {self.temperature!r})")
