@@ -1,12 +1,14 @@
 """What the planner's new parts cost: one planning step (K = 1500, T = 100) of this checkout, of
 its parts switched off one by one, and of an older commit, timed in alternating subprocesses.
 
-    python benchmarks/planner_cost.py --base 4a17dd1 [--rounds 5] [--repeats 60] [--json FILE]
+    python benchmarks/planner_cost.py --base 4a17dd1 [--rounds 5] [--repeats 60] [--threads N]
+                                      [--json FILE]
 
 The older commit is checked out once into a temporary git worktree. Each round runs every variant
 once, in turn, in a fresh process (compile caches warm, one untimed warm-up step), so slow
 phases of a shared machine hit every variant alike; the table gives the median over all steps
-of all rounds and the ratio to this checkout's defaults.
+of all rounds and the ratio to this checkout's defaults. Every variant, the older commit
+included, plans on this checkout's states (twdrone_mav.bench.STATES).
 """
 import argparse
 import json
@@ -18,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
 VARIANTS = {
     "defaults": [],
     "temperature fixed (no ESS search)": ['planner.temperature="fixed"'],
@@ -31,9 +34,9 @@ sys.path.insert(0, sys.argv[1])
 import numpy as np
 from twdrone_mav.params import load_config
 from twdrone_mav.mppi import Planner
-from twdrone_mav.bench import STATES
 overrides = json.loads(sys.argv[2])
 repeats = int(sys.argv[3])
+STATES = [(np.array(x), t) for x, t in json.loads(sys.argv[4])]
 p = Planner(load_config(None, ["planner.K=1500", "planner.k_aux=300", "planner.horizon=100",
                                *overrides]))
 p.warmup()
@@ -48,8 +51,11 @@ print(json.dumps(times))
 
 
 def run(repo, overrides, repeats):
+    from twdrone_mav.bench import STATES
+    states = json.dumps([(list(map(float, x)), t) for x, t in STATES])
     out = subprocess.run([sys.executable, "-c", SNIPPET, str(repo), json.dumps(overrides),
-                          str(repeats)], capture_output=True, text=True, check=True, cwd=repo)
+                          str(repeats), states], capture_output=True, text=True, check=True,
+                         cwd=repo)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -58,15 +64,17 @@ def main():
     ap.add_argument("--base", default=None, help="an older commit to compare with")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=60)
+    ap.add_argument("--threads", type=int, default=0, help="planner.threads (0: every core)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    jobs = {name: (REPO, ov) for name, ov in VARIANTS.items()}
+    threads = [f"planner.threads={args.threads}"]
+    jobs = {name: (REPO, [*threads, *ov]) for name, ov in VARIANTS.items()}
     tmp = None
     if args.base:
         tmp = tempfile.mkdtemp(prefix="twdrone_base_")
         subprocess.run(["git", "worktree", "add", "--detach", tmp, args.base], cwd=REPO, check=True,
                        capture_output=True)
-        jobs[f"commit {args.base}"] = (Path(tmp), [])
+        jobs[f"commit {args.base}"] = (Path(tmp), threads)
     times = {name: [] for name in jobs}
     try:
         for r in range(args.rounds):
@@ -87,7 +95,7 @@ def main():
         print(f"| {r['variant']} | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | {r['ratio_to_defaults']:.2f} |")
     if args.json:
         Path(args.json).write_text(json.dumps({"rounds": args.rounds, "repeats": args.repeats,
-                                               "rows": rows}, indent=1))
+                                               "threads": args.threads, "rows": rows}, indent=1))
 
 
 if __name__ == "__main__":

@@ -61,3 +61,22 @@ def test_dask_cluster_rows_come_from_its_worker(tmp_path):
         rows = sweep(tmp_path, "--scheduler", cluster.scheduler_address)
     assert len(rows) == 2 and {r["pid"] for r in rows} == worker_pids
     assert figures(rows) == figures(sweep(tmp_path / "local", "--workers", "1"))
+
+
+def test_a_realtime_sweep_runs_twdrone_sim_realtime_and_reports_overruns(tmp_path):
+    """--realtime runs `twdrone sim --realtime` (a short run): its rows carry the overruns and the
+    samples the anytime planner used, and results.md sums the overruns over the runs."""
+    from twdrone_mav.params import ConfigError
+    args = build_parser().parse_args(["sweep", "--seeds", "0", "--realtime", "--out", str(tmp_path)])
+    with pytest.raises(ConfigError, match="--realtime needs --mavlink"):
+        main_sweep(args)
+    rows = sweep(tmp_path / "rt", "--mavlink", "--realtime", "--workers", "1",
+                 "--set", "planner.threads=1", "--seeds", "3")
+    assert [r["seed"] for r in rows] == [3]   # the last --seeds wins
+    r = rows[-1]
+    assert "error" not in r, r
+    assert r["overruns"] >= 0 and r["cycles"] == 20
+    assert 0 < r["samples_used"]["min"] <= r["samples_used"]["p50"] <= 128
+    total = sum(x["overruns"] for x in rows)
+    assert f"Real time: {total} overruns in {sum(x['cycles'] for x in rows)} cycles" in \
+        (tmp_path / "rt" / "results.md").read_text()

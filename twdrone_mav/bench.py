@@ -2,8 +2,8 @@
 
 Each grid point builds a Planner (k_aux = K / 5 as in the paper) and is warmed up (compiled, and
 WARMUP_STEPS untimed steps) before any timing. The timed steps then run round-robin over the grid
-points, one step of each in turn, on states taken from the paper scenario (on the ground before
-the first post, and in flight over the lying cylinder), so a slow phase of a shared machine
+points, one step of each in turn, on two states of a closed-loop run of the paper scenario (on
+the ground by the first post, in flight over the lying cylinder), so a slow phase of a shared machine
 falls on every row alike instead of on whichever ran then. Each row reports min / p50 / p99 and
 the spread (p90 / p10); a row whose cost per sample-step is more than OUTLIER_RATIO times the
 grid's median is flagged (`outlier`: on an honest machine the cost per sample-step falls or
@@ -26,11 +26,15 @@ from .params import load_config
 GRID_K = (500, 1500, 6000)
 GRID_T = (50, 100)
 STATES = (
-    # on the ground, driving toward the first post
-    (np.array([0.35, 0.05, 0.0, 0.17, 0.05, 0.0, 0.45, 0.07, 0.0, 0.0, 0.0, 0.0]), 1.5),
-    # in flight, over the lying cylinder
-    (np.array([1.95, 0.3, 0.45, 0.0, 0.02, -0.01, 0.5, 0.05, 0.0, 0.0, 0.0, 0.0]), 4.6),
+    # states of a closed-loop run of the paper scenario (the harness, defaults, seed 0):
+    # on the ground at 1.5 s, driving round the first post (the guide's way)
+    (np.array([0.29, 0.38, 0.0, 0.72, 0.02, 0.0, 0.36, 0.31, 0.0, -0.63, 0.12, 0.0]), 1.5),
+    # in flight over the lying cylinder at 4.6 s
+    (np.array([1.75, 0.53, 0.52, 0.0, 0.09, -0.06, 0.56, -0.04, 0.5, 0.0, 0.54, -0.13]), 4.6),
 )
+# (Before issue 11 the ground state lay inside the first post's inflated cylinder: every sample
+# collided, the weights were nearly one-hot and the update cost almost nothing, which no real
+# cycle sees.)
 
 
 def grid_config(K, T, threads=0):

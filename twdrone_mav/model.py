@@ -225,9 +225,11 @@ def ground_forces(psi, psi_dot, xi_dot, force, m):
     return lam1, lam2
 
 
-# Fast-math without nnan/ninf: contraction and reassociation change no result between threads
-# (every sample runs the same instructions), and NaN/inf stay well-defined.
-FAST = {"contract", "arcp", "reassoc", "nsz", "afn"}
+# Fast-math without nnan/ninf (NaN/inf stay well-defined) and without reassoc: contraction
+# (FMA) fuses the same multiply-adds whether a loop is vectorised or not, but reassociation lets
+# LLVM reorder a sum differently where it inlines a kernel into another (a parallel caller, fresh
+# from the compiler or loaded from numba's cache): the bits would depend on the compile.
+FAST = {"contract", "arcp", "nsz", "afn"}
 
 
 @njit(cache=True, fastmath=FAST, inline="always", error_model="numpy")

@@ -323,33 +323,31 @@ def sample_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, k, out):
 
 @njit(cache=True, fastmath=FAST, nogil=True, error_model="numpy")
 def add_block_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, base, weights, out):
-    """out += sum_b w_{base+b} u_{base+b} over the block's lanes: the inputs drawn again as
-    score_block draws them, the lanes side by side (SIMD), the sum over lanes in a fixed order."""
+    """out[j, i, b] += w_{base+b} u_{base+b, j, i}: the block's inputs drawn again as score_block
+    draws them (the same expressions), the lanes side by side (SIMD). Nothing is summed across
+    lanes here: a sum over lanes is a reduction, which LLVM may vectorise (and so order or fuse)
+    differently in different compiles; weighted_update sums the lanes once, in a fixed order."""
     L = LANES
     T = u_prev.shape[0]
     K = weights.shape[0]
     o = offsets[base]
-    W = np.zeros(L)   # lanes past K (padding) weigh nothing
-    A = np.zeros(L)
+    S = np.zeros(6 * L)   # rows: the AR(1) state of the 4 inputs, the weight, aux (1) or not
     for b in range(L):
-        if base + b < K:
-            W[b] = weights[base + b]
-        A[b] = 1.0 if base + b < k_aux else 0.0
-    N = np.zeros(4 * L)
+        S[4 * L + b] = weights[base + b] if base + b < K else 0.0   # padding weighs nothing
+        S[5 * L + b] = 1.0 if base + b < k_aux else 0.0
     for j in range(T):
         ca = 0.0 if j == 0 else noise[4]
         cb = 1.0 if j == 0 else noise[5]
         for i in range(4):
             pa, pp, sd, lo_i, hi_i = u_aux[j, i], u_prev[j, i], noise[i], lo[i], hi[i]
             q = o + L * (4 * j + i)
-            nji = pool[q:q + L]   # a view: indices b >= 0 need no wraparound select
-            acc = 0.0
+            nji = pool[q:q + L]   # views: indices b >= 0 need no wraparound select
+            acc = out[j, i]
             for b in range(L):
-                n = ca * N[i * L + b] + cb * nji[b]
-                N[i * L + b] = n
-                u = min(max((pa if A[b] > 0.5 else pp) + sd * n, lo_i), hi_i)
-                acc += W[b] * u
-            out[j, i] += acc
+                n = ca * S[i * L + b] + cb * nji[b]
+                S[i * L + b] = n
+                u = min(max((pa if S[5 * L + b] > 0.5 else pp) + sd * n, lo_i), hi_i)
+                acc[b] += S[4 * L + b] * u
 
 
 UPDATE_CHUNKS = 8  # fixed slices of the blocks, summed apart and then in order
@@ -360,26 +358,26 @@ def weighted_update(weights, u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi,
     """u*_j = sum_k w_k u_{j,k}, the inputs drawn again block by block (add_block_inputs)
     rather than stored while scoring (K x T x 4 doubles, 4.8 MB at K = 1500: writing and
     reading them back cost more). Blocks whose weights are all exactly zero add exactly nothing
-    and are skipped. The blocks are cut into UPDATE_CHUNKS fixed slices, each summed in block
-    order (in parallel), then the slices in order, so the result does not depend on the thread
-    count.
+    and are skipped. The blocks are cut into UPDATE_CHUNKS fixed slices, each summed lane by
+    lane in block order (in parallel), then the slices and lanes in a fixed order (no fast-math
+    here), so the result does not depend on the thread count or on the compile.
     """
     T = out.shape[0]
     K = weights.shape[0]
     n_blocks = -(-K // LANES)
-    part = np.zeros((UPDATE_CHUNKS, T, 4))
+    part = np.zeros((UPDATE_CHUNKS, T, 4, LANES))
     for c in prange(UPDATE_CHUNKS):
         for blk in range(c * n_blocks // UPDATE_CHUNKS, (c + 1) * n_blocks // UPDATE_CHUNKS):
             base = blk * LANES
             if np.any(weights[base:min(base + LANES, K)] != 0.0):
                 add_block_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, base,
                                  weights, part[c])
-    for j in range(T):
-        for i in range(4):
-            total = 0.0
-            for c in range(UPDATE_CHUNKS):
-                total += part[c, j, i]
-            out[j, i] = total
+    out[:] = 0.0
+    for c in range(UPDATE_CHUNKS):
+        for b in range(LANES):
+            for j in range(T):
+                for i in range(4):
+                    out[j, i] += part[c, j, i, b]
 
 
 @njit(cache=True, nogil=True)

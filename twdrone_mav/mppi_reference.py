@@ -11,6 +11,7 @@ import numpy as np
 
 from .aux import FLIGHT_SPACE, STEER_DEADBAND
 from .mppi import LANES, noise_offsets
+from .temperature import LOG_RESOLUTION
 
 
 def reference_step(planner, x, t, step):
@@ -80,7 +81,7 @@ def reference_temperature(p, costs):
     if ess(lo) >= target:
         return lo
     a, b = np.log(lo), np.log(hi)
-    for _ in range(24):
+    while b - a > LOG_RESOLUTION:   # the planner's stopping rule: the same midpoints
         mid = 0.5 * (a + b)
         a, b = (mid, b) if ess(np.exp(mid)) < target else (a, mid)
     return float(np.exp(0.5 * (a + b)))

@@ -2,11 +2,13 @@
 
     twdrone sweep [--config F ...] [--scenarios DIR] --seeds A-B [--set k=v ...]
                   [--variant NAME:k=v,...] [--workers N | --scheduler tcp://HOST:PORT]
-                  [--mavlink] --out DIR
+                  [--mavlink [--realtime]] --out DIR
 
 A run is one config (a --config file, or each *.toml of --scenarios) with the --set overrides
 and one variant's overrides, at one seed. In process by default (the harness: planner +
-attitude law + the SITL's plant, no MAVLink), or `--mavlink`: `twdrone sim` as a subprocess.
+attitude law + the SITL's plant, no MAVLink), or `--mavlink`: `twdrone sim` as a subprocess
+(lockstep; `--realtime` as well: on the wall clock, and the rows then carry the overruns, the
+samples the anytime planner used and the loop jitter).
 Runs go to local processes (`--workers`, default every core) or to a Dask cluster
 (`--scheduler`, the optional `cluster` extra). Resumable: a row already in results.jsonl (same
 scenario, variant, seed) is not run again. At the end OUT/results.md holds a table (one line per
@@ -30,6 +32,7 @@ from .params import ConfigError, load_config
 ROW_KEYS = ("reached_goal", "final_distance_m", "collided", "collisions", "min_clearance_m",
             "max_altitude_m", "flight_time_s", "cycles", "plan_ms", "ess", "roughness",
             "saturated_fraction", "energy_vs_hover", "ground_fraction")
+REALTIME_KEYS = ("overruns", "samples_used", "loop_jitter_ms")   # only real time has them
 TABLE = [("success", "success"), ("collided", "collided"), ("flight_time_s", "flight s"),
          ("energy_vs_hover", "energy vs hover"), ("rms_dtheta_rad", "RMS d theta rad"),
          ("rms_df_N", "RMS d f N"), ("saturated_fraction", "at limit"), ("ess_p50", "ESS p50"),
@@ -106,14 +109,14 @@ def _run_mavlink(job, overrides) -> dict:
     out = Path(job["out"]) / "runs" / job["scenario"] / job["variant"] / f"seed{job['seed']}"
     out.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "twdrone_mav.cli", "sim", "--out", str(out), "--quiet",
-           "--no-plots", "--config", job["config"]]
+           "--no-plots", "--config", job["config"], *(["--realtime"] if job.get("realtime") else [])]
     for o in overrides:
         cmd += ["--set", o]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         return {"error": (proc.stderr.strip().splitlines() or [f"exit {proc.returncode}"])[-1]}
     s = json.loads((out / "summary.json").read_text())
-    return {k: s[k] for k in ROW_KEYS}
+    return {k: s[k] for k in (*ROW_KEYS, *REALTIME_KEYS) if k in s}
 
 
 def jobs_for(args) -> list[dict]:
@@ -129,6 +132,7 @@ def jobs_for(args) -> list[dict]:
             load_config(c, [*args.overrides, *ov])
     return [{"config": str(c.resolve()), "scenario": c.stem, "variant": name, "seed": seed,
              "overrides": [*args.overrides, *ov], "mavlink": args.mavlink,
+             "realtime": args.realtime,
              "out": str(Path(args.out).resolve())}
             for c in configs for name, ov in variants for seed in args.seeds]
 
@@ -174,6 +178,10 @@ def flat(row: dict) -> dict:
                 "rms_df_N": row["roughness"]["rms_df_N"],
                 "saturated_fraction": row["saturated_fraction"], "ess_p50": row["ess"]["p50"],
                 "plan_ms_p50": row["plan_ms"]["p50"]})
+    if "overruns" in row:
+        out["overrun_pct"] = 100.0 * row["overruns"] / max(row["cycles"], 1)
+    if "samples_used" in row:
+        out["samples_used_p50"] = row["samples_used"]["p50"]
     return out
 
 
@@ -191,7 +199,17 @@ def markdown(rows: list[dict]) -> str:
             vals = [f[key] for f in fs if key in f]
             cells.append(f"{np.median(vals):.3g}" if vals else "-")
         lines.append(f"| {sc} | {var} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n\nCells: successes and collisions over seeds; medians elsewhere.\n"
+    text = "\n".join(lines) + "\n\nCells: successes and collisions over seeds; medians elsewhere.\n"
+    realtime = [r for r in rows if "overruns" in r]
+    if realtime:   # real time: the overruns over all runs, the worst run, the samples used
+        over, cycles = sum(r["overruns"] for r in realtime), sum(r["cycles"] for r in realtime)
+        worst = max(realtime, key=lambda r: r["overruns"] / max(r["cycles"], 1))
+        used = [r["samples_used"]["p50"] for r in realtime if "samples_used" in r]
+        text += (f"\nReal time: {over} overruns in {cycles} cycles ({100.0 * over / max(cycles, 1):.2f} %),"
+                 f" worst run {worst['overruns']}/{worst['cycles']} (seed {worst['seed']})"
+                 + (f"; samples used per cycle, median of the runs' medians {np.median(used):.0f}"
+                    if used else "") + ".\n")
+    return text
 
 
 def figures(rows: list[dict], path: Path):
@@ -220,6 +238,8 @@ def main_sweep(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = out / "results.jsonl"
+    if args.realtime and not args.mavlink:
+        raise ConfigError("--realtime needs --mavlink (in process, runs are lockstep)")
     jobs = jobs_for(args)
     done = {(r["scenario"], r["variant"], r["seed"]) for r in read_rows(results)}
     todo = [j for j in jobs if (j["scenario"], j["variant"], j["seed"]) not in done]
@@ -257,4 +277,6 @@ def add_arguments(p):
     g.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="a Dask distributed scheduler")
     p.add_argument("--mavlink", action="store_true", help="each run as `twdrone sim` over MAVLink")
+    p.add_argument("--realtime", action="store_true",
+                   help="with --mavlink: `twdrone sim --realtime` (wall clock, anytime planning)")
     p.add_argument("--out", required=True, help="output folder (results.jsonl, results.md)")

@@ -20,7 +20,7 @@ from numba import njit
 
 TEMPERATURE_RULES = ("fixed", "ess", "spread")
 FIXED, ESS, SPREAD = 0, 1, 2
-BISECTION_STEPS = 24  # on log lambda: a ratio lambda_max / lambda_min of 1e12 resolved to 0.2 %
+LOG_RESOLUTION = 1e-3  # the bisection on log lambda stops at a bracket this narrow (0.1 %)
 
 
 @njit(cache=True, nogil=True)
@@ -51,19 +51,33 @@ def effective_sample_size(costs, cmin, lam):
 
 
 @njit(cache=True, nogil=True)
+def _ess_of_excess(d, inv_lam):
+    """effective_sample_size from the excess costs d = S - min S and 1 / lambda (the search's
+    inner loop: a multiply instead of a divide per sample)."""
+    s1 = 0.0
+    s2 = 0.0
+    for k in range(d.shape[0]):
+        w = math.exp(-d[k] * inv_lam)
+        s1 += w
+        s2 += w * w
+    return s1 * s1 / s2
+
+
+@njit(cache=True, nogil=True)
 def ess_temperature(costs, target, lam_min, lam_max):
     """The lambda in [lam_min, lam_max] whose ESS is target (the nearest bound when out of reach)."""
     cmin = costs[0]
     for k in range(costs.shape[0]):
         cmin = min(cmin, costs[k])
-    if effective_sample_size(costs, cmin, lam_max) <= target:
+    d = costs - cmin
+    if _ess_of_excess(d, 1.0 / lam_max) <= target:
         return lam_max
-    if effective_sample_size(costs, cmin, lam_min) >= target:
+    if _ess_of_excess(d, 1.0 / lam_min) >= target:
         return lam_min
     lo, hi = math.log(lam_min), math.log(lam_max)
-    for _ in range(BISECTION_STEPS):
+    while hi - lo > LOG_RESOLUTION:   # a fixed sequence of midpoints: deterministic
         mid = 0.5 * (lo + hi)
-        if effective_sample_size(costs, cmin, math.exp(mid)) < target:
+        if _ess_of_excess(d, math.exp(-mid)) < target:
             lo = mid
         else:
             hi = mid

@@ -1,0 +1,92 @@
+"""What the planner's kernels compile to: packed (SIMD) vs scalar double instructions and the
+vectorised loops of score_block (the rollouts) and add_block_inputs (the update's redraw).
+
+    python benchmarks/kernel_asm.py [--base COMMIT] [--json FILE]
+
+Compiles both kernels afresh (a temporary NUMBA_CACHE_DIR: numba cannot inspect cached code)
+and counts, in the x86 assembly, instructions on packed doubles (v...pd on xmm/ymm/zmm) and on
+scalar doubles (v...sd), and in the LLVM IR the loops the loop vectoriser emitted
+(vector.body). --base also counts an older commit's score_block (checked out into a temporary
+git worktree; before issue 11 it took a samples array and had no add_block_inputs). Issue 11
+asked for this evidence; the README's "Speed" section quotes it.
+"""
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+
+SNIPPET = r"""
+import json, re, sys
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+import twdrone_mav.mppi as M
+from twdrone_mav.bench import grid_config
+p = M.Planner(grid_config(256, 20, 1))
+p.plan(np.zeros(12), 0.0, 0)
+x = np.zeros(12); ref = p.horizon_reference(0.0); lo, hi = p.limits(x, 0)
+off = M.noise_offsets(p.seed, 0, p.K_pad, p.span)
+extra = (p._samples,) if M.score_block.py_func.__code__.co_argcount == 21 else ()
+M.score_block(x, 0, p.u_aux, p.u_prev, p.k_aux, p.pool, off, 0, p.noise, p.u_last, lo, hi, ref,
+              p.w, p.obstacles, p.phys, p.att, p._costs, p._terms, *extra)
+names = ["score_block"]
+if hasattr(M, "add_block_inputs"):
+    M.add_block_inputs(p.u_aux, p.u_prev, p.k_aux, p.pool, off, p.noise, lo, hi, 0, p.weights,
+                       np.zeros((p.T, 4, M.LANES)))
+    names.append("add_block_inputs")
+rows = []
+for name in names:
+    fn = getattr(M, name)
+    sig = fn.signatures[0]
+    asm, ir = fn.inspect_asm(sig), fn.inspect_llvm(sig)
+    rows.append({"kernel": name, "checkout": sys.argv[2],
+                 "packed_double": len(re.findall(r"\bv\w+pd\s+%[xyz]mm", asm)),
+                 "packed_256_512": len(re.findall(r"\bv\w+pd\s+%[yz]mm", asm)),
+                 "scalar_double": len(re.findall(r"\bv\w+sd\s", asm)),
+                 "vector_loops": len(re.findall(r"^vector\.body\d*:", ir, re.M)),
+                 "calls_in_kernel": len(re.findall(r"\bcall", asm))})
+print(json.dumps(rows))
+"""
+
+
+def count(repo: Path, label: str) -> list:
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        out = subprocess.run([sys.executable, "-c", SNIPPET, str(repo), label], env=env, check=True,
+                             capture_output=True, text=True, cwd=repo).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--base", default=None, help="an older commit to count as well")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    rows = []
+    if args.base:
+        tmp = tempfile.mkdtemp(prefix="twdrone_asm_")
+        subprocess.run(["git", "worktree", "add", "--detach", tmp, args.base], cwd=REPO, check=True,
+                       capture_output=True)
+        try:
+            rows += count(Path(tmp), f"commit {args.base}")
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", tmp], cwd=REPO,
+                           capture_output=True)
+    rows += count(REPO, "this checkout")
+    print("| checkout | kernel | packed double ops (of which 256/512-bit) | scalar double ops | "
+          "vector loops |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['checkout']} | {r['kernel']} | {r['packed_double']} ({r['packed_256_512']}) | "
+              f"{r['scalar_double']} | {r['vector_loops']} |")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()

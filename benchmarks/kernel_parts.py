@@ -1,0 +1,97 @@
+"""Where a planning step's time goes, on the states of a real closed-loop run.
+
+    python benchmarks/kernel_parts.py [--threads 1 2] [--json FILE]
+
+Flies the paper scenario in process (the harness, defaults, 8 s) once to collect its 400 planner
+states, then replans every one of them with a fresh planner (K = 1500, T = 100) per thread count,
+timing the whole step and its parts: the rollouts (score_samples), the weighted update
+(weighted_update, which draws the inputs again), the temperature search and the rest (reference,
+aux rollout, smoothing, statistics, Python). Medians over the 400 steps. Unlike `twdrone bench`
+(two fixed states) the weights here are those of real cycles: about a thousand samples with a
+weight above zero.
+"""
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+import twdrone_mav.mppi as mppi  # noqa: E402
+from twdrone_mav.harness import run_closed_loop  # noqa: E402
+from twdrone_mav.params import load_config  # noqa: E402
+
+PARTS = ("score_samples", "weighted_update", "choose_temperature")
+
+
+def run_states():
+    cfg = load_config()
+    planner = mppi.Planner(cfg)
+    plan, states = planner.plan, []
+
+    def recording(x, t, step, **kw):
+        states.append((np.array(x, dtype=float), t))
+        return plan(x, t, step, **kw)
+    planner.plan = recording
+    run_closed_loop(cfg, planner=planner, duration=8.0)
+    return states
+
+
+def time_parts(states, threads):
+    spent = {name: [] for name in PARTS}
+    originals = {name: getattr(mppi, name) for name in PARTS}
+
+    def timed(name):
+        fn = originals[name]
+
+        def wrapper(*a):
+            t0 = time.perf_counter()
+            out = fn(*a)
+            spent[name][-1] += time.perf_counter() - t0
+            return out
+        return wrapper
+    p = mppi.Planner(load_config(None, ["planner.K=1500", "planner.k_aux=300",
+                                        "planner.horizon=100", f"planner.threads={threads}"]))
+    p.warmup()
+    total = []
+    try:
+        for name in PARTS:
+            setattr(mppi, name, timed(name))
+        for i, (x, t) in enumerate(states):
+            for name in PARTS:
+                spent[name].append(0.0)
+            t0 = time.perf_counter()
+            p.plan(x, t, i)
+            total.append(time.perf_counter() - t0)
+    finally:
+        for name, fn in originals.items():
+            setattr(mppi, name, fn)
+    row = {"threads": p.threads, "steps": len(total), "plan_ms": 1e3 * float(np.median(total))}
+    for name in PARTS:
+        row[f"{name}_ms"] = 1e3 * float(np.median(spent[name]))
+    rest = np.asarray(total) - sum(np.asarray(spent[n]) for n in PARTS)
+    row["rest_ms"] = 1e3 * float(np.median(rest))
+    return row
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--threads", type=int, nargs="+", default=[2, 1])
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    states = run_states()
+    rows = [time_parts(states, th) for th in args.threads]
+    print("| threads | plan ms | rollouts ms | update ms | temperature ms | rest ms |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['threads']} | {r['plan_ms']:.2f} | {r['score_samples_ms']:.2f} | "
+              f"{r['weighted_update_ms']:.2f} | {r['choose_temperature_ms']:.2f} | {r['rest_ms']:.2f} |")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
