@@ -6,7 +6,10 @@ vectorised loops of score_block (the rollouts) and add_block_inputs (the update'
 Compiles both kernels afresh (a temporary NUMBA_CACHE_DIR: numba cannot inspect cached code)
 and counts, in the x86 assembly, instructions on packed doubles (v...pd on xmm/ymm/zmm) and on
 scalar doubles (v...sd), and in the LLVM IR the loops the loop vectoriser emitted
-(vector.body). --base also counts an older commit's score_block (checked out into a temporary
+(vector.body). The model step's two divisions (the touchdown time -z / z_dot and 1 / h) occur
+nowhere else in score_block: packed divisions (vdivpd) mean the model step itself runs on SIMD
+lanes (the remaining scalar copies are the loops' fallback versions, taken only when the
+runtime overlap checks fail, which distinct allocations never do). --base also counts an older commit's score_block (checked out into a temporary
 git worktree; before issue 11 it took a samples array and had no add_block_inputs). Issue 11
 asked for this evidence; the README's "Speed" section quotes it.
 """
@@ -31,7 +34,7 @@ p = M.Planner(grid_config(256, 20, 1))
 p.plan(np.zeros(12), 0.0, 0)
 x = np.zeros(12); ref = p.horizon_reference(0.0); lo, hi = p.limits(x, 0)
 off = M.noise_offsets(p.seed, 0, p.K_pad, p.span)
-extra = (p._samples,) if M.score_block.py_func.__code__.co_argcount == 21 else ()
+extra = (p._samples,) if M.score_block.py_func.__code__.co_argcount == 20 else ()
 M.score_block(x, 0, p.u_aux, p.u_prev, p.k_aux, p.pool, off, 0, p.noise, p.u_last, lo, hi, ref,
               p.w, p.obstacles, p.phys, p.att, p._costs, p._terms, *extra)
 names = ["score_block"]
@@ -49,6 +52,8 @@ for name in names:
                  "packed_256_512": len(re.findall(r"\bv\w+pd\s+%[yz]mm", asm)),
                  "scalar_double": len(re.findall(r"\bv\w+sd\s", asm)),
                  "vector_loops": len(re.findall(r"^vector\.body\d*:", ir, re.M)),
+                 "packed_div": len(re.findall(r"\bvdivpd\s", asm)),
+                 "scalar_div": len(re.findall(r"\bvdivsd\s", asm)),
                  "calls_in_kernel": len(re.findall(r"\bcall", asm))})
 print(json.dumps(rows))
 """
@@ -79,11 +84,11 @@ def main():
                            capture_output=True)
     rows += count(REPO, "this checkout")
     print("| checkout | kernel | packed double ops (of which 256/512-bit) | scalar double ops | "
-          "vector loops |")
-    print("|---|---|---|---|---|")
+          "vector loops | packed / scalar divisions |")
+    print("|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['checkout']} | {r['kernel']} | {r['packed_double']} ({r['packed_256_512']}) | "
-              f"{r['scalar_double']} | {r['vector_loops']} |")
+              f"{r['scalar_double']} | {r['vector_loops']} | {r['packed_div']} / {r['scalar_div']} |")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 

@@ -475,6 +475,20 @@ def test_short_dropouts_are_ridden_out_and_planning_resumes(monkeypatch):
     assert link.landed == 1
 
 
+def test_real_time_plans_on_planner_realtime_threads_and_lockstep_on_planner_threads():
+    import numba
+    from twdrone_mav.params import load_config
+    assert load_config().planner.threads == 0 and load_config().planner.realtime_threads == 1
+    cfg = small_config("planner.threads=0")   # every core in lockstep, one in real time
+    every = numba.config.NUMBA_NUM_THREADS
+    assert CompanionLoop(cfg, ScriptedLink(None, None), lockstep=True).planner.threads == every
+    assert CompanionLoop(cfg, ScriptedLink(None, None), lockstep=False).planner.threads == 1
+    off = small_config("planner.realtime_threads=0", "planner.threads=1")   # 0: planner.threads
+    assert CompanionLoop(off, ScriptedLink(None, None), lockstep=False).planner.threads == 1
+    two = small_config("planner.realtime_threads=2")
+    assert CompanionLoop(two, ScriptedLink(None, None), lockstep=False).planner.threads == min(2, every)
+
+
 def test_latency_compensation_predicts_the_state_with_F_and_clamps_to_one_period(monkeypatch):
     cfg = small_config()
     v, dt = cfg.vehicle, cfg.planner.dt

@@ -89,6 +89,10 @@ class CompanionLoop:
         self.duration = cfg.scenario.duration if duration is None else duration
         self.land_at_end = land_at_end
         self.planner = Planner(cfg, seed=seed)
+        if not lockstep and cfg.planner.realtime_threads:
+            # a parallel step waits for its slowest thread: on a shared machine, for a core that
+            # another process holds (README, "Real time under load")
+            self.planner.threads = min(cfg.planner.realtime_threads, self.planner.threads_available)
         self.dt = cfg.planner.dt
         self.torque = cfg.link.output == "torque"
         self.sub_steps = max(1, int(round(self.dt * cfg.link.torque_rate_hz))) if self.torque else 1

@@ -472,8 +472,9 @@ class Planner:
         self.u_last = np.zeros(4)             # the planner's last command (rate term)
         n_hist = self.smoother.history if self.smoother else 0
         self.past = np.zeros((n_hist, 4))     # its last commands, oldest first (smoothing)
-        self.threads = min(p.threads, numba.config.NUMBA_NUM_THREADS) if p.threads else \
-            numba.config.NUMBA_NUM_THREADS
+        self.threads_available = numba.config.NUMBA_NUM_THREADS
+        self.threads = min(p.threads, self.threads_available) if p.threads else \
+            self.threads_available
 
     # -- the steps of one cycle -------------------------------------------------------------
     def input_space(self, x):

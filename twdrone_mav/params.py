@@ -79,6 +79,7 @@ class Planner:
     attitude_model: str = "second_order"
     obstacle_margin: float = 0.02
     threads: int = 0
+    realtime_threads: int = 1
     temperature: str = "ess"
     ess_target: float = 0.05
     lambda_min: float = 1.0
@@ -116,6 +117,9 @@ class Planner:
             raise ConfigError(f"planner.seed must be >= 0 (got {self.seed})")
         if self.threads < 0:
             raise ConfigError(f"planner.threads must be >= 0, 0 meaning every core (got {self.threads})")
+        if self.realtime_threads < 0:
+            raise ConfigError("planner.realtime_threads must be >= 0, 0 meaning planner.threads "
+                              f"(got {self.realtime_threads})")
         if not 0.0 <= self.obstacle_margin < 1.0:
             raise ConfigError(f"planner.obstacle_margin must be in [0, 1) m (got {self.obstacle_margin})")
         if self.attitude_model not in ("second_order", "instant"):
