@@ -309,7 +309,7 @@ def test_a_gcs_sends_a_goal_through_the_autopilot_and_the_drone_flies_there(tmp_
         line = sitl.stdout.readline()
         ports = [int(p) for p in re.findall(r"udpin:127\.0\.0\.1:(\d+)", line)]
         assert len(ports) == 3, line
-        run = subprocess.Popen([*CLI, "run", "--connect", f"udpout:127.0.0.1:{ports[0]}", "--duration", "9",
+        run = subprocess.Popen([*CLI, "run", "--connect", f"udpout:127.0.0.1:{ports[0]}", "--duration", "12",
                                 "--out", str(out), "--quiet", *REALTIME_PLANNER],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         monitor = Peer(255, 190)                       # a GCS on the second link
@@ -341,10 +341,14 @@ def test_a_gcs_sends_a_goal_through_the_autopilot_and_the_drone_flies_there(tmp_
             monitor.close()
     summary = json.loads((out / "summary.json").read_text())
     assert np.allclose(summary["goal"], goal, atol=1e-6) and summary["goal_changes"] == 1
-    x = np.asarray(json.loads(truth_path.read_text())["state"])
+    truth = json.loads(truth_path.read_text())
+    x = np.asarray(truth["state"])
     print(f"{sent.stdout.strip()}; ends {np.linalg.norm(x[0:3] - goal):.3f} m from it (ground truth), "
           f"{summary['overruns']} overruns in {summary['cycles']} cycles")
-    assert np.linalg.norm(x[0:3] - goal) <= 0.15, (x[0:3], summary["final_distance_m"])
+    # 12 s of wall clock for a flight of about 5: a real-time SITL that cannot keep up drops sim
+    # time (lag_resyncs), and the vehicle then has less time to get there than the wall clock says
+    assert np.linalg.norm(x[0:3] - goal) <= 0.15, (x[0:3], summary["final_distance_m"],
+                                                    truth["counters"]["lag_resyncs"])
     check = subprocess.run([*CLI, "replay", str(out / "log.mcap"), "--check"], capture_output=True,
                            text=True, timeout=600)
     assert check.returncode == 0 and "check: OK" in check.stdout, check.stdout[-3000:]
