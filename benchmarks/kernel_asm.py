@@ -9,9 +9,10 @@ scalar doubles (v...sd), and in the LLVM IR the loops the loop vectoriser emitte
 (vector.body). The model step's two divisions (the touchdown time -z / z_dot and 1 / h) occur
 nowhere else in score_block: packed divisions (vdivpd) mean the model step itself runs on SIMD
 lanes (the remaining scalar copies are the loops' fallback versions, taken only when the
-runtime overlap checks fail, which distinct allocations never do). --base also counts an older commit's score_block (checked out into a temporary
-git worktree; before issue 11 it took a samples array and had no add_block_inputs). Issue 11
-asked for this evidence; the README's "Speed" section quotes it.
+runtime overlap checks fail, which distinct allocations never do). --base also counts an
+older commit's score_block (checked out into a temporary git worktree; before issue 11 it took
+a samples array and had no add_block_inputs). Issue 11 asked for this evidence; the README's
+"Planner timing" section quotes it.
 """
 import argparse
 import json

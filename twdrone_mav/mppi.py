@@ -8,10 +8,11 @@ Noise: a pool of standard normals drawn once from the seed; the samples of plann
 in blocks of LANES, and block n reads a window of the pool at an offset given by a counter-based
 hash of (seed, s, n), its lanes interleaved (lane b's normal i of step j at offset + b +
 LANES (4 j + i), so the kernel loads all lanes of a step with one contiguous read), coloured
-along the horizon by an AR(1) filter (`planner.noise_corr`: eps_j = a eps_{j-1} + sqrt(1 - a^2) n_j, unit
-variance, autocorrelation a^lag). No generator state lives in a thread, so a step is
-bit-identical for any thread count, and a replay only needs (seed, s). Reductions (softmax,
-weighted sums) run serially over k in a fixed order.
+along the horizon by an AR(1) filter (`planner.noise_corr`: eps_j = a eps_{j-1} + sqrt(1 - a^2)
+n_j, unit variance, autocorrelation a^lag). No generator state lives in a thread, so a step is
+bit-identical for any thread count, and a replay only needs (seed, s). Reductions run in a fixed
+order: the softmax serially over k, the weighted sum lane by lane over fixed slices of blocks,
+then over slices and lanes (weighted_update); none runs under reassociating fast-math.
 """
 from __future__ import annotations
 
@@ -188,14 +189,14 @@ def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_l
     Each horizon step runs two loops over the lanes (the collision test; sample, running cost
     and model step) whose bodies have no branches, so they compile to SIMD code; every lane runs
     the same instructions, so a sample's result does not depend on its block or thread.
-    What makes LLVM vectorise them (README, "Speed"): the lane loops write only the scratch
-    array X, one allocation indexed r * LANES + b with a constant LANES (so LLVM proves the rows
-    apart without runtime checks), and read besides only the pool, whose lanes lie side by side
-    (one runtime overlap check); the weights and constants come in as tuples;
+    What makes LLVM vectorise them (README, "Planner timing"): the lane loops write only the
+    scratch array X, one allocation indexed r * LANES + b with a constant LANES (so LLVM proves
+    the rows apart without runtime checks), and read besides only the pool, whose lanes lie side
+    by side (one runtime overlap check); the weights and constants come in as tuples;
     error_model="numpy" takes the division checks (and their exception branches) out of the
     model step.
     noise: [std 4, a, b] of the AR(1) noise (colour); u_last: (4,) the input before u_0.
-    The inputs are not stored: the weighted update draws them again (sample_inputs).
+    The inputs are not stored: the weighted update draws them again (add_block_inputs).
     """
     L = LANES
     T = u_prev.shape[0]
