@@ -23,7 +23,7 @@ from .mppi import Planner
 from .mppi_reference import reference_step
 from .params import load_config
 
-GRID_K = (500, 1500, 6000)
+GRID_K = (500, 1500, 6000, 10000)   # 10,000: issue 11's large-K target
 GRID_T = (50, 100)
 STATES = (
     # states of a closed-loop run of the paper scenario (the harness, defaults, seed 0):

@@ -16,6 +16,7 @@ then over slices and lanes (weighted_update); none runs under reassociating fast
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -297,6 +298,14 @@ def score_samples(x0, space, u_aux, u_prev, k_aux, pool, offsets, noise, u_last,
                     u_last, lo, hi, ref, w, obstacles, phys, att, costs, terms)
 
 
+@functools.lru_cache(maxsize=4)
+def noise_pool(seed: int, size: int) -> np.ndarray:
+    """The seed's pool of standard normals (float32), drawn once per process and shared by the
+    planners of that seed (the kernels only read it): planners side by side (the bench's grid,
+    a replay beside a run) then share 16 MB instead of competing for the cache with copies."""
+    return np.random.default_rng(seed).standard_normal(size, dtype=np.float32)
+
+
 def interleaved_blocks(K_pad: int, k_aux: int) -> np.ndarray:
     """The order in which anytime planning scores the blocks: the aux prior's blocks and the warm
     start's blocks interleaved, so that every prefix draws from both in proportion."""
@@ -456,8 +465,7 @@ class Planner:
             self.att = attitude_transition(cfg.attitude.k_eta, cfg.attitude.k_eta_dot, p.dt)
         else:
             self.att = INSTANT_ATTITUDE.copy()
-        rng = np.random.default_rng(self.seed)
-        self.pool = rng.standard_normal(p.noise_pool, dtype=np.float32)
+        self.pool = noise_pool(self.seed, p.noise_pool)
         self.span = p.noise_pool - 4 * self.T * LANES
         self.K_pad = -(-self.K // LANES) * LANES
         self._costs = np.empty(self.K_pad)
