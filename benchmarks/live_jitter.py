@@ -26,11 +26,9 @@ import sys
 import tempfile
 import time
 
-import numpy as np
-
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from benchmarks.log_jitter import busy, pct, record  # noqa: E402
+from benchmarks.log_jitter import paced, pct  # noqa: E402
 from twdrone_mav.live import LiveView  # noqa: E402
 from twdrone_mav.params import load_config  # noqa: E402
 
@@ -79,24 +77,9 @@ def synthetic_block(seconds, variant, cfg, rate=50, compute_ms=2.0):
         if variant == "live view + client":
             client = start_client(live.port, seconds + 30)
             time.sleep(1.5)  # connected and subscribed before the timed part
-    period, n = 1.0 / rate, int(seconds * rate)
-    rng = np.random.default_rng(0)
-    late, calls, misses = [], [], 0
-    t0 = time.perf_counter() + 0.1
-    for i in range(n):
-        due = t0 + i * period
-        while (wait := due - time.perf_counter()) > 0:
-            time.sleep(wait)
-        start = time.perf_counter()
-        late.append(start - due)
-        busy(compute_ms)
-        rec = record(i, time.time(), rng)
-        c0 = time.perf_counter()
-        if live is not None:
-            live.publish(rec)
-        calls.append(time.perf_counter() - c0)
-        if time.perf_counter() > due + period:
-            misses += 1
+    late, calls, misses = paced(seconds, rate, compute_ms,
+                                lambda i, rec: live.publish(rec) if live is not None else None)
+    n = int(seconds * rate)
     stats = live.close() if live is not None else None
     got = json.loads(client.communicate(timeout=60)[0]) if client is not None else None
     return {"late": late, "calls": calls, "misses": misses, "cycles": n, "live": stats, "client": got}

@@ -80,10 +80,12 @@ def busy(ms):
     return acc
 
 
-def run(seconds, rate, compute_ms, logger, traffic):
+def paced(seconds, rate, compute_ms, publish):
+    """A control loop at rate Hz for seconds: wait for the deadline, compute for compute_ms, then
+    publish(i, record) (the I/O under test). Returns (lateness of each cycle's start, each
+    publish call's duration, deadline misses), in seconds."""
     period = 1.0 / rate
     n = int(seconds * rate)
-    rx, tx, hb_rx, hb_tx = traffic
     rng = np.random.default_rng(0)
     late, calls, misses = [], [], 0
     t0 = time.perf_counter() + 0.1
@@ -96,19 +98,28 @@ def run(seconds, rate, compute_ms, logger, traffic):
         busy(compute_ms)
         rec = record(i, time.time(), rng)
         c0 = time.perf_counter()
-        if logger is not None:
-            now = time.time()
-            for k in range(4):
-                logger.log_mavlink("rx", now, rx[(4 * i + k) % len(rx)])
-            logger.log_mavlink("tx", now, tx[i % len(tx)])
-            if i % rate == 0:
-                logger.log_mavlink("rx", now, hb_rx)
-                logger.log_mavlink("tx", now, hb_tx)
-            logger.log_cycle(rec)
+        publish(i, rec)
         calls.append(time.perf_counter() - c0)
         if time.perf_counter() > due + period:
             misses += 1
     return late, calls, misses
+
+
+def run(seconds, rate, compute_ms, logger, traffic):
+    rx, tx, hb_rx, hb_tx = traffic
+
+    def log(i, rec):
+        if logger is None:
+            return
+        now = time.time()
+        for k in range(4):
+            logger.log_mavlink("rx", now, rx[(4 * i + k) % len(rx)])
+        logger.log_mavlink("tx", now, tx[i % len(tx)])
+        if i % rate == 0:
+            logger.log_mavlink("rx", now, hb_rx)
+            logger.log_mavlink("tx", now, hb_tx)
+        logger.log_cycle(rec)
+    return paced(seconds, rate, compute_ms, log)
 
 
 def pct(values, q):

@@ -39,8 +39,16 @@ STATES = [
 def test_small_planner_matches_the_numpy_oracle(cfg, model, temperature):
     p = Planner(cfg.replace(planner=dataclasses.replace(cfg.planner, attitude_model=model,
                                                         temperature=temperature, **SMALL)), seed=3)
+    seen = plan_against_the_oracle(p, STATES)
+    # every cost term, collision included, was non-zero somewhere: each one was compared
+    assert dict(zip(TERM_NAMES, seen)) == {name: True for name in TERM_NAMES}
+
+
+def plan_against_the_oracle(p, states):
+    """Plan each (x, t) of states with p and with the NumPy oracle (step n for the n-th); the
+    costs, terms, lambda and u* must agree. Returns which cost terms were non-zero somewhere."""
     seen = np.zeros(len(TERM_NAMES), dtype=bool)
-    for n, (x, t) in enumerate(STATES):
+    for n, (x, t) in enumerate(states):
         u_ref, costs_ref, terms_ref, lam_ref = reference_step(p, x, t, n)
         res = p.plan(x, t, n)
         np.testing.assert_allclose(p.costs, costs_ref, rtol=1e-9)
@@ -50,8 +58,7 @@ def test_small_planner_matches_the_numpy_oracle(cfg, model, temperature):
         assert res.trajectory.shape == (p.T + 1, 3) and np.all(np.isfinite(res.trajectory))
         assert 1.0 - 1e-9 <= res.stats["ess"] <= p.K and 0.0 <= res.stats["aux_weight"] <= 1.0 + 1e-12
         seen |= np.any(p.terms > 0, axis=0)
-    # every cost term, collision included, was non-zero somewhere: each one was compared
-    assert dict(zip(TERM_NAMES, seen)) == {name: True for name in TERM_NAMES}
+    return seen
 
 
 def test_clearance_of_a_lying_cylinder_by_hand():

@@ -18,18 +18,11 @@ from twdrone_mav.params import Link as LinkConfig
 from twdrone_mav.params import Vehicle
 from twdrone_mav.signing import SigningKeyError, load_signing_key
 
+from polling import wait_until
+
 VEHICLE = Vehicle(m=0.938, J=(0.00933, 0.00285, 0.0113), d=0.28, l=0.35, e=0.1)
 KEY_HEX = "00112233445566778899aabbccddeeff" * 2
 PX4_OFFBOARD = 6 << 16
-
-
-def wait_until(pred, timeout=10.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
 
 
 class FakeVehicle:

@@ -29,6 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from childenv import LOCKSTEP_ARGS, untraced_env
 from inprocess import (TELEMETRY_AGE, DrivingVehicle, FakeClock, Recorder, ScriptedLink,
                        realtime_loop, small_config, state)
+from polling import wait_until
 from twdrone_mav import loop as loop_module
 from twdrone_mav.errors import LinkError, LinkTimeout, LogError
 from twdrone_mav.link import Link, StateSample
@@ -130,16 +131,6 @@ def logged_cycles(path) -> int:
         return 0
 
 
-def wait_until(pred, timeout, period=0.05):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(period)
-    return pred()
-
-
 class SitlProcess:
     """`twdrone sitl --listen udpin:127.0.0.1:0 --truth F` as a child; stop() always ends it
     (resuming it first if a test paused it with SIGSTOP)."""
@@ -173,7 +164,7 @@ class SitlProcess:
         before = self.truth_path.stat().st_mtime_ns if self.truth_path.exists() else 0
         assert wait_until(lambda: self.truth_path.exists() and self.truth_path.stat().st_mtime_ns != before,
                           timeout), "the SITL stopped writing its truth file"
-        return wait_until(self.truth, 1.0)
+        return wait_until(self.truth, 1.0, period=0.05)
 
     def stop(self):
         if self.proc.poll() is None:
@@ -757,7 +748,7 @@ def test_controller_killed_in_flight_the_sitl_failsafe_lands(tmp_path, start_sit
         t = sitl.truth()
         return t if t and t["on_ground"] and t["mode"] == "AUTO_LAND" else None
 
-    end = wait_until(settled, 60.0)  # a bound against a hang, not a speed requirement
+    end = wait_until(settled, 60.0, period=0.05)  # a bound against a hang, not a speed requirement
     took = time.monotonic() - t_kill
     assert end, f"not landed 60 s after the controller died: {sitl.truth()}"
     print(f"killed at z={z:.2f} m; on the ground within {took:.1f} s (truth file: 1 s resolution)")

@@ -18,9 +18,10 @@ from twdrone_mav.model import (FLIGHT, GROUND_TOLERANCE, INSTANT_ATTITUDE, N_GRO
 from twdrone_mav.mppi import (COLLISION_TERM, LANES, N_TERMS, N_WEIGHTS, Planner,
                               attitude_transition, expm2, noise_offsets, rollout_cost, sample_noise,
                               sample_inputs, score_samples, shift, softmax_weights)
-from twdrone_mav.mppi_reference import reference_step
 from twdrone_mav.obstacles import inflation, pack_obstacles
 from twdrone_mav.params import Obstacle
+
+from test_kernels import plan_against_the_oracle
 
 M, G, E, DT = 0.938, 9.81, 0.1, 0.02
 REST = G * DT
@@ -493,15 +494,7 @@ ORACLE_STATES = [
 def test_kernel_matches_numpy_oracle(cfg, model, temperature):
     p = Planner(with_planner(cfg, attitude_model=model, temperature=temperature,
                              w_du=(0.5, 1.0, 2.0, 3.0)), seed=5)
-    seen = np.zeros(N_TERMS, dtype=bool)
-    for n, (x, t) in enumerate(ORACLE_STATES):
-        u_ref, costs_ref, terms_ref, lam_ref = reference_step(p, x, t, n)
-        res = p.plan(x, t, n)
-        np.testing.assert_allclose(p.costs, costs_ref, rtol=1e-9)
-        np.testing.assert_allclose(p.terms, terms_ref, rtol=1e-9, atol=1e-6)
-        assert res.stats["lambda"] == pytest.approx(lam_ref, rel=1e-6)
-        np.testing.assert_allclose(res.u_seq, u_ref, rtol=0, atol=1e-8)
-        seen |= np.any(p.terms > 0, axis=0)
+    seen = plan_against_the_oracle(p, ORACLE_STATES)
     assert np.all(seen)   # every term (collision, energy, rate included) was non-zero somewhere
 
 

@@ -30,6 +30,8 @@ from twdrone_mav import frames
 from twdrone_mav.params import Obstacle, load_config
 from twdrone_mav.signing import SigningKeyError, load_signing_key
 
+from polling import wait_until
+
 mavlink = server_mod.mavlink
 REPO = Path(__file__).resolve().parent.parent
 LEVEL = (1.0, 0.0, 0.0, 0.0)
@@ -163,16 +165,6 @@ def _round_trip(client):
     """A command and its ACK: the SITL has handled every datagram this client sent before."""
     assert client.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HEARTBEAT,
                           timeout=10.0) == Result.ACCEPTED
-
-
-def _wait(pred, timeout=10.0):
-    """Poll pred until it holds (a bound against a hang, not a speed requirement)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
 
 
 def heartbeat(client, timeout=5.0, cond=lambda m: True):
@@ -503,7 +495,7 @@ def test_signing_rejects_unsigned_and_wrong_key(cfg, make, tmp_path):
         rejected = s.counters["unsigned"]
         spoof.attitude(0.5)
         # wait for the SITL to have seen (and rejected) the spoofed setpoint
-        assert _wait(lambda: s.counters["unsigned"] > rejected), "the spoofed setpoint never arrived"
+        assert wait_until(lambda: s.counters["unsigned"] > rejected), "the spoofed setpoint never arrived"
         assert not s.server.vehicle.armed and s.counters["setpoints"] == 0
         assert s.counters["unsigned"] >= 3 and s.counters["bad_signature"] >= 1
         hb = heartbeat(signed)

@@ -88,11 +88,10 @@ class CompanionLoop:
         self.status = status
         self.duration = cfg.scenario.duration if duration is None else duration
         self.land_at_end = land_at_end
-        self.planner = Planner(cfg, seed=seed)
-        if not lockstep and cfg.planner.realtime_threads:
-            # a parallel step waits for its slowest thread: on a shared machine, for a core that
-            # another process holds (README, "Real time under load")
-            self.planner.threads = min(cfg.planner.realtime_threads, self.planner.threads_available)
+        # real time on planner.realtime_threads: a parallel step waits for its slowest thread, on
+        # a shared machine for a core that another process holds (README, "Real time under load")
+        realtime_threads = None if lockstep else (cfg.planner.realtime_threads or None)
+        self.planner = Planner(cfg, seed=seed, threads=realtime_threads)
         self.dt = cfg.planner.dt
         self.torque = cfg.link.output == "torque"
         self.sub_steps = max(1, int(round(self.dt * cfg.link.torque_rate_hz))) if self.torque else 1

@@ -70,6 +70,13 @@ def colour(eps, n, a, b, j):
 
 
 @njit(cache=True, inline="always")
+def colour_coefficients(noise, j):
+    """colour() as the multipliers (a, b) of eps_j = a eps_{j-1} + b n_j: (0, 1) at j = 0
+    (eps_0 = n_0), then noise's [a, b] (noise = [std 4, a, b]); the form the lane loops use."""
+    return (0.0, 1.0) if j == 0 else (noise[4], noise[5])
+
+
+@njit(cache=True, inline="always")
 def clip(v, lo, hi):
     return min(max(v, lo), hi)
 
@@ -230,8 +237,7 @@ def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_l
         drive = ref[j, 6]
         pa0, pa1, pa2, pa3 = u_aux[j, 0], u_aux[j, 1], u_aux[j, 2], u_aux[j, 3]
         pp0, pp1, pp2, pp3 = u_prev[j, 0], u_prev[j, 1], u_prev[j, 2], u_prev[j, 3]
-        ca = 0.0 if j == 0 else noise[4]   # colour(): eps_0 = n_0, then a eps + b n
-        cb = 1.0 if j == 0 else noise[5]
+        ca, cb = colour_coefficients(noise, j)
         # this step's normals of all lanes, a view: indices b >= 0 need no wraparound select
         nj = pool[o + 4 * j * L:o + 4 * (j + 1) * L]
         # the collision test on the state the input is applied to
@@ -325,8 +331,7 @@ def sample_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, k, out):
     for i in range(4):
         n = 0.0
         for j in range(T):
-            ca = 0.0 if j == 0 else noise[4]
-            cb = 1.0 if j == 0 else noise[5]
+            ca, cb = colour_coefficients(noise, j)
             n = ca * n + cb * pool[offsets[k] + LANES * (4 * j + i)]
             out[j, i] = min(max(prior[j, i] + noise[i] * n, lo[i]), hi[i])
 
@@ -342,12 +347,15 @@ def add_block_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, base, w
     K = weights.shape[0]
     o = offsets[base]
     S = np.zeros(6 * L)   # rows: the AR(1) state of the 4 inputs, the weight, aux (1) or not
+    weighed = False
     for b in range(L):
         S[4 * L + b] = weights[base + b] if base + b < K else 0.0   # padding weighs nothing
         S[5 * L + b] = 1.0 if base + b < k_aux else 0.0
+        weighed |= S[4 * L + b] != 0.0
+    if not weighed:   # every weight exactly zero: the block adds exactly nothing
+        return
     for j in range(T):
-        ca = 0.0 if j == 0 else noise[4]
-        cb = 1.0 if j == 0 else noise[5]
+        ca, cb = colour_coefficients(noise, j)
         for i in range(4):
             pa, pp, sd, lo_i, hi_i = u_aux[j, i], u_prev[j, i], noise[i], lo[i], hi[i]
             q = o + L * (4 * j + i)
@@ -378,10 +386,8 @@ def weighted_update(weights, u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi,
     part = np.zeros((UPDATE_CHUNKS, T, 4, LANES))
     for c in prange(UPDATE_CHUNKS):
         for blk in range(c * n_blocks // UPDATE_CHUNKS, (c + 1) * n_blocks // UPDATE_CHUNKS):
-            base = blk * LANES
-            if np.any(weights[base:min(base + LANES, K)] != 0.0):
-                add_block_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, base,
-                                 weights, part[c])
+            add_block_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, blk * LANES,
+                             weights, part[c])
     out[:] = 0.0
     for c in range(UPDATE_CHUNKS):
         for b in range(LANES):
@@ -426,9 +432,10 @@ class Planner:
 
     State x (12,) = [xi, eta, xi_dot, eta_dot], t = the reference time (s since the run's start),
     step = the planning-step index (selects the noise; replay passes the logged one).
+    threads: numba threads instead of planner.threads (0 = every core; same results either way).
     """
 
-    def __init__(self, cfg, seed: int | None = None):
+    def __init__(self, cfg, seed: int | None = None, threads: int | None = None):
         p, v = cfg.planner, cfg.vehicle
         self.cfg = cfg
         self.K, self.k_aux, self.T, self.dt = p.K, p.k_aux, p.horizon, p.dt
@@ -481,9 +488,9 @@ class Planner:
         self.u_last = np.zeros(4)             # the planner's last command (rate term)
         n_hist = self.smoother.history if self.smoother else 0
         self.past = np.zeros((n_hist, 4))     # its last commands, oldest first (smoothing)
-        self.threads_available = numba.config.NUMBA_NUM_THREADS
-        self.threads = min(p.threads, self.threads_available) if p.threads else \
-            self.threads_available
+        threads = p.threads if threads is None else threads
+        self.threads = min(threads, numba.config.NUMBA_NUM_THREADS) if threads else \
+            numba.config.NUMBA_NUM_THREADS
 
     # -- the steps of one cycle -------------------------------------------------------------
     def input_space(self, x):

@@ -36,6 +36,16 @@ def pack_obstacles(obstacles, d: float, l: float, margin: float = 0.0) -> np.nda
 
 
 @njit(cache=True, inline="always")
+def radial_axial(p0, p1, p2, cx, cy, cz, ax, ay, az, half_length):
+    """(squared distance of the point from the cylinder's axis, its axial excess |s| - half
+    length): what both the clearance and the inside test are made of."""
+    dx, dy, dz = p0 - cx, p1 - cy, p2 - cz
+    s = dx * ax + dy * ay + dz * az
+    rx, ry, rz = dx - s * ax, dy - s * ay, dz - s * az
+    return rx * rx + ry * ry + rz * rz, abs(s) - half_length
+
+
+@njit(cache=True, inline="always")
 def cylinder_clearance(p0, p1, p2, cx, cy, cz, ax, ay, az, radius, half_length, pad):
     """Signed distance of the point to the inflated cylinder's surface (negative = inside).
 
@@ -43,11 +53,8 @@ def cylinder_clearance(p0, p1, p2, cx, cy, cz, ax, ay, az, radius, half_length, 
     sqrt(q^2 + h^2), else the larger of the two (negative inside); minus the inflation. Scalars
     only, so the planner's loop over samples can vectorise it.
     """
-    dx, dy, dz = p0 - cx, p1 - cy, p2 - cz
-    s = dx * ax + dy * ay + dz * az
-    rx, ry, rz = dx - s * ax, dy - s * ay, dz - s * az
-    q = math.sqrt(rx * rx + ry * ry + rz * rz) - radius
-    h = abs(s) - half_length
+    rr, h = radial_axial(p0, p1, p2, cx, cy, cz, ax, ay, az, half_length)
+    q = math.sqrt(rr) - radius
     rim = math.sqrt(max(q, 0.0) ** 2 + max(h, 0.0) ** 2)
     return (rim if (q > 0.0) & (h > 0.0) else max(q, h)) - pad
 
@@ -61,11 +68,7 @@ def cylinder_inside(p0, p1, p2, cx, cy, cz, ax, ay, az, radius, half_length, pad
     (sqrt(rr) - radius)^2 + h^2 < pad^2, i.e. A = rr + radius^2 + h^2 - pad^2 < 2 radius sqrt(rr):
     A < 0, or A^2 < 4 radius^2 rr. Scalars and selects only, so the lane loops vectorise it.
     """
-    dx, dy, dz = p0 - cx, p1 - cy, p2 - cz
-    s = dx * ax + dy * ay + dz * az
-    rx, ry, rz = dx - s * ax, dy - s * ay, dz - s * az
-    rr = rx * rx + ry * ry + rz * rz
-    h = abs(s) - half_length
+    rr, h = radial_axial(p0, p1, p2, cx, cy, cz, ax, ay, az, half_length)
     r2 = radius * radius
     outer = radius + pad
     a = rr + r2 + h * h - pad * pad

@@ -41,13 +41,7 @@ def softmax_weights(costs, lam, weights):
 @njit(cache=True, nogil=True)
 def effective_sample_size(costs, cmin, lam):
     """ESS = (sum w)^2 / sum w^2 of the unnormalised weights exp(-(S - cmin) / lambda)."""
-    s1 = 0.0
-    s2 = 0.0
-    for k in range(costs.shape[0]):
-        w = math.exp(-(costs[k] - cmin) / lam)
-        s1 += w
-        s2 += w * w
-    return s1 * s1 / s2
+    return _ess_of_excess(costs - cmin, 1.0 / lam)
 
 
 @njit(cache=True, nogil=True)
