@@ -40,7 +40,7 @@ def run_states():
     return states
 
 
-def time_parts(states, threads):
+def time_parts(states, threads, K=1500):
     spent = {name: [] for name in PARTS}
     originals = {name: getattr(mppi, name) for name in PARTS}
 
@@ -53,7 +53,7 @@ def time_parts(states, threads):
             spent[name][-1] += time.perf_counter() - t0
             return out
         return wrapper
-    p = mppi.Planner(load_config(None, ["planner.K=1500", "planner.k_aux=300",
+    p = mppi.Planner(load_config(None, [f"planner.K={K}", f"planner.k_aux={K // 5}",
                                         "planner.horizon=100", f"planner.threads={threads}"]))
     p.warmup()
     total = []
@@ -69,7 +69,7 @@ def time_parts(states, threads):
     finally:
         for name, fn in originals.items():
             setattr(mppi, name, fn)
-    row = {"threads": p.threads, "steps": len(total), "plan_ms": 1e3 * float(np.median(total))}
+    row = {"K": K, "threads": p.threads, "steps": len(total), "plan_ms": 1e3 * float(np.median(total))}
     for name in PARTS:
         row[f"{name}_ms"] = 1e3 * float(np.median(spent[name]))
     rest = np.asarray(total) - sum(np.asarray(spent[n]) for n in PARTS)
@@ -80,14 +80,15 @@ def time_parts(states, threads):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--threads", type=int, nargs="+", default=[2, 1])
+    ap.add_argument("--K", type=int, nargs="+", default=[1500], help="sample counts (k_aux = K / 5)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     states = run_states()
-    rows = [time_parts(states, th) for th in args.threads]
-    print("| threads | plan ms | rollouts ms | update ms | temperature ms | rest ms |")
-    print("|---|---|---|---|---|---|")
+    rows = [time_parts(states, th, K) for K in args.K for th in args.threads]
+    print("| K | threads | plan ms | rollouts ms | update ms | temperature ms | rest ms |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['threads']} | {r['plan_ms']:.2f} | {r['score_samples_ms']:.2f} | "
+        print(f"| {r['K']} | {r['threads']} | {r['plan_ms']:.2f} | {r['score_samples_ms']:.2f} | "
               f"{r['weighted_update_ms']:.2f} | {r['choose_temperature_ms']:.2f} | {r['rest_ms']:.2f} |")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))

@@ -56,9 +56,10 @@ def noise_offsets(seed, step, K, span):
     offset (in [0, span)) plus its lane; its normals then follow LANES apart (sample_noise)."""
     out = np.empty(K, dtype=np.int64)
     base = mix64(np.uint64(seed) * np.uint64(0x100000001B3) + np.uint64(step))
-    for k in range(K):
-        block = np.int64(mix64(base ^ np.uint64(k // LANES + 1)) % np.uint64(span))
-        out[k] = block + k % LANES
+    for n in range((K + LANES - 1) // LANES):   # one hash per block
+        block = np.int64(mix64(base ^ np.uint64(n + 1)) % np.uint64(span))
+        for b in range(min(LANES, K - n * LANES)):
+            out[n * LANES + b] = block + b
     return out
 
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from .aux import FLIGHT_SPACE, STEER_DEADBAND
 from .mppi import LANES, noise_offsets
-from .temperature import LOG_RESOLUTION
+from .temperature import LOG_RESOLUTION, MAX_SEARCH_STEPS
 
 
 def reference_step(planner, x, t, step):
@@ -62,7 +62,8 @@ def coloured_noise(p, offsets):
 
 
 def reference_temperature(p, costs):
-    """The planner's temperature rule, by a plain bisection of ESS(lambda) on log lambda."""
+    """The planner's temperature rule in NumPy: the same Newton search on log lambda (np.exp and
+    pairwise sums instead of the planner's SIMD exp and serial sums)."""
     cfg = p.cfg.planner
     lo, hi = cfg.lambda_min, cfg.lambda_max
     d = costs - costs.min()
@@ -71,20 +72,32 @@ def reference_temperature(p, costs):
     if cfg.temperature == "spread":
         return float(np.clip(cfg.lambda_spread * np.median(d), lo, hi))
 
-    def ess(lam):
-        w = np.exp(-d / lam)
-        return w.sum() ** 2 / (w ** 2).sum()
+    def g(u):   # log ESS(e^u) - log target and its slope, as in the planner's search
+        w = np.exp(-d / np.exp(u))
+        s1, s2 = w.sum(), (w ** 2).sum()
+        slope = 2.0 * (np.dot(d, w) / s1 - np.dot(d, w ** 2) / s2) / np.exp(u)
+        return 2.0 * np.log(s1) - np.log(s2) - np.log(target), slope
 
     target = cfg.ess_target * len(costs)
-    if ess(hi) <= target:
-        return hi
-    if ess(lo) >= target:
-        return lo
     a, b = np.log(lo), np.log(hi)
-    while b - a > LOG_RESOLUTION:   # the planner's stopping rule: the same midpoints
-        mid = 0.5 * (a + b)
-        a, b = (mid, b) if ess(np.exp(mid)) < target else (a, mid)
-    return float(np.exp(0.5 * (a + b)))
+    ga, gb = g(a)[0], g(b)[0]
+    if ga >= 0.0:
+        return lo
+    if gb <= 0.0:
+        return hi
+    u = a - ga * (b - a) / (gb - ga)   # the planner's rule: secant start, Newton in the bracket
+    for _ in range(MAX_SEARCH_STEPS):
+        gu, slope = g(u)
+        if gu == 0.0:
+            return float(np.exp(u))
+        a, b = (u, b) if gu < 0.0 else (a, u)
+        nxt = u - gu / slope if slope > 0.0 else np.inf
+        if not a < nxt < b:
+            nxt = 0.5 * (a + b)
+        if abs(nxt - u) < LOG_RESOLUTION or b - a < LOG_RESOLUTION:
+            return float(np.exp(nxt))
+        u = nxt
+    return float(np.exp(u))
 
 
 def reference_smooth(seq, window, order):
