@@ -14,7 +14,8 @@ from twdrone_mav.quality import (control_quality, energy_vs_hover, ground_fracti
                                  saturated_fraction)
 from twdrone_mav.reference import TrapezoidReference
 from twdrone_mav.smoothing import SequenceSmoother, savgol_matrix
-from twdrone_mav.temperature import (effective_sample_size, ess_temperature, softmax_weights,
+from twdrone_mav.temperature import (EXP_FLOOR, LOG_RESOLUTION, effective_sample_size,
+                                     ess_temperature, exp_nonpositive, softmax_weights,
                                      spread_temperature)
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "config" / "scenarios"
@@ -43,6 +44,42 @@ def test_ess_temperature_hits_its_target(name, costs, fraction):
     # the weights' own ESS (1 / sum w^2) equals the unnormalised form the search uses
     assert effective_sample_size(costs, costs.min(), lam) == pytest.approx(ess_of(costs, lam),
                                                                            rel=1e-9)
+
+
+def test_ess_temperature_is_the_root_a_fine_bisection_finds():
+    """The Newton search against its definition: the root of ESS(lambda) = target by a plain
+    bisection on log lambda to 1e-12, for cost sets whose ESS curve is steep, flat or kinked."""
+    rng = np.random.default_rng(5)
+    for costs in (rng.uniform(1e5, 3e5, K), rng.gamma(0.3, 1e4, K), 1e6 * rng.integers(0, 3, K)
+                  + rng.exponential(2e3, K), np.concatenate([np.zeros(5), np.full(K - 5, 4e4)])
+                  + rng.uniform(0, 1.0, K)):
+        for target in (0.01 * K, 0.05 * K, 0.3 * K):
+            lo, hi = math.log(1.0), math.log(2e4)
+            if not ess_of(costs, math.exp(lo)) < target < ess_of(costs, math.exp(hi)):
+                continue
+            while hi - lo > 1e-12:
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if ess_of(costs, math.exp(mid)) < target else (lo, mid)
+            assert abs(math.log(ess_temperature(costs, target, 1.0, 2e4)) - lo) < LOG_RESOLUTION
+
+
+def test_exp_nonpositive_against_libm():
+    """The search's SIMD exp: within 2 ulp of math.exp on [-708, 0] (the ends, the points
+    where the rounding to n = x / ln 2 turns, random points), exact at 0, 0 below the floor."""
+    rng = np.random.default_rng(6)
+    turns = -(np.arange(1022) + 0.5) * math.log(2.0)
+    x = np.concatenate([[0.0, -0.0, -1e-300, EXP_FLOOR, -1e-8], turns[turns >= EXP_FLOOR],
+                        np.nextafter(turns[turns >= EXP_FLOOR], 0.0), rng.uniform(EXP_FLOOR, 0, 20000),
+                        -rng.exponential(1.0, 5000)])
+    out = np.empty_like(x)
+    exp_nonpositive(x, np.empty_like(x), out)
+    want = np.array([math.exp(v) for v in x])
+    assert np.all(np.abs(out - want) <= 2 * np.spacing(want)), np.max(np.abs(out - want) / np.spacing(want))
+    assert out[0] == out[1] == 1.0
+    below = np.array([-708.5, -745.0, -1e4, -1e300])
+    res = np.ones(4)
+    exp_nonpositive(below, np.empty(4), res)
+    assert np.all(res == 0.0)
 
 
 def test_ess_temperature_all_equal_and_out_of_reach():
