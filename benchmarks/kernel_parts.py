@@ -1,9 +1,11 @@
 """Where a planning step's time goes, on the states of a real closed-loop run.
 
-    python benchmarks/kernel_parts.py [--threads 1 2] [--json FILE]
+    python benchmarks/kernel_parts.py [--threads 1 2] [--K 1500 10000] [--precision float64 float32]
+                                      [--json FILE]
 
 Flies the paper scenario in process (the harness, defaults, 8 s) once to collect its 400 planner
-states, then replans every one of them with a fresh planner (K = 1500, T = 100) per thread count,
+states, then replans every one of them with a fresh planner (T = 100; K = 1500 unless --K, k_aux = K / 5)
+per sample count, precision (planner.precision) and thread count,
 timing the whole step and its parts: the rollouts (score_samples), the weighted update
 (weighted_update, which draws the inputs again), the temperature search and the rest (reference,
 aux rollout, smoothing, statistics, Python). Medians over the 400 steps. Unlike `twdrone bench`
@@ -40,7 +42,7 @@ def run_states():
     return states
 
 
-def time_parts(states, threads, K=1500):
+def time_parts(states, threads, K=1500, overrides=()):
     spent = {name: [] for name in PARTS}
     originals = {name: getattr(mppi, name) for name in PARTS}
 
@@ -54,7 +56,8 @@ def time_parts(states, threads, K=1500):
             return out
         return wrapper
     p = mppi.Planner(load_config(None, [f"planner.K={K}", f"planner.k_aux={K // 5}",
-                                        "planner.horizon=100", f"planner.threads={threads}"]))
+                                        "planner.horizon=100", f"planner.threads={threads}",
+                                        *overrides]))
     p.warmup()
     total = []
     try:
@@ -69,7 +72,7 @@ def time_parts(states, threads, K=1500):
     finally:
         for name, fn in originals.items():
             setattr(mppi, name, fn)
-    row = {"K": K, "threads": p.threads, "steps": len(total), "plan_ms": 1e3 * float(np.median(total))}
+    row = {"K": K, "threads": p.threads, "precision": p.cfg.planner.precision, "steps": len(total), "plan_ms": 1e3 * float(np.median(total))}
     for name in PARTS:
         row[f"{name}_ms"] = 1e3 * float(np.median(spent[name]))
     rest = np.asarray(total) - sum(np.asarray(spent[n]) for n in PARTS)
@@ -81,14 +84,17 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--threads", type=int, nargs="+", default=[2, 1])
     ap.add_argument("--K", type=int, nargs="+", default=[1500], help="sample counts (k_aux = K / 5)")
+    ap.add_argument("--precision", nargs="+", default=["float64"], choices=["float64", "float32"],
+                    help="planner.precision values")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     states = run_states()
-    rows = [time_parts(states, th, K) for K in args.K for th in args.threads]
-    print("| K | threads | plan ms | rollouts ms | update ms | temperature ms | rest ms |")
-    print("|---|---|---|---|---|---|---|")
+    rows = [time_parts(states, th, K, [f'planner.precision="{pr}"']) for K in args.K
+            for pr in args.precision for th in args.threads]
+    print("| K | precision | threads | plan ms | rollouts ms | update ms | temperature ms | rest ms |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['K']} | {r['threads']} | {r['plan_ms']:.2f} | {r['score_samples_ms']:.2f} | "
+        print(f"| {r['K']} | {r['precision']} | {r['threads']} | {r['plan_ms']:.2f} | {r['score_samples_ms']:.2f} | "
               f"{r['weighted_update_ms']:.2f} | {r['choose_temperature_ms']:.2f} | {r['rest_ms']:.2f} |")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))

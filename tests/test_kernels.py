@@ -44,17 +44,29 @@ def test_small_planner_matches_the_numpy_oracle(cfg, model, temperature):
     assert dict(zip(TERM_NAMES, seen)) == {name: True for name in TERM_NAMES}
 
 
-def plan_against_the_oracle(p, states):
+def test_float32_lanes_agree_with_the_float64_oracle(cfg):
+    """planner.precision = "float32": the rollouts in float32 (eps 6e-8) over a 20-step horizon;
+    the costs within 1e-5 relative of the float64 oracle (seen: 3e-7), lambda within the
+    search's own resolution (seen: 6e-5), u* within 1e-4 (N, rad; seen: 3e-6)."""
+    p = Planner(cfg.replace(planner=dataclasses.replace(cfg.planner, precision="float32", **SMALL)),
+                seed=3)
+    assert p.ft is np.float32
+    seen = plan_against_the_oracle(p, STATES, cost_rtol=1e-5, lam_rtol=1e-3, u_atol=1e-4)
+    assert dict(zip(TERM_NAMES, seen)) == {name: True for name in TERM_NAMES}
+
+
+def plan_against_the_oracle(p, states, cost_rtol=1e-9, lam_rtol=1e-6, u_atol=1e-8):
     """Plan each (x, t) of states with p and with the NumPy oracle (step n for the n-th); the
-    costs, terms, lambda and u* must agree. Returns which cost terms were non-zero somewhere."""
+    costs, terms, lambda and u* must agree (the tolerances: float64 lanes' unless given).
+    Returns which cost terms were non-zero somewhere."""
     seen = np.zeros(len(TERM_NAMES), dtype=bool)
     for n, (x, t) in enumerate(states):
         u_ref, costs_ref, terms_ref, lam_ref = reference_step(p, x, t, n)
         res = p.plan(x, t, n)
-        np.testing.assert_allclose(p.costs, costs_ref, rtol=1e-9)
-        np.testing.assert_allclose(p.terms, terms_ref, rtol=1e-9, atol=1e-6)
-        assert res.stats["lambda"] == pytest.approx(lam_ref, rel=1e-6)
-        np.testing.assert_allclose(res.u_seq, u_ref, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(p.costs, costs_ref, rtol=cost_rtol)
+        np.testing.assert_allclose(p.terms, terms_ref, rtol=cost_rtol, atol=1e-6)
+        assert res.stats["lambda"] == pytest.approx(lam_ref, rel=lam_rtol)
+        np.testing.assert_allclose(res.u_seq, u_ref, rtol=0, atol=u_atol)
         assert res.trajectory.shape == (p.T + 1, 3) and np.all(np.isfinite(res.trajectory))
         assert 1.0 - 1e-9 <= res.stats["ess"] <= p.K and 0.0 <= res.stats["aux_weight"] <= 1.0 + 1e-12
         seen |= np.any(p.terms > 0, axis=0)

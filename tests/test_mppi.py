@@ -510,9 +510,12 @@ def plan_bytes(cfg, n_steps=3):
     return out
 
 
-def test_bit_identical_across_thread_counts(cfg):
-    """planner.threads = 1 and 2 give the same bits. Planner.plan() sets the thread count itself,
-    so the counts are set through the config, and checked after each plan()."""
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_bit_identical_across_thread_counts(cfg, precision):
+    """planner.threads = 1 and 2 give the same bits, on float64 and float32 lanes. Planner.plan()
+    sets the thread count itself, so the counts are set through the config, and checked after
+    each plan()."""
+    cfg = with_planner(cfg, precision=precision)
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("numba has one thread here (set NUMBA_NUM_THREADS=2 to run this test)")
     before = numba.get_num_threads()
@@ -531,12 +534,13 @@ def test_bit_identical_across_thread_counts(cfg):
     assert out[1] == out[2]
 
 
-def test_a_samples_bits_do_not_depend_on_its_lane_or_block(cfg):
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_a_samples_bits_do_not_depend_on_its_lane_or_block(cfg, precision):
     """The SIMD kernel runs every lane through the same instructions (no scalar remainder, no
     lane-dependent path): the same noise in lane 3 of block 0 and lane 11 of block 1 (aux
     prior), and in lane 0 of block 2 and lane 7 of block 3 (warm start), gives the same cost and
     terms, bit for bit."""
-    p = Planner(with_planner(cfg, K=64, k_aux=32))   # blocks 0-1 aux, blocks 2-3 warm start
+    p = Planner(with_planner(cfg, K=64, k_aux=32, precision=precision))  # blocks 0-1 aux, 2-3 not
     x = state(x=1.7, z=0.3, theta=0.1, vx=0.5, vz=0.1)  # in flight near the lying cylinder
     lo, hi = p.limits(x, FLIGHT_SPACE)
     ref = p.horizon_reference(4.0)
@@ -550,7 +554,7 @@ def test_a_samples_bits_do_not_depend_on_its_lane_or_block(cfg):
     costs, terms = np.empty(p.K_pad), np.empty((p.K_pad, N_TERMS))
     score_samples(x, FLIGHT_SPACE, p.u_aux, p.u_prev, p.k_aux, p.pool, offsets, p.noise, p.u_last,
                   lo, hi, ref, p.w, p.obstacles, p.phys, p.att, costs, terms,
-                  np.arange(p.K_pad // LANES))
+                  np.arange(p.K_pad // LANES), p.ft)
     for a, b in ((3, 11 + LANES), (2 * LANES, 3 * LANES + 7)):
         assert costs[a] == costs[b] and np.array_equal(terms[a], terms[b])
     assert costs[3] != costs[4] and costs[3] != costs[2 * LANES]   # other windows, other priors

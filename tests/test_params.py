@@ -72,6 +72,7 @@ def test_round_trip_to_dict(cfg, tmp_path):
     ("planner.seed=-1", "planner.seed must be >= 0"),
     ("planner.threads=-1", "planner.threads must be >= 0"),
     ("planner.realtime_threads=-1", "planner.realtime_threads must be >= 0"),
+    ('planner.precision="float16"', "planner.precision must be one of float64, float32"),
     ("planner.obstacle_margin=1.0", r"planner.obstacle_margin must be in \[0, 1\) m"),
     ('planner.attitude_model="exact"', 'planner.attitude_model must be "second_order" or "instant"'),
     ("planner.noise_pool=100", "planner.noise_pool must hold at least"),

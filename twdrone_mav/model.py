@@ -233,23 +233,27 @@ FAST = {"contract", "arcp", "nsz", "afn"}
 
 
 @njit(cache=True, fastmath=FAST, inline="always", error_model="numpy")
-def sincos_small(a):
+def sincos_small(a, ft=np.float64):
     """(sin a, cos a) by their Taylor series, accurate to 1e-9 for |a| <= pi/2.
 
     The planner's angles are clipped well inside that range; a polynomial is several times
     cheaper than two libm calls in the innermost loop.
+    ft: the float type of the arithmetic (np.float64, or np.float32 for the planner's float32
+    lanes: every constant is cast to it, so no operation widens to double). The lane helpers
+    below take it the same way.
     """
     a2 = a * a
-    s = a * (1.0 + a2 * (-1.0 / 6 + a2 * (1.0 / 120 + a2 * (-1.0 / 5040 + a2 * (
-        1.0 / 362880 + a2 * (-1.0 / 39916800 + a2 * (1.0 / 6227020800)))))))
-    c = 1.0 + a2 * (-0.5 + a2 * (1.0 / 24 + a2 * (-1.0 / 720 + a2 * (1.0 / 40320 + a2 * (
-        -1.0 / 3628800 + a2 * (1.0 / 479001600 + a2 * (-1.0 / 87178291200)))))))
+    s = a * (ft(1.0) + a2 * (ft(-1.0 / 6) + a2 * (ft(1.0 / 120) + a2 * (ft(-1.0 / 5040) + a2 * (
+        ft(1.0 / 362880) + a2 * (ft(-1.0 / 39916800) + a2 * ft(1.0 / 6227020800)))))))
+    c = ft(1.0) + a2 * (ft(-0.5) + a2 * (ft(1.0 / 24) + a2 * (ft(-1.0 / 720) + a2 * (
+        ft(1.0 / 40320) + a2 * (ft(-1.0 / 3628800) + a2 * (ft(1.0 / 479001600) + a2 * ft(
+            -1.0 / 87178291200)))))))
     return s, c
 
 
 @njit(cache=True, fastmath=FAST, inline="always", error_model="numpy")
 def transition(px, py, pz, vx, vy, vz, psi_rate, cps, sps, cth, sth, cph, sph, f,
-               m, g, e, dt, rest_speed):
+               m, g, e, dt, rest_speed, ft=np.float64):
     """The translational part of F (eq. 10) for one sample, on scalars, without branches.
 
     The attitude of step j is given by its sines and cosines; thrust f acts along R(eta_j) e_z.
@@ -257,16 +261,17 @@ def transition(px, py, pz, vx, vy, vz, psi_rate, cps, sps, cth, sth, cph, sph, f
     dt_bar = -z / z_dot when F_cnt applies) and contact is True at a touchdown. Both branches
     are computed and selected, so the planner's loop over samples vectorises.
     """
-    contact = (pz > 0.0) & (pz + vz * dt <= 0.0)
-    ground = pz <= 0.0
+    zero = ft(0.0)
+    contact = (pz > zero) & (pz + vz * dt <= zero)
+    ground = pz <= zero
     # F_eul, with the one-sided ground constraint of eq. (6) when xi_z = 0
     fx = f * (cph * sth * cps + sph * sps)
     fy = f * (cph * sth * sps - sph * cps)
     fz = f * (cph * cth) - m * g
-    lam1 = min(fz, 0.0) if ground else 0.0
-    lam2 = ((-sps * fx + cps * fy) - m * psi_rate * (cps * vx + sps * vy)) if ground else 0.0
+    lam1 = min(fz, zero) if ground else zero
+    lam2 = ((-sps * fx + cps * fy) - m * psi_rate * (cps * vx + sps * vy)) if ground else zero
     k = dt / m
-    ex, ey, ez = px + vx * dt, py + vy * dt, max(pz + vz * dt, 0.0)
+    ex, ey, ez = px + vx * dt, py + vy * dt, max(pz + vz * dt, zero)
     evx = vx + (fx + sps * lam2) * k
     evy = vy + (fy - cps * lam2) * k
     evz = vz + (fz - lam1) * k
@@ -275,9 +280,9 @@ def transition(px, py, pz, vx, vy, vz, psi_rate, cps, sps, cth, sth, cph, sph, f
     hc = -pz / vz if contact else dt
     lat = -sps * vx + cps * vy
     bounce = -e * vz
-    bounce = bounce if bounce >= rest_speed else 0.0
+    bounce = bounce if bounce >= rest_speed else zero
     return ((px + vx * hc) if contact else ex, (py + vy * hc) if contact else ey,
-            0.0 if contact else ez, (vx + sps * lat) if contact else evx,
+            zero if contact else ez, (vx + sps * lat) if contact else evx,
             (vy - cps * lat) if contact else evy, bounce if contact else evz, hc, contact)
 
 
@@ -288,18 +293,18 @@ INSTANT_ATTITUDE = np.array([[0.0, 0.0, 0.0, 0.0, 1.0]] * 3)
 
 
 @njit(cache=True, fastmath=FAST, inline="always", error_model="numpy")
-def angle_trig(a, ref, c_ref, s_ref):
+def angle_trig(a, ref, c_ref, s_ref, ft=np.float64):
     """(cos a, sin a) from d = a - ref and the trig of ref, for |d| <= 2 pi: the series at d / 4
     and two double-angle steps (no branch, no libm call)."""
-    s, c = sincos_small(0.25 * (a - ref))
-    s, c = 2.0 * s * c, c * c - s * s
-    s, c = 2.0 * s * c, c * c - s * s
+    s, c = sincos_small(ft(0.25) * (a - ref), ft)
+    s, c = ft(2.0) * s * c, c * c - s * s
+    s, c = ft(2.0) * s * c, c * c - s * s
     return c_ref * c - s_ref * s, s_ref * c + c_ref * s
 
 
 @njit(cache=True, fastmath=FAST, inline="always", error_model="numpy")
 def predict(px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth, uph,
-            psi0, c0, s0, att, m, g, e, dt, rest_speed):
+            psi0, c0, s0, att, m, g, e, dt, rest_speed, ft=np.float64):
     """One step of the prediction model F on scalars: the 12 state values after input u.
 
     Translation by `transition` (F_eul / F_cnt). Attitude by the coefficients att (3, 5) (see
@@ -309,21 +314,25 @@ def predict(px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth
     No branches: the planner vectorises this over samples. att may be an array or nested tuples
     (att[i][j] reads either; the planner's lane loops pass tuples, values no store can alias).
     """
-    cps, sps = angle_trig(psi, psi0, c0, s0)
-    sth, cth = sincos_small(th)
-    sph, cph = sincos_small(ph)
+    # the yaw's trig in float64 whatever ft: with it in float32 too, LLVM compiles the planner's
+    # float32 lane loop ~1.35x slower (measured, benchmarks/kernel_parts.py; not understood)
+    cps, sps = angle_trig(psi, psi0, c0, s0, np.float64)
+    cps, sps = ft(cps), ft(sps)
+    sth, cth = sincos_small(th, ft)
+    sph, cph = sincos_small(ph, ft)
     px, py, pz, vx, vy, vz, h, contact = transition(
-        px, py, pz, vx, vy, vz, psi_r, cps, sps, cth, sth, cph, sph, f, m, g, e, dt, rest_speed)
+        px, py, pz, vx, vy, vz, psi_r, cps, sps, cth, sth, cph, sph, f, m, g, e, dt, rest_speed,
+        ft)
     ea, eb, ec = psi - upsi, th - uth, ph - uph
-    inv_h = 1.0 / h
+    inv_h = ft(1.0) / h
     psi, psi_r = (upsi + att[0][0] * ea + att[0][1] * psi_r,
                   att[0][2] * ea + att[0][3] * psi_r - att[0][4] * ea * inv_h)
     th, th_r = (uth + att[1][0] * eb + att[1][1] * th_r,
                 att[1][2] * eb + att[1][3] * th_r - att[1][4] * eb * inv_h)
     ph, ph_r = (uph + att[2][0] * ec + att[2][1] * ph_r,
                 att[2][2] * ec + att[2][3] * ph_r - att[2][4] * ec * inv_h)
-    ph = 0.0 if contact else ph
-    ph_r = 0.0 if contact else ph_r
+    ph = ft(0.0) if contact else ph
+    ph_r = ft(0.0) if contact else ph_r
     return px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r
 
 

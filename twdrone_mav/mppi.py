@@ -71,10 +71,11 @@ def colour(eps, n, a, b, j):
 
 
 @njit(cache=True, inline="always")
-def colour_coefficients(noise, j):
+def colour_coefficients(noise, j, ft=np.float64):
     """colour() as the multipliers (a, b) of eps_j = a eps_{j-1} + b n_j: (0, 1) at j = 0
-    (eps_0 = n_0), then noise's [a, b] (noise = [std 4, a, b]); the form the lane loops use."""
-    return (0.0, 1.0) if j == 0 else (noise[4], noise[5])
+    (eps_0 = n_0), then noise's [a, b] (noise = [std 4, a, b]); the form the lane loops use,
+    in their float type ft."""
+    return (ft(0.0), ft(1.0)) if j == 0 else (ft(noise[4]), ft(noise[5]))
 
 
 @njit(cache=True, inline="always")
@@ -94,7 +95,8 @@ def sample_noise(pool, off, noise, T, out):
 
 
 @njit(cache=True, fastmath=FAST, inline="always")
-def running_cost(w, phys, e0, e1, e2, d0, d1, d2, uf, up, ut, ur, qf, qp, qt, qr, drive):
+def running_cost(w, phys, e0, e1, e2, d0, d1, d2, uf, up, ut, ur, qf, qp, qt, qr, drive,
+                 ft=np.float64):
     """The running cost terms of one step (one home for the kernel and the readable form).
 
     e: position error, d: velocity error, u: the input, q: the previous step's input, drive: 1
@@ -106,7 +108,7 @@ def running_cost(w, phys, e0, e1, e2, d0, d1, d2, uf, up, ut, ur, qf, qp, qt, qr
     sum w_du (u - q)^2. Where the reference flies (the guide's climb over a bar) the flight is
     needed, and charging its energy there would only argue against the climb.
     """
-    x = max(uf * phys[9] * drive, 0.0)  # >= 0 visibly: LLVM then emits sqrt as an instruction
+    x = max(uf * phys[9] * drive, ft(0.0))  # >= 0 visibly: LLVM emits sqrt as an instruction
     rf, rp, rt, rr = uf - qf, up - qp, ut - qt, ur - qr
     return (w[0] * e0 * e0 + w[1] * e1 * e1 + w[2] * e2 * e2,
             w[3] * d0 * d0 + w[4] * d1 * d1 + w[5] * d2 * d2,
@@ -192,7 +194,7 @@ SCRATCH_ROWS = 30
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo, hi, ref,
-                w, obstacles, phys, att, costs, terms):
+                w, obstacles, phys, att, costs, terms, ft=np.float64):
     """rollout_cost for the LANES samples base .. base + LANES - 1, as structure-of-arrays.
 
     Each horizon step runs two loops over the lanes (the collision test; sample, running cost
@@ -205,61 +207,66 @@ def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_l
     error_model="numpy" takes the division checks (and their exception branches) out of the
     model step.
     noise: [std 4, a, b] of the AR(1) noise (colour); u_last: (4,) the input before u_0.
+    ft: the lanes' float type (planner.precision): np.float64, or np.float32 (twice the lanes
+    per SIMD register); every input is cast to it on the way in, the costs leave as float64.
     The inputs are not stored: the weighted update draws them again (add_block_inputs).
     """
     L = LANES
     T = u_prev.shape[0]
-    m, g, e, dt, rest = phys[0], phys[1], phys[2], phys[3], phys[4]
-    psi0 = x0[3]
-    c0, s0 = math.cos(psi0), math.sin(psi0)
-    sd0, sd1, sd2, sd3 = noise[0], noise[1], noise[2], noise[3]
-    lo0, lo1, lo2, lo3 = lo[0], lo[1], lo[2], lo[3]
-    hi0, hi1, hi2, hi3 = hi[0], hi[1], hi[2], hi[3]
+    m, g, e, dt, rest = ft(phys[0]), ft(phys[1]), ft(phys[2]), ft(phys[3]), ft(phys[4])
+    psi0 = ft(x0[3])
+    c0, s0 = ft(math.cos(x0[3])), ft(math.sin(x0[3]))
+    sd0, sd1, sd2, sd3 = ft(noise[0]), ft(noise[1]), ft(noise[2]), ft(noise[3])
+    lo0, lo1, lo2, lo3 = ft(lo[0]), ft(lo[1]), ft(lo[2]), ft(lo[3])
+    hi0, hi1, hi2, hi3 = ft(hi[0]), ft(hi[1]), ft(hi[2]), ft(hi[3])
     # the weights and constants as tuples: values in registers, which the lane loops read with
     # no possible alias to the scratch they write (arrays there need runtime overlap checks,
     # and past LLVM's limit of 8 the loop stays scalar)
-    w = (w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], w[9], w[10], w[11], w[12], w[13],
-         w[14], w[15], w[16], w[17], w[18], w[19], w[20], w[21])
-    phys = (m, g, e, dt, rest, phys[5], phys[6], phys[7], phys[8], phys[9])
-    att = ((att[0, 0], att[0, 1], att[0, 2], att[0, 3], att[0, 4]),
-           (att[1, 0], att[1, 1], att[1, 2], att[1, 3], att[1, 4]),
-           (att[2, 0], att[2, 1], att[2, 2], att[2, 3], att[2, 4]))
+    w = (ft(w[0]), ft(w[1]), ft(w[2]), ft(w[3]), ft(w[4]), ft(w[5]), ft(w[6]), ft(w[7]),
+         ft(w[8]), ft(w[9]), ft(w[10]), ft(w[11]), ft(w[12]), ft(w[13]), ft(w[14]), ft(w[15]),
+         ft(w[16]), ft(w[17]), ft(w[18]), ft(w[19]), ft(w[20]), ft(w[21]))
+    phys = (m, g, e, dt, rest, ft(phys[5]), ft(phys[6]), ft(phys[7]), ft(phys[8]), ft(phys[9]))
+    att = ((ft(att[0, 0]), ft(att[0, 1]), ft(att[0, 2]), ft(att[0, 3]), ft(att[0, 4])),
+           (ft(att[1, 0]), ft(att[1, 1]), ft(att[1, 2]), ft(att[1, 3]), ft(att[1, 4])),
+           (ft(att[2, 0]), ft(att[2, 1]), ft(att[2, 2]), ft(att[2, 3]), ft(att[2, 4])))
     w_obs = w[16]
-    X = np.zeros(SCRATCH_ROWS * L)
+    one, zero = ft(1.0), ft(0.0)
+    X = np.zeros(SCRATCH_ROWS * L, dtype=ft)
     o = offsets[base]   # the block's window: lane b's normal i of step j at o + b + L (4 j + i)
     for b in range(L):
         for t in range(12):
-            X[(ROW_STATE + t) * L + b] = x0[STATE_ORDER[t]]
+            X[(ROW_STATE + t) * L + b] = ft(x0[STATE_ORDER[t]])
         for i in range(4):
-            X[(ROW_U + i) * L + b] = u_last[i]
-        X[ROW_AUX * L + b] = 1.0 if base + b < k_aux else 0.0
+            X[(ROW_U + i) * L + b] = ft(u_last[i])
+        X[ROW_AUX * L + b] = one if base + b < k_aux else zero
     for j in range(T):
-        r0, r1, r2, r3, r4, r5 = ref[j, 0], ref[j, 1], ref[j, 2], ref[j, 3], ref[j, 4], ref[j, 5]
-        drive = ref[j, 6]
-        pa0, pa1, pa2, pa3 = u_aux[j, 0], u_aux[j, 1], u_aux[j, 2], u_aux[j, 3]
-        pp0, pp1, pp2, pp3 = u_prev[j, 0], u_prev[j, 1], u_prev[j, 2], u_prev[j, 3]
-        ca, cb = colour_coefficients(noise, j)
+        r0, r1, r2 = ft(ref[j, 0]), ft(ref[j, 1]), ft(ref[j, 2])
+        r3, r4, r5 = ft(ref[j, 3]), ft(ref[j, 4]), ft(ref[j, 5])
+        drive = ft(ref[j, 6])
+        pa0, pa1, pa2, pa3 = ft(u_aux[j, 0]), ft(u_aux[j, 1]), ft(u_aux[j, 2]), ft(u_aux[j, 3])
+        pp0, pp1, pp2, pp3 = ft(u_prev[j, 0]), ft(u_prev[j, 1]), ft(u_prev[j, 2]), ft(u_prev[j, 3])
+        ca, cb = colour_coefficients(noise, j, ft)
         # this step's normals of all lanes, a view: indices b >= 0 need no wraparound select
         nj = pool[o + 4 * j * L:o + 4 * (j + 1) * L]
         # the collision test on the state the input is applied to
         for b in range(L):
-            X[ROW_HIT * L + b] = 0.0
+            X[ROW_HIT * L + b] = zero
         for q in range(obstacles.shape[0]):
-            cx, cy, cz = obstacles[q, 0], obstacles[q, 1], obstacles[q, 2]
-            ax, ay, az = obstacles[q, 3], obstacles[q, 4], obstacles[q, 5]
-            rad, half, pad = obstacles[q, 6], obstacles[q, 7], obstacles[q, 8]
+            cx, cy, cz = ft(obstacles[q, 0]), ft(obstacles[q, 1]), ft(obstacles[q, 2])
+            ax, ay, az = ft(obstacles[q, 3]), ft(obstacles[q, 4]), ft(obstacles[q, 5])
+            rad, half, pad = ft(obstacles[q, 6]), ft(obstacles[q, 7]), ft(obstacles[q, 8])
             for b in range(L):
                 inside = cylinder_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, ax, ay, az, rad,
-                                         half, pad)
-                X[ROW_HIT * L + b] = 1.0 if inside else X[ROW_HIT * L + b]
+                                         half, pad, ft)
+                X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
         for b in range(L):
-            n0 = ca * X[ROW_N * L + b] + cb * nj[b]
-            n1 = ca * X[(ROW_N + 1) * L + b] + cb * nj[L + b]
-            n2 = ca * X[(ROW_N + 2) * L + b] + cb * nj[2 * L + b]
-            n3 = ca * X[(ROW_N + 3) * L + b] + cb * nj[3 * L + b]
+            n0 = ca * X[ROW_N * L + b] + cb * ft(nj[b])
+            n1 = ca * X[(ROW_N + 1) * L + b] + cb * ft(nj[L + b])
+            n2 = ca * X[(ROW_N + 2) * L + b] + cb * ft(nj[2 * L + b])
+            n3 = ca * X[(ROW_N + 3) * L + b] + cb * ft(nj[3 * L + b])
             X[ROW_N * L + b], X[(ROW_N + 1) * L + b] = n0, n1
             X[(ROW_N + 2) * L + b], X[(ROW_N + 3) * L + b] = n2, n3
-            a = X[ROW_AUX * L + b] > 0.5
+            a = X[ROW_AUX * L + b] > ft(0.5)
             uf = min(max((pa0 if a else pp0) + sd0 * n0, lo0), hi0)
             up = min(max((pa1 if a else pp1) + sd1 * n1, lo1), hi1)
             ut = min(max((pa2 if a else pp2) + sd2 * n2, lo2), hi2)
@@ -268,7 +275,7 @@ def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_l
             vx, vy, vz = X[3 * L + b], X[4 * L + b], X[5 * L + b]
             c = running_cost(w, phys, px - r0, py - r1, pz - r2, vx - r3, vy - r4, vz - r5,
                              uf, up, ut, ur, X[ROW_U * L + b], X[(ROW_U + 1) * L + b],
-                             X[(ROW_U + 2) * L + b], X[(ROW_U + 3) * L + b], drive)
+                             X[(ROW_U + 2) * L + b], X[(ROW_U + 3) * L + b], drive, ft)
             X[ROW_C * L + b] += c[0]
             X[(ROW_C + 1) * L + b] += c[1]
             X[(ROW_C + 2) * L + b] += c[2]
@@ -282,27 +289,28 @@ def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_l
              X[6 * L + b], X[7 * L + b], X[8 * L + b], X[9 * L + b], X[10 * L + b],
              X[11 * L + b]) = predict(
                 px, py, pz, vx, vy, vz, X[6 * L + b], X[7 * L + b], X[8 * L + b], X[9 * L + b],
-                X[10 * L + b], X[11 * L + b], uf, up, ut, ur, psi0, c0, s0, att, m, g, e, dt, rest)
+                X[10 * L + b], X[11 * L + b], uf, up, ut, ur, psi0, c0, s0, att, m, g, e, dt, rest,
+                ft)
     for b in range(L):
         X[(ROW_C + 7) * L + b] = terminal_cost(
-            w, X[b] - ref[T, 0], X[L + b] - ref[T, 1], X[2 * L + b] - ref[T, 2],
-            X[3 * L + b] - ref[T, 3], X[4 * L + b] - ref[T, 4], X[5 * L + b] - ref[T, 5])
+            w, X[b] - ft(ref[T, 0]), X[L + b] - ft(ref[T, 1]), X[2 * L + b] - ft(ref[T, 2]),
+            X[3 * L + b] - ft(ref[T, 3]), X[4 * L + b] - ft(ref[T, 4]), X[5 * L + b] - ft(ref[T, 5]))
     for b in range(L):
         total = 0.0
         for t in range(N_TERMS):
             terms[base + b, t] = X[(ROW_C + t) * L + b]
-            total += X[(ROW_C + t) * L + b]
+            total += terms[base + b, t]
         costs[base + b] = total
 
 
 @njit(cache=True, parallel=True, nogil=True)
 def score_samples(x0, space, u_aux, u_prev, k_aux, pool, offsets, noise, u_last, lo, hi, ref, w,
-                  obstacles, phys, att, costs, terms, blocks):
+                  obstacles, phys, att, costs, terms, blocks, ft=np.float64):
     """Costs and cost terms of the samples of the given blocks (LANES samples each; the arrays
-    are padded to a multiple of LANES)."""
+    are padded to a multiple of LANES), on lanes of float type ft."""
     for n in prange(blocks.shape[0]):
         score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, blocks[n] * LANES, noise,
-                    u_last, lo, hi, ref, w, obstacles, phys, att, costs, terms)
+                    u_last, lo, hi, ref, w, obstacles, phys, att, costs, terms, ft)
 
 
 @functools.lru_cache(maxsize=4)
@@ -324,62 +332,69 @@ def interleaved_blocks(K_pad: int, k_aux: int) -> np.ndarray:
 
 
 @njit(cache=True, fastmath=FAST, nogil=True)
-def sample_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, k, out):
-    """Sample k's inputs (T, 4) into out, as score_block draws them (the same expressions):
-    u_j = clip(prior_j + std AR(1) noise), the readable one-sample form of add_block_inputs."""
+def sample_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, k, out, ft=np.float64):
+    """Sample k's inputs (T, 4) into out, as score_block draws them (the same expressions, in
+    its float type ft): u_j = clip(prior_j + std AR(1) noise), the readable one-sample form of
+    add_block_inputs."""
     T = u_prev.shape[0]
     prior = u_aux if k < k_aux else u_prev
     for i in range(4):
-        n = 0.0
+        n = ft(0.0)
         for j in range(T):
-            ca, cb = colour_coefficients(noise, j)
-            n = ca * n + cb * pool[offsets[k] + LANES * (4 * j + i)]
-            out[j, i] = min(max(prior[j, i] + noise[i] * n, lo[i]), hi[i])
+            ca, cb = colour_coefficients(noise, j, ft)
+            n = ca * n + cb * ft(pool[offsets[k] + LANES * (4 * j + i)])
+            out[j, i] = min(max(ft(prior[j, i]) + ft(noise[i]) * n, ft(lo[i])), ft(hi[i]))
 
 
 @njit(cache=True, fastmath=FAST, nogil=True, error_model="numpy")
-def add_block_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, base, weights, out):
+def add_block_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, base, weights, out,
+                     ft=np.float64):
     """out[j, i, b] += w_{base+b} u_{base+b, j, i}: the block's inputs drawn again as score_block
-    draws them (the same expressions), the lanes side by side (SIMD). Nothing is summed across
-    lanes here: a sum over lanes is a reduction, which LLVM may vectorise (and so order or fuse)
-    differently in different compiles; weighted_update sums the lanes once, in a fixed order."""
+    draws them (the same expressions, in its float type ft; the sums in float64), the lanes side
+    by side (SIMD). Nothing is summed across lanes here: a sum over lanes is a reduction, which
+    LLVM may vectorise (and so order or fuse) differently in different compiles;
+    weighted_update sums the lanes once, in a fixed order."""
     L = LANES
     T = u_prev.shape[0]
     K = weights.shape[0]
     o = offsets[base]
-    S = np.zeros(6 * L)   # rows: the AR(1) state of the 4 inputs, the weight, aux (1) or not
+    S = np.zeros(5 * L, dtype=ft)   # rows: the AR(1) state of the 4 inputs, aux (1) or not
+    wb = np.zeros(L)                # the lanes' weights (float64: the sums are)
     weighed = False
     for b in range(L):
-        S[4 * L + b] = weights[base + b] if base + b < K else 0.0   # padding weighs nothing
-        S[5 * L + b] = 1.0 if base + b < k_aux else 0.0
-        weighed |= S[4 * L + b] != 0.0
+        wb[b] = weights[base + b] if base + b < K else 0.0   # padding weighs nothing
+        S[4 * L + b] = ft(1.0) if base + b < k_aux else ft(0.0)
+        weighed |= wb[b] != 0.0
     if not weighed:   # every weight exactly zero: the block adds exactly nothing
         return
     for j in range(T):
-        ca, cb = colour_coefficients(noise, j)
+        ca, cb = colour_coefficients(noise, j, ft)
         for i in range(4):
-            pa, pp, sd, lo_i, hi_i = u_aux[j, i], u_prev[j, i], noise[i], lo[i], hi[i]
+            pa, pp, sd = ft(u_aux[j, i]), ft(u_prev[j, i]), ft(noise[i])
+            lo_i, hi_i = ft(lo[i]), ft(hi[i])
             q = o + L * (4 * j + i)
             nji = pool[q:q + L]   # views: indices b >= 0 need no wraparound select
             acc = out[j, i]
             for b in range(L):
-                n = ca * S[i * L + b] + cb * nji[b]
+                n = ca * S[i * L + b] + cb * ft(nji[b])
                 S[i * L + b] = n
-                u = min(max((pa if S[5 * L + b] > 0.5 else pp) + sd * n, lo_i), hi_i)
-                acc[b] += S[4 * L + b] * u
+                u = min(max((pa if S[4 * L + b] > ft(0.5) else pp) + sd * n, lo_i), hi_i)
+                acc[b] += wb[b] * u
 
 
 UPDATE_CHUNKS = 8  # fixed slices of the blocks, summed apart and then in order
 
 
 @njit(cache=True, parallel=True, nogil=True)
-def weighted_update(weights, u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, out):
+def weighted_update(weights, u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, out,
+                    ft=np.float64):
     """u*_j = sum_k w_k u_{j,k}, the inputs drawn again block by block (add_block_inputs)
     rather than stored while scoring (K x T x 4 doubles, 4.8 MB at K = 1500: writing and
     reading them back cost more). Blocks whose weights are all exactly zero add exactly nothing
     and are skipped. The blocks are cut into UPDATE_CHUNKS fixed slices, each summed lane by
     lane in block order (in parallel), then the slices and lanes in a fixed order (no fast-math
-    here), so the result does not depend on the thread count or on the compile.
+    here), so the result does not depend on the thread count or on the compile. ft: the float
+    type the samples were drawn in (score_samples).
     """
     T = out.shape[0]
     K = weights.shape[0]
@@ -388,7 +403,7 @@ def weighted_update(weights, u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi,
     for c in prange(UPDATE_CHUNKS):
         for blk in range(c * n_blocks // UPDATE_CHUNKS, (c + 1) * n_blocks // UPDATE_CHUNKS):
             add_block_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, blk * LANES,
-                             weights, part[c])
+                             weights, part[c], ft)
     out[:] = 0.0
     for c in range(UPDATE_CHUNKS):
         for b in range(LANES):
@@ -473,6 +488,7 @@ class Planner:
             self.att = attitude_transition(cfg.attitude.k_eta, cfg.attitude.k_eta_dot, p.dt)
         else:
             self.att = INSTANT_ATTITUDE.copy()
+        self.ft = np.float32 if p.precision == "float32" else np.float64   # the lanes' type
         self.pool = noise_pool(self.seed, p.noise_pool)
         self.span = p.noise_pool - 4 * self.T * LANES
         self.K_pad = -(-self.K // LANES) * LANES
@@ -543,13 +559,13 @@ class Planner:
                 lo, hi, ref, self.w, self.obstacles, self.phys, self.att, self._costs, self._terms)
         n_blocks = len(self.block_order) if blocks is None else int(blocks)
         if deadline is None or blocks is not None:
-            score_samples(*args, self.block_order[:n_blocks])
+            score_samples(*args, self.block_order[:n_blocks], self.ft)
         else:
             n_blocks = 0
             while n_blocks < len(self.block_order) and (
                     n_blocks < self.min_blocks or time.perf_counter() < deadline):
                 chunk = self.block_order[n_blocks:n_blocks + ANYTIME_CHUNK]
-                score_samples(*args, chunk)
+                score_samples(*args, chunk, self.ft)
                 n_blocks += len(chunk)
         used = self._used_samples(n_blocks)
         costs = self.costs if used is None else self.costs[used]
@@ -564,7 +580,7 @@ class Planner:
             self.weights[used] = w_used
         u_star = np.empty((self.T, 4))
         weighted_update(self.weights, self.u_aux, u_prev, self.k_aux, self.pool, offsets,
-                        self.noise, lo, hi, u_star)
+                        self.noise, lo, hi, u_star, self.ft)
         self._drawn = (u_prev, offsets, lo, hi)
         if self.smoother is not None:
             u_star = np.clip(self.smoother(near_yaw(self.past, x[3]), u_star), lo, hi)
@@ -596,7 +612,7 @@ class Planner:
         out = np.empty((self.K, self.T, 4))
         for k in range(self.K):
             sample_inputs(self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, lo, hi,
-                          k, out[k])
+                          k, out[k], self.ft)
         return out
 
     def _used_samples(self, n_blocks):

@@ -60,20 +60,22 @@ def cylinder_clearance(p0, p1, p2, cx, cy, cz, ax, ay, az, radius, half_length, 
 
 
 @njit(cache=True, inline="always")
-def cylinder_inside(p0, p1, p2, cx, cy, cz, ax, ay, az, radius, half_length, pad):
+def cylinder_inside(p0, p1, p2, cx, cy, cz, ax, ay, az, radius, half_length, pad, ft=np.float64):
     """cylinder_clearance(...) < 0 without a square root (the planner's collision indicator).
 
     With rr the squared radial distance and h the axial excess: off the rim (rr <= radius^2 or
     h <= 0) the point is inside when rr < (radius + pad)^2 and h < pad; on the rim when
     (sqrt(rr) - radius)^2 + h^2 < pad^2, i.e. A = rr + radius^2 + h^2 - pad^2 < 2 radius sqrt(rr):
     A < 0, or A^2 < 4 radius^2 rr. Scalars and selects only, so the lane loops vectorise it.
+    ft: the float type of the arithmetic (model.sincos_small).
     """
     rr, h = radial_axial(p0, p1, p2, cx, cy, cz, ax, ay, az, half_length)
     r2 = radius * radius
     outer = radius + pad
     a = rr + r2 + h * h - pad * pad
-    rim = (rr > r2) & (h > 0.0)
-    on_rim = (a < 0.0) | (a * a < 4.0 * r2 * rr)
+    zero = ft(0.0)
+    rim = (rr > r2) & (h > zero)
+    on_rim = (a < zero) | (a * a < ft(4.0) * r2 * rr)
     return on_rim if rim else (rr < outer * outer) & (h < pad)
 
 

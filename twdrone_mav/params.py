@@ -14,6 +14,8 @@ from pathlib import Path
 
 from .temperature import TEMPERATURE_RULES
 
+PRECISIONS = ("float64", "float32")   # the rollout lanes' float type (mppi.score_block)
+
 
 def _bundled_config_dir() -> Path:
     """The configs that ship with the package: twdrone_mav/config/ in an installed wheel (package
@@ -80,6 +82,7 @@ class Planner:
     obstacle_margin: float = 0.02
     threads: int = 0
     realtime_threads: int = 1
+    precision: str = "float64"
     temperature: str = "ess"
     ess_target: float = 0.05
     lambda_min: float = 1.0
@@ -122,6 +125,9 @@ class Planner:
                               f"(got {self.realtime_threads})")
         if not 0.0 <= self.obstacle_margin < 1.0:
             raise ConfigError(f"planner.obstacle_margin must be in [0, 1) m (got {self.obstacle_margin})")
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"planner.precision must be one of {', '.join(PRECISIONS)} "
+                              f"(got {self.precision!r})")
         if self.attitude_model not in ("second_order", "instant"):
             raise ConfigError("planner.attitude_model must be \"second_order\" or \"instant\" "
                               f"(got {self.attitude_model!r})")

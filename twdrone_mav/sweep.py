@@ -33,6 +33,7 @@ ROW_KEYS = ("reached_goal", "final_distance_m", "collided", "collisions", "min_c
             "max_altitude_m", "flight_time_s", "cycles", "plan_ms", "ess", "roughness",
             "saturated_fraction", "energy_vs_hover", "ground_fraction")
 REALTIME_KEYS = ("overruns", "samples_used", "loop_jitter_ms")   # only real time has them
+RUN_TIMEOUT_S = 600   # a `twdrone sim` run (10 s of flight) that takes longer has hung
 TABLE = [("success", "success"), ("collided", "collided"), ("flight_time_s", "flight s"),
          ("energy_vs_hover", "energy vs hover"), ("rms_dtheta_rad", "RMS d theta rad"),
          ("rms_df_N", "RMS d f N"), ("saturated_fraction", "at limit"), ("ess_p50", "ESS p50"),
@@ -112,11 +113,16 @@ def _run_mavlink(job, overrides) -> dict:
            "--no-plots", "--config", job["config"], *(["--realtime"] if job.get("realtime") else [])]
     for o in overrides:
         cmd += ["--set", o]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    (out / "summary.json").unlink(missing_ok=True)   # never report an earlier run's result
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        return {"error": f"twdrone sim ran past {RUN_TIMEOUT_S} s and was stopped"}
     if proc.returncode != 0:
         return {"error": (proc.stderr.strip().splitlines() or [f"exit {proc.returncode}"])[-1]}
     s = json.loads((out / "summary.json").read_text())
-    return {k: s[k] for k in (*ROW_KEYS, *REALTIME_KEYS) if k in s}
+    return {**{k: s[k] for k in (*ROW_KEYS, *REALTIME_KEYS) if k in s},
+            "log_bytes": s["log"]["bytes"], "duration_s": s["duration_s"]}
 
 
 def jobs_for(args) -> list[dict]:
