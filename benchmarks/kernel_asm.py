@@ -1,12 +1,13 @@
-"""What the planner's kernels compile to: packed (SIMD) vs scalar double instructions and the
-vectorised loops of score_block (the rollouts) and add_block_inputs (the update's redraw).
+"""What the planner's kernels compile to: packed (SIMD) vs scalar float instructions and the
+vectorised loops of score_block (the rollouts, float64 and float32 lanes) and add_block_inputs
+(the update's redraw).
 
     python benchmarks/kernel_asm.py [--base COMMIT] [--json FILE]
 
 Compiles both kernels afresh (a temporary NUMBA_CACHE_DIR: numba cannot inspect cached code)
-and counts, in the x86 assembly, instructions on packed doubles (v...pd on xmm/ymm/zmm) and on
-scalar doubles (v...sd), and in the LLVM IR the loops the loop vectoriser emitted
-(vector.body). The model step's two divisions (the touchdown time -z / z_dot and 1 / h) occur
+and counts, in the x86 assembly, instructions on packed floats of the lanes' type (v...pd, or
+v...ps for float32 lanes, on xmm/ymm/zmm) and on scalar ones (v...sd / v...ss), and in the LLVM
+IR the loops the loop vectoriser emitted (vector.body). The model step's two divisions (the touchdown time -z / z_dot and 1 / h) occur
 nowhere else in score_block: packed divisions (vdivpd) mean the model step itself runs on SIMD
 lanes (the remaining scalar copies are the loops' fallback versions, taken only when the
 runtime overlap checks fail, which distinct allocations never do). --base also counts an
@@ -35,7 +36,8 @@ p = M.Planner(grid_config(256, 20, 1))
 p.plan(np.zeros(12), 0.0, 0)
 x = np.zeros(12); ref = p.horizon_reference(0.0); lo, hi = p.limits(x, 0)
 off = M.noise_offsets(p.seed, 0, p.K_pad, p.span)
-extra = (p._samples,) if M.score_block.py_func.__code__.co_argcount == 20 else ()
+code = M.score_block.py_func.__code__
+extra = (p._samples,) if "samples" in code.co_varnames[:code.co_argcount] else ()  # before issue 11
 M.score_block(x, 0, p.u_aux, p.u_prev, p.k_aux, p.pool, off, 0, p.noise, p.u_last, lo, hi, ref,
               p.w, p.obstacles, p.phys, p.att, p._costs, p._terms, *extra)
 names = ["score_block"]
@@ -43,19 +45,26 @@ if hasattr(M, "add_block_inputs"):
     M.add_block_inputs(p.u_aux, p.u_prev, p.k_aux, p.pool, off, p.noise, lo, hi, 0, p.weights,
                        np.zeros((p.T, 4, M.LANES)))
     names.append("add_block_inputs")
+if "ft" in code.co_varnames[:code.co_argcount]:   # float32 lanes (planner.precision)
+    M.score_block(x, 0, p.u_aux, p.u_prev, p.k_aux, p.pool, off, 0, p.noise, p.u_last, lo, hi,
+                  ref, p.w, p.obstacles, p.phys, p.att, p._costs, p._terms, np.float32)
 rows = []
 for name in names:
     fn = getattr(M, name)
-    sig = fn.signatures[0]
-    asm, ir = fn.inspect_asm(sig), fn.inspect_llvm(sig)
-    rows.append({"kernel": name, "checkout": sys.argv[2],
-                 "packed_double": len(re.findall(r"\bv\w+pd\s+%[xyz]mm", asm)),
-                 "packed_256_512": len(re.findall(r"\bv\w+pd\s+%[yz]mm", asm)),
-                 "scalar_double": len(re.findall(r"\bv\w+sd\s", asm)),
-                 "vector_loops": len(re.findall(r"^vector\.body\d*:", ir, re.M)),
-                 "packed_div": len(re.findall(r"\bvdivpd\s", asm)),
-                 "scalar_div": len(re.findall(r"\bvdivsd\s", asm)),
-                 "calls_in_kernel": len(re.findall(r"\bcall", asm))})
+    for sig in fn.signatures:
+        asm, ir = fn.inspect_asm(sig), fn.inspect_llvm(sig)
+        f32 = "float32" in str(sig[-1])
+        if any(r["kernel"] == name and r["lanes"] == ("float32" if f32 else "float64") for r in rows):
+            continue   # ft omitted and ft = np.float64: two signatures, the same code
+        t = "s" if f32 else "d"
+        rows.append({"kernel": name, "checkout": sys.argv[2], "lanes": "float32" if f32 else "float64",
+                     "packed": len(re.findall(rf"\bv\w+p{t}\s+%[xyz]mm", asm)),
+                     "packed_256_512": len(re.findall(rf"\bv\w+p{t}\s+%[yz]mm", asm)),
+                     "scalar": len(re.findall(rf"\bv\w+s{t}\s", asm)),
+                     "vector_loops": len(re.findall(r"^vector\.body\d*:", ir, re.M)),
+                     "packed_div": len(re.findall(rf"\bvdivp{t}\s", asm)),
+                     "scalar_div": len(re.findall(rf"\bvdivs{t}\s", asm)),
+                     "calls_in_kernel": len(re.findall(r"\bcall", asm))})
 print(json.dumps(rows))
 """
 
@@ -84,12 +93,12 @@ def main():
             subprocess.run(["git", "worktree", "remove", "--force", tmp], cwd=REPO,
                            capture_output=True)
     rows += count(REPO, "this checkout")
-    print("| checkout | kernel | packed double ops (of which 256/512-bit) | scalar double ops | "
+    print("| checkout | kernel | lanes | packed ops (of which 256/512-bit) | scalar ops | "
           "vector loops | packed / scalar divisions |")
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['checkout']} | {r['kernel']} | {r['packed_double']} ({r['packed_256_512']}) | "
-              f"{r['scalar_double']} | {r['vector_loops']} | {r['packed_div']} / {r['scalar_div']} |")
+        print(f"| {r['checkout']} | {r['kernel']} | {r['lanes']} | {r['packed']} ({r['packed_256_512']}) | "
+              f"{r['scalar']} | {r['vector_loops']} | {r['packed_div']} / {r['scalar_div']} |")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 

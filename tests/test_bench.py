@@ -18,3 +18,8 @@ def test_quick_bench_rows():
         assert abs(r["ns_per_sample_step"] - r["p50_ms"] * 1e6 / (r["K"] * r["T"])) \
             <= 0.0005 * 1e6 / (r["K"] * r["T"]) + 0.01
     assert all("outlier" in r for r in rows[:2]) and rows[0]["threads"] == 1
+
+
+def test_quick_bench_on_float32_lanes_says_so():
+    rows = run_bench(repeats=2, quick=True, threads=1, precision="float32")
+    assert [r["precision"] for r in rows if r["impl"] == "numba"] == ["float32", "float32"]

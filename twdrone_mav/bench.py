@@ -37,20 +37,20 @@ STATES = (
 # cycle sees.)
 
 
-def grid_config(K, T, threads=0):
+def grid_config(K, T, threads=0, precision="float64"):
     return load_config(None, [f"planner.K={K}", f"planner.k_aux={K // 5}", f"planner.horizon={T}",
-                              f"planner.threads={threads}"])
+                              f"planner.threads={threads}", f'planner.precision="{precision}"'])
 
 
 WARMUP_STEPS = 5
 OUTLIER_RATIO = 1.5
 
 
-def time_grid(points, repeats, threads=0):
+def time_grid(points, repeats, threads=0, precision="float64"):
     """Round-robin timing of planners at the grid points [(K, T)]: one row each."""
     planners = []
     for K, T in points:
-        p = Planner(grid_config(K, T, threads))
+        p = Planner(grid_config(K, T, threads, precision))
         p.warmup()
         for i in range(WARMUP_STEPS):
             x, t = STATES[i % len(STATES)]
@@ -63,7 +63,7 @@ def time_grid(points, repeats, threads=0):
             t0 = time.perf_counter()
             p.plan(x, t, WARMUP_STEPS + i)
             times[n].append(time.perf_counter() - t0)
-    rows = [{**_row("numba", K, T, ts), "threads": p.threads}
+    rows = [{**_row("numba", K, T, ts), "threads": p.threads, "precision": precision}
             for (K, T), ts, p in zip(points, times, planners)]
     flag_outliers(rows)
     return rows
@@ -96,21 +96,22 @@ def _row(impl, K, T, times):
             "ns_per_sample_step": round(p50 * 1e6 / (K * T), 2), "repeats": len(times)}
 
 
-def run_bench(repeats=30, quick=False, threads=0):
+def run_bench(repeats=30, quick=False, threads=0, precision="float64"):
     grid_k = (500, 1500) if quick else GRID_K
     grid_t = (50,) if quick else GRID_T
-    rows = time_grid([(K, T) for K in grid_k for T in grid_t], repeats, threads)
+    rows = time_grid([(K, T) for K in grid_k for T in grid_t], repeats, threads, precision)
     base_k, base_t = (500, 50) if quick else (1500, 100)
     rows.append(time_reference(base_k, base_t, max(3, repeats // 6)))
     return rows
 
 
 def main_bench(args) -> int:
-    rows = run_bench(args.repeats, args.quick, args.threads)
+    rows = run_bench(args.repeats, args.quick, args.threads, args.precision)
     if args.json:
         print(json.dumps(rows, indent=1))
         return 0
-    print(f"planning step, {rows[0]['threads']} numba threads, {os.cpu_count()} cpus, "
+    print(f"planning step, {rows[0]['precision']} lanes, {rows[0]['threads']} numba threads, "
+          f"{os.cpu_count()} cpus, "
           f"{platform.machine()}, {time.strftime('%Y-%m-%d %H:%M')}")
     print(f"{'impl':<6} {'K':>5} {'T':>4} {'min ms':>8} {'p50 ms':>8} {'p99 ms':>8} {'spread':>7} "
           f"{'ns/sample-step':>15}")

@@ -72,6 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=30, help="timed planning steps per grid point")
     p.add_argument("--quick", action="store_true", help="a small grid (for smoke tests)")
     p.add_argument("--threads", type=int, default=0, help="numba threads (planner.threads; 0 = every core)")
+    p.add_argument("--precision", choices=("float64", "float32"), default="float64",
+                   help="the rollout lanes' float type (planner.precision)")
 
     p = sub.add_parser("sweep", help="scenarios x variants x seeds, one JSON row per run")
     from .sweep import add_arguments
