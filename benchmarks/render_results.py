@@ -1,9 +1,11 @@
-"""Render benchmarks/results/*.json as the README's markdown tables.
+"""Render benchmarks/results/*.json as the README's markdown tables that `twdrone sweep` does not
+write itself (each sweep's own table is OUT/results.md).
 
     python benchmarks/render_results.py            # prints the tables
 
-Inputs: bench.json (`twdrone bench --json`), inprocess_*.json (benchmarks/inprocess_sweeps.sh),
-sim_*.json (benchmarks/sim_sweep.py --json), log_jitter.json (benchmarks/log_jitter.py --json).
+Inputs: bench.json (`twdrone bench --json`), bench_threads1.json (`--threads 1`),
+log_jitter.json (benchmarks/log_jitter.py --json), and the log sizes of the MAVLink lockstep
+sweep's rows (sweep_mavlink_lockstep/results.jsonl, benchmarks/mavlink_sweeps.sh).
 """
 import json
 import statistics
@@ -11,35 +13,10 @@ from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
-INPROCESS = [
-    ("default", "defaults (`config/paper.toml`)"),
-    ("no_aux", "`planner.k_aux=0` (the paper's ablation)"),
-    ("instant_model", "`planner.attitude_model=\"instant\"` (the paper's F)"),
-    ("no_margin", "`planner.obstacle_margin=0` (the paper's inflation only)"),
-    ("paper_gains_second_order", "the paper's attitude gains 20/10, second-order F"),
-    ("paper_literal", "`config/paper_literal.toml` (gains 20/10, instant F, no margin)"),
-    ("paper_literal_no_aux", "`config/paper_literal.toml`, `k_aux=0`"),
-]
-
 
 def load(name):
     path = RESULTS / name
     return json.loads(path.read_text()) if path.exists() else None
-
-
-def inprocess_table():
-    lines = ["| variant | success | reached goal | collided | flew over the lying cylinder | final distance (median) |",
-             "|---|---|---|---|---|---|"]
-    for key, label in INPROCESS:
-        d = load(f"inprocess_{key}.json")
-        if not d:
-            continue
-        runs = d["runs"]
-        n = len(runs)
-        med = statistics.median(r["final_distance_m"] for r in runs)
-        lines.append(f"| {label} | {d['successes']}/{n} | {d['reached']}/{n} | {d['collided']}/{n} | "
-                     f"{sum(r['flew_over'] for r in runs)}/{n} | {med:.3f} m |")
-    return "\n".join(lines)
 
 
 def bench_table():
@@ -63,64 +40,18 @@ def bench_table():
     return "\n".join(lines)
 
 
-def sim_tables():
-    out = []
-    for path in sorted(RESULTS.glob("sim_*.json")):
-        d = json.loads(path.read_text())
-        out.append(f"`{path.name}`:\n")
-        out.append(render_sim(d))
-    return "\n".join(out)
-
-
-def render_sim(d):
-    variants = d["variants"] if isinstance(d, dict) and "variants" in d else d
-    realtime = isinstance(d, dict) and d.get("realtime")
-    head = "| variant | success | reached goal | collided | flew over | final distance (median) | plan ms p50 | overruns |"
-    lines = [head + (" loop jitter p99 ms (median) | compensated latency ms (median) |" if realtime else ""),
-             "|---|---|---|---|---|---|---|---|" + ("---|---|" if realtime else "")]
-    for v in variants:
-        rows = v["rows"]
-        n = len(rows)
-        succ = sum(r["reached_goal"] and not r["collided"] for r in rows)
-        reached = sum(r["reached_goal"] for r in rows)
-        coll = sum(bool(r["collided"]) for r in rows)
-        flew = sum((r.get("max_altitude_m") or 0) > 0.414 for r in rows)
-        med = statistics.median(r["final_distance_m"] for r in rows)
-        plan = statistics.median(r["plan_ms_p50"] for r in rows)
-        over = sum(r.get("overruns", 0) for r in rows)
-        cyc = sum(r.get("cycles", 0) for r in rows)
-        line = (f"| {v['variant']} | {succ}/{n} | {reached}/{n} | {coll}/{n} | {flew}/{n} | {med:.3f} m | "
-                f"{plan:.2f} | {over}/{cyc} ({100.0 * over / max(cyc, 1):.2f} %) |")
-        if realtime:
-            jit = [r["jitter_ms_p99"] for r in rows if "jitter_ms_p99" in r]
-            lat = [r["latency_ms_p50"] for r in rows if "latency_ms_p50" in r]
-            line += (f" {statistics.median(jit):.2f} |" if jit else " - |")
-            line += (f" {statistics.median(lat):.1f} |" if lat else " - |")
-        lines.append(line)
-    return "\n".join(lines)
-
-
 def log_size_line():
-    """MB of log per minute of flight, from the lockstep MAVLink sweep's runs."""
-    d = load("sim_lockstep.json")
-    if not d:
+    """MB of log per minute of flight, from the lockstep MAVLink sweep's rows."""
+    path = RESULTS / "sweep_mavlink_lockstep" / "results.jsonl"
+    if not path.exists():
         return ""
-    rates = []
-    for v in d["variants"]:
-        for r in v["rows"]:
-            size, dur = r.get("log_bytes"), r.get("duration_s")
-            if size is None and "out" in r:
-                p = Path(r["out"]) / "summary.json"
-                if p.exists():
-                    s = json.loads(p.read_text())
-                    size, dur = s["log"]["bytes"], s["duration_s"]
-            if size and dur:
-                rates.append((v["variant"], size / 1e6 / (dur / 60.0)))
-    out = []
-    for name in dict.fromkeys(n for n, _ in rates):
-        vals = [x for n, x in rates if n == name]
-        out.append(f"{name}: {statistics.median(vals):.1f} MB per minute (median of {len(vals)} runs, "
-                   f"{min(vals):.1f}-{max(vals):.1f})")
+    rates: dict = {}
+    for line in path.read_text().splitlines():
+        r = json.loads(line)
+        if r.get("log_bytes") and r.get("duration_s"):
+            rates.setdefault(r["variant"], []).append(r["log_bytes"] / 1e6 / (r["duration_s"] / 60.0))
+    out = [f"{name}: {statistics.median(v):.1f} MB per minute (median of {len(v)} runs, "
+           f"{min(v):.1f}-{max(v):.1f})" for name, v in rates.items()]
     return "Log size (zstd chunks, raw MAVLink included): " + "; ".join(out) + "."
 
 
@@ -138,8 +69,7 @@ def jitter_table():
 
 
 if __name__ == "__main__":
-    for title, body in (("In process", inprocess_table()), ("Over MAVLink", sim_tables()),
-                        ("Planner timing", bench_table()), ("Logging", jitter_table()),
+    for title, body in (("Planner timing", bench_table()), ("Logging", jitter_table()),
                         ("Log size", log_size_line())):
         if body:
             print(f"### {title}\n\n{body}\n")

@@ -80,3 +80,15 @@ def test_a_realtime_sweep_runs_twdrone_sim_realtime_and_reports_overruns(tmp_pat
     total = sum(x["overruns"] for x in rows)
     assert f"Real time: {total} overruns in {sum(x['cycles'] for x in rows)} cycles" in \
         (tmp_path / "rt" / "results.md").read_text()
+
+
+def test_local_workers_share_the_cores_unless_threads_are_set():
+    from twdrone_mav.sweep import share_cores
+    jobs = [{"overrides": []}, {"overrides": ["planner.K=500"]}, {"overrides": ["planner.threads = 2"]}]
+    out = share_cores(jobs, workers=2, cpus=2)
+    assert [j["overrides"] for j in out] == [["planner.threads=1"],
+                                             ["planner.threads=1", "planner.K=500"],
+                                             ["planner.threads = 2"]]
+    assert share_cores(jobs[:1], workers=3, cpus=16)[0]["overrides"] == ["planner.threads=5"]
+    assert share_cores(jobs[:1], workers=8, cpus=2)[0]["overrides"] == ["planner.threads=1"]
+    assert jobs[0]["overrides"] == []   # the caller's jobs are not changed

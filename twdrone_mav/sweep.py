@@ -143,6 +143,16 @@ def jobs_for(args) -> list[dict]:
             for c in configs for name, ov in variants for seed in args.seeds]
 
 
+def share_cores(jobs: list[dict], workers: int, cpus: int) -> list[dict]:
+    """Local workers split the cores: each run's planner gets cpus // workers threads (at least
+    1) unless its overrides set planner.threads. N workers each planning on every core would
+    wait at their parallel barriers for each other (plan ms 23 instead of 3 with 2 workers on 2
+    cores); the figures do not depend on the thread count, only the plan ms do."""
+    share = f"planner.threads={max(1, cpus // max(workers, 1))}"
+    return [j if any(o.replace(" ", "").startswith("planner.threads=") for o in j["overrides"])
+            else {**j, "overrides": [share, *j["overrides"]]} for j in jobs]
+
+
 def read_rows(path: Path) -> list[dict]:
     rows = []
     if path.exists():
@@ -252,6 +262,8 @@ def main_sweep(args) -> int:
     print(f"sweep: {len(jobs)} runs, {len(jobs) - len(todo)} already in {results}, "
           f"{len(todo)} to run", file=sys.stderr)
     workers = args.workers or os.cpu_count() or 1
+    if not args.scheduler:
+        todo = share_cores(todo, workers, os.cpu_count() or 1)
     t0 = time.monotonic()
     with results.open("a") as f:
         for n, row in enumerate(execute(todo, workers, args.scheduler), 1):
