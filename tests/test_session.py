@@ -116,7 +116,7 @@ def test_twdrone_bench_quick_json(capsys):
 def test_bench_quick_prints_a_table(capsys):
     assert cli_main(["bench", "--quick", "--repeats", "1", "--threads", "1"]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert out[0].startswith("planning step, 1 numba threads")
+    assert out[0].startswith("planning step, float64 lanes, 1 numba threads")
     assert out[1].split() == ["impl", "K", "T", "min", "ms", "p50", "ms", "p99", "ms", "spread",
                               "ns/sample-step"]
     assert [line.split()[:3] for line in out[2:5]] == [["numba", "500", "50"], ["numba", "1500", "50"],
