@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+from report import print_table, write_json
+
 REPO = Path(__file__).resolve().parent.parent
 POINTS = ((1500, 100), (10000, 100))   # issue 11's targets
 
@@ -34,22 +36,19 @@ def main():
                 runs.append({"run": n, "threads": threads, "precision": precision,
                              "rows": json.loads(out)})
                 print(f"run {n + 1}/{args.runs}: threads {threads}, {precision}", file=sys.stderr)
-    print("| precision | threads | K | T | p50 ms: median of the runs | min - max of the runs | runs |")
-    print("|---|---|---|---|---|---|---|")
+    table = []
     for threads in args.threads:
         for precision in args.precision:
+            mine = [run for run in runs if run["threads"] == threads and run["precision"] == precision]
+            used = next(r["threads"] for r in mine[0]["rows"] if r["impl"] == "numba")
             for K, T in POINTS:
-                p50 = [r["p50_ms"] for run in runs if run["threads"] == threads
-                       and run["precision"] == precision for r in run["rows"]
+                p50 = [r["p50_ms"] for run in mine for r in run["rows"]
                        if r["impl"] == "numba" and r["K"] == K and r["T"] == T]
-                used = next(r["threads"] for run in runs for r in run["rows"]
-                            if run["threads"] == threads and r["impl"] == "numba")
-                print(f"| {precision} | {used} | {K} | {T} | {statistics.median(p50):.2f} | "
-                      f"{min(p50):.2f} - {max(p50):.2f} | {len(p50)} |")
-    if args.json:
-        Path(args.json).write_text(json.dumps({"when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-                                               "runs": runs}, indent=1))
-
+                table.append((precision, used, K, T, f"{statistics.median(p50):.2f}",
+                              f"{min(p50):.2f} - {max(p50):.2f}", len(p50)))
+    print_table(["precision", "threads", "K", "T", "p50 ms: median of the runs",
+                 "min - max of the runs", "runs"], table)
+    write_json(args.json, {"when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "runs": runs})
 
 if __name__ == "__main__":
     main()

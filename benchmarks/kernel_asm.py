@@ -18,11 +18,12 @@ a samples array and had no add_block_inputs). Issue 11 asked for this evidence; 
 import argparse
 import json
 import os
-import re
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from report import print_table, write_json
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -93,15 +94,12 @@ def main():
             subprocess.run(["git", "worktree", "remove", "--force", tmp], cwd=REPO,
                            capture_output=True)
     rows += count(REPO, "this checkout")
-    print("| checkout | kernel | lanes | packed ops (of which 256/512-bit) | scalar ops | "
-          "vector loops | packed / scalar divisions |")
-    print("|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['checkout']} | {r['kernel']} | {r['lanes']} | {r['packed']} ({r['packed_256_512']}) | "
-              f"{r['scalar']} | {r['vector_loops']} | {r['packed_div']} / {r['scalar_div']} |")
-    if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1))
-
+    print_table(["checkout", "kernel", "lanes", "packed ops (of which 256/512-bit)", "scalar ops",
+                 "vector loops", "packed / scalar divisions"],
+                [(r["checkout"], r["kernel"], r["lanes"], f"{r['packed']} ({r['packed_256_512']})",
+                  r["scalar"], r["vector_loops"], f"{r['packed_div']} / {r['scalar_div']}")
+                 for r in rows])
+    write_json(args.json, rows)
 
 if __name__ == "__main__":
     main()

@@ -13,7 +13,6 @@ aux rollout, smoothing, statistics, Python). Medians over the 400 steps. Unlike 
 weight above zero.
 """
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -25,17 +24,20 @@ sys.path.insert(0, str(REPO))
 import twdrone_mav.mppi as mppi  # noqa: E402
 from twdrone_mav.harness import run_closed_loop  # noqa: E402
 from twdrone_mav.params import load_config  # noqa: E402
+from report import print_table, write_json  # noqa: E402
 
 PARTS = ("score_samples", "weighted_update", "choose_temperature")
 
 
-def run_states():
-    cfg = load_config()
+def run_states(overrides=()):
+    """(x, t, step, planner memory) of each cycle of a closed-loop run of the paper scenario
+    (the harness, defaults plus overrides, 8 s: 400 cycles)."""
+    cfg = load_config(None, list(overrides))
     planner = mppi.Planner(cfg)
     plan, states = planner.plan, []
 
     def recording(x, t, step, **kw):
-        states.append((np.array(x, dtype=float), t))
+        states.append((np.array(x, dtype=float), t, step, planner._memory()))
         return plan(x, t, step, **kw)
     planner.plan = recording
     run_closed_loop(cfg, planner=planner, duration=8.0)
@@ -63,7 +65,7 @@ def time_parts(states, threads, K=1500, overrides=()):
     try:
         for name in PARTS:
             setattr(mppi, name, timed(name))
-        for i, (x, t) in enumerate(states):
+        for i, (x, t, _, _) in enumerate(states):
             for name in PARTS:
                 spent[name].append(0.0)
             t0 = time.perf_counter()
@@ -91,14 +93,12 @@ def main():
     states = run_states()
     rows = [time_parts(states, th, K, [f'planner.precision="{pr}"']) for K in args.K
             for pr in args.precision for th in args.threads]
-    print("| K | precision | threads | plan ms | rollouts ms | update ms | temperature ms | rest ms |")
-    print("|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['K']} | {r['precision']} | {r['threads']} | {r['plan_ms']:.2f} | {r['score_samples_ms']:.2f} | "
-              f"{r['weighted_update_ms']:.2f} | {r['choose_temperature_ms']:.2f} | {r['rest_ms']:.2f} |")
-    if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1))
-
+    print_table(["K", "precision", "threads", "plan ms", "rollouts ms", "update ms",
+                 "temperature ms", "rest ms"],
+                [(r["K"], r["precision"], r["threads"], *(f"{r[k]:.2f}" for k in (
+                    "plan_ms", "score_samples_ms", "weighted_update_ms", "choose_temperature_ms",
+                    "rest_ms"))) for r in rows])
+    write_json(args.json, rows)
 
 if __name__ == "__main__":
     main()

@@ -10,7 +10,6 @@ fraction of thrust_max, angles in rad), the samples whose collision indicator di
 planning time of each (median, planner.threads = every core).
 """
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -20,21 +19,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 import twdrone_mav.mppi as mppi  # noqa: E402
-from twdrone_mav.harness import run_closed_loop  # noqa: E402
 from twdrone_mav.mppi import COLLISION_TERM  # noqa: E402
 from twdrone_mav.params import load_config  # noqa: E402
-
-
-def run_states(K):
-    planner = mppi.Planner(load_config(None, [f"planner.K={K}", f"planner.k_aux={K // 5}"]))
-    plan, states = planner.plan, []
-
-    def recording(x, t, step, **kw):
-        states.append((np.array(x, dtype=float), t, step, planner._memory()))
-        return plan(x, t, step, **kw)
-    planner.plan = recording
-    run_closed_loop(planner.cfg, planner=planner, duration=8.0)
-    return states
+from kernel_parts import run_states  # noqa: E402
+from report import print_table, write_json  # noqa: E402
 
 
 def compare(states, K):
@@ -68,7 +56,7 @@ def main():
     ap.add_argument("--K", type=int, default=1500)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    d = compare(run_states(args.K), args.K)
+    d = compare(run_states([f"planner.K={args.K}", f"planner.k_aux={args.K // 5}"]), args.K)
     row = {"K": args.K, "cycles": len(d["du0"])}
     for key in ("cost_rel", "lambda_rel", "du0"):
         v = np.asarray(d[key])
@@ -78,17 +66,15 @@ def main():
     for pr in ("float64", "float32"):
         row[f"plan_ms_p50_{pr}"] = float(np.median(d[f"ms_{pr}"]))
     print(f"K = {args.K}, {row['cycles']} cycles of a closed-loop run, float32 vs float64 lanes:")
-    print("| figure | p50 | p99 | max |\n|---|---|---|---|")
-    for key, label in (("cost_rel", "sample cost, relative (worst sample of a cycle)"),
-                       ("lambda_rel", "lambda, relative"),
-                       ("du0", "u*_0 (thrust / thrust_max, angles rad)")):
-        r = row[key]
-        print(f"| {label} | {r['p50']:.2g} | {r['p99']:.2g} | {r['max']:.2g} |")
+    print_table(["figure", "p50", "p99", "max"],
+                [(label, *(f"{row[key][q]:.2g}" for q in ("p50", "p99", "max"))) for key, label in (
+                    ("cost_rel", "sample cost, relative (worst sample of a cycle)"),
+                    ("lambda_rel", "lambda, relative"),
+                    ("du0", "u*_0 (thrust / thrust_max, angles rad)"))])
     print(f"collision indicator differs: {row['collision_flips']['total']} samples in "
           f"{row['collision_flips']['cycles_with_any']} of {row['cycles']} cycles; plan p50 "
           f"{row['plan_ms_p50_float64']:.2f} ms (float64) vs {row['plan_ms_p50_float32']:.2f} ms (float32)")
-    if args.json:
-        Path(args.json).write_text(json.dumps(row, indent=1))
+    write_json(args.json, row)
 
 
 if __name__ == "__main__":
