@@ -31,9 +31,10 @@ SNIPPET = r"""
 import json, re, sys
 import numpy as np
 sys.path.insert(0, sys.argv[1])
-import twdrone_mav.mppi as M
-from twdrone_mav.bench import grid_config
-p = M.Planner(grid_config(256, 20, 1))
+import twdrone_mav.planner.kernels as M
+from twdrone_mav.planner.planner import Planner
+from twdrone_mav.tools.bench import grid_config
+p = Planner(grid_config(256, 20, 1))
 p.plan(np.zeros(12), 0.0, 0)
 x = np.zeros(12); ref = p.horizon_reference(0.0); lo, hi = p.limits(x, 0)
 off = M.noise_offsets(p.seed, 0, p.K_pad, p.span)

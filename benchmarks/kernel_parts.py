@@ -21,9 +21,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
-import twdrone_mav.mppi as mppi  # noqa: E402
-from twdrone_mav.harness import run_closed_loop  # noqa: E402
-from twdrone_mav.params import load_config  # noqa: E402
+import twdrone_mav.planner.planner as mppi  # noqa: E402
+from twdrone_mav.tools.harness import run_closed_loop  # noqa: E402
+from twdrone_mav.settings import load_config  # noqa: E402
 from report import print_table, write_json  # noqa: E402
 
 PARTS = ("score_samples", "weighted_update", "choose_temperature")

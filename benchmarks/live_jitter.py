@@ -29,8 +29,8 @@ import time
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from benchmarks.log_jitter import paced, pct  # noqa: E402
-from twdrone_mav.live import LiveView  # noqa: E402
-from twdrone_mav.params import load_config  # noqa: E402
+from twdrone_mav.evidence.live import LiveView  # noqa: E402
+from twdrone_mav.settings import load_config  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 

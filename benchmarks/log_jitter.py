@@ -27,8 +27,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from twdrone_mav.log import McapLogger  # noqa: E402
-from twdrone_mav.params import load_config  # noqa: E402
+from twdrone_mav.evidence.log import McapLogger  # noqa: E402
+from twdrone_mav.settings import load_config  # noqa: E402
 
 
 def packets(n=500):

@@ -8,7 +8,7 @@ The older commit is checked out once into a temporary git worktree. Each round r
 once, in turn, in a fresh process (compile caches warm, one untimed warm-up step), so slow
 phases of a shared machine hit every variant alike; the table gives the median over all steps
 of all rounds and the ratio to this checkout's defaults. Every variant, the older commit
-included, plans on this checkout's states (twdrone_mav.bench.STATES).
+included, plans on this checkout's states (twdrone_mav.tools.bench.STATES).
 """
 import argparse
 import json
@@ -32,8 +32,8 @@ SNIPPET = """
 import json, sys, time
 sys.path.insert(0, sys.argv[1])
 import numpy as np
-from twdrone_mav.params import load_config
-from twdrone_mav.mppi import Planner
+from twdrone_mav.settings import load_config
+from twdrone_mav.planner.planner import Planner
 overrides = json.loads(sys.argv[2])
 repeats = int(sys.argv[3])
 STATES = [(np.array(x), t) for x, t in json.loads(sys.argv[4])]
@@ -51,7 +51,7 @@ print(json.dumps(times))
 
 
 def run(repo, overrides, repeats):
-    from twdrone_mav.bench import STATES
+    from twdrone_mav.tools.bench import STATES
     states = json.dumps([(list(map(float, x)), t) for x, t in STATES])
     out = subprocess.run([sys.executable, "-c", SNIPPET, str(repo), json.dumps(overrides),
                           str(repeats), states], capture_output=True, text=True, check=True,

@@ -18,9 +18,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
-import twdrone_mav.mppi as mppi  # noqa: E402
-from twdrone_mav.mppi import COLLISION_TERM  # noqa: E402
-from twdrone_mav.params import load_config  # noqa: E402
+import twdrone_mav.planner.planner as mppi  # noqa: E402
+from twdrone_mav.planner.kernels import COLLISION_TERM  # noqa: E402
+from twdrone_mav.settings import load_config  # noqa: E402
 from kernel_parts import run_states  # noqa: E402
 from report import print_table, write_json  # noqa: E402
 

@@ -22,8 +22,8 @@ import threading
 import time
 from pathlib import Path
 
-from twdrone_mav.params import add_config_arguments, load_config
-from twdrone_mav.signing import load_signing_key
+from twdrone_mav.settings import add_config_arguments, load_config
+from twdrone_mav.link.signing import load_signing_key
 
 TRUTH_PERIOD = 1.0  # s of wall time between ground-truth writes
 
@@ -89,7 +89,7 @@ def warm_up_kernels(cfg) -> None:
     import numpy as np
 
     from .plant import Plant
-    from twdrone_mav.attitude import attitude_torque
+    from twdrone_mav.model.attitude import attitude_torque
 
     plant = Plant(cfg.vehicle, cfg.scenario.obstacles, cfg.sitl.plant_dt, np.zeros(12))
     x = plant.x
@@ -136,7 +136,7 @@ def _watch_parent(pid: int, stop: threading.Event, period: float = 0.5) -> None:
 
 def main(argv=None) -> int:
     from twdrone_mav.errors import TwdroneError
-    from twdrone_mav.params import ConfigError
+    from twdrone_mav.settings import ConfigError
     parser = argparse.ArgumentParser(prog="python -m twdrone_mav.sitl", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(parser)

@@ -24,7 +24,7 @@ import math
 import numpy as np
 from numba import njit
 
-from twdrone_mav.model import matvec, psi_matrix
+from twdrone_mav.model.dynamics import matvec, psi_matrix
 
 
 @njit(cache=True)

@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from twdrone_mav.model import psi_matrix, rotation
+from twdrone_mav.model.dynamics import psi_matrix, rotation
 
 WIND_STREAM, NOISE_STREAM = 1, 2
 GUST_BLOCK = 4096  # gust innovations drawn at a time

@@ -21,9 +21,9 @@ import math
 import numpy as np
 from numba import njit
 
-from twdrone_mav.model import (coriolis_matrix, ground_forces, mass_matrix, matvec, psi_matrix,
-                               rotation, solve, touchdown_velocity)
-from twdrone_mav.obstacles import clearance, pack_obstacles
+from twdrone_mav.model.dynamics import (coriolis_matrix, ground_forces, mass_matrix, matvec,
+                                        psi_matrix, rotation, solve, touchdown_velocity)
+from twdrone_mav.model.obstacles import clearance, pack_obstacles
 
 REST_SPEED = 0.01  # m/s: a rebound slower than this stays on the ground (no Zeno bouncing)
 _NO_FORCE = np.zeros(3)

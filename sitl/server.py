@@ -2,7 +2,7 @@
 
 `SitlServer` owns the links (sitl/links.py: one or more `--listen` URLs with a router between
 them) and one `Vehicle`. It turns MAVLink messages into calls on the vehicle (converting frames
-with twdrone_mav.frames only), answers the parameter / mission / TIMESYNC services
+with twdrone_mav.model.frames only), answers the parameter / mission / TIMESYNC services
 (sitl/services.py), streams telemetry, and runs the plant either in real time (paced by
 time.monotonic with drift-free deadlines) or in lockstep (each setpoint advances one control
 period, then one telemetry set goes out stamped with the new sim time). docs/sitl.md describes
@@ -27,8 +27,8 @@ mavlink = mavutil.mavlink
 
 import numpy as np  # noqa: E402
 
-from twdrone_mav import frames  # noqa: E402
-from twdrone_mav.model import wrap_angle  # noqa: E402
+from twdrone_mav.model import frames  # noqa: E402
+from twdrone_mav.model.dynamics import wrap_angle  # noqa: E402
 from . import links, services  # noqa: E402
 from .modes import Mode, not_available, px4_mode_name  # noqa: E402
 from .position import Target  # noqa: E402

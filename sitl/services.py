@@ -10,7 +10,7 @@ Each handler takes (server, msg). They answer as PX4 does:
 """
 from __future__ import annotations
 
-from .params import decode_value, encode_value, param_id
+from .param_table import decode_value, encode_value, param_id
 
 _INT_TYPES = {1, 2, 3, 4, 5, 6}   # MAV_PARAM_TYPE_UINT8 .. INT32: bytewise on PX4
 

@@ -24,14 +24,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from twdrone_mav import frames
-from twdrone_mav.attitude import attitude_torque
-from twdrone_mav.obstacles import clearance
+from twdrone_mav.model import frames
+from twdrone_mav.model.attitude import attitude_torque
+from twdrone_mav.model.obstacles import clearance
 from . import position
 from .cascade import Px4Cascade
 from .effects import make_effects, true_vehicle
 from .modes import Mode, switch_refusal
-from .params import Params
+from .param_table import Params
 from .plant import Plant
 
 __all__ = ["Mode", "Result", "Vehicle", "Event", "AttitudeSetpoint", "TorqueSetpoint",

@@ -1,6 +1,6 @@
 import pytest
 
-from twdrone_mav.params import load_config
+from twdrone_mav.settings import load_config
 
 
 @pytest.fixture(scope="session")

@@ -10,7 +10,7 @@ import sys
 import numpy as np
 
 from twdrone_mav.sitl.vehicle import Mode, Vehicle
-from twdrone_mav.params import load_config
+from twdrone_mav.settings import load_config
 
 
 def fly(cfg) -> np.ndarray:

@@ -10,9 +10,9 @@ import time as _time
 
 import numpy as np
 
-from twdrone_mav import loop as loop_module
-from twdrone_mav.link import StateSample, StopReport
-from twdrone_mav.params import load_config
+from twdrone_mav.control import loop as loop_module
+from twdrone_mav.link.connection import StateSample, StopReport
+from twdrone_mav.settings import load_config
 
 # a planner small enough to plan in a few ms (the loop, not the planner, is under test)
 SMALL_PLANNER = ("planner.K=64", "planner.k_aux=16", "planner.horizon=25", "planner.threads=1")
@@ -20,7 +20,7 @@ TELEMETRY_AGE = 0.004   # s: how old each scripted telemetry sample is when the 
 
 
 class FakeClock:
-    """Stands in for the `time` module inside twdrone_mav.loop (monotonic, time, sleep).
+    """Stands in for the `time` module inside twdrone_mav.control.loop (monotonic, time, sleep).
     sleep() returns at once, having moved the clock on; advance() is work that took time."""
 
     def __init__(self, start=1000.0, epoch=1.7e9):

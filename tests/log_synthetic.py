@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from twdrone_mav.record import state_dict, vec
+from twdrone_mav.evidence.record import state_dict, vec
 
 PERIOD = 0.02
 HORIZON = 100

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from twdrone_mav.attitude import attitude_torque
-from twdrone_mav.model import wrap_angle
+from twdrone_mav.model.attitude import attitude_torque
+from twdrone_mav.model.dynamics import wrap_angle
 
 J = np.array([0.00933, 0.00285, 0.0113])
 K = np.array([400.0, 400.0, 400.0])

@@ -1,5 +1,5 @@
 """`twdrone bench`: its rows and the outlier flag (timing itself is never asserted)."""
-from twdrone_mav.bench import flag_outliers, run_bench
+from twdrone_mav.tools.bench import flag_outliers, run_bench
 
 
 def test_flag_outliers_marks_the_row_out_of_line():

@@ -13,7 +13,7 @@ from ideal_reference import fly
 from twdrone_mav.sitl.cascade import Px4Cascade, attitude_rate_setpoint
 from twdrone_mav.sitl.effects import Actuators, Estimator, Wind, make_effects, true_vehicle
 from twdrone_mav.sitl.plant import Plant
-from twdrone_mav.params import ConfigError, REALISTIC, load_config
+from twdrone_mav.settings import ConfigError, REALISTIC, load_config
 
 DATA = Path(__file__).resolve().parent / "data"
 Z3 = np.zeros(3)
@@ -51,7 +51,7 @@ def test_realistic_turns_every_effect_on_and_a_key_still_overrides():
             assert getattr(cfg.sitl, key) == value, key
     assert cfg.sitl.motor_tau == 0.0
     # the resolved config rebuilds to itself (what a log stores)
-    from twdrone_mav.params import config_from_dict
+    from twdrone_mav.settings import config_from_dict
     assert config_from_dict(cfg.to_dict()) == cfg
 
 

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from twdrone_mav import frames
-from twdrone_mav.model import rotation
+from twdrone_mav.model import frames
+from twdrone_mav.model.dynamics import rotation
 
 RNG = np.random.default_rng(7)
 ETAS = [np.array([RNG.uniform(-3, 3), RNG.uniform(-1.2, 1.2), RNG.uniform(-3, 3)]) for _ in range(20)]

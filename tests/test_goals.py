@@ -21,17 +21,17 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from twdrone_mav import frames
-from twdrone_mav.goals import GoalRequest, is_current, reference_to, refusal
-from twdrone_mav.link import POSITION_ONLY, Link
-from twdrone_mav.log import McapLogger, read_cycles
-from twdrone_mav.loop import CompanionLoop
-from twdrone_mav.mppi import Planner
-from twdrone_mav.params import load_config
-from twdrone_mav.reference import goal_reached
-from twdrone_mav.replay import replay_log
-from twdrone_mav.send_goal import send_goal
-from twdrone_mav.sim import SitlProcess
+from twdrone_mav.model import frames
+from twdrone_mav.control.goals import GoalRequest, is_current, reference_to, refusal
+from twdrone_mav.link.connection import POSITION_ONLY, Link
+from twdrone_mav.evidence.log import McapLogger, read_cycles
+from twdrone_mav.control.loop import CompanionLoop
+from twdrone_mav.planner.planner import Planner
+from twdrone_mav.settings import load_config
+from twdrone_mav.planner.reference import goal_reached
+from twdrone_mav.evidence.replay import replay_log
+from twdrone_mav.tools.goal import send_goal
+from twdrone_mav.tools.sim import SitlProcess
 
 CLI = [sys.executable, "-m", "twdrone_mav.cli"]
 QUICK = ["planner.K=256", "planner.k_aux=64", "scenario.duration=7", "scenario.goal=[0.3, 0.0, 0.0]"]

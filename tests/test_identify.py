@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from twdrone_mav.identify import identify_cycles, toml_fragment
-from twdrone_mav.record import state_dict
+from twdrone_mav.tools.identify import identify_cycles, toml_fragment
+from twdrone_mav.evidence.record import state_dict
 
 DT = 0.02
 SUB = 20  # 1 ms integration steps per cycle
@@ -113,8 +113,8 @@ def test_sitl_flight_with_thrust_scale_0_9(cfg):
     """The done-when case: a SITL flight (ideal profile, the paper's law with the [attitude]
     gains) whose thrust is 0.9 x commanded: identify reports 0.9 +- 0.05 and the gains within
     20 %."""
-    from twdrone_mav.params import load_config
-    from twdrone_mav.sitl_harness import run_sitl_closed_loop
+    from twdrone_mav.settings import load_config
+    from twdrone_mav.tools.sitl_harness import run_sitl_closed_loop
     c = load_config(overrides=["sitl.thrust_scale=0.9"])
     run = run_sitl_closed_loop(c, seed=5)
     assert run.flight_time > 1.0
@@ -127,7 +127,7 @@ def test_sitl_flight_with_thrust_scale_0_9(cfg):
 
 def test_cli_on_a_logged_run(cfg, tmp_path, capsys):
     from twdrone_mav.cli import main
-    from twdrone_mav.log import McapLogger
+    from twdrone_mav.evidence.log import McapLogger
     recs = synthetic_cycles(cfg, np.full(3, 150.0), np.full(3, 20.0), delay=0.03, scale=0.8, n=400)
     path = tmp_path / "log.mcap"
     logger = McapLogger(path, cfg.to_dict(), {}, cfg.scenario.obstacles).start()

@@ -21,8 +21,10 @@ PACKAGES = {REPO / "twdrone_mav": "twdrone_mav", REPO / "sitl": "twdrone_mav.sit
 def project_modules() -> dict[str, Path]:
     out = {}
     for folder, package in PACKAGES.items():
-        for path in sorted(folder.glob("*.py")):
-            out[package if path.stem == "__init__" else f"{package}.{path.stem}"] = path
+        for path in sorted(folder.rglob("*.py")):
+            parts = path.relative_to(folder).with_suffix("").parts
+            parts = parts[:-1] if parts[-1] == "__init__" else parts
+            out[".".join((package, *parts))] = path
     return out
 
 
@@ -70,7 +72,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 def test_the_import_graph_has_no_cycle():
     modules = project_modules()
-    assert {"twdrone_mav.cli", "twdrone_mav.loop", "twdrone_mav.session",
+    assert {"twdrone_mav.cli", "twdrone_mav.control.loop", "twdrone_mav.control.session",
             "twdrone_mav.sitl.__main__"} <= set(modules)
     graph = {name: imports_of(name, path, modules) for name, path in modules.items()}
     cycle = find_cycle(graph)

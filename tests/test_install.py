@@ -22,7 +22,8 @@ from pathlib import Path
 import pytest
 
 from twdrone_mav.cli import build_parser, resolve_paths
-from twdrone_mav.params import CONFIG_DIR, DEFAULT_CONFIG, ConfigError, load_config, resolve_config
+from twdrone_mav.settings import (CONFIG_DIR, DEFAULT_CONFIG, ConfigError, load_config,
+                                  resolve_config)
 
 REPO = Path(__file__).resolve().parent.parent
 CLI = [sys.executable, "-m", "twdrone_mav.cli"]

@@ -10,10 +10,11 @@ import math
 import numpy as np
 import pytest
 
-from twdrone_mav.mppi import TERM_NAMES, Planner
-from twdrone_mav.mppi_reference import reference_step
-from twdrone_mav.obstacles import clearance, in_collision, pack_obstacles
-from twdrone_mav.params import Obstacle
+from twdrone_mav.planner.kernels import TERM_NAMES
+from twdrone_mav.planner.planner import Planner
+from twdrone_mav.planner.oracle import reference_step
+from twdrone_mav.model.obstacles import clearance, in_collision, pack_obstacles
+from twdrone_mav.settings import Obstacle
 
 SMALL = dict(K=40, k_aux=8, horizon=20, noise_pool=1 << 12, w_du=(0.5, 1.0, 2.0, 3.0))
 

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from twdrone_mav import frames
+from twdrone_mav.model import frames
 from twdrone_mav.errors import LinkError, LinkTimeout, VehicleRefused
-from twdrone_mav.link import Link, parse_connection
-from twdrone_mav.model import phi_matrix
-from twdrone_mav.params import Link as LinkConfig
-from twdrone_mav.params import Vehicle
-from twdrone_mav.signing import SigningKeyError, load_signing_key
+from twdrone_mav.link.connection import Link, parse_connection
+from twdrone_mav.model.dynamics import phi_matrix
+from twdrone_mav.settings import Link as LinkConfig
+from twdrone_mav.settings import Vehicle
+from twdrone_mav.link.signing import SigningKeyError, load_signing_key
 
 from polling import wait_until
 

@@ -20,10 +20,10 @@ import jsonschema
 import pytest
 from websockets.sync.client import connect  # the test extra has websockets and foxglove-sdk
 
-from twdrone_mav import foxglove as fg
-from twdrone_mav.live import LiveError, LiveView, cycle_messages, parse_live
-from twdrone_mav.log import CYCLE_SCHEMA
-from twdrone_mav.params import load_config
+from twdrone_mav.evidence import foxglove as fg
+from twdrone_mav.evidence.live import LiveError, LiveView, cycle_messages, parse_live
+from twdrone_mav.evidence.log import CYCLE_SCHEMA
+from twdrone_mav.settings import load_config
 
 CLI = [sys.executable, "-m", "twdrone_mav.cli"]
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]

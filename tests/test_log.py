@@ -18,13 +18,14 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from log_synthetic import make_record, mavlink_packets
-from twdrone_mav import foxglove as fg
+from twdrone_mav.evidence import foxglove as fg
 from twdrone_mav.errors import LogError
-from twdrone_mav.log import (CYCLE_SCHEMA, MAVLINK_SCHEMA, McapLogger, read_config, read_cycles,
-                             read_log, read_metadata, repair_log)
-from twdrone_mav.model import rotation
-from twdrone_mav.plots import _arrays, _attitude, _position, _thrust, main_plot, write_plots
-from twdrone_mav.record import CYCLE_TOPIC
+from twdrone_mav.evidence.log import (CYCLE_SCHEMA, MAVLINK_SCHEMA, McapLogger, read_config,
+                                      read_cycles, read_log, read_metadata, repair_log)
+from twdrone_mav.model.dynamics import rotation
+from twdrone_mav.evidence.plots import (_arrays, _attitude, _position, _thrust, main_plot,
+                                        write_plots)
+from twdrone_mav.evidence.record import CYCLE_TOPIC
 
 N = 200
 # the official Foxglove schemas, as vendored in the package (their README says from where)
@@ -303,7 +304,7 @@ def test_full_queue_drops_and_counts_instead_of_blocking(tmp_path, cfg, caplog):
     assert 5 <= sum(mav_ok) <= 7 and 1 <= sum(cyc_ok) <= 3
     assert sum(mav_ok) + sum(cyc_ok) <= 9
     release.set()
-    with caplog.at_level("WARNING", logger="twdrone_mav.log"):
+    with caplog.at_level("WARNING", logger="twdrone_mav.evidence.log"):
         stats = logger.close()
     assert stats["cycles_written"] == sum(cyc_ok) and stats["cycles_dropped"] == 40 - sum(cyc_ok)
     assert stats["mavlink_dropped"] == 20 - sum(mav_ok) and stats["dropped"] > 0
@@ -345,8 +346,8 @@ _CHILD = r"""
 import sys, time
 sys.path.insert(0, {tests!r})
 from log_synthetic import make_record, mavlink_packets
-from twdrone_mav.log import McapLogger
-from twdrone_mav.params import load_config
+from twdrone_mav.evidence.log import McapLogger
+from twdrone_mav.settings import load_config
 cfg = load_config()
 logger = McapLogger({path!r}, cfg.to_dict(), {{}}, cfg.scenario.obstacles, flush_interval=0.1,
                     chunk_size=1 << 24)
@@ -463,7 +464,7 @@ def test_plots_are_built_from_the_log(logged, tmp_path, cfg, capsys):
     assert all(Path(p).read_bytes() != (out / Path(p).name).read_bytes()
                for p in other if Path(p).name in ("position.png", "path_top.png", "path_side.png"))
     # obstacles may also come as a list (no scenario then: no start and goal marks)
-    from twdrone_mav.plots import _scene
+    from twdrone_mav.evidence.plots import _scene
     assert _scene(list(cfg.scenario.obstacles)) == (list(cfg.scenario.obstacles), None, 0.0)
     with pytest.raises(ValueError, match="no cycle records"):
         write_plots([], cfg.to_dict(), tmp_path / "none")

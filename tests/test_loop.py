@@ -30,13 +30,13 @@ from childenv import LOCKSTEP_ARGS, untraced_env
 from inprocess import (TELEMETRY_AGE, DrivingVehicle, FakeClock, Recorder, ScriptedLink,
                        realtime_loop, small_config, state)
 from polling import wait_until
-from twdrone_mav import loop as loop_module
+from twdrone_mav.control import loop as loop_module
 from twdrone_mav.errors import LinkError, LinkTimeout, LogError
-from twdrone_mav.link import Link, StateSample
-from twdrone_mav.log import read_cycles
-from twdrone_mav.loop import SAFE_THRUST_FRACTION, TELEMETRY_LOST_S, CompanionLoop
-from twdrone_mav.params import load_config
-from twdrone_mav.sim import stop_process
+from twdrone_mav.link.connection import Link, StateSample
+from twdrone_mav.evidence.log import read_cycles
+from twdrone_mav.control.loop import SAFE_THRUST_FRACTION, TELEMETRY_LOST_S, CompanionLoop
+from twdrone_mav.settings import load_config
+from twdrone_mav.tools.sim import stop_process
 
 REPO = Path(__file__).resolve().parent.parent
 CLI = [sys.executable, "-m", "twdrone_mav.cli"]
@@ -468,7 +468,7 @@ def test_short_dropouts_are_ridden_out_and_planning_resumes(monkeypatch):
 
 def test_real_time_plans_on_planner_realtime_threads_and_lockstep_on_planner_threads():
     import numba
-    from twdrone_mav.params import load_config
+    from twdrone_mav.settings import load_config
     assert load_config().planner.threads == 0 and load_config().planner.realtime_threads == 1
     cfg = small_config("planner.threads=0")   # every core in lockstep, one in real time
     every = numba.config.NUMBA_NUM_THREADS
@@ -565,7 +565,7 @@ class _StopAfter:
 
 
 def test_torque_thread_sends_zero_torque_on_stale_or_invalid_telemetry(monkeypatch):
-    from twdrone_mav.attitude import attitude_torque
+    from twdrone_mav.model.attitude import attitude_torque
     cfg = small_config('link.output="torque"')
     clock = FakeClock()
     monkeypatch.setattr(loop_module, "time", clock)
@@ -888,7 +888,7 @@ class LockstepVehicle(ScriptedLink):
 
 
 def test_lockstep_torque_output_closes_the_attitude_loop_on_every_vehicle_step():
-    from twdrone_mav.attitude import attitude_torque
+    from twdrone_mav.model.attitude import attitude_torque
     cfg = small_config('link.output="torque"')
     period = 1.0 / cfg.link.torque_rate_hz
     sub_steps = round(cfg.planner.dt / period)

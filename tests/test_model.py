@@ -4,13 +4,13 @@ import math
 import numpy as np
 import pytest
 
-from twdrone_mav.model import (FLIGHT, N_GROUND, O_GROUND, coriolis_matrix, mass_matrix,
-                               phi_matrix, psi_matrix, psi_dot_matrix, rotation, select_mode,
-                               switch_altitude, touchdown_velocity)
-from twdrone_mav.obstacles import (clearance, cylinder_inside, in_collision, inflation,
-                                   pack_obstacles)
-from twdrone_mav.params import Obstacle
-from twdrone_mav.reference import TrapezoidReference
+from twdrone_mav.model.dynamics import (FLIGHT, N_GROUND, O_GROUND, coriolis_matrix, mass_matrix,
+                                        phi_matrix, psi_matrix, psi_dot_matrix, rotation,
+                                        select_mode, switch_altitude, touchdown_velocity)
+from twdrone_mav.model.obstacles import (clearance, cylinder_inside, in_collision, inflation,
+                                         pack_obstacles)
+from twdrone_mav.settings import Obstacle
+from twdrone_mav.planner.reference import TrapezoidReference
 
 
 def rz(a):

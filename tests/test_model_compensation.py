@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from twdrone_mav.loop import predict_through
-from twdrone_mav.model import predict_step
-from twdrone_mav.mppi import attitude_transition
+from twdrone_mav.control.loop import predict_through
+from twdrone_mav.model.dynamics import predict_step
+from twdrone_mav.planner.planner import attitude_transition
 
 
 def one_step(cfg, x, u, h):

@@ -11,15 +11,16 @@ import numba
 import numpy as np
 import pytest
 
-from twdrone_mav.aux import FLIGHT_SPACE, GROUND_SPACE, aux_input, aux_rollout
-from twdrone_mav.harness import run_closed_loop
-from twdrone_mav.model import (FLIGHT, GROUND_TOLERANCE, INSTANT_ATTITUDE, N_GROUND, O_GROUND,
-                               angle_trig, predict_step, sincos_small)
-from twdrone_mav.mppi import (COLLISION_TERM, LANES, N_TERMS, N_WEIGHTS, Planner,
-                              attitude_transition, expm2, noise_offsets, rollout_cost, sample_noise,
-                              sample_inputs, score_samples, shift, softmax_weights)
-from twdrone_mav.obstacles import inflation, pack_obstacles
-from twdrone_mav.params import Obstacle
+from twdrone_mav.planner.prior import FLIGHT_SPACE, GROUND_SPACE, aux_input, aux_rollout
+from twdrone_mav.tools.harness import run_closed_loop
+from twdrone_mav.model.dynamics import (FLIGHT, GROUND_TOLERANCE, INSTANT_ATTITUDE, N_GROUND,
+                                        O_GROUND, angle_trig, predict_step, sincos_small)
+from twdrone_mav.planner.kernels import (COLLISION_TERM, LANES, N_TERMS, N_WEIGHTS, noise_offsets,
+                                         rollout_cost, sample_noise, sample_inputs, score_samples)
+from twdrone_mav.planner.temperature import softmax_weights
+from twdrone_mav.planner.planner import Planner, attitude_transition, expm2, shift
+from twdrone_mav.model.obstacles import inflation, pack_obstacles
+from twdrone_mav.settings import Obstacle
 
 from test_kernels import plan_against_the_oracle
 
@@ -572,8 +573,8 @@ def test_noise_depends_on_seed_and_step_only():
 
 SUBPROCESS = """
 import hashlib, numpy as np
-from twdrone_mav.params import load_config
-from twdrone_mav.mppi import Planner
+from twdrone_mav.settings import load_config
+from twdrone_mav.planner.planner import Planner
 import numba
 p = Planner(load_config())
 x = np.zeros(12); x[0] = 0.3; x[6] = 0.2

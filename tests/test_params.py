@@ -1,6 +1,6 @@
 import pytest
 
-from twdrone_mav.params import ConfigError, DEFAULT_CONFIG, load_config
+from twdrone_mav.settings import ConfigError, DEFAULT_CONFIG, load_config
 
 
 def test_paper_config_has_the_papers_values(cfg):
@@ -43,7 +43,7 @@ def test_missing_file_and_bad_toml(tmp_path):
 
 def test_round_trip_to_dict(cfg, tmp_path):
     import tomllib
-    from twdrone_mav.params import config_from_dict
+    from twdrone_mav.settings import config_from_dict
     assert config_from_dict(cfg.to_dict()) == cfg
     assert "lambda" in cfg.to_dict()["planner"]
     assert tomllib.loads(DEFAULT_CONFIG.read_text())["planner"]["lambda"] == cfg.planner.lambda_

@@ -6,17 +6,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from twdrone_mav.guide import BLOCKED, GuideReference, ramp, required_lift
-from twdrone_mav.mppi import LANES, Planner, sample_noise
-from twdrone_mav.obstacles import clearance, pack_obstacles
-from twdrone_mav.params import ConfigError, load_config
-from twdrone_mav.quality import (control_quality, energy_vs_hover, ground_fraction, roughness,
-                                 saturated_fraction)
-from twdrone_mav.reference import TrapezoidReference
-from twdrone_mav.smoothing import SequenceSmoother, savgol_matrix
-from twdrone_mav.temperature import (EXP_FLOOR, LOG_RESOLUTION, effective_sample_size,
-                                     ess_temperature, exp_nonpositive, softmax_weights,
-                                     spread_temperature)
+from twdrone_mav.planner.guide import BLOCKED, GuideReference, ramp, required_lift
+from twdrone_mav.planner.kernels import LANES, sample_noise
+from twdrone_mav.planner.planner import Planner
+from twdrone_mav.model.obstacles import clearance, pack_obstacles
+from twdrone_mav.settings import ConfigError, load_config
+from twdrone_mav.evidence.quality import (control_quality, energy_vs_hover, ground_fraction,
+                                          roughness, saturated_fraction)
+from twdrone_mav.planner.reference import TrapezoidReference
+from twdrone_mav.planner.smoothing import SequenceSmoother, savgol_matrix
+from twdrone_mav.planner.temperature import (EXP_FLOOR, LOG_RESOLUTION, effective_sample_size,
+                                             ess_temperature, exp_nonpositive, softmax_weights,
+                                             spread_temperature)
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "config" / "scenarios"
 K = 1500
@@ -218,7 +219,7 @@ def test_guide_flies_over_the_high_bar_and_through_the_gap():
 
 
 def test_required_lift_and_ramp_by_hand():
-    from twdrone_mav.params import Obstacle
+    from twdrone_mav.settings import Obstacle
     bar = pack_obstacles([Obstacle(center=(1.0, 0.0, 0.2), axis=(0, 1, 0), radius=0.05)],
                          0.28, 0.35)
     post = pack_obstacles([Obstacle(center=(1.0, 0.0, 0.0), axis=(0, 0, 1), radius=0.05)],
@@ -278,7 +279,7 @@ def test_extends_merges_tables_and_rejects_bad_files(tmp_path):
 # -- anytime planning ---------------------------------------------------------------------------
 
 def test_block_order_interleaves_the_two_priors():
-    from twdrone_mav.mppi import LANES, interleaved_blocks
+    from twdrone_mav.planner.kernels import LANES, interleaved_blocks
     order = interleaved_blocks(1504, 300)           # 94 blocks, 19 around the aux prior
     assert sorted(order) == list(range(94))
     n_aux = 19

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from twdrone_mav.sitl.plant import Plant
-from twdrone_mav.attitude import attitude_torque
+from twdrone_mav.model.attitude import attitude_torque
 
 Z3 = np.zeros(3)
 

@@ -25,9 +25,10 @@ from twdrone_mav.sitl import links
 from twdrone_mav.sitl.modes import Mode
 from twdrone_mav.sitl.server import SitlServer
 from twdrone_mav.sitl.vehicle import HOME_LAT_LON_ALT, RETURN_REACHED_M, Result, Vehicle
-from twdrone_mav import frames, px4
+from twdrone_mav.model import frames
+from twdrone_mav.link import dialect as px4
 from twdrone_mav.errors import LinkError, VehicleRefused
-from twdrone_mav.params import load_config
+from twdrone_mav.settings import load_config
 
 mavlink = server_mod.mavlink
 REPO = Path(__file__).resolve().parent.parent

@@ -4,7 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from twdrone_mav.reference import GOAL_DISTANCE_M, GOAL_SPEED_M_S, TrapezoidReference, goal_reached
+from twdrone_mav.planner.reference import (GOAL_DISTANCE_M, GOAL_SPEED_M_S, TrapezoidReference,
+                                           goal_reached)
 
 
 def _x(p=(0.0, 0.0, 0.0), v=(0.0, 0.0, 0.0)):

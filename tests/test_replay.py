@@ -19,10 +19,11 @@ from childenv import LOCKSTEP_ARGS, untraced_env
 from inprocess import DrivingVehicle, FakeClock, realtime_loop, small_config
 from twdrone_mav.cli import main as cli_main
 from twdrone_mav.errors import LogError
-from twdrone_mav.log import McapLogger, read_cycles, repair_log
-from twdrone_mav.record import CYCLE_TOPIC
-from twdrone_mav.replay import (load_log, log_summary, logged_seed, missing_cycles, print_log_summary,
-                                print_report, rebuild_config, replay_cycles, replay_log)
+from twdrone_mav.evidence.log import McapLogger, read_cycles, repair_log
+from twdrone_mav.evidence.record import CYCLE_TOPIC
+from twdrone_mav.evidence.replay import (load_log, log_summary, logged_seed, missing_cycles,
+                                         print_log_summary, print_report, rebuild_config,
+                                         replay_cycles, replay_log)
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM_TIMEOUT_S = 120
@@ -342,7 +343,7 @@ def test_a_changed_config_or_seed_is_diagnosed_at_the_first_cycle(lockstep_run):
 
 
 def test_a_changed_planner_is_diagnosed(lockstep_run):
-    from twdrone_mav.mppi import Planner
+    from twdrone_mav.planner.planner import Planner
     run, cfg, cycles = _first_cycles(lockstep_run[0])
 
     class Changed(Planner):  # a different build: its output moves by one ulp from cycle 10 on

@@ -9,9 +9,9 @@ import re
 import numpy as np
 import pytest
 
-from twdrone_mav import session
+from twdrone_mav.control import session
 from twdrone_mav.cli import main as cli_main
-from twdrone_mav.loop import LoopResult
+from twdrone_mav.control.loop import LoopResult
 
 
 class Clock:

@@ -26,9 +26,9 @@ from pymavlink import mavutil
 from twdrone_mav.sitl.server import SitlServer
 from twdrone_mav.sitl.vehicle import FORCE_DISARM_MAGIC as FORCE
 from twdrone_mav.sitl.vehicle import Mode, Result, Vehicle
-from twdrone_mav import frames
-from twdrone_mav.params import Obstacle, load_config
-from twdrone_mav.signing import SigningKeyError, load_signing_key
+from twdrone_mav.model import frames
+from twdrone_mav.settings import Obstacle, load_config
+from twdrone_mav.link.signing import SigningKeyError, load_signing_key
 
 from polling import wait_until
 

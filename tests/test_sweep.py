@@ -6,7 +6,7 @@ import os
 import pytest
 
 from twdrone_mav.cli import build_parser
-from twdrone_mav.sweep import main_sweep, parse_seeds, parse_variant, read_rows
+from twdrone_mav.tools.sweep import main_sweep, parse_seeds, parse_variant, read_rows
 
 SMALL = ["--set", "planner.K=128", "--set", "planner.k_aux=32", "--set", "planner.horizon=50",
          "--set", "scenario.duration=0.4"]
@@ -66,7 +66,7 @@ def test_dask_cluster_rows_come_from_its_worker(tmp_path):
 def test_a_realtime_sweep_runs_twdrone_sim_realtime_and_reports_overruns(tmp_path):
     """--realtime runs `twdrone sim --realtime` (a short run): its rows carry the overruns and the
     samples the anytime planner used, and results.md sums the overruns over the runs."""
-    from twdrone_mav.params import ConfigError
+    from twdrone_mav.settings import ConfigError
     args = build_parser().parse_args(["sweep", "--seeds", "0", "--realtime", "--out", str(tmp_path)])
     with pytest.raises(ConfigError, match="--realtime needs --mavlink"):
         main_sweep(args)
@@ -83,7 +83,7 @@ def test_a_realtime_sweep_runs_twdrone_sim_realtime_and_reports_overruns(tmp_pat
 
 
 def test_local_workers_share_the_cores_unless_threads_are_set():
-    from twdrone_mav.sweep import share_cores
+    from twdrone_mav.tools.sweep import share_cores
     jobs = [{"overrides": []}, {"overrides": ["planner.K=500"]}, {"overrides": ["planner.threads = 2"]}]
     out = share_cores(jobs, workers=2, cpus=2)
     assert [j["overrides"] for j in out] == [["planner.threads=1"],

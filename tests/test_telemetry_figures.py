@@ -8,11 +8,11 @@ import re
 import numpy as np
 import pytest
 
-from twdrone_mav.loop import LoopResult
-from twdrone_mav.obstacles import inflation
-from twdrone_mav.params import load_config
-from twdrone_mav.session import make_summary, print_summary
-from twdrone_mav.telemetry_figures import ESTIMATED_KEYS, TelemetryFigures
+from twdrone_mav.control.loop import LoopResult
+from twdrone_mav.model.obstacles import inflation
+from twdrone_mav.settings import load_config
+from twdrone_mav.control.session import make_summary, print_summary
+from twdrone_mav.evidence.telemetry_figures import ESTIMATED_KEYS, TelemetryFigures
 
 POST = "scenario.obstacles=[{center=[1.0, 0.0, 0.0], axis=[0.0, 0.0, 1.0], radius=0.1}]"
 

@@ -6,7 +6,7 @@ import argparse
 import os
 import sys
 
-from .params import ConfigError, add_config_arguments, resolve_config
+from .settings import ConfigError, add_config_arguments, resolve_config
 from .sitl.__main__ import add_arguments as add_sitl_arguments
 
 # Arguments that name files or folders: made absolute against the user's working directory before
@@ -76,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the rollout lanes' float type (planner.precision)")
 
     p = sub.add_parser("sweep", help="scenarios x variants x seeds, one JSON row per run")
-    from .sweep import add_arguments
+    from .tools.sweep import add_arguments
     add_arguments(p)
 
     p = sub.add_parser("identify", help="estimate k_eta, k_eta_dot, thrust_scale, delay_s from a log")
@@ -103,31 +103,31 @@ def main(argv=None) -> int:
     try:
         resolve_paths(args)
         if args.command == "sim":
-            from .sim import main_sim
+            from .tools.sim import main_sim
             return main_sim(args)
         if args.command == "sitl":
             from .sitl.__main__ import main_sitl
             return main_sitl(args)
         if args.command == "run":
-            from .session import main_run
+            from .control.session import main_run
             return main_run(args)
         if args.command == "goal":
-            from .send_goal import main_goal
+            from .tools.goal import main_goal
             return main_goal(args)
         if args.command == "replay":
-            from .replay import main_replay
+            from .evidence.replay import main_replay
             return main_replay(args)
         if args.command == "plot":
-            from .plots import main_plot
+            from .evidence.plots import main_plot
             return main_plot(args)
         if args.command == "bench":
-            from .bench import main_bench
+            from .tools.bench import main_bench
             return main_bench(args)
         if args.command == "sweep":
-            from .sweep import main_sweep
+            from .tools.sweep import main_sweep
             return main_sweep(args)
         if args.command == "identify":
-            from .identify import main_identify
+            from .tools.identify import main_identify
             return main_identify(args)
     except ConfigError as exc:
         print(f"ConfigError: {exc}", file=sys.stderr)

@@ -1,0 +1,1 @@
+"""The companion's control loop, goals at run time and one run from start to summary."""

@@ -1,0 +1,60 @@
+"""Goals given at run time: which to refuse, and the reference a new goal makes.
+
+A GCS or a script sends the companion SET_POSITION_TARGET_LOCAL_NED (position fields, frame
+MAV_FRAME_LOCAL_NED) addressed to its own system and component (link.system_id,
+link.component_id); the link converts it to the paper's world frame (`GoalRequest`) and the loop
+decides here. An accepted goal becomes a new reference (the planner's kind: guide.make_reference) from
+the position the planner planned from when it came; a refused one (reason in words, short enough
+for a STATUSTEXT's 50 characters) leaves the old goal in force.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from ..planner.guide import make_reference
+from ..model.obstacles import clearance
+
+UNCHANGED_M = 1e-3  # a goal this close to the current one is the same goal (a GCS streaming it)
+
+
+class GoalRequest(NamedTuple):
+    """One goal as received: world frame (NWU, z up), who sent it, what the link found wrong."""
+    goal: tuple[float, float, float]
+    source: tuple[int, int]          # (system id, component id) of the sender
+    t_wall: float                    # time.time() when it arrived
+    problem: str | None = None       # e.g. "frame must be LOCAL_NED" (the message itself is unusable)
+
+
+def refusal(request: GoalRequest, cfg, obstacles) -> str | None:
+    """Why the goal is refused, or None. obstacles: the planner's packed rows (inflated + margin)."""
+    if request.problem:
+        return request.problem
+    if not cfg.goals.accept:
+        return "goals at run time are off"
+    goal = np.asarray(request.goal, dtype=float)
+    if not np.all(np.isfinite(goal)):
+        return "not finite"
+    start = np.asarray(cfg.scenario.start, dtype=float)
+    if math.hypot(*(goal[:2] - start[:2])) > cfg.goals.max_distance:
+        return f"over {cfg.goals.max_distance:g} m from the start"
+    if not 0.0 <= goal[2] <= cfg.goals.max_altitude:
+        return f"altitude not in 0..{cfg.goals.max_altitude:g} m"
+    for i, row in enumerate(obstacles):
+        if clearance(goal[0], goal[1], goal[2], row) < 0.0:
+            return f"inside obstacle {i}"
+    return None
+
+
+def is_current(request: GoalRequest, goal) -> bool:
+    g = np.asarray(request.goal, dtype=float)
+    return bool(np.all(np.isfinite(g)) and np.max(np.abs(g - np.asarray(goal, dtype=float))) < UNCHANGED_M)
+
+
+def reference_to(goal, start, t0: float, cfg, obstacles):
+    """The reference an accepted goal makes: from start (the vehicle's position) from time t0 on,
+    of the planner's kind (the guide around and over the obstacles, or the paper's line); it
+    takes up to a few hundred ms (the guide's grid search), so the loop builds it off its thread."""
+    return make_reference(start, goal, cfg.scenario, cfg.planner, obstacles, t0=t0)

@@ -1,0 +1,458 @@
+"""The companion's control loop (DESIGN.md 1): telemetry -> mode selector + MPPI -> setpoints.
+
+One cycle every planner.dt on a drift-free schedule (next deadline = previous + dt). MAVLink is
+read by the link's own thread and logging runs on the logger's thread, so a cycle only computes.
+
+- Lockstep (bundled SITL): each cycle waits for the telemetry of the previous setpoint, so the run
+  is deterministic and as fast as the planner allows.
+- Real time: the cycle plans on the latest telemetry. A planning step that ends after the next
+  deadline is an overrun: the command sent is the previous plan, shifted by the cycles that went
+  by (what the vehicle was already flying); the late solution still becomes the warm start.
+- Safe action: telemetry older than link.telemetry_timeout, or a state that is not finite, stops
+  planning: the vehicle is held level (at the last known heading) with thrust 0.85 m g (a gentle
+  descent). Telemetry missing for TELEMETRY_LOST_S ends the run with land and disarm.
+- A stop() (Ctrl-C) before the vehicle is armed returns without arming it.
+- output = "torque": the companion closes the attitude loop: at link.torque_rate_hz in its own
+  thread in real time, or per SITL step in lockstep.
+- Goals at run time (goals.py): each planned cycle first takes the goal requests the link queued;
+  a refused one is answered with a STATUSTEXT, an accepted one's reference (from the planned-from
+  position) is built off the control thread and handed to the planner at the first planned cycle
+  after it is ready. Both are logged (``goals``, ``reference_change``), and replay re-applies them.
+- The identified vehicle ([model], `twdrone identify`): thrust goes out as f / model.thrust_scale,
+  so the vehicle makes the f the planner chose; model.delay_s adds to the latency compensation
+  (also in lockstep), predicting through the commands already sent (`predict_through`).
+"""
+from __future__ import annotations
+
+import collections
+import concurrent.futures
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..model.attitude import attitude_torque
+from . import goals as run_goals
+from ..errors import LinkError, LinkTimeout
+from ..model.dynamics import INSTANT_ATTITUDE, MODE_NAMES, predict_step
+from ..planner.kernels import SPACE_NAMES
+from ..planner.planner import Planner, attitude_transition
+from ..evidence.record import state_dict, vec
+
+SAFE_THRUST_FRACTION = 0.85   # of m g: level and descend slowly while telemetry is bad
+TELEMETRY_LOST_S = 1.0        # bad telemetry this long ends the run (land, disarm)
+FIRST_STATE_TIMEOUT_S = 60.0  # the SITL compiles its kernels on its first step
+LOCKSTEP_STEP_TIMEOUT_S = 5.0
+HISTORY = 16                  # commands kept for the latency prediction (0.32 s at 50 Hz)
+
+
+@dataclass
+class LoopResult:
+    cycles: int = 0
+    planned: int = 0
+    overruns: int = 0
+    safe_cycles: int = 0
+    plan_ms: list = field(default_factory=list)
+    jitter_ms: list = field(default_factory=list)
+    latency_ms: list = field(default_factory=list)
+    commands: list = field(default_factory=list)    # [f, eta_d] of each planned cycle
+    altitudes: list = field(default_factory=list)   # measured z of each planned cycle
+    ess: list = field(default_factory=list)         # the planner's ESS of each planned cycle
+    samples_used: list = field(default_factory=list)  # samples scored (anytime planning)
+    stopped_by: str = "duration"
+    t_vehicle_start: float = math.nan
+    t_vehicle_end: float = math.nan
+    stop_report: object = None
+    last_state: object = None
+    goal: object = None           # the goal flown at the end (world frame, (3,))
+    goal_changes: int = 0         # goals accepted at run time
+    goals_refused: int = 0
+
+
+class CompanionLoop:
+    """Runs the controller against one vehicle; `run()` returns a LoopResult.
+
+    logger: an object with log_cycle(record) (McapLogger) or None. status: a callable taking
+    (record) every cycle (the live status line, session.per_cycle hooks), or None. stop(): ends
+    the run at the next cycle.
+    """
+
+    def __init__(self, cfg, link, *, lockstep: bool, seed: int | None = None, logger=None,
+                 status=None, duration: float | None = None, land_at_end: bool = True):
+        self.cfg = cfg
+        self.link = link
+        self.lockstep = lockstep
+        self.logger = logger
+        self.status = status
+        self.duration = cfg.scenario.duration if duration is None else duration
+        self.land_at_end = land_at_end
+        # real time on planner.realtime_threads: a parallel step waits for its slowest thread, on
+        # a shared machine for a core that another process holds (README, "Real time under load")
+        realtime_threads = None if lockstep else (cfg.planner.realtime_threads or None)
+        self.planner = Planner(cfg, seed=seed, threads=realtime_threads)
+        self.dt = cfg.planner.dt
+        self.torque = cfg.link.output == "torque"
+        self.sub_steps = max(1, int(round(self.dt * cfg.link.torque_rate_hz))) if self.torque else 1
+        self.J = np.asarray(cfg.vehicle.J, dtype=float)
+        self.k_eta = np.asarray(cfg.attitude.k_eta, dtype=float)
+        self.k_eta_dot = np.asarray(cfg.attitude.k_eta_dot, dtype=float)
+        self.hover = cfg.vehicle.m * cfg.vehicle.g
+        self._stop = threading.Event()
+        self._setpoint = (0.0, np.zeros(3))          # (f, eta_d) for the real-time torque thread
+        self._setpoint_lock = threading.Lock()
+        self._prev_seq = None
+        self._plan_s = collections.deque(maxlen=25)   # recent planning times (latency estimate)
+        self._last_cmd = np.zeros(4)                  # [f, eta_d] the vehicle is flying now
+        self._history = collections.deque([self._last_cmd], maxlen=HISTORY)  # sent, newest last
+        self._t_last = None                           # vehicle stamp of the last state used
+        self._last_yaw = 0.0                          # of the last finite state (safe action)
+        self.goal = np.asarray(cfg.scenario.goal, dtype=float)   # the goal flown
+        self._wanted = self.goal                                  # the last one accepted
+        self._building = None      # (start, goal, future) of a reference being built
+        self._builder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="goal-reference")
+
+    def stop(self):
+        self._stop.set()
+
+    # ---------------------------------------------------------------- the run
+
+    def run(self) -> LoopResult:
+        res = LoopResult(goal=self.goal)
+        self.planner.warmup()  # compile before arming: the vehicle's setpoint timeout is wall time
+        self.link.set_reported_goal(self.goal)
+        self.link.wait_heartbeat()
+        first = self._first_state()
+        self._last_yaw = float(first.x[3])
+        if self._stop.is_set():  # stopped (Ctrl-C) while connecting: never arm
+            res.stopped_by = "stopped"
+            return res
+        for change in self.link.prepare_autopilot():  # auto-disarm would stop a driving vehicle
+            print(f"twdrone: autopilot parameter {change}", file=sys.stderr)
+        att_thread = None
+        if self.torque and not self.lockstep:
+            # the torque stream must already run when offboard is asked for (the PX4 rule)
+            with self._setpoint_lock:
+                self._setpoint = (0.0, np.array([first.x[3], 0.0, 0.0]))
+            att_thread = threading.Thread(target=self._torque_loop, name="attitude", daemon=True)
+            att_thread.start()
+        try:
+            self._enter_offboard(first)
+            self._cycles(res)
+        finally:
+            self._stop.set()
+            self._builder.shutdown(wait=False, cancel_futures=True)
+            if att_thread is not None:
+                att_thread.join(timeout=1.0)
+            if self.land_at_end:
+                res.stop_report = self.link.land_and_disarm()
+        return res
+
+    def _first_state(self):
+        if self.lockstep:
+            self.link.request_state()
+        else:
+            self.link.request_rates()
+        timeout = FIRST_STATE_TIMEOUT_S if self.lockstep else max(2.0, self.cfg.link.heartbeat_timeout)
+        try:
+            sample = self.link.wait_state_after(None, timeout=timeout)
+        except LinkTimeout:
+            raise LinkError(f"no telemetry (ODOMETRY, or LOCAL_POSITION_NED + ATTITUDE) from system "
+                            f"{self.cfg.link.system_id} on {self.cfg.link.connection} within "
+                            f"{timeout:.0f} s: refusing to arm") from None
+        if not sample.valid:
+            raise LinkError("the vehicle's telemetry is not finite (NaN/inf): refusing to arm")
+        return sample
+
+    def _enter_offboard(self, first):
+        level = np.array([first.x[3], 0.0, 0.0])
+        self._last_cmd = np.array([0.0, *level])
+        self._history.append(self._last_cmd)
+
+        def idle():
+            self._send(0.0, level, first.x, first.t_vehicle)
+
+        self.link.start_offboard(idle, keepalive=not self.lockstep)
+
+    def _cycles(self, res: LoopResult):
+        n_cycles = int(round(self.duration / self.dt))
+        deadline = time.monotonic()
+        bad_since = None
+        sample = self.link.latest_state()
+        self._t_last = sample.t_vehicle
+        res.t_vehicle_start = sample.t_vehicle
+        step = 0
+        while step < n_cycles and not self._stop.is_set():
+            if self.lockstep:
+                if step > 0:
+                    sample = self.link.wait_state_after(self._t_last, timeout=LOCKSTEP_STEP_TIMEOUT_S)
+                now = time.monotonic()
+            else:
+                now = _sleep_until(deadline)
+                res.jitter_ms.append(1e3 * (now - deadline))
+                sample = self.link.latest_state()
+            t_wall = time.time()
+            problem = self._check(sample, now)
+            lost = False
+            if problem:
+                bad_since = bad_since if bad_since is not None else now
+                record = self._safe_cycle(step, sample, problem, t_wall)
+                res.safe_cycles += 1
+                if now - bad_since > TELEMETRY_LOST_S:
+                    res.stopped_by = f"telemetry lost ({problem})"
+                    lost = True  # this cycle still counts: it was sent and logged
+            else:
+                bad_since = None
+                record = self._plan_cycle(step, sample, t_wall, res, deadline)
+            self._log(record)
+            res.cycles += 1
+            if sample.valid:  # the summary (vehicle telemetry) reports the last finite state
+                res.t_vehicle_end = sample.t_vehicle
+                res.last_state = sample.x
+            if lost:
+                break
+            step += 1
+            deadline += self.dt
+            if not self.lockstep and time.monotonic() > deadline + self.dt:
+                missed = int((time.monotonic() - deadline) // self.dt)
+                deadline += missed * self.dt  # skip the deadlines already gone; stay on the grid
+        if self._stop.is_set() and res.stopped_by == "duration":
+            res.stopped_by = "stopped"
+
+    def _check(self, sample, now) -> str | None:
+        if not sample.valid or not np.all(np.isfinite(sample.x)):
+            return "nan state"
+        if not self.lockstep and now - sample.t_received > self.cfg.link.telemetry_timeout:
+            return "stale telemetry"
+        return None
+
+    def _plan_cycle(self, step, sample, t_wall, res, deadline):
+        self._last_yaw = float(sample.x[3])
+        x, delay = self._compensate_latency(sample)
+        t_plan = sample.t_vehicle - res.t_vehicle_start + delay
+        if delay:
+            res.latency_ms.append(1e3 * delay)
+        goals, reference_change = self._take_goals(x, t_plan, res)
+        crc = self.planner.warm_start_crc()
+        plan_deadline = None
+        if not self.lockstep and self.cfg.planner.anytime:
+            # anytime planning: stop scoring so the command still goes out before the next cycle
+            left = deadline + self.dt - self.cfg.planner.anytime_reserve - time.monotonic()
+            plan_deadline = time.perf_counter() + left
+        plan = self.planner.plan(x, t_plan, step, deadline=plan_deadline)
+        self._plan_s.append(plan.stats["plan_ms"] * 1e-3)
+        u = plan.u
+        overrun = not self.lockstep and time.monotonic() > deadline + self.dt
+        late = None  # index into the previous plan of the input sent instead (overrun; replay)
+        if overrun:
+            res.overruns += 1  # also the first plan, which has no previous plan to send instead
+        if overrun and self._prev_seq is not None:
+            late = min(int((time.monotonic() - deadline) // self.dt), len(self._prev_seq) - 1)
+            u = self._prev_seq[late]
+        self._prev_seq = plan.u_seq
+        f, eta_d = float(u[0]), u[1:4].copy()
+        tau = self._send(f, eta_d, sample.x, sample.t_vehicle)
+        self._last_cmd = np.array([f, *eta_d])
+        self._history.append(self._last_cmd)
+        res.planned += 1
+        res.plan_ms.append(plan.stats["plan_ms"])
+        res.commands.append(self._last_cmd)
+        res.altitudes.append(float(sample.x[2]))
+        res.ess.append(plan.stats["ess"])
+        res.samples_used.append(plan.stats["samples_used"])
+        ref = self.planner.reference.sample([t_plan])[0]
+        return {
+            "cycle": step, "t_sim": sample.t_vehicle, "t_wall": t_wall, "t_plan": t_plan,
+            "state": state_dict(x),
+            "measured": state_dict(sample.x) if delay else None, "latency_s": delay,
+            "reference": {"xi_d": vec(ref[0:3]), "xi_dot_d": vec(ref[3:6])},
+            "mode": MODE_NAMES[plan.mode], "input_space": SPACE_NAMES[plan.space],
+            "command": {"f": f, "eta_d": vec(eta_d), "tau": None if tau is None else vec(tau),
+                        "thrust_norm": self._thrust_norm(f)},
+            "planner": {**{k: plan.stats[k] for k in ("min_cost", "mean_cost", "ess", "lambda",
+                                                       "collide_frac", "plan_ms", "aux_weight",
+                                                       "blocks_used", "samples_used")},
+                        "overrun": bool(overrun), "late": late, "cost_terms": plan.stats["cost_terms"]},
+            "plan": {"positions": plan.trajectory.round(4).tolist()},
+            "replay": {"seed": self.planner.seed, "step": step, "u_prev_crc": crc},
+            "safety": None,
+            "goals": goals, "reference_change": reference_change,
+        }
+
+    def _take_goals(self, x, t_plan, res):
+        """Decide on the goal requests that arrived since the last planned cycle (a refusal is
+        answered at once; the same goal again, a GCS streaming it, changes nothing), and hand the
+        planner an accepted goal's reference once it is built: off this thread in real time (the
+        guide's search takes up to a few hundred ms), at once in lockstep. Returns the log's
+        (goals, reference_change), each None when there is nothing to say."""
+        handled = []
+        for req in self.link.take_goal_requests():
+            if run_goals.is_current(req, self._wanted):
+                continue
+            reason = run_goals.refusal(req, self.cfg, self.planner.obstacles)
+            handled.append({"goal": list(req.goal), "source": list(req.source), "t_wall": req.t_wall,
+                            "accepted": reason is None, "reason": reason})
+            if reason is None:
+                self._wanted = np.asarray(req.goal, dtype=float)
+                start = vec(x[0:3])
+                self._building = (start, list(req.goal), self._builder.submit(
+                    run_goals.reference_to, req.goal, start, 0.0, self.cfg, self.planner.obstacles))
+                self.link.send_statustext(f"goal {','.join(f'{c:.2f}' for c in req.goal)} accepted")
+            else:
+                self.link.send_statustext(f"goal refused: {reason}", warning=True)
+                res.goals_refused += 1
+        change = None
+        if self._building is not None and (self.lockstep or self._building[2].done()):
+            start, goal, future = self._building
+            self._building = None
+            try:
+                reference = future.result()
+            except Exception as exc:  # noqa: BLE001 - the old goal stays in force
+                self.link.send_statustext(f"goal refused: {type(exc).__name__}", warning=True)
+                res.goals_refused += 1
+                self._wanted = self.goal
+                return handled or None, None
+            self.planner.set_reference(reference.start_at(t_plan))
+            self.goal = np.asarray(goal, dtype=float)
+            self.link.set_reported_goal(self.goal)
+            res.goal, res.goal_changes = self.goal, res.goal_changes + 1
+            change = {"start": start, "goal": goal, "t0": t_plan}
+        return handled or None, change
+
+    def _compensate_latency(self, sample):
+        """The command acts `delay` after the measured state: in real time the telemetry's age plus
+        the planning time (median of the last cycles; lockstep: the vehicle waits, none), plus the
+        vehicle's own delay model.delay_s. Predict the state that far ahead with the planner's own
+        model F under the commands already sent, and plan from there."""
+        if not self.cfg.link.latency_compensation:
+            return sample.x, 0.0
+        delay = 0.0
+        if not self.lockstep:
+            plan_s = float(np.median(self._plan_s)) if self._plan_s else 0.0
+            delay = min(max(time.monotonic() - sample.t_received, 0.0) + plan_s, self.dt)
+        delay += self.cfg.model.delay_s
+        if delay <= 0.0:
+            return sample.x, 0.0
+        return predict_through(sample.x, self._history, delay, self.cfg), delay
+
+    def _safe_cycle(self, step, sample, problem, t_wall):
+        x = sample.x if np.all(np.isfinite(sample.x)) else None
+        if math.isfinite(sample.x[3]):
+            self._last_yaw = float(sample.x[3])
+        eta_d = np.array([self._last_yaw, 0.0, 0.0])  # level at the last known heading
+        f = SAFE_THRUST_FRACTION * self.hover
+        tau = self._send(f, eta_d, x, sample.t_vehicle)
+        self._history.append(np.array([f, *eta_d]))
+        nan3 = [None, None, None]
+        return {
+            "cycle": step, "t_sim": _finite_or_none(sample.t_vehicle), "t_wall": t_wall,
+            "t_plan": None,
+            "state": state_dict(x) if x is not None else {"xi": nan3, "eta": nan3, "xi_dot": nan3,
+                                                          "eta_dot": nan3},
+            "reference": None, "mode": None, "input_space": None,
+            "command": {"f": f, "eta_d": vec(eta_d), "tau": None if tau is None else vec(tau),
+                        "thrust_norm": self._thrust_norm(f)},
+            "planner": None, "plan": None, "replay": None, "safety": problem, "goals": None,
+            "reference_change": None,
+        }
+
+    # ---------------------------------------------------------------- output
+
+    def _thrust_norm(self, f):
+        """The normalised thrust on the wire for the planner's f (what the log records as sent)."""
+        return min(max(f / self.cfg.model.thrust_scale / self.cfg.vehicle.thrust_max, 0.0), 1.0)
+
+    def _send(self, f, eta_d, x, t_vehicle):
+        """Send this cycle's setpoint(s); returns the last torque sent (output = torque)."""
+        t_ms = int(max(t_vehicle, 0.0) * 1e3) if math.isfinite(t_vehicle) else 0
+        if not self.torque:
+            self.link.send_attitude(f / self.cfg.model.thrust_scale, eta_d, t_ms)
+            self._t_last = t_vehicle
+            return None
+        if not self.lockstep:
+            with self._setpoint_lock:
+                self._setpoint = (f, eta_d.copy())
+            return None
+        tau = None
+        for s in range(self.sub_steps):
+            if s > 0:
+                sample = self.link.wait_state_after(self._t_last, timeout=LOCKSTEP_STEP_TIMEOUT_S)
+                x, t_vehicle = sample.x, sample.t_vehicle
+            tau = self._torque(x, f, eta_d)
+            self.link.send_torque(tau, f / self.cfg.model.thrust_scale, int(t_vehicle * 1e3))
+            self._t_last = t_vehicle
+        return tau
+
+    def _torque(self, x, f, eta_d):
+        if x is None or not np.all(np.isfinite(x)):
+            return np.zeros(3)
+        return attitude_torque(x[3:6].copy(), x[9:12].copy(), eta_d, np.zeros(3), self.J,
+                               self.k_eta, self.k_eta_dot)
+
+    def _torque_loop(self):
+        """Real time, output = torque: the attitude law at link.torque_rate_hz on the latest state."""
+        period = 1.0 / self.cfg.link.torque_rate_hz
+        deadline = time.monotonic()
+        while not self._stop.is_set():
+            _sleep_until(deadline)
+            deadline += period
+            sample = self.link.latest_state()
+            with self._setpoint_lock:
+                f, eta_d = self._setpoint
+            stale = time.monotonic() - sample.t_received > self.cfg.link.telemetry_timeout
+            x = None if (stale or not sample.valid) else sample.x
+            tau = self._torque(x, f, eta_d)
+            try:
+                self.link.send_torque(tau, f / self.cfg.model.thrust_scale,
+                                      int(max(sample.t_vehicle, 0.0) * 1e3)
+                                      if math.isfinite(sample.t_vehicle) else 0)
+            except (LinkError, ValueError):
+                pass  # the control thread sees the same link failure and handles it
+            if time.monotonic() > deadline + period:
+                deadline = time.monotonic()
+
+    def _log(self, record):
+        if self.logger is not None:
+            self.logger.log_cycle(record)
+        if self.status is not None:
+            self.status(record)
+
+
+def predict_through(x, history, delay, cfg):
+    """The state `delay` s after x under the commands sent, `history` ([f, eta_d], oldest first,
+    each flown for planner.dt, the newest the most recent): the planner's own one-step model F per
+    piece. Older than the history reaches, the oldest command is assumed."""
+    dt = cfg.planner.dt
+    pieces = []  # (command, duration), newest first
+    left = delay
+    for u in reversed(history):
+        if left <= 1e-12:
+            break
+        pieces.append((u, min(left, dt)))
+        left -= dt
+    if left > 1e-12:
+        pieces.append((history[0], left))
+    v = cfg.vehicle
+    out = np.asarray(x, dtype=float).copy()
+    for u, h in reversed(pieces):
+        att = (attitude_transition(cfg.attitude.k_eta, cfg.attitude.k_eta_dot, h)
+               if cfg.planner.attitude_model == "second_order" else INSTANT_ATTITUDE)
+        nxt = np.empty(12)
+        predict_step(out, u, att, v.m, v.g, v.e, h, v.g * dt, nxt)
+        out = nxt
+    return out
+
+
+def _sleep_until(deadline: float) -> float:
+    now = time.monotonic()
+    if deadline > now:
+        time.sleep(deadline - now)
+        now = time.monotonic()
+    return now
+
+
+def _finite_or_none(v):
+    return float(v) if v is not None and math.isfinite(v) else None
+

@@ -1,0 +1,240 @@
+"""One controller run against one vehicle: config, output folder, log, link, loop, summary.
+
+Shared by `twdrone sim` (the bundled SITL, whose ground truth makes the summary) and
+`twdrone run` (any vehicle; the summary then comes from the vehicle's own telemetry).
+SIGINT/SIGTERM end the loop at the next cycle; the vehicle is landed and disarmed where the
+run asks for it and the log is always closed.
+"""
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..link.connection import Link
+from ..evidence.live import LiveView
+from ..evidence.log import McapLogger
+from .loop import CompanionLoop
+from ..settings import load_config
+from ..evidence.quality import control_quality
+from ..planner.reference import goal_reached
+from ..evidence.telemetry_figures import ESTIMATED_KEYS, TelemetryFigures
+
+
+def main_run(args) -> int:
+    """`twdrone run --connect URL`: the loop against any vehicle (real time)."""
+    summary, out = run_session(args, connect=args.connect, lockstep=False)
+    print_summary(summary, out)
+    return 0  # the run completed (also when stopped by Ctrl-C): summary.json says how
+
+
+def load_run_config(args, connect: str | None = None):
+    overrides = list(args.overrides)
+    if getattr(args, "seed", None) is not None:
+        overrides.append(f"planner.seed={args.seed}")
+    if connect:
+        overrides.append(f'link.connection="{connect}"')
+    return load_config(args.config, overrides)
+
+
+def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
+                land_at_end: bool = True, write_figures: bool = True,
+                out: Path | None = None) -> tuple[dict, Path]:
+    """Run the loop; returns (summary, out_dir). truth_reader() -> the SITL's truth dict or None.
+    out: the output folder (default --out, else the config's log.dir)."""
+    cfg = cfg or load_run_config(args, connect)
+    # the live view's address is checked before anything starts; it is served from link.open() on
+    live = LiveView(args.live, cfg) if getattr(args, "live", None) else None
+    out = Path(out or getattr(args, "out", None) or cfg.log.dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "log.mcap"
+    logger = McapLogger.from_config(log_path, cfg, {
+        "command": " ".join(sys.argv), "lockstep": lockstep, "connect": connect,
+        "seed": cfg.planner.seed, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}).start()
+    on_raw = logger.log_mavlink if cfg.log.raw_mavlink else None
+    link = Link(cfg.link, cfg.vehicle, on_raw=on_raw)
+    status = None if getattr(args, "quiet", False) else StatusLine()
+    figures = TelemetryFigures(cfg)
+    loop = CompanionLoop(cfg, link, lockstep=lockstep, logger=logger,
+                         status=per_cycle(status, figures.add, live and live.publish),
+                         duration=getattr(args, "duration", None), land_at_end=land_at_end)
+    previous = {s: signal.signal(s, lambda *_: loop.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        if live is not None:
+            live.start()
+            print(f"live view: {live.url} (in Foxglove: Open connection, Foxglove WebSocket)",
+                  file=sys.stderr, flush=True)
+        link.open()
+        result = loop.run()
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+        if status is not None:
+            status.close()
+        link_counters = link.counters()
+        link.close()  # first: no traffic reaches the tap of a closed logger
+        log_stats = logger.close()
+        live_stats = live.close() if live is not None else None
+    truth = truth_reader() if truth_reader else None
+    summary = make_summary(cfg, result, truth, log_stats, link_counters, figures.summary())
+    if live_stats is not None:
+        summary["live"] = live_stats
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    if write_figures:
+        from ..evidence.log import read_cycles
+        from ..evidence.plots import write_plots
+        summary["plots"] = write_plots(read_cycles(log_path), cfg, out)
+    return summary, out
+
+
+def per_cycle(*hooks):
+    """One callable for the loop's per-cycle hook that calls each of hooks (None: skipped)."""
+    hooks = [h for h in hooks if h is not None]
+
+    def call(record):
+        for hook in hooks:
+            hook(record)
+    return call
+
+
+def make_summary(cfg, result, truth, log_stats, link_counters, estimates=None) -> dict:
+    """summary.json (DESIGN.md 4): from the SITL's ground truth where there is one, else the
+    figures estimated from telemetry (telemetry_figures.py; listed under `estimated`)."""
+    goal = np.asarray(cfg.scenario.goal if result.goal is None else result.goal, dtype=float)
+    plan = np.asarray(result.plan_ms) if result.plan_ms else np.zeros(1)
+    summary = {"source": "sitl ground truth" if truth else "vehicle telemetry"}
+    if truth:
+        x = np.asarray(truth["state"], dtype=float)
+        summary.update({
+            "collisions": int(truth["collisions"]),
+            "collided": truth["collisions"] > 0,
+            "min_clearance_m": truth["min_clearance"],
+            "max_altitude_m": truth["max_altitude"],
+            "flight_time_s": truth["flight_time"],
+            "ground_time_s": truth["ground_time"],
+        })
+    else:
+        x = getattr(result, "last_state", None)
+        x = np.full(12, np.nan) if x is None else x
+        estimates = estimates or {}
+        summary.update({k: estimates.get(k) for k in ESTIMATED_KEYS})
+        summary["estimated"] = [k for k in ESTIMATED_KEYS if estimates.get(k) is not None]
+    reached, dist, speed = goal_reached(x, goal)
+    summary.update({
+        "goal": [float(c) for c in goal],
+        "goal_changes": result.goal_changes,
+        "goals_refused": result.goals_refused,
+        "reached_goal": reached,
+        "final_distance_m": dist if math.isfinite(dist) else None,
+        "final_speed_m_s": speed if math.isfinite(speed) else None,
+        "duration_s": (result.t_vehicle_end - result.t_vehicle_start)
+        if math.isfinite(result.t_vehicle_end) else 0.0,
+        "cycles": result.cycles,
+        "planned_cycles": result.planned,
+        "safe_action_cycles": result.safe_cycles,
+        "plan_ms": {"p50": float(np.percentile(plan, 50)), "p99": float(np.percentile(plan, 99)),
+                    "max": float(plan.max())},
+        "overruns": result.overruns,
+        "stopped_by": result.stopped_by,
+        "stop": _stop_report(result.stop_report),
+        "seed": cfg.planner.seed,
+        "log": {k: log_stats.get(k) for k in ("path", "cycles_written", "cycles_dropped",
+                                               "mavlink_dropped", "bytes")},
+        "link": link_counters,
+        "version": __version__,
+        "config": cfg.to_dict(),
+    })
+    v = cfg.vehicle
+    summary.update(control_quality(result.commands, result.altitudes, result.ess, v.m, v.g,
+                                   cfg.planner.angle_max))
+    if result.samples_used:
+        used = np.asarray(result.samples_used)
+        summary["samples_used"] = {"p50": float(np.percentile(used, 50)), "min": int(used.min()),
+                                   "K": cfg.planner.K}
+    if result.latency_ms:
+        lat = np.asarray(result.latency_ms)
+        summary["latency_compensated_ms"] = {"p50": float(np.percentile(lat, 50)),
+                                             "p99": float(np.percentile(lat, 99))}
+    if result.jitter_ms:
+        j = np.asarray(result.jitter_ms)
+        summary["loop_jitter_ms"] = {"p50": float(np.percentile(j, 50)),
+                                     "p99": float(np.percentile(j, 99)), "max": float(j.max())}
+    return summary
+
+
+def _stop_report(report):
+    """land_and_disarm()'s outcome (None where the run did not land: lockstep sims)."""
+    if report is None:
+        return None
+    return {"landed": bool(report.landed), "disarmed": bool(report.disarmed),
+            "problems": list(report.problems)}
+
+
+def print_summary(summary: dict, out: Path, file=sys.stdout):
+    estimated = bool(summary.get("estimated"))
+    rows = [
+        *([("source", "vehicle telemetry: collisions to flight / ground are estimates from the "
+                      "planner's states, once per cycle")]
+          if estimated else []),
+        *([("goal", "(" + ", ".join(f"{c:.2f}" for c in summary["goal"]) + ") since "
+                    f"{summary['goal_changes']} change(s) at run time")]
+          if summary.get("goal_changes") else []),
+        ("reached goal", summary["reached_goal"]),
+        ("final distance", f"{summary['final_distance_m']:.3f} m" if summary["final_distance_m"] is not None else "-"),
+        ("collisions", summary["collisions"]),
+        ("min clearance", ", ".join(f"{c:+.3f}" for c in summary["min_clearance_m"])
+         if summary["min_clearance_m"] else "-"),
+        ("max altitude", f"{summary['max_altitude_m']:.3f} m" if summary["max_altitude_m"] is not None else "-"),
+        ("flight / ground", f"{summary['flight_time_s']:.2f} s / {summary['ground_time_s']:.2f} s"
+         if summary["flight_time_s"] is not None else "-"),
+        ("cycles (overruns)", f"{summary['cycles']} ({summary['overruns']})"),
+        ("plan ms p50/p99/max", "{p50:.2f} / {p99:.2f} / {max:.2f}".format(**summary["plan_ms"])),
+        ("ESS p50 / min", "{p50:.0f} / {min:.0f}".format(**summary["ess"])
+         if summary["ess"]["p50"] is not None else "-"),
+        ("roughness df / dtheta", "{rms_df_N:.2f} N / {rms_dtheta_rad:.3f} rad per cycle".format(
+            **summary["roughness"])),
+        ("energy vs hover", f"{summary['energy_vs_hover']:.3f}"),
+        ("stopped by", summary["stopped_by"]),
+        *([("stop problems", " | ".join(summary["stop"]["problems"]))]
+          if summary.get("stop") and summary["stop"]["problems"] else []),
+        ("output", str(out)),
+    ]
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        print(f"  {k:<{width}}  {v}", file=file)
+
+
+class StatusLine:
+    """A live status on stderr (sim time, mode, position, planning ms): one line redrawn ~4 Hz on a
+    terminal, a line every 2 s otherwise."""
+
+    def __init__(self, period: float = 0.25):
+        self.tty = sys.stderr.isatty()
+        self.period = period if self.tty else 2.0  # a log file gets a line every 2 s
+        self.next = 0.0
+
+    def __call__(self, record):
+        now = time.monotonic()
+        if now < self.next:
+            return
+        self.next = now + self.period
+        xi = record["state"]["xi"]
+        pos = "(" + ", ".join("-" if v is None else f"{v:+.2f}" for v in xi) + ")"
+        ms = record["planner"]["plan_ms"] if record.get("planner") else float("nan")
+        t = record["t_sim"] if record["t_sim"] is not None else float("nan")
+        line = (f"t={t:6.2f}s  {record['mode'] or record['safety']:<9} xi={pos}  "
+                f"plan {ms:5.2f} ms  cycle {record['cycle']}")
+        if self.tty:
+            print("\r" + line, end="", file=sys.stderr, flush=True)
+        else:
+            print(line, file=sys.stderr, flush=True)
+
+    def close(self):
+        if self.tty:
+            print(file=sys.stderr)

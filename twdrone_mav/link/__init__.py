@@ -1,0 +1,1 @@
+"""The MAVLink side of the companion: transport, telemetry, commands, parameters, autopilot dialects."""

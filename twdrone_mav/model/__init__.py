@@ -1,0 +1,1 @@
+"""The vehicle as the planner and the plant know it: dynamics, attitude law, frames, obstacles."""

@@ -1,0 +1,147 @@
+"""Frame conversions between the paper's world (NWU, body FLU) and MAVLink (local NED, body FRD).
+
+NED is NWU rotated by pi about x, i.e. S = diag(1, -1, -1) on vectors; the rotation matrix maps as
+R_ned = S R_nwu S and the quaternion as [w, x, y, z] -> [w, x, -y, -z]. This is the only module
+that knows about MAVLink's frames; the link and the SITL convert here and nowhere else.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .dynamics import phi_matrix, psi_matrix, rotation
+
+_S = np.array([1.0, -1.0, -1.0])
+
+
+def vec_nwu_to_ned(v):
+    """Position, velocity, force or torque: NWU/FLU <-> NED/FRD (the map is its own inverse)."""
+    return np.asarray(v, dtype=float) * _S
+
+
+vec_ned_to_nwu = vec_nwu_to_ned
+
+
+def euler_nwu_to_ned(eta):
+    """[psi, theta, phi] in NWU/FLU -> (yaw, pitch, roll) in NED/FRD."""
+    psi, theta, phi = eta
+    return -psi, -theta, phi
+
+
+def euler_ned_to_nwu(yaw, pitch, roll):
+    return np.array([-yaw, -pitch, roll])
+
+
+def euler_rates_nwu_to_ned(eta_dot):
+    return -eta_dot[0], -eta_dot[1], eta_dot[2]
+
+
+def euler_rates_ned_to_nwu(yaw_rate, pitch_rate, roll_rate):
+    return np.array([-yaw_rate, -pitch_rate, roll_rate])
+
+
+def euler_to_quaternion(yaw, pitch, roll):
+    """ZYX Euler angles -> unit quaternion [w, x, y, z] (same frame convention in and out)."""
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    return np.array([
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ])
+
+
+def quaternion_to_euler(q):
+    """Unit quaternion [w, x, y, z] -> ZYX (yaw, pitch, roll); at pitch +-pi/2, roll 0."""
+    w, x, y, z = (float(c) for c in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not n > 0 or not math.isfinite(n):
+        raise ValueError(f"not a valid quaternion: {q!r}")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    sin_pitch = 2 * (w * y - z * x)
+    if abs(sin_pitch) > 1.0 - 1e-14:
+        # gimbal lock: only yaw -+ roll is defined, and the general formulas below take it from
+        # atan2 of two rounding errors; report roll 0 and the yaw that gives the same rotation
+        return (math.atan2(2 * (w * z - x * y), 1 - 2 * (x * x + z * z)),
+                math.copysign(math.pi / 2, sin_pitch), 0.0)
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(sin_pitch)
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return yaw, pitch, roll
+
+
+def quat_nwu_to_ned(q):
+    """Attitude quaternion of FLU in NWU -> of FRD in NED (conjugation by Rx(pi)); self-inverse."""
+    w, x, y, z = q
+    return np.array([w, x, -y, -z])
+
+
+quat_ned_to_nwu = quat_nwu_to_ned
+
+
+def attitude_nwu_to_ned_quaternion(eta):
+    """Paper-frame Euler angles -> the NED/FRD quaternion MAVLink carries."""
+    return quat_nwu_to_ned(euler_to_quaternion(eta[0], eta[1], eta[2]))
+
+
+def attitude_ned_quaternion_to_nwu(q):
+    """MAVLink's NED/FRD quaternion -> paper-frame Euler angles [psi, theta, phi]."""
+    qn = quat_ned_to_nwu(np.asarray(q, dtype=float))
+    yaw, pitch, roll = quaternion_to_euler(qn)
+    return np.array([yaw, pitch, roll])
+
+
+def thrust_to_normalized(f, thrust_max):
+    return min(max(f / thrust_max, 0.0), 1.0)
+
+
+def normalized_to_thrust(t, thrust_max):
+    return min(max(t, 0.0), 1.0) * thrust_max
+
+
+def body_rates_frd_to_flu(pqr):
+    """Body rates (p, q, r) about FRD axes -> Omega about FLU axes: (p, -q, -r); self-inverse."""
+    return np.asarray(pqr, dtype=float) * _S
+
+
+body_rates_flu_to_frd = body_rates_frd_to_flu
+
+
+def euler_rates_from_body_rates(eta, omega):
+    """eta_dot = Phi(eta) Omega (ZYX; any right-handed pair of frames, e.g. NWU/FLU or NED/FRD).
+
+    Singular at theta = +-pi/2, where the result is not finite.
+    """
+    return phi_matrix(np.asarray(eta, dtype=float)) @ np.asarray(omega, dtype=float)
+
+
+def body_rates_from_euler_rates(eta, eta_dot):
+    """Omega = Psi(eta) eta_dot, the inverse of euler_rates_from_body_rates."""
+    return psi_matrix(np.asarray(eta, dtype=float)) @ np.asarray(eta_dot, dtype=float)
+
+
+def quaternion_to_rotation(q):
+    """Unit quaternion [w, x, y, z] -> rotation matrix (body -> world, same frames as q)."""
+    w, x, y, z = (float(c) for c in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not n > 0 or not math.isfinite(n):
+        raise ValueError(f"not a valid quaternion: {q!r}")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def velocity_nwu_to_body_frd(eta, v_nwu):
+    """World velocity (NWU) -> the same velocity in body FRD axes: S R(eta)^T v (ODOMETRY's vx..vz)."""
+    return rotation(np.asarray(eta, dtype=float)).T @ np.asarray(v_nwu, dtype=float) * _S
+
+
+def velocity_body_frd_to_nwu(eta, v_frd):
+    """Inverse of velocity_nwu_to_body_frd: R(eta) S v_frd."""
+    return rotation(np.asarray(eta, dtype=float)) @ (np.asarray(v_frd, dtype=float) * _S)

@@ -1,0 +1,1 @@
+"""The MPPI planner: kernels, temperature, smoothing, the auxiliary prior, references, guide, oracle."""

@@ -1,0 +1,197 @@
+"""The guide reference: a coarse path to the goal that drives around what cannot be flown over
+and climbs over what cannot be driven around (`planner.guide`; false = the paper's straight line).
+
+The paper's reference is the straight line start -> goal on the ground. MPPI explores only
+around its priors (the auxiliary controller tracks the reference; the warm start follows the
+last plan), about two seconds ahead, so it cannot find what lies far from that line: a gap in a
+row of posts half a metre aside, or the climb over a bar whose inflated region reaches the
+ground (measured: the drone stops in front of both, in every seed). The guide finds them once,
+when the reference is built:
+
+1. a grid over the ground plane (GRID_STEP_M cells) marks each cell free (the CoG on the ground
+   keeps `guide_clearance` from every inflated obstacle), flyable (the lowest such CoG height
+   is at most `guide_max_height`) or blocked (a post, a wall);
+2. Dijkstra on the 8-connected grid finds the cheapest path, a metre in the air costing
+   (1 + `guide_fly_cost`) metres on the ground, so the drone drives whenever a ground path is
+   not much longer, and flies only across what it cannot drive around;
+3. the path is resampled and smoothed (moving average), its lift recomputed exactly, and the
+   lifts are joined by climbs and descents of slope `guide_slope`, so the drone takes off before
+   the obstacle and lands after it;
+4. the trapezoidal speed profile of the paper runs along the path's length.
+
+Where no path exists (the goal enclosed) the straight line is kept (`found` is False).
+"""
+from __future__ import annotations
+
+import heapq
+import math
+
+import numpy as np
+from numba import njit
+
+from ..model.obstacles import clearance
+from .reference import TrapezoidReference
+
+GRID_STEP_M = 0.05        # ground-grid cell
+HEIGHT_STEP_M = 0.01      # resolution of the lift search
+RESAMPLE_M = 0.02         # spacing of the smoothed path's points
+SMOOTH_WINDOW_M = 0.3     # moving-average window over the path (straightens the grid's zig-zag)
+GRID_MARGIN_M = 1.5       # the grid reaches this far beyond start and goal
+BLOCKED = -1.0
+ENDS_SLOPE = 4.0          # dz/ds of the guide's last descent onto the goal (and first climb)
+
+
+@njit(cache=True)
+def required_lift(points, obstacles, margin, max_height, dz):
+    """(N,) lowest lift in [0, max_height] above each point at which the CoG keeps margin from
+    every obstacle; BLOCKED where no lift up to max_height does."""
+    out = np.full(points.shape[0], BLOCKED)
+    n_z = int(max_height / dz + 1e-9) + 1
+    for i in range(points.shape[0]):
+        for q in range(n_z):
+            z = points[i, 2] + q * dz
+            free = True
+            for o in range(obstacles.shape[0]):
+                if clearance(points[i, 0], points[i, 1], z, obstacles[o]) < margin:
+                    free = False
+                    break
+            if free:
+                out[i] = q * dz
+                break
+    return out
+
+
+def grid_path(start, goal, lift_at, fly_cost: float, step: float = GRID_STEP_M):
+    """Cheapest 8-connected path over the grid from start to goal (xy), or None.
+
+    lift_at(points (N, 3)) -> (N,) required lift or BLOCKED. Cost per metre: 1 on the ground,
+    1 + fly_cost where a lift is needed. The start and goal cells are always enterable.
+    """
+    lo = np.minimum(start[:2], goal[:2]) - GRID_MARGIN_M
+    hi = np.maximum(start[:2], goal[:2]) + GRID_MARGIN_M
+    nx, ny = (np.ceil((hi - lo) / step).astype(int) + 1)
+    xs, ys = lo[0] + step * np.arange(nx), lo[1] + step * np.arange(ny)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    cells = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
+    lift = lift_at(cells).reshape(nx, ny)
+    factor = np.where(lift > 0.0, 1.0 + fly_cost, 1.0)
+    s = tuple(np.clip(np.round((start[:2] - lo) / step).astype(int), 0, [nx - 1, ny - 1]))
+    g = tuple(np.clip(np.round((goal[:2] - lo) / step).astype(int), 0, [nx - 1, ny - 1]))
+    factor[s] = factor[g] = 1.0
+    blocked = lift == BLOCKED
+    blocked[s] = blocked[g] = False
+    dist = np.full((nx, ny), np.inf)
+    prev = np.full((nx, ny, 2), -1, dtype=int)
+    dist[s] = 0.0
+    heap = [(0.0, s)]
+    moves = [(dx, dy, math.hypot(dx, dy)) for dx in (-1, 0, 1) for dy in (-1, 0, 1) if dx or dy]
+    while heap:
+        d, (i, j) = heapq.heappop(heap)
+        if (i, j) == g:
+            break
+        if d > dist[i, j]:
+            continue
+        for dx, dy, length in moves:
+            a, b = i + dx, j + dy
+            if 0 <= a < nx and 0 <= b < ny and not blocked[a, b]:
+                nd = d + step * length * 0.5 * (factor[i, j] + factor[a, b])
+                if nd < dist[a, b]:
+                    dist[a, b] = nd
+                    prev[a, b] = (i, j)
+                    heapq.heappush(heap, (nd, (a, b)))
+    if not np.isfinite(dist[g]):
+        return None
+    path = [g]
+    while path[-1] != s:
+        path.append(tuple(prev[path[-1]]))
+    idx = np.array(path[::-1])
+    pts = np.stack([xs[idx[:, 0]], ys[idx[:, 1]]], axis=1)
+    pts[0], pts[-1] = start[:2], goal[:2]
+    return pts
+
+
+def resample(points, spacing: float):
+    """Points every `spacing` metres along the polyline (both ends kept)."""
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    n = max(2, int(np.ceil(s[-1] / spacing)) + 1)
+    t = np.linspace(0.0, s[-1], n)
+    return np.stack([np.interp(t, s, points[:, k]) for k in range(points.shape[1])], axis=1)
+
+
+def smooth(points, window: int, passes: int = 2):
+    """Moving average over `window` points (ends held), `passes` times."""
+    p = points.copy()
+    half = window // 2
+    if half < 1 or len(p) < 3:
+        return p
+    for _ in range(passes):
+        padded = np.concatenate([np.repeat(p[:1], half, 0), p, np.repeat(p[-1:], half, 0)])
+        kernel = np.ones(2 * half + 1) / (2 * half + 1)
+        p = np.stack([np.convolve(padded[:, k], kernel, mode="valid")
+                      for k in range(p.shape[1])], axis=1)
+        p[0], p[-1] = points[0], points[-1]
+    return p
+
+
+def ramp(lift: np.ndarray, s: np.ndarray, slope: float) -> np.ndarray:
+    """max over s' of lift(s') - slope |s - s'|: each lift approached and left along the slope."""
+    return np.max(lift[None, :] - slope * np.abs(s[:, None] - s[None, :]), axis=1)
+
+
+class GuideReference(TrapezoidReference):
+    """The paper's trapezoid along the guide path; sample(t) -> (len(t), 6) [xi_d, xi_dot_d]."""
+
+    def __init__(self, start, goal, accel, vmax, obstacles, clearance_m: float, slope: float,
+                 max_height: float, fly_cost: float, t0: float = 0.0):
+        super().__init__(start, goal, accel, vmax, t0=t0)
+
+        def lift_at(points):
+            return required_lift(points, obstacles, clearance_m, max_height, HEIGHT_STEP_M)
+
+        xy = grid_path(self.start, self.goal, lift_at, fly_cost) if self.length > 0 else None
+        self.found = xy is not None
+        if xy is None:
+            xy = np.stack([self.start[:2], self.goal[:2]])
+        xy = smooth(resample(xy, RESAMPLE_M), int(round(SMOOTH_WINDOW_M / RESAMPLE_M)) | 1)
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+        # the line's own height (start to goal), lifted where the path crosses an obstacle
+        base = self.start[2] + (self.goal[2] - self.start[2]) * s / max(s[-1], 1e-12)
+        lift = lift_at(np.stack([xy[:, 0], xy[:, 1], np.zeros(len(xy))], axis=1))
+        lift = np.where(lift == BLOCKED, 0.0, lift)  # smoothing cut a corner: the planner copes
+        if lift.any():
+            # the guide starts and ends on the line (a goal just past a bar is landed on), so
+            # near the ends the lift falls at ENDS_SLOPE, steeper than the climbs
+            ends = ENDS_SLOPE * np.minimum(s, s[-1] - s)
+            z = np.maximum(base, np.minimum(ramp(lift, s, slope), ends))
+        else:
+            z = base
+        self.path = np.column_stack([xy, z])   # (N, 3) points of the guide, every RESAMPLE_M
+        self.s_path = s
+        self.tangent = np.gradient(self.path, s, axis=0) if len(s) > 2 else \
+            np.repeat((self.path[1:] - self.path[:1]) / max(s[-1], 1e-12), len(s), 0)
+        self._set_profile(float(s[-1]))
+
+    def _set_profile(self, length: float):
+        """The trapezoid (TrapezoidReference.arc) over the path's length instead of the line's."""
+        ref = TrapezoidReference([0.0, 0.0, 0.0], [length, 0.0, 0.0], self.accel, self.vmax)
+        self.length, self.vpeak, self.t_ramp = ref.length, ref.vpeak, ref.t_ramp
+        self.t_cruise, self.t_end = ref.t_cruise, ref.t_end
+
+    def sample(self, t):
+        s, v = self.arc(np.atleast_1d(t))
+        out = np.empty((len(s), 6))
+        for k in range(3):
+            out[:, k] = np.interp(s, self.s_path, self.path[:, k])
+            out[:, 3 + k] = v * np.interp(s, self.s_path, self.tangent[:, k])
+        return out
+
+
+def make_reference(start, goal, scenario, planner_cfg, obstacles, t0: float = 0.0):
+    """The planner's reference from start to goal: the guide (default) or the paper's line;
+    t0: when it starts (a goal given at run time, reference.TrapezoidReference)."""
+    if planner_cfg.guide:
+        return GuideReference(start, goal, scenario.accel, scenario.vmax, obstacles,
+                              planner_cfg.guide_clearance, planner_cfg.guide_slope,
+                              planner_cfg.guide_max_height, planner_cfg.guide_fly_cost, t0=t0)
+    return TrapezoidReference(start, goal, scenario.accel, scenario.vmax, t0=t0)

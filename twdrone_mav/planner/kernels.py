@@ -1,0 +1,416 @@
+"""MPPI with the mode-switched input space and the auxiliary-controller prior (paper Sec. V-A).
+
+`Planner.plan(x, t, step)` reads as the paper's cycle:
+    select mode -> input space -> aux rollout -> sample around the priors -> roll out and score
+    -> temperature -> softmax weights -> weighted update -> smooth -> shift (warm start).
+
+Noise: a pool of standard normals drawn once from the seed; the samples of planning step s come
+in blocks of LANES, and block n reads a window of the pool at an offset given by a counter-based
+hash of (seed, s, n), its lanes interleaved (lane b's normal i of step j at offset + b +
+LANES (4 j + i), so the kernel loads all lanes of a step with one contiguous read), coloured
+along the horizon by an AR(1) filter (`planner.noise_corr`: eps_j = a eps_{j-1} + sqrt(1 - a^2)
+n_j, unit variance, autocorrelation a^lag). No generator state lives in a thread, so a step is
+bit-identical for any thread count, and a replay only needs (seed, s). Reductions run in a fixed
+order: the softmax serially over k, the weighted sum lane by lane over fixed slices of blocks,
+then over slices and lanes (weighted_update); none runs under reassociating fast-math.
+"""
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from ..model.dynamics import FAST, predict
+from ..model.obstacles import cylinder_inside, in_collision
+
+N_TERMS = 8
+TERM_NAMES = ("tracking", "velocity", "input", "control", "energy", "rate", "collision",
+              "terminal")
+COLLISION_TERM = TERM_NAMES.index("collision")
+SPACE_NAMES = ("ground", "flight")
+LANES = 16  # samples advanced together: the loops over lanes are what the compiler vectorises
+
+
+@njit(cache=True)
+def mix64(z):
+    """splitmix64 finaliser: a counter-based hash (uint64 -> uint64)."""
+    z = (z + np.uint64(0x9E3779B97F4A7C15))
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@njit(cache=True, nogil=True)
+def noise_offsets(seed, step, K, span):
+    """Where each sample of one planning step starts in the noise pool: its block's hashed
+    offset (in [0, span)) plus its lane; its normals then follow LANES apart (sample_noise)."""
+    out = np.empty(K, dtype=np.int64)
+    base = mix64(np.uint64(seed) * np.uint64(0x100000001B3) + np.uint64(step))
+    for n in range((K + LANES - 1) // LANES):   # one hash per block
+        block = np.int64(mix64(base ^ np.uint64(n + 1)) % np.uint64(span))
+        for b in range(min(LANES, K - n * LANES)):
+            out[n * LANES + b] = block + b
+    return out
+
+
+@njit(cache=True, inline="always")
+def colour(eps, n, a, b, j):
+    """The AR(1) noise of step j from the previous step's eps and a fresh N(0, 1) n: n at j = 0,
+    then a eps + b n with b = sqrt(1 - a^2), so every step has unit variance."""
+    return n if j == 0 else a * eps + b * n
+
+
+@njit(cache=True, inline="always")
+def colour_coefficients(noise, j, ft=np.float64):
+    """colour() as the multipliers (a, b) of eps_j = a eps_{j-1} + b n_j: (0, 1) at j = 0
+    (eps_0 = n_0), then noise's [a, b] (noise = [std 4, a, b]); the form the lane loops use,
+    in their float type ft."""
+    return (ft(0.0), ft(1.0)) if j == 0 else (ft(noise[4]), ft(noise[5]))
+
+
+@njit(cache=True, inline="always")
+def clip(v, lo, hi):
+    return min(max(v, lo), hi)
+
+
+@njit(cache=True)
+def sample_noise(pool, off, noise, T, out):
+    """out (T, 4): one sample's coloured noise, eps scaled by the std (noise = [std 4, a, b]),
+    from its normals at off + LANES (4 j + i)."""
+    for i in range(4):
+        eps = 0.0
+        for j in range(T):
+            eps = colour(eps, pool[off + LANES * (4 * j + i)], noise[4], noise[5], j)
+            out[j, i] = noise[i] * eps
+
+
+@njit(cache=True, fastmath=FAST, inline="always")
+def running_cost(w, phys, e0, e1, e2, d0, d1, d2, uf, up, ut, ur, qf, qp, qt, qr, drive,
+                 ft=np.float64):
+    """The running cost terms of one step (one home for the kernel and the readable form).
+
+    e: position error, d: velocity error, u: the input, q: the previous step's input, drive: 1
+    where the reference is on the ground at this step, else 0.
+    Returns (tracking, velocity, input, control, energy, rate): the paper's w-weighted errors
+    and input, its control term (lambda/2) u' Sigma^-1 u, the rotor energy w_energy (f/mg)^1.5
+    (momentum theory: power ~ thrust^1.5, so hovering costs w_energy per step and driving,
+    with f << m g, almost nothing) where the reference drives, and the rate term
+    sum w_du (u - q)^2. Where the reference flies (the guide's climb over a bar) the flight is
+    needed, and charging its energy there would only argue against the climb.
+    """
+    x = max(uf * phys[9] * drive, ft(0.0))  # >= 0 visibly: LLVM emits sqrt as an instruction
+    rf, rp, rt, rr = uf - qf, up - qp, ut - qt, ur - qr
+    return (w[0] * e0 * e0 + w[1] * e1 * e1 + w[2] * e2 * e2,
+            w[3] * d0 * d0 + w[4] * d1 * d1 + w[5] * d2 * d2,
+            w[12] * uf * uf + w[13] * up * up + w[14] * ut * ut + w[15] * ur * ur,
+            phys[5] * uf * uf + phys[6] * up * up + phys[7] * ut * ut + phys[8] * ur * ur,
+            w[17] * x * math.sqrt(x),
+            w[18] * rf * rf + w[19] * rp * rp + w[20] * rt * rt + w[21] * rr * rr)
+
+
+@njit(cache=True, fastmath=FAST, inline="always")
+def terminal_cost(w, e0, e1, e2, d0, d1, d2):
+    return (w[6] * e0 * e0 + w[7] * e1 * e1 + w[8] * e2 * e2
+            + w[9] * d0 * d0 + w[10] * d1 * d1 + w[11] * d2 * d2)
+
+
+@njit(cache=True, fastmath=FAST)
+def rollout_cost(x0, space, prior, eps, u_last, lo, hi, ref, w, obstacles, phys, att, terms,
+                 positions):
+    """Roll one sample out with F and return its cost; the cost terms go into terms (N_TERMS,).
+
+    The readable one-sample form (predict_trajectory uses it); score_block computes the same over
+    LANES samples at once, and the tests check that the two agree. Running cost L(x_j, u_j) for
+    j < T on the state the input is applied to, terminal cost on x_T.
+    prior: (T, 4) the sequence sampled around; eps: (T, 4) its noise (sample_noise), so the
+    sample is u_j = clip(prior_j + eps_j); u_last: (4,) the input before u_0 (rate term);
+    ref: (T+1, 7) [xi_d, xi_dot_d, drive] (Planner.horizon_reference).
+    w: (22,) packed weights [w_xi 3, w_xi_dot 3, w_xi_term 3, w_xi_dot_term 3, w_u 4, w_obs,
+    w_energy, w_du 4]; phys: [m, g, e, dt, rest_speed, lambda/(2 sigma) (4), 1/(m g)].
+    att: (3, 5) the attitude part of F (model.INSTANT_ATTITUDE, attitude_transition).
+    positions: (T+1, 3) to record the trajectory into, or (0, 3) not to.
+    """
+    T = prior.shape[0]
+    m, g, e, dt, rest = phys[0], phys[1], phys[2], phys[3], phys[4]
+    px, py, pz, vx, vy, vz = x0[0], x0[1], x0[2], x0[6], x0[7], x0[8]
+    psi0 = x0[3]
+    c0, s0 = math.cos(psi0), math.sin(psi0)
+    psi, th, ph = x0[3], x0[4], x0[5]
+    psi_r, th_r, ph_r = x0[9], x0[10], x0[11]
+    record = positions.shape[0] > 0
+    qf, qp, qt, qr = u_last[0], u_last[1], u_last[2], u_last[3]
+    for t in range(N_TERMS):
+        terms[t] = 0.0
+    for j in range(T):
+        if record:
+            positions[j, 0], positions[j, 1], positions[j, 2] = px, py, pz
+        f = clip(prior[j, 0] + eps[j, 0], lo[0], hi[0])
+        upsi = clip(prior[j, 1] + eps[j, 1], lo[1], hi[1])
+        uth = clip(prior[j, 2] + eps[j, 2], lo[2], hi[2])
+        uph = clip(prior[j, 3] + eps[j, 3], lo[3], hi[3])
+        c = running_cost(w, phys, px - ref[j, 0], py - ref[j, 1], pz - ref[j, 2],
+                         vx - ref[j, 3], vy - ref[j, 4], vz - ref[j, 5], f, upsi, uth, uph,
+                         qf, qp, qt, qr, ref[j, 6])
+        for t in range(6):
+            terms[t] += c[t]
+        if in_collision(px, py, pz, obstacles):
+            terms[6] += w[16]
+        qf, qp, qt, qr = f, upsi, uth, uph
+        px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r = predict(
+            px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth, uph,
+            psi0, c0, s0, att, m, g, e, dt, rest)
+    if record:
+        positions[T, 0], positions[T, 1], positions[T, 2] = px, py, pz
+    terms[7] = terminal_cost(w, px - ref[T, 0], py - ref[T, 1], pz - ref[T, 2],
+                             vx - ref[T, 3], vy - ref[T, 4], vz - ref[T, 5])
+    total = 0.0
+    for t in range(N_TERMS):
+        total += terms[t]
+    return total
+
+
+N_WEIGHTS = 22  # rollout_cost's packed w
+ANYTIME_CHUNK = 8           # blocks scored between two looks at the deadline (anytime planning)
+ANYTIME_MIN_FRACTION = 0.25  # of the blocks, always scored whatever the deadline
+# x0 = [xi, eta, xi_dot, eta_dot] in the order of score_block's state rows (px py pz vx vy vz psi
+# th ph psi_r th_r ph_r)
+STATE_ORDER = (0, 1, 2, 6, 7, 8, 3, 4, 5, 9, 10, 11)
+
+
+# scratch rows of score_block: one flat array, row r of lane b at r * LANES + b
+ROW_STATE, ROW_U, ROW_N, ROW_C, ROW_HIT, ROW_AUX = 0, 12, 16, 20, 28, 29
+SCRATCH_ROWS = 30
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
+def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo, hi, ref,
+                w, obstacles, phys, att, costs, terms, ft=np.float64):
+    """rollout_cost for the LANES samples base .. base + LANES - 1, as structure-of-arrays.
+
+    Each horizon step runs two loops over the lanes (the collision test; sample, running cost
+    and model step) whose bodies have no branches, so they compile to SIMD code; every lane runs
+    the same instructions, so a sample's result does not depend on its block or thread.
+    What makes LLVM vectorise them (README, "Planner timing"): the lane loops write only the
+    scratch array X, one allocation indexed r * LANES + b with a constant LANES (so LLVM proves
+    the rows apart without runtime checks), and read besides only the pool, whose lanes lie side
+    by side (one runtime overlap check); the weights and constants come in as tuples;
+    error_model="numpy" takes the division checks (and their exception branches) out of the
+    model step.
+    noise: [std 4, a, b] of the AR(1) noise (colour); u_last: (4,) the input before u_0.
+    ft: the lanes' float type (planner.precision): np.float64, or np.float32 (twice the lanes
+    per SIMD register); every input is cast to it on the way in, the costs leave as float64.
+    The inputs are not stored: the weighted update draws them again (add_block_inputs).
+    """
+    L = LANES
+    T = u_prev.shape[0]
+    m, g, e, dt, rest = ft(phys[0]), ft(phys[1]), ft(phys[2]), ft(phys[3]), ft(phys[4])
+    psi0 = ft(x0[3])
+    c0, s0 = ft(math.cos(x0[3])), ft(math.sin(x0[3]))
+    sd0, sd1, sd2, sd3 = ft(noise[0]), ft(noise[1]), ft(noise[2]), ft(noise[3])
+    lo0, lo1, lo2, lo3 = ft(lo[0]), ft(lo[1]), ft(lo[2]), ft(lo[3])
+    hi0, hi1, hi2, hi3 = ft(hi[0]), ft(hi[1]), ft(hi[2]), ft(hi[3])
+    # the weights and constants as tuples: values in registers, which the lane loops read with
+    # no possible alias to the scratch they write (arrays there need runtime overlap checks,
+    # and past LLVM's limit of 8 the loop stays scalar)
+    w = (ft(w[0]), ft(w[1]), ft(w[2]), ft(w[3]), ft(w[4]), ft(w[5]), ft(w[6]), ft(w[7]),
+         ft(w[8]), ft(w[9]), ft(w[10]), ft(w[11]), ft(w[12]), ft(w[13]), ft(w[14]), ft(w[15]),
+         ft(w[16]), ft(w[17]), ft(w[18]), ft(w[19]), ft(w[20]), ft(w[21]))
+    phys = (m, g, e, dt, rest, ft(phys[5]), ft(phys[6]), ft(phys[7]), ft(phys[8]), ft(phys[9]))
+    att = ((ft(att[0, 0]), ft(att[0, 1]), ft(att[0, 2]), ft(att[0, 3]), ft(att[0, 4])),
+           (ft(att[1, 0]), ft(att[1, 1]), ft(att[1, 2]), ft(att[1, 3]), ft(att[1, 4])),
+           (ft(att[2, 0]), ft(att[2, 1]), ft(att[2, 2]), ft(att[2, 3]), ft(att[2, 4])))
+    w_obs = w[16]
+    one, zero = ft(1.0), ft(0.0)
+    X = np.zeros(SCRATCH_ROWS * L, dtype=ft)
+    o = offsets[base]   # the block's window: lane b's normal i of step j at o + b + L (4 j + i)
+    for b in range(L):
+        for t in range(12):
+            X[(ROW_STATE + t) * L + b] = ft(x0[STATE_ORDER[t]])
+        for i in range(4):
+            X[(ROW_U + i) * L + b] = ft(u_last[i])
+        X[ROW_AUX * L + b] = one if base + b < k_aux else zero
+    for j in range(T):
+        r0, r1, r2 = ft(ref[j, 0]), ft(ref[j, 1]), ft(ref[j, 2])
+        r3, r4, r5 = ft(ref[j, 3]), ft(ref[j, 4]), ft(ref[j, 5])
+        drive = ft(ref[j, 6])
+        pa0, pa1, pa2, pa3 = ft(u_aux[j, 0]), ft(u_aux[j, 1]), ft(u_aux[j, 2]), ft(u_aux[j, 3])
+        pp0, pp1, pp2, pp3 = ft(u_prev[j, 0]), ft(u_prev[j, 1]), ft(u_prev[j, 2]), ft(u_prev[j, 3])
+        ca, cb = colour_coefficients(noise, j, ft)
+        # this step's normals of all lanes, a view: indices b >= 0 need no wraparound select
+        nj = pool[o + 4 * j * L:o + 4 * (j + 1) * L]
+        # the collision test on the state the input is applied to
+        for b in range(L):
+            X[ROW_HIT * L + b] = zero
+        for q in range(obstacles.shape[0]):
+            cx, cy, cz = ft(obstacles[q, 0]), ft(obstacles[q, 1]), ft(obstacles[q, 2])
+            ax, ay, az = ft(obstacles[q, 3]), ft(obstacles[q, 4]), ft(obstacles[q, 5])
+            rad, half, pad = ft(obstacles[q, 6]), ft(obstacles[q, 7]), ft(obstacles[q, 8])
+            for b in range(L):
+                inside = cylinder_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, ax, ay, az, rad,
+                                         half, pad, ft)
+                X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
+        for b in range(L):
+            n0 = ca * X[ROW_N * L + b] + cb * ft(nj[b])
+            n1 = ca * X[(ROW_N + 1) * L + b] + cb * ft(nj[L + b])
+            n2 = ca * X[(ROW_N + 2) * L + b] + cb * ft(nj[2 * L + b])
+            n3 = ca * X[(ROW_N + 3) * L + b] + cb * ft(nj[3 * L + b])
+            X[ROW_N * L + b], X[(ROW_N + 1) * L + b] = n0, n1
+            X[(ROW_N + 2) * L + b], X[(ROW_N + 3) * L + b] = n2, n3
+            a = X[ROW_AUX * L + b] > ft(0.5)
+            uf = min(max((pa0 if a else pp0) + sd0 * n0, lo0), hi0)
+            up = min(max((pa1 if a else pp1) + sd1 * n1, lo1), hi1)
+            ut = min(max((pa2 if a else pp2) + sd2 * n2, lo2), hi2)
+            ur = min(max((pa3 if a else pp3) + sd3 * n3, lo3), hi3)
+            px, py, pz = X[b], X[L + b], X[2 * L + b]
+            vx, vy, vz = X[3 * L + b], X[4 * L + b], X[5 * L + b]
+            c = running_cost(w, phys, px - r0, py - r1, pz - r2, vx - r3, vy - r4, vz - r5,
+                             uf, up, ut, ur, X[ROW_U * L + b], X[(ROW_U + 1) * L + b],
+                             X[(ROW_U + 2) * L + b], X[(ROW_U + 3) * L + b], drive, ft)
+            X[ROW_C * L + b] += c[0]
+            X[(ROW_C + 1) * L + b] += c[1]
+            X[(ROW_C + 2) * L + b] += c[2]
+            X[(ROW_C + 3) * L + b] += c[3]
+            X[(ROW_C + 4) * L + b] += c[4]
+            X[(ROW_C + 5) * L + b] += c[5]
+            X[(ROW_C + 6) * L + b] += w_obs * X[ROW_HIT * L + b]
+            X[ROW_U * L + b], X[(ROW_U + 1) * L + b] = uf, up
+            X[(ROW_U + 2) * L + b], X[(ROW_U + 3) * L + b] = ut, ur
+            (X[b], X[L + b], X[2 * L + b], X[3 * L + b], X[4 * L + b], X[5 * L + b],
+             X[6 * L + b], X[7 * L + b], X[8 * L + b], X[9 * L + b], X[10 * L + b],
+             X[11 * L + b]) = predict(
+                px, py, pz, vx, vy, vz, X[6 * L + b], X[7 * L + b], X[8 * L + b], X[9 * L + b],
+                X[10 * L + b], X[11 * L + b], uf, up, ut, ur, psi0, c0, s0, att, m, g, e, dt, rest,
+                ft)
+    for b in range(L):
+        X[(ROW_C + 7) * L + b] = terminal_cost(
+            w, X[b] - ft(ref[T, 0]), X[L + b] - ft(ref[T, 1]), X[2 * L + b] - ft(ref[T, 2]),
+            X[3 * L + b] - ft(ref[T, 3]), X[4 * L + b] - ft(ref[T, 4]), X[5 * L + b] - ft(ref[T, 5]))
+    for b in range(L):
+        total = 0.0
+        for t in range(N_TERMS):
+            terms[base + b, t] = X[(ROW_C + t) * L + b]
+            total += terms[base + b, t]
+        costs[base + b] = total
+
+
+@njit(cache=True, parallel=True, nogil=True)
+def score_samples(x0, space, u_aux, u_prev, k_aux, pool, offsets, noise, u_last, lo, hi, ref, w,
+                  obstacles, phys, att, costs, terms, blocks, ft=np.float64):
+    """Costs and cost terms of the samples of the given blocks (LANES samples each; the arrays
+    are padded to a multiple of LANES), on lanes of float type ft."""
+    for n in prange(blocks.shape[0]):
+        score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, blocks[n] * LANES, noise,
+                    u_last, lo, hi, ref, w, obstacles, phys, att, costs, terms, ft)
+
+
+@functools.lru_cache(maxsize=4)
+def noise_pool(seed: int, size: int) -> np.ndarray:
+    """The seed's pool of standard normals (float32), drawn once per process and shared by the
+    planners of that seed (the kernels only read it): planners side by side (the bench's grid,
+    a replay beside a run) then share 16 MB instead of competing for the cache with copies."""
+    return np.random.default_rng(seed).standard_normal(size, dtype=np.float32)
+
+
+def interleaved_blocks(K_pad: int, k_aux: int) -> np.ndarray:
+    """The order in which anytime planning scores the blocks: the aux prior's blocks and the warm
+    start's blocks interleaved, so that every prefix draws from both in proportion."""
+    n = K_pad // LANES
+    n_aux = min(n, -(-k_aux // LANES))
+    rank = [((i + 0.5) / n_aux, i) for i in range(n_aux)]
+    rank += [((i + 0.5) / (n - n_aux), n_aux + i) for i in range(n - n_aux)]
+    return np.array([b for _, b in sorted(rank)], dtype=np.int64)
+
+
+@njit(cache=True, fastmath=FAST, nogil=True)
+def sample_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, k, out, ft=np.float64):
+    """Sample k's inputs (T, 4) into out, as score_block draws them (the same expressions, in
+    its float type ft): u_j = clip(prior_j + std AR(1) noise), the readable one-sample form of
+    add_block_inputs."""
+    T = u_prev.shape[0]
+    prior = u_aux if k < k_aux else u_prev
+    for i in range(4):
+        n = ft(0.0)
+        for j in range(T):
+            ca, cb = colour_coefficients(noise, j, ft)
+            n = ca * n + cb * ft(pool[offsets[k] + LANES * (4 * j + i)])
+            out[j, i] = min(max(ft(prior[j, i]) + ft(noise[i]) * n, ft(lo[i])), ft(hi[i]))
+
+
+@njit(cache=True, fastmath=FAST, nogil=True, error_model="numpy")
+def add_block_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, base, weights, out,
+                     ft=np.float64):
+    """out[j, i, b] += w_{base+b} u_{base+b, j, i}: the block's inputs drawn again as score_block
+    draws them (the same expressions, in its float type ft; the sums in float64), the lanes side
+    by side (SIMD). Nothing is summed across lanes here: a sum over lanes is a reduction, which
+    LLVM may vectorise (and so order or fuse) differently in different compiles;
+    weighted_update sums the lanes once, in a fixed order."""
+    L = LANES
+    T = u_prev.shape[0]
+    K = weights.shape[0]
+    o = offsets[base]
+    S = np.zeros(5 * L, dtype=ft)   # rows: the AR(1) state of the 4 inputs, aux (1) or not
+    wb = np.zeros(L)                # the lanes' weights (float64: the sums are)
+    weighed = False
+    for b in range(L):
+        wb[b] = weights[base + b] if base + b < K else 0.0   # padding weighs nothing
+        S[4 * L + b] = ft(1.0) if base + b < k_aux else ft(0.0)
+        weighed |= wb[b] != 0.0
+    if not weighed:   # every weight exactly zero: the block adds exactly nothing
+        return
+    for j in range(T):
+        ca, cb = colour_coefficients(noise, j, ft)
+        for i in range(4):
+            pa, pp, sd = ft(u_aux[j, i]), ft(u_prev[j, i]), ft(noise[i])
+            lo_i, hi_i = ft(lo[i]), ft(hi[i])
+            q = o + L * (4 * j + i)
+            nji = pool[q:q + L]   # views: indices b >= 0 need no wraparound select
+            acc = out[j, i]
+            for b in range(L):
+                n = ca * S[i * L + b] + cb * ft(nji[b])
+                S[i * L + b] = n
+                u = min(max((pa if S[4 * L + b] > ft(0.5) else pp) + sd * n, lo_i), hi_i)
+                acc[b] += wb[b] * u
+
+
+UPDATE_CHUNKS = 8  # fixed slices of the blocks, summed apart and then in order
+
+
+@njit(cache=True, parallel=True, nogil=True)
+def weighted_update(weights, u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, out,
+                    ft=np.float64):
+    """u*_j = sum_k w_k u_{j,k}, the inputs drawn again block by block (add_block_inputs)
+    rather than stored while scoring (K x T x 4 doubles, 4.8 MB at K = 1500: writing and
+    reading them back cost more). Blocks whose weights are all exactly zero add exactly nothing
+    and are skipped. The blocks are cut into UPDATE_CHUNKS fixed slices, each summed lane by
+    lane in block order (in parallel), then the slices and lanes in a fixed order (no fast-math
+    here), so the result does not depend on the thread count or on the compile. ft: the float
+    type the samples were drawn in (score_samples).
+    """
+    T = out.shape[0]
+    K = weights.shape[0]
+    n_blocks = -(-K // LANES)
+    part = np.zeros((UPDATE_CHUNKS, T, 4, LANES))
+    for c in prange(UPDATE_CHUNKS):
+        for blk in range(c * n_blocks // UPDATE_CHUNKS, (c + 1) * n_blocks // UPDATE_CHUNKS):
+            add_block_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, blk * LANES,
+                             weights, part[c], ft)
+    out[:] = 0.0
+    for c in range(UPDATE_CHUNKS):
+        for b in range(LANES):
+            for j in range(T):
+                for i in range(4):
+                    out[j, i] += part[c, j, i, b]
+
+
+@njit(cache=True, nogil=True)
+def predict_trajectory(x0, space, u_seq, phys, att):
+    """Positions (T+1, 3) the planner expects under u_seq: rollout_cost's model without noise."""
+    T = u_seq.shape[0]
+    out = np.empty((T + 1, 3))
+    terms = np.zeros(N_TERMS)
+    rollout_cost(x0, space, u_seq, np.zeros((T, 4)), np.zeros(4), np.full(4, -1e30),
+                 np.full(4, 1e30), np.zeros((T + 1, 7)), np.zeros(N_WEIGHTS), np.zeros((0, 9)),
+                 phys, att, terms, out)
+    return out

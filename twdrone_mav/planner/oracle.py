@@ -1,0 +1,230 @@
+"""A slow, obvious NumPy version of one planning step: the test oracle and the benchmark baseline.
+
+Vectorised over the K samples, a Python loop over the horizon, exact trig (np.sin/np.cos), no
+numba. It shares only the noise offsets (a hash) and the planner's settled arrays with mppi.py;
+dynamics, aux controller, coloured noise, costs, temperature, the update and the smoothing are
+written again from their definitions.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .prior import FLIGHT_SPACE, STEER_DEADBAND
+from .kernels import LANES, noise_offsets
+from .temperature import LOG_RESOLUTION, MAX_SEARCH_STEPS
+
+
+def reference_step(planner, x, t, step):
+    """(u_star (T, 4), costs (K,), terms (K, 8), lambda) for the planner's current memory."""
+    p = planner
+    x = np.asarray(x, dtype=float).copy()
+    mode, space = p.input_space(x)
+    if mode == 0:
+        x[2] = 0.0
+        x[8] = max(x[8], 0.0)
+    lo, hi = p.limits(x, space)
+    ref = p.horizon_reference(t)
+    u_prev = np.clip(wrap_yaw(p.u_prev, x[3]), lo, hi)
+    u_last = wrap_yaw(p.u_last, x[3])
+    u_aux = reference_aux(p, x, ref, space, lo, hi)
+    offsets = noise_offsets(p.seed, step, p.K, p.span)
+    noise = coloured_noise(p, offsets)
+    prior = np.where((np.arange(p.K) < p.k_aux)[:, None, None], u_aux[None], u_prev[None])
+    U = np.clip(prior + noise, lo, hi)
+    costs, terms = reference_costs(p, x, U, ref, u_last)
+    lam = reference_temperature(p, costs)
+    w = np.exp(-(costs - costs.min()) / lam)
+    w /= w.sum()
+    u_star = np.einsum("k,kji->ji", w, U)
+    if p.smoother is not None:
+        u_star = np.clip(reference_smooth(np.concatenate([wrap_yaw(p.past, x[3]), u_star]),
+                                          p.cfg.planner.smoothing_window,
+                                          p.cfg.planner.smoothing_order)[len(p.past):], lo, hi)
+    return u_star, costs, terms, lam
+
+
+def wrap_yaw(u, psi):
+    u = np.array(u, dtype=float)
+    u[..., 1] = psi + np.angle(np.exp(1j * (u[..., 1] - psi)))
+    return u
+
+
+def coloured_noise(p, offsets):
+    """(K, T, 4): std x the AR(1) process e_0 = n_0, e_j = a e_{j-1} + sqrt(1 - a^2) n_j."""
+    idx = offsets[:, None] + LANES * np.arange(4 * p.T)[None, :]   # lanes interleaved
+    n = p.pool[idx].astype(float).reshape(len(offsets), p.T, 4)
+    a = p.cfg.planner.noise_corr
+    e = np.empty_like(n)
+    e[:, 0] = n[:, 0]
+    for j in range(1, p.T):
+        e[:, j] = a * e[:, j - 1] + np.sqrt(1.0 - a * a) * n[:, j]
+    return e * p.std
+
+
+def reference_temperature(p, costs):
+    """The planner's temperature rule in NumPy: the same Newton search on log lambda (np.exp and
+    pairwise sums instead of the planner's SIMD exp and serial sums)."""
+    cfg = p.cfg.planner
+    lo, hi = cfg.lambda_min, cfg.lambda_max
+    d = costs - costs.min()
+    if cfg.temperature == "fixed":
+        return cfg.lambda_
+    if cfg.temperature == "spread":
+        return float(np.clip(cfg.lambda_spread * np.median(d), lo, hi))
+
+    def g(u):   # log ESS(e^u) - log target and its slope, as in the planner's search
+        w = np.exp(-d / np.exp(u))
+        s1, s2 = w.sum(), (w ** 2).sum()
+        slope = 2.0 * (np.dot(d, w) / s1 - np.dot(d, w ** 2) / s2) / np.exp(u)
+        return 2.0 * np.log(s1) - np.log(s2) - np.log(target), slope
+
+    target = cfg.ess_target * len(costs)
+    a, b = np.log(lo), np.log(hi)
+    ga, gb = g(a)[0], g(b)[0]
+    if ga >= 0.0:
+        return lo
+    if gb <= 0.0:
+        return hi
+    u = a - ga * (b - a) / (gb - ga)   # the planner's rule: secant start, Newton in the bracket
+    for _ in range(MAX_SEARCH_STEPS):
+        gu, slope = g(u)
+        if gu == 0.0:
+            return float(np.exp(u))
+        a, b = (u, b) if gu < 0.0 else (a, u)
+        nxt = u - gu / slope if slope > 0.0 else np.inf
+        if not a < nxt < b:
+            nxt = 0.5 * (a + b)
+        if abs(nxt - u) < LOG_RESOLUTION or b - a < LOG_RESOLUTION:
+            return float(np.exp(nxt))
+        u = nxt
+    return float(np.exp(u))
+
+
+def reference_smooth(seq, window, order):
+    """Savitzky-Golay by a least-squares polynomial fit per point (np.polyfit), ends held inside."""
+    n, half = len(seq), window // 2
+    out = np.empty_like(seq)
+    for r in range(n):
+        start = min(max(r - half, 0), n - window)
+        t = np.arange(start, start + window) - r
+        for i in range(seq.shape[1]):
+            out[r, i] = np.polyval(np.polyfit(t, seq[start:start + window, i], order), 0.0)
+    return out
+
+
+def reference_costs(p, x0, U, ref, u_last):
+    K, T, _ = U.shape
+    W = p.w
+    m, g = p.phys[0], p.phys[1]
+    S = np.zeros((K, 8))
+    X = np.repeat(x0[None, :], K, axis=0)
+    prev = np.repeat(np.asarray(u_last, dtype=float)[None, :], K, axis=0)
+    for j in range(T):
+        u = U[:, j, :]
+        ep = X[:, 0:3] - ref[j, 0:3]
+        ev = X[:, 6:9] - ref[j, 3:6]
+        S[:, 0] += ep ** 2 @ W[0:3]
+        S[:, 1] += ev ** 2 @ W[3:6]
+        S[:, 2] += u ** 2 @ W[12:16]
+        S[:, 3] += u ** 2 @ p.phys[5:9]
+        S[:, 4] += W[17] * ref[j, 6] * (np.maximum(u[:, 0], 0.0) / (m * g)) ** 1.5
+        S[:, 5] += (u - prev) ** 2 @ W[18:22]
+        S[:, 6] += W[16] * collides(p.obstacles, X[:, 0:3])
+        prev = u
+        X = reference_predict(p, X, u)
+    ep = X[:, 0:3] - ref[T, 0:3]
+    ev = X[:, 6:9] - ref[T, 3:6]
+    S[:, 7] = ep ** 2 @ W[6:9] + ev ** 2 @ W[9:12]
+    return S.sum(axis=1), S
+
+
+def collides(obstacles, P):
+    """(K,) bool: CoG inside any inflated cylinder (Minkowski sum with a ball)."""
+    hit = np.zeros(len(P), dtype=bool)
+    for ob in obstacles:
+        d = P - ob[0:3]
+        s = d @ ob[3:6]
+        radial = np.linalg.norm(d - s[:, None] * ob[3:6], axis=1) - ob[6]
+        axial = np.abs(s) - ob[7]
+        rim = (radial > 0) & (axial > 0)
+        dist = np.where(rim, np.hypot(np.maximum(radial, 0), np.maximum(axial, 0)),
+                        np.maximum(radial, axial))
+        hit |= dist - ob[8] < 0
+    return hit
+
+
+def reference_predict(p, X, u):
+    """The prediction model F (eq. 10) for all samples at once; X (K, 12), u (K, 4)."""
+    m, g, e, dt, rest = p.phys[0:5]
+    psi, th, ph = X[:, 3], X[:, 4], X[:, 5]
+    f = u[:, 0]
+    thrust_dir = np.stack([np.cos(ph) * np.sin(th) * np.cos(psi) + np.sin(ph) * np.sin(psi),
+                           np.cos(ph) * np.sin(th) * np.sin(psi) - np.sin(ph) * np.cos(psi),
+                           np.cos(ph) * np.cos(th)], axis=1)
+    F = f[:, None] * thrust_dir
+    F[:, 2] -= m * g
+    pos, vel = X[:, 0:3], X[:, 6:9]
+    ground = pos[:, 2] <= 0.0
+    n = np.stack([-np.sin(psi), np.cos(psi), np.zeros_like(psi)], axis=1)
+    hd = np.stack([np.cos(psi), np.sin(psi), np.zeros_like(psi)], axis=1)
+    lam1 = np.minimum(F[:, 2], 0.0)
+    lam2 = np.sum(n * F, axis=1) - m * X[:, 9] * np.sum(hd * vel, axis=1)
+    Fc = F.copy()
+    Fc[:, 2] -= lam1
+    Fc -= lam2[:, None] * n
+    F = np.where(ground[:, None], Fc, F)
+    new = np.empty_like(X)
+    new[:, 0:3] = pos + vel * dt
+    new[:, 2] = np.maximum(new[:, 2], 0.0)
+    new[:, 6:9] = vel + F / m * dt
+    h = np.full(len(X), dt)
+    contact = (pos[:, 2] > 0) & (pos[:, 2] + vel[:, 2] * dt <= 0)
+    if contact.any():
+        c = contact
+        hc = -pos[c, 2] / vel[c, 2]
+        h[c] = hc
+        new[c, 0:3] = pos[c] + vel[c] * hc[:, None]
+        new[c, 2] = 0.0
+        lat = np.sum(n[c] * vel[c], axis=1)
+        v2 = vel[c] - lat[:, None] * n[c]
+        v2[:, 2] = -e * vel[c, 2]
+        v2[v2[:, 2] < rest, 2] = 0.0
+        new[c, 6:9] = v2
+    eta, eta_dot, eta_d = X[:, 3:6], X[:, 9:12], u[:, 1:4]
+    if p.att[0, 4] == 1.0:
+        new[:, 3:6] = eta_d
+        new[:, 9:12] = (eta_d - eta) / h[:, None]
+    else:
+        err = eta - eta_d
+        a = p.att
+        new[:, 3:6] = eta_d + a[:, 0] * err + a[:, 1] * eta_dot
+        new[:, 9:12] = a[:, 2] * err + a[:, 3] * eta_dot
+    new[contact, 5] = 0.0
+    new[contact, 11] = 0.0
+    return new
+
+
+def reference_aux(p, x0, ref, space, lo, hi):
+    """The auxiliary controller of Sec. V-A-4 rolled out with reference_predict (one sample)."""
+    x = x0[None, :].copy()
+    out = np.empty((p.T, 4))
+    g, m = p.g, p.m
+    for j in range(p.T):
+        xj = x[0]
+        mu = -p.k_xi * (xj[0:3] - ref[j, 0:3]) - p.k_xi_dot * (xj[6:9] - ref[j, 3:6])
+        if space == FLIGHT_SPACE:
+            n = np.sqrt(mu[0] ** 2 + mu[1] ** 2 + (mu[2] + g) ** 2)
+            u = [m * n, 0.0, np.arctan(mu[0] / (mu[2] + g)), np.arcsin(np.clip(-mu[1] / n, -1, 1))]
+        else:
+            # heading along the horizontal demand (reverse when it lies behind), pitch along it
+            psi = xj[3]
+            turn = 0.0
+            if np.hypot(mu[0], mu[1]) > STEER_DEADBAND:
+                turn = np.angle(np.exp(1j * (np.arctan2(mu[1], mu[0]) - psi)))
+                turn = turn - np.pi if turn > np.pi / 2 else (turn + np.pi if turn < -np.pi / 2 else turn)
+            fwd = np.cos(psi) * mu[0] + np.sin(psi) * mu[1]
+            n = np.sqrt(mu[0] ** 2 + mu[1] ** 2 + (mu[2] + g) ** 2)
+            u = [m * n, psi + turn, np.arctan(fwd / (mu[2] + g)), 0.0]
+        out[j] = np.clip(u, lo, hi)
+        x = reference_predict(p, x, out[j][None, :])
+    return out

@@ -1,0 +1,292 @@
+"""The planner: `Planner.plan(x, t, step)` is one MPPI step (paper Sec. V-A) over the kernels.
+
+select mode -> input space -> aux rollout -> sample around the priors -> roll out and score
+-> temperature -> softmax weights -> weighted update -> smooth -> shift (warm start).
+The numba kernels (sampling, rollouts, the update) are in kernels.py; this module holds the
+planner's memory and its orchestration.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from .prior import FLIGHT_SPACE, GROUND_SPACE, aux_rollout
+from .guide import make_reference
+from ..model.dynamics import (FLIGHT, GROUND_TOLERANCE, INSTANT_ATTITUDE, MODE_NAMES, select_mode,
+                              switch_altitude)
+from ..model.obstacles import pack_obstacles
+from .smoothing import SequenceSmoother
+from .temperature import TEMPERATURE_RULES, choose_temperature, softmax_weights  # noqa: F401
+from .kernels import (ANYTIME_CHUNK, ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, N_TERMS, N_WEIGHTS,
+                      TERM_NAMES, interleaved_blocks, noise_offsets, noise_pool,
+                      predict_trajectory, sample_inputs, score_samples, weighted_update)
+
+
+@dataclass
+class PlanResult:
+    """One planning step's output (all in the paper frame)."""
+    u: np.ndarray            # (4,) [f, psi_d, theta_d, phi_d] to apply now
+    mode: int                # eq. (4)
+    space: int               # GROUND_SPACE or FLIGHT_SPACE (eq. 11)
+    u_seq: np.ndarray        # (T, 4) the optimal sequence u*
+    trajectory: np.ndarray   # (T+1, 3) predicted positions of u*
+    stats: dict
+
+    @property
+    def f(self) -> float:
+        return float(self.u[0])
+
+    @property
+    def eta_d(self) -> np.ndarray:
+        return self.u[1:4].copy()
+
+
+class Planner:
+    """MPPI planner built once from the config; `plan()` then only computes.
+
+    State x (12,) = [xi, eta, xi_dot, eta_dot], t = the reference time (s since the run's start),
+    step = the planning-step index (selects the noise; replay passes the logged one).
+    threads: numba threads instead of planner.threads (0 = every core; same results either way).
+    """
+
+    def __init__(self, cfg, seed: int | None = None, threads: int | None = None):
+        p, v = cfg.planner, cfg.vehicle
+        self.cfg = cfg
+        self.K, self.k_aux, self.T, self.dt = p.K, p.k_aux, p.horizon, p.dt
+        self.lam = p.lambda_
+        self.seed = p.seed if seed is None else seed
+        self.z_switch = v.alpha * switch_altitude(v.d, v.l)
+        self.m, self.g = v.m, v.g
+        self.obstacles = pack_obstacles(cfg.scenario.obstacles, v.d, v.l, p.obstacle_margin)
+        self.reference = make_reference(cfg.scenario.start, cfg.scenario.goal, cfg.scenario, p,
+                                        self.obstacles)
+        sigma = np.asarray(p.sigma, dtype=float)
+        self.std = np.sqrt(sigma)
+        a = p.noise_corr
+        self.noise = np.array([*self.std, a, math.sqrt(1.0 - a * a)])  # score_block's noise
+        # a rebound slower than g dt would touch down again within one step: it rests instead
+        self.phys = np.array([v.m, v.g, v.e, p.dt, v.g * p.dt, *(self.lam / (2.0 * sigma)),
+                              1.0 / (v.m * v.g)])
+        self.w = np.concatenate([p.w_xi, p.w_xi_dot, p.w_xi_term, p.w_xi_dot_term, p.w_u,
+                                 [p.w_obs, p.w_energy], p.w_du]).astype(float)
+        assert len(self.w) == N_WEIGHTS
+        self.temperature = TEMPERATURE_RULES.index(p.temperature)
+        self.ess_target = p.ess_target * p.K
+        self.lam_bounds = (p.lambda_min, p.lambda_max)
+        self.lam_spread = p.lambda_spread
+        self.smoother = None
+        if p.smoothing_window:
+            self.smoother = SequenceSmoother(p.horizon, p.smoothing_window, p.smoothing_order,
+                                             history=p.smoothing_window // 2)
+        self.k_xi = np.asarray(cfg.aux.k_xi, dtype=float)
+        self.k_xi_dot = np.asarray(cfg.aux.k_xi_dot, dtype=float)
+        self.thrust = (p.thrust_min, p.thrust_max)
+        self.angle_max, self.yaw_step = p.angle_max, p.yaw_step_max
+        if p.attitude_model == "second_order":
+            self.att = attitude_transition(cfg.attitude.k_eta, cfg.attitude.k_eta_dot, p.dt)
+        else:
+            self.att = INSTANT_ATTITUDE.copy()
+        self.ft = np.float32 if p.precision == "float32" else np.float64   # the lanes' type
+        self.pool = noise_pool(self.seed, p.noise_pool)
+        self.span = p.noise_pool - 4 * self.T * LANES
+        self.K_pad = -(-self.K // LANES) * LANES
+        self._costs = np.empty(self.K_pad)
+        self._terms = np.empty((self.K_pad, N_TERMS))
+        self.block_order = interleaved_blocks(self.K_pad, self.k_aux)
+        self.min_blocks = max(1, int(math.ceil(ANYTIME_MIN_FRACTION * len(self.block_order))))
+        self.costs = self._costs[:self.K]
+        self.terms = self._terms[:self.K]
+        self.weights = np.empty(self.K)
+        self.u_aux = np.zeros((self.T, 4))
+        self.u_prev = np.zeros((self.T, 4))  # first warm start: no thrust, level (it rests)
+        self.space_prev = GROUND_SPACE
+        self.u_last = np.zeros(4)             # the planner's last command (rate term)
+        n_hist = self.smoother.history if self.smoother else 0
+        self.past = np.zeros((n_hist, 4))     # its last commands, oldest first (smoothing)
+        threads = p.threads if threads is None else threads
+        self.threads = min(threads, numba.config.NUMBA_NUM_THREADS) if threads else \
+            numba.config.NUMBA_NUM_THREADS
+
+    # -- the steps of one cycle -------------------------------------------------------------
+    def input_space(self, x):
+        mode = select_mode(x[2], self.z_switch)
+        return mode, (FLIGHT_SPACE if mode == FLIGHT else GROUND_SPACE)
+
+    def limits(self, x, space):
+        """Input bounds (4,) lo, hi; a component fixed by the input space has lo = hi = 0."""
+        a = self.angle_max
+        lo = np.array([self.thrust[0], x[3] - self.yaw_step, -a, -a])
+        hi = np.array([self.thrust[1], x[3] + self.yaw_step, a, a])
+        if space == FLIGHT_SPACE:
+            lo[1] = hi[1] = 0.0
+        else:
+            lo[3] = hi[3] = 0.0
+        return lo, hi
+
+    def set_reference(self, reference):
+        """Fly to another reference from the next plan() on (a goal given at run time); it needs
+        only sample(t) -> (len(t), 6) [xi_d, xi_dot_d]. The warm start is kept."""
+        self.reference = reference
+
+    def horizon_reference(self, t):
+        """(T+1, 7): [xi_d, xi_dot_d] at the horizon's steps and 1 where xi_d is on the ground."""
+        ref = self.reference.sample(t + self.dt * np.arange(self.T + 1))
+        return np.column_stack([ref, ref[:, 2] <= GROUND_TOLERANCE]).astype(float)
+
+    def plan(self, x, t, step: int, deadline: float | None = None,
+             blocks: int | None = None) -> PlanResult:
+        """One planning step. Anytime planning: with `deadline` (a time.perf_counter() value) the
+        sample blocks are scored in `block_order`, ANYTIME_CHUNK at a time, until the deadline
+        (at least min_blocks); with `blocks` exactly that many (replay). By default all K.
+        stats["blocks_used"] and stats["samples_used"] say how many were used."""
+        t0 = time.perf_counter()
+        numba.set_num_threads(self.threads)  # per calling thread; the result does not depend on it
+        x = np.asarray(x, dtype=float).copy()
+        mode, space = self.input_space(x)
+        if mode == 0:  # O-Ground: the state lies on the constraint manifold
+            x[2] = 0.0
+            x[8] = max(x[8], 0.0)
+        lo, hi = self.limits(x, space)
+        ref = self.horizon_reference(t)
+        u_prev = np.clip(near_yaw(self.u_prev, x[3]), lo, hi)
+        u_last = near_yaw(self.u_last, x[3])
+        aux_rollout(x, ref, self.k_xi, self.k_xi_dot, space, self.att, self.m, self.g, self.phys[2],
+                    self.dt, self.phys[4], lo, hi, self.u_aux)
+        offsets = noise_offsets(self.seed, step, self.K_pad, self.span)
+        args = (x, space, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, u_last,
+                lo, hi, ref, self.w, self.obstacles, self.phys, self.att, self._costs, self._terms)
+        n_blocks = len(self.block_order) if blocks is None else int(blocks)
+        if deadline is None or blocks is not None:
+            score_samples(*args, self.block_order[:n_blocks], self.ft)
+        else:
+            n_blocks = 0
+            while n_blocks < len(self.block_order) and (
+                    n_blocks < self.min_blocks or time.perf_counter() < deadline):
+                chunk = self.block_order[n_blocks:n_blocks + ANYTIME_CHUNK]
+                score_samples(*args, chunk, self.ft)
+                n_blocks += len(chunk)
+        used = self._used_samples(n_blocks)
+        costs = self.costs if used is None else self.costs[used]
+        lam = choose_temperature(costs, self.temperature, self.lam, self.ess_target * len(costs)
+                                 / self.K, self.lam_spread, *self.lam_bounds)
+        if used is None:
+            cmin = softmax_weights(self.costs, lam, self.weights)
+        else:  # the samples not scored get weight 0 exactly (the update skips them)
+            w_used = np.empty(len(costs))
+            cmin = softmax_weights(costs, lam, w_used)
+            self.weights[:] = 0.0
+            self.weights[used] = w_used
+        u_star = np.empty((self.T, 4))
+        weighted_update(self.weights, self.u_aux, u_prev, self.k_aux, self.pool, offsets,
+                        self.noise, lo, hi, u_star, self.ft)
+        self._drawn = (u_prev, offsets, lo, hi)
+        if self.smoother is not None:
+            u_star = np.clip(self.smoother(near_yaw(self.past, x[3]), u_star), lo, hi)
+        self.u_prev = shift(u_star)
+        self.space_prev = space
+        self.u_last = u_star[0].copy()
+        if len(self.past):
+            self.past = np.concatenate([self.past[1:], u_star[:1]])
+        traj = predict_trajectory(x, space, u_star, self.phys, self.att)
+        terms = self.terms if used is None else self.terms[used]
+        best_row = terms[int(np.argmin(costs))]
+        stats = {
+            "min_cost": float(cmin),
+            "mean_cost": float(costs.mean()),
+            "ess": float(1.0 / np.sum(self.weights ** 2)),
+            "lambda": float(lam),
+            "blocks_used": n_blocks,
+            "samples_used": len(costs),
+            "collide_frac": float(np.mean(terms[:, COLLISION_TERM] > 0.0)),
+            "aux_weight": float(self.weights[:self.k_aux].sum()),
+            "cost_terms": {n: float(best_row[i]) for i, n in enumerate(TERM_NAMES)},
+            "plan_ms": 1e3 * (time.perf_counter() - t0),
+        }
+        return PlanResult(u_star[0].copy(), mode, space, u_star, traj, stats)
+
+    def scored_inputs(self) -> np.ndarray:
+        """(K, T, 4): every sample's inputs in the last plan(), drawn again (tests, analysis)."""
+        u_prev, offsets, lo, hi = self._drawn
+        out = np.empty((self.K, self.T, 4))
+        for k in range(self.K):
+            sample_inputs(self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, lo, hi,
+                          k, out[k], self.ft)
+        return out
+
+    def _used_samples(self, n_blocks):
+        """Indices (ascending) of the samples of the first n_blocks blocks, or None for all."""
+        if n_blocks >= len(self.block_order):
+            return None
+        blocks = np.sort(self.block_order[:n_blocks])
+        idx = (blocks[:, None] * LANES + np.arange(LANES)[None, :]).ravel()
+        return idx[idx < self.K]
+
+    def _memory(self):
+        return self.u_prev.copy(), self.space_prev, self.u_last.copy(), self.past.copy()
+
+    def warmup(self):
+        """Compile (or load from numba's cache) every kernel with one throwaway step; the warm
+        start is restored, so the first real step is unaffected."""
+        saved = self._memory()
+        for z in (0.0, 1.0):  # both input spaces
+            x = np.zeros(12)
+            x[2] = z
+            self.plan(x, 0.0, 0)
+        self.u_prev, self.space_prev, self.u_last, self.past = saved
+
+    def warm_start_crc(self) -> int:
+        """A checksum of the planner's memory (warm start, last commands), logged so a replay can
+        tell where it diverged."""
+        import zlib
+        memory = np.concatenate([self.u_prev.ravel(), self.u_last, self.past.ravel()])
+        return zlib.crc32(np.ascontiguousarray(memory).tobytes())
+
+
+def attitude_transition(k_eta, k_eta_dot, dt):
+    """(3, 5) rows [a00, a01, a10, a11, 0] with [[a00, a01], [a10, a11]] = expm([[0, 1], [-k, -kd]] dt).
+
+    For a constant target eta_d, e = eta - eta_d and eta_dot evolve as [e, eta_dot]' = A [e, eta_dot]
+    under the attitude law's closed loop eta_dd = -k e - kd eta_dot.
+    """
+    out = np.zeros((3, 5))
+    for i, (k, kd) in enumerate(zip(k_eta, k_eta_dot)):
+        out[i, 0:4] = expm2(np.array([[0.0, 1.0], [-k, -kd]]) * dt).ravel()
+    return out
+
+
+def expm2(A):
+    """Matrix exponential of a small matrix: scaling and squaring with a Taylor series."""
+    s = max(0, int(np.ceil(np.log2(max(np.abs(A).sum(), 1e-300)))) + 1)
+    B = A / 2.0 ** s
+    E = np.eye(len(A))
+    term = np.eye(len(A))
+    for n in range(1, 20):
+        term = term @ B / n
+        E = E + term
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
+def near_yaw(u, psi):
+    """u (..., 4) with its yaw column moved by whole turns to within pi of psi: the planner's
+    remembered commands and the measured yaw may lie on either side of the +-pi wrap."""
+    u = np.array(u, dtype=float)
+    u[..., 1] = psi + (u[..., 1] - psi + math.pi) % (2.0 * math.pi) - math.pi
+    return u
+
+
+def shift(u):
+    """Warm start: drop the applied input, repeat the last one."""
+    out = np.empty_like(u)
+    out[:-1] = u[1:]
+    out[-1] = u[-1]
+    return out
+
+
+def mode_name(mode: int) -> str:
+    return MODE_NAMES[mode]

@@ -1,0 +1,1 @@
+"""The command-line tools built on the rest: sim, bench, sweep, identify, goal, in-process harnesses."""

@@ -1,0 +1,386 @@
+"""`twdrone identify LOG.mcap [--json]`: what the planner must assume about a vehicle, from a log.
+
+Only the logged commands (what went out on the wire: eta_d, thrust_norm) and telemetry (the state
+the loop measured, before any latency prediction) are used, so a real flight's log works as well
+as a SITL's. Estimates:
+
+- per attitude axis (eta = [psi, theta, phi]): the planner's second-order model
+  eta_dd = -k_eta (eta - eta_d(t - delay)) - k_eta_dot eta_dot, with the command held over each
+  cycle. Fitted by simulation error: from the measured state at every other cycle, the model is
+  run WINDOW cycles ahead through the logged commands and compared with the measured angle; the
+  goodness of fit is R^2 against "the angle stays where it was" over the same windows. One delay
+  for all axes (the telemetry's age and the vehicle's lag are common to them), searched on a grid
+  and refined; k_eta, k_eta_dot per axis by Nelder-Mead in log space from the best of a coarse
+  grid. The model's angular acceleration is limited to vehicle.torque_max / J (the torque
+  limit: large steps saturate, and a linear fit would read that as softer gains). Roll is
+  fitted in flight only (the ground holds it at 0);
+- thrust_scale (in flight): over windows of THRUST_WINDOW cycles, the change of vertical velocity
+  plus g t is regressed on the integral of thrust_norm * thrust_max * cos(theta) cos(phi) / m
+  (the config's m: a mass error shows up as a scale), with its own delay searched on a grid;
+  R^2 is against "the vertical velocity does not change";
+- delay_s: the attitude fit's delay (the thrust fit's when no attitude axis is excited).
+
+An axis whose command hardly moves (range below MIN_RANGE) or whose fit explains too little
+(R^2 below MIN_R2) is refused, by name; so is the thrust scale without enough flight. The TOML
+fragment then keeps the logged config's value for it, with a comment, and the command exits 2.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+import numpy as np
+from numba import njit
+
+from ..errors import LogError
+from ..planner.planner import expm2
+from ..evidence.replay import load_log, rebuild_config
+
+AXES = ("psi", "theta", "phi")
+AXIS_NAMES = {"psi": "yaw", "theta": "pitch", "phi": "roll"}
+WINDOW = 20               # cycles each attitude prediction runs ahead
+STRIDE = 2                # cycles between window starts
+THRUST_WINDOW = 10        # cycles per vertical-velocity window
+MIN_RANGE = math.radians(2.0)   # rad: an axis's command must span at least this (5..95 %)
+MIN_R2 = 0.5
+MIN_FLIGHT_WINDOWS = 5
+AIRBORNE_Z = 0.03         # m: measured altitude above which a sample counts as in flight
+DELAYS = np.arange(0.0, 0.1501, 0.01)
+
+
+class IdentifyError(LogError):
+    """The log cannot be identified at all (too short, no usable cycles)."""
+
+
+# ----------------------------------------------------------------------------- the data
+def log_arrays(cycles, thrust_max):
+    """(t, x (N, 12) measured, eta_d (N, 3), f (N,) N on the wire) of the cycles with a finite
+    measured state and a command, in order."""
+    t, xs, eta_d, f = [], [], [], []
+    for rec in cycles:
+        st = rec.get("measured") or rec.get("state")
+        cmd = rec.get("command")
+        if not st or not cmd or rec.get("t_sim") is None:
+            continue
+        try:
+            x = np.concatenate([st["xi"], st["eta"], st["xi_dot"], st["eta_dot"]]).astype(float)
+            u = np.array(cmd["eta_d"], dtype=float)
+            thrust = float(cmd["thrust_norm"]) * thrust_max
+        except (KeyError, TypeError, ValueError):
+            continue
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u)) and math.isfinite(thrust)):
+            continue
+        t.append(float(rec["t_sim"]))
+        xs.append(x)
+        eta_d.append(u)
+        f.append(thrust)
+    if len(t) < WINDOW + 2:
+        raise IdentifyError(f"only {len(t)} usable cycles in the log; at least {WINDOW + 2} needed")
+    return np.array(t), np.array(xs), np.array(eta_d), np.array(f)
+
+
+def contiguous_starts(t, dt, length, ok=None):
+    """Start indices n of windows [n, n + length] of evenly spaced samples (and ok[n..n+length])."""
+    n = len(t)
+    even = np.abs(np.diff(t) - dt) < 0.25 * dt
+    starts = []
+    for i in range(0, n - length, 1):
+        if even[i:i + length].all() and (ok is None or ok[i:i + length + 1].all()):
+            starts.append(i)
+    return np.array(starts, dtype=np.int64)
+
+
+# ----------------------------------------------------------------------------- attitude
+@njit(cache=True)
+def window_errors(angle, rate, command, starts, window, sub, j, A, a_max):
+    """(SSE of the model's predicted angle, SS of "it stays put") over the windows.
+
+    The model runs in `sub` steps per cycle (A: its exact transition over one), the input of
+    step q being the command of the cycle j steps earlier (the delay); its angular acceleration
+    is limited to +-a_max (the vehicle's torque limit): where -k e - kd e_dot would exceed it,
+    the step is taken at the limit instead.
+    """
+    sse = 0.0
+    ss0 = 0.0
+    h = 1.0 / sub  # in cycles; A, the acceleration limit and the rates are per cycle^2 below
+    for s in starts:
+        e0 = angle[s]
+        e1 = rate[s]
+        for c in range(window):
+            n = s + c
+            for q in range(sub):
+                idx = (n * sub + q - j) // sub
+                u = command[max(idx, 0)]
+                acc = A[2] * (e0 - u) + A[3] * e1  # -k e - kd e_dot (per cycle^2)
+                if acc > a_max or acc < -a_max:
+                    sat = a_max if acc > 0.0 else -a_max
+                    e0 += e1 * h + 0.5 * sat * h * h
+                    e1 += sat * h
+                else:
+                    a = e0 - u
+                    e0 = A[4] * a + A[5] * e1 + u
+                    e1 = A[6] * a + A[7] * e1
+            d = e0 - angle[n + 1]
+            sse += d * d
+            d0 = angle[s] - angle[n + 1]
+            ss0 += d0 * d0
+    return sse, ss0
+
+
+SUB = 20  # model steps per cycle (1 ms at 50 Hz)
+
+
+def attitude_cost(params, angle, rate, command, starts, dt, delay, a_max):
+    """Windowed (SSE, SS0) for params = [log k, log kd]; time in cycles inside the kernel."""
+    k, kd = math.exp(params[0]), math.exp(params[1])
+    kc, kdc = k * dt * dt, kd * dt  # per cycle^2, per cycle
+    T = expm2(np.array([[0.0, 1.0], [-kc, -kdc]]) / SUB).ravel()
+    A = np.array([0.0, 0.0, -kc, -kdc, T[0], T[1], T[2], T[3]])
+    j = int(round(delay / dt * SUB))
+    return window_errors(angle, rate * dt, command, starts, WINDOW, SUB, j, A, a_max * dt * dt)
+
+
+def nelder_mead(fun, x0, step=0.5, iters=200, tol=1e-9):
+    """Minimise fun over R^n (small n) by Nelder-Mead; returns (x, f(x))."""
+    n = len(x0)
+    pts = [np.array(x0, dtype=float)]
+    for i in range(n):
+        p = np.array(x0, dtype=float)
+        p[i] += step
+        pts.append(p)
+    vals = [fun(p) for p in pts]
+    for _ in range(iters):
+        order = np.argsort(vals)
+        pts = [pts[i] for i in order]
+        vals = [vals[i] for i in order]
+        if abs(vals[-1] - vals[0]) <= tol * (abs(vals[0]) + 1e-300):
+            break
+        centroid = np.mean(pts[:-1], axis=0)
+        xr = centroid + (centroid - pts[-1])
+        fr = fun(xr)
+        if fr < vals[0]:
+            xe = centroid + 2.0 * (centroid - pts[-1])
+            fe = fun(xe)
+            pts[-1], vals[-1] = (xe, fe) if fe < fr else (xr, fr)
+        elif fr < vals[-2]:
+            pts[-1], vals[-1] = xr, fr
+        else:
+            xc = centroid + 0.5 * (pts[-1] - centroid)
+            fc = fun(xc)
+            if fc < vals[-1]:
+                pts[-1], vals[-1] = xc, fc
+            else:
+                for i in range(1, len(pts)):
+                    pts[i] = pts[0] + 0.5 * (pts[i] - pts[0])
+                    vals[i] = fun(pts[i])
+    best = int(np.argmin(vals))
+    return pts[best], vals[best]
+
+
+def fit_axis(angle, rate, command, starts, dt, delay, a_max=math.inf):
+    """Best (k, kd, R^2) of one axis for a given delay."""
+    def cost(p):
+        return attitude_cost(p, angle, rate, command, starts, dt, delay, a_max)[0]
+    grid = [(math.log(w * w), math.log(2.0 * z * w)) for w in (2.0, 4.0, 8.0, 16.0, 32.0)
+            for z in (0.4, 0.7, 1.0, 1.5, 2.5)]
+    x0 = min(grid, key=cost)
+    p, sse = nelder_mead(cost, x0)
+    ss0 = attitude_cost(p, angle, rate, command, starts, dt, delay, a_max)[1]
+    return math.exp(p[0]), math.exp(p[1]), 1.0 - sse / ss0 if ss0 > 0 else -math.inf
+
+
+def axis_signals(x, eta_d, i):
+    """(angle, rate, command) of axis i; yaw unwrapped, its command brought within pi of it."""
+    angle = x[:, 3 + i].copy()
+    command = eta_d[:, i].copy()
+    if i == 0:
+        angle = np.unwrap(angle)
+        command = angle + np.angle(np.exp(1j * (command - angle)))
+    return angle, x[:, 9 + i].copy(), command
+
+
+def identify_attitude(t, x, eta_d, dt, a_max=(math.inf,) * 3):
+    """{axis: (k, kd, r2) or reason string}, and the common delay (None when no axis is usable).
+    a_max: the angular-acceleration limit per eta axis (rad/s^2)."""
+    airborne = x[:, 2] > AIRBORNE_Z
+    contact_steady = np.concatenate([[True], airborne[1:] == airborne[:-1]])
+    usable = {}
+    out = {}
+    for i, name in enumerate(AXES):
+        angle, rate, command = axis_signals(x, eta_d, i)
+        ok = airborne if name == "phi" else contact_steady
+        starts = contiguous_starts(t, dt, WINDOW, ok)[::STRIDE]
+        sel = np.zeros(len(t), dtype=bool)
+        for s in starts:
+            sel[s:s + WINDOW + 1] = True
+        if len(starts) < 3:
+            out[name] = f"{AXIS_NAMES[name]} ({name}) has too few usable windows ({len(starts)})" + \
+                        (" in flight" if name == "phi" else "")
+            continue
+        span = np.percentile(command[sel], 95) - np.percentile(command[sel], 5)
+        if span < MIN_RANGE:
+            out[name] = (f"{AXIS_NAMES[name]} ({name}) is not excited: its command spans "
+                         f"{math.degrees(span):.2f} deg (5..95 %), at least "
+                         f"{math.degrees(MIN_RANGE):.1f} deg needed")
+            continue
+        usable[name] = (angle, rate, command, starts, a_max[i])
+    if not usable:
+        return out, None
+
+    def total(delay):
+        score = 0.0
+        fits = {}
+        for name, (angle, rate, command, starts, amax) in usable.items():
+            k, kd, r2 = fit_axis(angle, rate, command, starts, dt, delay, amax)
+            fits[name] = (k, kd, r2)
+            score += 1.0 - r2
+        return score, fits
+
+    scores = {float(d): total(float(d)) for d in DELAYS}
+    d0 = min(scores, key=lambda d: scores[d][0])
+    for d in np.arange(max(d0 - 0.008, 0.0), d0 + 0.0081, 0.002):
+        d = float(round(d, 6))
+        if d not in scores:
+            scores[d] = total(d)
+    delay = min(scores, key=lambda d: scores[d][0])
+    for name, (k, kd, r2) in scores[delay][1].items():
+        if r2 < MIN_R2:
+            out[name] = (f"{AXIS_NAMES[name]} ({name}): the second-order model explains too little "
+                         f"(R^2 {r2:.2f} < {MIN_R2})")
+        else:
+            out[name] = (k, kd, r2)
+    return out, delay
+
+
+# ----------------------------------------------------------------------------- thrust
+def identify_thrust(t, x, f, dt, m, g):
+    """(scale, r2, delay, seconds of flight) or a reason string."""
+    airborne = x[:, 2] > AIRBORNE_Z
+    starts = contiguous_starts(t, dt, THRUST_WINDOW + 3, airborne)
+    if len(starts) < MIN_FLIGHT_WINDOWS:
+        return (f"thrust_scale needs at least {MIN_FLIGHT_WINDOWS} windows of "
+                f"{THRUST_WINDOW * dt:.2f} s in flight (found {len(starts)})")
+    tilt = np.cos(x[:, 4]) * np.cos(x[:, 5])
+    vz = x[:, 8]
+    best = None
+    for delay in DELAYS:
+        j, r = int(delay // dt), (delay - dt * int(delay // dt)) / dt
+        a, b = [], []
+        for s in starts:
+            s0 = s + 3  # room for the delay's older commands
+            n = np.arange(s0, s0 + THRUST_WINDOW)
+            cmd = (r * f[np.maximum(n - j - 1, 0)] + (1.0 - r) * f[np.maximum(n - j, 0)])
+            a.append(np.sum(cmd * tilt[n]) * dt / m)
+            b.append(vz[s0 + THRUST_WINDOW] - vz[s0] + g * THRUST_WINDOW * dt)
+        a, b = np.array(a), np.array(b)
+        scale = float(a @ b / (a @ a))
+        dv = b - g * THRUST_WINDOW * dt
+        sse = float(np.sum((b - scale * a) ** 2))
+        r2 = 1.0 - sse / float(np.sum(dv ** 2)) if np.sum(dv ** 2) > 0 else -math.inf
+        if best is None or sse < best[0]:
+            best = (sse, scale, r2, float(delay))
+    _, scale, r2, delay = best
+    if r2 < MIN_R2:
+        return f"thrust_scale: the fit explains too little of the vertical motion (R^2 {r2:.2f} < {MIN_R2})"
+    return scale, r2, delay, float(np.sum(airborne) * dt)
+
+
+# ----------------------------------------------------------------------------- the whole
+def identify_cycles(cycles, cfg) -> dict:
+    """The estimates of a run's cycle records (see the module docstring) as one dict."""
+    dt = cfg.planner.dt
+    t, x, eta_d, f = log_arrays(cycles, cfg.vehicle.thrust_max)
+    # the torque limit as an angular-acceleration limit per eta axis: psi ~ z, theta ~ y, phi ~ x
+    v = cfg.vehicle
+    a_max = tuple(v.torque_max[b] / v.J[b] for b in (2, 1, 0))
+    att, delay = identify_attitude(t, x, eta_d, dt, a_max)
+    thrust = identify_thrust(t, x, f, dt, cfg.vehicle.m, cfg.vehicle.g)
+    refused = {}
+    k_eta, k_eta_dot, r2s = [], [], []
+    for name in AXES:
+        v = att[name]
+        if isinstance(v, str):
+            refused[name] = v
+            k_eta.append(None), k_eta_dot.append(None), r2s.append(None)
+        else:
+            k_eta.append(v[0]), k_eta_dot.append(v[1]), r2s.append(v[2])
+    if isinstance(thrust, str):
+        refused["thrust_scale"] = thrust
+        scale = thrust_r2 = thrust_delay = None
+        flight_s = float(np.sum(x[:, 2] > AIRBORNE_Z) * dt)
+    else:
+        scale, thrust_r2, thrust_delay, flight_s = thrust
+    if delay is None:
+        delay = thrust_delay
+    if delay is None:
+        refused["delay_s"] = "no attitude axis and no thrust fit to measure a delay from"
+    else:  # real time: the loop already predicts over the telemetry's age and the planning time
+        delay = max(delay - measured_latency(cycles, cfg), 0.0)
+    return {
+        "k_eta": k_eta, "k_eta_dot": k_eta_dot, "thrust_scale": scale, "delay_s": delay,
+        "fit": {"attitude_r2": r2s, "thrust_r2": thrust_r2, "thrust_delay_s": thrust_delay},
+        "refused": refused,
+        "samples": {"cycles": int(len(t)), "duration_s": float(t[-1] - t[0]), "flight_s": flight_s},
+    }
+
+
+def measured_latency(cycles, cfg) -> float:
+    """Median of the latency the loop measured and compensated itself (real time; 0 in lockstep):
+    the logged latency_s less the model.delay_s it included."""
+    lat = [r["latency_s"] - cfg.model.delay_s for r in cycles
+           if isinstance(r.get("latency_s"), (int, float)) and r.get("replay") is not None]
+    return max(float(np.median(lat)), 0.0) if lat else 0.0
+
+
+def identify_log(path) -> tuple[dict, object]:
+    run = load_log(path)
+    cfg = rebuild_config(run)
+    return identify_cycles(run.cycles, cfg), cfg
+
+
+def _num(v, spec=".4g"):
+    return format(v, spec)
+
+
+def toml_fragment(result: dict, cfg, source: str = "") -> str:
+    """A config fragment to paste: [attitude] gains and [model] thrust_scale, delay_s. What was
+    refused keeps the logged config's value, with a comment saying why."""
+    refused = result["refused"]
+    k = [v if v is not None else cfg.attitude.k_eta[i] for i, v in enumerate(result["k_eta"])]
+    kd = [v if v is not None else cfg.attitude.k_eta_dot[i] for i, v in enumerate(result["k_eta_dot"])]
+    r2 = ["-" if v is None else f"{v:.3f}" for v in result["fit"]["attitude_r2"]]
+    s = result["samples"]
+    lines = [f"# twdrone identify {source}: {s['cycles']} cycles, {s['duration_s']:.1f} s, "
+             f"{s['flight_s']:.1f} s in flight",
+             "[attitude]",
+             f"k_eta = [{', '.join(_num(v) for v in k)}]          # [psi, theta, phi]; fit R^2 "
+             + " ".join(r2),
+             f"k_eta_dot = [{', '.join(_num(v) for v in kd)}]"]
+    for name in AXES:
+        if name in refused:
+            lines.append(f"# {name}: kept the logged config's value: {refused[name]}")
+    lines.append("")
+    lines.append("[model]")
+    if result["thrust_scale"] is None:
+        lines.append(f"thrust_scale = {_num(cfg.model.thrust_scale)}   # kept: {refused['thrust_scale']}")
+    else:
+        lines.append(f"thrust_scale = {result['thrust_scale']:.4f}     # fit R^2 "
+                     f"{result['fit']['thrust_r2']:.3f} (vertical velocity in flight)")
+    if result["delay_s"] is None:
+        lines.append(f"delay_s = {_num(cfg.model.delay_s)}   # kept: {refused['delay_s']}")
+    else:
+        lines.append(f"delay_s = {result['delay_s']:.3f}          # command to response, beyond the "
+                     "telemetry's measured age")
+    return "\n".join(lines) + "\n"
+
+
+def main_identify(args) -> int:
+    result, cfg = identify_log(args.log)
+    if args.json:
+        print(json.dumps(result, allow_nan=False))
+    else:
+        print(toml_fragment(result, cfg, args.log), end="")
+    for name, why in result["refused"].items():
+        print(f"identify: refused {name}: {why}", file=sys.stderr)
+    return 2 if result["refused"] else 0
