@@ -27,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from twdrone_mav.evidence.log import McapLogger  # noqa: E402
+from twdrone_mav.evidence.writer import McapLogger  # noqa: E402
 from twdrone_mav.settings import load_config  # noqa: E402
 
 

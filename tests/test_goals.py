@@ -24,7 +24,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from twdrone_mav.model import frames
 from twdrone_mav.control.goals import GoalRequest, is_current, reference_to, refusal
 from twdrone_mav.link.connection import POSITION_ONLY, Link
-from twdrone_mav.evidence.log import McapLogger, read_cycles
+from twdrone_mav.evidence.reader import read_cycles
+from twdrone_mav.evidence.writer import McapLogger
 from twdrone_mav.control.loop import CompanionLoop
 from twdrone_mav.planner.planner import Planner
 from twdrone_mav.settings import load_config

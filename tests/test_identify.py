@@ -127,7 +127,7 @@ def test_sitl_flight_with_thrust_scale_0_9(cfg):
 
 def test_cli_on_a_logged_run(cfg, tmp_path, capsys):
     from twdrone_mav.cli import main
-    from twdrone_mav.evidence.log import McapLogger
+    from twdrone_mav.evidence.writer import McapLogger
     recs = synthetic_cycles(cfg, np.full(3, 150.0), np.full(3, 20.0), delay=0.03, scale=0.8, n=400)
     path = tmp_path / "log.mcap"
     logger = McapLogger(path, cfg.to_dict(), {}, cfg.scenario.obstacles).start()

@@ -22,7 +22,7 @@ from websockets.sync.client import connect  # the test extra has websockets and 
 
 from twdrone_mav.evidence import foxglove as fg
 from twdrone_mav.evidence.live import LiveError, LiveView, cycle_messages, parse_live
-from twdrone_mav.evidence.log import CYCLE_SCHEMA
+from twdrone_mav.evidence.schema import CYCLE_SCHEMA
 from twdrone_mav.settings import load_config
 
 CLI = [sys.executable, "-m", "twdrone_mav.cli"]

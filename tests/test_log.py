@@ -20,8 +20,10 @@ from mcap.writer import Writer
 from log_synthetic import make_record, mavlink_packets
 from twdrone_mav.evidence import foxglove as fg
 from twdrone_mav.errors import LogError
-from twdrone_mav.evidence.log import (CYCLE_SCHEMA, MAVLINK_SCHEMA, McapLogger, read_config,
-                                      read_cycles, read_log, read_metadata, repair_log)
+from twdrone_mav.evidence.reader import read_config, read_cycles, read_log, read_metadata
+from twdrone_mav.evidence.repair import repair_log
+from twdrone_mav.evidence.schema import CYCLE_SCHEMA, MAVLINK_SCHEMA
+from twdrone_mav.evidence.writer import McapLogger
 from twdrone_mav.model.dynamics import rotation
 from twdrone_mav.evidence.plots import (_arrays, _attitude, _position, _thrust, main_plot,
                                         write_plots)
@@ -304,7 +306,7 @@ def test_full_queue_drops_and_counts_instead_of_blocking(tmp_path, cfg, caplog):
     assert 5 <= sum(mav_ok) <= 7 and 1 <= sum(cyc_ok) <= 3
     assert sum(mav_ok) + sum(cyc_ok) <= 9
     release.set()
-    with caplog.at_level("WARNING", logger="twdrone_mav.evidence.log"):
+    with caplog.at_level("WARNING", logger="twdrone_mav.evidence.writer"):
         stats = logger.close()
     assert stats["cycles_written"] == sum(cyc_ok) and stats["cycles_dropped"] == 40 - sum(cyc_ok)
     assert stats["mavlink_dropped"] == 20 - sum(mav_ok) and stats["dropped"] > 0
@@ -346,7 +348,7 @@ _CHILD = r"""
 import sys, time
 sys.path.insert(0, {tests!r})
 from log_synthetic import make_record, mavlink_packets
-from twdrone_mav.evidence.log import McapLogger
+from twdrone_mav.evidence.writer import McapLogger
 from twdrone_mav.settings import load_config
 cfg = load_config()
 logger = McapLogger({path!r}, cfg.to_dict(), {{}}, cfg.scenario.obstacles, flush_interval=0.1,

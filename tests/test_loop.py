@@ -33,7 +33,7 @@ from polling import wait_until
 from twdrone_mav.control import loop as loop_module
 from twdrone_mav.errors import LinkError, LinkTimeout, LogError
 from twdrone_mav.link.connection import Link, StateSample
-from twdrone_mav.evidence.log import read_cycles
+from twdrone_mav.evidence.reader import read_cycles
 from twdrone_mav.control.loop import SAFE_THRUST_FRACTION, TELEMETRY_LOST_S, CompanionLoop
 from twdrone_mav.settings import load_config
 from twdrone_mav.tools.sim import stop_process

@@ -19,7 +19,9 @@ from childenv import LOCKSTEP_ARGS, untraced_env
 from inprocess import DrivingVehicle, FakeClock, realtime_loop, small_config
 from twdrone_mav.cli import main as cli_main
 from twdrone_mav.errors import LogError
-from twdrone_mav.evidence.log import McapLogger, read_cycles, repair_log
+from twdrone_mav.evidence.reader import read_cycles
+from twdrone_mav.evidence.repair import repair_log
+from twdrone_mav.evidence.writer import McapLogger
 from twdrone_mav.evidence.record import CYCLE_TOPIC
 from twdrone_mav.evidence.replay import (load_log, log_summary, logged_seed, missing_cycles,
                                          print_log_summary, print_report, rebuild_config,

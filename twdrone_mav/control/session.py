@@ -19,7 +19,7 @@ import numpy as np
 from .. import __version__
 from ..link.connection import Link
 from ..evidence.live import LiveView
-from ..evidence.log import McapLogger
+from ..evidence.writer import McapLogger
 from .loop import CompanionLoop
 from ..settings import load_config
 from ..evidence.quality import control_quality
@@ -87,7 +87,7 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
         summary["live"] = live_stats
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     if write_figures:
-        from ..evidence.log import read_cycles
+        from ..evidence.reader import read_cycles
         from ..evidence.plots import write_plots
         summary["plots"] = write_plots(read_cycles(log_path), cfg, out)
     return summary, out

@@ -8,11 +8,13 @@ takes the message time in integer nanoseconds and is a pure function of its argu
 from __future__ import annotations
 
 import json
+import math
 from importlib import resources
 
 import numpy as np
 
 from ..model.frames import euler_to_quaternion
+from .schema import PATH_TOPIC, POSE_TOPIC, REFERENCE_TOPIC, TF_TOPIC
 
 WORLD_FRAME = "world"
 BODY_FRAME = "base_link"
@@ -126,3 +128,29 @@ def poses_in_frame(positions, t_ns: int) -> dict:
     poses = [{"position": {"x": x, "y": y, "z": z}, "orientation": {"x": 0.0, "y": 0.0, "z": c, "w": w}}
              for (x, y, z), c, w in zip(p.tolist(), qz, qw)]
     return {"timestamp": time_msg(t_ns), "frame_id": WORLD_FRAME, "poses": poses}
+
+
+def _finite(v) -> bool:
+    """True for a sequence of finite ints and floats; False for None, NaN, inf or anything else."""
+    return v is not None and all(isinstance(c, (int, float)) and math.isfinite(c) for c in v)
+
+
+def from_cycle(rec: dict, t_ns: int, path_stride: int = 1):
+    """(topic, message) pairs of the Foxglove topics one cycle record (record.py) is drawn on.
+
+    A pose is left out when its vectors are missing or not finite. ``path_stride`` > 1 draws the
+    path from every path_stride-th planned position and the last one (the live view's thinning).
+    """
+    state = rec.get("state") or {}
+    xi, eta = state.get("xi"), state.get("eta")
+    if _finite(xi) and _finite(eta):
+        yield TF_TOPIC, frame_transform(xi, eta, t_ns)
+        yield POSE_TOPIC, pose_in_frame(xi, eta, t_ns)
+    xi_d = (rec.get("reference") or {}).get("xi_d")
+    if _finite(xi_d):
+        yield REFERENCE_TOPIC, pose_in_frame(xi_d, None, t_ns)
+    positions = (rec.get("plan") or {}).get("positions")
+    if positions is not None and len(positions) and all(_finite(p) for p in positions):
+        if path_stride > 1:
+            positions = positions[:-1:path_stride] + positions[-1:]
+        yield PATH_TOPIC, poses_in_frame(positions, t_ns)

@@ -1,7 +1,7 @@
 """The live view: a run's log topics served over the Foxglove WebSocket protocol while it flies.
 
 `twdrone sim/run --live HOST:PORT` starts Foxglove's own server (the foxglove-sdk package, extra
-`live`) and publishes, as JSON with the same schemas and topics as the MCAP log (log.py):
+`live`) and publishes, as JSON with the same schemas and topics as the MCAP log (schema.py):
 
     /scene/obstacles  foxglove.SceneUpdate     at the start, every SCENE_PERIOD_S and whenever a
                                                client subscribes to it (late joiners get them)
@@ -24,26 +24,23 @@ oldest messages, so no client can hold the publisher up either.
 from __future__ import annotations
 
 import collections
-import math
 import re
 import threading
 import time
 
 from . import foxglove as fg
 from ..errors import TwdroneError
-from .log import (CYCLE_SCHEMA, CYCLE_SCHEMA_NAME, PATH_TOPIC, POSE_TOPIC, REFERENCE_TOPIC,
-                  SCENE_TOPIC, TF_TOPIC, encode_json, t_ns)
 from ..model.obstacles import inflation
+from .encoding import encode_json, t_ns
 from .record import CYCLE_TOPIC
+from .schema import CYCLE_SCHEMA, CYCLE_SCHEMA_NAME, FOXGLOVE_TOPICS, SCENE_TOPIC
 
 SCENE_PERIOD_S = 1.0
 RATE_HZ = 25.0            # records sent per second at most
 PATH_STRIDE = 4           # every 4th point of the planned path (4 cm apart at 0.5 m/s), and the last
 POLL_INTERVAL_S = 0.005
 QUEUE_SIZE = 64           # records; about 1.3 s at 50 Hz
-_TOPICS = {SCENE_TOPIC: "foxglove.SceneUpdate", TF_TOPIC: "foxglove.FrameTransform",
-           POSE_TOPIC: "foxglove.PoseInFrame", REFERENCE_TOPIC: "foxglove.PoseInFrame",
-           PATH_TOPIC: "foxglove.PosesInFrame", CYCLE_TOPIC: CYCLE_SCHEMA_NAME}
+_TOPICS = {**FOXGLOVE_TOPICS, CYCLE_TOPIC: CYCLE_SCHEMA_NAME}
 
 
 class LiveError(TwdroneError):
@@ -58,25 +55,11 @@ def parse_live(text: str) -> tuple[str, int]:
     return m.group(1) or "127.0.0.1", int(m.group(2))
 
 
-def _finite(v) -> bool:
-    return v is not None and all(isinstance(c, (int, float)) and math.isfinite(c) for c in v)
-
-
 def cycle_messages(rec: dict, t: int):
     """(topic, message) pairs of one cycle record: the log's Foxglove topics, and the record
     without its planned path (sent on /planner/path; the log keeps it in the record)."""
     yield CYCLE_TOPIC, {k: v for k, v in rec.items() if k != "plan"}
-    state = rec.get("state") or {}
-    xi, eta = state.get("xi"), state.get("eta")
-    if _finite(xi) and _finite(eta):
-        yield TF_TOPIC, fg.frame_transform(xi, eta, t)
-        yield POSE_TOPIC, fg.pose_in_frame(xi, eta, t)
-    xi_d = (rec.get("reference") or {}).get("xi_d")
-    if _finite(xi_d):
-        yield REFERENCE_TOPIC, fg.pose_in_frame(xi_d, None, t)
-    positions = (rec.get("plan") or {}).get("positions")
-    if positions and all(_finite(p) for p in positions):
-        yield PATH_TOPIC, fg.poses_in_frame(positions[:-1:PATH_STRIDE] + positions[-1:], t)
+    yield from fg.from_cycle(rec, t, PATH_STRIDE)
 
 
 class LiveView:

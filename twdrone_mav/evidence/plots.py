@@ -18,6 +18,8 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
+from ..model.obstacles import inflation as obstacle_inflation
+
 MODES = ("O-Ground", "N-Ground", "Flight")
 MODE_COLORS = {"O-Ground": "tab:blue", "N-Ground": "tab:orange", "Flight": "tab:red"}
 _AXES = "xyz"
@@ -25,7 +27,7 @@ _AXES = "xyz"
 
 def main_plot(args) -> int:
     """``twdrone plot LOG.mcap [--out DIR]``: writes the figures beside the log (or in DIR)."""
-    from .log import read_config, read_cycles
+    from .reader import read_config, read_cycles
 
     records = read_cycles(args.log)
     config = read_config(args.log)
@@ -75,7 +77,7 @@ def _scene(src):
     scenario = _get(src, "scenario") or {}
     vehicle = _get(src, "vehicle") or {}
     d, l = _get(vehicle, "d"), _get(vehicle, "l")
-    inflation = 0.5 * math.hypot(d, l) if d is not None and l is not None else 0.0
+    inflation = obstacle_inflation(d, l) if d is not None and l is not None else 0.0
     return list(_get(scenario, "obstacles", ()) or ()), scenario, inflation
 
 

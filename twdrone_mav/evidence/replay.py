@@ -34,7 +34,8 @@ import numpy as np
 
 from ..errors import LogError
 from ..control.goals import reference_to
-from .log import log_is_complete, read_log, repair_log
+from .reader import log_is_complete, read_log
+from .repair import repair_log
 from ..settings import ConfigError, config_from_dict
 from .record import CYCLE_TOPIC, state_from_dict
 from ..planner.reference import goal_reached

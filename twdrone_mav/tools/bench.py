@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from ..evidence.stats import percentiles
 from ..planner.planner import Planner
 from ..planner.oracle import reference_step
 from ..settings import load_config
@@ -89,11 +90,11 @@ def time_reference(K, T, repeats):
 
 def _row(impl, K, T, times):
     ms = 1e3 * np.asarray(times)
-    p50 = float(np.percentile(ms, 50))
+    p = percentiles(ms, (10, 50, 90, 99))
     return {"impl": impl, "K": K, "T": T, "min_ms": round(float(ms.min()), 3),
-            "p50_ms": round(p50, 3), "p99_ms": round(float(np.percentile(ms, 99)), 3),
-            "spread": round(float(np.percentile(ms, 90) / np.percentile(ms, 10)), 3),
-            "ns_per_sample_step": round(p50 * 1e6 / (K * T), 2), "repeats": len(times)}
+            "p50_ms": round(p["p50"], 3), "p99_ms": round(p["p99"], 3),
+            "spread": round(p["p90"] / p["p10"], 3),
+            "ns_per_sample_step": round(p["p50"] * 1e6 / (K * T), 2), "repeats": len(times)}
 
 
 def run_bench(repeats=30, quick=False, threads=0, precision="float64"):

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..evidence.stats import percentiles
 from ..settings import ConfigError, load_config
 
 ROW_KEYS = ("reached_goal", "final_distance_m", "collided", "collisions", "min_clearance_m",
@@ -102,8 +103,7 @@ def _run_in_process(job, overrides) -> dict:
             "collided": r.collisions > 0, "collisions": r.collisions,
             "min_clearance_m": r.min_clearance, "max_altitude_m": r.max_altitude,
             "flight_time_s": r.flight_time, "cycles": r.cycles,
-            "plan_ms": {"p50": float(np.median(plan)), "p99": float(np.percentile(plan, 99)),
-                        "max": float(plan.max())}, **r.quality}
+            "plan_ms": {**percentiles(plan), "max": float(plan.max())}, **r.quality}
 
 
 def _run_mavlink(job, overrides) -> dict:
