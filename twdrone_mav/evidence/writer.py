@@ -225,7 +225,7 @@ class McapLogger:
                                        for k, v in self._metadata.items()})
         schemas = {CYCLE_SCHEMA_NAME: json.dumps(CYCLE_SCHEMA).encode(),
                    MAVLINK_SCHEMA_NAME: json.dumps(MAVLINK_SCHEMA).encode()}
-        for name in set(FOXGLOVE_TOPICS.values()):
+        for name in sorted(set(FOXGLOVE_TOPICS.values())):   # sorted: schema ids independent of PYTHONHASHSEED
             schemas[name] = fg.schema_bytes(name)
         ids = {name: w.register_schema(name, "jsonschema", data) for name, data in schemas.items()}
         topics = {CYCLE_TOPIC: CYCLE_SCHEMA_NAME, **{t: MAVLINK_SCHEMA_NAME for t in MAVLINK_TOPICS.values()},
