@@ -7,7 +7,7 @@ For each config file given (default: the scenario library config/scenarios/*.tom
    log gives the planner's model (attitude.k_eta, k_eta_dot, model.thrust_scale, delay_s);
 2. the scenario table: SEEDS seeds (planner seed = sitl.seed = s) under realistic with the
    identified model, and with the nominal model for comparison; in process
-   (twdrone_mav.tools.sitl_harness), or over MAVLink lockstep with --mavlink;
+   (twdrone_mav.tools.harness), or over MAVLink lockstep with --mavlink;
 3. for the first config only, one sweep per effect with the identified model of step 1 fixed:
    true mass / config mass, steady wind speed (across the track, +y), telemetry delay, position
    noise, rolling resistance (every other effect at its realistic value).
@@ -35,7 +35,7 @@ sys.path.insert(0, str(REPO))
 
 from twdrone_mav.tools.identify import identify_log  # noqa: E402
 from twdrone_mav.settings import load_config  # noqa: E402
-from twdrone_mav.tools.sitl_harness import run_sitl_closed_loop  # noqa: E402
+from twdrone_mav.tools.harness import run_sitl_closed_loop  # noqa: E402
 
 REALISTIC = 'sitl.profile="realistic"'
 ID_SEED = 100

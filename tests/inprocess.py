@@ -11,6 +11,9 @@ import time as _time
 import numpy as np
 
 from twdrone_mav.control import loop as loop_module
+from twdrone_mav.control.summary import RunTally
+from twdrone_mav.evidence.record import (CommandRecord, CycleRecord, PlannerStats, ReplayKey,
+                                         StateRecord)
 from twdrone_mav.link.connection import StateSample, StopReport
 from twdrone_mav.settings import load_config
 
@@ -174,6 +177,28 @@ def realtime_loop(monkeypatch, cfg, vehicle=None, *, duration=1.0, plan_time=Non
             return result
         loop.planner.plan = slow_plan
     return loop, link, clock, rec
+
+
+def tally(cfg, records) -> RunTally:
+    """The summary's one pass (control/summary.py) over logged cycle record dicts."""
+    return RunTally.of(cfg, [CycleRecord.from_dict(r) for r in records])
+
+
+def cycle_record(cycle=0, t_sim=0.0, x=None, *, f=0.0, safety=None, plan_ms=1.0, latency_s=0.0,
+                 overrun=False, t_wall=1.7e9):
+    """A hand-made CycleRecord: planned ("Flight"), or with `safety` a safe action; x (12,) the
+    state, None for one with nothing finite."""
+    state = StateRecord.unknown() if x is None else StateRecord.of(x)
+    command = CommandRecord(f=f, eta_d=[0.0, 0.0, 0.0], thrust_norm=0.0)
+    if safety is not None:
+        return CycleRecord(cycle=cycle, t_sim=t_sim, t_wall=t_wall, state=state, command=command,
+                           safety=safety)
+    stats = PlannerStats(min_cost=1.0, mean_cost=2.0, ess=10.0, lambda_=1.0, collide_frac=0.0,
+                         plan_ms=plan_ms, aux_weight=0.0, blocks_used=1, samples_used=64,
+                         overrun=overrun, cost_terms={})
+    return CycleRecord(cycle=cycle, t_sim=t_sim, t_wall=t_wall, t_plan=t_sim, state=state,
+                       latency_s=latency_s, mode="Flight", input_space="flight", command=command,
+                       planner=stats, replay=ReplayKey(seed=0, step=cycle, u_prev_crc=0))
 
 
 def finite(v):

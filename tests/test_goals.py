@@ -26,6 +26,7 @@ from twdrone_mav.control.goals import GoalRequest, is_current, reference_to, ref
 from twdrone_mav.link.connection import POSITION_ONLY, Link
 from twdrone_mav.evidence.log import McapLogger, read_cycles
 from twdrone_mav.control.loop import CompanionLoop
+from twdrone_mav.control.summary import RunTally
 from twdrone_mav.planner.planner import Planner
 from twdrone_mav.settings import load_config
 from twdrone_mav.planner.reference import goal_reached
@@ -169,12 +170,18 @@ def test_the_link_queues_goals_addressed_to_the_companion_from_anyone(cfg):
 def fly_with_goals(tmp_path, lockstep, overrides, schedule):
     """The companion loop in process against the bundled SITL; a GCS thread sends each goal of
     schedule [(after this many cycles, goal)] to the companion's own UDP port with send_goal.
-    Returns (loop result, cycle records, messages the companion sent, the SITL's last truth)."""
+    Returns (loop result, the summary's tally of the records, cycle records, messages the
+    companion sent, the SITL's last truth)."""
     args = argparse.Namespace(config=None, overrides=overrides)
     with SitlProcess(args, tmp_path, lockstep=lockstep) as sitl:
         cfg = load_config(None, [*overrides, f'link.connection="{sitl.url}"'])
         logger = McapLogger.from_config(tmp_path / "log.mcap", cfg).start()
         sent, records, box = [], [], {}
+        counted = RunTally(cfg)
+
+        def on_cycle(record):
+            counted.add(record)
+            records.append(record.to_dict())
 
         def tap(direction, t_wall, raw):
             logger.log_mavlink(direction, t_wall, raw)
@@ -183,7 +190,7 @@ def fly_with_goals(tmp_path, lockstep, overrides, schedule):
 
         link = Link(cfg.link, cfg.vehicle, on_raw=tap)
         loop = CompanionLoop(cfg, link, lockstep=lockstep, logger=logger, land_at_end=not lockstep,
-                             status=records.append)
+                             status=on_cycle)
 
         def gcs():
             for after, goal in schedule:
@@ -215,10 +222,10 @@ def fly_with_goals(tmp_path, lockstep, overrides, schedule):
         truth = sitl.truth()
     assert "result" in box, f"the loop failed: {box.get('error')!r}"
     assert box["answers"] == [("no answer", None)] * len(schedule)
-    return box["result"], records, sent, truth
+    return box["result"], counted, records, sent, truth
 
 
-def check_goal_flown(result, records, truth, new_goal, tmp_path):
+def check_goal_flown(result, counted, records, truth, new_goal, tmp_path):
     """One accepted goal, flown to within 0.15 m (ground truth); the log replays bit for bit."""
     assert result.stopped_by == "duration"
     accepted = [g for r in records for g in (r.get("goals") or []) if g["accepted"]]
@@ -231,7 +238,7 @@ def check_goal_flown(result, records, truth, new_goal, tmp_path):
     assert ref["start"] == decided["state"]["xi"] and ref["t0"] == changes[0]["t_plan"]
     assert ref["goal"] == accepted[0]["goal"]
     assert np.allclose(records[-1]["reference"]["xi_d"], new_goal, atol=1e-6)  # it ends there
-    assert np.allclose(result.goal, new_goal, atol=1e-6) and result.goal_changes == 1
+    assert np.allclose(counted.goal, new_goal, atol=1e-6) and counted.goal_changes == 1
     x = np.asarray(truth["state"])
     assert np.linalg.norm(x[0:3] - new_goal) <= 0.15, x[0:3]
     run, summary, report = replay_log(tmp_path / "log.mcap")
@@ -243,12 +250,12 @@ def check_goal_flown(result, records, truth, new_goal, tmp_path):
 
 def test_goals_in_lockstep_are_refused_or_flown_logged_and_replayed(tmp_path):
     new_goal = (0.3, -0.4, 0.0)
-    result, records, sent, truth = fly_with_goals(
+    result, counted, records, sent, truth = fly_with_goals(
         tmp_path, True, QUICK,
         [(25, (math.nan, 0.0, 0.0)), (50, (0.6, 0.15, 0.0)), (75, new_goal), (100, new_goal)])
     reasons = [g["reason"] for r in records for g in (r.get("goals") or []) if not g["accepted"]]
-    assert "not finite" in reasons and "inside obstacle 1" in reasons and result.goals_refused >= 2
-    decided, changed = check_goal_flown(result, records, truth, new_goal, tmp_path)
+    assert "not finite" in reasons and "inside obstacle 1" in reasons and counted.goals_refused >= 2
+    decided, changed = check_goal_flown(result, counted, records, truth, new_goal, tmp_path)
     assert changed is decided and decided["cycle"] >= 75  # lockstep: the reference is built at once
     assert goal_reached(np.asarray(truth["state"]), new_goal)[0]
     texts = [m.text for m in sent if m.get_type() == "STATUSTEXT"]
@@ -262,9 +269,9 @@ def test_a_goal_in_real_time_takes_over_once_its_reference_is_built(tmp_path):
     """Real time: the guide's reference is built on a worker thread, so the planner gets it at a
     later cycle than the one that accepted the goal (or the same, if it was quick)."""
     new_goal = (0.6, -0.5, 0.0)
-    result, records, sent, truth = fly_with_goals(
+    result, counted, records, sent, truth = fly_with_goals(
         tmp_path, False, [*QUICK, "planner.threads=1"], [(50, new_goal)])
-    decided, changed = check_goal_flown(result, records, truth, new_goal, tmp_path)
+    decided, changed = check_goal_flown(result, counted, records, truth, new_goal, tmp_path)
     print(f"goal decided at cycle {decided['cycle']}, reference from cycle {changed['cycle']}")
 
 

@@ -114,7 +114,7 @@ def test_sitl_flight_with_thrust_scale_0_9(cfg):
     gains) whose thrust is 0.9 x commanded: identify reports 0.9 +- 0.05 and the gains within
     20 %."""
     from twdrone_mav.settings import load_config
-    from twdrone_mav.tools.sitl_harness import run_sitl_closed_loop
+    from twdrone_mav.tools.harness import run_sitl_closed_loop
     c = load_config(overrides=["sitl.thrust_scale=0.9"])
     run = run_sitl_closed_loop(c, seed=5)
     assert run.flight_time > 1.0

@@ -28,13 +28,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from childenv import LOCKSTEP_ARGS, untraced_env
 from inprocess import (TELEMETRY_AGE, DrivingVehicle, FakeClock, Recorder, ScriptedLink,
-                       realtime_loop, small_config, state)
+                       realtime_loop, small_config, state, tally)
 from polling import wait_until
 from twdrone_mav.control import loop as loop_module
 from twdrone_mav.errors import LinkError, LinkTimeout, LogError
 from twdrone_mav.link.connection import Link, StateSample
 from twdrone_mav.evidence.log import read_cycles
-from twdrone_mav.control.loop import SAFE_THRUST_FRACTION, TELEMETRY_LOST_S, CompanionLoop
+from twdrone_mav.control.decisions import SAFE_THRUST_FRACTION, TELEMETRY_LOST_S
+from twdrone_mav.control.loop import CompanionLoop
 from twdrone_mav.settings import load_config
 from twdrone_mav.tools.sim import stop_process
 
@@ -341,7 +342,8 @@ def test_stale_telemetry_holds_level_then_ends_the_run(start_sitl):
     safe = records[first:]
     assert all(r["safety"] == "stale telemetry" for r in safe)
     assert all(r["planner"] is None and r["replay"] is None for r in safe)  # no planning
-    assert res.safe_cycles == len(safe) and res.planned == first and res.cycles == len(records)
+    counted = tally(cfg, records)
+    assert counted.safe_cycles == len(safe) and counted.planned == first and counted.cycles == len(records)
     # the last ODOMETRY arrived between sending its SET_MESSAGE_INTERVAL(-1) and the ACK (+ one
     # 10 ms telemetry period); the safe action must start within the timeout + one cycle
     t_stale = safe[0]["t_wall"]
@@ -392,18 +394,19 @@ def test_nan_state_is_the_safe_action_without_planning(cfg, monkeypatch):
     res = loop.run()
     elapsed = clock.t - t0    # the loop's own time: it slept from deadline to deadline
     dt = cfg.planner.dt
-    assert res.planned == 0 and res.safe_cycles == res.cycles == len(rec.records)
-    assert res.last_state is None  # nothing finite to report
+    counted = tally(cfg, rec.records)
+    assert counted.planned == 0 and counted.safe_cycles == counted.cycles == len(rec.records)
+    assert counted.last_state is None  # nothing finite to report
     assert res.stopped_by == "telemetry lost (nan state)"
     # ended at the first deadline more than TELEMETRY_LOST_S after the first bad one, not before
     assert TELEMETRY_LOST_S - 1e-9 < elapsed <= TELEMETRY_LOST_S + dt + 1e-9
-    assert res.cycles == round(elapsed / dt) + 1
+    assert counted.cycles == round(elapsed / dt) + 1
     assert all(r["safety"] == "nan state" and r["planner"] is None for r in rec.records)
     assert all(r["state"]["xi"] == [None, None, None] for r in rec.records)
     assert [r["t_wall"] for r in rec.records] == pytest.approx(
-        [clock.time() - elapsed + k * dt for k in range(res.cycles)], rel=0, abs=1e-5)  # one per deadline
+        [clock.time() - elapsed + k * dt for k in range(counted.cycles)], rel=0, abs=1e-5)  # one per deadline
     safe = link.attitude[1:]  # [0] is the idle setpoint of entering offboard (zero thrust)
-    assert link.attitude[0][0] == 0.0 and len(safe) == res.cycles
+    assert link.attitude[0][0] == 0.0 and len(safe) == counted.cycles
     hover = cfg.vehicle.m * cfg.vehicle.g
     for f, eta_d, _ in safe:
         assert f == pytest.approx(0.85 * hover)
@@ -419,7 +422,8 @@ def test_stale_telemetry_starts_the_safe_action_after_the_timeout_and_ends_the_r
     vehicle = DrivingVehicle(clock, dropouts=[(cut, 1e9)])
     loop, link, clock, rec = realtime_loop(monkeypatch, cfg, vehicle, duration=5.0)
     res = loop.run()
-    t_cycle = [k * dt for k in range(res.cycles)]  # deadlines since the start
+    counted = tally(cfg, rec.records)
+    t_cycle = [k * dt for k in range(counted.cycles)]  # deadlines since the start
     # a cycle is safe once the newest sample (received at `cut`) is older than the timeout
     expect_safe = [t - cut > timeout for t in t_cycle]
     assert [r["safety"] == "stale telemetry" for r in rec.records] == expect_safe
@@ -429,7 +433,7 @@ def test_stale_telemetry_starts_the_safe_action_after_the_timeout_and_ends_the_r
     lost_for = rec.records[-1]["t_wall"] - rec.records[first_safe]["t_wall"]
     assert TELEMETRY_LOST_S - 1e-5 < lost_for <= TELEMETRY_LOST_S + dt + 1e-5
     assert res.stopped_by == "telemetry lost (stale telemetry)"
-    assert res.planned == first_safe and res.safe_cycles == res.cycles - first_safe
+    assert counted.planned == first_safe and counted.safe_cycles == counted.cycles - first_safe
     yaw = vehicle.yaw
     for r in rec.records[first_safe:]:
         assert r["planner"] is None and r["replay"] is None and r["mode"] is None
@@ -450,13 +454,14 @@ def test_short_dropouts_are_ridden_out_and_planning_resumes(monkeypatch):
     loop, link, clock, rec = realtime_loop(monkeypatch, cfg, vehicle, duration=duration)
     res = loop.run()
     n = round(duration / dt)
-    assert res.stopped_by == "duration" and res.cycles == n == len(rec.records)
+    counted = tally(cfg, rec.records)
+    assert res.stopped_by == "duration" and counted.cycles == n == len(rec.records)
     # stale from `timeout` after a gap opened until the first cycle that reads a sample again
     expect_safe = [any(k * dt - a > timeout and k * dt - TELEMETRY_AGE < b for a, b in gaps)
                    for k in range(n)]
     assert 30 < sum(expect_safe) < n - 30
     assert [r["safety"] == "stale telemetry" for r in rec.records] == expect_safe
-    assert res.safe_cycles == sum(expect_safe) and res.planned == n - sum(expect_safe)
+    assert counted.safe_cycles == sum(expect_safe) and counted.planned == n - sum(expect_safe)
     for a, b in gaps:
         resumed = [r for k, r in enumerate(rec.records) if b <= k * dt - TELEMETRY_AGE < b + 0.2]
         assert resumed and all(r["planner"] is not None and r["safety"] is None for r in resumed)
@@ -538,7 +543,8 @@ def test_the_loop_plans_from_the_predicted_state_and_logs_the_measured_one(monke
     real_plan = loop.planner.plan
     loop.planner.plan = lambda x, t, step, **kw: (seen.append((x.copy(), t)), real_plan(x, t, step, **kw))[1]
     res = loop.run()
-    assert res.planned == res.cycles == 10 and len(seen) >= 10
+    counted = tally(cfg, rec.records)
+    assert counted.planned == counted.cycles == 10 and len(seen) >= 10
     for (x, t_plan), r in zip(seen[-10:], rec.records):
         assert r["latency_s"] > TELEMETRY_AGE - 1e-12 and r["latency_s"] <= cfg.planner.dt
         measured = np.array(sum(r["measured"].values(), []))
@@ -549,7 +555,7 @@ def test_the_loop_plans_from_the_predicted_state_and_logs_the_measured_one(monke
         # the reference is sampled at the time the command acts (run time + the delay)
         assert r["t_plan"] == pytest.approx(r["t_sim"] - rec.records[0]["t_sim"] + r["latency_s"])
         assert t_plan == r["t_plan"]
-    assert res.latency_ms == pytest.approx([1e3 * r["latency_s"] for r in rec.records])
+    assert counted.latency_ms == pytest.approx([1e3 * r["latency_s"] for r in rec.records])
 
 
 class _StopAfter:
@@ -630,11 +636,11 @@ def test_check_flags_non_finite_and_stale_states(cfg):
 def test_stop_before_arming_never_arms(cfg):
     first = StateSample(1.0, _state(), time.monotonic(), True)
     link = ScriptedLink(first, lambda: first)
-    loop = CompanionLoop(cfg, link, lockstep=False)
+    loop = CompanionLoop(cfg, link, lockstep=False, logger=(rec := Recorder()))
     loop.planner.warmup = lambda: None
     loop.stop()  # Ctrl-C while it was still connecting
     res = loop.run()
-    assert res.stopped_by == "stopped" and res.cycles == 0
+    assert res.stopped_by == "stopped" and rec.records == []
     assert link.offboard == 0 and link.attitude == [] and link.landed == 0
 
 
@@ -896,11 +902,12 @@ def test_lockstep_torque_output_closes_the_attitude_loop_on_every_vehicle_step()
     loop = CompanionLoop(cfg, link, lockstep=True, logger=(rec := Recorder()), duration=0.1,
                          land_at_end=False)
     res = loop.run()
-    assert res.cycles == res.planned == 5 and link.landed == 0
+    counted = tally(cfg, rec.records)
+    assert counted.cycles == counted.planned == 5 and link.landed == 0
     J, k, kd = (np.asarray(v, float) for v in (cfg.vehicle.J, cfg.attitude.k_eta, cfg.attitude.k_eta_dot))
     idle, planned = link.torque[:sub_steps], link.torque[sub_steps:]   # entering offboard: idle
     assert all(f == 0.0 for _, f, _ in idle)
-    assert len(planned) == sub_steps * res.cycles
+    assert len(planned) == sub_steps * counted.cycles
     for c, r in enumerate(rec.records):
         eta_d = np.array(r["command"]["eta_d"])
         sent = planned[c * sub_steps:(c + 1) * sub_steps]

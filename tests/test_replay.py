@@ -16,7 +16,7 @@ import pytest
 from mcap.reader import make_reader
 
 from childenv import LOCKSTEP_ARGS, untraced_env
-from inprocess import DrivingVehicle, FakeClock, realtime_loop, small_config
+from inprocess import DrivingVehicle, FakeClock, realtime_loop, small_config, tally
 from twdrone_mav.cli import main as cli_main
 from twdrone_mav.errors import LogError
 from twdrone_mav.evidence.log import McapLogger, read_cycles, repair_log
@@ -53,7 +53,7 @@ PLAN_PERIODS = (0.3, 1.5, 2.6, 0.5, 3.4)
 def realtime_run(tmp_path_factory):
     """A real-time run of the loop in process, on a clock the test controls: its planning steps
     take PLAN_PERIODS, so it has overruns (and a telemetry dropout) whatever this machine's
-    speed. Returns (log, the loop's result)."""
+    speed. Returns (log, the run's tally of its records)."""
     mp = pytest.MonkeyPatch()
     try:
         cfg = small_config()
@@ -61,10 +61,11 @@ def realtime_run(tmp_path_factory):
         logger = McapLogger.from_config(path, cfg, {"seed": 4, "command": "pytest"}).start()
         vehicle = DrivingVehicle(FakeClock(), dropouts=[(0.9, 1.3)])
         dt = cfg.planner.dt
-        loop, _, _, _ = realtime_loop(mp, cfg, vehicle, duration=2.0, logger=logger, seed=4,
-                                      plan_time=lambda step: PLAN_PERIODS[step % 5] * dt)
-        result = loop.run()
+        loop, _, _, rec = realtime_loop(mp, cfg, vehicle, duration=2.0, logger=logger, seed=4,
+                                        plan_time=lambda step: PLAN_PERIODS[step % 5] * dt)
+        loop.run()
         logger.close()
+        result = tally(cfg, rec.records)   # the run's own summary figures (control/summary.py)
     finally:
         mp.undo()
     assert result.overruns > 10 and result.safe_cycles > 0 and result.planned > 0

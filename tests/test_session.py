@@ -3,15 +3,17 @@ from __future__ import annotations
 
 import io
 import json
-import math
 import re
 
 import numpy as np
 import pytest
 
-from twdrone_mav.control import session
+from inprocess import cycle_record
 from twdrone_mav.cli import main as cli_main
+from twdrone_mav.control import session
 from twdrone_mav.control.loop import LoopResult
+from twdrone_mav.control.summary import RunTally, make_summary
+from twdrone_mav.evidence.telemetry_figures import ESTIMATED_KEYS
 
 
 class Clock:
@@ -23,13 +25,13 @@ class Clock:
 
 
 def _planned(cycle, t=1.5):
-    return {"cycle": cycle, "t_sim": t, "mode": "Flight", "safety": None,
-            "state": {"xi": [0.5, -0.25, 0.125]}, "planner": {"plan_ms": 7.25}}
+    x = np.zeros(12)
+    x[0:3] = [0.5, -0.25, 0.125]
+    return cycle_record(cycle, t, x, plan_ms=7.25)
 
 
 def _safe(cycle):
-    return {"cycle": cycle, "t_sim": None, "mode": None, "safety": "stale telemetry",
-            "state": {"xi": [None, None, None]}, "planner": None}
+    return cycle_record(cycle, None, None, safety="stale telemetry")
 
 
 def test_status_line_on_a_log_file_prints_a_line_every_2_s(monkeypatch, capsys):
@@ -69,22 +71,29 @@ def test_status_line_on_a_terminal_redraws_one_line(monkeypatch):
     assert [part.strip().rsplit(" ", 1)[1] for part in text.split("\r")[1:]] == ["0", "13", "26", "39"]
 
 
-def _result(**kw):
-    r = LoopResult(cycles=10, planned=9, overruns=1, safe_cycles=1, plan_ms=[5.0, 6.0, 7.0],
-                   jitter_ms=[0.1, 0.2], latency_ms=[4.0, 6.0], stopped_by="duration",
-                   t_vehicle_start=1.0, t_vehicle_end=1.2)
-    for k, v in kw.items():
-        setattr(r, k, v)
-    return r
+def _run(cfg, x_last):
+    """10 cycles from t = 1.0 s: 9 planned (one overran; plan ms 5, 6, 7, 6 ...; two latency
+    compensated, by 4 and 6 ms), the 10th a safe action on stale telemetry at x_last, t = 1.2 s."""
+    x = np.zeros(12)
+    plan_ms = [5.0, 6.0, 7.0, 6.0, 6.0, 6.0, 6.0, 6.0, 6.0]
+    records = [cycle_record(k, 1.0 + 0.02 * k, x, plan_ms=plan_ms[k],
+                            latency_s={1: 0.004, 2: 0.006}.get(k, 0.0), overrun=k == 4)
+               for k in range(9)]
+    records.append(cycle_record(9, 1.2, x_last, safety="stale telemetry"))
+    result = LoopResult(jitter_ms=[0.1, 0.2], stopped_by="duration", t_vehicle_start=1.0)
+    return RunTally.of(cfg, records), result
 
 
 def test_summary_from_vehicle_telemetry(cfg, capsys):
     x = np.zeros(12)
     x[0:3] = cfg.scenario.goal
-    s = session.make_summary(cfg, _result(last_state=x), None, {"path": "log.mcap", "cycles_written": 10},
-                             {"rx": 5})
+    tally, result = _run(cfg, x)
+    s = make_summary(cfg, tally, result, None, {"path": "log.mcap", "cycles_written": 10}, {"rx": 5})
     assert s["source"] == "vehicle telemetry" and s["reached_goal"] is True
-    assert s["final_distance_m"] == 0.0 and s["collisions"] is None and s["stop"] is None
+    assert s["final_distance_m"] == 0.0 and s["stop"] is None
+    # the figures are estimated from the states the planner saw: at the start, then the goal
+    assert s["collisions"] == 0 and s["estimated"] == list(ESTIMATED_KEYS)
+    assert s["cycles"] == 10 and s["planned_cycles"] == 9 and s["safe_action_cycles"] == 1
     assert s["duration_s"] == pytest.approx(0.2) and s["plan_ms"]["max"] == 7.0
     assert s["latency_compensated_ms"] == {"p50": 5.0, "p99": pytest.approx(5.98)}
     assert s["loop_jitter_ms"]["max"] == 0.2 and s["link"] == {"rx": 5}
@@ -93,15 +102,17 @@ def test_summary_from_vehicle_telemetry(cfg, capsys):
     session.print_summary(s, "out", file=buf)
     rows = dict(re.split(r"\s{2,}", line.strip(), maxsplit=1) for line in buf.getvalue().splitlines())
     assert rows["reached goal"] == "True" and rows["cycles (overruns)"] == "10 (1)"
-    assert rows["min clearance"] == "-" and rows["stopped by"] == "duration" and rows["output"] == "out"
+    assert rows["min clearance"] == ", ".join(f"{c:+.3f}" for c in s["min_clearance_m"])
+    assert rows["stopped by"] == "duration" and rows["output"] == "out"
 
 
 def test_summary_without_any_state(cfg):
-    s = session.make_summary(cfg, _result(t_vehicle_end=math.nan, latency_ms=[], jitter_ms=[], plan_ms=[]),
-                             None, {}, {})
+    s = make_summary(cfg, RunTally(cfg), LoopResult(), None, {}, {})
     assert s["reached_goal"] is False and s["final_distance_m"] is None and s["duration_s"] == 0.0
     assert "latency_compensated_ms" not in s and "loop_jitter_ms" not in s
     assert s["plan_ms"] == {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    assert s["collisions"] is None and s["min_clearance_m"] is None and s["estimated"] == []
+    assert s["cycles"] == 0 and s["goals_refused"] == 0
 
 
 def test_twdrone_bench_quick_json(capsys):

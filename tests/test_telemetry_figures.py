@@ -8,17 +8,21 @@ import re
 import numpy as np
 import pytest
 
+from inprocess import cycle_record
 from twdrone_mav.control.loop import LoopResult
+from twdrone_mav.control.session import print_summary
+from twdrone_mav.control.summary import RunTally, make_summary
 from twdrone_mav.model.obstacles import inflation
 from twdrone_mav.settings import load_config
-from twdrone_mav.control.session import make_summary, print_summary
 from twdrone_mav.evidence.telemetry_figures import ESTIMATED_KEYS, TelemetryFigures
 
 POST = "scenario.obstacles=[{center=[1.0, 0.0, 0.0], axis=[0.0, 0.0, 1.0], radius=0.1}]"
 
 
-def record(x, y, z, f):
-    return {"state": {"xi": [x, y, z]}, "command": {"f": f}}
+def record(x, y, z, f, t=0.0):
+    s = np.zeros(12)
+    s[0:3] = x, y, z
+    return cycle_record(0, t, s, f=f)
 
 
 @pytest.fixture
@@ -34,7 +38,7 @@ def test_figures_of_a_drive_through_a_post_and_a_hop(cfg):
     for i in range(21):
         fig.add(record(0.1 * i, 0.0, 0.0, mg))      # 21 ground cycles at hover thrust
     fig.add(record(2.0, 0.0, 0.3, 2.0 * mg))         # 1 flight cycle at twice hover
-    fig.add({"state": {"xi": [None, None, None]}, "command": {"f": 0.0}})  # a safe action
+    fig.add(cycle_record(0, None, None, safety="nan state"))  # a safe action
     fig.add(record(2.0, 1.0, 0.0, 0.0))              # ground, no thrust, 0.9 m beside the post
     s = fig.summary()
     assert s["collisions"] == 1 and s["collided"] is True
@@ -54,11 +58,9 @@ def test_a_second_entry_counts_again_and_nothing_seen_is_none(cfg):
 
 
 def test_run_summary_is_marked_estimated(cfg):
-    result = LoopResult(plan_ms=[1.0], last_state=np.zeros(12), t_vehicle_start=0.0,
-                        t_vehicle_end=1.0, cycles=1, planned=1)
-    fig = TelemetryFigures(cfg)
-    fig.add(record(0.0, 0.0, 0.0, 9.0))
-    summary = make_summary(cfg, result, None, {}, {}, fig.summary())
+    result = LoopResult(t_vehicle_start=0.0)
+    summary = make_summary(cfg, RunTally.of(cfg, [record(0.0, 0.0, 0.0, 9.0, t=1.0)]), result, None,
+                           {}, {})
     assert summary["source"] == "vehicle telemetry"
     assert summary["estimated"] == list(ESTIMATED_KEYS)
     assert summary["min_clearance_m"] == [pytest.approx(0.9 - inflation(cfg.vehicle.d, cfg.vehicle.l))]

@@ -10,7 +10,7 @@ read by the link's own thread and logging runs on the logger's thread, so a cycl
   by (what the vehicle was already flying); the late solution still becomes the warm start.
 - Safe action: telemetry older than link.telemetry_timeout, or a state that is not finite, stops
   planning: the vehicle is held level (at the last known heading) with thrust 0.85 m g (a gentle
-  descent). Telemetry missing for TELEMETRY_LOST_S ends the run with land and disarm.
+  descent). Telemetry missing for decisions.TELEMETRY_LOST_S ends the run with land and disarm.
 - A stop() (Ctrl-C) before the vehicle is armed returns without arming it.
 - output = "torque": the companion closes the attitude loop: at link.torque_rate_hz in its own
   thread in real time, or per SITL step in lockstep.
@@ -21,6 +21,10 @@ read by the link's own thread and logging runs on the logger's thread, so a cycl
 - The identified vehicle ([model], `twdrone identify`): thrust goes out as f / model.thrust_scale,
   so the vehicle makes the f the planner chose; model.delay_s adds to the latency compensation
   (also in lockstep), predicting through the commands already sent (`predict_through`).
+
+Each rule above is a pure function in decisions.py; this module wires them to the link, the
+planner and the clock. Every cycle makes one CycleRecord (evidence/record.py): the logger gets
+its dict, the per-cycle hook the record (summary.RunTally builds the run's summary from them).
 """
 from __future__ import annotations
 
@@ -34,50 +38,38 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..model.attitude import attitude_torque
-from . import goals as run_goals
 from ..errors import LinkError, LinkTimeout
-from ..model.dynamics import INSTANT_ATTITUDE, MODE_NAMES, predict_step
+from ..evidence.record import (CommandRecord, CycleRecord, GoalDecision, PlannerStats, PlanRecord,
+                               ReferenceChange, ReferenceRecord, ReplayKey, StateRecord, vec)
+from ..model.attitude import attitude_torque
+from ..model.dynamics import MODE_NAMES
 from ..planner.kernels import SPACE_NAMES
-from ..planner.planner import Planner, attitude_transition
-from ..evidence.record import state_dict, vec
+from ..planner.planner import Planner
+from . import decisions
+from . import goals as run_goals
+from .decisions import HISTORY, predict_through
 
-SAFE_THRUST_FRACTION = 0.85   # of m g: level and descend slowly while telemetry is bad
-TELEMETRY_LOST_S = 1.0        # bad telemetry this long ends the run (land, disarm)
 FIRST_STATE_TIMEOUT_S = 60.0  # the SITL compiles its kernels on its first step
 LOCKSTEP_STEP_TIMEOUT_S = 5.0
-HISTORY = 16                  # commands kept for the latency prediction (0.32 s at 50 Hz)
 
 
 @dataclass
 class LoopResult:
-    cycles: int = 0
-    planned: int = 0
-    overruns: int = 0
-    safe_cycles: int = 0
-    plan_ms: list = field(default_factory=list)
-    jitter_ms: list = field(default_factory=list)
-    latency_ms: list = field(default_factory=list)
-    commands: list = field(default_factory=list)    # [f, eta_d] of each planned cycle
-    altitudes: list = field(default_factory=list)   # measured z of each planned cycle
-    ess: list = field(default_factory=list)         # the planner's ESS of each planned cycle
-    samples_used: list = field(default_factory=list)  # samples scored (anytime planning)
+    """How the run ended, and what its cycle records do not hold (the records themselves go to
+    the logger and the per-cycle hook)."""
     stopped_by: str = "duration"
-    t_vehicle_start: float = math.nan
-    t_vehicle_end: float = math.nan
     stop_report: object = None
-    last_state: object = None
-    goal: object = None           # the goal flown at the end (world frame, (3,))
-    goal_changes: int = 0         # goals accepted at run time
-    goals_refused: int = 0
+    t_vehicle_start: float = math.nan   # the vehicle stamp the run's time (t_plan) counts from
+    jitter_ms: list = field(default_factory=list)   # real time: each cycle's start after its deadline
+    references_failed: int = 0   # accepted goals whose reference could not be built (then refused)
 
 
 class CompanionLoop:
     """Runs the controller against one vehicle; `run()` returns a LoopResult.
 
-    logger: an object with log_cycle(record) (McapLogger) or None. status: a callable taking
-    (record) every cycle (the live status line, session.per_cycle hooks), or None. stop(): ends
-    the run at the next cycle.
+    logger: an object with log_cycle(record dict) (McapLogger) or None. status: a callable taking
+    the CycleRecord every cycle (the live status line, session.per_cycle hooks), or None.
+    stop(): ends the run at the next cycle.
     """
 
     def __init__(self, cfg, link, *, lockstep: bool, seed: int | None = None, logger=None,
@@ -108,6 +100,7 @@ class CompanionLoop:
         self._last_cmd = np.zeros(4)                  # [f, eta_d] the vehicle is flying now
         self._history = collections.deque([self._last_cmd], maxlen=HISTORY)  # sent, newest last
         self._t_last = None                           # vehicle stamp of the last state used
+        self._t0 = math.nan                           # the vehicle stamp the run's time counts from
         self._last_yaw = 0.0                          # of the last finite state (safe action)
         self.goal = np.asarray(cfg.scenario.goal, dtype=float)   # the goal flown
         self._wanted = self.goal                                  # the last one accepted
@@ -120,7 +113,7 @@ class CompanionLoop:
     # ---------------------------------------------------------------- the run
 
     def run(self) -> LoopResult:
-        res = LoopResult(goal=self.goal)
+        res = LoopResult()
         self.planner.warmup()  # compile before arming: the vehicle's setpoint timeout is wall time
         self.link.set_reported_goal(self.goal)
         self.link.wait_heartbeat()
@@ -172,7 +165,7 @@ class CompanionLoop:
         self._history.append(self._last_cmd)
 
         def idle():
-            self._send(0.0, level, first.x, first.t_vehicle)
+            _, self._t_last = self._fly(0.0, level, first.x, first.t_vehicle)
 
         self.link.start_offboard(idle, keepalive=not self.lockstep)
 
@@ -182,7 +175,7 @@ class CompanionLoop:
         bad_since = None
         sample = self.link.latest_state()
         self._t_last = sample.t_vehicle
-        res.t_vehicle_start = sample.t_vehicle
+        self._t0 = res.t_vehicle_start = sample.t_vehicle
         step = 0
         while step < n_cycles and not self._stop.is_set():
             if self.lockstep:
@@ -199,18 +192,13 @@ class CompanionLoop:
             if problem:
                 bad_since = bad_since if bad_since is not None else now
                 record = self._safe_cycle(step, sample, problem, t_wall)
-                res.safe_cycles += 1
-                if now - bad_since > TELEMETRY_LOST_S:
+                if decisions.telemetry_lost(bad_since, now):
                     res.stopped_by = f"telemetry lost ({problem})"
                     lost = True  # this cycle still counts: it was sent and logged
             else:
                 bad_since = None
-                record = self._plan_cycle(step, sample, t_wall, res, deadline)
+                record = self._plan_cycle(step, sample, t_wall, deadline, res)
             self._log(record)
-            res.cycles += 1
-            if sample.valid:  # the summary (vehicle telemetry) reports the last finite state
-                res.t_vehicle_end = sample.t_vehicle
-                res.last_state = sample.x
             if lost:
                 break
             step += 1
@@ -222,18 +210,13 @@ class CompanionLoop:
             res.stopped_by = "stopped"
 
     def _check(self, sample, now) -> str | None:
-        if not sample.valid or not np.all(np.isfinite(sample.x)):
-            return "nan state"
-        if not self.lockstep and now - sample.t_received > self.cfg.link.telemetry_timeout:
-            return "stale telemetry"
-        return None
+        age = None if self.lockstep else now - sample.t_received
+        return decisions.safety_problem(sample.valid, sample.x, age, self.cfg.link.telemetry_timeout)
 
-    def _plan_cycle(self, step, sample, t_wall, res, deadline):
+    def _plan_cycle(self, step, sample, t_wall, deadline, res) -> CycleRecord:
         self._last_yaw = float(sample.x[3])
         x, delay = self._compensate_latency(sample)
-        t_plan = sample.t_vehicle - res.t_vehicle_start + delay
-        if delay:
-            res.latency_ms.append(1e3 * delay)
+        t_plan = sample.t_vehicle - self._t0 + delay
         goals, reference_change = self._take_goals(x, t_plan, res)
         crc = self.planner.warm_start_crc()
         plan_deadline = None
@@ -243,66 +226,54 @@ class CompanionLoop:
             plan_deadline = time.perf_counter() + left
         plan = self.planner.plan(x, t_plan, step, deadline=plan_deadline)
         self._plan_s.append(plan.stats["plan_ms"] * 1e-3)
-        u = plan.u
-        overrun = not self.lockstep and time.monotonic() > deadline + self.dt
-        late = None  # index into the previous plan of the input sent instead (overrun; replay)
-        if overrun:
-            res.overruns += 1  # also the first plan, which has no previous plan to send instead
-        if overrun and self._prev_seq is not None:
-            late = min(int((time.monotonic() - deadline) // self.dt), len(self._prev_seq) - 1)
-            u = self._prev_seq[late]
+        # an overrun counts also on the first plan, which has no previous plan to send instead
+        overrun, late = decisions.overrun_shift(self.lockstep, time.monotonic(), deadline, self.dt,
+                                                self._prev_seq)
+        u = decisions.sent_input(plan.u, self._prev_seq, late)
         self._prev_seq = plan.u_seq
         f, eta_d = float(u[0]), u[1:4].copy()
-        tau = self._send(f, eta_d, sample.x, sample.t_vehicle)
+        tau, self._t_last = self._fly(f, eta_d, sample.x, sample.t_vehicle)
         self._last_cmd = np.array([f, *eta_d])
         self._history.append(self._last_cmd)
-        res.planned += 1
-        res.plan_ms.append(plan.stats["plan_ms"])
-        res.commands.append(self._last_cmd)
-        res.altitudes.append(float(sample.x[2]))
-        res.ess.append(plan.stats["ess"])
-        res.samples_used.append(plan.stats["samples_used"])
         ref = self.planner.reference.sample([t_plan])[0]
-        return {
-            "cycle": step, "t_sim": sample.t_vehicle, "t_wall": t_wall, "t_plan": t_plan,
-            "state": state_dict(x),
-            "measured": state_dict(sample.x) if delay else None, "latency_s": delay,
-            "reference": {"xi_d": vec(ref[0:3]), "xi_dot_d": vec(ref[3:6])},
-            "mode": MODE_NAMES[plan.mode], "input_space": SPACE_NAMES[plan.space],
-            "command": {"f": f, "eta_d": vec(eta_d), "tau": None if tau is None else vec(tau),
-                        "thrust_norm": self._thrust_norm(f)},
-            "planner": {**{k: plan.stats[k] for k in ("min_cost", "mean_cost", "ess", "lambda",
-                                                       "collide_frac", "plan_ms", "aux_weight",
-                                                       "blocks_used", "samples_used")},
-                        "overrun": bool(overrun), "late": late, "cost_terms": plan.stats["cost_terms"]},
-            "plan": {"positions": plan.trajectory.round(4).tolist()},
-            "replay": {"seed": self.planner.seed, "step": step, "u_prev_crc": crc},
-            "safety": None,
-            "goals": goals, "reference_change": reference_change,
-        }
+        s = plan.stats
+        return CycleRecord(
+            cycle=step, t_sim=sample.t_vehicle, t_wall=t_wall, t_plan=t_plan,
+            state=StateRecord.of(x), measured=StateRecord.of(sample.x) if delay else None,
+            latency_s=delay, reference=ReferenceRecord(xi_d=vec(ref[0:3]), xi_dot_d=vec(ref[3:6])),
+            mode=MODE_NAMES[plan.mode], input_space=SPACE_NAMES[plan.space],
+            command=self._command(f, eta_d, tau),
+            planner=PlannerStats(min_cost=s["min_cost"], mean_cost=s["mean_cost"], ess=s["ess"],
+                                 lambda_=s["lambda"], collide_frac=s["collide_frac"],
+                                 plan_ms=s["plan_ms"], aux_weight=s["aux_weight"],
+                                 blocks_used=s["blocks_used"], samples_used=s["samples_used"],
+                                 overrun=bool(overrun), late=late, cost_terms=s["cost_terms"]),
+            plan=PlanRecord(positions=plan.trajectory.round(4).tolist()),
+            replay=ReplayKey(seed=self.planner.seed, step=step, u_prev_crc=crc),
+            goals=goals, reference_change=reference_change)
 
     def _take_goals(self, x, t_plan, res):
         """Decide on the goal requests that arrived since the last planned cycle (a refusal is
         answered at once; the same goal again, a GCS streaming it, changes nothing), and hand the
         planner an accepted goal's reference once it is built: off this thread in real time (the
-        guide's search takes up to a few hundred ms), at once in lockstep. Returns the log's
+        guide's search takes up to a few hundred ms), at once in lockstep. Returns the record's
         (goals, reference_change), each None when there is nothing to say."""
         handled = []
         for req in self.link.take_goal_requests():
-            if run_goals.is_current(req, self._wanted):
+            verdict = decisions.judge_goal(req, self._wanted, self.cfg, self.planner.obstacles)
+            if verdict is None:
                 continue
-            reason = run_goals.refusal(req, self.cfg, self.planner.obstacles)
-            handled.append({"goal": list(req.goal), "source": list(req.source), "t_wall": req.t_wall,
-                            "accepted": reason is None, "reason": reason})
-            if reason is None:
+            handled.append(GoalDecision(goal=list(req.goal), source=list(req.source),
+                                        t_wall=req.t_wall, accepted=verdict.accepted,
+                                        reason=verdict.reason))
+            if verdict.accepted:
                 self._wanted = np.asarray(req.goal, dtype=float)
                 start = vec(x[0:3])
                 self._building = (start, list(req.goal), self._builder.submit(
                     run_goals.reference_to, req.goal, start, 0.0, self.cfg, self.planner.obstacles))
                 self.link.send_statustext(f"goal {','.join(f'{c:.2f}' for c in req.goal)} accepted")
             else:
-                self.link.send_statustext(f"goal refused: {reason}", warning=True)
-                res.goals_refused += 1
+                self.link.send_statustext(f"goal refused: {verdict.reason}", warning=True)
         change = None
         if self._building is not None and (self.lockstep or self._building[2].done()):
             start, goal, future = self._building
@@ -311,78 +282,68 @@ class CompanionLoop:
                 reference = future.result()
             except Exception as exc:  # noqa: BLE001 - the old goal stays in force
                 self.link.send_statustext(f"goal refused: {type(exc).__name__}", warning=True)
-                res.goals_refused += 1
+                res.references_failed += 1
                 self._wanted = self.goal
                 return handled or None, None
             self.planner.set_reference(reference.start_at(t_plan))
             self.goal = np.asarray(goal, dtype=float)
             self.link.set_reported_goal(self.goal)
-            res.goal, res.goal_changes = self.goal, res.goal_changes + 1
-            change = {"start": start, "goal": goal, "t0": t_plan}
+            change = ReferenceChange(start=start, goal=goal, t0=t_plan)
         return handled or None, change
 
     def _compensate_latency(self, sample):
-        """The command acts `delay` after the measured state: in real time the telemetry's age plus
-        the planning time (median of the last cycles; lockstep: the vehicle waits, none), plus the
-        vehicle's own delay model.delay_s. Predict the state that far ahead with the planner's own
-        model F under the commands already sent, and plan from there."""
-        if not self.cfg.link.latency_compensation:
-            return sample.x, 0.0
-        delay = 0.0
-        if not self.lockstep:
-            plan_s = float(np.median(self._plan_s)) if self._plan_s else 0.0
-            delay = min(max(time.monotonic() - sample.t_received, 0.0) + plan_s, self.dt)
-        delay += self.cfg.model.delay_s
-        if delay <= 0.0:
+        """Plan from the state the command acts on (decisions.latency_delay after the measured
+        one), predicted with the planner's own model F under the commands already sent."""
+        delay = decisions.latency_delay(self.cfg, self.lockstep, time.monotonic() - sample.t_received,
+                                        self._plan_s)
+        if delay == 0.0:
             return sample.x, 0.0
         return predict_through(sample.x, self._history, delay, self.cfg), delay
 
-    def _safe_cycle(self, step, sample, problem, t_wall):
+    def _safe_cycle(self, step, sample, problem, t_wall) -> CycleRecord:
         x = sample.x if np.all(np.isfinite(sample.x)) else None
         if math.isfinite(sample.x[3]):
             self._last_yaw = float(sample.x[3])
-        eta_d = np.array([self._last_yaw, 0.0, 0.0])  # level at the last known heading
-        f = SAFE_THRUST_FRACTION * self.hover
-        tau = self._send(f, eta_d, x, sample.t_vehicle)
+        f, eta_d = decisions.safe_command(self._last_yaw, self.hover)
+        tau, self._t_last = self._fly(f, eta_d, x, sample.t_vehicle)
         self._history.append(np.array([f, *eta_d]))
-        nan3 = [None, None, None]
-        return {
-            "cycle": step, "t_sim": _finite_or_none(sample.t_vehicle), "t_wall": t_wall,
-            "t_plan": None,
-            "state": state_dict(x) if x is not None else {"xi": nan3, "eta": nan3, "xi_dot": nan3,
-                                                          "eta_dot": nan3},
-            "reference": None, "mode": None, "input_space": None,
-            "command": {"f": f, "eta_d": vec(eta_d), "tau": None if tau is None else vec(tau),
-                        "thrust_norm": self._thrust_norm(f)},
-            "planner": None, "plan": None, "replay": None, "safety": problem, "goals": None,
-            "reference_change": None,
-        }
+        return CycleRecord(cycle=step, t_sim=_finite_or_none(sample.t_vehicle), t_wall=t_wall,
+                           state=StateRecord.of(x) if x is not None else StateRecord.unknown(),
+                           command=self._command(f, eta_d, tau), safety=problem)
 
     # ---------------------------------------------------------------- output
 
-    def _thrust_norm(self, f):
-        """The normalised thrust on the wire for the planner's f (what the log records as sent)."""
-        return min(max(f / self.cfg.model.thrust_scale / self.cfg.vehicle.thrust_max, 0.0), 1.0)
+    def _command(self, f, eta_d, tau) -> CommandRecord:
+        """What the record says was sent; thrust_norm: the normalised thrust on the wire."""
+        norm = min(max(f / self.cfg.model.thrust_scale / self.cfg.vehicle.thrust_max, 0.0), 1.0)
+        return CommandRecord(f=f, eta_d=vec(eta_d), tau=None if tau is None else vec(tau),
+                             thrust_norm=norm)
+
+    def _fly(self, f, eta_d, x, t_vehicle):
+        """This cycle's output: one setpoint, or in lockstep with output = torque one torque per
+        vehicle step until the next cycle, each on that step's state. Returns (the last torque
+        sent, or None; the stamp of the last state flown on: the next lockstep wait is for a
+        newer one)."""
+        tau = self._send(f, eta_d, x, t_vehicle)
+        if self.torque and self.lockstep:
+            for _ in range(1, self.sub_steps):
+                sample = self.link.wait_state_after(t_vehicle, timeout=LOCKSTEP_STEP_TIMEOUT_S)
+                x, t_vehicle = sample.x, sample.t_vehicle
+                tau = self._send(f, eta_d, x, t_vehicle)
+        return tau, t_vehicle
 
     def _send(self, f, eta_d, x, t_vehicle):
-        """Send this cycle's setpoint(s); returns the last torque sent (output = torque)."""
-        t_ms = int(max(t_vehicle, 0.0) * 1e3) if math.isfinite(t_vehicle) else 0
+        """Send one setpoint: the attitude, or (lockstep) the torque the attitude law makes on x;
+        real time with output = torque hands it to the torque thread. Returns the torque sent."""
         if not self.torque:
-            self.link.send_attitude(f / self.cfg.model.thrust_scale, eta_d, t_ms)
-            self._t_last = t_vehicle
+            self.link.send_attitude(f / self.cfg.model.thrust_scale, eta_d, _t_ms(t_vehicle))
             return None
         if not self.lockstep:
             with self._setpoint_lock:
                 self._setpoint = (f, eta_d.copy())
             return None
-        tau = None
-        for s in range(self.sub_steps):
-            if s > 0:
-                sample = self.link.wait_state_after(self._t_last, timeout=LOCKSTEP_STEP_TIMEOUT_S)
-                x, t_vehicle = sample.x, sample.t_vehicle
-            tau = self._torque(x, f, eta_d)
-            self.link.send_torque(tau, f / self.cfg.model.thrust_scale, int(t_vehicle * 1e3))
-            self._t_last = t_vehicle
+        tau = self._torque(x, f, eta_d)
+        self.link.send_torque(tau, f / self.cfg.model.thrust_scale, int(t_vehicle * 1e3))
         return tau
 
     def _torque(self, x, f, eta_d):
@@ -401,48 +362,23 @@ class CompanionLoop:
             sample = self.link.latest_state()
             with self._setpoint_lock:
                 f, eta_d = self._setpoint
-            stale = time.monotonic() - sample.t_received > self.cfg.link.telemetry_timeout
-            x = None if (stale or not sample.valid) else sample.x
+            problem = decisions.safety_problem(sample.valid, sample.x,
+                                               time.monotonic() - sample.t_received,
+                                               self.cfg.link.telemetry_timeout)
+            x = None if problem else sample.x   # no torque on a stale or invalid state
             tau = self._torque(x, f, eta_d)
             try:
-                self.link.send_torque(tau, f / self.cfg.model.thrust_scale,
-                                      int(max(sample.t_vehicle, 0.0) * 1e3)
-                                      if math.isfinite(sample.t_vehicle) else 0)
+                self.link.send_torque(tau, f / self.cfg.model.thrust_scale, _t_ms(sample.t_vehicle))
             except (LinkError, ValueError):
                 pass  # the control thread sees the same link failure and handles it
             if time.monotonic() > deadline + period:
                 deadline = time.monotonic()
 
-    def _log(self, record):
+    def _log(self, record: CycleRecord):
         if self.logger is not None:
-            self.logger.log_cycle(record)
+            self.logger.log_cycle(record.to_dict())
         if self.status is not None:
             self.status(record)
-
-
-def predict_through(x, history, delay, cfg):
-    """The state `delay` s after x under the commands sent, `history` ([f, eta_d], oldest first,
-    each flown for planner.dt, the newest the most recent): the planner's own one-step model F per
-    piece. Older than the history reaches, the oldest command is assumed."""
-    dt = cfg.planner.dt
-    pieces = []  # (command, duration), newest first
-    left = delay
-    for u in reversed(history):
-        if left <= 1e-12:
-            break
-        pieces.append((u, min(left, dt)))
-        left -= dt
-    if left > 1e-12:
-        pieces.append((history[0], left))
-    v = cfg.vehicle
-    out = np.asarray(x, dtype=float).copy()
-    for u, h in reversed(pieces):
-        att = (attitude_transition(cfg.attitude.k_eta, cfg.attitude.k_eta_dot, h)
-               if cfg.planner.attitude_model == "second_order" else INSTANT_ATTITUDE)
-        nxt = np.empty(12)
-        predict_step(out, u, att, v.m, v.g, v.e, h, v.g * dt, nxt)
-        out = nxt
-    return out
 
 
 def _sleep_until(deadline: float) -> float:
@@ -456,3 +392,7 @@ def _sleep_until(deadline: float) -> float:
 def _finite_or_none(v):
     return float(v) if v is not None and math.isfinite(v) else None
 
+
+def _t_ms(t_vehicle) -> int:
+    """A setpoint's time_boot_ms from the vehicle stamp it answers (0 when there is none)."""
+    return int(max(t_vehicle, 0.0) * 1e3) if math.isfinite(t_vehicle) else 0

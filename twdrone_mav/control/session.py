@@ -8,23 +8,18 @@ run asks for it and the log is always closed.
 from __future__ import annotations
 
 import json
-import math
 import signal
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
-from .. import __version__
-from ..link.connection import Link
 from ..evidence.live import LiveView
 from ..evidence.log import McapLogger
-from .loop import CompanionLoop
+from ..evidence.record import CycleRecord
+from ..link.connection import Link
 from ..settings import load_config
-from ..evidence.quality import control_quality
-from ..planner.reference import goal_reached
-from ..evidence.telemetry_figures import ESTIMATED_KEYS, TelemetryFigures
+from .loop import CompanionLoop
+from .summary import RunTally, make_summary
 
 
 def main_run(args) -> int:
@@ -47,7 +42,9 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
                 land_at_end: bool = True, write_figures: bool = True,
                 out: Path | None = None) -> tuple[dict, Path]:
     """Run the loop; returns (summary, out_dir). truth_reader() -> the SITL's truth dict or None.
-    out: the output folder (default --out, else the config's log.dir)."""
+    out: the output folder (default --out, else the config's log.dir). The summary comes from
+    the cycle records as the loop makes them (summary.RunTally), not from the log, which may
+    have dropped some."""
     cfg = cfg or load_run_config(args, connect)
     # the live view's address is checked before anything starts; it is served from link.open() on
     live = LiveView(args.live, cfg) if getattr(args, "live", None) else None
@@ -60,9 +57,10 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     on_raw = logger.log_mavlink if cfg.log.raw_mavlink else None
     link = Link(cfg.link, cfg.vehicle, on_raw=on_raw)
     status = None if getattr(args, "quiet", False) else StatusLine()
-    figures = TelemetryFigures(cfg)
+    tally = RunTally(cfg)
+    publish = (lambda record: live.publish(record.to_dict())) if live is not None else None
     loop = CompanionLoop(cfg, link, lockstep=lockstep, logger=logger,
-                         status=per_cycle(status, figures.add, live and live.publish),
+                         status=per_cycle(status, tally.add, publish),
                          duration=getattr(args, "duration", None), land_at_end=land_at_end)
     previous = {s: signal.signal(s, lambda *_: loop.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -82,9 +80,7 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
         log_stats = logger.close()
         live_stats = live.close() if live is not None else None
     truth = truth_reader() if truth_reader else None
-    summary = make_summary(cfg, result, truth, log_stats, link_counters, figures.summary())
-    if live_stats is not None:
-        summary["live"] = live_stats
+    summary = make_summary(cfg, tally, result, truth, log_stats, link_counters, live_stats)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     if write_figures:
         from ..evidence.log import read_cycles
@@ -101,79 +97,6 @@ def per_cycle(*hooks):
         for hook in hooks:
             hook(record)
     return call
-
-
-def make_summary(cfg, result, truth, log_stats, link_counters, estimates=None) -> dict:
-    """summary.json (DESIGN.md 4): from the SITL's ground truth where there is one, else the
-    figures estimated from telemetry (telemetry_figures.py; listed under `estimated`)."""
-    goal = np.asarray(cfg.scenario.goal if result.goal is None else result.goal, dtype=float)
-    plan = np.asarray(result.plan_ms) if result.plan_ms else np.zeros(1)
-    summary = {"source": "sitl ground truth" if truth else "vehicle telemetry"}
-    if truth:
-        x = np.asarray(truth["state"], dtype=float)
-        summary.update({
-            "collisions": int(truth["collisions"]),
-            "collided": truth["collisions"] > 0,
-            "min_clearance_m": truth["min_clearance"],
-            "max_altitude_m": truth["max_altitude"],
-            "flight_time_s": truth["flight_time"],
-            "ground_time_s": truth["ground_time"],
-        })
-    else:
-        x = getattr(result, "last_state", None)
-        x = np.full(12, np.nan) if x is None else x
-        estimates = estimates or {}
-        summary.update({k: estimates.get(k) for k in ESTIMATED_KEYS})
-        summary["estimated"] = [k for k in ESTIMATED_KEYS if estimates.get(k) is not None]
-    reached, dist, speed = goal_reached(x, goal)
-    summary.update({
-        "goal": [float(c) for c in goal],
-        "goal_changes": result.goal_changes,
-        "goals_refused": result.goals_refused,
-        "reached_goal": reached,
-        "final_distance_m": dist if math.isfinite(dist) else None,
-        "final_speed_m_s": speed if math.isfinite(speed) else None,
-        "duration_s": (result.t_vehicle_end - result.t_vehicle_start)
-        if math.isfinite(result.t_vehicle_end) else 0.0,
-        "cycles": result.cycles,
-        "planned_cycles": result.planned,
-        "safe_action_cycles": result.safe_cycles,
-        "plan_ms": {"p50": float(np.percentile(plan, 50)), "p99": float(np.percentile(plan, 99)),
-                    "max": float(plan.max())},
-        "overruns": result.overruns,
-        "stopped_by": result.stopped_by,
-        "stop": _stop_report(result.stop_report),
-        "seed": cfg.planner.seed,
-        "log": {k: log_stats.get(k) for k in ("path", "cycles_written", "cycles_dropped",
-                                               "mavlink_dropped", "bytes")},
-        "link": link_counters,
-        "version": __version__,
-        "config": cfg.to_dict(),
-    })
-    v = cfg.vehicle
-    summary.update(control_quality(result.commands, result.altitudes, result.ess, v.m, v.g,
-                                   cfg.planner.angle_max))
-    if result.samples_used:
-        used = np.asarray(result.samples_used)
-        summary["samples_used"] = {"p50": float(np.percentile(used, 50)), "min": int(used.min()),
-                                   "K": cfg.planner.K}
-    if result.latency_ms:
-        lat = np.asarray(result.latency_ms)
-        summary["latency_compensated_ms"] = {"p50": float(np.percentile(lat, 50)),
-                                             "p99": float(np.percentile(lat, 99))}
-    if result.jitter_ms:
-        j = np.asarray(result.jitter_ms)
-        summary["loop_jitter_ms"] = {"p50": float(np.percentile(j, 50)),
-                                     "p99": float(np.percentile(j, 99)), "max": float(j.max())}
-    return summary
-
-
-def _stop_report(report):
-    """land_and_disarm()'s outcome (None where the run did not land: lockstep sims)."""
-    if report is None:
-        return None
-    return {"landed": bool(report.landed), "disarmed": bool(report.disarmed),
-            "problems": list(report.problems)}
 
 
 def print_summary(summary: dict, out: Path, file=sys.stdout):
@@ -219,17 +142,16 @@ class StatusLine:
         self.period = period if self.tty else 2.0  # a log file gets a line every 2 s
         self.next = 0.0
 
-    def __call__(self, record):
+    def __call__(self, record: CycleRecord):
         now = time.monotonic()
         if now < self.next:
             return
         self.next = now + self.period
-        xi = record["state"]["xi"]
-        pos = "(" + ", ".join("-" if v is None else f"{v:+.2f}" for v in xi) + ")"
-        ms = record["planner"]["plan_ms"] if record.get("planner") else float("nan")
-        t = record["t_sim"] if record["t_sim"] is not None else float("nan")
-        line = (f"t={t:6.2f}s  {record['mode'] or record['safety']:<9} xi={pos}  "
-                f"plan {ms:5.2f} ms  cycle {record['cycle']}")
+        pos = "(" + ", ".join("-" if v is None else f"{v:+.2f}" for v in record.state.xi) + ")"
+        ms = record.planner.plan_ms if record.planner is not None else float("nan")
+        t = record.t_sim if record.t_sim is not None else float("nan")
+        line = (f"t={t:6.2f}s  {record.mode or record.safety:<9} xi={pos}  "
+                f"plan {ms:5.2f} ms  cycle {record.cycle}")
         if self.tty:
             print("\r" + line, end="", file=sys.stderr, flush=True)
         else:

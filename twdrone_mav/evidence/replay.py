@@ -11,9 +11,10 @@ order:
   loop (goals.reference_to from the logged start, goal and t0) before the step is re-planned;
 - the logged ``replay.u_prev_crc`` is compared with the replay's warm start
   (`Planner.warm_start_crc()`): the first mismatch says where the planners' states parted;
-- the step is re-planned and the command the loop must have sent is rebuilt: ``plan.u``, or for an
-  overrun cycle (real time) the previous plan shifted, ``u_seq_prev[planner.late]`` (loop.py
-  `_plan_cycle`); logs written before ``late`` was recorded get it inferred from the previous plan;
+- the step is re-planned and the command the loop must have sent is rebuilt with the loop's own
+  rule (control/decisions.py `sent_input`): ``plan.u``, or for an overrun cycle (real time) the
+  previous plan shifted, ``u_seq_prev[planner.late]``; logs written before ``late`` was recorded
+  get it inferred from the previous plan;
 - the logged [f, eta_d] is compared with it bit for bit.
 
 The run's summary comes from the log alone (cycle records + config metadata). Logs cut short
@@ -33,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import LogError
+from ..control.decisions import sent_input
 from ..control.goals import reference_to
 from .log import log_is_complete, read_log, repair_log
 from ..settings import ConfigError, config_from_dict
@@ -77,9 +79,19 @@ def rebuild_config(run: LoggedRun):
 
 def logged_seed(run: LoggedRun, cfg) -> int:
     for rec in run.cycles:
-        rp = rec.get("replay")
-        if rp and isinstance(rp.get("seed"), int):
-            return rp["seed"]
+        seed = _record_seed(rec)
+        if seed is not None:
+            return seed
+    return _metadata_seed(run, cfg)
+
+
+def _record_seed(rec) -> int | None:
+    rp = rec.get("replay")
+    return rp["seed"] if rp and isinstance(rp.get("seed"), int) else None
+
+
+def _metadata_seed(run: LoggedRun, cfg) -> int:
+    """The seed of a log whose records say none: the run's metadata, else the config's."""
     seed = (run.metadata.get("twdrone.run") or {}).get("seed")
     try:
         return int(seed)
@@ -97,38 +109,63 @@ def _finite_state(rec):
 
 
 def log_summary(run: LoggedRun, cfg) -> dict:
-    """The run's summary from the log alone (telemetry the planner saw, not ground truth)."""
+    """The run's summary from the log alone (telemetry the planner saw, not ground truth), in
+    one pass over the cycle records."""
     cycles = run.cycles
-    planned = [r for r in cycles if r.get("replay") is not None]
-    planner = [r["planner"] for r in planned if r.get("planner")]
-    plan_ms = np.array([p["plan_ms"] for p in planner if isinstance(p.get("plan_ms"), (int, float))])
-    states = [x for x in (_finite_state(r) for r in cycles) if x is not None]
-    changes = [r["reference_change"] for r in cycles if r.get("reference_change")]
-    goal = changes[-1]["goal"] if changes else list(cfg.scenario.goal)
-    if states:
-        reached, dist, speed = goal_reached(states[-1], goal)
-        max_alt = float(max(x[2] for x in states))
+    planned = overruns = shifted = null_states = goal_changes = 0
+    plan_ms, modes, safety, seen = [], Counter(), Counter(), set()
+    goal, last_state, max_alt, seed = list(cfg.scenario.goal), None, None, None
+    t_first = t_last = None
+    n_t = 0   # records with a vehicle time
+    for rec in cycles:
+        if rec.get("replay") is not None:
+            planned += 1
+            seed = _record_seed(rec) if seed is None else seed
+            p = rec.get("planner")
+            if p:
+                overruns += bool(p.get("overrun"))
+                shifted += p.get("late") is not None
+                if isinstance(p.get("plan_ms"), (int, float)):
+                    plan_ms.append(p["plan_ms"])
+        x = _finite_state(rec)
+        if x is None:
+            null_states += 1
+        else:
+            last_state = x
+            max_alt = float(x[2]) if max_alt is None else max(max_alt, float(x[2]))
+        if rec.get("reference_change"):
+            goal = rec["reference_change"]["goal"]
+            goal_changes += 1
+        if isinstance(rec.get("t_sim"), (int, float)):
+            t_first = rec["t_sim"] if t_first is None else t_first
+            t_last = rec["t_sim"]
+            n_t += 1
+        if rec.get("mode"):
+            modes[rec["mode"]] += 1
+        if rec.get("safety"):
+            safety[rec["safety"]] += 1
+        if isinstance(rec.get("cycle"), int):
+            seen.add(rec["cycle"])
+    if last_state is not None:
+        reached, dist, speed = goal_reached(last_state, goal)
     else:
-        reached, dist, speed, max_alt = False, None, None, None
-    idx = [r.get("cycle") for r in cycles]
-    t_sim = [r["t_sim"] for r in cycles if isinstance(r.get("t_sim"), (int, float))]
-    modes = Counter(r.get("mode") for r in cycles if r.get("mode"))
-    safety = Counter(r["safety"] for r in cycles if r.get("safety"))
+        reached, dist, speed = False, None, None
+    plan_ms = np.array(plan_ms)
     return {
         "log": run.path,
         "complete": run.complete,
         "truncated": not run.complete,
         "cycles": len(cycles),
-        "first_cycle": idx[0], "last_cycle": idx[-1],
-        "missing_cycles": missing_cycles(cycles),
-        "planned_cycles": len(planned),
-        "overruns": sum(bool(p.get("overrun")) for p in planner),
-        "shifted_commands": sum(p.get("late") is not None for p in planner),
+        "first_cycle": cycles[0].get("cycle"), "last_cycle": cycles[-1].get("cycle"),
+        "missing_cycles": _gaps(seen),
+        "planned_cycles": planned,
+        "overruns": overruns,
+        "shifted_commands": shifted,
         "safe_action_cycles": sum(safety.values()),
         "safe_actions": dict(safety),
-        "null_state_cycles": sum(_finite_state(r) is None for r in cycles),
+        "null_state_cycles": null_states,
         "goal": goal,
-        "goal_changes": len(changes),
+        "goal_changes": goal_changes,
         "reached_goal": reached,
         "final_distance_m": dist,
         "final_speed_m_s": speed,
@@ -137,19 +174,21 @@ def log_summary(run: LoggedRun, cfg) -> dict:
         "modes": dict(modes),
         "plan_ms": ({"p50": float(np.percentile(plan_ms, 50)), "p99": float(np.percentile(plan_ms, 99)),
                      "max": float(plan_ms.max())} if plan_ms.size else None),
-        "duration_s": (t_sim[-1] - t_sim[0]) if len(t_sim) > 1 else 0.0,
+        "duration_s": (t_last - t_first) if n_t > 1 else 0.0,
         "t_wall_last": cycles[-1].get("t_wall"),
-        "seed": logged_seed(run, cfg),
+        "seed": seed if seed is not None else _metadata_seed(run, cfg),
     }
 
 
 def missing_cycles(cycles) -> list:
     """Cycle indices absent between the first and last record (dropped by a full log queue)."""
-    seen = sorted({r["cycle"] for r in cycles if isinstance(r.get("cycle"), int)})
+    return _gaps({r["cycle"] for r in cycles if isinstance(r.get("cycle"), int)})
+
+
+def _gaps(seen: set) -> list:
     if not seen:
         return []
-    have = set(seen)
-    return [c for c in range(seen[0], seen[-1] + 1) if c not in have]
+    return [c for c in range(min(seen), max(seen) + 1) if c not in seen]
 
 
 # ---------------------------------------------------------------------------------- replay
@@ -254,7 +293,7 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
         plan = planner.plan(x, float(t_plan), int(rp["step"]),
                             blocks=int(blocks) if isinstance(blocks, int) else None)
         logged = _logged_command(rec)
-        expected, late = plan.u, None
+        late = None
         if stats.get("overrun"):
             rep.overruns += 1
             if prev_seq is not None:
@@ -263,9 +302,8 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
                 else:  # an older log: the shift the loop applied is the row the command matches
                     late = _infer_late(prev_seq, logged)
                     rep.late_inferred += 1
-                if late is not None:
-                    expected = prev_seq[min(int(late), len(prev_seq) - 1)]
-                    rep.shifted += 1
+                rep.shifted += late is not None
+        expected = sent_input(plan.u, prev_seq, late)   # the loop's rule (decisions.py)
         prev_seq = plan.u_seq
         rep.replayed += 1
         if np.array_equal(_bits(logged), _bits(expected)):

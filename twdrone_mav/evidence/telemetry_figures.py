@@ -14,7 +14,8 @@ definitions, and marked as estimates:
 
 Cycles without a finite state (safe actions on lost telemetry) count in none of them. The rotor
 energy (`energy_vs_hover`, quality.py) comes from the commands, in sim and run alike.
-`add(record)` runs on the control thread every cycle: a few float operations per obstacle.
+`add(record)` (a CycleRecord) runs on the control thread every cycle (control/summary.py's
+one pass over the records): a few float operations per obstacle.
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ import numpy as np
 
 from ..model.dynamics import GROUND_TOLERANCE
 from ..model.obstacles import clearance, pack_obstacles
+from .record import CycleRecord
 
 ESTIMATED_KEYS = ("collisions", "collided", "min_clearance_m", "max_altitude_m", "flight_time_s",
                   "ground_time_s")
@@ -44,9 +46,9 @@ class TelemetryFigures:
         for row in self.obstacles:  # compile / load the kernel now, not in the first cycle
             clearance(0.0, 0.0, 0.0, row)
 
-    def add(self, record: dict) -> None:
-        xi = (record.get("state") or {}).get("xi")
-        if not xi or not all(isinstance(c, (int, float)) and math.isfinite(c) for c in xi):
+    def add(self, record: CycleRecord) -> None:
+        xi = record.state.xi
+        if not all(isinstance(c, (int, float)) and math.isfinite(c) for c in xi):
             return
         x, y, z = (float(c) for c in xi)
         inside = False

@@ -1,8 +1,19 @@
-"""Closed loop without MAVLink: planner + attitude law + the SITL's plant in one process.
+"""Closed loop without MAVLink: planner + attitude control + the SITL's plant in one process.
 
-Used by tests and benchmarks to verify the method before (and independently of) the link. The
-loop is the same as over MAVLink in lockstep: every planner.dt the planner sees the plant's state,
-then the attitude law runs at attitude.rate_hz on the plant's state until the next cycle.
+Used by tests, benchmarks and sweeps to verify the method before (and independently of) the
+link. The loop is the companion's in lockstep: every planner.dt the planner sees the vehicle's
+telemetry, predicted through the commands sent by the latency delay (control/decisions.py, the
+loop's own rule), and the command (f / model.thrust_scale) is flown until the next cycle, the
+torque held between updates of the attitude control (plant steps 0, att_div, 2 att_div, ...).
+
+- `run_sitl_closed_loop`: the vehicle the SITL simulates, with its [sitl] profile: the true
+  vehicle (sitl.mass_scale, inertia_scale), the effects of sitl/effects.py, the autopilot's
+  attitude control (the paper's law or PX4's cascade, sitl.attitude_control) and the
+  estimator's telemetry; the companion's [model] (thrust_scale, delay_s) applies. What is missing
+  against MAVLink lockstep is only the wire (float32 rounding): the robustness sweeps use this,
+  the done-when runs go over MAVLink (benchmarks/robustness.py).
+- `run_closed_loop`: the special case of the paper's vehicle exactly: no [sitl] profile and no
+  [model] (the paper's law at attitude.rate_hz, exact telemetry, no delay, f as planned).
 """
 from __future__ import annotations
 
@@ -10,10 +21,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..control.decisions import HISTORY, latency_delay, predict_through
+from ..evidence.quality import control_quality
 from ..model.attitude import attitude_torque
 from ..planner.planner import Planner
-from ..evidence.quality import control_quality
 from ..planner.reference import goal_reached
+from ..sitl.cascade import Px4Cascade
+from ..sitl.effects import make_effects, true_vehicle
 from ..sitl.plant import Plant
 
 
@@ -28,7 +42,7 @@ class RunResult:
     flight_time: float
     cycles: int
     plan_ms: list = field(default_factory=list)
-    states: np.ndarray | None = None   # (cycles, 12) states seen by the planner
+    states: np.ndarray | None = None   # (cycles, 12) the telemetry each cycle planned from
     commands: np.ndarray | None = None  # (cycles, 4) [f, psi_d, theta_d, phi_d]
     modes: list = field(default_factory=list)
     ess: list = field(default_factory=list)
@@ -41,33 +55,58 @@ class RunResult:
 
 def run_closed_loop(cfg, seed: int | None = None, duration: float | None = None,
                     planner: Planner | None = None) -> RunResult:
-    """Fly the config's scenario in process; returns the outcome measured on the plant."""
+    """Fly the config's scenario in process on the paper's vehicle; the outcome is measured on
+    the plant."""
+    return fly(cfg, seed, duration, planner, sitl_profile=False)
+
+
+def run_sitl_closed_loop(cfg, seed: int | None = None, duration: float | None = None,
+                         planner: Planner | None = None) -> RunResult:
+    """Fly cfg's scenario against the SITL's vehicle model; the outcome is measured on the plant."""
+    return fly(cfg, seed, duration, planner, sitl_profile=True)
+
+
+def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> RunResult:
     planner = planner or Planner(cfg, seed=seed)
-    plant = Plant(cfg.vehicle, cfg.scenario.obstacles, dt=cfg.sitl.plant_dt,
-                  x0=_start_state(cfg))
+    dt = cfg.sitl.plant_dt
+    x0 = np.zeros(12)
+    x0[0:3] = cfg.scenario.start
+    if sitl_profile:
+        plant = Plant(true_vehicle(cfg), cfg.scenario.obstacles, dt, x0, effects=make_effects(cfg))
+        cascade = Px4Cascade(cfg) if cfg.sitl.attitude_control == "px4" else None
+        delay = latency_delay(cfg, lockstep=True)
+        thrust_scale = cfg.model.thrust_scale
+    else:
+        plant = Plant(cfg.vehicle, cfg.scenario.obstacles, dt, x0)
+        cascade, delay, thrust_scale = None, 0.0, 1.0
     J = np.asarray(cfg.vehicle.J, dtype=float)
     k_eta = np.asarray(cfg.attitude.k_eta, dtype=float)
     k_eta_dot = np.asarray(cfg.attitude.k_eta_dot, dtype=float)
-    steps_per_cycle = int(round(cfg.planner.dt / cfg.sitl.plant_dt))
-    steps_per_att = max(1, int(round(1.0 / (cfg.attitude.rate_hz * cfg.sitl.plant_dt))))
-    duration = cfg.scenario.duration if duration is None else duration
-    n_cycles = int(round(duration / cfg.planner.dt))
+    steps_per_cycle = max(1, int(round(cfg.planner.dt / dt)))
+    att_div = max(1, int(round(1.0 / (cfg.attitude.rate_hz * dt))))
+    n_cycles = int(round((cfg.scenario.duration if duration is None else duration) / cfg.planner.dt))
+    history = [np.zeros(4)]
     states, commands, modes, plan_ms, ess = [], [], [], [], []
     zero = np.zeros(3)
     tau = np.zeros(3)
     for c in range(n_cycles):
-        x = plant.x.copy()
-        res = planner.plan(x, c * cfg.planner.dt, c)
-        states.append(x)
+        x_meas = plant.telemetry()[0]
+        x = predict_through(x_meas, history, delay, cfg) if delay > 0.0 else x_meas
+        res = planner.plan(x, c * cfg.planner.dt + delay, c)
+        states.append(x_meas)
         commands.append(res.u)
         modes.append(res.mode)
         plan_ms.append(res.stats["plan_ms"])
         ess.append(res.stats["ess"])
-        for s in range(steps_per_cycle):
-            if s % steps_per_att == 0:
+        history = (history + [res.u.copy()])[-HISTORY:]
+        f_wire = min(max(res.f / thrust_scale, 0.0), cfg.vehicle.thrust_max)
+        for _ in range(steps_per_cycle):
+            if cascade is not None:
+                tau = cascade.torque(plant, res.eta_d)
+            elif plant.steps % att_div == 0:
                 tau = attitude_torque(plant.x[3:6].copy(), plant.x[9:12].copy(), res.eta_d, zero,
                                       J, k_eta, k_eta_dot)
-            plant.step(res.f, tau)
+            plant.step(f_wire, tau)
     return run_result(cfg, plant, n_cycles, states, commands, modes, plan_ms, ess)
 
 
@@ -80,9 +119,3 @@ def run_result(cfg, plant, n_cycles, states, commands, modes, plan_ms, ess) -> R
     return RunResult(ok, dist, speed, plant.collisions, plant.min_clearance.tolist(),
                      plant.max_altitude, plant.flight_time, n_cycles, plan_ms,
                      states, commands, modes, ess, quality)
-
-
-def _start_state(cfg):
-    x0 = np.zeros(12)
-    x0[0:3] = cfg.scenario.start
-    return x0

@@ -1,0 +1,114 @@
+"""The loop's decisions as pure functions (control/decisions.py), each on its own: no loop, no
+link, no clock."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from twdrone_mav.control import decisions as d
+from twdrone_mav.control.goals import GoalRequest
+from twdrone_mav.planner.planner import Planner
+from twdrone_mav.settings import load_config
+
+TIMEOUT = 0.25
+
+
+def _x():
+    x = np.zeros(12)
+    x[0:3] = [1.0, 2.0, 0.5]
+    return x
+
+
+# -- safety ----------------------------------------------------------------------------------
+def test_safety_problem_nan_before_stale_and_lockstep_never_stale():
+    x = _x()
+    assert d.safety_problem(True, x, 0.01, TIMEOUT) is None
+    assert d.safety_problem(False, x, 0.01, TIMEOUT) == d.NAN_STATE            # flagged invalid
+    bad = x.copy()
+    bad[7] = np.inf
+    assert d.safety_problem(True, bad, 0.01, TIMEOUT) == d.NAN_STATE
+    assert d.safety_problem(True, x, TIMEOUT, TIMEOUT) is None                 # at the timeout: not yet
+    assert d.safety_problem(True, x, TIMEOUT + 1e-9, TIMEOUT) == d.STALE_TELEMETRY
+    assert d.safety_problem(False, x, 10.0, TIMEOUT) == d.NAN_STATE            # both: the NaN wins
+    assert d.safety_problem(True, x, None, TIMEOUT) is None                    # lockstep: sim time
+    assert (d.NAN_STATE, d.STALE_TELEMETRY) == ("nan state", "stale telemetry")  # logged strings
+
+
+def test_safe_command_is_level_at_the_last_heading_below_hover():
+    f, eta_d = d.safe_command(0.7, 10.0)
+    assert f == d.SAFE_THRUST_FRACTION * 10.0 == 8.5
+    assert np.array_equal(eta_d, [0.7, 0.0, 0.0])
+
+
+def test_telemetry_lost_after_more_than_telemetry_lost_s():
+    assert d.TELEMETRY_LOST_S == 1.0
+    assert not d.telemetry_lost(100.0, 101.0)
+    assert d.telemetry_lost(100.0, 101.0 + 1e-9)
+
+
+# -- overrun ---------------------------------------------------------------------------------
+def test_overrun_sends_the_previous_plan_shifted_by_the_cycles_gone_by():
+    dt, deadline = 0.02, 50.0
+    prev = np.arange(5 * 4, dtype=float).reshape(5, 4)
+    assert d.overrun_shift(False, deadline + 0.5 * dt, deadline, dt, prev) == (False, None)
+    assert d.overrun_shift(False, deadline + dt, deadline, dt, prev) == (False, None)  # on time
+    assert d.overrun_shift(False, deadline + 1.5 * dt, deadline, dt, prev) == (True, 1)
+    assert d.overrun_shift(False, deadline + 2.6 * dt, deadline, dt, prev) == (True, 2)
+    assert d.overrun_shift(False, deadline + 30 * dt, deadline, dt, prev) == (True, 4)  # its horizon
+    assert d.overrun_shift(False, deadline + 1.5 * dt, deadline, dt, None) == (True, None)  # first plan
+    assert d.overrun_shift(True, deadline + 9 * dt, deadline, dt, prev) == (False, None)  # lockstep
+
+
+def test_sent_input_is_the_plan_or_the_shifted_row():
+    u = np.array([9.0, 0.1, 0.2, 0.3])
+    prev = np.arange(3 * 4, dtype=float).reshape(3, 4)
+    assert d.sent_input(u, prev, None) is u
+    assert d.sent_input(u, None, None) is u
+    assert np.array_equal(d.sent_input(u, prev, 1), prev[1])
+    assert np.array_equal(d.sent_input(u, prev, 7), prev[2])   # a logged late past the horizon
+
+
+# -- latency ---------------------------------------------------------------------------------
+def test_latency_delay_age_plus_median_plan_time_clamped_then_the_model_delay():
+    cfg = load_config()
+    dt = cfg.planner.dt
+    assert d.latency_delay(cfg, False, 0.005, [0.003, 0.002, 0.004]) == pytest.approx(0.008)
+    assert d.latency_delay(cfg, False, 0.005, []) == pytest.approx(0.005)      # no step planned yet
+    assert d.latency_delay(cfg, False, 0.5, [0.003]) == dt                     # at most one period
+    assert d.latency_delay(cfg, False, -1.0, [0.003]) == pytest.approx(0.003)  # a stamp from the future
+    assert d.latency_delay(cfg, False, -1.0, []) == 0.0
+    assert d.latency_delay(cfg, True, 0.5, [0.003]) == 0.0                     # lockstep: it waits
+    model = load_config(None, ["model.delay_s=0.03"])
+    assert d.latency_delay(model, True) == 0.03
+    assert d.latency_delay(model, False, 0.5, [0.003]) == pytest.approx(dt + 0.03)
+    off = load_config(None, ["link.latency_compensation=false", "model.delay_s=0.03"])
+    assert d.latency_delay(off, False, 0.5, [0.003]) == 0.0
+    assert d.latency_delay(off, True) == 0.0
+
+
+def test_predict_through_hover_keeps_the_velocity():
+    cfg = load_config()
+    v = cfg.vehicle
+    x = _x()
+    x[6:9] = [0.5, -0.2, 0.1]
+    hover = np.array([v.m * v.g, 0.0, 0.0, 0.0])
+    out = d.predict_through(x, [hover] * 3, 0.03, cfg)
+    np.testing.assert_allclose(out[0:3], x[0:3] + 0.03 * x[6:9], atol=1e-12)
+    np.testing.assert_allclose(out[6:9], x[6:9], atol=1e-12)
+    assert np.array_equal(d.predict_through(x, [hover], 0.0, cfg), x)
+
+
+# -- goals -----------------------------------------------------------------------------------
+def test_judge_goal_ignores_the_current_goal_accepts_or_refuses_with_the_reason(cfg):
+    obstacles = Planner(cfg).obstacles
+
+    def req(*goal):
+        return GoalRequest(goal, (255, 190), 0.0)
+
+    wanted = [1.0, -0.5, 0.0]
+    assert d.judge_goal(req(1.0, -0.5, 0.0005), wanted, cfg, obstacles) is None
+    assert d.judge_goal(req(1.0, 0.5, 0.0), wanted, cfg, obstacles) == (True, None)
+    assert d.judge_goal(req(math.nan, 0.0, 0.0), wanted, cfg, obstacles) == (False, "not finite")
+    assert d.judge_goal(req(0.6, 0.15, 0.0), wanted, cfg, obstacles) == (False, "inside obstacle 1")

@@ -1,0 +1,124 @@
+"""The control loop's decisions as pure functions (loop.py wires them; replay.py and the in-process
+harness use the same ones, so a rule is written once and tested beside itself).
+
+- safety: is this state fit to plan on (`safety_problem`), what the vehicle is told when it is
+  not (`safe_command`), when bad telemetry ends the run (`telemetry_lost`);
+- overrun: a real-time planning step that ends after the next deadline sends the previous
+  plan shifted by the cycles that went by (`overrun_shift`, `sent_input`);
+- latency: how far ahead of the measured state the command acts (`latency_delay`) and the state
+  there under the commands already sent (`predict_through`);
+- goals at run time: ignore, accept or refuse a requested goal (`judge_goal`).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from ..model.dynamics import INSTANT_ATTITUDE, predict_step
+from ..planner.planner import attitude_transition
+from . import goals as run_goals
+
+NAN_STATE, STALE_TELEMETRY = "nan state", "stale telemetry"
+SAFE_THRUST_FRACTION = 0.85   # of m g: level and descend slowly while telemetry is bad
+TELEMETRY_LOST_S = 1.0        # bad telemetry this long ends the run (land, disarm)
+HISTORY = 16                  # commands kept for the latency prediction (0.32 s at 50 Hz)
+
+
+# ---------------------------------------------------------------------------------- safety
+def safety_problem(valid: bool, x, age_s: float | None, telemetry_timeout: float) -> str | None:
+    """Why the state cannot be planned on, or None. age_s: how old the telemetry is (s), None in
+    lockstep (sim time: the vehicle waits, so it is never stale)."""
+    if not valid or not np.all(np.isfinite(x)):
+        return NAN_STATE
+    if age_s is not None and age_s > telemetry_timeout:
+        return STALE_TELEMETRY
+    return None
+
+
+def safe_command(last_yaw: float, hover: float) -> tuple[float, np.ndarray]:
+    """(f, eta_d) of the safe action: level at the last known heading, SAFE_THRUST_FRACTION of
+    hover (m g): a gentle descent."""
+    return SAFE_THRUST_FRACTION * hover, np.array([last_yaw, 0.0, 0.0])
+
+
+def telemetry_lost(bad_since: float, now: float) -> bool:
+    """Bad telemetry since bad_since (monotonic s) ends the run at now."""
+    return now - bad_since > TELEMETRY_LOST_S
+
+
+# ---------------------------------------------------------------------------------- overrun
+def overrun_shift(lockstep: bool, now: float, deadline: float, dt: float,
+                  prev_seq) -> tuple[bool, int | None]:
+    """(overrun, late) of a step that finished at `now` (monotonic) for the cycle of `deadline`:
+    an overrun ends after the next deadline (never in lockstep); `late` is then the row of the
+    previous plan's inputs prev_seq (T, 4) to send instead, one per cycle gone by (None without a
+    previous plan: the first plan is sent late)."""
+    overrun = not lockstep and now > deadline + dt
+    if not overrun or prev_seq is None:
+        return overrun, None
+    return True, min(int((now - deadline) // dt), len(prev_seq) - 1)
+
+
+def sent_input(u, prev_seq, late):
+    """The input the loop sends: the plan's own u, or on an overrun the previous plan's row late
+    (clamped to its horizon)."""
+    if late is None:
+        return u
+    return prev_seq[min(int(late), len(prev_seq) - 1)]
+
+
+# ---------------------------------------------------------------------------------- latency
+def latency_delay(cfg, lockstep: bool, age_s: float = 0.0, recent_plan_s=()) -> float:
+    """How long after the measured state the command acts (s; 0: plan on the state as measured):
+    in real time the telemetry's age (a stamp from the future counts as none) plus the median of
+    the recent planning times, at most one period; in lockstep none (the vehicle waits); plus
+    the vehicle's own delay model.delay_s. Off with link.latency_compensation = false."""
+    if not cfg.link.latency_compensation:
+        return 0.0
+    delay = 0.0
+    if not lockstep:
+        plan_s = float(np.median(recent_plan_s)) if len(recent_plan_s) else 0.0
+        delay = min(max(age_s, 0.0) + plan_s, cfg.planner.dt)
+    delay += cfg.model.delay_s
+    return delay if delay > 0.0 else 0.0
+
+
+def predict_through(x, history, delay, cfg):
+    """The state `delay` s after x under the commands sent, `history` ([f, eta_d], oldest first,
+    each flown for planner.dt, the newest the most recent): the planner's own one-step model F per
+    piece. Older than the history reaches, the oldest command is assumed."""
+    dt = cfg.planner.dt
+    pieces = []  # (command, duration), newest first
+    left = delay
+    for u in reversed(history):
+        if left <= 1e-12:
+            break
+        pieces.append((u, min(left, dt)))
+        left -= dt
+    if left > 1e-12:
+        pieces.append((history[0], left))
+    v = cfg.vehicle
+    out = np.asarray(x, dtype=float).copy()
+    for u, h in reversed(pieces):
+        att = (attitude_transition(cfg.attitude.k_eta, cfg.attitude.k_eta_dot, h)
+               if cfg.planner.attitude_model == "second_order" else INSTANT_ATTITUDE)
+        nxt = np.empty(12)
+        predict_step(out, u, att, v.m, v.g, v.e, h, v.g * dt, nxt)
+        out = nxt
+    return out
+
+
+# ---------------------------------------------------------------------------------- goals
+class GoalVerdict(NamedTuple):
+    accepted: bool
+    reason: str | None   # why it was refused (None when accepted)
+
+
+def judge_goal(request, wanted, cfg, obstacles) -> GoalVerdict | None:
+    """None for the goal already wanted again (a GCS streaming it: nothing to decide), else
+    accepted or refused with its reason (goals.refusal)."""
+    if run_goals.is_current(request, wanted):
+        return None
+    reason = run_goals.refusal(request, cfg, obstacles)
+    return GoalVerdict(reason is None, reason)

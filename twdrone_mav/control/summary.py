@@ -1,0 +1,138 @@
+"""summary.json (DESIGN.md 4): one pass over a run's cycle records, then the figures.
+
+`RunTally.add(record)` takes each CycleRecord as the loop makes it (session.per_cycle, on the
+control thread: counts, a few floats, the telemetry figures' clearances), so the records need
+not be kept. `make_summary` builds summary.json once from the tally, the LoopResult (how the run
+ended, the loop's jitter), the SITL's ground truth where there is one (else the figures
+estimated from telemetry, telemetry_figures.py, listed under `estimated`) and the counters of
+the logger, the link and the live view.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import __version__
+from ..evidence.quality import control_quality
+from ..evidence.record import CycleRecord
+from ..evidence.telemetry_figures import ESTIMATED_KEYS, TelemetryFigures
+from ..planner.reference import goal_reached
+from .decisions import NAN_STATE
+
+
+class RunTally:
+    """What the summary needs of a run's cycle records, gathered one record at a time."""
+
+    def __init__(self, cfg):
+        self.goal = np.asarray(cfg.scenario.goal, dtype=float)   # the goal flown at the end
+        self.figures = TelemetryFigures(cfg)
+        self.cycles = self.planned = self.safe_cycles = self.overruns = 0
+        self.goal_changes = self.goals_refused = 0
+        self.plan_ms, self.commands, self.altitudes = [], [], []   # of the planned cycles
+        self.ess, self.samples_used, self.latency_ms = [], [], []
+        self.last_state = None          # the last valid telemetry state (12,)
+        self.t_vehicle_end = math.nan   # and its stamp
+
+    @classmethod
+    def of(cls, cfg, records) -> "RunTally":
+        tally = cls(cfg)
+        for rec in records:
+            tally.add(rec)
+        return tally
+
+    def add(self, rec: CycleRecord) -> None:
+        self.cycles += 1
+        self.figures.add(rec)
+        self.goals_refused += sum(not g.accepted for g in rec.goals or ())
+        if rec.reference_change is not None:
+            self.goal = np.asarray(rec.reference_change.goal, dtype=float)
+            self.goal_changes += 1
+        measured = rec.measured_state
+        if rec.safety != NAN_STATE:   # valid telemetry (a planned cycle, or a stale one)
+            self.last_state = measured.vector()
+            self.t_vehicle_end = math.nan if rec.t_sim is None else rec.t_sim
+        p = rec.planner
+        if p is None:
+            self.safe_cycles += 1
+            return
+        self.planned += 1
+        self.overruns += p.overrun
+        self.plan_ms.append(p.plan_ms)
+        self.commands.append([rec.command.f, *rec.command.eta_d])
+        self.altitudes.append(measured.xi[2])
+        self.ess.append(p.ess)
+        self.samples_used.append(p.samples_used)
+        if rec.latency_s:
+            self.latency_ms.append(1e3 * rec.latency_s)
+
+
+def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
+                 live_stats=None) -> dict:
+    """summary.json: truth is the SITL's ground truth dict or None (then the figures are
+    estimated from telemetry); live_stats the live view's counters (None: no live view)."""
+    if truth:
+        x = np.asarray(truth["state"], dtype=float)
+        outcome = {"source": "sitl ground truth",
+                   "collisions": int(truth["collisions"]), "collided": truth["collisions"] > 0,
+                   "min_clearance_m": truth["min_clearance"], "max_altitude_m": truth["max_altitude"],
+                   "flight_time_s": truth["flight_time"], "ground_time_s": truth["ground_time"]}
+    else:
+        x = np.full(12, np.nan) if tally.last_state is None else tally.last_state
+        estimates = tally.figures.summary()
+        outcome = {"source": "vehicle telemetry", **{k: estimates[k] for k in ESTIMATED_KEYS},
+                   "estimated": [k for k in ESTIMATED_KEYS if estimates[k] is not None]}
+    reached, dist, speed = goal_reached(x, tally.goal)
+    plan = np.asarray(tally.plan_ms) if tally.plan_ms else np.zeros(1)
+    v = cfg.vehicle
+    summary = {
+        **outcome,
+        "goal": [float(c) for c in tally.goal],
+        "goal_changes": tally.goal_changes,
+        "goals_refused": tally.goals_refused + result.references_failed,
+        "reached_goal": reached,
+        "final_distance_m": dist if math.isfinite(dist) else None,
+        "final_speed_m_s": speed if math.isfinite(speed) else None,
+        "duration_s": (tally.t_vehicle_end - result.t_vehicle_start)
+        if math.isfinite(tally.t_vehicle_end) else 0.0,
+        "cycles": tally.cycles,
+        "planned_cycles": tally.planned,
+        "safe_action_cycles": tally.safe_cycles,
+        "plan_ms": _p50_p99_max(plan),
+        "overruns": tally.overruns,
+        "stopped_by": result.stopped_by,
+        "stop": _stop_report(result.stop_report),
+        "seed": cfg.planner.seed,
+        "log": {k: log_stats.get(k) for k in ("path", "cycles_written", "cycles_dropped",
+                                               "mavlink_dropped", "bytes")},
+        "link": link_counters,
+        "version": __version__,
+        "config": cfg.to_dict(),
+        **control_quality(tally.commands, tally.altitudes, tally.ess, v.m, v.g, cfg.planner.angle_max),
+    }
+    if tally.samples_used:
+        used = np.asarray(tally.samples_used)
+        summary["samples_used"] = {"p50": float(np.percentile(used, 50)), "min": int(used.min()),
+                                   "K": cfg.planner.K}
+    if tally.latency_ms:
+        lat = np.asarray(tally.latency_ms)
+        summary["latency_compensated_ms"] = {"p50": float(np.percentile(lat, 50)),
+                                             "p99": float(np.percentile(lat, 99))}
+    if result.jitter_ms:
+        summary["loop_jitter_ms"] = _p50_p99_max(np.asarray(result.jitter_ms))
+    if live_stats is not None:
+        summary["live"] = live_stats
+    return summary
+
+
+def _p50_p99_max(a) -> dict:
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max())}
+
+
+def _stop_report(report):
+    """land_and_disarm()'s outcome (None where the run did not land: lockstep sims)."""
+    if report is None:
+        return None
+    return {"landed": bool(report.landed), "disarmed": bool(report.disarmed),
+            "problems": list(report.problems)}
