@@ -166,7 +166,7 @@ class CycleRecord(Record):
     reference: ReferenceRecord | None = None
     mode: str | None = spec(required=True, enum=MODE_NAMES, default=None)   # eq. 4
     input_space: str | None = spec(enum=SPACE_NAMES, default=None)          # eq. 11
-    command: CommandRecord = spec(nullable=True)
+    command: CommandRecord = spec(nullable=True)   # always sent; the logged schema admits null
     planner: PlannerStats | None = None
     plan: PlanRecord | None = None
     replay: ReplayKey | None = None
@@ -222,6 +222,10 @@ def _optional(tp):
     return tp, False
 
 
+def _is_record(tp) -> bool:
+    return typing.get_origin(tp) is None and isinstance(tp, type) and issubclass(tp, Record)
+
+
 def _to_json(v):
     if isinstance(v, Record):
         return v.to_dict()
@@ -232,11 +236,11 @@ def _to_json(v):
 
 def _from_json(tp, v):
     tp, _ = _optional(tp)
-    if isinstance(v, dict) and isinstance(tp, type) and issubclass(tp, Record):
+    if isinstance(v, dict) and _is_record(tp):
         return tp.from_dict(v)
     if isinstance(v, list) and typing.get_origin(tp) is list:
         (item,) = typing.get_args(tp)
-        if isinstance(item, type) and issubclass(item, Record):
+        if _is_record(item):
             return [item.from_dict(x) if isinstance(x, dict) else x for x in v]
     return v
 
@@ -244,11 +248,11 @@ def _from_json(tp, v):
 def _schema(tp, meta) -> dict:
     tp, nullable = _optional(tp)
     nullable = nullable or meta.get("nullable", False)
-    if tp is Vec3:
+    if tp == Vec3:
         return {"oneOf": [_VEC3, {"type": "null"}]} if nullable else _VEC3
     if meta.get("enum"):
         return {"enum": [*meta["enum"], *([None] if nullable else [])]}
-    if isinstance(tp, type) and issubclass(tp, Record):
+    if _is_record(tp):
         out = {"type": ["object", "null"] if nullable else "object"}
         required = [key for _, key, _, m in _layout(tp) if m.get("required")]
         if required:
