@@ -22,50 +22,19 @@ logs replay only while these names, topics and keys stay as they are.
 """
 from __future__ import annotations
 
+from .record import CYCLE_SCHEMA_NAME, cycle_schema
+
 MAVLINK_TOPICS = {"rx": "/mavlink/rx", "tx": "/mavlink/tx"}
 SCENE_TOPIC, TF_TOPIC = "/scene/obstacles", "/tf"
 POSE_TOPIC, REFERENCE_TOPIC, PATH_TOPIC = "/vehicle/pose", "/reference/pose", "/planner/path"
-CYCLE_SCHEMA_NAME, MAVLINK_SCHEMA_NAME = "twdrone.Cycle", "twdrone.MavlinkRaw"
+MAVLINK_SCHEMA_NAME = "twdrone.MavlinkRaw"
 FOXGLOVE_TOPICS = {SCENE_TOPIC: "foxglove.SceneUpdate", TF_TOPIC: "foxglove.FrameTransform",
                    POSE_TOPIC: "foxglove.PoseInFrame", REFERENCE_TOPIC: "foxglove.PoseInFrame",
                    PATH_TOPIC: "foxglove.PosesInFrame"}
 PROFILE = "twdrone"
 
-_NUM = {"type": ["number", "null"]}  # NaN and inf are written as null (JSON has neither)
-_VEC3 = {"type": "array", "items": _NUM, "minItems": 3, "maxItems": 3}
-CYCLE_SCHEMA = {
-    "title": CYCLE_SCHEMA_NAME,
-    "description": "One control cycle of twdrone-mav (see twdrone_mav/record.py); world frame NWU z-up",
-    "type": "object",
-    "required": ["cycle", "t_sim", "t_wall", "state", "mode"],
-    "properties": {
-        "cycle": {"type": "integer", "minimum": 0},
-        "t_sim": _NUM, "t_wall": {"type": "number"}, "t_plan": _NUM,
-        "state": {"type": "object", "required": ["xi", "eta", "xi_dot", "eta_dot"],
-                  "properties": {k: _VEC3 for k in ("xi", "eta", "xi_dot", "eta_dot")}},
-        "reference": {"type": ["object", "null"],
-                      "properties": {"xi_d": _VEC3, "xi_dot_d": _VEC3}},
-        "mode": {"enum": ["O-Ground", "N-Ground", "Flight", None]},  # null: a safe-action cycle
-        "input_space": {"enum": ["ground", "flight", None]},
-        "command": {"type": ["object", "null"], "properties": {
-            "f": _NUM, "eta_d": _VEC3, "tau": {"oneOf": [_VEC3, {"type": "null"}]},
-            "thrust_norm": _NUM}},
-        "planner": {"type": ["object", "null"], "properties": {
-            "min_cost": _NUM, "mean_cost": _NUM, "ess": _NUM, "lambda": _NUM, "collide_frac": _NUM,
-            "plan_ms": _NUM, "blocks_used": {"type": "integer"}, "samples_used": {"type": "integer"},
-            "overrun": {"type": "boolean"},
-            "cost_terms": {"type": "object", "additionalProperties": _NUM}}},
-        "plan": {"type": ["object", "null"],
-                 "properties": {"positions": {"type": "array", "items": _VEC3}}},
-        "replay": {"type": ["object", "null"], "properties": {
-            "seed": {"type": "integer"}, "step": {"type": "integer"}, "u_prev_crc": {"type": "integer"}}},
-        "safety": {"type": ["string", "null"]},
-        "goals": {"type": ["array", "null"], "items": {"type": "object", "properties": {
-            "goal": _VEC3, "accepted": {"type": "boolean"}, "reason": {"type": ["string", "null"]}}}},
-        "reference_change": {"type": ["object", "null"], "properties": {
-            "start": _VEC3, "goal": _VEC3, "t0": {"type": "number"}}},
-    },
-}
+# The cycle record's schema is derived from the dataclass that the loop fills (record.py).
+CYCLE_SCHEMA = cycle_schema()
 MAVLINK_SCHEMA = {
     "title": MAVLINK_SCHEMA_NAME,
     "description": "Raw MAVLink bytes as sent or received (one read or write); header fields are "
