@@ -1,7 +1,7 @@
 """PX4's flight modes as the SITL implements them: encodings, names and which switches are allowed.
 
-HEARTBEAT.custom_mode is PX4's `union px4_custom_mode` (src/modules/commander/px4_custom_mode.h):
-bytes 2 and 3 hold main_mode and sub_mode, so custom_mode = main << 16 | sub << 24.
+HEARTBEAT.custom_mode is PX4's `union px4_custom_mode`, custom_mode = main << 16 | sub << 24; the
+encoding and the mode numbers are twdrone_mav/link/encoding.py's, shared with the companion.
 
     mode          main sub  PX4 name   armable  what the SITL does
     MANUAL        1    0    Manual     yes      idle (no RC here: zero thrust and torque)
@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import enum
 
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = range(1, 8)
-SUB_AUTO_READY, SUB_AUTO_TAKEOFF, SUB_AUTO_LOITER, SUB_AUTO_MISSION, SUB_AUTO_RTL, SUB_AUTO_LAND = range(1, 7)
+from twdrone_mav.link.encoding import (MAIN_ACRO, MAIN_ALTCTL, MAIN_AUTO, MAIN_MANUAL, MAIN_OFFBOARD,
+                                       MAIN_POSCTL, MAIN_STABILIZED, SUB_AUTO_LAND, SUB_AUTO_LOITER,
+                                       SUB_AUTO_MISSION, SUB_AUTO_READY, SUB_AUTO_RTL, SUB_AUTO_TAKEOFF,
+                                       px4_custom_mode)
 
 
 class Mode(enum.Enum):
@@ -42,7 +44,7 @@ class Mode(enum.Enum):
     @property
     def custom_mode(self) -> int:
         """PX4 encoding of HEARTBEAT.custom_mode: main_mode << 16 | sub_mode << 24."""
-        return encode(self.main, self.sub)
+        return px4_custom_mode(self.main, self.sub)
 
     @property
     def px4_name(self) -> str:
@@ -64,10 +66,6 @@ class Mode(enum.Enum):
             if mode.main == main and (mode.sub == sub or (mode.main != MAIN_AUTO and mode.sub == 0)):
                 return mode
         return None
-
-
-def encode(main: int, sub: int) -> int:
-    return (main & 0xFF) << 16 | (sub & 0xFF) << 24
 
 
 def px4_mode_name(main: int, sub: int) -> str | None:

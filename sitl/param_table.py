@@ -1,18 +1,16 @@
 """The SITL's parameter table: a few PX4 parameters it emulates, plus its own settings.
 
 Names, types and defaults are PX4's (v1.14 commander/navigator/mc_pos_control) unless the table
-says otherwise; the SITL's own settings are prefixed SITL_. The parameter protocol (PARAM_VALUE
-encoding) is in `encode_value` / `decode_value`: PX4 sends INT32 parameters bytewise (the int's
-four bytes in the float field, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE).
+says otherwise; the SITL's own settings are prefixed SITL_. The PARAM_VALUE encoding (PX4: INT32
+bytewise) is twdrone_mav/link/encoding.py's, shared with the companion; services.py speaks it.
 """
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass
 
-REAL32 = 9   # MAV_PARAM_TYPE_REAL32
-INT32 = 6    # MAV_PARAM_TYPE_INT32
+from twdrone_mav.link.encoding import PARAM_TYPE_INT32 as INT32
+from twdrone_mav.link.encoding import PARAM_TYPE_REAL32 as REAL32
 
 
 @dataclass(frozen=True)
@@ -83,23 +81,3 @@ class Params:
         self.values[name] = v
         return v
 
-
-def encode_value(kind: int, value: float) -> float:
-    """The float that PARAM_VALUE.param_value carries (PX4: INT32 bytewise)."""
-    if kind == INT32:
-        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-    return float(value)
-
-
-def decode_value(kind: int, raw: float) -> float:
-    """PARAM_SET.param_value back to a number (the inverse of encode_value)."""
-    if kind == INT32:
-        return float(struct.unpack("<i", struct.pack("<f", raw))[0])
-    return float(raw)
-
-
-def param_id(raw) -> str:
-    """A PARAM_* param_id field (bytes or str, NUL padded to 16) as a plain name."""
-    if isinstance(raw, bytes):
-        raw = raw.decode("ascii", "replace")
-    return raw.split("\x00", 1)[0]

@@ -29,6 +29,7 @@ import numpy as np  # noqa: E402
 
 from twdrone_mav.model import frames  # noqa: E402
 from twdrone_mav.model.dynamics import wrap_angle  # noqa: E402
+from twdrone_mav.link.encoding import px4_mode_of  # noqa: E402
 from . import links, services  # noqa: E402
 from .modes import Mode, not_available, px4_mode_name  # noqa: E402
 from .position import Target  # noqa: E402
@@ -409,7 +410,7 @@ class SitlServer:
         self.counters["commands"] += 1
         cm = msg.custom_mode
         self.vehicle.last_refusal = ""
-        result = self._set_mode(msg.base_mode, (cm >> 16) & 0xFF, (cm >> 24) & 0xFF)
+        result = self._set_mode(msg.base_mode, *px4_mode_of(cm))
         self._refusal_text(result)
         self.mav.command_ack_send(mavlink.MAV_CMD_DO_SET_MODE, int(result), 0, 0,
                                   msg.get_srcSystem(), msg.get_srcComponent())

@@ -10,9 +10,7 @@ Each handler takes (server, msg). They answer as PX4 does:
 """
 from __future__ import annotations
 
-from .param_table import decode_value, encode_value, param_id
-
-_INT_TYPES = {1, 2, 3, 4, 5, 6}   # MAV_PARAM_TYPE_UINT8 .. INT32: bytewise on PX4
+from twdrone_mav.link.encoding import param_from_wire, param_name, param_to_wire
 
 
 def _targets_me(server, msg) -> bool:
@@ -22,7 +20,7 @@ def _targets_me(server, msg) -> bool:
 def send_param(server, name: str) -> None:
     params = server.vehicle.params
     sp = params.spec(name)
-    server.mav.param_value_send(name.encode(), encode_value(sp.kind, params[name]), sp.kind,
+    server.mav.param_value_send(name.encode(), param_to_wire(params[name], sp.kind), sp.kind,
                                 len(params), params.index[name])
 
 
@@ -40,7 +38,7 @@ def on_param_request_read(server, msg):
         if msg.param_index < len(params):
             send_param(server, params.specs[msg.param_index].name)
         return
-    name = param_id(msg.param_id)
+    name = param_name(msg.param_id)
     if params.spec(name) is None:
         server.statustext(server.mavlink.MAV_SEVERITY_INFO, f"[pm] unknown param: {name}")
         return
@@ -50,14 +48,13 @@ def on_param_request_read(server, msg):
 def on_param_set(server, msg):
     if not _targets_me(server, msg):
         return
-    name = param_id(msg.param_id)
+    name = param_name(msg.param_id)
     params = server.vehicle.params
     if params.spec(name) is None:
         server.statustext(server.mavlink.MAV_SEVERITY_INFO, f"[pm] unknown param: {name}")
         return
-    kind = 6 if msg.param_type in _INT_TYPES else 9
     try:
-        params.set(name, decode_value(kind, msg.param_value))
+        params.set(name, param_from_wire(msg.param_value, msg.param_type))
     except ValueError:
         server.counters["nan"] += 1
     server.counters["param_sets"] += 1

@@ -223,7 +223,7 @@ def test_vehicle_status_from_heartbeat(fake, link):
     fake.landed_state = mavlink.MAV_LANDED_STATE_IN_AIR
     fake.heartbeat()
     fake.send(fake.mav.extended_sys_state_encode(0, fake.landed_state))
-    assert wait_until(lambda: link.vehicle_status().armed and link.landed_state == 2)
+    assert wait_until(lambda: link.vehicle_status().armed and link.vehicle_status().landed_state == 2)
     st = link.vehicle_status()
     assert st.offboard and not st.on_ground and st.heartbeats >= 2
 
@@ -301,7 +301,7 @@ def test_wait_state_after_is_woken_by_the_telemetry(fake, link):
     fake.lpn(1000, (0, 0, 0), (0, 0, 0))
     fake.attitude(1000, (0, 0, 0), (0, 0, 0))
     link.wait_state_after(None, 1.0)
-    link._cond = spy = SpyCondition(link._lock)
+    link.transport.cond = spy = SpyCondition(link.transport.lock)
     threading.Timer(0.1, lambda: (fake.lpn(1020, (0, 0, 0), (0, 0, 0)),
                                   fake.attitude(1020, (0, 0, 0), (0, 0, 0)))).start()
     s = link.wait_state_after(1.0, 60.0)
@@ -440,7 +440,7 @@ def test_ardupilot_lands_in_land_mode(fake):
         fake.heartbeat()
         lk.wait_heartbeat()
         lk.arm()
-        assert wait_until(lambda: lk.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR)
+        assert wait_until(lambda: lk.vehicle_status().landed_state == mavlink.MAV_LANDED_STATE_IN_AIR)
         report = lk.land_and_disarm(timeout=5.0)
     assert report.landed and report.disarmed, report.problems
     cmds = fake.of_type("COMMAND_LONG")
@@ -473,7 +473,7 @@ def test_land_and_disarm_on_the_ground_just_disarms(fake, link):
 def test_land_and_disarm_in_the_air_lands_first(fake, link):
     fake.landed_state = mavlink.MAV_LANDED_STATE_IN_AIR
     link.arm()
-    assert wait_until(lambda: link.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR)
+    assert wait_until(lambda: link.vehicle_status().landed_state == mavlink.MAV_LANDED_STATE_IN_AIR)
 
     def touch_down():
         fake.landed_state = mavlink.MAV_LANDED_STATE_ON_GROUND
@@ -609,8 +609,8 @@ def test_land_and_disarm_without_a_vehicle_reports_instead_of_raising():
     s.bind(("127.0.0.1", 0))
     try:
         with make_link(f"udpout:127.0.0.1:{s.getsockname()[1]}") as lk:
-            lk_cmd = lk.command
-            lk.command = lambda *a, **k: lk_cmd(*a, ack_timeout=0.05, retries=0)
+            lk_cmd = lk.commands.command
+            lk.commands.command = lambda *a, **k: lk_cmd(*a, ack_timeout=0.05, retries=0)
             report = lk.land_and_disarm(timeout=0.1)
     finally:
         s.close()

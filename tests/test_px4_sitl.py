@@ -26,7 +26,8 @@ from twdrone_mav.sitl.modes import Mode
 from twdrone_mav.sitl.server import SitlServer
 from twdrone_mav.sitl.vehicle import HOME_LAT_LON_ALT, RETURN_REACHED_M, Result, Vehicle
 from twdrone_mav.model import frames
-from twdrone_mav.link import dialect as px4
+from twdrone_mav.link.dialect import ARDUPILOT_RULES, PX4_RULES
+from twdrone_mav.link.params import check
 from twdrone_mav.errors import LinkError, VehicleRefused
 from twdrone_mav.settings import load_config
 
@@ -411,17 +412,17 @@ def test_px4_check_sets_or_refuses_naming_the_parameter():
         return value
 
     with pytest.raises(VehicleRefused) as info:
-        px4.check(px4.RULES["px4"], values.get, write, configure=False, who="vehicle 1")
+        check(PX4_RULES, values.get, write, configure=False, who="vehicle 1")
     msg = str(info.value)
     assert "COM_DISARM_LAND = 2" in msg and "set COM_DISARM_LAND = -1" in msg
     assert "COM_DISARM_PRFLT = 10" in msg and "COM_OF_LOSS_T" not in msg and not written
-    changed = px4.check(px4.RULES["px4"], values.get, write, configure=True, who="vehicle 1")
+    changed = check(PX4_RULES, values.get, write, configure=True, who="vehicle 1")
     assert written == {"COM_DISARM_LAND": -1.0, "COM_DISARM_PRFLT": -1.0} and len(changed) == 2
     values["COM_OF_LOSS_T"] = 5.0                # flies a dead companion's setpoint for 5 s
     with pytest.raises(VehicleRefused, match="COM_OF_LOSS_T = 5"):
-        px4.check(px4.RULES["px4"], values.get, write, configure=False, who="vehicle 1")
+        check(PX4_RULES, values.get, write, configure=False, who="vehicle 1")
     with pytest.raises(VehicleRefused, match="DISARM_DELAY could not be read"):
-        px4.check(px4.RULES["ardupilot"], {}.get, write, configure=True, who="vehicle 1")
+        check(ARDUPILOT_RULES, {}.get, write, configure=True, who="vehicle 1")
 
 
 def test_twdrone_run_refuses_when_the_autopilot_would_disarm_it(cfg, tmp_path):

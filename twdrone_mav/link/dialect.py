@@ -1,24 +1,24 @@
-"""Autopilot conventions the companion relies on, and the parameters a wheeled drone needs.
+"""Every difference between the autopilots the companion talks to, in one object per autopilot.
 
-PX4 (and the bundled SITL, which emulates it): HEARTBEAT.custom_mode = main << 16 | sub << 24,
-OFFBOARD is main mode 6, Hold is AUTO (4) / LOITER (3); parameters of INT32 type travel bytewise.
-ArduCopter: custom_mode is the mode number (GUIDED_NOGPS 20, LAND 9); parameters are C-cast.
+    dialect_for(link.autopilot) -> Px4 | ArduPilot
 
-`RULES[autopilot]` lists the parameters that would stop a vehicle that drives as well as flies,
-each with the value it needs and why. `check()` reads them at connect; each one that is wrong is
-either set (link.configure_autopilot) or named in a VehicleRefused, so the companion never arms
-a vehicle that its autopilot would disarm, or fly on after, in the middle of a run.
+PX4 (and the bundled SITL, which emulates it): custom_mode = main << 16 | sub << 24 (encoding.py),
+the offboard-like mode is OFFBOARD (main 6), landing is MAV_CMD_NAV_LAND, integer parameters
+travel bytewise. ArduCopter: custom_mode is the mode number (GUIDED_NOGPS 20, LAND 9, landing is a
+mode switch), parameters are C-cast (the float is the value). The SITL is PX4 whose parameters the
+companion may set by default (link.configure_autopilot = "auto").
+
+`rules` lists the parameters that would stop a vehicle that drives as well as flies, each with the
+value it needs and why; params.check() reads them before arming.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
-from ..errors import VehicleRefused
+from ..errors import LinkError
+from . import encoding
 
-PX4_MAIN_MODE_AUTO = 4
-PX4_MAIN_MODE_OFFBOARD = 6
-PX4_SUB_MODE_AUTO_LOITER = 3
 ARDUCOPTER_MODE_GUIDED_NOGPS = 20
 ARDUCOPTER_MODE_LAND = 9
 
@@ -31,10 +31,6 @@ OFFBOARD_LOSS_RANGE_S = (0.2, 1.0)
 OFFBOARD_LOSS_SET_S = 0.5
 
 
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    return (main & 0xFF) << 16 | (sub & 0xFF) << 24
-
-
 @dataclass(frozen=True)
 class ParamRule:
     name: str
@@ -44,7 +40,14 @@ class ParamRule:
     why: str
 
 
-_PX4 = (
+class ModeSwitch(NamedTuple):
+    """A MAV_CMD_DO_SET_MODE: what it does (in words, for refusals) and its custom mode numbers."""
+    what: str
+    main: int
+    sub: int
+
+
+PX4_RULES = (
     ParamRule("COM_DISARM_LAND", lambda v: v <= 0, lambda v: -1.0, "-1 (off)",
               "PX4 disarms a vehicle that has been on the ground this long after a flight; this one "
               "drives on after it lands"),
@@ -58,7 +61,7 @@ _PX4 = (
               "out, longer flies its last setpoint on after the companion died"),
 )
 
-_ARDUPILOT = (
+ARDUPILOT_RULES = (
     ParamRule("DISARM_DELAY", lambda v: v == 0, lambda v: 0.0, "0 (off)",
               "ArduCopter disarms this many seconds after landing; this vehicle drives on the ground"),
     ParamRule("GUID_OPTIONS", lambda v: int(v) & 8 != 0, lambda v: float(int(v) | 8), "bit 3 set",
@@ -69,39 +72,66 @@ _ARDUPILOT = (
               "setpoint on after the companion died"),
 )
 
-RULES = {"sitl": _PX4, "px4": _PX4, "ardupilot": _ARDUPILOT}
+
+@dataclass(frozen=True)
+class Px4:
+    """PX4 and the bundled SITL."""
+    name: str = "px4"
+    configure_by_default: bool = False      # link.configure_autopilot = "auto"
+    offboard_mode = ModeSwitch("switch to OFFBOARD", encoding.MAIN_OFFBOARD, 0)
+    land_mode = None                        # lands with MAV_CMD_NAV_LAND, not a mode switch
+    rules = PX4_RULES
+
+    @staticmethod
+    def custom_mode(main: int, sub: int) -> int:
+        return encoding.px4_custom_mode(main, sub)
+
+    @staticmethod
+    def is_offboard(custom_mode: int) -> bool:
+        return encoding.px4_mode_of(custom_mode)[0] == encoding.MAIN_OFFBOARD
+
+    @staticmethod
+    def param_to_wire(value: float, ptype: int) -> float:
+        return encoding.param_to_wire(value, ptype)
+
+    @staticmethod
+    def param_from_wire(raw: float, ptype: int) -> float:
+        return encoding.param_from_wire(raw, ptype)
 
 
-def configure_enabled(link_cfg) -> bool:
-    """link.configure_autopilot: true, false, or "auto" (true for the bundled SITL only)."""
-    value = link_cfg.configure_autopilot
-    return link_cfg.autopilot == "sitl" if value == "auto" else bool(value)
+@dataclass(frozen=True)
+class ArduPilot:
+    """ArduCopter."""
+    name: str = "ardupilot"
+    configure_by_default: bool = False
+    offboard_mode = ModeSwitch("switch to GUIDED_NOGPS", ARDUCOPTER_MODE_GUIDED_NOGPS, 0)
+    land_mode = ModeSwitch("switch to LAND", ARDUCOPTER_MODE_LAND, 0)
+    rules = ARDUPILOT_RULES
+
+    @staticmethod
+    def custom_mode(main: int, sub: int) -> int:
+        return main
+
+    @staticmethod
+    def is_offboard(custom_mode: int) -> bool:
+        return custom_mode == ARDUCOPTER_MODE_GUIDED_NOGPS
+
+    @staticmethod
+    def param_to_wire(value: float, ptype: int) -> float:
+        return float(value)                 # C-cast: the float is the value
+
+    @staticmethod
+    def param_from_wire(raw: float, ptype: int) -> float:
+        return float(raw)
 
 
-def check(rules, read: Callable[[str], float | None], write: Callable[[str, float], float],
-          configure: bool, who: str) -> list[str]:
-    """Read each rule's parameter; set the wrong ones when `configure`, else raise VehicleRefused
-    naming every wrong parameter and the value it needs. Returns what was changed, in words.
-    A parameter the autopilot does not answer for is a refusal too: it cannot be checked."""
-    changed, problems = [], []
-    for rule in rules:
-        value = read(rule.name)
-        if value is None:
-            problems.append(f"{rule.name} could not be read (no PARAM_VALUE), so auto-disarm and "
-                            f"setpoint-loss settings cannot be checked")
-            continue
-        if rule.ok(value):
-            continue
-        if not configure:
-            problems.append(f"{rule.name} = {value:g}: {rule.why}; set {rule.name} = {rule.fix(value):g} "
-                            f"(needs {rule.need})")
-            continue
-        new = write(rule.name, rule.fix(value))
-        if not rule.ok(new):
-            problems.append(f"{rule.name} stayed {new:g} after setting {rule.fix(value):g} (needs {rule.need})")
-            continue
-        changed.append(f"{rule.name} {value:g} -> {new:g}")
-    if problems:
-        hint = "" if configure else " (or let the companion set them: link.configure_autopilot = true)"
-        raise VehicleRefused(f"refusing to arm {who}: " + "; ".join(problems) + hint)
-    return changed
+DIALECTS = {"sitl": Px4("sitl", configure_by_default=True), "px4": Px4(), "ardupilot": ArduPilot()}
+
+
+def dialect_for(autopilot: str) -> Px4 | ArduPilot:
+    """The dialect of link.autopilot; LinkError for an autopilot the companion does not know."""
+    try:
+        return DIALECTS[autopilot]
+    except KeyError:
+        raise LinkError(f"unknown link.autopilot {autopilot!r}; use one of: "
+                        f"{', '.join(DIALECTS)}") from None

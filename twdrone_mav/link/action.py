@@ -1,0 +1,108 @@
+"""Vehicle actions: arm, disarm, mode switches, and the best-effort land-and-disarm stop.
+
+Each one is a command (commands.py) that must be ACCEPTED (VehicleRefused otherwise); an accepted
+one updates the vehicle status at once (Telemetry.assume). Which mode is offboard-like and how a
+vehicle lands is the autopilot's dialect (dialect.py).
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import NamedTuple
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from ..errors import LinkError, VehicleRefused
+from .commands import Commands
+from .dialect import ModeSwitch
+from .telemetry import Telemetry
+from .transport import Transport
+
+FORCE_MAGIC = 21196                     # param2 of MAV_CMD_COMPONENT_ARM_DISARM: force
+
+
+class StopReport(NamedTuple):
+    """What land_and_disarm() achieved; problems lists what went wrong, in words."""
+    landed: bool
+    disarmed: bool
+    problems: tuple[str, ...]
+
+
+class Action:
+    def __init__(self, transport: Transport, commands: Commands, telemetry: Telemetry, dialect):
+        self._t = transport
+        self._commands = commands
+        self._telemetry = telemetry
+        self._dialect = dialect
+
+    def arm(self, force: bool = False) -> None:
+        """MAV_CMD_COMPONENT_ARM_DISARM(1); VehicleRefused with the MAV_RESULT name if denied."""
+        self._commands.command_ok("arm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                                  (1, FORCE_MAGIC if force else 0))
+        self._telemetry.assume(armed=True)
+
+    def disarm(self, force: bool = False) -> None:
+        self._commands.command_ok("disarm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                                  (0, FORCE_MAGIC if force else 0))
+        self._telemetry.assume(armed=False)
+
+    def set_offboard(self) -> None:
+        """Switch to the offboard-like mode: PX4/SITL OFFBOARD (main 6), ArduPilot GUIDED_NOGPS."""
+        self.set_mode(self._dialect.offboard_mode)
+
+    def set_mode(self, mode: ModeSwitch) -> None:
+        self._commands.command_ok(mode.what, mavlink.MAV_CMD_DO_SET_MODE,
+                                  (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode.main, mode.sub))
+        self._telemetry.assume(custom_mode=self._dialect.custom_mode(mode.main, mode.sub))
+
+    def land_and_disarm(self, timeout: float = 10.0) -> StopReport:
+        """Best-effort stop for Ctrl-C/stop paths; never raises VehicleRefused or LinkError.
+
+        Unless the vehicle already reports ON_GROUND: land (PX4/SITL MAV_CMD_NAV_LAND,
+        ArduPilot LAND mode) and wait up to timeout s for ON_GROUND or for the vehicle to
+        disarm itself. Then disarm if still armed, asking again while it refuses (a vehicle just
+        down may still bounce) for up to timeout s. Problems are returned, in words.
+        """
+        t, telemetry = self._t, self._telemetry
+        problems: list[str] = []
+        st = telemetry.vehicle_status()
+        if st.heartbeats == 0:
+            problems.append(f"no HEARTBEAT from system {t.sysid} on {t.url}; its state is unknown")
+        landed = st.on_ground
+        if st.armed and not landed:
+            try:
+                self._land()
+            except (VehicleRefused, LinkError) as exc:
+                problems.append(str(exc))
+
+            def settled():
+                s = telemetry.status_locked()
+                return s.on_ground or not s.armed
+
+            if not t.wait_for(settled, timeout):
+                problems.append(f"vehicle {t.sysid} did not report ON_GROUND within {timeout:.1f} s")
+            landed = telemetry.vehicle_status().on_ground
+        disarmed = st.heartbeats > 0 and not telemetry.vehicle_status().armed
+        deadline = time.monotonic() + timeout
+        while not disarmed:
+            try:
+                self.disarm()
+                disarmed = True
+            except VehicleRefused as exc:
+                # a vehicle that has just touched down may still bounce or settle: ask again
+                if time.monotonic() >= deadline:
+                    problems.append(str(exc))
+                    break
+                time.sleep(0.2)
+                disarmed = not telemetry.vehicle_status().armed
+            except LinkError as exc:
+                problems.append(str(exc))
+                break
+        return StopReport(landed, disarmed, tuple(problems))
+
+    def _land(self) -> None:
+        if self._dialect.land_mode is not None:     # ArduPilot: a mode
+            self.set_mode(self._dialect.land_mode)
+            return
+        nan = math.nan
+        self._commands.command_ok("land", mavlink.MAV_CMD_NAV_LAND, (0, 0, 0, nan, nan, nan, nan))

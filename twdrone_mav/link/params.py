@@ -1,0 +1,109 @@
+"""The parameter protocol (PARAM_REQUEST_READ / PARAM_SET, answered by PARAM_VALUE) and the check
+before arming of the parameters the autopilot's dialect names.
+
+`check()` reads each rule's parameter; each one that is wrong is either set
+(link.configure_autopilot) or named in a VehicleRefused, so the companion never arms a vehicle
+that its autopilot would disarm, or fly on after, in the middle of a run. Values travel as the
+dialect encodes them (PX4: integers bytewise, encoding.py; ArduPilot: C-cast).
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from ..errors import LinkTimeout, VehicleRefused
+from .encoding import param_name
+from .transport import AUTOPILOT_COMPONENT, Transport
+
+PARAM_TIMEOUT = 0.5                     # s per try of a parameter read or set
+PARAM_RETRIES = 2
+
+
+class Parameters:
+    def __init__(self, transport: Transport, dialect):
+        self._t = transport
+        self._dialect = dialect
+        self._params: dict[str, tuple[float, int, int]] = {}   # name -> (raw value, type, arrivals)
+        transport.handlers["PARAM_VALUE"] = self._on_param_value
+
+    def read_param(self, name: str, *, timeout: float = PARAM_TIMEOUT,
+                   retries: int = PARAM_RETRIES) -> float | None:
+        """PARAM_REQUEST_READ by name; the value, or None when the autopilot never answers."""
+        t = self._t
+        got = self._exchange(name, lambda: t.send(t.mav.param_request_read_encode(
+            t.sysid, AUTOPILOT_COMPONENT, name.encode(), -1)), timeout, retries)
+        return None if got is None else got[0]
+
+    def set_param(self, name: str, value: float, *, timeout: float = PARAM_TIMEOUT,
+                  retries: int = PARAM_RETRIES) -> float:
+        """PARAM_SET (with the type the autopilot reported); returns the echoed value.
+        LinkTimeout when no echo comes."""
+        t = self._t
+        with t.lock:
+            known = self._params.get(name)
+        ptype = known[1] if known else mavlink.MAV_PARAM_TYPE_REAL32
+        raw = self._dialect.param_to_wire(value, ptype)
+        got = self._exchange(name, lambda: t.send(t.mav.param_set_encode(
+            t.sysid, AUTOPILOT_COMPONENT, name.encode(), raw, ptype)), timeout, retries)
+        if got is None:
+            raise LinkTimeout(f"no PARAM_VALUE echo for {name} from system {t.sysid} on {t.url} "
+                              f"after {retries + 1} tries{t.diagnosis()}")
+        return got[0]
+
+    def prepare_autopilot(self) -> list[str]:
+        """Before arming: the parameters the dialect's rules name, set where
+        link.configure_autopilot allows, else VehicleRefused naming each one and its value.
+        Returns what was changed, in words."""
+        t = self._t
+        setting = t.cfg.configure_autopilot
+        configure = self._dialect.configure_by_default if setting == "auto" else bool(setting)
+        return check(self._dialect.rules, self.read_param, self.set_param, configure,
+                     f"vehicle {t.sysid} on {t.url}")
+
+    def _exchange(self, name: str, send, timeout: float, retries: int):
+        """Send (and resend) until a PARAM_VALUE for name arrives; (value, type) or None."""
+        t = self._t
+        for _ in range(retries + 1):
+            with t.lock:
+                before = self._params.get(name, (0.0, 0, 0))[2]
+            send()
+            if t.wait_for(lambda: self._params.get(name, (0.0, 0, 0))[2] > before, timeout):
+                with t.lock:
+                    raw, ptype, _ = self._params[name]
+                return self._dialect.param_from_wire(raw, ptype), ptype
+        return None
+
+    def _on_param_value(self, m, now):     # I/O thread, the transport's cond held
+        name = param_name(m.param_id)
+        count = self._params.get(name, (0.0, 0, 0))[2]
+        self._params[name] = (float(m.param_value), int(m.param_type), count + 1)
+
+
+def check(rules, read: Callable[[str], float | None], write: Callable[[str, float], float],
+          configure: bool, who: str) -> list[str]:
+    """Read each rule's parameter; set the wrong ones when `configure`, else raise VehicleRefused
+    naming every wrong parameter and the value it needs. Returns what was changed, in words.
+    A parameter the autopilot does not answer for is a refusal too: it cannot be checked."""
+    changed, problems = [], []
+    for rule in rules:
+        value = read(rule.name)
+        if value is None:
+            problems.append(f"{rule.name} could not be read (no PARAM_VALUE), so auto-disarm and "
+                            f"setpoint-loss settings cannot be checked")
+            continue
+        if rule.ok(value):
+            continue
+        if not configure:
+            problems.append(f"{rule.name} = {value:g}: {rule.why}; set {rule.name} = {rule.fix(value):g} "
+                            f"(needs {rule.need})")
+            continue
+        new = write(rule.name, rule.fix(value))
+        if not rule.ok(new):
+            problems.append(f"{rule.name} stayed {new:g} after setting {rule.fix(value):g} (needs {rule.need})")
+            continue
+        changed.append(f"{rule.name} {value:g} -> {new:g}")
+    if problems:
+        hint = "" if configure else " (or let the companion set them: link.configure_autopilot = true)"
+        raise VehicleRefused(f"refusing to arm {who}: " + "; ".join(problems) + hint)
+    return changed
