@@ -22,7 +22,7 @@ logs replay only while these names, topics and keys stay as they are.
 """
 from __future__ import annotations
 
-from .record import CYCLE_SCHEMA_NAME, cycle_schema
+from .record import CYCLE_SCHEMA_NAME, cycle_schema  # noqa: F401  (the name is exported from here too)
 
 MAVLINK_TOPICS = {"rx": "/mavlink/rx", "tx": "/mavlink/tx"}
 SCENE_TOPIC, TF_TOPIC = "/scene/obstacles", "/tf"
