@@ -1,0 +1,193 @@
+"""The SITL's telemetry: HEARTBEAT, the streams (sim-time and wall-time), STATUSTEXT and the
+vehicle's events, each message built as PX4 sends it."""
+from __future__ import annotations
+
+import math
+import time
+
+from twdrone_mav.model import frames
+from twdrone_mav.model.dynamics import wrap_angle
+
+from .mav2 import mavlink
+from .modes import Mode
+from .vehicle import HOME_LAT_LON_ALT, Event
+
+
+HEARTBEAT_PERIOD = 1.0           # s, wall clock
+SYS_STATUS_HZ = 2.0
+EXTENDED_SYS_STATE_HZ = 5.0
+PX4_VERSION = (1, 14, 0)         # what AUTOPILOT_VERSION reports (QGC warns below 1.14 / "old PX4")
+EARTH_RADIUS = 6378137.0         # m, for HOME_POSITION's latitude/longitude
+
+# Telemetry that follows sim time (real time: at its rate; lockstep: one set per advance), in
+# the order of a lockstep set.
+SIM_STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY",
+               "EXTENDED_SYS_STATE")
+WALL_STREAMS = ("SYS_STATUS", "HOME_POSITION", "SYSTEM_TIME")
+WALL_DEFAULTS = {"SYS_STATUS": 1.0 / SYS_STATUS_HZ, "HOME_POSITION": 2.0, "SYSTEM_TIME": 1.0}
+STREAM_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in SIM_STREAMS + WALL_STREAMS}
+REQUESTABLE_IDS = {**STREAM_IDS, "HEARTBEAT": mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+                   "AUTOPILOT_VERSION": mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
+_NAME_BY_ID = {v: k for k, v in REQUESTABLE_IDS.items()}
+
+_SYS_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+                | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+_PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+# What this SITL really does (no FTP, no mission items: a GCS would try them otherwise).
+_CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
+_AUTO_FLAGS = (mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+               | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED)
+_MANUAL_FLAGS = mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+
+
+class TelemetryService:
+    """SitlServer's senders (a mixin: `_SENDERS` in server.py names the streams)."""
+
+    def _send_periodic(self, now):
+        if now >= self._next_heartbeat:
+            self.send_heartbeat()
+            nxt = self._next_heartbeat + HEARTBEAT_PERIOD
+            self._next_heartbeat = nxt if nxt > now else now + HEARTBEAT_PERIOD
+        for name in self.wall_streams.due(now):
+            self._send_stream(name)
+
+    def send_heartbeat(self):
+        """PX4's HEARTBEAT: base_mode as its get_mavlink_navigation_mode() builds it."""
+        v = self.vehicle
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        base |= _MANUAL_FLAGS if v.mode is Mode.MANUAL else _AUTO_FLAGS
+        if v.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        if v.failsafe:
+            status = mavlink.MAV_STATE_CRITICAL
+        else:
+            status = mavlink.MAV_STATE_ACTIVE if v.armed else mavlink.MAV_STATE_STANDBY
+        self.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                base, v.mode.custom_mode, status)
+
+    def _send_named(self, name):
+        if name == "HEARTBEAT":
+            self.send_heartbeat()
+        elif name == "AUTOPILOT_VERSION":
+            self._send_autopilot_version()
+        else:
+            self._send_stream(name)
+
+    def _send_stream(self, name):
+        _SENDERS[name](self)
+
+    def _times(self):
+        usec = int(round(self.vehicle.plant.t * 1e6))
+        return usec, usec // 1000
+
+    def _send_local_position(self):
+        x = self.vehicle.plant.telemetry()[0]  # the estimator's view (sitl/effects.py)
+        p, vel = frames.vec_nwu_to_ned(x[0:3]), frames.vec_nwu_to_ned(x[6:9])
+        self.mav.local_position_ned_send(self._times()[1], *p, *vel)
+
+    def _attitude_ned(self):
+        x, body_rates = self.vehicle.plant.telemetry()
+        yaw, pitch, roll = frames.euler_nwu_to_ned(x[3:6])
+        rates = frames.body_rates_flu_to_frd(body_rates)
+        return wrap_angle(yaw), pitch, roll, rates
+
+    def _send_attitude(self):
+        yaw, pitch, roll, w = self._attitude_ned()
+        self.mav.attitude_send(self._times()[1], roll, pitch, yaw, *w)
+
+    def _send_attitude_quaternion(self):
+        q = frames.attitude_nwu_to_ned_quaternion(self.vehicle.plant.telemetry()[0][3:6])
+        w = self._attitude_ned()[3]
+        self.mav.attitude_quaternion_send(self._times()[1], *q, *w)
+
+    def _send_odometry(self):
+        x = self.vehicle.plant.telemetry()[0]
+        p = frames.vec_nwu_to_ned(x[0:3])
+        q = frames.attitude_nwu_to_ned_quaternion(x[3:6])
+        vb = frames.velocity_nwu_to_body_frd(x[3:6], x[6:9])
+        w = self._attitude_ned()[3]
+        unknown = [math.nan] + [0.0] * 20
+        self.mav.odometry_send(self._times()[0], mavlink.MAV_FRAME_LOCAL_NED,
+                               mavlink.MAV_FRAME_BODY_FRD, *p, list(q), *vb, *w,
+                               unknown, unknown, 0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
+
+    def landed_state(self) -> int:
+        v = self.vehicle
+        if v.plant.on_ground:
+            return mavlink.MAV_LANDED_STATE_ON_GROUND
+        if v.mode is Mode.AUTO_TAKEOFF:
+            return mavlink.MAV_LANDED_STATE_TAKEOFF
+        if v.landing():
+            return mavlink.MAV_LANDED_STATE_LANDING
+        return mavlink.MAV_LANDED_STATE_IN_AIR
+
+    def _send_extended_sys_state(self):
+        self.mav.extended_sys_state_send(mavlink.MAV_VTOL_STATE_UNDEFINED, self.landed_state())
+
+    def _send_sys_status(self):
+        errors = min(self.counters["garbage"] + self.counters["nan"], 0xFFFF)
+        # health also says "no geofence breach" (there is no fence): GCSs such as MAVProxy
+        # otherwise announce a breach; the pre-arm bit is what MAVSDK's is_armable reads
+        health = _SYS_SENSORS | mavlink.MAV_SYS_STATUS_GEOFENCE
+        if self.vehicle.armed or self.vehicle.can_arm(self.clock()):
+            health |= _PREARM
+        sensors = _SYS_SENSORS | _PREARM
+        self.mav.sys_status_send(sensors, sensors, health, 0, 0xFFFF, -1, -1, 0, errors, 0, 0, 0, 0)
+
+    def _send_home_position(self):
+        home = self.vehicle.home
+        lat0, lon0, alt0 = HOME_LAT_LON_ALT
+        lat = lat0 + math.degrees(home[0] / EARTH_RADIUS)
+        lon = lon0 - math.degrees(home[1] / (EARTH_RADIUS * math.cos(math.radians(lat0))))
+        x, y, z = frames.vec_nwu_to_ned(home)
+        self.mav.home_position_send(int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                    int(round((alt0 + home[2]) * 1000)), x, y, z,
+                                    [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._times()[0])
+
+    def _send_system_time(self):
+        self.mav.system_time_send(int(time.time() * 1e6), self._times()[1])
+
+    def _send_autopilot_version(self):
+        major, minor, patch = PX4_VERSION
+        version = major << 24 | minor << 16 | patch << 8 | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
+        self.mav.autopilot_version_send(_CAPABILITIES, version, version, 0, 0, [0] * 8, [0] * 8,
+                                        [0] * 8, 0, 0, self.system_id)
+
+    def _announce(self, events: list[Event]):
+        for ev in events:
+            if ev.kind == "collision":
+                self.counters["collision_reports"] += 1
+                self.mav.collision_send(mavlink.MAV_COLLISION_SRC_ADSB, ev.obstacle,
+                                        mavlink.MAV_COLLISION_ACTION_REPORT,
+                                        mavlink.MAV_COLLISION_THREAT_LEVEL_HIGH,
+                                        0.0, 0.0, ev.clearance)
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, ev.text)
+            elif ev.kind == "failsafe":
+                self.statustext(mavlink.MAV_SEVERITY_CRITICAL, ev.text)
+            else:
+                self.statustext(mavlink.MAV_SEVERITY_INFO, ev.text)
+
+    def statustext(self, severity, text):
+        self._status_id = self._status_id % 0xFFFF + 1
+        self.mav.statustext_send(severity, text.encode()[:50], self._status_id, 0)
+
+
+_SENDERS = {
+    "LOCAL_POSITION_NED": TelemetryService._send_local_position,
+    "ATTITUDE": TelemetryService._send_attitude,
+    "ATTITUDE_QUATERNION": TelemetryService._send_attitude_quaternion,
+    "ODOMETRY": TelemetryService._send_odometry,
+    "EXTENDED_SYS_STATE": TelemetryService._send_extended_sys_state,
+    "SYS_STATUS": TelemetryService._send_sys_status,
+    "HOME_POSITION": TelemetryService._send_home_position,
+    "SYSTEM_TIME": TelemetryService._send_system_time,
+}
