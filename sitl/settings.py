@@ -1,0 +1,132 @@
+"""The SITL's config sections: [sitl] (the bundled vehicle's realism, docs/sitl.md) and
+[sitl.px4] (PX4's attitude cascade), with the "realistic" profile's values.
+
+Part of the config the companion loads (settings.Config.sitl); read by the SITL only.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from twdrone_mav.settings_loader import (ConfigError, Vec3, all_nonneg, all_positive, in_range,
+                                         positive)
+
+
+@dataclass(frozen=True)
+class Px4Attitude:
+    """PX4's multicopter attitude cascade as the SITL runs it for sitl.attitude_control = "px4".
+
+    Gains in PX4's units and axis order [roll, pitch, yaw] (defaults: PX4's MC_* parameters,
+    docs/sitl.md). `accel_per_unit` maps PX4's normalised torque (-1..1) to angular acceleration
+    (rad/s^2) on the reference airframe the defaults were tuned for; the SITL applies
+    torque = u * accel_per_unit * vehicle.J, so the loops behave in rad/s as they do there.
+    """
+    att_p: Vec3 = (4.0, 4.0, 2.8)              # MC_ROLL_P, MC_PITCH_P, MC_YAW_P
+    yaw_weight: float = 0.4                    # MC_YAW_WEIGHT
+    rate_max: Vec3 = (220.0, 220.0, 200.0)     # deg/s: MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX
+    rate_p: Vec3 = (0.15, 0.15, 0.2)           # MC_*RATE_P
+    rate_i: Vec3 = (0.2, 0.2, 0.1)             # MC_*RATE_I
+    rate_d: Vec3 = (0.003, 0.003, 0.0)         # MC_*RATE_D
+    rate_ff: Vec3 = (0.0, 0.0, 0.0)            # MC_*RATE_FF
+    rate_k: Vec3 = (1.0, 1.0, 1.0)             # MC_*RATE_K
+    int_lim: Vec3 = (0.3, 0.3, 0.3)            # MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM
+    dgyro_cutoff: float = 20.0                 # Hz, IMU_DGYRO_CUTOFF (D-term low-pass)
+    yaw_torque_cutoff: float = 2.0             # Hz, MC_YAW_TQ_CUTOFF (0 = off)
+    rate_hz: float = 400.0                     # IMU_GYRO_RATEMAX: the rate loop
+    attitude_hz: float = 200.0                 # IMU_INTEG_RATE: the attitude loop
+    accel_per_unit: Vec3 = (250.0, 250.0, 17.6)  # rad/s^2 per unit torque on PX4's gz x500
+
+    def check(self):
+        for name in ("att_p", "rate_max", "rate_p", "accel_per_unit"):
+            all_positive(f"sitl.px4.{name}", getattr(self, name))
+        for name in ("rate_i", "rate_d", "rate_ff", "rate_k", "int_lim"):
+            all_nonneg(f"sitl.px4.{name}", getattr(self, name))
+        in_range("sitl.px4.yaw_weight", self.yaw_weight, 0.0, 1.0)
+        positive(self, "sitl.px4", "rate_hz", "attitude_hz")
+        for name in ("dgyro_cutoff", "yaw_torque_cutoff"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"sitl.px4.{name} must be >= 0 Hz, 0 meaning no filter "
+                                  f"(got {getattr(self, name)})")
+
+
+@dataclass(frozen=True)
+class Sitl:
+    plant_dt: float = 0.001
+    telemetry_hz: float = 100.0
+    setpoint_timeout: float = 0.5
+    accept_system_id: int = 0  # 0: commands and setpoints from any system id; else only this one
+    lockstep_stall_timeout: float = 5.0  # s of wall time without a setpoint before a lockstep failsafe
+    # The vehicle's realism (docs/sitl.md). "ideal": the paper's plant and attitude law, exact
+    # telemetry. "realistic": every effect below at REALISTIC's value unless set explicitly.
+    profile: str = "ideal"
+    seed: int = 0                              # wind gusts and telemetry noise
+    attitude_control: str = "paper"            # "paper" (attitude.* gains) or "px4" (sitl.px4)
+    px4: Px4Attitude = field(default_factory=Px4Attitude)
+    motor_tau: float = 0.0                     # s, first-order lag of thrust and torque
+    mass_scale: float = 1.0                    # true mass / vehicle.m
+    inertia_scale: float = 1.0                 # true inertia / vehicle.J
+    thrust_scale: float = 1.0                  # thrust made per unit commanded
+    rolling_resistance: float = 0.0            # rolling-resistance coefficient (force / normal load)
+    wheel_drag: float = 0.0                    # N s/m, viscous drag of the wheels on the ground
+    drag_area: float = 0.0                     # m^2, Cd * A of the body in the air stream
+    air_density: float = 1.225                 # kg/m^3
+    wind: Vec3 = (0.0, 0.0, 0.0)               # m/s, steady air velocity (world NWU)
+    gust_std: Vec3 = (0.0, 0.0, 0.0)           # m/s, standard deviation of the gusts per axis
+    gust_tau: float = 2.0                      # s, correlation time of the gusts (Ornstein-Uhlenbeck)
+    position_noise: float = 0.0                # m, std of the telemetry position per axis
+    velocity_noise: float = 0.0                # m/s
+    attitude_noise: float = 0.0                # rad
+    rate_noise: float = 0.0                    # rad/s
+    telemetry_delay: float = 0.0               # s, age of the telemetry when it is sent
+
+    def check(self):
+        positive(self, "sitl", "plant_dt", "telemetry_hz", "setpoint_timeout",
+                  "lockstep_stall_timeout", "gust_tau", "air_density", "mass_scale",
+                  "inertia_scale", "thrust_scale")
+        in_range("sitl.accept_system_id", self.accept_system_id, 0, 255)
+        if self.plant_dt > 0.001:
+            raise ConfigError(f"sitl.plant_dt must be <= 0.001 s (1 kHz or finer; got {self.plant_dt})")
+        if self.profile not in PROFILES:
+            raise ConfigError(f"sitl.profile must be \"ideal\" or \"realistic\" (got {self.profile!r})")
+        if self.attitude_control not in ("paper", "px4"):
+            raise ConfigError("sitl.attitude_control must be \"paper\" or \"px4\" "
+                              f"(got {self.attitude_control!r})")
+        if self.seed < 0:
+            raise ConfigError(f"sitl.seed must be >= 0 (got {self.seed})")
+        for name in ("motor_tau", "rolling_resistance", "wheel_drag", "drag_area", "position_noise",
+                     "velocity_noise", "attitude_noise", "rate_noise"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"sitl.{name} must be >= 0 (got {getattr(self, name)})")
+        all_nonneg("sitl.gust_std", self.gust_std)
+        in_range("sitl.telemetry_delay", self.telemetry_delay, 0.0, 1.0)
+        in_range("sitl.rolling_resistance", self.rolling_resistance, 0.0, 1.0)
+        self.px4.check()
+
+    def resolved(self, given) -> "Sitl":
+        """The profile's values for every effect key not in `given` (the keys set explicitly)."""
+        values = PROFILES.get(self.profile)
+        if not values:
+            return self
+        return dataclasses.replace(self, **{k: v for k, v in values.items() if k not in given})
+
+
+# sitl.profile = "realistic": the value of each effect (docs/sitl.md gives the source of each).
+REALISTIC = {
+    "attitude_control": "px4",
+    "motor_tau": 0.02,             # gz x500 motors: timeConstantUp 0.0125 s, Down 0.025 s
+    "mass_scale": 1.1,             # a 10 % payload the config does not know about
+    "inertia_scale": 1.15,
+    "thrust_scale": 0.95,          # e.g. a sagging battery
+    "rolling_resistance": 0.01,    # tyres on a hard floor: 0.01 .. 0.03 (0.02 stops the controller short)
+    "wheel_drag": 0.1,             # N s/m
+    "drag_area": 0.05,             # Cd ~ 1 x ~0.05 m^2 of frame, wheels and rotors
+    "wind": (0.0, 1.0, 0.0),       # a light breeze from the side
+    "gust_std": (0.3, 0.3, 0.15),
+    "gust_tau": 2.0,
+    "position_noise": 0.01,
+    "velocity_noise": 0.03,
+    "attitude_noise": 0.0087,      # 0.5 deg
+    "rate_noise": 0.005,
+    "telemetry_delay": 0.02,
+}
+PROFILES = {"ideal": {}, "realistic": REALISTIC}
