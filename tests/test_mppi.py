@@ -20,6 +20,7 @@ from twdrone_mav.planner.kernels import (COLLISION_TERM, LANES, N_TERMS, N_WEIGH
 from twdrone_mav.planner.temperature import softmax_weights
 from twdrone_mav.planner.planner import Planner, attitude_transition, expm2, shift
 from twdrone_mav.model.obstacles import inflation, pack_obstacles
+from twdrone_mav.planner.packing import pack_noise, pack_phys, pack_reference, pack_weights
 from twdrone_mav.settings import Obstacle
 
 from test_kernels import plan_against_the_oracle
@@ -636,3 +637,18 @@ def test_closed_loop_paper_scenario(cfg):
     top = 0.14 + 0.05 + inflation(0.28, 0.35)   # the lying cylinder's inflated top: 0.414 m
     assert r.max_altitude > top
     assert FLIGHT in r.modes and r.modes[0] == O_GROUND and r.modes[-1] == O_GROUND
+
+
+def test_packing_lays_the_arrays_out_as_documented(cfg):
+    """packing's named indices give the layouts rollout_cost documents (its old literal form)."""
+    p, v = cfg.planner, cfg.vehicle
+    sigma = np.asarray(p.sigma, dtype=float)
+    np.testing.assert_array_equal(pack_weights(p), np.concatenate(
+        [p.w_xi, p.w_xi_dot, p.w_xi_term, p.w_xi_dot_term, p.w_u, [p.w_obs, p.w_energy], p.w_du]))
+    np.testing.assert_array_equal(pack_phys(v, p, p.lambda_, sigma), np.array(
+        [v.m, v.g, v.e, p.dt, v.g * p.dt, *(p.lambda_ / (2.0 * sigma)), 1.0 / (v.m * v.g)]))
+    a = p.noise_corr
+    np.testing.assert_array_equal(pack_noise(np.sqrt(sigma), a),
+                                  [*np.sqrt(sigma), a, math.sqrt(1.0 - a * a)])
+    ref = np.array([[1.0, 2.0, 0.0, 3.0, 4.0, 5.0], [1.0, 2.0, 0.5, 3.0, 4.0, 5.0]])
+    np.testing.assert_array_equal(pack_reference(ref), [[1, 2, 0, 3, 4, 5, 1], [1, 2, 0.5, 3, 4, 5, 0]])

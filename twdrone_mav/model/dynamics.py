@@ -286,10 +286,14 @@ def transition(px, py, pz, vx, vy, vz, psi_rate, cps, sps, cth, sth, cph, sph, f
             (vy - cps * lat) if contact else evy, bounce if contact else evz, hc, contact)
 
 
-# The attitude part of F as per-axis coefficients [a00, a01, a10, a11, instant]:
+# The attitude part of F (att, (3, 5)): a row per axis of eta, of coefficients
 #   eta+ = eta_d + a00 e + a01 eta_dot,  eta_dot+ = a10 e + a11 eta_dot - instant e / h,
 # with e = eta - eta_d and h the step's duration. The paper's eq. (10) is a = 0, instant = 1.
-INSTANT_ATTITUDE = np.array([[0.0, 0.0, 0.0, 0.0, 1.0]] * 3)
+ATT_PSI, ATT_THETA, ATT_PHI = 0, 1, 2                        # the rows: eta's axes
+ATT_A00, ATT_A01, ATT_A10, ATT_A11, ATT_INSTANT = 0, 1, 2, 3, 4  # the columns
+ATT_COLUMNS = 5
+INSTANT_ATTITUDE = np.zeros((3, ATT_COLUMNS))
+INSTANT_ATTITUDE[:, ATT_INSTANT] = 1.0
 
 
 @njit(cache=True, fastmath=FAST, inline="always", error_model="numpy")
@@ -325,12 +329,15 @@ def predict(px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth
         ft)
     ea, eb, ec = psi - upsi, th - uth, ph - uph
     inv_h = ft(1.0) / h
-    psi, psi_r = (upsi + att[0][0] * ea + att[0][1] * psi_r,
-                  att[0][2] * ea + att[0][3] * psi_r - att[0][4] * ea * inv_h)
-    th, th_r = (uth + att[1][0] * eb + att[1][1] * th_r,
-                att[1][2] * eb + att[1][3] * th_r - att[1][4] * eb * inv_h)
-    ph, ph_r = (uph + att[2][0] * ec + att[2][1] * ph_r,
-                att[2][2] * ec + att[2][3] * ph_r - att[2][4] * ec * inv_h)
+    psi, psi_r = (upsi + att[ATT_PSI][ATT_A00] * ea + att[ATT_PSI][ATT_A01] * psi_r,
+                  att[ATT_PSI][ATT_A10] * ea + att[ATT_PSI][ATT_A11] * psi_r
+                  - att[ATT_PSI][ATT_INSTANT] * ea * inv_h)
+    th, th_r = (uth + att[ATT_THETA][ATT_A00] * eb + att[ATT_THETA][ATT_A01] * th_r,
+                att[ATT_THETA][ATT_A10] * eb + att[ATT_THETA][ATT_A11] * th_r
+                - att[ATT_THETA][ATT_INSTANT] * eb * inv_h)
+    ph, ph_r = (uph + att[ATT_PHI][ATT_A00] * ec + att[ATT_PHI][ATT_A01] * ph_r,
+                att[ATT_PHI][ATT_A10] * ec + att[ATT_PHI][ATT_A11] * ph_r
+                - att[ATT_PHI][ATT_INSTANT] * ec * inv_h)
     ph = ft(0.0) if contact else ph
     ph_r = ft(0.0) if contact else ph_r
     return px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r

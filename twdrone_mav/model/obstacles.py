@@ -1,9 +1,10 @@
 """Cylinder obstacles (any axis direction, optional finite length) and the collision test.
 
-The test is on the CoG, against the cylinder inflated by sqrt(d^2 + l^2) / 2 (paper Sec. VI), so a
-cylinder is packed as an array row: [cx, cy, cz, ax, ay, az, radius + inflation, half_length]
-(half_length = INFINITE_LENGTH for an infinite cylinder: a finite stand-in, so kernels
-compiled with fast-math flags never meet an inf).
+The test is on the CoG, against the cylinder inflated by sqrt(d^2 + l^2) / 2 (paper Sec. VI) plus
+planner.obstacle_margin, so a cylinder is packed as an array row of OBSTACLE_COLUMNS = 9:
+[cx, cy, cz, ax, ay, az, radius, half_length, pad] with a unit axis, half_length =
+INFINITE_LENGTH for an infinite cylinder (a finite stand-in, so kernels compiled with fast-math
+flags never meet an inf) and pad the inflation plus the margin.
 """
 from __future__ import annotations
 
@@ -12,6 +13,12 @@ import math
 import numpy as np
 from numba import njit
 
+# the columns of a packed obstacle row
+OB_CENTER = 0        # cx, cy, cz
+OB_AXIS = 3          # ax, ay, az (a unit vector)
+OB_RADIUS = 6
+OB_HALF_LENGTH = 7   # INFINITE_LENGTH for an infinite cylinder
+OB_PAD = 8           # inflation + margin: how far outside the CoG must stay
 OBSTACLE_COLUMNS = 9
 INFINITE_LENGTH = 1e30
 
@@ -22,16 +29,16 @@ def inflation(d: float, l: float) -> float:
 
 
 def pack_obstacles(obstacles, d: float, l: float, margin: float = 0.0) -> np.ndarray:
-    """Config obstacles -> (N, 9) float64 array with unit axes; margin adds to the inflation."""
+    """Config obstacles -> (N, OBSTACLE_COLUMNS) float64 rows; margin adds to the inflation."""
     rows = np.zeros((len(obstacles), OBSTACLE_COLUMNS))
     pad = inflation(d, l) + margin
     for i, ob in enumerate(obstacles):
         axis = np.asarray(ob.axis, dtype=float)
-        rows[i, 0:3] = ob.center
-        rows[i, 3:6] = axis / np.linalg.norm(axis)
-        rows[i, 6] = ob.radius
-        rows[i, 7] = 0.5 * ob.length if ob.length > 0 else INFINITE_LENGTH
-        rows[i, 8] = pad
+        rows[i, OB_CENTER:OB_CENTER + 3] = ob.center
+        rows[i, OB_AXIS:OB_AXIS + 3] = axis / np.linalg.norm(axis)
+        rows[i, OB_RADIUS] = ob.radius
+        rows[i, OB_HALF_LENGTH] = 0.5 * ob.length if ob.length > 0 else INFINITE_LENGTH
+        rows[i, OB_PAD] = pad
     return rows
 
 
@@ -82,8 +89,9 @@ def cylinder_inside(p0, p1, p2, cx, cy, cz, ax, ay, az, radius, half_length, pad
 @njit(cache=True)
 def clearance(p0, p1, p2, ob):
     """cylinder_clearance for a packed obstacle row."""
-    return cylinder_clearance(p0, p1, p2, ob[0], ob[1], ob[2], ob[3], ob[4], ob[5], ob[6], ob[7],
-                              ob[8])
+    return cylinder_clearance(p0, p1, p2, ob[OB_CENTER], ob[OB_CENTER + 1], ob[OB_CENTER + 2],
+                              ob[OB_AXIS], ob[OB_AXIS + 1], ob[OB_AXIS + 2], ob[OB_RADIUS],
+                              ob[OB_HALF_LENGTH], ob[OB_PAD])
 
 
 @njit(cache=True)
@@ -91,7 +99,8 @@ def in_collision(p0, p1, p2, obstacles):
     """True when the CoG lies inside any inflated obstacle (the paper's indicator 1_obs)."""
     for i in range(obstacles.shape[0]):
         ob = obstacles[i]
-        if cylinder_inside(p0, p1, p2, ob[0], ob[1], ob[2], ob[3], ob[4], ob[5], ob[6], ob[7],
-                           ob[8]):
+        if cylinder_inside(p0, p1, p2, ob[OB_CENTER], ob[OB_CENTER + 1], ob[OB_CENTER + 2],
+                           ob[OB_AXIS], ob[OB_AXIS + 1], ob[OB_AXIS + 2], ob[OB_RADIUS],
+                           ob[OB_HALF_LENGTH], ob[OB_PAD]):
             return True
     return False

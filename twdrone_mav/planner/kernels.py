@@ -23,12 +23,19 @@ import numpy as np
 from numba import njit, prange
 
 from ..model.dynamics import FAST, predict
-from ..model.obstacles import cylinder_inside, in_collision
+from ..model.obstacles import (OB_AXIS, OB_CENTER, OB_HALF_LENGTH, OB_PAD, OB_RADIUS,
+                               OBSTACLE_COLUMNS, cylinder_inside, in_collision)
+from .packing import (N_REF, N_WEIGHTS, NOISE_A, NOISE_B, NOISE_STD, PHYS_CONTROL, PHYS_DT,
+                      PHYS_E, PHYS_G, PHYS_INV_WEIGHT, PHYS_M, PHYS_REST_SPEED, REF_DRIVE,
+                      REF_XI, REF_XI_DOT, W_DU, W_ENERGY, W_OBS, W_U, W_XI, W_XI_DOT,
+                      W_XI_DOT_TERM, W_XI_TERM)
 
 N_TERMS = 8
 TERM_NAMES = ("tracking", "velocity", "input", "control", "energy", "rate", "collision",
               "terminal")
+RUNNING_TERMS = 6   # running_cost's terms: the first six of TERM_NAMES
 COLLISION_TERM = TERM_NAMES.index("collision")
+TERMINAL_TERM = TERM_NAMES.index("terminal")
 SPACE_NAMES = ("ground", "flight")
 LANES = 16  # samples advanced together: the loops over lanes are what the compiler vectorises
 
@@ -65,9 +72,9 @@ def colour(eps, n, a, b, j):
 @njit(cache=True, inline="always")
 def colour_coefficients(noise, j, ft=np.float64):
     """colour() as the multipliers (a, b) of eps_j = a eps_{j-1} + b n_j: (0, 1) at j = 0
-    (eps_0 = n_0), then noise's [a, b] (noise = [std 4, a, b]); the form the lane loops use,
-    in their float type ft."""
-    return (ft(0.0), ft(1.0)) if j == 0 else (ft(noise[4]), ft(noise[5]))
+    (eps_0 = n_0), then noise's a and b (packing.pack_noise); the form the lane loops use, in
+    their float type ft."""
+    return (ft(0.0), ft(1.0)) if j == 0 else (ft(noise[NOISE_A]), ft(noise[NOISE_B]))
 
 
 @njit(cache=True, inline="always")
@@ -77,13 +84,13 @@ def clip(v, lo, hi):
 
 @njit(cache=True)
 def sample_noise(pool, off, noise, T, out):
-    """out (T, 4): one sample's coloured noise, eps scaled by the std (noise = [std 4, a, b]),
-    from its normals at off + LANES (4 j + i)."""
+    """out (T, 4): one sample's coloured noise, eps scaled by the std (packing.pack_noise), from
+    its normals at off + LANES (4 j + i)."""
     for i in range(4):
         eps = 0.0
         for j in range(T):
-            eps = colour(eps, pool[off + LANES * (4 * j + i)], noise[4], noise[5], j)
-            out[j, i] = noise[i] * eps
+            eps = colour(eps, pool[off + LANES * (4 * j + i)], noise[NOISE_A], noise[NOISE_B], j)
+            out[j, i] = noise[NOISE_STD + i] * eps
 
 
 @njit(cache=True, fastmath=FAST, inline="always")
@@ -100,20 +107,23 @@ def running_cost(w, phys, e0, e1, e2, d0, d1, d2, uf, up, ut, ur, qf, qp, qt, qr
     sum w_du (u - q)^2. Where the reference flies (the guide's climb over a bar) the flight is
     needed, and charging its energy there would only argue against the climb.
     """
-    x = max(uf * phys[9] * drive, ft(0.0))  # >= 0 visibly: LLVM emits sqrt as an instruction
+    # >= 0 visibly: LLVM emits sqrt as an instruction
+    x = max(uf * phys[PHYS_INV_WEIGHT] * drive, ft(0.0))
     rf, rp, rt, rr = uf - qf, up - qp, ut - qt, ur - qr
-    return (w[0] * e0 * e0 + w[1] * e1 * e1 + w[2] * e2 * e2,
-            w[3] * d0 * d0 + w[4] * d1 * d1 + w[5] * d2 * d2,
-            w[12] * uf * uf + w[13] * up * up + w[14] * ut * ut + w[15] * ur * ur,
-            phys[5] * uf * uf + phys[6] * up * up + phys[7] * ut * ut + phys[8] * ur * ur,
-            w[17] * x * math.sqrt(x),
-            w[18] * rf * rf + w[19] * rp * rp + w[20] * rt * rt + w[21] * rr * rr)
+    return (w[W_XI] * e0 * e0 + w[W_XI + 1] * e1 * e1 + w[W_XI + 2] * e2 * e2,
+            w[W_XI_DOT] * d0 * d0 + w[W_XI_DOT + 1] * d1 * d1 + w[W_XI_DOT + 2] * d2 * d2,
+            w[W_U] * uf * uf + w[W_U + 1] * up * up + w[W_U + 2] * ut * ut + w[W_U + 3] * ur * ur,
+            phys[PHYS_CONTROL] * uf * uf + phys[PHYS_CONTROL + 1] * up * up
+            + phys[PHYS_CONTROL + 2] * ut * ut + phys[PHYS_CONTROL + 3] * ur * ur,
+            w[W_ENERGY] * x * math.sqrt(x),
+            w[W_DU] * rf * rf + w[W_DU + 1] * rp * rp + w[W_DU + 2] * rt * rt + w[W_DU + 3] * rr * rr)
 
 
 @njit(cache=True, fastmath=FAST, inline="always")
 def terminal_cost(w, e0, e1, e2, d0, d1, d2):
-    return (w[6] * e0 * e0 + w[7] * e1 * e1 + w[8] * e2 * e2
-            + w[9] * d0 * d0 + w[10] * d1 * d1 + w[11] * d2 * d2)
+    return (w[W_XI_TERM] * e0 * e0 + w[W_XI_TERM + 1] * e1 * e1 + w[W_XI_TERM + 2] * e2 * e2
+            + w[W_XI_DOT_TERM] * d0 * d0 + w[W_XI_DOT_TERM + 1] * d1 * d1
+            + w[W_XI_DOT_TERM + 2] * d2 * d2)
 
 
 @njit(cache=True, fastmath=FAST)
@@ -126,14 +136,13 @@ def rollout_cost(x0, space, prior, eps, u_last, lo, hi, ref, w, obstacles, phys,
     j < T on the state the input is applied to, terminal cost on x_T.
     prior: (T, 4) the sequence sampled around; eps: (T, 4) its noise (sample_noise), so the
     sample is u_j = clip(prior_j + eps_j); u_last: (4,) the input before u_0 (rate term);
-    ref: (T+1, 7) [xi_d, xi_dot_d, drive] (Planner.horizon_reference).
-    w: (22,) packed weights [w_xi 3, w_xi_dot 3, w_xi_term 3, w_xi_dot_term 3, w_u 4, w_obs,
-    w_energy, w_du 4]; phys: [m, g, e, dt, rest_speed, lambda/(2 sigma) (4), 1/(m g)].
-    att: (3, 5) the attitude part of F (model.INSTANT_ATTITUDE, attitude_transition).
+    ref: (T+1, N_REF) [xi_d, xi_dot_d, drive] (packing.pack_reference); w: (N_WEIGHTS,) the
+    weights, phys: (N_PHYS,) the model's constants (packing.pack_weights, pack_phys).
+    att: (3, 5) the attitude part of F (model.dynamics.INSTANT_ATTITUDE, attitude_transition).
     positions: (T+1, 3) to record the trajectory into, or (0, 3) not to.
     """
     T = prior.shape[0]
-    m, g, e, dt, rest = phys[0], phys[1], phys[2], phys[3], phys[4]
+    m, g, e, dt, rest = phys[PHYS_M], phys[PHYS_G], phys[PHYS_E], phys[PHYS_DT], phys[PHYS_REST_SPEED]
     px, py, pz, vx, vy, vz = x0[0], x0[1], x0[2], x0[6], x0[7], x0[8]
     psi0 = x0[3]
     c0, s0 = math.cos(psi0), math.sin(psi0)
@@ -150,28 +159,29 @@ def rollout_cost(x0, space, prior, eps, u_last, lo, hi, ref, w, obstacles, phys,
         upsi = clip(prior[j, 1] + eps[j, 1], lo[1], hi[1])
         uth = clip(prior[j, 2] + eps[j, 2], lo[2], hi[2])
         uph = clip(prior[j, 3] + eps[j, 3], lo[3], hi[3])
-        c = running_cost(w, phys, px - ref[j, 0], py - ref[j, 1], pz - ref[j, 2],
-                         vx - ref[j, 3], vy - ref[j, 4], vz - ref[j, 5], f, upsi, uth, uph,
-                         qf, qp, qt, qr, ref[j, 6])
-        for t in range(6):
+        c = running_cost(w, phys, px - ref[j, REF_XI], py - ref[j, REF_XI + 1],
+                         pz - ref[j, REF_XI + 2], vx - ref[j, REF_XI_DOT],
+                         vy - ref[j, REF_XI_DOT + 1], vz - ref[j, REF_XI_DOT + 2], f, upsi, uth,
+                         uph, qf, qp, qt, qr, ref[j, REF_DRIVE])
+        for t in range(RUNNING_TERMS):
             terms[t] += c[t]
         if in_collision(px, py, pz, obstacles):
-            terms[6] += w[16]
+            terms[COLLISION_TERM] += w[W_OBS]
         qf, qp, qt, qr = f, upsi, uth, uph
         px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r = predict(
             px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth, uph,
             psi0, c0, s0, att, m, g, e, dt, rest)
     if record:
         positions[T, 0], positions[T, 1], positions[T, 2] = px, py, pz
-    terms[7] = terminal_cost(w, px - ref[T, 0], py - ref[T, 1], pz - ref[T, 2],
-                             vx - ref[T, 3], vy - ref[T, 4], vz - ref[T, 5])
+    terms[TERMINAL_TERM] = terminal_cost(
+        w, px - ref[T, REF_XI], py - ref[T, REF_XI + 1], pz - ref[T, REF_XI + 2],
+        vx - ref[T, REF_XI_DOT], vy - ref[T, REF_XI_DOT + 1], vz - ref[T, REF_XI_DOT + 2])
     total = 0.0
     for t in range(N_TERMS):
         total += terms[t]
     return total
 
 
-N_WEIGHTS = 22  # rollout_cost's packed w
 ANYTIME_CHUNK = 8           # blocks scored between two looks at the deadline (anytime planning)
 ANYTIME_MIN_FRACTION = 0.25  # of the blocks, always scored whatever the deadline
 # x0 = [xi, eta, xi_dot, eta_dot] in the order of score_block's state rows (px py pz vx vy vz psi
@@ -198,30 +208,33 @@ def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_l
     by side (one runtime overlap check); the weights and constants come in as tuples;
     error_model="numpy" takes the division checks (and their exception branches) out of the
     model step.
-    noise: [std 4, a, b] of the AR(1) noise (colour); u_last: (4,) the input before u_0.
+    noise: the AR(1) noise (packing.pack_noise, colour); u_last: (4,) the input before u_0.
     ft: the lanes' float type (planner.precision): np.float64, or np.float32 (twice the lanes
     per SIMD register); every input is cast to it on the way in, the costs leave as float64.
     The inputs are not stored: the weighted update draws them again (add_block_inputs).
     """
     L = LANES
     T = u_prev.shape[0]
-    m, g, e, dt, rest = ft(phys[0]), ft(phys[1]), ft(phys[2]), ft(phys[3]), ft(phys[4])
+    m, g, e = ft(phys[PHYS_M]), ft(phys[PHYS_G]), ft(phys[PHYS_E])
+    dt, rest = ft(phys[PHYS_DT]), ft(phys[PHYS_REST_SPEED])
     psi0 = ft(x0[3])
     c0, s0 = ft(math.cos(x0[3])), ft(math.sin(x0[3]))
-    sd0, sd1, sd2, sd3 = ft(noise[0]), ft(noise[1]), ft(noise[2]), ft(noise[3])
+    sd0, sd1 = ft(noise[NOISE_STD]), ft(noise[NOISE_STD + 1])
+    sd2, sd3 = ft(noise[NOISE_STD + 2]), ft(noise[NOISE_STD + 3])
     lo0, lo1, lo2, lo3 = ft(lo[0]), ft(lo[1]), ft(lo[2]), ft(lo[3])
     hi0, hi1, hi2, hi3 = ft(hi[0]), ft(hi[1]), ft(hi[2]), ft(hi[3])
     # the weights and constants as tuples: values in registers, which the lane loops read with
     # no possible alias to the scratch they write (arrays there need runtime overlap checks,
-    # and past LLVM's limit of 8 the loop stays scalar)
+    # and past LLVM's limit of 8 the loop stays scalar); each tuple has its array's layout
     w = (ft(w[0]), ft(w[1]), ft(w[2]), ft(w[3]), ft(w[4]), ft(w[5]), ft(w[6]), ft(w[7]),
          ft(w[8]), ft(w[9]), ft(w[10]), ft(w[11]), ft(w[12]), ft(w[13]), ft(w[14]), ft(w[15]),
          ft(w[16]), ft(w[17]), ft(w[18]), ft(w[19]), ft(w[20]), ft(w[21]))
-    phys = (m, g, e, dt, rest, ft(phys[5]), ft(phys[6]), ft(phys[7]), ft(phys[8]), ft(phys[9]))
+    phys = (m, g, e, dt, rest, ft(phys[PHYS_CONTROL]), ft(phys[PHYS_CONTROL + 1]),
+            ft(phys[PHYS_CONTROL + 2]), ft(phys[PHYS_CONTROL + 3]), ft(phys[PHYS_INV_WEIGHT]))
     att = ((ft(att[0, 0]), ft(att[0, 1]), ft(att[0, 2]), ft(att[0, 3]), ft(att[0, 4])),
            (ft(att[1, 0]), ft(att[1, 1]), ft(att[1, 2]), ft(att[1, 3]), ft(att[1, 4])),
            (ft(att[2, 0]), ft(att[2, 1]), ft(att[2, 2]), ft(att[2, 3]), ft(att[2, 4])))
-    w_obs = w[16]
+    w_obs = w[W_OBS]
     one, zero = ft(1.0), ft(0.0)
     X = np.zeros(SCRATCH_ROWS * L, dtype=ft)
     o = offsets[base]   # the block's window: lane b's normal i of step j at o + b + L (4 j + i)
@@ -232,9 +245,9 @@ def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_l
             X[(ROW_U + i) * L + b] = ft(u_last[i])
         X[ROW_AUX * L + b] = one if base + b < k_aux else zero
     for j in range(T):
-        r0, r1, r2 = ft(ref[j, 0]), ft(ref[j, 1]), ft(ref[j, 2])
-        r3, r4, r5 = ft(ref[j, 3]), ft(ref[j, 4]), ft(ref[j, 5])
-        drive = ft(ref[j, 6])
+        r0, r1, r2 = ft(ref[j, REF_XI]), ft(ref[j, REF_XI + 1]), ft(ref[j, REF_XI + 2])
+        r3, r4, r5 = ft(ref[j, REF_XI_DOT]), ft(ref[j, REF_XI_DOT + 1]), ft(ref[j, REF_XI_DOT + 2])
+        drive = ft(ref[j, REF_DRIVE])
         pa0, pa1, pa2, pa3 = ft(u_aux[j, 0]), ft(u_aux[j, 1]), ft(u_aux[j, 2]), ft(u_aux[j, 3])
         pp0, pp1, pp2, pp3 = ft(u_prev[j, 0]), ft(u_prev[j, 1]), ft(u_prev[j, 2]), ft(u_prev[j, 3])
         ca, cb = colour_coefficients(noise, j, ft)
@@ -244,9 +257,12 @@ def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_l
         for b in range(L):
             X[ROW_HIT * L + b] = zero
         for q in range(obstacles.shape[0]):
-            cx, cy, cz = ft(obstacles[q, 0]), ft(obstacles[q, 1]), ft(obstacles[q, 2])
-            ax, ay, az = ft(obstacles[q, 3]), ft(obstacles[q, 4]), ft(obstacles[q, 5])
-            rad, half, pad = ft(obstacles[q, 6]), ft(obstacles[q, 7]), ft(obstacles[q, 8])
+            cx = ft(obstacles[q, OB_CENTER])
+            cy, cz = ft(obstacles[q, OB_CENTER + 1]), ft(obstacles[q, OB_CENTER + 2])
+            ax = ft(obstacles[q, OB_AXIS])
+            ay, az = ft(obstacles[q, OB_AXIS + 1]), ft(obstacles[q, OB_AXIS + 2])
+            rad, half = ft(obstacles[q, OB_RADIUS]), ft(obstacles[q, OB_HALF_LENGTH])
+            pad = ft(obstacles[q, OB_PAD])
             for b in range(L):
                 inside = cylinder_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, ax, ay, az, rad,
                                          half, pad, ft)
@@ -274,7 +290,7 @@ def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_l
             X[(ROW_C + 3) * L + b] += c[3]
             X[(ROW_C + 4) * L + b] += c[4]
             X[(ROW_C + 5) * L + b] += c[5]
-            X[(ROW_C + 6) * L + b] += w_obs * X[ROW_HIT * L + b]
+            X[(ROW_C + COLLISION_TERM) * L + b] += w_obs * X[ROW_HIT * L + b]
             X[ROW_U * L + b], X[(ROW_U + 1) * L + b] = uf, up
             X[(ROW_U + 2) * L + b], X[(ROW_U + 3) * L + b] = ut, ur
             (X[b], X[L + b], X[2 * L + b], X[3 * L + b], X[4 * L + b], X[5 * L + b],
@@ -284,9 +300,10 @@ def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_l
                 X[10 * L + b], X[11 * L + b], uf, up, ut, ur, psi0, c0, s0, att, m, g, e, dt, rest,
                 ft)
     for b in range(L):
-        X[(ROW_C + 7) * L + b] = terminal_cost(
-            w, X[b] - ft(ref[T, 0]), X[L + b] - ft(ref[T, 1]), X[2 * L + b] - ft(ref[T, 2]),
-            X[3 * L + b] - ft(ref[T, 3]), X[4 * L + b] - ft(ref[T, 4]), X[5 * L + b] - ft(ref[T, 5]))
+        X[(ROW_C + TERMINAL_TERM) * L + b] = terminal_cost(
+            w, X[b] - ft(ref[T, REF_XI]), X[L + b] - ft(ref[T, REF_XI + 1]),
+            X[2 * L + b] - ft(ref[T, REF_XI + 2]), X[3 * L + b] - ft(ref[T, REF_XI_DOT]),
+            X[4 * L + b] - ft(ref[T, REF_XI_DOT + 1]), X[5 * L + b] - ft(ref[T, REF_XI_DOT + 2]))
     for b in range(L):
         total = 0.0
         for t in range(N_TERMS):
@@ -335,7 +352,8 @@ def sample_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, k, out, ft
         for j in range(T):
             ca, cb = colour_coefficients(noise, j, ft)
             n = ca * n + cb * ft(pool[offsets[k] + LANES * (4 * j + i)])
-            out[j, i] = min(max(ft(prior[j, i]) + ft(noise[i]) * n, ft(lo[i])), ft(hi[i]))
+            out[j, i] = min(max(ft(prior[j, i]) + ft(noise[NOISE_STD + i]) * n, ft(lo[i])),
+                            ft(hi[i]))
 
 
 @njit(cache=True, fastmath=FAST, nogil=True, error_model="numpy")
@@ -362,7 +380,7 @@ def add_block_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, base, w
     for j in range(T):
         ca, cb = colour_coefficients(noise, j, ft)
         for i in range(4):
-            pa, pp, sd = ft(u_aux[j, i]), ft(u_prev[j, i]), ft(noise[i])
+            pa, pp, sd = ft(u_aux[j, i]), ft(u_prev[j, i]), ft(noise[NOISE_STD + i])
             lo_i, hi_i = ft(lo[i]), ft(hi[i])
             q = o + L * (4 * j + i)
             nji = pool[q:q + L]   # views: indices b >= 0 need no wraparound select
@@ -411,6 +429,7 @@ def predict_trajectory(x0, space, u_seq, phys, att):
     out = np.empty((T + 1, 3))
     terms = np.zeros(N_TERMS)
     rollout_cost(x0, space, u_seq, np.zeros((T, 4)), np.zeros(4), np.full(4, -1e30),
-                 np.full(4, 1e30), np.zeros((T + 1, 7)), np.zeros(N_WEIGHTS), np.zeros((0, 9)),
+                 np.full(4, 1e30), np.zeros((T + 1, N_REF)), np.zeros(N_WEIGHTS),
+                 np.zeros((0, OBSTACLE_COLUMNS)),
                  phys, att, terms, out)
     return out

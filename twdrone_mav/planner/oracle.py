@@ -1,21 +1,26 @@
 """A slow, obvious NumPy version of one planning step: the test oracle and the benchmark baseline.
 
 Vectorised over the K samples, a Python loop over the horizon, exact trig (np.sin/np.cos), no
-numba. It shares only the noise offsets (a hash) and the planner's settled arrays with mppi.py;
-dynamics, aux controller, coloured noise, costs, temperature, the update and the smoothing are
-written again from their definitions.
+numba. It shares only the noise offsets (a hash) and the planner's settled arrays (their layouts
+in packing.py and model/) with the kernels; dynamics, aux controller, coloured noise, costs,
+temperature, the update and the smoothing are written again from their definitions.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from ..model.dynamics import ATT_A00, ATT_A01, ATT_A10, ATT_A11, ATT_INSTANT, ATT_PSI
+from ..model.obstacles import OB_AXIS, OB_CENTER, OB_HALF_LENGTH, OB_PAD, OB_RADIUS
 from .prior import FLIGHT_SPACE, STEER_DEADBAND
-from .kernels import LANES, noise_offsets
+from .kernels import COLLISION_TERM, LANES, N_TERMS, TERMINAL_TERM, noise_offsets
+from .packing import (PHYS_CONTROL, PHYS_DT, PHYS_E, PHYS_G, PHYS_M, PHYS_REST_SPEED, REF_DRIVE,
+                      REF_XI, REF_XI_DOT, W_DU, W_ENERGY, W_OBS, W_U, W_XI, W_XI_DOT,
+                      W_XI_DOT_TERM, W_XI_TERM)
 from .temperature import LOG_RESOLUTION, MAX_SEARCH_STEPS
 
 
 def reference_step(planner, x, t, step):
-    """(u_star (T, 4), costs (K,), terms (K, 8), lambda) for the planner's current memory."""
+    """(u_star (T, 4), costs (K,), terms (K, N_TERMS), lambda) for the planner's current memory."""
     p = planner
     x = np.asarray(x, dtype=float).copy()
     mode, space = p.input_space(x)
@@ -115,26 +120,27 @@ def reference_smooth(seq, window, order):
 def reference_costs(p, x0, U, ref, u_last):
     K, T, _ = U.shape
     W = p.w
-    m, g = p.phys[0], p.phys[1]
-    S = np.zeros((K, 8))
+    m, g = p.phys[PHYS_M], p.phys[PHYS_G]
+    S = np.zeros((K, N_TERMS))   # the columns of kernels.TERM_NAMES
     X = np.repeat(x0[None, :], K, axis=0)
     prev = np.repeat(np.asarray(u_last, dtype=float)[None, :], K, axis=0)
     for j in range(T):
         u = U[:, j, :]
-        ep = X[:, 0:3] - ref[j, 0:3]
-        ev = X[:, 6:9] - ref[j, 3:6]
-        S[:, 0] += ep ** 2 @ W[0:3]
-        S[:, 1] += ev ** 2 @ W[3:6]
-        S[:, 2] += u ** 2 @ W[12:16]
-        S[:, 3] += u ** 2 @ p.phys[5:9]
-        S[:, 4] += W[17] * ref[j, 6] * (np.maximum(u[:, 0], 0.0) / (m * g)) ** 1.5
-        S[:, 5] += (u - prev) ** 2 @ W[18:22]
-        S[:, 6] += W[16] * collides(p.obstacles, X[:, 0:3])
+        ep = X[:, 0:3] - ref[j, REF_XI:REF_XI + 3]
+        ev = X[:, 6:9] - ref[j, REF_XI_DOT:REF_XI_DOT + 3]
+        S[:, 0] += ep ** 2 @ W[W_XI:W_XI + 3]
+        S[:, 1] += ev ** 2 @ W[W_XI_DOT:W_XI_DOT + 3]
+        S[:, 2] += u ** 2 @ W[W_U:W_U + 4]
+        S[:, 3] += u ** 2 @ p.phys[PHYS_CONTROL:PHYS_CONTROL + 4]
+        S[:, 4] += W[W_ENERGY] * ref[j, REF_DRIVE] * (np.maximum(u[:, 0], 0.0) / (m * g)) ** 1.5
+        S[:, 5] += (u - prev) ** 2 @ W[W_DU:W_DU + 4]
+        S[:, COLLISION_TERM] += W[W_OBS] * collides(p.obstacles, X[:, 0:3])
         prev = u
         X = reference_predict(p, X, u)
-    ep = X[:, 0:3] - ref[T, 0:3]
-    ev = X[:, 6:9] - ref[T, 3:6]
-    S[:, 7] = ep ** 2 @ W[6:9] + ev ** 2 @ W[9:12]
+    ep = X[:, 0:3] - ref[T, REF_XI:REF_XI + 3]
+    ev = X[:, 6:9] - ref[T, REF_XI_DOT:REF_XI_DOT + 3]
+    S[:, TERMINAL_TERM] = (ep ** 2 @ W[W_XI_TERM:W_XI_TERM + 3]
+                           + ev ** 2 @ W[W_XI_DOT_TERM:W_XI_DOT_TERM + 3])
     return S.sum(axis=1), S
 
 
@@ -142,20 +148,23 @@ def collides(obstacles, P):
     """(K,) bool: CoG inside any inflated cylinder (Minkowski sum with a ball)."""
     hit = np.zeros(len(P), dtype=bool)
     for ob in obstacles:
-        d = P - ob[0:3]
-        s = d @ ob[3:6]
-        radial = np.linalg.norm(d - s[:, None] * ob[3:6], axis=1) - ob[6]
-        axial = np.abs(s) - ob[7]
+        axis = ob[OB_AXIS:OB_AXIS + 3]
+        d = P - ob[OB_CENTER:OB_CENTER + 3]
+        s = d @ axis
+        radial = np.linalg.norm(d - s[:, None] * axis, axis=1) - ob[OB_RADIUS]
+        axial = np.abs(s) - ob[OB_HALF_LENGTH]
         rim = (radial > 0) & (axial > 0)
         dist = np.where(rim, np.hypot(np.maximum(radial, 0), np.maximum(axial, 0)),
                         np.maximum(radial, axial))
-        hit |= dist - ob[8] < 0
+        hit |= dist - ob[OB_PAD] < 0
     return hit
 
 
 def reference_predict(p, X, u):
     """The prediction model F (eq. 10) for all samples at once; X (K, 12), u (K, 4)."""
-    m, g, e, dt, rest = p.phys[0:5]
+    phys = p.phys
+    m, g, e, dt, rest = (phys[PHYS_M], phys[PHYS_G], phys[PHYS_E], phys[PHYS_DT],
+                         phys[PHYS_REST_SPEED])
     psi, th, ph = X[:, 3], X[:, 4], X[:, 5]
     f = u[:, 0]
     thrust_dir = np.stack([np.cos(ph) * np.sin(th) * np.cos(psi) + np.sin(ph) * np.sin(psi),
@@ -191,14 +200,14 @@ def reference_predict(p, X, u):
         v2[v2[:, 2] < rest, 2] = 0.0
         new[c, 6:9] = v2
     eta, eta_dot, eta_d = X[:, 3:6], X[:, 9:12], u[:, 1:4]
-    if p.att[0, 4] == 1.0:
+    if p.att[ATT_PSI, ATT_INSTANT] == 1.0:
         new[:, 3:6] = eta_d
         new[:, 9:12] = (eta_d - eta) / h[:, None]
     else:
         err = eta - eta_d
         a = p.att
-        new[:, 3:6] = eta_d + a[:, 0] * err + a[:, 1] * eta_dot
-        new[:, 9:12] = a[:, 2] * err + a[:, 3] * eta_dot
+        new[:, 3:6] = eta_d + a[:, ATT_A00] * err + a[:, ATT_A01] * eta_dot
+        new[:, 9:12] = a[:, ATT_A10] * err + a[:, ATT_A11] * eta_dot
     new[contact, 5] = 0.0
     new[contact, 11] = 0.0
     return new
@@ -211,7 +220,8 @@ def reference_aux(p, x0, ref, space, lo, hi):
     g, m = p.g, p.m
     for j in range(p.T):
         xj = x[0]
-        mu = -p.k_xi * (xj[0:3] - ref[j, 0:3]) - p.k_xi_dot * (xj[6:9] - ref[j, 3:6])
+        mu = (-p.k_xi * (xj[0:3] - ref[j, REF_XI:REF_XI + 3])
+              - p.k_xi_dot * (xj[6:9] - ref[j, REF_XI_DOT:REF_XI_DOT + 3]))
         if space == FLIGHT_SPACE:
             n = np.sqrt(mu[0] ** 2 + mu[1] ** 2 + (mu[2] + g) ** 2)
             u = [m * n, 0.0, np.arctan(mu[0] / (mu[2] + g)), np.arcsin(np.clip(-mu[1] / n, -1, 1))]

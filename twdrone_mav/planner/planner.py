@@ -16,14 +16,16 @@ import numpy as np
 
 from .prior import FLIGHT_SPACE, GROUND_SPACE, aux_rollout
 from .guide import make_reference
-from ..model.dynamics import (FLIGHT, GROUND_TOLERANCE, INSTANT_ATTITUDE, MODE_NAMES, select_mode,
+from ..model.dynamics import (ATT_A00, ATT_A11, FLIGHT, INSTANT_ATTITUDE, MODE_NAMES, select_mode,
                               switch_altitude)
 from ..model.obstacles import pack_obstacles
 from .smoothing import SequenceSmoother
 from .temperature import TEMPERATURE_RULES, choose_temperature, softmax_weights  # noqa: F401
-from .kernels import (ANYTIME_CHUNK, ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, N_TERMS, N_WEIGHTS,
+from .kernels import (ANYTIME_CHUNK, ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, N_TERMS,
                       TERM_NAMES, interleaved_blocks, noise_offsets, noise_pool,
                       predict_trajectory, sample_inputs, score_samples, weighted_update)
+from .packing import (PHYS_E, PHYS_REST_SPEED, pack_noise, pack_phys, pack_reference,
+                      pack_weights)
 
 
 @dataclass
@@ -66,14 +68,10 @@ class Planner:
                                         self.obstacles)
         sigma = np.asarray(p.sigma, dtype=float)
         self.std = np.sqrt(sigma)
-        a = p.noise_corr
-        self.noise = np.array([*self.std, a, math.sqrt(1.0 - a * a)])  # score_block's noise
+        self.noise = pack_noise(self.std, p.noise_corr)
         # a rebound slower than g dt would touch down again within one step: it rests instead
-        self.phys = np.array([v.m, v.g, v.e, p.dt, v.g * p.dt, *(self.lam / (2.0 * sigma)),
-                              1.0 / (v.m * v.g)])
-        self.w = np.concatenate([p.w_xi, p.w_xi_dot, p.w_xi_term, p.w_xi_dot_term, p.w_u,
-                                 [p.w_obs, p.w_energy], p.w_du]).astype(float)
-        assert len(self.w) == N_WEIGHTS
+        self.phys = pack_phys(v, p, self.lam, sigma)
+        self.w = pack_weights(p)
         self.temperature = TEMPERATURE_RULES.index(p.temperature)
         self.ess_target = p.ess_target * p.K
         self.lam_bounds = (p.lambda_min, p.lambda_max)
@@ -134,8 +132,7 @@ class Planner:
 
     def horizon_reference(self, t):
         """(T+1, 7): [xi_d, xi_dot_d] at the horizon's steps and 1 where xi_d is on the ground."""
-        ref = self.reference.sample(t + self.dt * np.arange(self.T + 1))
-        return np.column_stack([ref, ref[:, 2] <= GROUND_TOLERANCE]).astype(float)
+        return pack_reference(self.reference.sample(t + self.dt * np.arange(self.T + 1)))
 
     def plan(self, x, t, step: int, deadline: float | None = None,
              blocks: int | None = None) -> PlanResult:
@@ -154,8 +151,8 @@ class Planner:
         ref = self.horizon_reference(t)
         u_prev = np.clip(near_yaw(self.u_prev, x[3]), lo, hi)
         u_last = near_yaw(self.u_last, x[3])
-        aux_rollout(x, ref, self.k_xi, self.k_xi_dot, space, self.att, self.m, self.g, self.phys[2],
-                    self.dt, self.phys[4], lo, hi, self.u_aux)
+        aux_rollout(x, ref, self.k_xi, self.k_xi_dot, space, self.att, self.m, self.g,
+                    self.phys[PHYS_E], self.dt, self.phys[PHYS_REST_SPEED], lo, hi, self.u_aux)
         offsets = noise_offsets(self.seed, step, self.K_pad, self.span)
         args = (x, space, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, u_last,
                 lo, hi, ref, self.w, self.obstacles, self.phys, self.att, self._costs, self._terms)
@@ -252,9 +249,9 @@ def attitude_transition(k_eta, k_eta_dot, dt):
     For a constant target eta_d, e = eta - eta_d and eta_dot evolve as [e, eta_dot]' = A [e, eta_dot]
     under the attitude law's closed loop eta_dd = -k e - kd eta_dot.
     """
-    out = np.zeros((3, 5))
-    for i, (k, kd) in enumerate(zip(k_eta, k_eta_dot)):
-        out[i, 0:4] = expm2(np.array([[0.0, 1.0], [-k, -kd]]) * dt).ravel()
+    out = np.zeros_like(INSTANT_ATTITUDE)
+    for i, (k, kd) in enumerate(zip(k_eta, k_eta_dot)):   # the rows: eta's axes
+        out[i, ATT_A00:ATT_A11 + 1] = expm2(np.array([[0.0, 1.0], [-k, -kd]]) * dt).ravel()
     return out
 
 

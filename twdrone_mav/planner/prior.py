@@ -4,7 +4,7 @@ mu = -K_xi (xi - xi_d) - K_xi_dot (xi_dot - xi_dot_d), n = |mu + g e_z|, f = m n
 - Flight (u = [f, 0, theta_d, phi_d]): theta_d = atan(mu_x / (mu_z + g)), phi_d = asin(-mu_y / n),
   yaw 0, exactly as the paper writes it.
 - Ground (u = [f, psi_d, theta_d, 0]): roll is 0, so the lateral demand cannot tilt the thrust; it
-  steers the heading instead (DESIGN.md 3: the paper's literal asin(-mu_y / n) as a yaw steers
+  steers the heading instead (docs/design.md 3: the paper's literal asin(-mu_y / n) as a yaw steers
   away from the reference). psi_d points the axle's normal along the horizontal demand
   [mu_x, mu_y], driving backward rather than turning round when the demand lies behind, and holds
   the yaw once the demand is below STEER_DEADBAND (its direction is then noise). The pitch acts
@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 
 from ..model.dynamics import predict_step, wrap_angle
+from .packing import REF_XI, REF_XI_DOT
 
 GROUND_SPACE = 0
 FLIGHT_SPACE = 1
@@ -30,10 +31,11 @@ STEER_DEADBAND = 0.02  # m/s^2 of horizontal demand below which the ground law h
 
 @njit(cache=True)
 def aux_input(x, ref, k_xi, k_xi_dot, space, m, g, u):
-    """The auxiliary controller's input for state x (12,) and reference row [xi_d, xi_dot_d] -> u (4,)."""
-    mx = -k_xi[0] * (x[0] - ref[0]) - k_xi_dot[0] * (x[6] - ref[3])
-    my = -k_xi[1] * (x[1] - ref[1]) - k_xi_dot[1] * (x[7] - ref[4])
-    mz = -k_xi[2] * (x[2] - ref[2]) - k_xi_dot[2] * (x[8] - ref[5])
+    """The auxiliary controller's input for state x (12,) and a reference row (packing.REF_*)
+    -> u (4,)."""
+    mx = -k_xi[0] * (x[0] - ref[REF_XI]) - k_xi_dot[0] * (x[6] - ref[REF_XI_DOT])
+    my = -k_xi[1] * (x[1] - ref[REF_XI + 1]) - k_xi_dot[1] * (x[7] - ref[REF_XI_DOT + 1])
+    mz = -k_xi[2] * (x[2] - ref[REF_XI + 2]) - k_xi_dot[2] * (x[8] - ref[REF_XI_DOT + 2])
     n = math.sqrt(mx * mx + my * my + (mz + g) ** 2)
     u[0] = m * n
     if space == FLIGHT_SPACE:
@@ -59,7 +61,8 @@ def aux_input(x, ref, k_xi, k_xi_dot, space, m, g, u):
 def aux_rollout(x0, ref, k_xi, k_xi_dot, space, att, m, g, e, dt, rest_speed, lo, hi, out_u):
     """Roll the auxiliary controller out over the horizon with the prediction model F.
 
-    ref: (T+1, 6) reference; att: the prediction model's attitude option (model.predict); lo/hi: (4,) input limits (yaw limits relative to x0's yaw);
+    ref: (T+1, N_REF) the reference (packing.pack_reference); att: the attitude part of F
+    (model.dynamics.predict); lo/hi: (4,) input limits (yaw limits relative to x0's yaw);
     out_u: (T, 4) the auxiliary input sequence u_aux, clipped to the limits.
     """
     T = out_u.shape[0]

@@ -1,0 +1,89 @@
+"""The flat arrays the planner's kernels read by index, and the code that packs them.
+
+The kernels take plain float arrays (numba compiles them once for every config); each index
+has a name here, next to the packing. Numba compiles module-level ints as constants, so the
+names cost the kernels nothing. The attitude rows (att) are laid out in model/dynamics.py and
+the obstacle rows in model/obstacles.py, next to their packing.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..model.dynamics import GROUND_TOLERANCE
+
+# w: the cost weights (running_cost, terminal_cost, the collision term)
+W_XI = 0            # w_xi (3): the position error, per step
+W_XI_DOT = 3        # w_xi_dot (3): the velocity error, per step
+W_XI_TERM = 6       # w_xi_term (3): the position error at the horizon's end
+W_XI_DOT_TERM = 9   # w_xi_dot_term (3): the velocity error at the horizon's end
+W_U = 12            # w_u (4): the input
+W_OBS = 16          # w_obs: per step inside an obstacle
+W_ENERGY = 17       # w_energy: the rotor energy where the reference drives
+W_DU = 18           # w_du (4): the input's change from the previous step
+N_WEIGHTS = 22
+
+# phys: the model's constants and the control term's weights
+PHYS_M = 0          # vehicle.m
+PHYS_G = 1          # vehicle.g
+PHYS_E = 2          # vehicle.e: the touchdown's restitution
+PHYS_DT = 3         # planner.dt
+PHYS_REST_SPEED = 4  # a rebound slower than g dt rests instead
+PHYS_CONTROL = 5    # lambda / (2 sigma) (4): the control term (lambda/2) u' Sigma^-1 u
+PHYS_INV_WEIGHT = 9  # 1 / (m g): the energy term's thrust scale
+N_PHYS = 10
+
+# noise: the AR(1) sampling noise eps_j = a eps_{j-1} + b n_j, scaled by std
+NOISE_STD = 0       # sqrt(sigma) (4)
+NOISE_A = 4         # a = planner.noise_corr
+NOISE_B = 5         # b = sqrt(1 - a^2): unit variance at every step
+N_NOISE = 6
+
+# ref: the reference at the horizon's steps, one row per step (T+1 rows)
+REF_XI = 0          # xi_d (3)
+REF_XI_DOT = 3      # xi_dot_d (3)
+REF_DRIVE = 6       # 1 where xi_d is on the ground (the energy term applies), else 0
+N_REF = 7
+
+
+def pack_weights(p) -> np.ndarray:
+    """w from the [planner] section p."""
+    w = np.empty(N_WEIGHTS)
+    w[W_XI:W_XI + 3] = p.w_xi
+    w[W_XI_DOT:W_XI_DOT + 3] = p.w_xi_dot
+    w[W_XI_TERM:W_XI_TERM + 3] = p.w_xi_term
+    w[W_XI_DOT_TERM:W_XI_DOT_TERM + 3] = p.w_xi_dot_term
+    w[W_U:W_U + 4] = p.w_u
+    w[W_OBS] = p.w_obs
+    w[W_ENERGY] = p.w_energy
+    w[W_DU:W_DU + 4] = p.w_du
+    return w
+
+
+def pack_phys(v, p, lam, sigma) -> np.ndarray:
+    """phys from the [vehicle] and [planner] sections, the temperature lam and sigma (4,)."""
+    phys = np.empty(N_PHYS)
+    phys[PHYS_M], phys[PHYS_G], phys[PHYS_E], phys[PHYS_DT] = v.m, v.g, v.e, p.dt
+    phys[PHYS_REST_SPEED] = v.g * p.dt
+    phys[PHYS_CONTROL:PHYS_CONTROL + 4] = lam / (2.0 * sigma)
+    phys[PHYS_INV_WEIGHT] = 1.0 / (v.m * v.g)
+    return phys
+
+
+def pack_noise(std, a) -> np.ndarray:
+    """noise from the std (4,) and the AR(1) coefficient a."""
+    noise = np.empty(N_NOISE)
+    noise[NOISE_STD:NOISE_STD + 4] = std
+    noise[NOISE_A] = a
+    noise[NOISE_B] = math.sqrt(1.0 - a * a)
+    return noise
+
+
+def pack_reference(ref) -> np.ndarray:
+    """ref (T+1, N_REF) from the reference's samples (T+1, 6) [xi_d, xi_dot_d]."""
+    out = np.empty((len(ref), N_REF))
+    out[:, REF_XI:REF_XI + 3] = ref[:, 0:3]
+    out[:, REF_XI_DOT:REF_XI_DOT + 3] = ref[:, 3:6]
+    out[:, REF_DRIVE] = ref[:, 2] <= GROUND_TOLERANCE
+    return out
