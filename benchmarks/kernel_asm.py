@@ -40,7 +40,8 @@ x = np.zeros(12); ref = p.horizon_reference(0.0); lo, hi = p.limits(x, 0)
 off = M.noise_offsets(p.seed, 0, p.K_pad, p.span)
 code = M.score_block.py_func.__code__
 extra = (p._samples,) if "samples" in code.co_varnames[:code.co_argcount] else ()  # before issue 11
-M.score_block(x, 0, p.u_aux, p.u_prev, p.k_aux, p.pool, off, 0, p.noise, p.u_last, lo, hi, ref,
+space = (0,) if "space" in code.co_varnames[:code.co_argcount] else ()  # before issue 20
+M.score_block(x, *space, p.u_aux, p.u_prev, p.k_aux, p.pool, off, 0, p.noise, p.u_last, lo, hi, ref,
               p.w, p.obstacles, p.phys, p.att, p._costs, p._terms, *extra)
 names = ["score_block"]
 if hasattr(M, "add_block_inputs"):
@@ -48,7 +49,7 @@ if hasattr(M, "add_block_inputs"):
                        np.zeros((p.T, 4, M.LANES)))
     names.append("add_block_inputs")
 if "ft" in code.co_varnames[:code.co_argcount]:   # float32 lanes (planner.precision)
-    M.score_block(x, 0, p.u_aux, p.u_prev, p.k_aux, p.pool, off, 0, p.noise, p.u_last, lo, hi,
+    M.score_block(x, *space, p.u_aux, p.u_prev, p.k_aux, p.pool, off, 0, p.noise, p.u_last, lo, hi,
                   ref, p.w, p.obstacles, p.phys, p.att, p._costs, p._terms, np.float32)
 rows = []
 for name in names:

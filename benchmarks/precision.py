@@ -36,8 +36,7 @@ def compare(states, K):
     for x, t, step, memory in states:
         res = {}
         for pr, p in planners.items():
-            p.u_prev, p.space_prev, p.u_last, p.past = (m.copy() if hasattr(m, "copy") else m
-                                                         for m in memory)
+            p.u_prev, p.u_last, p.past = (m.copy() for m in memory)
             t0 = time.perf_counter()
             r = p.plan(x, t, step)
             out[f"ms_{pr}"].append(1e3 * (time.perf_counter() - t0))

@@ -20,7 +20,8 @@ from twdrone_mav.planner.kernels import (COLLISION_TERM, LANES, N_TERMS, N_WEIGH
 from twdrone_mav.planner.temperature import softmax_weights
 from twdrone_mav.planner.planner import Planner, attitude_transition, expm2, shift
 from twdrone_mav.model.obstacles import inflation, pack_obstacles
-from twdrone_mav.planner.packing import pack_noise, pack_phys, pack_reference, pack_weights
+from twdrone_mav.planner.packing import (PHYS_E, PHYS_REST_SPEED, pack_noise, pack_phys,
+                                         pack_reference, pack_weights)
 from twdrone_mav.settings import Obstacle
 
 from test_kernels import plan_against_the_oracle
@@ -107,8 +108,8 @@ def score(x0, u_aux, u_prev, k_aux, obstacles, att=INSTANT_ATTITUDE, w_energy=0.
     offsets = np.arange(LANES, dtype=np.int64)   # one block at the pool's start
     costs, terms = np.empty(LANES), np.empty((LANES, N_TERMS))
     noise = np.array([0.0, 0.0, 0.0, 0.0, 0.9, math.sqrt(1 - 0.81)])   # std = 0: no noise
-    score_samples(x0, GROUND_SPACE, u_aux, u_prev, k_aux, pool, offsets, noise, u_last, lo, hi,
-                  ref, w, obstacles, phys, att, costs, terms, np.zeros(1, dtype=np.int64))
+    score_samples(x0, u_aux, u_prev, k_aux, pool, offsets, noise, u_last, lo, hi, ref, w, obstacles,
+                  phys, att, costs, terms, np.zeros(1, dtype=np.int64))
     drawn = np.empty((LANES, T, 4))
     for k in range(LANES):
         sample_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, k, drawn[k])
@@ -117,8 +118,8 @@ def score(x0, u_aux, u_prev, k_aux, obstacles, att=INSTANT_ATTITUDE, w_energy=0.
     # the scalar rollout (predict_trajectory's model) gives the same terms for each prior
     for k, prior in ((0, u_aux), (LANES - 1, u_prev)):
         t1 = np.empty(N_TERMS)
-        c1 = rollout_cost(x0, GROUND_SPACE, prior, np.zeros((T, 4)), u_last, lo, hi, ref, w,
-                          obstacles, phys, att, t1, np.zeros((0, 3)))
+        c1 = rollout_cost(x0, prior, np.zeros((T, 4)), u_last, lo, hi, ref, w, obstacles, phys,
+                          att, t1, np.zeros((0, 3)))
         np.testing.assert_allclose(t1, terms[k], rtol=1e-12, atol=1e-12)
         assert c1 == pytest.approx(costs[k], rel=1e-12)
     return costs, terms
@@ -547,16 +548,15 @@ def test_a_samples_bits_do_not_depend_on_its_lane_or_block(cfg, precision):
     lo, hi = p.limits(x, FLIGHT_SPACE)
     ref = p.horizon_reference(4.0)
     p.u_prev = np.tile([p.m * p.g, 0.0, 0.05, 0.02], (p.T, 1))
-    aux_rollout(x, ref, p.k_xi, p.k_xi_dot, FLIGHT_SPACE, p.att, p.m, p.g, p.phys[2], p.dt,
-                p.phys[4], lo, hi, p.u_aux)
+    aux_rollout(x, ref, p.k_xi, p.k_xi_dot, FLIGHT_SPACE, p.att, p.m, p.g, p.phys[PHYS_E], p.dt,
+                p.phys[PHYS_REST_SPEED], lo, hi, p.u_aux)
     offsets = noise_offsets(p.seed, 5, p.K_pad, p.span)
     lanes = np.arange(LANES)   # a block reads its lanes side by side from its first offset:
     offsets[LANES:2 * LANES] = offsets[3] - 11 + lanes             # lane 11 of block 1 = lane 3
     offsets[3 * LANES:4 * LANES] = offsets[2 * LANES] - 7 + lanes  # lane 7 of block 3 = 0 of 2
     costs, terms = np.empty(p.K_pad), np.empty((p.K_pad, N_TERMS))
-    score_samples(x, FLIGHT_SPACE, p.u_aux, p.u_prev, p.k_aux, p.pool, offsets, p.noise, p.u_last,
-                  lo, hi, ref, p.w, p.obstacles, p.phys, p.att, costs, terms,
-                  np.arange(p.K_pad // LANES), p.ft)
+    score_samples(x, p.u_aux, p.u_prev, p.k_aux, p.pool, offsets, p.noise, p.u_last, lo, hi, ref,
+                  p.w, p.obstacles, p.phys, p.att, costs, terms, np.arange(p.K_pad // LANES), p.ft)
     for a, b in ((3, 11 + LANES), (2 * LANES, 3 * LANES + 7)):
         assert costs[a] == costs[b] and np.array_equal(terms[a], terms[b])
     assert costs[3] != costs[4] and costs[3] != costs[2 * LANES]   # other windows, other priors
@@ -617,10 +617,10 @@ def test_warm_start_is_the_shifted_solution_and_warmup_keeps_it(cfg):
     x = state(x=0.5, vx=0.3)
     res = p.plan(x, 1.0, 0)
     np.testing.assert_array_equal(p.u_prev, shift(res.u_seq))
-    saved = p.u_prev.copy()
+    saved = p.u_prev.copy(), p.u_last.copy(), p.past.copy()
     p.warmup()
-    np.testing.assert_array_equal(p.u_prev, saved)
-    assert p.space_prev == GROUND_SPACE
+    for now, before in zip((p.u_prev, p.u_last, p.past), saved):
+        np.testing.assert_array_equal(now, before)
     # the next step from the restored warm start equals one taken without the warmup
     q = Planner(cfg)
     q.plan(x, 1.0, 0)

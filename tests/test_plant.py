@@ -1,4 +1,4 @@
-"""The SITL's full plant against first principles (DESIGN.md 3, issue: physics tests)."""
+"""The SITL's full plant against first principles (docs/design.md 3, issue: physics tests)."""
 import math
 
 import numpy as np

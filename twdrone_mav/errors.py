@@ -2,11 +2,18 @@
 
     TwdroneError
     ├── LinkError          a MAVLink connection failed or says too little (no heartbeat, no telemetry)
-    │   └── LinkTimeout    nothing came within the named timeout
+    │   ├── LinkTimeout    nothing came within the named timeout
+    │   └── SigningKeyError  the signing key file is missing, unreadable or not 64 hex characters
+    │                      (link/signing.py)
     ├── VehicleRefused     the vehicle would not arm or switch mode (with its COMMAND_ACK result)
     ├── LogError           an MCAP log is unreadable or not a twdrone log
+    │   └── IdentifyError  the log cannot be identified at all: too short, no usable cycles
+    │                      (tools/identify.py)
+    ├── LiveError          the live view cannot start: foxglove-sdk missing, a bad HOST:PORT, the
+    │                      port in use (evidence/live.py)
     └── SitlError          `twdrone sim`'s SITL child did not start or exited early (with its log's tail)
-ConfigError (params.py) is a ValueError and is reported the same way.
+ConfigError (settings_loader.py, imported from settings.py) is a ValueError and is reported the
+same way.
 """
 
 

@@ -1,4 +1,4 @@
-"""The attitude control law (paper Sec. V-B, Psi^-T corrected per DESIGN.md 3).
+"""The attitude control law (paper Sec. V-B, Psi^-T corrected per docs/design.md 3).
 
 tau = J Psi (-K_eta e - K_eta_dot e_dot) + Psi^-T C eta_dot, so that with the rotational dynamics
 M eta_ddot + C eta_dot = Psi^T tau the closed loop is eta_ddot = -K_eta e - K_eta_dot e_dot.

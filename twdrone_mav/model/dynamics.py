@@ -2,7 +2,7 @@
 
 State x = [xi (3), eta (3), xi_dot (3), eta_dot (3)], eta = [psi, theta, phi] (ZYX Euler angles).
 All functions are numba kernels over plain arrays or scalars, so the planner can call them per
-sample and the SITL's plant can call them per step. The two typos of the paper (DESIGN.md 3)
+sample and the SITL's plant can call them per step. The two typos of the paper (docs/design.md 3)
 are corrected here: R[0, 0] = cos(theta) cos(psi), and Phi's rows 1-2 signs.
 """
 from __future__ import annotations

@@ -33,10 +33,6 @@ def euler_ned_to_nwu(yaw, pitch, roll):
     return np.array([-yaw, -pitch, roll])
 
 
-def euler_rates_nwu_to_ned(eta_dot):
-    return -eta_dot[0], -eta_dot[1], eta_dot[2]
-
-
 def euler_rates_ned_to_nwu(yaw_rate, pitch_rate, roll_rate):
     return np.array([-yaw_rate, -pitch_rate, roll_rate])
 

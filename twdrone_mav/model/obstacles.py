@@ -74,7 +74,7 @@ def cylinder_inside(p0, p1, p2, cx, cy, cz, ax, ay, az, radius, half_length, pad
     h <= 0) the point is inside when rr < (radius + pad)^2 and h < pad; on the rim when
     (sqrt(rr) - radius)^2 + h^2 < pad^2, i.e. A = rr + radius^2 + h^2 - pad^2 < 2 radius sqrt(rr):
     A < 0, or A^2 < 4 radius^2 rr. Scalars and selects only, so the lane loops vectorise it.
-    ft: the float type of the arithmetic (model.sincos_small).
+    ft: the float type of the arithmetic (dynamics.sincos_small).
     """
     rr, h = radial_axial(p0, p1, p2, cx, cy, cz, ax, ay, az, half_length)
     r2 = radius * radius

@@ -127,8 +127,7 @@ def terminal_cost(w, e0, e1, e2, d0, d1, d2):
 
 
 @njit(cache=True, fastmath=FAST)
-def rollout_cost(x0, space, prior, eps, u_last, lo, hi, ref, w, obstacles, phys, att, terms,
-                 positions):
+def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, phys, att, terms, positions):
     """Roll one sample out with F and return its cost; the cost terms go into terms (N_TERMS,).
 
     The readable one-sample form (predict_trajectory uses it); score_block computes the same over
@@ -195,19 +194,15 @@ SCRATCH_ROWS = 30
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
-def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo, hi, ref,
-                w, obstacles, phys, att, costs, terms, ft=np.float64):
+def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo, hi, ref, w,
+                obstacles, phys, att, costs, terms, ft=np.float64):
     """rollout_cost for the LANES samples base .. base + LANES - 1, as structure-of-arrays.
 
-    Each horizon step runs two loops over the lanes (the collision test; sample, running cost
-    and model step) whose bodies have no branches, so they compile to SIMD code; every lane runs
-    the same instructions, so a sample's result does not depend on its block or thread.
-    What makes LLVM vectorise them (README, "Planner timing"): the lane loops write only the
-    scratch array X, one allocation indexed r * LANES + b with a constant LANES (so LLVM proves
-    the rows apart without runtime checks), and read besides only the pool, whose lanes lie side
-    by side (one runtime overlap check); the weights and constants come in as tuples;
-    error_model="numpy" takes the division checks (and their exception branches) out of the
-    model step.
+    Each horizon step runs two branch-free loops over the lanes (the collision test; sample,
+    running cost and model step) that LLVM compiles to SIMD code, every lane through the same
+    instructions, so a sample's result does not depend on its block or thread. They stay
+    vectorised only while they write no array but the scratch X and read none but X and the pool:
+    docs/kernels.md says why, and what breaks it.
     noise: the AR(1) noise (packing.pack_noise, colour); u_last: (4,) the input before u_0.
     ft: the lanes' float type (planner.precision): np.float64, or np.float32 (twice the lanes
     per SIMD register); every input is cast to it on the way in, the costs leave as float64.
@@ -313,13 +308,13 @@ def score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_l
 
 
 @njit(cache=True, parallel=True, nogil=True)
-def score_samples(x0, space, u_aux, u_prev, k_aux, pool, offsets, noise, u_last, lo, hi, ref, w,
-                  obstacles, phys, att, costs, terms, blocks, ft=np.float64):
+def score_samples(x0, u_aux, u_prev, k_aux, pool, offsets, noise, u_last, lo, hi, ref, w, obstacles,
+                  phys, att, costs, terms, blocks, ft=np.float64):
     """Costs and cost terms of the samples of the given blocks (LANES samples each; the arrays
     are padded to a multiple of LANES), on lanes of float type ft."""
     for n in prange(blocks.shape[0]):
-        score_block(x0, space, u_aux, u_prev, k_aux, pool, offsets, blocks[n] * LANES, noise,
-                    u_last, lo, hi, ref, w, obstacles, phys, att, costs, terms, ft)
+        score_block(x0, u_aux, u_prev, k_aux, pool, offsets, blocks[n] * LANES, noise, u_last, lo,
+                    hi, ref, w, obstacles, phys, att, costs, terms, ft)
 
 
 @functools.lru_cache(maxsize=4)
@@ -423,12 +418,12 @@ def weighted_update(weights, u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi,
 
 
 @njit(cache=True, nogil=True)
-def predict_trajectory(x0, space, u_seq, phys, att):
+def predict_trajectory(x0, u_seq, phys, att):
     """Positions (T+1, 3) the planner expects under u_seq: rollout_cost's model without noise."""
     T = u_seq.shape[0]
     out = np.empty((T + 1, 3))
     terms = np.zeros(N_TERMS)
-    rollout_cost(x0, space, u_seq, np.zeros((T, 4)), np.zeros(4), np.full(4, -1e30),
+    rollout_cost(x0, u_seq, np.zeros((T, 4)), np.zeros(4), np.full(4, -1e30),
                  np.full(4, 1e30), np.zeros((T + 1, N_REF)), np.zeros(N_WEIGHTS),
                  np.zeros((0, OBSTACLE_COLUMNS)),
                  phys, att, terms, out)

@@ -16,7 +16,7 @@ import numpy as np
 
 from .prior import FLIGHT_SPACE, GROUND_SPACE, aux_rollout
 from .guide import make_reference
-from ..model.dynamics import (ATT_A00, ATT_A11, FLIGHT, INSTANT_ATTITUDE, MODE_NAMES, select_mode,
+from ..model.dynamics import (ATT_A00, ATT_A11, FLIGHT, INSTANT_ATTITUDE, select_mode,
                               switch_altitude)
 from ..model.obstacles import pack_obstacles
 from .smoothing import SequenceSmoother
@@ -101,7 +101,6 @@ class Planner:
         self.weights = np.empty(self.K)
         self.u_aux = np.zeros((self.T, 4))
         self.u_prev = np.zeros((self.T, 4))  # first warm start: no thrust, level (it rests)
-        self.space_prev = GROUND_SPACE
         self.u_last = np.zeros(4)             # the planner's last command (rate term)
         n_hist = self.smoother.history if self.smoother else 0
         self.past = np.zeros((n_hist, 4))     # its last commands, oldest first (smoothing)
@@ -154,8 +153,8 @@ class Planner:
         aux_rollout(x, ref, self.k_xi, self.k_xi_dot, space, self.att, self.m, self.g,
                     self.phys[PHYS_E], self.dt, self.phys[PHYS_REST_SPEED], lo, hi, self.u_aux)
         offsets = noise_offsets(self.seed, step, self.K_pad, self.span)
-        args = (x, space, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, u_last,
-                lo, hi, ref, self.w, self.obstacles, self.phys, self.att, self._costs, self._terms)
+        args = (x, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, u_last, lo, hi,
+                ref, self.w, self.obstacles, self.phys, self.att, self._costs, self._terms)
         n_blocks = len(self.block_order) if blocks is None else int(blocks)
         if deadline is None or blocks is not None:
             score_samples(*args, self.block_order[:n_blocks], self.ft)
@@ -184,11 +183,10 @@ class Planner:
         if self.smoother is not None:
             u_star = np.clip(self.smoother(near_yaw(self.past, x[3]), u_star), lo, hi)
         self.u_prev = shift(u_star)
-        self.space_prev = space
         self.u_last = u_star[0].copy()
         if len(self.past):
             self.past = np.concatenate([self.past[1:], u_star[:1]])
-        traj = predict_trajectory(x, space, u_star, self.phys, self.att)
+        traj = predict_trajectory(x, u_star, self.phys, self.att)
         terms = self.terms if used is None else self.terms[used]
         best_row = terms[int(np.argmin(costs))]
         stats = {
@@ -223,7 +221,7 @@ class Planner:
         return idx[idx < self.K]
 
     def _memory(self):
-        return self.u_prev.copy(), self.space_prev, self.u_last.copy(), self.past.copy()
+        return self.u_prev.copy(), self.u_last.copy(), self.past.copy()
 
     def warmup(self):
         """Compile (or load from numba's cache) every kernel with one throwaway step; the warm
@@ -233,7 +231,7 @@ class Planner:
             x = np.zeros(12)
             x[2] = z
             self.plan(x, 0.0, 0)
-        self.u_prev, self.space_prev, self.u_last, self.past = saved
+        self.u_prev, self.u_last, self.past = saved
 
     def warm_start_crc(self) -> int:
         """A checksum of the planner's memory (warm start, last commands), logged so a replay can
@@ -284,6 +282,3 @@ def shift(u):
     out[-1] = u[-1]
     return out
 
-
-def mode_name(mode: int) -> str:
-    return MODE_NAMES[mode]

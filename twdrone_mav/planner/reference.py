@@ -6,7 +6,7 @@ import math
 import numpy as np
 
 GOAL_DISTANCE_M = 0.1   # "reached the goal": within this of it ...
-GOAL_SPEED_M_S = 0.05   # ... and below this speed (DESIGN.md 4, summary.json)
+GOAL_SPEED_M_S = 0.05   # ... and below this speed (docs/design.md 4, summary.json)
 
 
 def goal_reached(x, goal) -> tuple[bool, float, float]:
