@@ -16,14 +16,16 @@ import numpy as np
 
 from .prior import FLIGHT_SPACE, GROUND_SPACE, aux_rollout
 from .guide import make_reference
-from ..model.dynamics import (FLIGHT, GROUND_TOLERANCE, INSTANT_ATTITUDE, MODE_NAMES, select_mode,
+from ..model.dynamics import (ATT_A00, ATT_A11, FLIGHT, INSTANT_ATTITUDE, select_mode,
                               switch_altitude)
 from ..model.obstacles import pack_obstacles
 from .smoothing import SequenceSmoother
 from .temperature import TEMPERATURE_RULES, choose_temperature, softmax_weights  # noqa: F401
-from .kernels import (ANYTIME_CHUNK, ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, N_TERMS, N_WEIGHTS,
+from .kernels import (ANYTIME_CHUNK, ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, N_TERMS,
                       TERM_NAMES, interleaved_blocks, noise_offsets, noise_pool,
                       predict_trajectory, sample_inputs, score_samples, weighted_update)
+from .packing import (PHYS_E, PHYS_REST_SPEED, pack_noise, pack_phys, pack_reference,
+                      pack_weights)
 
 
 @dataclass
@@ -66,14 +68,10 @@ class Planner:
                                         self.obstacles)
         sigma = np.asarray(p.sigma, dtype=float)
         self.std = np.sqrt(sigma)
-        a = p.noise_corr
-        self.noise = np.array([*self.std, a, math.sqrt(1.0 - a * a)])  # score_block's noise
+        self.noise = pack_noise(self.std, p.noise_corr)
         # a rebound slower than g dt would touch down again within one step: it rests instead
-        self.phys = np.array([v.m, v.g, v.e, p.dt, v.g * p.dt, *(self.lam / (2.0 * sigma)),
-                              1.0 / (v.m * v.g)])
-        self.w = np.concatenate([p.w_xi, p.w_xi_dot, p.w_xi_term, p.w_xi_dot_term, p.w_u,
-                                 [p.w_obs, p.w_energy], p.w_du]).astype(float)
-        assert len(self.w) == N_WEIGHTS
+        self.phys = pack_phys(v, p, self.lam, sigma)
+        self.w = pack_weights(p)
         self.temperature = TEMPERATURE_RULES.index(p.temperature)
         self.ess_target = p.ess_target * p.K
         self.lam_bounds = (p.lambda_min, p.lambda_max)
@@ -103,7 +101,6 @@ class Planner:
         self.weights = np.empty(self.K)
         self.u_aux = np.zeros((self.T, 4))
         self.u_prev = np.zeros((self.T, 4))  # first warm start: no thrust, level (it rests)
-        self.space_prev = GROUND_SPACE
         self.u_last = np.zeros(4)             # the planner's last command (rate term)
         n_hist = self.smoother.history if self.smoother else 0
         self.past = np.zeros((n_hist, 4))     # its last commands, oldest first (smoothing)
@@ -134,8 +131,7 @@ class Planner:
 
     def horizon_reference(self, t):
         """(T+1, 7): [xi_d, xi_dot_d] at the horizon's steps and 1 where xi_d is on the ground."""
-        ref = self.reference.sample(t + self.dt * np.arange(self.T + 1))
-        return np.column_stack([ref, ref[:, 2] <= GROUND_TOLERANCE]).astype(float)
+        return pack_reference(self.reference.sample(t + self.dt * np.arange(self.T + 1)))
 
     def plan(self, x, t, step: int, deadline: float | None = None,
              blocks: int | None = None) -> PlanResult:
@@ -154,11 +150,11 @@ class Planner:
         ref = self.horizon_reference(t)
         u_prev = np.clip(near_yaw(self.u_prev, x[3]), lo, hi)
         u_last = near_yaw(self.u_last, x[3])
-        aux_rollout(x, ref, self.k_xi, self.k_xi_dot, space, self.att, self.m, self.g, self.phys[2],
-                    self.dt, self.phys[4], lo, hi, self.u_aux)
+        aux_rollout(x, ref, self.k_xi, self.k_xi_dot, space, self.att, self.m, self.g,
+                    self.phys[PHYS_E], self.dt, self.phys[PHYS_REST_SPEED], lo, hi, self.u_aux)
         offsets = noise_offsets(self.seed, step, self.K_pad, self.span)
-        args = (x, space, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, u_last,
-                lo, hi, ref, self.w, self.obstacles, self.phys, self.att, self._costs, self._terms)
+        args = (x, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, u_last, lo, hi,
+                ref, self.w, self.obstacles, self.phys, self.att, self._costs, self._terms)
         n_blocks = len(self.block_order) if blocks is None else int(blocks)
         if deadline is None or blocks is not None:
             score_samples(*args, self.block_order[:n_blocks], self.ft)
@@ -187,11 +183,10 @@ class Planner:
         if self.smoother is not None:
             u_star = np.clip(self.smoother(near_yaw(self.past, x[3]), u_star), lo, hi)
         self.u_prev = shift(u_star)
-        self.space_prev = space
         self.u_last = u_star[0].copy()
         if len(self.past):
             self.past = np.concatenate([self.past[1:], u_star[:1]])
-        traj = predict_trajectory(x, space, u_star, self.phys, self.att)
+        traj = predict_trajectory(x, u_star, self.phys, self.att)
         terms = self.terms if used is None else self.terms[used]
         best_row = terms[int(np.argmin(costs))]
         stats = {
@@ -226,7 +221,7 @@ class Planner:
         return idx[idx < self.K]
 
     def _memory(self):
-        return self.u_prev.copy(), self.space_prev, self.u_last.copy(), self.past.copy()
+        return self.u_prev.copy(), self.u_last.copy(), self.past.copy()
 
     def warmup(self):
         """Compile (or load from numba's cache) every kernel with one throwaway step; the warm
@@ -236,7 +231,7 @@ class Planner:
             x = np.zeros(12)
             x[2] = z
             self.plan(x, 0.0, 0)
-        self.u_prev, self.space_prev, self.u_last, self.past = saved
+        self.u_prev, self.u_last, self.past = saved
 
     def warm_start_crc(self) -> int:
         """A checksum of the planner's memory (warm start, last commands), logged so a replay can
@@ -252,9 +247,9 @@ def attitude_transition(k_eta, k_eta_dot, dt):
     For a constant target eta_d, e = eta - eta_d and eta_dot evolve as [e, eta_dot]' = A [e, eta_dot]
     under the attitude law's closed loop eta_dd = -k e - kd eta_dot.
     """
-    out = np.zeros((3, 5))
-    for i, (k, kd) in enumerate(zip(k_eta, k_eta_dot)):
-        out[i, 0:4] = expm2(np.array([[0.0, 1.0], [-k, -kd]]) * dt).ravel()
+    out = np.zeros_like(INSTANT_ATTITUDE)
+    for i, (k, kd) in enumerate(zip(k_eta, k_eta_dot)):   # the rows: eta's axes
+        out[i, ATT_A00:ATT_A11 + 1] = expm2(np.array([[0.0, 1.0], [-k, -kd]]) * dt).ravel()
     return out
 
 
@@ -287,6 +282,3 @@ def shift(u):
     out[-1] = u[-1]
     return out
 
-
-def mode_name(mode: int) -> str:
-    return MODE_NAMES[mode]
