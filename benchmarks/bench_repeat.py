@@ -1,5 +1,5 @@
 """`twdrone bench` run several times, in fresh processes, per lane precision and thread count:
-the spread between runs on a shared machine is larger than within one, so the README quotes the
+the spread between runs on a shared machine is larger than within one, so docs/results.md quotes the
 median of the runs' p50s (and their range).
 
     python benchmarks/bench_repeat.py [--runs 5] [--threads 0 1] [--precision float64 float32]

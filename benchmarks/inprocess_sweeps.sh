@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The README's deviation table: the paper scenario in process with the paper's choices put back
+# The deviation table of docs/results.md: the paper scenario in process with the paper's choices put back
 # one at a time, 10 seeds each (twdrone sweep; rows in benchmarks/results/sweep_deviations/ and,
 # for config/paper_literal.toml, sweep_deviations_literal/).
 set -euo pipefail

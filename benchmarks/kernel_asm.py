@@ -12,7 +12,7 @@ nowhere else in score_block: packed divisions (vdivpd) mean the model step itsel
 lanes (the remaining scalar copies are the loops' fallback versions, taken only when the
 runtime overlap checks fail, which distinct allocations never do). --base also counts an
 older commit's score_block (checked out into a temporary git worktree; before issue 11 it took
-a samples array and had no add_block_inputs). Issue 11 asked for this evidence; the README's
+a samples array and had no add_block_inputs). Issue 11 asked for this evidence; docs/results.md's
 "Planner timing" section quotes it.
 """
 import argparse

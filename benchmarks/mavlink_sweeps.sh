@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The README's MAVLink tables: the paper scenario as `twdrone sim` (the SITL as a child process,
+# The MAVLink tables of docs/results.md: the paper scenario as `twdrone sim` (the SITL as a child process,
 # the companion loop over MAVLink on loopback), 10 seeds per variant, lockstep and real time
 # (twdrone sweep --mavlink; rows in benchmarks/results/sweep_mavlink_*/). Real time needs an
 # otherwise idle machine, and one run at a time, to mean anything.

@@ -1,4 +1,4 @@
-"""Robustness of the controller on the realistic SITL (README: Results, Robustness).
+"""Robustness of the controller on the realistic SITL (docs/results.md: Robustness).
 
 For each config file given (default: the scenario library config/scenarios/*.toml, paper first):
 
@@ -15,7 +15,7 @@ For each config file given (default: the scenario library config/scenarios/*.tom
     python benchmarks/robustness.py [--configs F ...] [--seeds 10] [--mavlink] [--no-sweeps]
                                     [--out benchmarks/results/robustness]
 
-Writes OUT/results.jsonl (one row per run), OUT/identified.json and OUT/tables.md (the README's
+Writes OUT/results.jsonl (one row per run), OUT/identified.json and OUT/tables.md (docs/results.md's
 tables). A run succeeds when it reaches the goal (within 0.1 m, below 0.05 m/s) without entering
 an inflated obstacle.
 """

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The README's control-quality tables: the scenario library and the paper-scenario ablations,
+# The control-quality tables of docs/results.md: the scenario library and the paper-scenario ablations,
 # 10 seeds each, in process (twdrone sweep; rows in benchmarks/results/sweep_*/results.jsonl).
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -1,4 +1,4 @@
-"""The real-time companion loop over MAVLink (DESIGN.md 4): `twdrone sim` / `twdrone run` end to
+"""The real-time companion loop over MAVLink (docs/design.md 4): `twdrone sim` / `twdrone run` end to
 end, and CompanionLoop's safety paths (stale telemetry, NaN state, refusing to arm, Ctrl-C,
 setpoint loss).
 

@@ -1,4 +1,4 @@
-"""The `twdrone` command line (DESIGN.md section 4). Each subcommand lives in its own module;
+"""The `twdrone` command line (docs/design.md section 4). Each subcommand lives in its own module;
 this file only parses arguments and turns the project's errors into `Type: message`, exit 1."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The companion's control loop (DESIGN.md 1): telemetry -> mode selector + MPPI -> setpoints.
+"""The companion's control loop (docs/design.md 1): telemetry -> mode selector + MPPI -> setpoints.
 
 One cycle every planner.dt on a drift-free schedule (next deadline = previous + dt). MAVLink is
 read by the link's own thread and logging runs on the logger's thread, so a cycle only computes.
@@ -82,7 +82,7 @@ class CompanionLoop:
         self.duration = cfg.scenario.duration if duration is None else duration
         self.land_at_end = land_at_end
         # real time on planner.realtime_threads: a parallel step waits for its slowest thread, on
-        # a shared machine for a core that another process holds (README, "Real time under load")
+        # a shared machine for a core that another process holds (docs/results.md, "Real time under load")
         realtime_threads = None if lockstep else (cfg.planner.realtime_threads or None)
         self.planner = Planner(cfg, seed=seed, threads=realtime_threads)
         self.dt = cfg.planner.dt

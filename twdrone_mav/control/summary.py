@@ -1,4 +1,4 @@
-"""summary.json (DESIGN.md 4): one pass over a run's cycle records, then the figures.
+"""summary.json (docs/design.md 4): one pass over a run's cycle records, then the figures.
 
 `RunTally.add(record)` takes each CycleRecord as the loop makes it (session.per_cycle, on the
 control thread: counts, a few floats, the telemetry figures' clearances), so the records need

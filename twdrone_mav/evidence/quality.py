@@ -66,7 +66,7 @@ def ess_stats(ess) -> dict:
 
 
 def control_quality(commands, altitudes, ess, m: float, g: float, angle_max: float) -> dict:
-    """The summary's control-quality keys (DESIGN.md 4) from a run's planned cycles."""
+    """The summary's control-quality keys (docs/design.md 4) from a run's planned cycles."""
     u = np.asarray(commands, dtype=float).reshape(-1, 4)
     return {
         "ess": ess_stats(ess),

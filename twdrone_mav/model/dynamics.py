@@ -319,7 +319,7 @@ def predict(px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth
     (att[i][j] reads either; the planner's lane loops pass tuples, values no store can alias).
     """
     # the yaw's trig in float64 whatever ft: with it in float32 too, LLVM compiles the planner's
-    # float32 lane loop ~1.4x slower (README, "Planner timing"; not understood)
+    # float32 lane loop ~1.4x slower (docs/results.md, "Planner timing"; not understood)
     cps, sps = angle_trig(psi, psi0, c0, s0, np.float64)
     cps, sps = ft(cps), ft(sps)
     sth, cth = sincos_small(th, ft)

@@ -12,7 +12,7 @@ mu = -K_xi (xi - xi_d) - K_xi_dot (xi_dot - xi_dot_d), n = |mu + g e_z|, f = m n
   compensation f = m n. Its lateral part, which roll 0 cannot realise, lifts f cos(theta) a little
   above m g while the heading turns: the prior's samples sit just above lift-off, which is what
   lets them leave the ground (measured: 10/10 paper-scenario seeds with it, 8/10 with a thrust
-  that balances gravity exactly; README, design).
+  that balances gravity exactly; docs/design.md).
 """
 from __future__ import annotations
 
