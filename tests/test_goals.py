@@ -31,7 +31,7 @@ from twdrone_mav.control.summary import RunTally
 from twdrone_mav.planner.planner import Planner
 from twdrone_mav.settings import load_config
 from twdrone_mav.planner.reference import goal_reached
-from twdrone_mav.evidence.replay import replay_log
+from twdrone_mav.tools.replay import replay_log
 from twdrone_mav.tools.goal import send_goal
 from twdrone_mav.tools.sim import SitlProcess
 

@@ -97,3 +97,52 @@ def test_every_module_imports_alone_in_a_fresh_interpreter(tmp_path):
             if proc.returncode != 0:
                 failed[name] = out.strip().splitlines()[-1:]
     assert not failed, f"modules that do not import alone: {failed}"
+
+
+# The packages as layers: each imports only the layers before it in this list (errors, settings and
+# the package's __init__ are below every layer). The SITL may use the model, the shared MAVLink
+# encodings, the signing key file and the settings, never the planner or the companion's loop.
+LAYERS = ("model", "planner", "link", "evidence", "control", "tools", "cli")
+BASE = {"twdrone_mav", "twdrone_mav.errors", "twdrone_mav.settings", "twdrone_mav.settings_loader"}
+SITL_MAY_USE = ("twdrone_mav.model", "twdrone_mav.link.encoding", "twdrone_mav.link.signing", "twdrone_mav.errors",
+                "twdrone_mav.settings", "twdrone_mav.settings_loader", "twdrone_mav.sitl")
+# settings validates planner.temperature_rule against the rules the planner implements, and
+# holds the SITL's sections: the one import of settings above the base.
+SETTINGS_MAY_USE = ("twdrone_mav.planner.temperature", "twdrone_mav.sitl.settings")
+
+
+def layer_of(name: str) -> int | None:
+    parts = name.split(".")
+    return LAYERS.index(parts[1]) if len(parts) > 1 and parts[1] in LAYERS else None
+
+
+def layering_violations(graph) -> list[str]:
+    bad = []
+    for name, targets in graph.items():
+        for t in sorted(targets):
+            if name.startswith("twdrone_mav.sitl"):
+                ok = t.startswith(SITL_MAY_USE)
+            elif name in BASE:
+                ok = t in BASE or (name == "twdrone_mav.settings" and t.startswith(SETTINGS_MAY_USE))
+            elif t in BASE:
+                ok = True
+            elif t.startswith("twdrone_mav.sitl"):
+                ok = layer_of(name) is not None and layer_of(name) >= LAYERS.index("tools")
+            else:
+                ok = layer_of(t) is not None and layer_of(t) <= layer_of(name)
+            if not ok:
+                bad.append(f"{name} -> {t}")
+    return bad
+
+
+def test_packages_import_only_the_layers_below():
+    modules = project_modules()
+    graph = {name: imports_of(name, path, modules) for name, path in modules.items()}
+    assert layering_violations(graph) == []
+
+
+def test_layering_check_finds_an_upward_import():
+    assert layering_violations({"twdrone_mav.link.gcs": {"twdrone_mav.control.goals"}}) == [
+        "twdrone_mav.link.gcs -> twdrone_mav.control.goals"]
+    assert layering_violations({"twdrone_mav.sitl.vehicle": {"twdrone_mav.planner.kernels"}})
+    assert layering_violations({"twdrone_mav.control.loop": {"twdrone_mav.evidence.record"}}) == []

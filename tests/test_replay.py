@@ -23,7 +23,7 @@ from twdrone_mav.evidence.reader import read_cycles
 from twdrone_mav.evidence.repair import repair_log
 from twdrone_mav.evidence.writer import McapLogger
 from twdrone_mav.evidence.record import CYCLE_TOPIC
-from twdrone_mav.evidence.replay import (load_log, log_summary, logged_seed, missing_cycles,
+from twdrone_mav.tools.replay import (load_log, log_summary, logged_seed, missing_cycles,
                                          print_log_summary, print_report, rebuild_config,
                                          replay_cycles, replay_log)
 

@@ -115,7 +115,7 @@ def main(argv=None) -> int:
             from .tools.goal import main_goal
             return main_goal(args)
         if args.command == "replay":
-            from .evidence.replay import main_replay
+            from .tools.replay import main_replay
             return main_replay(args)
         if args.command == "plot":
             from .evidence.plots import main_plot

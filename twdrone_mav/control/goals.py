@@ -10,22 +10,14 @@ for a STATUSTEXT's 50 characters) leaves the old goal in force.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 
+from ..link.gcs import GoalRequest  # noqa: F401  (what the link receives; refusal() judges it)
 from ..planner.guide import make_reference
 from ..model.obstacles import clearance
 
 UNCHANGED_M = 1e-3  # a goal this close to the current one is the same goal (a GCS streaming it)
-
-
-class GoalRequest(NamedTuple):
-    """One goal as received: world frame (NWU, z up), who sent it, what the link found wrong."""
-    goal: tuple[float, float, float]
-    source: tuple[int, int]          # (system id, component id) of the sender
-    t_wall: float                    # time.time() when it arrived
-    problem: str | None = None       # e.g. "frame must be LOCAL_NED" (the message itself is unusable)
 
 
 def refusal(request: GoalRequest, cfg, obstacles) -> str | None:

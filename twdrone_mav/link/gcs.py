@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import collections
 import time
+from typing import NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from ..control.goals import GoalRequest
 from ..model import frames
 from .transport import Transport
 
@@ -22,6 +22,15 @@ GOAL_REPORT_PERIOD = 0.5                # s between POSITION_TARGET_LOCAL_NED re
 POSITION_IGNORE = 0b0000_0000_0111      # SET_POSITION_TARGET type_mask bits 0-2: x, y, z ignored
 POSITION_ONLY = 0b1101_1111_1000        # ... velocity, acceleration, yaw and yaw rate ignored
 GOAL_INBOX = 16                         # goal requests kept until the loop takes them
+
+
+
+class GoalRequest(NamedTuple):
+    """One goal as received: world frame (NWU, z up), who sent it, what the link found wrong."""
+    goal: tuple[float, float, float]
+    source: tuple[int, int]          # (system id, component id) of the sender
+    t_wall: float                    # time.time() when it arrived
+    problem: str | None = None       # e.g. "frame must be LOCAL_NED" (the message itself is unusable)
 
 
 class GroundStation:

@@ -35,7 +35,7 @@ from numba import njit
 
 from ..errors import LogError
 from ..planner.planner import expm2
-from ..evidence.replay import load_log, rebuild_config
+from .replay import load_log, rebuild_config
 
 AXES = ("psi", "theta", "phi")
 AXIS_NAMES = {"psi": "yaw", "theta": "pitch", "phi": "roll"}

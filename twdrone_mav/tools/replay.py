@@ -36,10 +36,10 @@ import numpy as np
 from ..errors import LogError
 from ..control.decisions import sent_input
 from ..control.goals import reference_to
-from .reader import log_is_complete, read_log
-from .repair import repair_log
+from ..evidence.reader import log_is_complete, read_log
+from ..evidence.repair import repair_log
 from ..settings import ConfigError, config_from_dict
-from .record import CYCLE_TOPIC, state_from_dict
+from ..evidence.record import CYCLE_TOPIC, state_from_dict
 from ..planner.reference import goal_reached
 
 
