@@ -1,6 +1,6 @@
 """The realistic profile's effects on the plant (docs/sitl.md): what the paper's plant leaves out.
 
-Each effect is a small object with its own test against first principles (tests/test_effects.py):
+Each effect is a small object with its own test against first principles (tests/test_sitl_effects.py):
 
 - `Actuators`: saturation, the thrust scale (thrust made per unit commanded) and a first-order lag
   of thrust and torque (motor spin-up), discretised exactly for an input held over a step;

@@ -1,8 +1,8 @@
 """The planned commands of two runs are the bits they were before issue 20's move.
 
 tests/data/command_digests.json holds the digests recorded on main 759c25f (before the layout
-changed) by tests/command_digest.py, per host CPU: numba compiles for the host, so another CPU
-may round differently. On a CPU with no recorded digest, the test checks that two runs agree
+changed) by tests/helpers/command_digest.py, per host CPU: numba compiles for the host, so another
+CPU may round differently. On a CPU with no recorded digest, the test checks that two runs agree
 bit for bit instead, and says so in a warning.
 """
 from __future__ import annotations
@@ -11,7 +11,7 @@ import json
 import warnings
 from pathlib import Path
 
-from command_digest import gap_inprocess_digest, host_cpu, paper_mavlink_digest
+from helpers.command_digest import gap_inprocess_digest, host_cpu, paper_mavlink_digest
 
 RECORDED = json.loads((Path(__file__).parent / "data" / "command_digests.json").read_text())
 

@@ -18,7 +18,7 @@ from twdrone_mav.settings import Link as LinkConfig
 from twdrone_mav.settings import Vehicle
 from twdrone_mav.link.signing import SigningKeyError, load_signing_key
 
-from polling import wait_until
+from helpers.polling import wait_until
 
 VEHICLE = Vehicle(m=0.938, J=(0.00933, 0.00285, 0.0113), d=0.28, l=0.35, e=0.1)
 KEY_HEX = "00112233445566778899aabbccddeeff" * 2

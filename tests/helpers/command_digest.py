@@ -1,6 +1,6 @@
 """Digests of the planned commands of two runs, to show that a refactor changed no bit.
 
-    python tests/command_digest.py            # prints {"paper_mavlink": ..., "gap_inprocess": ...}
+    python tests/helpers/command_digest.py           # prints {"paper_mavlink": ..., "gap_inprocess": ...}
 
 paper_mavlink: `twdrone sim` (the paper scenario, lockstep over MAVLink, seed 0), the sha256 of
 every cycle record's command (f, eta_d) and plan, read from the log with the mcap library alone.

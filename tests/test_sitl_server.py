@@ -30,7 +30,7 @@ from twdrone_mav.model import frames
 from twdrone_mav.settings import Obstacle, load_config
 from twdrone_mav.link.signing import SigningKeyError, load_signing_key
 
-from polling import wait_until
+from helpers.polling import wait_until
 
 mavlink = server_mod.mavlink
 REPO = Path(__file__).resolve().parent.parent

@@ -8,7 +8,7 @@ import re
 import numpy as np
 import pytest
 
-from inprocess import cycle_record
+from helpers.inprocess import cycle_record
 from twdrone_mav.control.loop import LoopResult
 from twdrone_mav.control.session import print_summary
 from twdrone_mav.control.summary import RunTally, make_summary

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ideal_reference import fly
+from helpers.ideal_reference import fly
 from twdrone_mav.sitl.cascade import Px4Cascade, attitude_rate_setpoint
 from twdrone_mav.sitl.effects import Actuators, Estimator, Wind, make_effects, true_vehicle
 from twdrone_mav.sitl.plant import Plant

@@ -17,7 +17,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from log_synthetic import make_record, mavlink_packets
+from helpers.log_synthetic import make_record, mavlink_packets
 from twdrone_mav.evidence import foxglove as fg
 from twdrone_mav.errors import LogError
 from twdrone_mav.evidence.reader import read_config, read_cycles, read_log, read_metadata
@@ -158,7 +158,7 @@ def real_log(tmp_path_factory):
     """A log written by the real-time loop itself (in process, on a fake clock): planned cycles,
     a telemetry dropout long enough for stale-telemetry safe-action cycles, NaN telemetry, and
     recovery from both."""
-    from inprocess import DrivingVehicle, FakeClock, realtime_loop, small_config
+    from helpers.inprocess import DrivingVehicle, FakeClock, realtime_loop, small_config
     mp = pytest.MonkeyPatch()
     try:
         cfg = small_config()
@@ -347,7 +347,7 @@ def _wait_for_cycles(path, n, timeout=60.0):
 _CHILD = r"""
 import sys, time
 sys.path.insert(0, {tests!r})
-from log_synthetic import make_record, mavlink_packets
+from helpers.log_synthetic import make_record, mavlink_packets
 from twdrone_mav.evidence.writer import McapLogger
 from twdrone_mav.settings import load_config
 cfg = load_config()

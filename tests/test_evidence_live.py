@@ -27,7 +27,7 @@ from twdrone_mav.settings import load_config
 
 CLI = [sys.executable, "-m", "twdrone_mav.cli"]
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
-# the real-time tests' planner (test_loop.py): keeps the period on this shared 2-core machine
+# the real-time tests' planner (test_control_loop.py): keeps the period on this shared 2-core machine
 REALTIME_PLANNER = ("--set", "planner.K=500", "--set", "planner.k_aux=100", "--set", "planner.threads=1")
 TOPICS = ("/scene/obstacles", "/tf", "/vehicle/pose", "/reference/pose", "/planner/path",
           "/twdrone/cycle")

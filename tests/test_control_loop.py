@@ -26,10 +26,10 @@ import twdrone_mav.sitl.server  # noqa: F401  (MAVLink 2 before pymavlink is imp
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from childenv import LOCKSTEP_ARGS, untraced_env
-from inprocess import (TELEMETRY_AGE, DrivingVehicle, FakeClock, Recorder, ScriptedLink,
+from helpers.childenv import LOCKSTEP_ARGS, untraced_env
+from helpers.inprocess import (TELEMETRY_AGE, DrivingVehicle, FakeClock, Recorder, ScriptedLink,
                        realtime_loop, small_config, state, tally)
-from polling import wait_until
+from helpers.polling import wait_until
 from twdrone_mav.control import loop as loop_module
 from twdrone_mav.errors import LinkError, LinkTimeout, LogError
 from twdrone_mav.link.connection import Link, StateSample
@@ -58,7 +58,7 @@ STATE_STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "ODOME
 # -- helpers ---------------------------------------------------------------------------------
 def sim(out: Path, *extra, timeout=150, traced=False):
     """`twdrone sim --out OUT --quiet --no-plots EXTRA...`; returns (completed process, summary).
-    Measured by coverage only when traced (and never in real time: tests/childenv.py)."""
+    Measured by coverage only when traced (and never in real time: tests/helpers/childenv.py)."""
     t0 = time.monotonic()
     realtime = "--realtime" in extra
     env = {**os.environ} if traced and not realtime else untraced_env()

@@ -2,11 +2,11 @@
 
 A real-time child is timed by the wall clock, so it runs without coverage's line tracing (which
 slows the very loop such a test times; its code paths are covered in process, on a fake clock,
-tests/inprocess.py); so do the long lockstep flights, whose code the short traced ones cover
+tests/helpers/inprocess.py); so do the long lockstep flights, whose code the short traced ones cover
 (coverage only costs CI time there). A lockstep run gets a setpoint-loss timeout no slow machine
 reaches: the SITL's failsafe counts wall time even in lockstep, and a planning step stalled for
 0.5 s by a loaded machine would otherwise end the run's determinism (the failsafe itself is
-tested in real time, test_sitl_vehicle.py and test_loop.py).
+tested in real time, test_sitl_server.py and test_control_loop.py).
 """
 import os
 

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from childenv import LOCKSTEP_ARGS, untraced_env
-from inprocess import DrivingVehicle, FakeClock, realtime_loop, small_config, tally
+from helpers.childenv import LOCKSTEP_ARGS, untraced_env
+from helpers.inprocess import DrivingVehicle, FakeClock, realtime_loop, small_config, tally
 from twdrone_mav.cli import main as cli_main
 from twdrone_mav.errors import LogError
 from twdrone_mav.evidence.reader import read_cycles

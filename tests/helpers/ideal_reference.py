@@ -1,7 +1,7 @@
 """A fixed setpoint sequence flown by the SITL vehicle (ideal profile): drive, lift off, roll,
-fall back, touch down, then torque setpoints. `python tests/ideal_reference.py OUT.npz` records
-the states after every advance; tests/data/ideal_reference.npz was recorded on main at 4a17dd1,
-before the realistic profile existed, and test_effects checks the ideal profile against it bit
+fall back, touch down, then torque setpoints. `python tests/helpers/ideal_reference.py OUT.npz`
+records the states after every advance; tests/data/ideal_reference.npz was recorded on main at 4a17dd1,
+before the realistic profile existed, and test_sitl_effects checks the ideal profile against it bit
 for bit."""
 from __future__ import annotations
 

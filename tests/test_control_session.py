@@ -8,7 +8,7 @@ import re
 import numpy as np
 import pytest
 
-from inprocess import cycle_record
+from helpers.inprocess import cycle_record
 from twdrone_mav.cli import main as cli_main
 from twdrone_mav.control import session
 from twdrone_mav.control.loop import LoopResult
@@ -116,7 +116,7 @@ def test_summary_without_any_state(cfg):
 
 
 def test_twdrone_bench_quick_json(capsys):
-    """The command line, as a user runs it (the rows themselves: test_bench.py)."""
+    """The command line, as a user runs it (the rows themselves: test_tools_bench.py)."""
     assert cli_main(["bench", "--quick", "--repeats", "2", "--threads", "1", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert [(r["impl"], r["K"], r["T"]) for r in rows] == [("numba", 500, 50), ("numba", 1500, 50),

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from inprocess import realtime_loop, small_config
+from helpers.inprocess import realtime_loop, small_config
 from twdrone_mav.evidence.record import (CommandRecord, CycleRecord, GoalDecision, PlannerStats,
                                          PlanRecord, ReferenceChange, ReferenceRecord, ReplayKey,
                                          StateRecord, cycle_schema, state_dict, state_from_dict)
