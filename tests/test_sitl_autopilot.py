@@ -20,10 +20,8 @@ import numpy as np
 import pytest
 
 import twdrone_mav.sitl.server as server_mod  # MAVLink 2 before pymavlink is imported
-from pymavlink import mavutil
 from twdrone_mav.sitl import links
 from twdrone_mav.sitl.modes import Mode
-from twdrone_mav.sitl.server import SitlServer
 from twdrone_mav.sitl.vehicle import HOME_LAT_LON_ALT, RETURN_REACHED_M, Result, Vehicle
 from twdrone_mav.model import frames
 from twdrone_mav.link.dialect import ARDUPILOT_RULES, PX4_RULES
@@ -31,111 +29,16 @@ from twdrone_mav.link.params import check
 from twdrone_mav.errors import LinkError, VehicleRefused
 from twdrone_mav.settings import load_config
 
+from helpers.mavlink_peers import QUICK, Client, Sitl, udpout
+
 mavlink = server_mod.mavlink
 REPO = Path(__file__).resolve().parent.parent
 CLI = [sys.executable, "-m", "twdrone_mav.cli"]
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-LEVEL = (1.0, 0.0, 0.0, 0.0)
-POS_ONLY = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
-            | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
-            | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-            | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 
 
 # -- helpers ---------------------------------------------------------------------------------
-class Sitl:
-    """A SitlServer on the given links (default one udpin on a free port), served by a thread."""
-
-    def __init__(self, cfg, listen=("udpin:127.0.0.1:0",), lockstep=False):
-        self.server = SitlServer(cfg, list(listen), lockstep=lockstep)
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self.server.serve, args=(self._stop.is_set,), daemon=True)
-        self.thread.start()
-
-    def port(self, i=0):
-        return self.server.ports[i].port.getsockname()[1]
-
-    def stop(self):
-        self._stop.set()
-        self.thread.join(timeout=5)
-        assert not self.thread.is_alive(), "SITL thread did not stop"
-        self.server.close()
-
-
-class Client:
-    """A pymavlink GCS (or, with sysid 1 / compid 191, a companion) on one link."""
-
-    def __init__(self, url, sysid=255, compid=190):
-        self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid)
-        self.seen = []
-        self.conn.message_hooks.append(lambda conn, m: self.seen.append(m))
-        self.beat()
-        self.t_usec = None
-
-    def beat(self):
-        self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-
-    def close(self):
-        self.conn.close()
-
-    def recv(self, types, timeout=2.0, cond=lambda m: True):
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            m = self.conn.recv_match(type=types, blocking=True, timeout=left)
-            if m is not None and cond(m):
-                return m
-        return None
-
-    def drain(self):
-        while self.conn.recv_msg() is not None:
-            pass
-
-    def command(self, cmd, *params, timeout=1.0):
-        self.drain()
-        p = list(params) + [math.nan] * (7 - len(params))
-        self.conn.mav.command_long_send(1, 1, cmd, 0, *p)
-        ack = self.recv("COMMAND_ACK", timeout, lambda m: m.command == cmd)
-        return None if ack is None else ack.result
-
-    def set_mode(self, mode):
-        return self.command(mavlink.MAV_CMD_DO_SET_MODE, CUSTOM, mode.main, mode.sub)
-
-    def heartbeat(self, cond=lambda m: True, timeout=3.0):
-        return self.recv("HEARTBEAT", timeout, lambda m: m.get_srcComponent() == 1 and cond(m))
-
-    def param_set(self, name, value, ptype=mavlink.MAV_PARAM_TYPE_REAL32):
-        self.drain()
-        self.conn.mav.param_set_send(1, 1, name.encode(), value, ptype)
-        return self.recv("PARAM_VALUE", 1.0, lambda m: m.param_id == name)
-
-    def step(self, send, timeout=2.0):
-        """Lockstep: send one setpoint, return the telemetry set stamped after the last one."""
-        send()
-        got = {}
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            m = self.conn.recv_match(type=list(server_mod.SIM_STREAMS), blocking=True, timeout=left)
-            if m is None:
-                continue
-            got[m.get_type()] = m
-            if m.get_type() == "EXTENDED_SYS_STATE" and "ODOMETRY" in got:
-                t = got["ODOMETRY"].time_usec
-                if self.t_usec is None or t > self.t_usec:
-                    self.t_usec = t
-                    return got
-                got.clear()
-        raise AssertionError("no lockstep telemetry set")
-
-
-def attitude(c, thrust=0.0, q=LEVEL, mask=0b111, rates=(0.0, 0.0, 0.0)):
-    c.conn.mav.set_attitude_target_send(0, 1, 1, mask, q, *rates, thrust)
-
-
-def position(c, ned, mask=POS_ONLY, frame=mavlink.MAV_FRAME_LOCAL_NED, vel=(0, 0, 0)):
-    c.conn.mav.set_position_target_local_ned_send(0, 1, 1, frame, mask, *ned, *vel, 0, 0, 0, 0, 0)
-
-
 def armed(hb):
     return bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
 
@@ -155,7 +58,7 @@ def make():
 
     def _make(cfg, lockstep=False, listen=("udpin:127.0.0.1:0",)):
         s = Sitl(cfg, listen, lockstep)
-        c = Client(f"udpout:127.0.0.1:{s.port()}")
+        c = Client(udpout(s.port()), waits=QUICK)
         made.append((s, c))
         return s, c
 
@@ -321,9 +224,9 @@ def _offboard_lockstep(c, send):
 def test_offboard_position_setpoint_is_reached(cfg, make):
     s, c = make(cfg, lockstep=True)
     goal_ned = (1.0, -0.5, -1.0)              # 1 m north, 0.5 m west... NED y = -0.5 is west
-    _offboard_lockstep(c, lambda: position(c, goal_ned))
+    _offboard_lockstep(c, lambda: c.position(goal_ned))
     for _ in range(600):                       # 12 s of sim time at most
-        got = c.step(lambda: position(c, goal_ned))
+        got = c.step(lambda: c.position(goal_ned))
         p = got["LOCAL_POSITION_NED"]
         err = math.dist((p.x, p.y, p.z), goal_ned)
         if err < 0.05 and math.hypot(p.vx, p.vy, p.vz) < 0.05:
@@ -335,7 +238,7 @@ def test_offboard_position_setpoint_is_reached(cfg, make):
     # a velocity setpoint: climb at 0.4 m/s (NED vz = -0.4), position ignored
     vel_only = 0b0000_1101_1100_0111       # ignore x y z, accel, yaw rate; use vx vy vz and yaw
     for _ in range(100):
-        got = c.step(lambda: position(c, (0, 0, 0), mask=vel_only, vel=(0.0, 0.0, -0.4)))
+        got = c.step(lambda: c.position((0, 0, 0), mask=vel_only, vel=(0.0, 0.0, -0.4)))
     assert got["LOCAL_POSITION_NED"].vz == pytest.approx(-0.4, abs=0.03)
     assert abs(got["LOCAL_POSITION_NED"].vx) < 0.03
 
@@ -343,8 +246,8 @@ def test_offboard_position_setpoint_is_reached(cfg, make):
 def test_offboard_body_rate_setpoint_turns_the_vehicle(cfg, make):
     s, c = make(cfg, lockstep=True)
     rate_only = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE   # MAVSDK's set_attitude_rate
-    send = lambda: attitude(c, 0.0, mask=rate_only, rates=(0.0, 0.0, 1.0))  # noqa: E731 yaw 1 rad/s (FRD)
-    _offboard_lockstep(c, lambda: attitude(c, 0.0))
+    send = lambda: c.attitude(0.0, mask=rate_only, rates=(0.0, 0.0, 1.0))  # noqa: E731 yaw 1 rad/s (FRD)
+    _offboard_lockstep(c, lambda: c.attitude(0.0))
     start = s.server.vehicle.plant.x[3]
     for _ in range(50):                        # 1 s of sim time
         got = c.step(send)
@@ -360,7 +263,7 @@ def test_auto_disarm_of_a_vehicle_that_never_takes_off(cfg, make, prflt):
     s, c = make(cfg, lockstep=True)
     if prflt is not None:
         assert c.param_set("COM_DISARM_PRFLT", prflt).param_value == prflt
-    send = lambda: attitude(c, 0.0)  # noqa: E731
+    send = lambda: c.attitude(0.0)  # noqa: E731
     _offboard_lockstep(c, send)
     t_arm = s.server.vehicle.plant.t
     disarmed_at = None
@@ -428,7 +331,7 @@ def test_px4_check_sets_or_refuses_naming_the_parameter():
 def test_twdrone_run_refuses_when_the_autopilot_would_disarm_it(cfg, tmp_path):
     s = Sitl(cfg)
     try:
-        proc = subprocess.run([*CLI, "run", "--connect", f"udpout:127.0.0.1:{s.port()}", "--quiet",
+        proc = subprocess.run([*CLI, "run", "--connect", udpout(s.port()), "--quiet",
                                "--out", str(tmp_path), "--set", "link.configure_autopilot=false"],
                               cwd=REPO, capture_output=True, text=True, timeout=120)
         assert proc.returncode == 1, proc.stderr[-2000:]
@@ -457,8 +360,8 @@ def test_bad_listen_url_is_a_one_line_error(url):
 
 def test_two_links_route_a_gcs_to_the_companion_and_back(cfg):
     s = Sitl(cfg, ["udpin:127.0.0.1:0", "udpin:127.0.0.1:0"])
-    gcs = Client(f"udpout:127.0.0.1:{s.port(0)}", sysid=255, compid=190)
-    companion = Client(f"udpout:127.0.0.1:{s.port(1)}", sysid=1, compid=191)
+    gcs = Client(udpout(s.port(0)), waits=QUICK, sysid=255, compid=190)
+    companion = Client(udpout(s.port(1)), waits=QUICK, sysid=1, compid=191)
     try:
         time.sleep(0.2)
         gcs.beat()
@@ -504,7 +407,7 @@ def test_udpout_and_tcpin_links(cfg):
         data, addr = listener.recvfrom(4096)                        # the SITL talks first
         assert any(m.get_type() == "HEARTBEAT" for m in parser.parse_buffer(data) or [])
         tcp_port = s.server.ports[1].listen.getsockname()[1]
-        c = Client(f"tcp:127.0.0.1:{tcp_port}")
+        c = Client(f"tcp:127.0.0.1:{tcp_port}", waits=QUICK)
         try:
             assert c.heartbeat() is not None
             assert c.command(ARM, 1) == Result.ACCEPTED

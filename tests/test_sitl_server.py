@@ -22,7 +22,6 @@ import numpy as np
 import pytest
 
 import twdrone_mav.sitl.server as server_mod  # sets MAVLINK20 before pymavlink is imported
-from pymavlink import mavutil
 from twdrone_mav.sitl.server import SitlServer
 from twdrone_mav.sitl.vehicle import FORCE_DISARM_MAGIC as FORCE
 from twdrone_mav.sitl.vehicle import Mode, Result, Vehicle
@@ -30,6 +29,7 @@ from twdrone_mav.model import frames
 from twdrone_mav.settings import Obstacle, load_config
 from twdrone_mav.link.signing import SigningKeyError, load_signing_key
 
+from helpers.mavlink_peers import PATIENT, Client, Sitl, udpout
 from helpers.polling import wait_until
 
 mavlink = server_mod.mavlink
@@ -41,135 +41,10 @@ CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
 
 # -- helpers ---------------------------------------------------------------------------------
-class Sitl:
-    """A SitlServer on udpin:127.0.0.1:<free port>, served by a thread."""
-
-    def __init__(self, cfg, lockstep=False, key=None):
-        self.server = SitlServer(cfg, "udpin:127.0.0.1:0", lockstep=lockstep, key=key)
-        self.port = self.server.conn.port.getsockname()[1]
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self.server.serve, args=(self._stop.is_set,), daemon=True)
-        self.thread.start()
-
-    def stop(self):
-        self._stop.set()
-        self.thread.join(timeout=5)
-        assert not self.thread.is_alive(), "SITL thread did not stop"
-        self.server.close()
-
-    @property
-    def counters(self):
-        return self.server.truth()["counters"]
-
-
-class Client:
-    """A plain pymavlink GCS/companion."""
-
-    def __init__(self, port, key=None, sysid=255, compid=190):
-        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid,
-                                               source_component=compid)
-        if key is not None:
-            self.conn.setup_signing(key, sign_outgoing=True)
-        self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        self.t_usec = None  # last ODOMETRY time seen
-        self.seen = []  # every message received, whatever a recv_match filtered out
-        self.conn.message_hooks.append(lambda conn, m: self.seen.append(m))
-
-    def seen_of(self, kind):
-        return [m for m in self.seen if m.get_type() == kind]
-
-    def close(self):
-        self.conn.close()
-
-    def recv(self, types, timeout=5.0, cond=lambda m: True):
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            m = self.conn.recv_match(type=types, blocking=True, timeout=left)
-            if m is not None and cond(m):
-                return m
-        return None
-
-    def wait_text(self, text, timeout, since=0):
-        """The first STATUSTEXT containing text received after self.seen[since] (also one that a
-        recv for other messages read and passed over), waiting up to timeout for it."""
-        def found():
-            return next((m for m in self.seen[since:] if m.get_type() == "STATUSTEXT" and text in m.text),
-                        None)
-        deadline = time.monotonic() + timeout
-        while found() is None and time.monotonic() < deadline:
-            self.conn.recv_match(blocking=True, timeout=0.05)
-        return found()
-
-    def drain(self):
-        """Read what is queued (a client that stops reading overflows its socket buffer)."""
-        while self.conn.recv_msg() is not None:
-            pass
-
-    def idle(self, seconds):
-        """Keep reading, without sending, for `seconds`."""
-        self.recv("COMMAND_ACK", seconds, lambda m: False)
-
-    def command(self, cmd, *params, confirmation=0, target_component=1, timeout=5.0):
-        self.drain()
-        p = list(params) + [math.nan] * (7 - len(params))
-        self.conn.mav.command_long_send(1, target_component, cmd, confirmation, *p)
-        ack = self.recv("COMMAND_ACK", timeout, lambda m: m.command == cmd)
-        return None if ack is None else ack.result
-
-    def set_mode(self, mode: Mode):
-        return self.command(SET_MODE, CUSTOM, mode.main, mode.sub)
-
-    def attitude(self, thrust, q=LEVEL, target=(1, 1)):
-        self.conn.mav.set_attitude_target_send(0, target[0], target[1], 0b111, q, 0, 0, 0, thrust)
-
-    def torque(self, controls, target=(1, 1)):
-        self.conn.mav.set_actuator_control_target_send(0, 0, target[0], target[1],
-                                                       list(controls) + [0.0] * 4)
-
-    def stream(self, thrust, timeout, until=None, types=None, period=0.02):
-        """Send attitude setpoints every `period` until until(msg) or the timeout; returns the msg."""
-        deadline = time.monotonic() + timeout
-        next_send = 0.0
-        while (now := time.monotonic()) < deadline:
-            if now >= next_send:
-                self.attitude(thrust)
-                next_send = now + period
-            m = self.conn.recv_match(type=types, blocking=True, timeout=max(0.0, min(next_send, deadline) - now))
-            if m is not None and until is not None and until(m):
-                return m
-        return None
-
-    def step(self, send, expect_dt, timeout=10.0):
-        """Lockstep: send one setpoint, return the telemetry set stamped with the advanced time."""
-        start = self.t_usec
-        send()
-        got = {}
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            m = self.conn.recv_match(type=list(server_mod.SIM_STREAMS), blocking=True, timeout=left)
-            if m is None:
-                continue
-            got[m.get_type()] = m
-            if m.get_type() == "EXTENDED_SYS_STATE" and "ODOMETRY" in got:
-                t = got["ODOMETRY"].time_usec
-                if start is None or t > start:
-                    if start is not None:
-                        assert t - start == int(round(expect_dt * 1e6))
-                    self.t_usec = t
-                    return got
-                got.clear()
-        raise AssertionError("no lockstep telemetry set")
-
-
 def _round_trip(client):
     """A command and its ACK: the SITL has handled every datagram this client sent before."""
     assert client.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HEARTBEAT,
                           timeout=10.0) == Result.ACCEPTED
-
-
-def heartbeat(client, timeout=5.0, cond=lambda m: True):
-    return client.recv("HEARTBEAT", timeout,
-                       lambda m: m.get_srcSystem() == 1 and m.get_srcComponent() == 1 and cond(m))
 
 
 def armed(hb):
@@ -186,8 +61,8 @@ def make(request):
     made = []
 
     def _make(cfg, lockstep=False, key=None, client_key=None):
-        s = Sitl(cfg, lockstep, key)
-        c = Client(s.port, client_key)
+        s = Sitl(cfg, lockstep=lockstep, key=key)
+        c = Client(udpout(s.port()), waits=PATIENT, key=client_key)
         made.append((s, c))
         return s, c
 
@@ -244,7 +119,7 @@ def test_mode_encoding_and_transitions(cfg):
 
 # -- flights ---------------------------------------------------------------------------------
 def _arm_and_offboard(c, lockstep_step=None):
-    hb = heartbeat(c)
+    hb = c.heartbeat()
     assert hb is not None, "no heartbeat from the SITL"
     assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
     assert hb.base_mode & CUSTOM and not armed(hb) and hb.custom_mode == Mode.MANUAL.custom_mode
@@ -256,7 +131,7 @@ def _arm_and_offboard(c, lockstep_step=None):
     assert c.command(ARM, 1) == Result.ACCEPTED
     assert c.set_mode(Mode.OFFBOARD) == Result.ACCEPTED
     assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HEARTBEAT) == 0
-    hb = heartbeat(c, 5.0)
+    hb = c.heartbeat(timeout=5.0)
     assert hb is not None and armed(hb) and hb.custom_mode == Mode.OFFBOARD.custom_mode
 
 
@@ -281,7 +156,7 @@ def test_lockstep_climb_and_land(cfg, make):
     s, c = make(cfg, lockstep=True)
     dt = cfg.planner.dt
     step = lambda thrust: c.step(lambda: c.attitude(thrust), dt)  # noqa: E731
-    assert heartbeat(c) is not None
+    assert c.heartbeat() is not None
     # REQUEST_MESSAGE gives the current state without advancing.
     assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_ODOMETRY) == 0
     odo = c.recv("ODOMETRY", 5.0)
@@ -319,9 +194,9 @@ def test_failsafe_lands_and_disarms(cfg, make):
     t_lost, seen = time.monotonic(), len(c.seen)
     text = c.wait_text("failsafe", 10.0, since=seen)
     assert text is not None and time.monotonic() - t_lost >= cfg.sitl.setpoint_timeout - 0.05
-    assert heartbeat(c, cond=lambda m: m.custom_mode == Mode.AUTO_LAND.custom_mode and armed(m))
+    assert c.heartbeat(lambda m: m.custom_mode == Mode.AUTO_LAND.custom_mode and armed(m))
     assert c.wait_text("Disarmed by landing", 30.0, since=seen) is not None
-    hb = heartbeat(c)
+    hb = c.heartbeat()
     assert not armed(hb) and hb.custom_mode == Mode.MANUAL.custom_mode
     truth = s.server.truth()
     assert truth["on_ground"] and not truth["armed"] and truth["counters"]["failsafes"] == 1
@@ -374,7 +249,7 @@ def test_collision_reported(cfg, make):
 # -- commands and robustness -----------------------------------------------------------------
 def test_offboard_denied_without_setpoints_and_command_acks(cfg, make):
     s, c = make(cfg)
-    assert heartbeat(c) is not None
+    assert c.heartbeat() is not None
     assert c.set_mode(Mode.OFFBOARD) == Result.TEMPORARILY_REJECTED  # PX4's code for a refusal
     c.attitude(0.0)
     c.idle(cfg.sitl.setpoint_timeout + 0.1)
@@ -407,9 +282,9 @@ def test_offboard_denied_without_setpoints_and_command_acks(cfg, make):
 
 def test_garbage_nan_and_foreign_messages_are_counted_and_ignored(cfg, make):
     s, c = make(cfg)
-    assert heartbeat(c) is not None
+    assert c.heartbeat() is not None
     sock = c.conn.port
-    addr = ("127.0.0.1", s.port)
+    addr = ("127.0.0.1", s.port())
     good = c.conn.mav.command_long_encode(1, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(c.conn.mav)
     bad_crc = bytearray(good)
     bad_crc[-1] ^= 0xFF
@@ -444,7 +319,7 @@ def test_garbage_nan_and_foreign_messages_are_counted_and_ignored(cfg, make):
 def test_restricted_source(cfg, make):
     cfg = load_config(None, ["sitl.accept_system_id=42"])
     s, c = make(cfg)
-    assert heartbeat(c) is not None
+    assert c.heartbeat() is not None
     assert c.command(ARM, 1, timeout=0.3) is None
     assert s.counters["rejected_source"] == 1 and not s.server.vehicle.armed
 
@@ -452,10 +327,10 @@ def test_restricted_source(cfg, make):
 def test_lockstep_is_deterministic(cfg):
     def run():
         s = Sitl(cfg, lockstep=True)
-        c = Client(s.port)
+        c = Client(udpout(s.port()), waits=PATIENT)
         try:
             dt = cfg.planner.dt
-            assert heartbeat(c) is not None
+            assert c.heartbeat() is not None
             for _ in range(3):
                 c.step(lambda: c.attitude(0.0), dt)
             assert c.command(ARM, 1) == Result.ACCEPTED
@@ -486,10 +361,10 @@ def test_signing_rejects_unsigned_and_wrong_key(cfg, make, tmp_path):
     cfg = load_config(None, [f"link.signing_key_file={json.dumps(str(key_file))}"])
     key = load_signing_key(cfg.link.signing_key_file)
     s, signed = make(cfg, key=key, client_key=key)
-    spoof = Client(s.port)
-    wrong = Client(s.port, key=os.urandom(32))
+    spoof = Client(udpout(s.port()), waits=PATIENT)
+    wrong = Client(udpout(s.port()), waits=PATIENT, key=os.urandom(32))
     try:
-        assert heartbeat(spoof) is not None  # everyone can listen
+        assert spoof.heartbeat() is not None  # everyone can listen
         assert spoof.command(ARM, 1, timeout=0.4) is None
         assert wrong.command(ARM, 1, timeout=0.4) is None
         rejected = s.counters["unsigned"]
@@ -498,7 +373,7 @@ def test_signing_rejects_unsigned_and_wrong_key(cfg, make, tmp_path):
         assert wait_until(lambda: s.counters["unsigned"] > rejected), "the spoofed setpoint never arrived"
         assert not s.server.vehicle.armed and s.counters["setpoints"] == 0
         assert s.counters["unsigned"] >= 3 and s.counters["bad_signature"] >= 1
-        hb = heartbeat(signed)
+        hb = signed.heartbeat()
         assert hb is not None and hb.get_signed()  # the SITL signs what it sends
         assert signed.command(ARM, 1) == Result.ACCEPTED
         assert s.server.vehicle.armed
@@ -525,8 +400,8 @@ def test_cli_subprocess_truth_file_and_sigterm(tmp_path):
         line = _readline(proc, 30.0)
         assert line.startswith("twdrone-sitl: listening on udpin:127.0.0.1:"), line
         port = int(line.split()[3].rsplit(":", 1)[1])
-        c = Client(port)
-        assert heartbeat(c, timeout=5.0) is not None
+        c = Client(udpout(port), waits=PATIENT)
+        assert c.heartbeat(timeout=5.0) is not None
         for _ in range(5):
             c.step(lambda: c.attitude(0.0), 0.02)
         c.close()
