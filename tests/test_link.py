@@ -19,6 +19,7 @@ from twdrone_mav.settings import Vehicle
 from twdrone_mav.link.signing import SigningKeyError, load_signing_key
 
 from helpers.polling import wait_until
+from helpers.ports import free_tcp_port
 
 VEHICLE = Vehicle(m=0.938, J=(0.00933, 0.00285, 0.0113), d=0.28, l=0.35, e=0.1)
 KEY_HEX = "00112233445566778899aabbccddeeff" * 2
@@ -594,10 +595,7 @@ def test_signing_key_loader(tmp_path):
 
 
 def test_open_failures_name_the_url():
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()                                   # nobody listens there now
+    port = free_tcp_port()                      # nobody listens there now
     with pytest.raises(LinkError, match=f"cannot open tcp:127.0.0.1:{port}"):
         make_link(f"tcp:127.0.0.1:{port}").open()
     with pytest.raises(LinkError, match="cannot open /dev/ttyNOSUCHDEVICE"):
@@ -685,14 +683,6 @@ def test_odometry_frames_and_quality(fake, link):
 
 # ------------------------------------------------------------------ TCP
 
-def _free_tcp_port():
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def _vehicle_bytes(mav, t_ms):
     return (mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0).pack(mav)
             + mav.local_position_ned_encode(t_ms, t_ms * 1e-3, 0, 0, 0, 0, 0).pack(mav)
@@ -720,7 +710,7 @@ def test_tcp_eof_is_reported_as_the_vehicle_closing(tmp_path):
 
 
 def test_tcpin_accepts_the_next_client_after_one_leaves():
-    port = _free_tcp_port()
+    port = free_tcp_port()
     with make_link(f"tcpin:127.0.0.1:{port}") as lk:
         for k, t_ms in enumerate((1000, 2000)):
             client = socket.create_connection(("127.0.0.1", port), timeout=5.0)

@@ -8,24 +8,19 @@ altitude, action.return_to_launch() -> lands at home -> auto-disarm.
 from __future__ import annotations
 
 import importlib
-import socket
 import subprocess
 import sys
 from pathlib import Path
 
+from helpers.ports import free_udp_port
+
 REPO = Path(__file__).resolve().parent.parent
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_mavsdk_stock_flows_against_the_sitl():
     importlib.import_module("mavsdk")  # the test extra installs it: an ImportError is a failure
     proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "mavsdk_flow.py"),
-                           "--sitl-port", str(_free_udp_port())],
+                           "--sitl-port", str(free_udp_port())],
                           cwd=REPO, capture_output=True, text=True, timeout=240)
     out = proc.stdout
     print(out)
