@@ -27,8 +27,9 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from helpers.childenv import LOCKSTEP_ARGS, untraced_env
-from helpers.inprocess import (TELEMETRY_AGE, DrivingVehicle, FakeClock, Recorder, ScriptedLink,
-                       realtime_loop, small_config, state, tally)
+from helpers.clocks import FakeClock
+from helpers.inprocess import (TELEMETRY_AGE, DrivingVehicle, Recorder, ScriptedLink,
+                               realtime_loop, small_config, state, tally)
 from helpers.polling import wait_until
 from twdrone_mav.control import loop as loop_module
 from twdrone_mav.errors import LinkError, LinkTimeout, LogError

@@ -8,20 +8,13 @@ import re
 import numpy as np
 import pytest
 
+from helpers.clocks import FakeClock
 from helpers.inprocess import cycle_record
 from twdrone_mav.cli import main as cli_main
 from twdrone_mav.control import session
 from twdrone_mav.control.loop import LoopResult
 from twdrone_mav.control.summary import RunTally, make_summary
 from twdrone_mav.evidence.telemetry_figures import ESTIMATED_KEYS
-
-
-class Clock:
-    def __init__(self):
-        self.t = 100.0
-
-    def monotonic(self):
-        return self.t
 
 
 def _planned(cycle, t=1.5):
@@ -35,7 +28,7 @@ def _safe(cycle):
 
 
 def test_status_line_on_a_log_file_prints_a_line_every_2_s(monkeypatch, capsys):
-    clock = Clock()
+    clock = FakeClock(start=100.0)
     monkeypatch.setattr(session, "time", clock)
     line = session.StatusLine()                  # stderr is captured: not a terminal
     assert not line.tty and line.period == 2.0
@@ -52,7 +45,7 @@ def test_status_line_on_a_log_file_prints_a_line_every_2_s(monkeypatch, capsys):
 
 
 def test_status_line_on_a_terminal_redraws_one_line(monkeypatch):
-    clock = Clock()
+    clock = FakeClock(start=100.0)
     monkeypatch.setattr(session, "time", clock)
 
     class Tty(io.StringIO):

@@ -158,7 +158,8 @@ def real_log(tmp_path_factory):
     """A log written by the real-time loop itself (in process, on a fake clock): planned cycles,
     a telemetry dropout long enough for stale-telemetry safe-action cycles, NaN telemetry, and
     recovery from both."""
-    from helpers.inprocess import DrivingVehicle, FakeClock, realtime_loop, small_config
+    from helpers.clocks import FakeClock
+    from helpers.inprocess import DrivingVehicle, realtime_loop, small_config
     mp = pytest.MonkeyPatch()
     try:
         cfg = small_config()

@@ -16,7 +16,8 @@ import pytest
 from mcap.reader import make_reader
 
 from helpers.childenv import LOCKSTEP_ARGS, untraced_env
-from helpers.inprocess import DrivingVehicle, FakeClock, realtime_loop, small_config, tally
+from helpers.clocks import FakeClock
+from helpers.inprocess import DrivingVehicle, realtime_loop, small_config, tally
 from twdrone_mav.cli import main as cli_main
 from twdrone_mav.errors import LogError
 from twdrone_mav.evidence.reader import read_cycles

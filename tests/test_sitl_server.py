@@ -29,6 +29,7 @@ from twdrone_mav.model import frames
 from twdrone_mav.settings import Obstacle, load_config
 from twdrone_mav.link.signing import SigningKeyError, load_signing_key
 
+from helpers.clocks import FakeClock
 from helpers.mavlink_peers import PATIENT, Client, Sitl, udpout
 from helpers.polling import wait_until
 
@@ -431,17 +432,9 @@ def _readline(proc, timeout):
 
 
 # -- a server on a controlled clock: time, stream rates, setpoint fields, forced disarm ----------
-class Clock:
-    def __init__(self, t=500.0):
-        self.t = t
-
-    def __call__(self):
-        return self.t
-
-
 def _clocked_server(cfg, lockstep=False):
-    clock = Clock()
-    server = SitlServer(cfg, "udpin:127.0.0.1:0", lockstep=lockstep, clock=clock)
+    clock = FakeClock(start=500.0)
+    server = SitlServer(cfg, "udpin:127.0.0.1:0", lockstep=lockstep, clock=clock.monotonic)
     sent = []
     server._send_stream = lambda name: sent.append((server.vehicle.plant.t, clock.t, name))
     return server, clock, sent

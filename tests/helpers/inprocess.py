@@ -6,7 +6,6 @@ what the loop does at a deadline does not depend on how fast this machine is.
 from __future__ import annotations
 
 import math
-import time as _time
 
 import numpy as np
 
@@ -17,38 +16,11 @@ from twdrone_mav.evidence.record import (CommandRecord, CycleRecord, PlannerStat
 from twdrone_mav.link.connection import StateSample, StopReport
 from twdrone_mav.settings import load_config
 
+from helpers.clocks import FakeClock
+
 # a planner small enough to plan in a few ms (the loop, not the planner, is under test)
 SMALL_PLANNER = ("planner.K=64", "planner.k_aux=16", "planner.horizon=25", "planner.threads=1")
 TELEMETRY_AGE = 0.004   # s: how old each scripted telemetry sample is when the loop reads it
-
-
-class FakeClock:
-    """Stands in for the `time` module inside twdrone_mav.control.loop (monotonic, time, sleep).
-    sleep() returns at once, having moved the clock on; advance() is work that took time."""
-
-    def __init__(self, start=1000.0, epoch=1.7e9):
-        self.t = float(start)
-        self._epoch = epoch - start
-        self.sleeps = []
-
-    def monotonic(self):
-        return self.t
-
-    @staticmethod
-    def perf_counter():
-        """Real: the planner's anytime budget (perf_counter + what is left of the fake cycle) is
-        checked against the planner's own, real clock."""
-        return _time.perf_counter()
-
-    def time(self):
-        return self._epoch + self.t
-
-    def sleep(self, seconds):
-        self.sleeps.append(seconds)
-        self.t += max(float(seconds), 0.0)
-
-    def advance(self, seconds):
-        self.t += seconds
 
 
 def small_config(*overrides):
