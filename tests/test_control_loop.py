@@ -368,10 +368,6 @@ def test_stale_telemetry_holds_level_then_ends_the_run(start_sitl):
 
 
 # -- 5: the loop's safety paths at unit level: no sockets, a clock the test controls ----------
-def _state(yaw=0.7, z=0.0):
-    return state(yaw=yaw, z=z)
-
-
 def _no_plan(*a, **k):
     raise AssertionError("planned on a bad state")
 
@@ -379,10 +375,10 @@ def _no_plan(*a, **k):
 def test_nan_state_is_the_safe_action_without_planning(cfg, monkeypatch):
     clock = FakeClock()
     monkeypatch.setattr(loop_module, "time", clock)
-    first = StateSample(1.0, _state(yaw=0.7), clock.t, True)
+    first = StateSample(1.0, state(yaw=0.7), clock.t, True)
 
     def nan_state():
-        x = _state()
+        x = state(yaw=0.7)
         x[0:3] = np.nan           # position lost; attitude (and the heading) NaN too
         x[3] = np.nan
         return StateSample(1.5, x, clock.t, False)
@@ -576,7 +572,7 @@ def test_torque_thread_sends_zero_torque_on_stale_or_invalid_telemetry(monkeypat
     cfg = small_config('link.output="torque"')
     clock = FakeClock()
     monkeypatch.setattr(loop_module, "time", clock)
-    x = _state(yaw=0.2)
+    x = state(yaw=0.2)
     x[4], x[9] = 0.1, 0.05          # pitched, turning: the law has work to do
     # (offsets of a fraction of a period keep every comparison clear of float ties)
     t_fresh_until = clock.t + 0.0205
@@ -621,7 +617,7 @@ def test_torque_thread_sends_zero_torque_on_stale_or_invalid_telemetry(monkeypat
 def test_check_flags_non_finite_and_stale_states(cfg):
     loop = CompanionLoop(cfg, ScriptedLink(None, None), lockstep=False)
     now = time.monotonic()
-    good = _state()
+    good = state(yaw=0.7)
     assert loop._check(StateSample(1.0, good, now, True), now) is None
     inf = good.copy()
     inf[7] = np.inf
@@ -635,7 +631,7 @@ def test_check_flags_non_finite_and_stale_states(cfg):
 
 
 def test_stop_before_arming_never_arms(cfg):
-    first = StateSample(1.0, _state(), time.monotonic(), True)
+    first = StateSample(1.0, state(yaw=0.7), time.monotonic(), True)
     link = ScriptedLink(first, lambda: first)
     loop = CompanionLoop(cfg, link, lockstep=False, logger=(rec := Recorder()))
     loop.planner.warmup = lambda: None
