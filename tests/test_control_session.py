@@ -8,20 +8,13 @@ import re
 import numpy as np
 import pytest
 
-from inprocess import cycle_record
+from helpers.clocks import FakeClock
+from helpers.inprocess import cycle_record
 from twdrone_mav.cli import main as cli_main
 from twdrone_mav.control import session
 from twdrone_mav.control.loop import LoopResult
 from twdrone_mav.control.summary import RunTally, make_summary
 from twdrone_mav.evidence.telemetry_figures import ESTIMATED_KEYS
-
-
-class Clock:
-    def __init__(self):
-        self.t = 100.0
-
-    def monotonic(self):
-        return self.t
 
 
 def _planned(cycle, t=1.5):
@@ -35,7 +28,7 @@ def _safe(cycle):
 
 
 def test_status_line_on_a_log_file_prints_a_line_every_2_s(monkeypatch, capsys):
-    clock = Clock()
+    clock = FakeClock(start=100.0)
     monkeypatch.setattr(session, "time", clock)
     line = session.StatusLine()                  # stderr is captured: not a terminal
     assert not line.tty and line.period == 2.0
@@ -52,7 +45,7 @@ def test_status_line_on_a_log_file_prints_a_line_every_2_s(monkeypatch, capsys):
 
 
 def test_status_line_on_a_terminal_redraws_one_line(monkeypatch):
-    clock = Clock()
+    clock = FakeClock(start=100.0)
     monkeypatch.setattr(session, "time", clock)
 
     class Tty(io.StringIO):
@@ -116,7 +109,7 @@ def test_summary_without_any_state(cfg):
 
 
 def test_twdrone_bench_quick_json(capsys):
-    """The command line, as a user runs it (the rows themselves: test_bench.py)."""
+    """The command line, as a user runs it (the rows themselves: test_tools_bench.py)."""
     assert cli_main(["bench", "--quick", "--repeats", "2", "--threads", "1", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert [(r["impl"], r["K"], r["T"]) for r in rows] == [("numba", 500, 50), ("numba", 1500, 50),

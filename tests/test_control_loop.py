@@ -26,10 +26,11 @@ import twdrone_mav.sitl.server  # noqa: F401  (MAVLink 2 before pymavlink is imp
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from childenv import LOCKSTEP_ARGS, untraced_env
-from inprocess import (TELEMETRY_AGE, DrivingVehicle, FakeClock, Recorder, ScriptedLink,
-                       realtime_loop, small_config, state, tally)
-from polling import wait_until
+from helpers.childenv import LOCKSTEP_ARGS, untraced_env
+from helpers.clocks import FakeClock
+from helpers.inprocess import (TELEMETRY_AGE, DrivingVehicle, Recorder, ScriptedLink,
+                               realtime_loop, small_config, state, tally)
+from helpers.polling import wait_until
 from twdrone_mav.control import loop as loop_module
 from twdrone_mav.errors import LinkError, LinkTimeout, LogError
 from twdrone_mav.link.connection import Link, StateSample
@@ -58,7 +59,7 @@ STATE_STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "ODOME
 # -- helpers ---------------------------------------------------------------------------------
 def sim(out: Path, *extra, timeout=150, traced=False):
     """`twdrone sim --out OUT --quiet --no-plots EXTRA...`; returns (completed process, summary).
-    Measured by coverage only when traced (and never in real time: tests/childenv.py)."""
+    Measured by coverage only when traced (and never in real time: tests/helpers/childenv.py)."""
     t0 = time.monotonic()
     realtime = "--realtime" in extra
     env = {**os.environ} if traced and not realtime else untraced_env()
@@ -367,10 +368,6 @@ def test_stale_telemetry_holds_level_then_ends_the_run(start_sitl):
 
 
 # -- 5: the loop's safety paths at unit level: no sockets, a clock the test controls ----------
-def _state(yaw=0.7, z=0.0):
-    return state(yaw=yaw, z=z)
-
-
 def _no_plan(*a, **k):
     raise AssertionError("planned on a bad state")
 
@@ -378,10 +375,10 @@ def _no_plan(*a, **k):
 def test_nan_state_is_the_safe_action_without_planning(cfg, monkeypatch):
     clock = FakeClock()
     monkeypatch.setattr(loop_module, "time", clock)
-    first = StateSample(1.0, _state(yaw=0.7), clock.t, True)
+    first = StateSample(1.0, state(yaw=0.7), clock.t, True)
 
     def nan_state():
-        x = _state()
+        x = state(yaw=0.7)
         x[0:3] = np.nan           # position lost; attitude (and the heading) NaN too
         x[3] = np.nan
         return StateSample(1.5, x, clock.t, False)
@@ -575,7 +572,7 @@ def test_torque_thread_sends_zero_torque_on_stale_or_invalid_telemetry(monkeypat
     cfg = small_config('link.output="torque"')
     clock = FakeClock()
     monkeypatch.setattr(loop_module, "time", clock)
-    x = _state(yaw=0.2)
+    x = state(yaw=0.2)
     x[4], x[9] = 0.1, 0.05          # pitched, turning: the law has work to do
     # (offsets of a fraction of a period keep every comparison clear of float ties)
     t_fresh_until = clock.t + 0.0205
@@ -620,7 +617,7 @@ def test_torque_thread_sends_zero_torque_on_stale_or_invalid_telemetry(monkeypat
 def test_check_flags_non_finite_and_stale_states(cfg):
     loop = CompanionLoop(cfg, ScriptedLink(None, None), lockstep=False)
     now = time.monotonic()
-    good = _state()
+    good = state(yaw=0.7)
     assert loop._check(StateSample(1.0, good, now, True), now) is None
     inf = good.copy()
     inf[7] = np.inf
@@ -634,7 +631,7 @@ def test_check_flags_non_finite_and_stale_states(cfg):
 
 
 def test_stop_before_arming_never_arms(cfg):
-    first = StateSample(1.0, _state(), time.monotonic(), True)
+    first = StateSample(1.0, state(yaw=0.7), time.monotonic(), True)
     link = ScriptedLink(first, lambda: first)
     loop = CompanionLoop(cfg, link, lockstep=False, logger=(rec := Recorder()))
     loop.planner.warmup = lambda: None
