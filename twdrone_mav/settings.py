@@ -269,7 +269,7 @@ EXPECTED_BEHAVIOURS = ("", "drive", "fly")
 class Expect:
     """What a scenario is for (config/scenarios/*.toml): a label for whoever reads the scenario
     and its results. It is validated and nothing else: the run, the sweeps and the benchmarks
-    ignore it (tests/test_planner_quality.py checks that every scenario carries one).
+    ignore it (tests/test_planner_sampling_and_library.py checks that every scenario carries one).
 
     behaviour: "drive" (the ground path is open), "fly" (something must be flown over), or ""
     (no expectation).

@@ -1,4 +1,4 @@
-"""The companion side of [model] (loop.predict_through): the latency prediction through the
+"""The companion side of [model] (control/decisions.predict_through): the latency prediction through the
 commands already sent."""
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
-"""Issue 'a real MPPI': the temperature search, the coloured noise, the smoothing, the guide
-reference, the scenario library and the control-quality figures, each against its definition."""
+"""The planner's sampling and its figures: the temperature search, the coloured noise, the smoothing,
+the guide reference, the scenario library and the control-quality figures, each against its definition."""
 import math
 from pathlib import Path
 

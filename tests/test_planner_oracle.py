@@ -1,4 +1,4 @@
-"""The planner's kernels on a small problem against the NumPy oracle (mppi_reference), and the
+"""The planner's kernels on a small problem against the NumPy oracle (planner/oracle.py), and the
 obstacle clearance against geometry by hand.
 
 Small enough to run with numba's JIT disabled (NUMBA_DISABLE_JIT=1), which `.ci/run` does so that

@@ -1,4 +1,4 @@
-"""The planner against first principles (issue: cost and weight math, the prediction model F, the
+"""The planner against first principles (cost and weight math, the prediction model F, the
 auxiliary controller, input-space switching, the NumPy oracle, determinism, the closed loop)."""
 import dataclasses
 import hashlib
@@ -24,7 +24,7 @@ from twdrone_mav.planner.packing import (PHYS_E, PHYS_REST_SPEED, pack_noise, pa
                                          pack_reference, pack_weights)
 from twdrone_mav.settings import Obstacle
 
-from test_kernels import plan_against_the_oracle
+from test_planner_oracle import plan_against_the_oracle
 
 M, G, E, DT = 0.938, 9.81, 0.1, 0.02
 REST = G * DT
