@@ -9,7 +9,7 @@ from twdrone_mav.link.encoding import px4_mode_of
 from .mav2 import mavlink
 from .modes import Mode, not_available, px4_mode_name
 from .telemetry import _NAME_BY_ID, SIM_STREAMS, STREAM_IDS
-from .vehicle import FORCE_DISARM_MAGIC, Result
+from .vehicle_io import FORCE_DISARM_MAGIC, Result
 
 
 

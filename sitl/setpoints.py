@@ -10,7 +10,7 @@ from twdrone_mav.model import frames
 
 from .mav2 import AUTOPILOT_COMPONENT, mavlink
 from .position import Target
-from .vehicle import AttitudeSetpoint
+from .vehicle_io import AttitudeSetpoint
 
 
 _ATT_IGNORE_RATES = 0b111

@@ -10,7 +10,7 @@ from twdrone_mav.model.dynamics import wrap_angle
 
 from .mav2 import mavlink
 from .modes import Mode
-from .vehicle import HOME_LAT_LON_ALT, Event
+from .vehicle_io import HOME_LAT_LON_ALT, Event
 
 
 HEARTBEAT_PERIOD = 1.0           # s, wall clock

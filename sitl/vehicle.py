@@ -1,5 +1,9 @@
 """The SITL vehicle: plant, arming, PX4 modes, setpoints, failsafe and auto-disarm.
 
+This module holds the vehicle's state, its setpoint inputs and its time; the commander (arming,
+modes, auto modes, auto-disarm) is sitl/commander.py, the controllers sitl/flight_control.py,
+the types that cross its boundary sitl/vehicle_io.py.
+
 No MAVLink here: the server (sitl/server.py) decodes messages into calls on `Vehicle` (values
 already converted to the paper's NWU/FLU frame and SI units) and encodes the `Event`s it returns.
 Stream liveness is measured on the wall clock passed in as `now` (time.monotonic() in the server);
@@ -18,75 +22,25 @@ ground" is the plant's contact state (PX4's land detector adds its own ~1 s of h
 """
 from __future__ import annotations
 
-import enum
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
-from twdrone_mav.model import frames
-from twdrone_mav.model.attitude import attitude_torque
-from twdrone_mav.model.obstacles import clearance
 from . import position
 from .cascade import Px4Cascade
+from .commander import Commander
 from .effects import make_effects, true_vehicle
-from .modes import Mode, switch_refusal
+from .flight_control import FlightControl
+from .modes import Mode
 from .param_table import Params
 from .plant import Plant
+from .vehicle_io import (FORCE_DISARM_MAGIC, HOME_LAT_LON_ALT, POSITION_PERIOD, AttitudeSetpoint, Event,
+                         PositionSetpoint, Result, TorqueSetpoint)
 
 __all__ = ["Mode", "Result", "Vehicle", "Event", "AttitudeSetpoint", "TorqueSetpoint",
            "PositionSetpoint", "FORCE_DISARM_MAGIC", "HOME_LAT_LON_ALT", "steps_per"]
 
-FORCE_DISARM_MAGIC = 21196   # MAV_CMD_COMPONENT_ARM_DISARM param2: disarm even in the air
-POSITION_PERIOD = 0.01       # s: the position controller's rate (PX4 runs it at 50-100 Hz)
-TAKEOFF_DONE_M = 0.1         # m from the takeoff altitude: Takeoff hands over to Hold
-RETURN_REACHED_M = 0.2       # m: Return's climb / flight home is done within this
-HOME_LAT_LON_ALT = (47.397742, 8.545594, 488.0)   # PX4 SITL's default home (deg, deg, m AMSL)
-
-_ZERO3 = np.zeros(3)
-_NAN3 = np.full(3, math.nan)
-
-
-class Result(enum.IntEnum):
-    """Outcome of a command; the values are MAVLink's MAV_RESULT."""
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-
-
-@dataclass(frozen=True)
-class AttitudeSetpoint:
-    eta_d: np.ndarray               # (3,) [psi, theta, phi], paper frame
-    thrust: float                   # N
-    rates: np.ndarray | None = None  # (3,) body rates FLU rad/s, None = not given
-    attitude: bool = True           # False: follow `rates` from wherever the vehicle is
-
-
-@dataclass(frozen=True)
-class TorqueSetpoint:
-    tau: np.ndarray     # (3,) N m, body FLU
-    thrust: float       # N
-
-
-@dataclass(frozen=True)
-class PositionSetpoint:
-    target: position.Target
-    yaw_rate: float = math.nan      # rad/s about z (paper frame), NaN = none
-
-
-@dataclass(frozen=True)
-class Event:
-    """Something the server announces: kind "collision" (with obstacle), "failsafe", "disarmed"
-    or "info" (a STATUSTEXT PX4 would send)."""
-    kind: str
-    text: str
-    obstacle: int = -1
-    clearance: float = 0.0
-
-
-class Vehicle:
+class Vehicle(Commander, FlightControl):
     """The vehicle: the plant plus armed state, mode, setpoints, navigation and the failsafes."""
 
     def __init__(self, cfg):
@@ -171,124 +125,6 @@ class Vehicle:
     def stream_live(self, now: float) -> bool:
         return self.setpoint is not None and now - self.last_setpoint_wall <= self.timeout
 
-    # -- commands --------------------------------------------------------------------------
-    def _refuse(self, text: str) -> Result:
-        self.last_refusal = text
-        return Result.TEMPORARILY_REJECTED
-
-    def arming_refusal(self, now: float) -> str | None:
-        """Why arming would be refused now (PX4's pre-arm checks as emulated); None if it can."""
-        if not self.plant.on_ground:
-            return "Arming denied: vehicle not landed"
-        if not self.mode.armable:
-            return f"Arming denied: not possible in {self.mode.px4_name} mode"
-        if self.mode is Mode.OFFBOARD and not self.stream_live(now):
-            return "Arming denied: no offboard signal"
-        return None
-
-    def can_arm(self, now: float) -> bool:
-        return not self.armed and self.arming_refusal(now) is None
-
-    def arm(self, now: float) -> Result:
-        if self.armed:
-            return Result.ACCEPTED
-        reason = self.arming_refusal(now)
-        if reason:
-            return self._refuse(reason)
-        self.armed = True
-        self.taken_off = False
-        self._armed_t = self.plant.t
-        self._landed_since = None
-        self._stale = True
-        if self.cascade is not None:
-            self.cascade.reset()
-        self.counters["arms"] += 1
-        if self.mode.is_auto:
-            self._enter(self.mode)   # Takeoff / Hold start from here
-        return Result.ACCEPTED
-
-    def disarm(self, force: bool = False) -> Result:
-        if not self.armed:
-            return Result.ACCEPTED
-        if not self.plant.on_ground and not force:
-            return self._refuse("Disarming denied: not landed")
-        self._disarm()
-        return Result.ACCEPTED
-
-    def _disarm(self):
-        self.armed = False
-        self.failsafe = False
-        self.counters["disarms"] += 1
-        self._set_mode(Mode.MANUAL)
-
-    def request_mode(self, mode: Mode, now: float) -> Result:
-        if mode is self.mode:
-            return Result.ACCEPTED
-        if mode is Mode.AUTO_TAKEOFF:      # a mode switch (not NAV_TAKEOFF): PX4 uses MIS_TAKEOFF_ALT
-            self._takeoff_alt = self.home[2] + self.params["MIS_TAKEOFF_ALT"]
-        return self._switch(mode, now)
-
-    def _switch(self, mode: Mode, now: float) -> Result:
-        reason = switch_refusal(mode, armed=self.armed, in_air=not self.plant.on_ground,
-                                stream_live=self.stream_live(now))
-        if reason:
-            return self._refuse(reason)
-        self.failsafe = False
-        self._enter(mode)
-        return Result.ACCEPTED
-
-    def takeoff(self, alt_amsl: float, now: float) -> Result:
-        """MAV_CMD_NAV_TAKEOFF: param7 is AMSL (PX4); at least MIS_TAKEOFF_ALT above home."""
-        minimum = self.params["MIS_TAKEOFF_ALT"]
-        home_amsl = HOME_LAT_LON_ALT[2]
-        alt = alt_amsl - home_amsl if math.isfinite(alt_amsl) else minimum
-        if alt < minimum:
-            if math.isfinite(alt_amsl) and alt < minimum - 0.1:
-                self._events.append(Event("info", f"Using minimum takeoff altitude: {minimum:.2f} m"))
-            alt = minimum
-        self._takeoff_alt = self.home[2] + alt
-        if self.mode is Mode.AUTO_TAKEOFF:
-            self._enter(Mode.AUTO_TAKEOFF)
-            return Result.ACCEPTED
-        return self._switch(Mode.AUTO_TAKEOFF, now)
-
-    def _set_mode(self, mode):
-        if mode is not self.mode:
-            self.counters["mode_changes"] += 1
-        self.mode = mode
-        self._stale = True
-
-    def _enter(self, mode):
-        """Switch and set up what an auto mode flies to, from the current state."""
-        x = self.plant.x
-        yaw = float(x[3])
-        self._yaw_ref = yaw
-        if mode is Mode.AUTO_LOITER:
-            z = self.home[2] if self.plant.on_ground else x[2]
-            self._nav = position.Target.at((x[0], x[1], z), yaw)
-        elif mode is Mode.AUTO_TAKEOFF:
-            alt = self._takeoff_alt
-            self._nav = position.Target(np.array([x[0], x[1], alt]), _NAN3.copy(), yaw=yaw,
-                                        vel_up_max=self.params["MPC_TKO_SPEED"])
-        elif mode is Mode.AUTO_LAND:
-            self._nav = self._land_target(x[0], x[1], yaw)
-        elif mode is Mode.AUTO_RTL:
-            self._start_return()
-        self._set_mode(mode)
-
-    def _land_target(self, px, py, yaw):
-        return position.Target(np.array([px, py, math.nan]),
-                               np.array([math.nan, math.nan, -self.params["MPC_LAND_SPEED"]]), yaw=yaw)
-
-    def _start_return(self):
-        x = self.plant.x
-        if self.plant.on_ground:         # PX4: Return while landed stays landed
-            self._rtl_phase, self._nav = "landed", None
-            return
-        self._rtl_alt = max(float(x[2]), self.home[2] + self.params["RTL_RETURN_ALT"])
-        self._rtl_phase = "climb"
-        self._nav = position.Target.at((x[0], x[1], self._rtl_alt), float(x[3]))
-
     # -- time ------------------------------------------------------------------------------
     def update(self, now: float) -> list[Event]:
         """Wall-clock checks (the setpoint-loss failsafe), plus anything queued by a command."""
@@ -330,113 +166,6 @@ class Vehicle:
             return self._auto_disarm("Disarmed by auto preflight disarming")
         return []
 
-    def _auto_disarm(self, text):
-        self._disarm()
-        self.counters["auto_disarms"] += 1
-        return [Event("disarmed", text)]
-
-    def _navigate(self):
-        """Mode progress: Takeoff -> Hold at altitude; Return's climb -> home -> land."""
-        x, on_ground = self.plant.x, self.plant.on_ground
-        if self.mode is Mode.AUTO_TAKEOFF:
-            if not on_ground and abs(x[2] - self._takeoff_alt) < TAKEOFF_DONE_M:
-                hold = position.Target.at((self._nav.pos[0], self._nav.pos[1], self._takeoff_alt),
-                                          self._nav.yaw)
-                self._set_mode(Mode.AUTO_LOITER)
-                self._nav = hold
-        elif self.mode is Mode.AUTO_RTL:
-            home = self.home
-            if self._rtl_phase == "climb" and abs(x[2] - self._rtl_alt) < RETURN_REACHED_M:
-                self._rtl_phase = "return"
-                self._nav = position.Target.at((home[0], home[1], self._rtl_alt), self._yaw_ref)
-            elif (self._rtl_phase == "return"
-                  and math.hypot(x[0] - home[0], x[1] - home[1]) < RETURN_REACHED_M):
-                self._rtl_phase = "land"
-                self._nav = self._land_target(home[0], home[1], self._yaw_ref)
-
-    def landing(self) -> bool:
-        """Descending to land (MAV_LANDED_STATE_LANDING while in the air)."""
-        return self.mode is Mode.AUTO_LAND or (self.mode is Mode.AUTO_RTL and self._rtl_phase == "land")
-
-    # -- what the vehicle flies --------------------------------------------------------------
-    def command(self) -> tuple[float, np.ndarray]:
-        """(thrust N, body torque FLU N m) for the next plant step."""
-        if not self.armed:
-            return 0.0, _ZERO3
-        demand = self._demand()
-        if demand is None:
-            return 0.0, _ZERO3
-        if isinstance(demand, TorqueSetpoint):
-            return demand.thrust, demand.tau
-        f, eta_d, eta_dot_d = demand
-        return f, self._attitude_law(eta_d, eta_dot_d)
-
-    def _demand(self):
-        """What the mode asks of the attitude loop: (f, eta_d, eta_dot_d), a TorqueSetpoint to
-        apply as is, or None for idle (no thrust, no torque)."""
-        sp = self.setpoint
-        if self.mode is Mode.OFFBOARD and sp is not None:
-            if isinstance(sp, TorqueSetpoint):
-                return sp
-            if isinstance(sp, AttitudeSetpoint):
-                return self._attitude_demand(sp)
-            return self._position_demand(sp.target, sp.yaw_rate)
-        if self.mode.is_auto and self._nav is not None:
-            if self.plant.on_ground and (self.landing() or self._rtl_phase == "landed"
-                                         and self.mode is Mode.AUTO_RTL):
-                # landed: no thrust until disarmed; the attitude loop keeps it level
-                return 0.0, np.array([self.plant.x[3], 0.0, 0.0]), _ZERO3
-            return self._position_demand(self._nav, math.nan)
-        return None
-
-    def _attitude_demand(self, sp):
-        if sp.rates is None:
-            return sp.thrust, sp.eta_d, _ZERO3
-        eta_dot_d = frames.euler_rates_from_body_rates(self._eta_ref if not sp.attitude else sp.eta_d,
-                                                       sp.rates)
-        if sp.attitude:
-            return sp.thrust, sp.eta_d, eta_dot_d
-        return sp.thrust, self._eta_ref, eta_dot_d
-
-    def _position_demand(self, target, yaw_rate):
-        if self._stale or self.plant.steps % self.pos_div == 0:
-            if math.isfinite(target.yaw):
-                self._yaw_ref = target.yaw
-            elif math.isfinite(yaw_rate):
-                self._yaw_ref += yaw_rate * self.pos_div * self.plant.dt
-            p = self.plant
-            # the autopilot knows the config's mass, not the true one (sitl.mass_scale)
-            self._pos_out = position.control(p.x, target, self._yaw_ref, p.on_ground,
-                                             self.cfg.vehicle.m, p.g, p.thrust_max)
-        f, eta_d = self._pos_out
-        return f, eta_d, _ZERO3
-
-    def _attitude_law(self, eta_d, eta_dot_d):
-        """The paper's attitude law at attitude.rate_hz (torque held between updates). A moving
-        reference (body-rate setpoints) is integrated at the same rate."""
-        if self.cascade is not None:  # the realistic profile: PX4's cascade tracks eta_d
-            return self.cascade.torque(self.plant, eta_d)
-        if self._stale or self.plant.steps % self.att_div == 0:
-            x = self.plant.x
-            sp = self.setpoint
-            if (self.mode is Mode.OFFBOARD and isinstance(sp, AttitudeSetpoint)
-                    and sp.rates is not None and not sp.attitude):
-                self._eta_ref = self._eta_ref + eta_dot_d * (self.att_div * self.plant.dt)
-                self._eta_ref[0] = math.remainder(self._eta_ref[0], 2 * math.pi)
-            self._tau = attitude_torque(x[3:6].copy(), x[9:12].copy(), np.asarray(eta_d, dtype=float),
-                                        np.asarray(eta_dot_d, dtype=float), self.J, self.k_eta,
-                                        self.k_eta_dot)
-            self._stale = False
-        return self._tau
-
-    def _collision_events(self):
-        x = self.plant.x
-        events = []
-        for i, row in enumerate(self.plant.obstacles):
-            c = clearance(x[0], x[1], x[2], row)
-            if c < 0.0:
-                events.append(Event("collision", f"collision with obstacle {i}", i, float(c)))
-        return events
 
 
 def steps_per(period: float, dt: float) -> int:

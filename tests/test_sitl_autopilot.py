@@ -22,7 +22,8 @@ import pytest
 import twdrone_mav.sitl.server as server_mod  # MAVLink 2 before pymavlink is imported
 from twdrone_mav.sitl import links
 from twdrone_mav.sitl.modes import Mode
-from twdrone_mav.sitl.vehicle import HOME_LAT_LON_ALT, RETURN_REACHED_M, Result, Vehicle
+from twdrone_mav.sitl.vehicle import Vehicle
+from twdrone_mav.sitl.vehicle_io import HOME_LAT_LON_ALT, RETURN_REACHED_M, Result
 from twdrone_mav.model import frames
 from twdrone_mav.link.dialect import ARDUPILOT_RULES, PX4_RULES
 from twdrone_mav.link.params import check

@@ -23,8 +23,10 @@ import pytest
 
 import twdrone_mav.sitl.server as server_mod  # sets MAVLINK20 before pymavlink is imported
 from twdrone_mav.sitl.server import SitlServer
-from twdrone_mav.sitl.vehicle import FORCE_DISARM_MAGIC as FORCE
-from twdrone_mav.sitl.vehicle import Mode, Result, Vehicle
+from twdrone_mav.sitl.vehicle_io import FORCE_DISARM_MAGIC as FORCE
+from twdrone_mav.sitl.modes import Mode
+from twdrone_mav.sitl.vehicle import Vehicle
+from twdrone_mav.sitl.vehicle_io import Result
 from twdrone_mav.model import frames
 from twdrone_mav.settings import Obstacle, load_config
 from twdrone_mav.link.signing import SigningKeyError, load_signing_key
