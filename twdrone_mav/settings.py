@@ -84,6 +84,7 @@ class Planner:
     guide_slope: float = 1.0
     guide_max_height: float = 1.0
     guide_fly_cost: float = 2.0
+    guide_range: float = 15.0
     anytime: bool = True
     anytime_reserve: float = 0.003
 
@@ -150,6 +151,8 @@ class Planner:
             raise ConfigError(f"planner.guide_fly_cost must be >= 0 (got {self.guide_fly_cost})")
         if self.guide_clearance < 0:
             raise ConfigError(f"planner.guide_clearance must be >= 0 (got {self.guide_clearance})")
+        if not 1.5 <= self.guide_range <= 100.0:  # 1.5: the guide's first grid (guide.GRID_MARGIN_M)
+            raise ConfigError(f"planner.guide_range must be in [1.5, 100] m (got {self.guide_range})")
 
 
 @dataclass(frozen=True)

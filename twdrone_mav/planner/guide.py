@@ -19,12 +19,17 @@ when the reference is built:
    the obstacle and lands after it;
 4. the trapezoidal speed profile of the paper runs along the path's length.
 
-Where no path exists (the goal enclosed) the straight line is kept (`found` is False).
+The grid starts GRID_MARGIN_M beyond the start-goal box and grows where it finds no path, up to
+`planner.guide_range` (grid_path). The result says whether a path was found and why not
+(`GuideReference.search`: found, reason, build_ms); the loop refuses a goal with no path (the
+scenario's before arming, one given at run time with a STATUSTEXT), so the straight line kept
+in the object then is never flown.
 """
 from __future__ import annotations
 
-import heapq
 import math
+import time
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -36,7 +41,8 @@ GRID_STEP_M = 0.05        # ground-grid cell
 HEIGHT_STEP_M = 0.01      # resolution of the lift search
 RESAMPLE_M = 0.02         # spacing of the smoothed path's points
 SMOOTH_WINDOW_M = 0.3     # moving-average window over the path (straightens the grid's zig-zag)
-GRID_MARGIN_M = 1.5       # the grid reaches this far beyond start and goal
+GRID_MARGIN_M = 1.5       # the first grid reaches this far beyond start and goal (then it grows)
+GUIDE_RANGE_M = 15.0      # planner.guide_range's default: the grid grows at most this far
 BLOCKED = -1.0
 ENDS_SLOPE = 4.0          # dz/ds of the guide's last descent onto the goal (and first climb)
 
@@ -61,14 +67,61 @@ def required_lift(points, obstacles, margin, max_height, dz):
     return out
 
 
-def grid_path(start, goal, lift_at, fly_cost: float, step: float = GRID_STEP_M):
-    """Cheapest 8-connected path over the grid from start to goal (xy), or None.
+@dataclass
+class GuideSearch:
+    """What the guide's search found: the xy path from start to goal, or why there is none.
+    reason is short (a STATUSTEXT carries it); build_ms: the search's time (the whole reference's
+    in GuideReference.search)."""
+    path: np.ndarray | None   # (N, 2) xy, start to goal; None when not found
+    found: bool
+    reason: str | None
+    build_ms: float
+    margin_m: float           # how far beyond start and goal the last grid searched reached
+
+    def summary(self) -> dict:
+        """summary.json's `guide` key."""
+        return {"found": self.found, "reason": self.reason, "build_ms": round(self.build_ms, 3)}
+
+
+def goal_problem(goal, obstacles, margin: float) -> str | None:
+    """Why the guide cannot end at goal: it lies within margin (the guide's clearance) of an
+    inflated obstacle (index into obstacles); None when it can."""
+    g = np.asarray(goal, dtype=float)
+    for i in range(len(obstacles)):
+        if clearance(g[0], g[1], g[2], obstacles[i]) < margin:
+            return f"goal within {margin:g} m of obstacle {i}"
+    return None
+
+
+def grid_path(start, goal, lift_at, fly_cost: float, guide_range: float = GUIDE_RANGE_M,
+              step: float = GRID_STEP_M) -> GuideSearch:
+    """Cheapest 8-connected path over the grid from start to goal (xy).
 
     lift_at(points (N, 3)) -> (N,) required lift or BLOCKED. Cost per metre: 1 on the ground,
-    1 + fly_cost where a lift is needed. The start and goal cells are always enterable.
+    1 + fly_cost where a lift is needed. The start and goal cells are always enterable. The grid
+    first reaches GRID_MARGIN_M beyond the start-goal box (the library's courses are found
+    there); where it finds no path it doubles that margin, up to guide_range, and stops early
+    when the start's or the goal's free region is enclosed within the grid (no larger grid
+    changes that): not found then means proven blocked within guide_range.
     """
-    lo = np.minimum(start[:2], goal[:2]) - GRID_MARGIN_M
-    hi = np.maximum(start[:2], goal[:2]) + GRID_MARGIN_M
+    t_start = time.perf_counter()
+    margin = min(GRID_MARGIN_M, guide_range)
+    while True:
+        pts, enclosed = _search(start, goal, lift_at, fly_cost, margin, step)
+        ms = 1e3 * (time.perf_counter() - t_start)
+        if pts is not None:
+            return GuideSearch(pts, True, None, ms, margin)
+        if enclosed or margin >= guide_range:
+            why = f"{enclosed} enclosed" if enclosed else f"no path within {guide_range:g} m"
+            return GuideSearch(None, False, why, ms, margin)
+        margin = min(2.0 * margin, guide_range)
+
+
+def _search(start, goal, lift_at, fly_cost, margin, step):
+    """One grid reaching margin beyond the start-goal box: (xy path or None, None or which end
+    ("start", "goal") is enclosed by blocked cells inside the grid)."""
+    lo = np.minimum(start[:2], goal[:2]) - margin
+    hi = np.maximum(start[:2], goal[:2]) + margin
     nx, ny = (np.ceil((hi - lo) / step).astype(int) + 1)
     xs, ys = lo[0] + step * np.arange(nx), lo[1] + step * np.arange(ny)
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
@@ -80,34 +133,117 @@ def grid_path(start, goal, lift_at, fly_cost: float, step: float = GRID_STEP_M):
     factor[s] = factor[g] = 1.0
     blocked = lift == BLOCKED
     blocked[s] = blocked[g] = False
-    dist = np.full((nx, ny), np.inf)
-    prev = np.full((nx, ny, 2), -1, dtype=int)
-    dist[s] = 0.0
-    heap = [(0.0, s)]
-    moves = [(dx, dy, math.hypot(dx, dy)) for dx in (-1, 0, 1) for dy in (-1, 0, 1) if dx or dy]
-    while heap:
-        d, (i, j) = heapq.heappop(heap)
-        if (i, j) == g:
-            break
-        if d > dist[i, j]:
-            continue
-        for dx, dy, length in moves:
-            a, b = i + dx, j + dy
-            if 0 <= a < nx and 0 <= b < ny and not blocked[a, b]:
-                nd = d + step * length * 0.5 * (factor[i, j] + factor[a, b])
-                if nd < dist[a, b]:
-                    dist[a, b] = nd
-                    prev[a, b] = (i, j)
-                    heapq.heappush(heap, (nd, (a, b)))
+    dist, prev = dijkstra(factor, blocked, s[0], s[1], g[0], g[1], step)
     if not np.isfinite(dist[g]):
-        return None
+        # Dijkstra flooded the start's whole free region: enclosed if it never met the border
+        if not _touches_border(np.isfinite(dist)):
+            return None, "start"
+        if not _touches_border(flood(blocked, g[0], g[1])):
+            return None, "goal"
+        return None, None
     path = [g]
     while path[-1] != s:
         path.append(tuple(prev[path[-1]]))
     idx = np.array(path[::-1])
     pts = np.stack([xs[idx[:, 0]], ys[idx[:, 1]]], axis=1)
     pts[0], pts[-1] = start[:2], goal[:2]
-    return pts
+    return pts, None
+
+
+def _touches_border(mask) -> bool:
+    return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+
+
+@njit(cache=True, inline="always")
+def _before(d1, i1, j1, d2, i2, j2):
+    """Heap order (d, i, j): the order of Python's heapq on (d, (i, j)), so the path found is
+    the one the earlier pure-Python search found, tie for tie."""
+    if d1 != d2:
+        return d1 < d2
+    if i1 != i2:
+        return i1 < i2
+    return j1 < j2
+
+
+@njit(cache=True)
+def dijkstra(factor, blocked, s0, s1, g0, g1, step):
+    """Dijkstra on the 8-connected grid from (s0, s1), stopping at (g0, g1): (dist, prev); an
+    edge costs step * its length * the mean of its cells' factors."""
+    nx, ny = factor.shape
+    dist = np.full((nx, ny), np.inf)
+    prev = np.full((nx, ny, 2), -1, dtype=np.int64)
+    cap = 1024
+    hd, hi, hj = np.empty(cap), np.empty(cap, np.int64), np.empty(cap, np.int64)
+    n = 1
+    hd[0], hi[0], hj[0] = 0.0, s0, s1
+    dist[s0, s1] = 0.0
+    while n > 0:
+        d, i, j = hd[0], hi[0], hj[0]
+        n -= 1                      # pop: the last item sifts down from the root
+        k = 0
+        while True:
+            c = 2 * k + 1
+            if c >= n:
+                break
+            if c + 1 < n and _before(hd[c + 1], hi[c + 1], hj[c + 1], hd[c], hi[c], hj[c]):
+                c += 1
+            if not _before(hd[c], hi[c], hj[c], hd[n], hi[n], hj[n]):
+                break
+            hd[k], hi[k], hj[k] = hd[c], hi[c], hj[c]
+            k = c
+        hd[k], hi[k], hj[k] = hd[n], hi[n], hj[n]
+        if i == g0 and j == g1:
+            break
+        if d > dist[i, j]:
+            continue
+        for dx in range(-1, 2):
+            for dy in range(-1, 2):
+                if dx == 0 and dy == 0:
+                    continue
+                a, b = i + dx, j + dy
+                if 0 <= a < nx and 0 <= b < ny and not blocked[a, b]:
+                    length = math.hypot(float(dx), float(dy))
+                    nd = d + step * length * 0.5 * (factor[i, j] + factor[a, b])
+                    if nd < dist[a, b]:
+                        dist[a, b] = nd
+                        prev[a, b, 0], prev[a, b, 1] = i, j
+                        if n == cap:        # push: grow the heap's arrays, then sift up
+                            cap *= 2
+                            hd2, hi2, hj2 = np.empty(cap), np.empty(cap, np.int64), np.empty(cap, np.int64)
+                            hd2[:n], hi2[:n], hj2[:n] = hd[:n], hi[:n], hj[:n]
+                            hd, hi, hj = hd2, hi2, hj2
+                        k = n
+                        n += 1
+                        while k > 0:
+                            p = (k - 1) // 2
+                            if not _before(nd, a, b, hd[p], hi[p], hj[p]):
+                                break
+                            hd[k], hi[k], hj[k] = hd[p], hi[p], hj[p]
+                            k = p
+                        hd[k], hi[k], hj[k] = nd, a, b
+    return dist, prev
+
+
+@njit(cache=True)
+def flood(blocked, i0, j0):
+    """The cells reachable from (i0, j0) over unblocked 8-neighbours (a bool mask)."""
+    nx, ny = blocked.shape
+    seen = np.zeros((nx, ny), dtype=np.bool_)
+    stack = np.empty((nx * ny, 2), dtype=np.int64)
+    seen[i0, j0] = True
+    stack[0, 0], stack[0, 1] = i0, j0
+    n = 1
+    while n > 0:
+        n -= 1
+        i, j = stack[n, 0], stack[n, 1]
+        for dx in range(-1, 2):
+            for dy in range(-1, 2):
+                a, b = i + dx, j + dy
+                if 0 <= a < nx and 0 <= b < ny and not blocked[a, b] and not seen[a, b]:
+                    seen[a, b] = True
+                    stack[n, 0], stack[n, 1] = a, b
+                    n += 1
+    return seen
 
 
 def resample(points, spacing: float):
@@ -143,16 +279,24 @@ class GuideReference(TrapezoidReference):
     """The paper's trapezoid along the guide path; sample(t) -> (len(t), 6) [xi_d, xi_dot_d]."""
 
     def __init__(self, start, goal, accel, vmax, obstacles, clearance_m: float, slope: float,
-                 max_height: float, fly_cost: float, t0: float = 0.0):
+                 max_height: float, fly_cost: float, t0: float = 0.0,
+                 guide_range: float = GUIDE_RANGE_M):
+        t_build = time.perf_counter()
         super().__init__(start, goal, accel, vmax, t0=t0)
 
         def lift_at(points):
             return required_lift(points, obstacles, clearance_m, max_height, HEIGHT_STEP_M)
 
-        xy = grid_path(self.start, self.goal, lift_at, fly_cost) if self.length > 0 else None
-        self.found = xy is not None
-        if xy is None:
-            xy = np.stack([self.start[:2], self.goal[:2]])
+        problem = goal_problem(self.goal, obstacles, clearance_m)
+        if problem is not None:
+            search = GuideSearch(None, False, problem, 0.0, 0.0)
+        elif self.length > 0:
+            search = grid_path(self.start, self.goal, lift_at, fly_cost, guide_range)
+        else:
+            search = GuideSearch(np.stack([self.start[:2], self.goal[:2]]), True, None, 0.0, 0.0)
+        # not found: the line is kept only so the object is whole; the loop refuses such a goal
+        # (found False, reason) and never flies it
+        xy = search.path if search.found else np.stack([self.start[:2], self.goal[:2]])
         xy = smooth(resample(xy, RESAMPLE_M), int(round(SMOOTH_WINDOW_M / RESAMPLE_M)) | 1)
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
         # the line's own height (start to goal), lifted where the path crosses an obstacle
@@ -171,6 +315,12 @@ class GuideReference(TrapezoidReference):
         self.tangent = np.gradient(self.path, s, axis=0) if len(s) > 2 else \
             np.repeat((self.path[1:] - self.path[:1]) / max(s[-1], 1e-12), len(s), 0)
         self._set_profile(float(s[-1]))
+        search.build_ms = 1e3 * (time.perf_counter() - t_build)   # the whole reference's
+        self.search = search
+
+    @property
+    def found(self) -> bool:
+        return self.search.found
 
     def _set_profile(self, length: float):
         """The trapezoid (TrapezoidReference.arc) over the path's length instead of the line's."""
@@ -193,5 +343,6 @@ def make_reference(start, goal, scenario, planner_cfg, obstacles, t0: float = 0.
     if planner_cfg.guide:
         return GuideReference(start, goal, scenario.accel, scenario.vmax, obstacles,
                               planner_cfg.guide_clearance, planner_cfg.guide_slope,
-                              planner_cfg.guide_max_height, planner_cfg.guide_fly_cost, t0=t0)
+                              planner_cfg.guide_max_height, planner_cfg.guide_fly_cost, t0=t0,
+                              guide_range=planner_cfg.guide_range)
     return TrapezoidReference(start, goal, scenario.accel, scenario.vmax, t0=t0)
