@@ -53,13 +53,17 @@ def required_lift(points, obstacles, margin, max_height, dz):
     every obstacle; BLOCKED where no lift up to max_height does."""
     out = np.full(points.shape[0], BLOCKED)
     n_z = int(max_height / dz + 1e-9) + 1
+    n_ob = obstacles.shape[0]
     for i in range(points.shape[0]):
+        last = 0   # the obstacle that blocked the height below: it is tried first (a post blocks all)
         for q in range(n_z):
             z = points[i, 2] + q * dz
             free = True
-            for o in range(obstacles.shape[0]):
+            for k in range(n_ob):
+                o = (last + k) % n_ob
                 if clearance(points[i, 0], points[i, 1], z, obstacles[o]) < margin:
                     free = False
+                    last = o
                     break
             if free:
                 out[i] = q * dz
