@@ -11,7 +11,10 @@
     │                      (tools/identify.py)
     ├── LiveError          the live view cannot start: foxglove-sdk missing, a bad HOST:PORT, the
     │                      port in use (evidence/live.py)
-    └── SitlError          `twdrone sim`'s SITL child did not start or exited early (with its log's tail)
+    ├── SitlError          `twdrone sim`'s SITL child did not start or exited early (with its log's tail)
+    └── GuideRefused       the scenario's goal has no path (planner/guide.py: none within
+                           planner.guide_range, start or goal enclosed, the goal within
+                           guide_clearance of an obstacle): the run refuses to arm
 ConfigError (settings_loader.py, imported from settings.py) is a ValueError and is reported the
 same way.
 """
@@ -39,3 +42,7 @@ class LogError(TwdroneError):
 
 class SitlError(TwdroneError):
     """The bundled SITL (`twdrone sim`'s child process) did not start or exited early."""
+
+
+class GuideRefused(TwdroneError):
+    """The guide found no path to the scenario's goal: the run does not start (nothing is sent)."""

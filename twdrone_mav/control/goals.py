@@ -5,7 +5,9 @@ MAV_FRAME_LOCAL_NED) addressed to its own system and component (link.system_id,
 link.component_id); the link converts it to the paper's world frame (`GoalRequest`) and the loop
 decides here. An accepted goal becomes a new reference (the planner's kind: guide.make_reference) from
 the position the planner planned from when it came; a refused one (reason in words, short enough
-for a STATUSTEXT's 50 characters) leaves the old goal in force.
+for a STATUSTEXT's 50 characters) leaves the old goal in force. A goal that passes these checks
+but whose guide then finds no path (`unplannable`) is refused when its build ends: a second
+decision, accepted false, and the vehicle keeps flying its current reference.
 """
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ import math
 import numpy as np
 
 from ..link.gcs import GoalRequest  # noqa: F401  (what the link receives; refusal() judges it)
-from ..planner.guide import make_reference
+from ..planner.guide import goal_problem, make_reference
 from ..model.obstacles import clearance
 
 UNCHANGED_M = 1e-3  # a goal this close to the current one is the same goal (a GCS streaming it)
@@ -37,7 +39,15 @@ def refusal(request: GoalRequest, cfg, obstacles) -> str | None:
     for i, row in enumerate(obstacles):
         if clearance(goal[0], goal[1], goal[2], row) < 0.0:
             return f"inside obstacle {i}"
+    if cfg.planner.guide:   # the guide cannot end there (it would keep a straight line)
+        return goal_problem(goal, obstacles, cfg.planner.guide_clearance)
     return None
+
+
+def unplannable(reference) -> str | None:
+    """Why a built reference must not be flown (its guide found no path), or None."""
+    search = getattr(reference, "search", None)   # the paper's line (guide off) has none
+    return None if search is None or search.found else search.reason
 
 
 def is_current(request: GoalRequest, goal) -> bool:

@@ -18,6 +18,9 @@ read by the link's own thread and logging runs on the logger's thread, so a cycl
   a refused one is answered with a STATUSTEXT, an accepted one's reference (from the planned-from
   position) is built off the control thread and handed to the planner at the first planned cycle
   after it is ready. Both are logged (``goals``, ``reference_change``), and replay re-applies them.
+  A goal whose guide finds no path is refused when its build ends (STATUSTEXT, a second goal
+  decision, accepted false); the scenario's own goal with no path: run() raises GuideRefused
+  before anything is sent (session.py writes summary.json's `guide` first).
 - The identified vehicle ([model], `twdrone identify`): thrust goes out as f / model.thrust_scale,
   so the vehicle makes the f the planner chose; model.delay_s adds to the latency compensation
   (also in lockstep), predicting through the commands already sent (`predict_through`).
@@ -38,7 +41,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import LinkError, LinkTimeout
+from ..errors import GuideRefused, LinkError, LinkTimeout
 from ..evidence.record import (CommandRecord, CycleRecord, GoalDecision, PlannerStats, PlanRecord,
                                ReferenceChange, ReferenceRecord, ReplayKey, StateRecord, vec)
 from ..model.attitude import attitude_torque
@@ -62,6 +65,7 @@ class LoopResult:
     t_vehicle_start: float = math.nan   # the vehicle stamp the run's time (t_plan) counts from
     jitter_ms: list = field(default_factory=list)   # real time: each cycle's start after its deadline
     references_failed: int = 0   # accepted goals whose reference could not be built (then refused)
+    guide: dict | None = None    # the scenario's guide search (found, reason, build_ms); None: guide off
 
 
 class CompanionLoop:
@@ -106,6 +110,12 @@ class CompanionLoop:
         self._wanted = self.goal                                  # the last one accepted
         self._building = None      # (start, goal, future) of a reference being built
         self._builder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="goal-reference")
+        search = getattr(self.planner.reference, "search", None)
+        self.guide = search.summary() if search is not None else None
+
+    def refusal(self) -> str | None:
+        """Why the scenario's own goal must not be flown (its guide found no path), or None."""
+        return run_goals.unplannable(self.planner.reference)
 
     def stop(self):
         self._stop.set()
@@ -113,7 +123,9 @@ class CompanionLoop:
     # ---------------------------------------------------------------- the run
 
     def run(self) -> LoopResult:
-        res = LoopResult()
+        res = LoopResult(guide=self.guide)
+        if self.refusal():   # never a straight line into the wall: nothing is sent, nothing armed
+            raise GuideRefused(f"the scenario's goal is refused: {self.refusal()}")
         self.planner.warmup()  # compile before arming: the vehicle's setpoint timeout is wall time
         self.link.set_reported_goal(self.goal)
         self.link.wait_heartbeat()
@@ -270,13 +282,14 @@ class CompanionLoop:
                 self._wanted = np.asarray(req.goal, dtype=float)
                 start = vec(x[0:3])
                 self._building = (start, list(req.goal), self._builder.submit(
-                    run_goals.reference_to, req.goal, start, 0.0, self.cfg, self.planner.obstacles))
+                    run_goals.reference_to, req.goal, start, 0.0, self.cfg, self.planner.obstacles),
+                    req)
                 self.link.send_statustext(f"goal {','.join(f'{c:.2f}' for c in req.goal)} accepted")
             else:
                 self.link.send_statustext(f"goal refused: {verdict.reason}", warning=True)
         change = None
         if self._building is not None and (self.lockstep or self._building[2].done()):
-            start, goal, future = self._building
+            start, goal, future, req = self._building
             self._building = None
             try:
                 reference = future.result()
@@ -285,6 +298,13 @@ class CompanionLoop:
                 res.references_failed += 1
                 self._wanted = self.goal
                 return handled or None, None
+            why = run_goals.unplannable(reference)
+            if why is not None:   # no path: refused now, the current reference flies on
+                handled.append(GoalDecision(goal=list(req.goal), source=list(req.source),
+                                            t_wall=req.t_wall, accepted=False, reason=why))
+                self.link.send_statustext(f"goal refused: {why}", warning=True)
+                self._wanted = self.goal
+                return handled, None
             self.planner.set_reference(reference.start_at(t_plan))
             self.goal = np.asarray(goal, dtype=float)
             self.link.set_reported_goal(self.goal)

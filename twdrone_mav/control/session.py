@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+from .. import __version__
+from ..errors import GuideRefused
 from ..evidence.live import LiveView
 from ..evidence.writer import McapLogger
 from ..evidence.record import CycleRecord
@@ -62,6 +64,15 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     loop = CompanionLoop(cfg, link, lockstep=lockstep, logger=logger,
                          status=per_cycle(status, tally.add, publish),
                          duration=getattr(args, "duration", None), land_at_end=land_at_end)
+    refused = loop.refusal()
+    if refused is not None:   # before the link opens: nothing is sent, the vehicle never arms
+        link.close()
+        log_stats = logger.close()
+        summary = refused_summary(cfg, loop.guide, log_stats)
+        (out / "summary.json").write_text(json.dumps(summary, indent=1))
+        raise GuideRefused(f"the scenario's goal {list(cfg.scenario.goal)} is refused, not flown: "
+                           f"{refused} (planner.guide_range = {cfg.planner.guide_range:g} m); "
+                           f"{out / 'summary.json'} says so")
     previous = {s: signal.signal(s, lambda *_: loop.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         if live is not None:
@@ -87,6 +98,14 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
         from ..evidence.plots import write_plots
         summary["plots"] = write_plots(read_cycles(log_path), cfg, out)
     return summary, out
+
+
+def refused_summary(cfg, guide: dict, log_stats) -> dict:
+    """summary.json of a run refused before arming (docs/design.md 4): why, and nothing flown."""
+    return {"refused": guide["reason"], "guide": guide, "reached_goal": False, "cycles": 0,
+            "goal": [float(c) for c in cfg.scenario.goal], "stopped_by": "refused",
+            "seed": cfg.planner.seed, "log": {k: log_stats.get(k) for k in ("path", "cycles_written")},
+            "version": __version__, "config": cfg.to_dict()}
 
 
 def per_cycle(*hooks):

@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..control.decisions import HISTORY, latency_delay, predict_through
+from ..control.goals import unplannable
+from ..errors import GuideRefused
 from ..evidence.quality import control_quality
 from ..model.attitude import attitude_torque
 from ..planner.planner import Planner
@@ -68,6 +70,9 @@ def run_sitl_closed_loop(cfg, seed: int | None = None, duration: float | None = 
 
 def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> RunResult:
     planner = planner or Planner(cfg, seed=seed)
+    refused = unplannable(planner.reference)
+    if refused is not None:   # as the companion does: a goal with no path is not flown
+        raise GuideRefused(f"the scenario's goal is refused: {refused}")
     dt = cfg.sitl.plant_dt
     x0 = np.zeros(12)
     x0[0:3] = cfg.scenario.start
