@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -34,6 +35,8 @@ from twdrone_mav.planner.reference import goal_reached
 from twdrone_mav.tools.replay import replay_log
 from twdrone_mav.tools.goal import send_goal
 from twdrone_mav.tools.sim import SitlProcess
+
+DATA = Path(__file__).parent / "data"
 
 CLI = [sys.executable, "-m", "twdrone_mav.cli"]
 QUICK = ["planner.K=256", "planner.k_aux=64", "scenario.duration=7", "scenario.goal=[0.3, 0.0, 0.0]"]
@@ -168,14 +171,14 @@ def test_the_link_queues_goals_addressed_to_the_companion_from_anyone(cfg):
 
 
 # -- the loop, against the bundled SITL, and replay ------------------------------------------
-def fly_with_goals(tmp_path, lockstep, overrides, schedule):
+def fly_with_goals(tmp_path, lockstep, overrides, schedule, config=None):
     """The companion loop in process against the bundled SITL; a GCS thread sends each goal of
     schedule [(after this many cycles, goal)] to the companion's own UDP port with send_goal.
     Returns (loop result, the summary's tally of the records, cycle records, messages the
     companion sent, the SITL's last truth)."""
-    args = argparse.Namespace(config=None, overrides=overrides)
+    args = argparse.Namespace(config=config, overrides=overrides)
     with SitlProcess(args, tmp_path, lockstep=lockstep) as sitl:
-        cfg = load_config(None, [*overrides, f'link.connection="{sitl.url}"'])
+        cfg = load_config(config, [*overrides, f'link.connection="{sitl.url}"'])
         logger = McapLogger.from_config(tmp_path / "log.mcap", cfg).start()
         sent, records, box = [], [], {}
         counted = RunTally(cfg)
@@ -264,6 +267,40 @@ def test_goals_in_lockstep_are_refused_or_flown_logged_and_replayed(tmp_path):
     assert "goal 0.30,-0.40,0.00 accepted" in texts
     reports = [m for m in sent if m.get_type() == "POSITION_TARGET_LOCAL_NED"]
     assert reports and np.allclose([reports[-1].x, reports[-1].y, reports[-1].z], [0.3, 0.4, 0.0])
+
+
+def test_a_goal_with_no_path_is_refused_and_the_current_reference_flies_on(tmp_path):
+    """Issue 18: the goal passes refusal()'s checks, but it lies inside a ring of posts; its
+    guide proves it enclosed, so it is refused when its build ends, never flown as a line."""
+    enclosed = (3.0, 0.5, 0.0)
+    result, counted, records, sent, truth = fly_with_goals(
+        tmp_path, True, QUICK, [(25, enclosed)], config=str(DATA / "enclosed_goal.toml"))
+    assert result.guide["found"] is True and result.guide["build_ms"] > 0   # the scenario's own
+    decisions = [g for r in records for g in (r.get("goals") or [])]
+    assert [(g["accepted"], g["reason"]) for g in decisions] == [(True, None), (False, "goal enclosed")]
+    assert not any(r.get("reference_change") for r in records)
+    assert counted.goal_changes == 0 and counted.goals_refused == 1
+    texts = [m.text for m in sent if m.get_type() == "STATUSTEXT"]
+    assert "goal refused: goal enclosed" in texts
+    assert np.allclose(records[-1]["reference"]["xi_d"], [0.3, 0.0, 0.0])   # the old goal's
+    assert goal_reached(np.asarray(truth["state"]), (0.3, 0.0, 0.0))[0]
+
+
+def test_a_blocked_scenario_is_refused_before_arming_over_mavlink(tmp_path):
+    """`twdrone sim` of a course whose goal is enclosed: exit 1 naming the reason, summary.json
+    says so, and the SITL saw no setpoint and no arming."""
+    proc = subprocess.run([*CLI, "sim", "--config", str(DATA / "enclosed_goal.toml"), "--out",
+                           str(tmp_path), "--quiet", "--no-plots"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    assert "GuideRefused" in proc.stderr and "goal enclosed" in proc.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["refused"] == "goal enclosed" and summary["stopped_by"] == "refused"
+    assert summary["guide"]["found"] is False and summary["guide"]["reason"] == "goal enclosed"
+    assert summary["guide"]["build_ms"] > 0 and summary["cycles"] == 0
+    truth = json.loads((tmp_path / "sitl_truth.json").read_text())
+    assert truth["counters"]["setpoints"] == 0 and truth["counters"]["arms"] == 0
+    assert not truth["armed"]
 
 
 def test_a_goal_in_real_time_takes_over_once_its_reference_is_built(tmp_path):
