@@ -140,3 +140,20 @@ def test_a_goal_in_the_guides_clearance_band_is_refused_with_the_obstacle():
 def test_guide_range_is_validated(bad):
     with pytest.raises(ConfigError, match="planner.guide_range"):
         load_config(None, [f"planner.guide_range={bad}"])
+
+
+def test_the_wall_with_its_opening_3_m_aside_is_flown_through_in_closed_loop():
+    """In process (tools/harness.py), one seed: the drone drives through the far opening to the
+    goal without touching a post (benchmarks: 10 seeds, docs/design.md 4)."""
+    from twdrone_mav.tools.harness import run_closed_loop
+    cfg = load_config(DATA / "wall_opening.toml", ["scenario.duration=20"])
+    run = run_closed_loop(cfg, seed=0)
+    assert run.success, (run.final_distance, run.collisions, run.min_clearance)
+    assert min(run.min_clearance) > 0.0 and run.flight_time == 0.0   # posts only: it drives
+
+
+def test_the_harness_refuses_a_blocked_course():
+    from twdrone_mav.errors import GuideRefused
+    from twdrone_mav.tools.harness import run_closed_loop
+    with pytest.raises(GuideRefused, match="goal enclosed"):
+        run_closed_loop(load_config(DATA / "enclosed_goal.toml", []), seed=0)
