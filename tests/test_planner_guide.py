@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from twdrone_mav.control.goals import GoalRequest, refusal, unplannable
+from twdrone_mav.control.goals import unplannable
 from twdrone_mav.model.obstacles import clearance, pack_obstacles
 from twdrone_mav.planner import guide
 from twdrone_mav.planner.guide import GRID_MARGIN_M, GRID_STEP_M, BLOCKED, grid_path, make_reference
@@ -123,17 +123,15 @@ def test_a_wall_with_no_opening_within_guide_range_is_not_found():
     assert len("goal refused: " + found.reason) <= 50       # a STATUSTEXT carries it
 
 
-def test_a_goal_in_the_guides_clearance_band_is_refused_with_the_obstacle():
+def test_a_goal_inside_an_obstacle_is_refused_and_one_in_the_clearance_band_is_searched():
     cfg, rows, _, start, _ = course(ROOT / "config" / "scenarios" / "posts.toml")
     post = np.asarray(cfg.scenario.obstacles[0].center)
     pad = rows[0, 8] + rows[0, 6]                           # inflation + margin + radius
-    goal = post + [pad + 0.5 * cfg.planner.guide_clearance, 0.0, 0.0]   # outside the inflation
-    ref = make_reference(start, goal, cfg.scenario, cfg.planner, rows)
-    assert not ref.found and ref.search.reason == "goal within 0.1 m of obstacle 0"
-    req = GoalRequest(tuple(goal), (255, 190), 0.0, None)
-    assert refusal(req, cfg, rows) == "goal within 0.1 m of obstacle 0"   # refused at once
-    off = load_config(ROOT / "config" / "scenarios" / "posts.toml", ["planner.guide=false"])
-    assert refusal(req, off, rows) is None                  # the paper's line has no band
+    inside = make_reference(start, post + [pad - 0.01, 0.0, 0.0], cfg.scenario, cfg.planner, rows)
+    assert not inside.found and inside.search.reason == "goal inside obstacle 0"
+    band = post + [pad + 0.5 * cfg.planner.guide_clearance, 0.0, 0.0]   # outside the inflation
+    ref = make_reference(start, band, cfg.scenario, cfg.planner, rows)
+    assert ref.found and np.allclose(ref.path[-1], band)   # its cell is enterable: it is reached
 
 
 @pytest.mark.parametrize("bad", ["1.0", "-3", "101"])

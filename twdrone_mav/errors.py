@@ -13,8 +13,8 @@
     │                      port in use (evidence/live.py)
     ├── SitlError          `twdrone sim`'s SITL child did not start or exited early (with its log's tail)
     └── GuideRefused       the scenario's goal has no path (planner/guide.py: none within
-                           planner.guide_range, start or goal enclosed, the goal within
-                           guide_clearance of an obstacle): the run refuses to arm
+                           planner.guide_range, start or goal enclosed, the goal inside an
+                           obstacle): the run refuses to arm
 ConfigError (settings_loader.py, imported from settings.py) is a ValueError and is reported the
 same way.
 """

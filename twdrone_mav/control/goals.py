@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from ..link.gcs import GoalRequest  # noqa: F401  (what the link receives; refusal() judges it)
-from ..planner.guide import goal_problem, make_reference
+from ..planner.guide import make_reference
 from ..model.obstacles import clearance
 
 UNCHANGED_M = 1e-3  # a goal this close to the current one is the same goal (a GCS streaming it)
@@ -39,8 +39,6 @@ def refusal(request: GoalRequest, cfg, obstacles) -> str | None:
     for i, row in enumerate(obstacles):
         if clearance(goal[0], goal[1], goal[2], row) < 0.0:
             return f"inside obstacle {i}"
-    if cfg.planner.guide:   # the guide cannot end there (it would keep a straight line)
-        return goal_problem(goal, obstacles, cfg.planner.guide_clearance)
     return None
 
 

@@ -87,13 +87,14 @@ class GuideSearch:
         return {"found": self.found, "reason": self.reason, "build_ms": round(self.build_ms, 3)}
 
 
-def goal_problem(goal, obstacles, margin: float) -> str | None:
-    """Why the guide cannot end at goal: it lies within margin (the guide's clearance) of an
-    inflated obstacle (index into obstacles); None when it can."""
+def goal_problem(goal, obstacles) -> str | None:
+    """Why the guide cannot end at goal: it lies inside an inflated obstacle (index into
+    obstacles); None when it can. (A goal in the guide's clearance band is searched for: its cell
+    is enterable, and where the band encloses it the search says "goal enclosed".)"""
     g = np.asarray(goal, dtype=float)
     for i in range(len(obstacles)):
-        if clearance(g[0], g[1], g[2], obstacles[i]) < margin:
-            return f"goal within {margin:g} m of obstacle {i}"
+        if clearance(g[0], g[1], g[2], obstacles[i]) < 0.0:
+            return f"goal inside obstacle {i}"
     return None
 
 
@@ -291,7 +292,7 @@ class GuideReference(TrapezoidReference):
         def lift_at(points):
             return required_lift(points, obstacles, clearance_m, max_height, HEIGHT_STEP_M)
 
-        problem = goal_problem(self.goal, obstacles, clearance_m)
+        problem = goal_problem(self.goal, obstacles)
         if problem is not None:
             search = GuideSearch(None, False, problem, 0.0, 0.0)
         elif self.length > 0:
