@@ -20,6 +20,7 @@ from .settings_loader import (CONFIG_DIR, DEFAULT_CONFIG, MAX_EXTENDS_DEPTH,  # 
                               resolve_config, to_plain)
 from .sitl.settings import PROFILES, REALISTIC, Px4Attitude, Sitl  # noqa: F401
 
+ON_TAKEOVER = ("exit", "wait")       # link.on_takeover (control/loop.py: the companion yields)
 PRECISIONS = ("float64", "float32")   # the rollout lanes' float type (planner.kernels.score_block)
 
 
@@ -86,10 +87,11 @@ class Planner:
     guide_fly_cost: float = 2.0
     anytime: bool = True
     anytime_reserve: float = 0.003
+    max_consecutive_overruns: int = 25   # this many overruns in a row end the run (land, disarm)
 
     def check(self):
         positive(self, "planner", "K", "horizon", "dt", "lambda_", "angle_max", "yaw_step_max",
-                  "thrust_max")
+                  "thrust_max", "max_consecutive_overruns")
         if not 0 <= self.k_aux <= self.K:
             raise ConfigError(f"planner.k_aux must be in [0, planner.K = {self.K}] (got {self.k_aux})")
         all_positive("planner.sigma", self.sigma)
@@ -234,6 +236,9 @@ class Link:
     signing_key_file: str = ""
     latency_compensation: bool = True
     configure_autopilot: bool | str = "auto"
+    on_takeover: str = "exit"      # the pilot took the vehicle: "exit" the run, or "wait" for it back
+    bad_window_s: float = 3.0      # bad telemetry over more than bad_fraction of the last
+    bad_fraction: float = 0.34     # bad_window_s ends the run (a flapping link)
 
     def check(self):
         if self.configure_autopilot not in (True, False, "auto"):
@@ -246,7 +251,10 @@ class Link:
         if self.output not in ("attitude", "torque"):
             raise ConfigError(f"link.output must be \"attitude\" or \"torque\" (got {self.output!r})")
         positive(self, "link", "telemetry_hz", "torque_rate_hz", "heartbeat_timeout",
-                  "telemetry_timeout")
+                  "telemetry_timeout", "bad_window_s")
+        if self.on_takeover not in ON_TAKEOVER:
+            raise ConfigError(f"link.on_takeover must be \"exit\" or \"wait\" (got {self.on_takeover!r})")
+        in_range("link.bad_fraction", self.bad_fraction, 0.01, 1.0)
 
 
 @dataclass(frozen=True)

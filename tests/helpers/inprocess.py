@@ -43,6 +43,8 @@ class ScriptedLink:
         self.torque = []         # (tau, f, t_ms) sent
         self.offboard = 0
         self.landed = 0
+        self.status = None       # a callable -> VehicleStatus (the HEARTBEATs a test scripts)
+        self.texts = []          # STATUSTEXTs sent
 
     def wait_heartbeat(self, timeout=None):
         return None
@@ -58,6 +60,13 @@ class ScriptedLink:
 
     def latest_state(self):
         return self.latest()
+
+    def vehicle_status(self):
+        """The vehicle's status (link.VehicleStatus) from `status()`, None (unknown) by default."""
+        return self.status() if self.status is not None else None
+
+    def send_statustext(self, text, warning=False):
+        self.texts.append(text)
 
     def prepare_autopilot(self):
         return []

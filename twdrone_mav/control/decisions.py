@@ -7,10 +7,14 @@ harness use the same ones, so a rule is written once and tested beside itself).
   plan shifted by the cycles that went by (`overrun_shift`, `sent_input`);
 - latency: how far ahead of the measured state the command acts (`latency_delay`) and the state
   there under the commands already sent (`predict_through`);
-- goals at run time: ignore, accept or refuse a requested goal (`judge_goal`).
+- goals at run time: ignore, accept or refuse a requested goal (`judge_goal`);
+- yield: the pilot (or anyone else) took the vehicle (`takeover`) or handed it back (`handed_back`);
+- escalation: bad telemetry over a sliding window (`bad_window_exceeded`) and overruns in a row
+  (`overruns_exceeded`) end the run as lost telemetry does.
 """
 from __future__ import annotations
 
+from collections import deque
 from typing import NamedTuple
 
 import numpy as np
@@ -20,6 +24,7 @@ from ..planner.planner import attitude_transition
 from . import goals as run_goals
 
 NAN_STATE, STALE_TELEMETRY = "nan state", "stale telemetry"
+YIELDED = "pilot in control"  # a cycle's `safety` while the companion has yielded the vehicle
 SAFE_THRUST_FRACTION = 0.85   # of m g: level and descend slowly while telemetry is bad
 TELEMETRY_LOST_S = 1.0        # bad telemetry this long ends the run (land, disarm)
 HISTORY = 16                  # commands kept for the latency prediction (0.32 s at 50 Hz)
@@ -45,6 +50,45 @@ def safe_command(last_yaw: float, hover: float) -> tuple[float, np.ndarray]:
 def telemetry_lost(bad_since: float, now: float) -> bool:
     """Bad telemetry since bad_since (monotonic s) ends the run at now."""
     return now - bad_since > TELEMETRY_LOST_S
+
+
+def bad_window_exceeded(bad: deque, now: float, window_s: float, fraction: float,
+                        dt: float) -> bool:
+    """Whether more than `fraction` of the last window_s seconds were bad. bad: the monotonic
+    times of the bad cycles, oldest first (those older than the window are dropped from it);
+    each counts for one cycle period dt. One good sample now and then (a flapping link) resets
+    nothing here, unlike telemetry_lost's spell."""
+    while bad and bad[0] <= now - window_s:
+        bad.popleft()
+    return len(bad) * dt > fraction * window_s
+
+
+def overruns_exceeded(in_a_row: int, limit: int) -> bool:
+    """planner.max_consecutive_overruns overruns in a row: the planner cannot keep up."""
+    return in_a_row >= limit
+
+
+# ---------------------------------------------------------------------------------- yield
+def takeover(status, engaged_heartbeats: int, mode_name) -> str | None:
+    """Why the vehicle is no longer the companion's, or None. status: the link's VehicleStatus
+    (None: not known); engaged_heartbeats: its heartbeat count when the companion had put the
+    vehicle in its mode and armed it. Only a HEARTBEAT received after that counts (right after
+    an accepted command the status is the command's, assumed; an older HEARTBEAT must not read as
+    a takeover). mode_name(custom_mode) -> the mode in words (the autopilot's dialect)."""
+    if status is None or status.heartbeats <= engaged_heartbeats:
+        return None
+    if not status.armed:
+        return "vehicle disarmed by the pilot or the autopilot"
+    if not status.offboard:
+        return f"pilot took control: mode {mode_name(status.custom_mode)}"
+    return None
+
+
+def handed_back(status, since_heartbeats: int) -> bool:
+    """The pilot gave the vehicle back (link.on_takeover = "wait"): a HEARTBEAT received after
+    the takeover (since_heartbeats: the count then) says armed and in the companion's mode."""
+    return (status is not None and status.heartbeats > since_heartbeats and status.armed
+            and status.offboard)
 
 
 # ---------------------------------------------------------------------------------- overrun

@@ -10,7 +10,17 @@ read by the link's own thread and logging runs on the logger's thread, so a cycl
   by (what the vehicle was already flying); the late solution still becomes the warm start.
 - Safe action: telemetry older than link.telemetry_timeout, or a state that is not finite, stops
   planning: the vehicle is held level (at the last known heading) with thrust 0.85 m g (a gentle
-  descent). Telemetry missing for decisions.TELEMETRY_LOST_S ends the run with land and disarm.
+  descent). Telemetry missing for decisions.TELEMETRY_LOST_S ends the run with land and disarm,
+  and so do bad cycles over more than link.bad_fraction of the last link.bad_window_s (a link
+  that flaps) and planner.max_consecutive_overruns overruns in a row (each logged as an `event`).
+- Yield: once the companion has engaged the vehicle (its mode, armed), a HEARTBEAT that says
+  another mode or disarmed (the pilot, a GCS, an RC switch, the autopilot's failsafe) makes it
+  stop sending setpoints from that cycle on, never switch the mode back and never land or disarm
+  it (a `takeover` event; stopped_by says who). link.on_takeover = "wait": it stays connected
+  and streams a standby setpoint (the safe action's, which the autopilot ignores outside the
+  companion's mode; PX4 refuses a switch to Offboard without a live stream) until the pilot
+  switches back to that mode while armed; it then plans afresh (warm start reset, the reference
+  re-timed from where the vehicle is to the goal: a `resume` event, replayed).
 - A stop() (Ctrl-C) before the vehicle is armed returns without arming it.
 - output = "torque": the companion closes the attitude loop: at link.torque_rate_hz in its own
   thread in real time, or per SITL step in lockstep.
@@ -39,8 +49,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import LinkError, LinkTimeout
-from ..evidence.record import (CommandRecord, CycleRecord, GoalDecision, PlannerStats, PlanRecord,
-                               ReferenceChange, ReferenceRecord, ReplayKey, StateRecord, vec)
+from ..evidence.record import (CommandRecord, CycleRecord, EventRecord, GoalDecision, PlannerStats,
+                               PlanRecord, ReferenceChange, ReferenceRecord, ReplayKey, StateRecord,
+                               vec)
+from ..link.dialect import dialect_for
 from ..model.attitude import attitude_torque
 from ..model.dynamics import MODE_NAMES
 from ..planner.kernels import SPACE_NAMES
@@ -62,6 +74,10 @@ class LoopResult:
     t_vehicle_start: float = math.nan   # the vehicle stamp the run's time (t_plan) counts from
     jitter_ms: list = field(default_factory=list)   # real time: each cycle's start after its deadline
     references_failed: int = 0   # accepted goals whose reference could not be built (then refused)
+    events: list = field(default_factory=list)   # the EventRecords logged (takeover, resume, ...)
+    overruns_in_a_row_max: int = 0
+    bad_fraction_max: float = 0.0   # of link.bad_window_s, the most that was bad at once
+    yielded: bool = False           # the run ended with the vehicle in someone else's hands
 
 
 class CompanionLoop:
@@ -106,6 +122,13 @@ class CompanionLoop:
         self._wanted = self.goal                                  # the last one accepted
         self._building = None      # (start, goal, future) of a reference being built
         self._builder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="goal-reference")
+        self.mode_name = dialect_for(cfg.link.autopilot).mode_name
+        self._engaged = None       # the heartbeat count when the vehicle became the companion's
+        self._yielded_at = None    # the heartbeat count at a takeover while it lasts ("wait")
+        self._resuming = None      # (event, start, future) of the reference of a hand-back
+        self._silent = threading.Event()   # nothing more may be sent (the pilot has the vehicle)
+        self._bad = collections.deque()    # monotonic times of the recent bad cycles
+        self._overruns_in_a_row = 0
 
     def stop(self):
         self._stop.set()
@@ -133,13 +156,15 @@ class CompanionLoop:
             att_thread.start()
         try:
             self._enter_offboard(first)
+            self._engaged = self._heartbeats()
             self._cycles(res)
         finally:
             self._stop.set()
             self._builder.shutdown(wait=False, cancel_futures=True)
             if att_thread is not None:
                 att_thread.join(timeout=1.0)
-            if self.land_at_end:
+            res.yielded = self._yielded_at is not None
+            if self.land_at_end and not res.yielded:   # never land a vehicle the pilot holds
                 res.stop_report = self.link.land_and_disarm()
         return res
 
@@ -169,6 +194,10 @@ class CompanionLoop:
 
         self.link.start_offboard(idle, keepalive=not self.lockstep)
 
+    def _heartbeats(self) -> int:
+        status = self.link.vehicle_status()
+        return 0 if status is None else status.heartbeats
+
     def _cycles(self, res: LoopResult):
         n_cycles = int(round(self.duration / self.dt))
         deadline = time.monotonic()
@@ -188,16 +217,42 @@ class CompanionLoop:
                 sample = self.link.latest_state()
             t_wall = time.time()
             problem = self._check(sample, now)
+            status = self.link.vehicle_status()
             lost = False
-            if problem:
+            if self._yielded_at is not None:    # link.on_takeover = "wait": the pilot has it
+                record = self._yielded_cycle(step, sample, problem, status, t_wall, deadline, res)
+                bad_since = None
+            elif why := decisions.takeover(status, self._engaged, self.mode_name):
+                event = self._event(res, "takeover", why, t_wall, status)
+                res.stopped_by = why
+                self._yielded_at = status.heartbeats
+                if self.cfg.link.on_takeover == "exit":
+                    self._silent.set()   # the torque thread stops too
+                    self._log(self._silent_cycle(step, sample, t_wall, event))
+                    break
+                record = self._standby_cycle(step, sample, t_wall, event)
+            elif problem:
                 bad_since = bad_since if bad_since is not None else now
+                self._bad.append(now)
                 record = self._safe_cycle(step, sample, problem, t_wall)
-                if decisions.telemetry_lost(bad_since, now):
+                window = decisions.bad_window_exceeded(self._bad, now, self.cfg.link.bad_window_s,
+                                                       self.cfg.link.bad_fraction, self.dt)
+                res.bad_fraction_max = max(res.bad_fraction_max,
+                                           len(self._bad) * self.dt / self.cfg.link.bad_window_s)
+                spell = decisions.telemetry_lost(bad_since, now)
+                if spell:
                     res.stopped_by = f"telemetry lost ({problem})"
-                    lost = True  # this cycle still counts: it was sent and logged
+                elif window:
+                    res.stopped_by = (f"telemetry bad over more than {self.cfg.link.bad_fraction:g} "
+                                      f"of the last {self.cfg.link.bad_window_s:g} s ({problem})")
+                lost = spell or window   # this cycle still counts: it was sent and logged
+                if lost:
+                    record.event = self._event(res, "telemetry_lost" if spell else "bad_telemetry",
+                                               res.stopped_by, t_wall)
             else:
                 bad_since = None
                 record = self._plan_cycle(step, sample, t_wall, deadline, res)
+                lost = self._count_overrun(record, res, t_wall)
             self._log(record)
             if lost:
                 break
@@ -209,15 +264,92 @@ class CompanionLoop:
         if self._stop.is_set() and res.stopped_by == "duration":
             res.stopped_by = "stopped"
 
+    # ---------------------------------------------------------------- yield and escalation
+
+    def _event(self, res, kind, text, t_wall, status=None) -> EventRecord:
+        mode = None if status is None else self.mode_name(status.custom_mode)
+        event = EventRecord(kind=kind, text=text, mode=mode, t_wall=t_wall)
+        res.events.append(event)
+        if kind == "takeover" or kind == "resume":
+            print(f"twdrone: {text}" if kind == "takeover" else f"twdrone: resumed ({text})",
+                  file=sys.stderr, flush=True)
+        return event
+
+    def _count_overrun(self, record, res, t_wall) -> bool:
+        """Count overruns in a row; True when there were too many (the run ends)."""
+        self._overruns_in_a_row = self._overruns_in_a_row + 1 if record.planner.overrun else 0
+        res.overruns_in_a_row_max = max(res.overruns_in_a_row_max, self._overruns_in_a_row)
+        if not decisions.overruns_exceeded(self._overruns_in_a_row,
+                                           self.cfg.planner.max_consecutive_overruns):
+            return False
+        res.stopped_by = f"planner overran {self._overruns_in_a_row} cycles in a row"
+        record.event = self._event(res, "overruns", res.stopped_by, t_wall)
+        return True
+
+    def _silent_cycle(self, step, sample, t_wall, event) -> CycleRecord:
+        """The cycle of a takeover with link.on_takeover = "exit": nothing is sent."""
+        x = sample.x if np.all(np.isfinite(sample.x)) else None
+        return CycleRecord(cycle=step, t_sim=_finite_or_none(sample.t_vehicle), t_wall=t_wall,
+                           state=StateRecord.of(x) if x is not None else StateRecord.unknown(),
+                           command=None, safety=decisions.YIELDED, event=event)
+
+    def _standby_cycle(self, step, sample, t_wall, event=None) -> CycleRecord:
+        """While the pilot has the vehicle ("wait"): the safe action's setpoint, which keeps the
+        offboard signal live (PX4 refuses a switch back to Offboard without it) and which the
+        autopilot ignores in any other mode."""
+        record = self._safe_cycle(step, sample, decisions.YIELDED, t_wall)
+        record.event = event
+        return record
+
+    def _yielded_cycle(self, step, sample, problem, status, t_wall, deadline, res) -> CycleRecord:
+        """A cycle while yielded ("wait"): standby until the pilot hands the vehicle back on
+        fresh telemetry; then the reference from here to the goal is built (off this thread in
+        real time, standby meanwhile) and the planner starts afresh on it."""
+        if self._resuming is None:
+            if problem or not decisions.handed_back(status, self._yielded_at):
+                return self._standby_cycle(step, sample, t_wall)
+            start = vec(sample.x[0:3])
+            self._resuming = (start, self._builder.submit(
+                run_goals.reference_to, list(self.goal), start, 0.0, self.cfg, self.planner.obstacles))
+        start, future = self._resuming
+        if problem or not (self.lockstep or future.done()):
+            return self._standby_cycle(step, sample, t_wall)
+        self._resuming = None
+        try:
+            reference = future.result()
+        except Exception as exc:  # noqa: BLE001 - stays yielded, and says so
+            self.link.send_statustext(f"resume failed: {type(exc).__name__}", warning=True)
+            return self._standby_cycle(step, sample, t_wall)
+        event = self._event(res, "resume", f"handed back: mode {self.mode_name(status.custom_mode)}",
+                            t_wall, status)
+        self.planner.reset_warm_start()   # a fresh plan: nothing of the plan before the takeover
+        self._prev_seq = None
+        self._overruns_in_a_row = 0
+        self._bad.clear()
+        self._yielded_at = None
+        self._engaged = status.heartbeats
+        res.stopped_by = "duration"
+        record = self._plan_cycle(step, sample, t_wall, deadline, res, resume=(start, reference))
+        record.event = event
+        return record
+
     def _check(self, sample, now) -> str | None:
         age = None if self.lockstep else now - sample.t_received
         return decisions.safety_problem(sample.valid, sample.x, age, self.cfg.link.telemetry_timeout)
 
-    def _plan_cycle(self, step, sample, t_wall, deadline, res) -> CycleRecord:
+    def _plan_cycle(self, step, sample, t_wall, deadline, res, resume=None) -> CycleRecord:
+        """resume: (start, reference) of a hand-back: flown from this cycle's t_plan on (a goal
+        whose reference is ready this cycle still wins: it is set after)."""
         self._last_yaw = float(sample.x[3])
         x, delay = self._compensate_latency(sample)
         t_plan = sample.t_vehicle - self._t0 + delay
+        resumed = None
+        if resume is not None:
+            start, reference = resume
+            self.planner.set_reference(reference.start_at(t_plan))
+            resumed = ReferenceChange(start=start, goal=vec(self.goal), t0=t_plan)
         goals, reference_change = self._take_goals(x, t_plan, res)
+        reference_change = reference_change or resumed
         crc = self.planner.warm_start_crc()
         plan_deadline = None
         if not self.lockstep and self.cfg.planner.anytime:
@@ -366,6 +498,8 @@ class CompanionLoop:
                                                time.monotonic() - sample.t_received,
                                                self.cfg.link.telemetry_timeout)
             x = None if problem else sample.x   # no torque on a stale or invalid state
+            if self._silent.is_set():
+                return   # the pilot took the vehicle: nothing more goes out
             tau = self._torque(x, f, eta_d)
             try:
                 self.link.send_torque(tau, f / self.cfg.model.thrust_scale, _t_ms(sample.t_vehicle))

@@ -18,7 +18,7 @@ from ..evidence.quality import control_quality
 from ..evidence.record import CycleRecord
 from ..evidence.telemetry_figures import ESTIMATED_KEYS, TelemetryFigures
 from ..planner.reference import goal_reached
-from .decisions import NAN_STATE
+from .decisions import NAN_STATE, YIELDED
 
 
 class RunTally:
@@ -27,7 +27,7 @@ class RunTally:
     def __init__(self, cfg):
         self.goal = np.asarray(cfg.scenario.goal, dtype=float)   # the goal flown at the end
         self.figures = TelemetryFigures(cfg)
-        self.cycles = self.planned = self.safe_cycles = self.overruns = 0
+        self.cycles = self.planned = self.safe_cycles = self.overruns = self.yielded_cycles = 0
         self.goal_changes = self.goals_refused = 0
         self.plan_ms, self.commands, self.altitudes = [], [], []   # of the planned cycles
         self.ess, self.samples_used, self.latency_ms = [], [], []
@@ -53,6 +53,9 @@ class RunTally:
             self.last_state = measured.vector()
             self.t_vehicle_end = math.nan if rec.t_sim is None else rec.t_sim
         p = rec.planner
+        if rec.safety == YIELDED:   # the pilot had the vehicle: not a safe action of ours
+            self.yielded_cycles += 1
+            return
         if p is None:
             self.safe_cycles += 1
             return
@@ -100,6 +103,10 @@ def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
         "safe_action_cycles": tally.safe_cycles,
         "plan_ms": _p50_p99_max(plan),
         "overruns": tally.overruns,
+        "overruns_in_a_row_max": result.overruns_in_a_row_max,
+        "bad_telemetry_fraction_max": result.bad_fraction_max,
+        "yielded_cycles": tally.yielded_cycles,
+        "events": [e.to_dict() for e in result.events],
         "stopped_by": result.stopped_by,
         "stop": _stop_report(result.stop_report),
         "seed": cfg.planner.seed,

@@ -8,7 +8,7 @@ phi]); a vector is a list of 3 floats, NaN written as null.
 
 The schema is part of every log written, so it stays as logs have carried it so far: the fields
 marked ``in_schema=False`` (``measured``, ``latency_s``, ``planner.aux_weight``,
-``planner.late``, a goal's ``source`` and ``t_wall``) are logged but not described in it.
+``planner.late``, a goal's ``source`` and ``t_wall``, ``event``) are logged but not described in it.
 """
 from __future__ import annotations
 
@@ -150,6 +150,17 @@ class ReferenceChange(Record):
 
 
 @dataclass(kw_only=True)
+class EventRecord(Record):
+    """Something that happened to the run this cycle (control/decisions.py): "takeover" (the
+    pilot took the vehicle: mode, or disarmed), "resume" (handed back: the planner starts afresh
+    from this cycle), "bad_telemetry" / "overruns" (the escalations that end the run)."""
+    kind: str
+    text: str                  # in words, as summary.json's stopped_by says it
+    mode: str | None = None    # the vehicle's mode from its HEARTBEAT (takeover, resume)
+    t_wall: float              # time.time() when the loop decided
+
+
+@dataclass(kw_only=True)
 class CycleRecord(Record):
     """One control cycle (one record per cycle, none skipped). A safe-action cycle (``safety``:
     "stale telemetry", "nan state") has no t_plan, reference, mode, planner, plan or replay, and
@@ -173,9 +184,12 @@ class CycleRecord(Record):
     safety: str | None = None      # the safe action in force this cycle
     goals: list[GoalDecision] | None = None
     reference_change: ReferenceChange | None = None
+    # logged only on the cycles it happens (no key otherwise: the logs' bytes stay as they were)
+    event: EventRecord | None = spec(in_schema=False, default=None)
 
     def _omitted(self):
-        return () if self.planner is not None else ("measured", "latency_s")
+        omit = () if self.planner is not None else ("measured", "latency_s")
+        return omit if self.event is not None else (*omit, "event")
 
     @property
     def measured_state(self) -> StateRecord:

@@ -21,6 +21,11 @@ from . import encoding
 
 ARDUCOPTER_MODE_GUIDED_NOGPS = 20
 ARDUCOPTER_MODE_LAND = 9
+ARDUCOPTER_MODE_NAMES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
+                         6: "RTL", 7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP",
+                         15: "AUTOTUNE", 16: "POSHOLD", 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB",
+                         20: "GUIDED_NOGPS", 21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW",
+                         24: "ZIGZAG", 25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL"}
 
 # COM_OF_LOSS_T (PX4's setpoint-stream timeout) must lie between the longest stall the companion
 # rides out without stopping its stream (its safe action still sends setpoints; 0.2 s is the
@@ -91,6 +96,10 @@ class Px4:
         return encoding.px4_mode_of(custom_mode)[0] == encoding.MAIN_OFFBOARD
 
     @staticmethod
+    def mode_name(custom_mode: int) -> str:
+        return encoding.px4_mode_label(custom_mode)
+
+    @staticmethod
     def param_to_wire(value: float, ptype: int) -> float:
         return encoding.param_to_wire(value, ptype)
 
@@ -115,6 +124,10 @@ class ArduPilot:
     @staticmethod
     def is_offboard(custom_mode: int) -> bool:
         return custom_mode == ARDUCOPTER_MODE_GUIDED_NOGPS
+
+    @staticmethod
+    def mode_name(custom_mode: int) -> str:
+        return ARDUCOPTER_MODE_NAMES.get(custom_mode, f"mode {custom_mode}")
 
     @staticmethod
     def param_to_wire(value: float, ptype: int) -> float:

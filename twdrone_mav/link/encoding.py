@@ -33,6 +33,24 @@ def px4_mode_of(custom_mode: int) -> tuple[int, int]:
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
+_PX4_MAIN = {MAIN_MANUAL: "MANUAL", MAIN_ALTCTL: "ALTCTL", MAIN_POSCTL: "POSCTL", MAIN_AUTO: "AUTO",
+             MAIN_ACRO: "ACRO", MAIN_OFFBOARD: "OFFBOARD", MAIN_STABILIZED: "STABILIZED"}
+_PX4_AUTO = {SUB_AUTO_READY: "READY", SUB_AUTO_TAKEOFF: "TAKEOFF", SUB_AUTO_LOITER: "LOITER",
+             SUB_AUTO_MISSION: "MISSION", SUB_AUTO_RTL: "RTL", SUB_AUTO_LAND: "LAND"}
+
+
+def px4_mode_label(custom_mode: int) -> str:
+    """PX4's internal name of a custom_mode ("AUTO.LOITER", "OFFBOARD"); numbers it does not use
+    as "main 9 sub 0"."""
+    main, sub = px4_mode_of(custom_mode)
+    name = _PX4_MAIN.get(main)
+    if name is None:
+        return f"main {main} sub {sub}"
+    if main == MAIN_AUTO:
+        return f"AUTO.{_PX4_AUTO.get(sub, sub)}"
+    return name
+
+
 def param_to_wire(value: float, ptype: int) -> float:
     """The float that param_value carries for `value` of MAV_PARAM_TYPE `ptype` (PX4: bytewise)."""
     if ptype in INT_PARAM_TYPES:

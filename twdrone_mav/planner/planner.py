@@ -233,6 +233,13 @@ class Planner:
             self.plan(x, 0.0, 0)
         self.u_prev, self.u_last, self.past = saved
 
+    def reset_warm_start(self):
+        """Forget the plans so far (the companion takes the vehicle back from a pilot): the next
+        step starts from the same memory as a new planner's first step."""
+        self.u_prev = np.zeros((self.T, 4))
+        self.u_last = np.zeros(4)
+        self.past = np.zeros_like(self.past)
+
     def warm_start_crc(self) -> int:
         """A checksum of the planner's memory (warm start, last commands), logged so a replay can
         tell where it diverged."""

@@ -9,6 +9,8 @@ order:
   not plan on it;
 - a goal given at run time (``reference_change``, record.py) sets the same reference as in the
   loop (goals.reference_to from the logged start, goal and t0) before the step is re-planned;
+- a ``resume`` event (the pilot handed the vehicle back, loop.py) resets the warm start first,
+  as the loop did;
 - the logged ``replay.u_prev_crc`` is compared with the replay's warm start
   (`Planner.warm_start_crc()`): the first mismatch says where the planners' states parted;
 - the step is re-planned and the command the loop must have sent is rebuilt with the loop's own
@@ -271,6 +273,9 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
     rep = ReplayReport(seed=seed, missing_cycles=missing_cycles(cycles))
     prev_seq = None
     for rec in cycles:
+        if (rec.get("event") or {}).get("kind") == "resume":   # handed back: a fresh planner
+            planner.reset_warm_start()
+            prev_seq = None
         rp = rec.get("replay")
         if rp is None:
             rep.skipped_safe += 1
