@@ -112,3 +112,68 @@ def test_judge_goal_ignores_the_current_goal_accepts_or_refuses_with_the_reason(
     assert d.judge_goal(req(1.0, 0.5, 0.0), wanted, cfg, obstacles) == (True, None)
     assert d.judge_goal(req(math.nan, 0.0, 0.0), wanted, cfg, obstacles) == (False, "not finite")
     assert d.judge_goal(req(0.6, 0.15, 0.0), wanted, cfg, obstacles) == (False, "inside obstacle 1")
+
+
+# -- yield -----------------------------------------------------------------------------------
+def _status(heartbeats, armed=True, offboard=True, custom_mode=6 << 16):
+    from twdrone_mav.link.connection import VehicleStatus
+    return VehicleStatus(heartbeats=heartbeats, t_heartbeat=0.0, armed=armed, base_mode=0,
+                         custom_mode=custom_mode, system_status=4, offboard=offboard, landed_state=0)
+
+
+def test_takeover_needs_a_heartbeat_after_engaging_and_names_what_happened():
+    from twdrone_mav.link.dialect import dialect_for
+    name = dialect_for("px4").mode_name
+    hold = (3 << 24) | (4 << 16)   # PX4 AUTO.LOITER
+    assert d.takeover(None, 0, name) is None                                  # nothing known
+    assert d.takeover(_status(5, offboard=False, custom_mode=hold), 5, name) is None  # no newer HEARTBEAT
+    assert d.takeover(_status(5, armed=False), 5, name) is None
+    assert d.takeover(_status(6), 5, name) is None                            # still ours
+    assert d.takeover(_status(6, offboard=False, custom_mode=hold), 5, name) == \
+        "pilot took control: mode AUTO.LOITER"
+    assert d.takeover(_status(6, armed=False, offboard=False, custom_mode=0), 5, name) == \
+        "vehicle disarmed by the pilot or the autopilot"
+    assert dialect_for("ardupilot").mode_name(5) == "LOITER"
+    assert dialect_for("px4").mode_name(6 << 16) == "OFFBOARD"
+
+
+def test_handed_back_needs_a_newer_heartbeat_armed_in_the_companions_mode():
+    assert not d.handed_back(None, 3)
+    assert not d.handed_back(_status(3), 3)                  # the takeover's own HEARTBEAT
+    assert not d.handed_back(_status(4, offboard=False), 3)
+    assert not d.handed_back(_status(4, armed=False), 3)
+    assert d.handed_back(_status(4), 3)
+
+
+# -- escalation ------------------------------------------------------------------------------
+def test_bad_window_counts_bad_cycles_over_the_window_whatever_lies_between():
+    from collections import deque
+    dt, window, fraction = 0.02, 3.0, 0.34
+    bad = deque()
+    # a link that delivers one good cycle in 5: never a spell of TELEMETRY_LOST_S, yet mostly bad
+    ended = None
+    for k in range(500):
+        now = k * dt
+        if k % 5 == 0:
+            continue
+        bad.append(now)
+        if d.bad_window_exceeded(bad, now, window, fraction, dt):
+            ended = now
+            break
+    # more than 1.02 s of bad cycles (52 of 4 in 5 cycles): at cycle 64, t = 1.28 s
+    assert ended == pytest.approx(64 * dt)
+    # one bad spell of just under window * fraction never trips it, nor do bad cycles spread thin
+    bad = deque(k * dt for k in range(51))
+    assert not d.bad_window_exceeded(bad, 50 * dt, window, fraction, dt)
+    bad.append(51 * dt)
+    assert d.bad_window_exceeded(bad, 51 * dt, window, fraction, dt)
+    thin = deque()
+    for k in range(0, 2000, 4):   # one cycle in 4 bad: a quarter
+        thin.append(k * dt)
+        assert not d.bad_window_exceeded(thin, k * dt, window, fraction, dt)
+    assert len(thin) <= window / dt / 4 + 1   # old cycles leave the window
+
+
+def test_overruns_in_a_row():
+    assert not d.overruns_exceeded(24, 25)
+    assert d.overruns_exceeded(25, 25)
