@@ -8,7 +8,7 @@ from twdrone_mav.link.encoding import px4_mode_of
 
 from .mav2 import mavlink
 from .modes import Mode, not_available, px4_mode_name
-from .telemetry import _NAME_BY_ID, SIM_STREAMS, STREAM_IDS
+from .telemetry import _NAME_BY_ID, HEARTBEAT_PERIOD, SIM_STREAMS, STREAM_IDS
 from .vehicle_io import FORCE_DISARM_MAGIC, Result
 
 
@@ -84,6 +84,8 @@ class CommandService:
         return result, None
 
     def _cmd_set_message_interval(self, p):
+        if math.isfinite(p[0]) and int(p[0]) == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            return self._heartbeat_interval(p[1])
         name = self._stream_name(p[0])
         if name is None or not math.isfinite(p[1]):
             return Result.DENIED, None
@@ -97,6 +99,15 @@ class CommandService:
             streams.set_interval(name, max(us * 1e-6, self.dt))
         else:
             return Result.DENIED, None
+        return Result.ACCEPTED, None
+
+    def _heartbeat_interval(self, us):
+        """HEARTBEAT's rate, as PX4 lets its streams be set: 0 the default (1 Hz), at most the
+        plant rate; it is never turned off (-1 is refused)."""
+        if not math.isfinite(us) or us < 0:
+            return Result.DENIED, None
+        self.heartbeat_period = HEARTBEAT_PERIOD if us == 0 else max(us * 1e-6, self.dt)
+        self._next_heartbeat = min(self._next_heartbeat, self.clock() + self.heartbeat_period)
         return Result.ACCEPTED, None
 
     def _cmd_get_message_interval(self, p):

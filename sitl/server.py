@@ -20,7 +20,7 @@ from . import links, services
 from .commands import CommandService
 from .mav2 import AUTOPILOT_COMPONENT, mavlink
 from .setpoints import SetpointService
-from .telemetry import (EXTENDED_SYS_STATE_HZ, SIM_STREAMS, STREAM_IDS, SYS_STATUS_HZ,  # noqa: F401
+from .telemetry import (EXTENDED_SYS_STATE_HZ, HEARTBEAT_PERIOD, SIM_STREAMS, STREAM_IDS, SYS_STATUS_HZ,  # noqa: F401
                         WALL_DEFAULTS, WALL_STREAMS, TelemetryService)   # (the streams: also the server's API)
 from .vehicle import Vehicle, steps_per
 
@@ -111,6 +111,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
                                     else tel for name in SIM_STREAMS})
         self.wall_streams = Streams(WALL_DEFAULTS)
         self._next_heartbeat = 0.0
+        self.heartbeat_period = HEARTBEAT_PERIOD   # PX4: 1 Hz unless SET_MESSAGE_INTERVAL says
         self._pacer = None  # (wall t0, plant steps at t0) while real time runs
         self._tracebacks = 0
         self._status_id = 0

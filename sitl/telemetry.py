@@ -55,8 +55,9 @@ class TelemetryService:
     def _send_periodic(self, now):
         if now >= self._next_heartbeat:
             self.send_heartbeat()
-            nxt = self._next_heartbeat + HEARTBEAT_PERIOD
-            self._next_heartbeat = nxt if nxt > now else now + HEARTBEAT_PERIOD
+            period = self.heartbeat_period
+            nxt = self._next_heartbeat + period
+            self._next_heartbeat = nxt if nxt > now else now + period
         for name in self.wall_streams.due(now):
             self._send_stream(name)
 

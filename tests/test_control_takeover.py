@@ -7,6 +7,7 @@ vehicle to Hold or disarms it mid-run, as a pilot or a safety officer would."""
 from __future__ import annotations
 
 import concurrent.futures
+import json
 import re
 import subprocess
 import sys
@@ -16,8 +17,14 @@ import time
 import numpy as np
 import pytest
 
-from helpers.inprocess import DrivingVehicle, realtime_loop, small_config, tally
 from helpers.clocks import FakeClock
+from helpers.inprocess import DrivingVehicle, realtime_loop, small_config, tally
+from helpers.mavlink_peers import Client, Waits, mavlink, udpout
+from twdrone_mav.control.loop import CompanionLoop
+from twdrone_mav.link.connection import Link
+from twdrone_mav.settings import load_config
+from twdrone_mav.sitl.modes import Mode
+from twdrone_mav.sitl.vehicle_io import FORCE_DISARM_MAGIC as FORCE, Result
 from twdrone_mav.control.decisions import YIELDED
 from twdrone_mav.link.connection import VehicleStatus
 from twdrone_mav.link.encoding import MAIN_AUTO, MAIN_OFFBOARD, SUB_AUTO_LOITER, px4_custom_mode
@@ -144,3 +151,134 @@ def test_overruns_in_a_row_end_the_run_and_alternating_ones_do_not(monkeypatch):
                                            plan_time=lambda s: 0.045 if s % 2 else 0.0)
     res = loop.run()
     assert res.stopped_by == "duration" and res.overruns_in_a_row_max == 1
+
+
+# -- end to end: `twdrone sitl` with two links, the companion on one, a GCS on the other ---------
+CLI = [sys.executable, "-m", "twdrone_mav.cli"]
+QUICK = ["planner.K=256", "planner.k_aux=64", "planner.threads=1", "scenario.goal=[1.0, 0.0, 0.0]",
+         "scenario.duration=14"]
+GCS_WAITS = Waits(recv=3.0, command=3.0, heartbeat=3.0, step=3.0)
+
+
+def fly_and_take_over(tmp_path, overrides, pilot):
+    """The SITL (real time) on two links; the companion loop in process on the first; a GCS
+    Client on the second, whose pilot(gcs, records) acts mid-run. Returns (loop result, cycle
+    records, [(time.time(), message)] the companion sent, the SITL's truth, what pilot returned,
+    time.time() when the loop returned)."""
+    truth_path = tmp_path / "truth.json"
+    sitl = subprocess.Popen([*CLI, "sitl", "--listen", "udpin:127.0.0.1:0", "--listen",
+                             "udpin:127.0.0.1:0", "--truth", str(truth_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    gcs = link = None
+    box, records, sent = {}, [], []
+    try:
+        ports = [int(p) for p in re.findall(r"udpin:127\.0\.0\.1:(\d+)", sitl.stdout.readline())]
+        assert len(ports) == 2
+        cfg = load_config(None, [*overrides, f'link.connection="udpout:127.0.0.1:{ports[0]}"'])
+        parser = mavlink.MAVLink(None)
+
+        def tap(direction, t_wall, raw):
+            if direction == "tx":
+                sent.extend((time.time(), m) for m in parser.parse_buffer(raw) or [])
+
+        link = Link(cfg.link, cfg.vehicle, on_raw=tap).open()
+        loop = CompanionLoop(cfg, link, lockstep=False, status=lambda r: records.append(r.to_dict()))
+
+        def fly():
+            try:
+                box["result"] = loop.run()
+            except BaseException as exc:  # noqa: BLE001 - reported by the assertion below
+                box["error"] = exc
+            box["ended"] = time.time()
+
+        flying = threading.Thread(target=fly, daemon=True)
+        flying.start()
+        gcs = Client(udpout(ports[1]), waits=GCS_WAITS, sysid=255, compid=190)
+        box["pilot"] = pilot(gcs, records, flying)
+        flying.join(timeout=120)
+        assert not flying.is_alive(), "the loop did not end"
+        box["last_heartbeat"] = gcs.heartbeat(lambda m: m.get_srcComponent() == 1)
+    finally:
+        if link is not None:
+            link.close()
+        if gcs is not None:
+            gcs.close()
+        sitl.terminate()   # it writes its ground truth on SIGTERM
+        sitl.wait(timeout=30)
+    assert "result" in box, f"the loop failed: {box.get('error')!r}"
+    truth = json.loads(truth_path.read_text())
+    return box["result"], records, sent, truth, box["pilot"], box["ended"], box["last_heartbeat"]
+
+
+def wait_for_cycles(records, flying, n, timeout=90.0):
+    deadline = time.monotonic() + timeout
+    while len(records) < n and flying.is_alive() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert len(records) >= n, "the companion did not fly"
+
+
+def check_yielded(result, records, sent, t_ack, ended, why):
+    """Nothing sent after the takeover's cycle, no Land/Disarm/mode switch after engaging, the
+    run over within 1 s of the GCS's command."""
+    taken = [r for r in records if (r.get("event") or {}).get("kind") == "takeover"]
+    assert len(taken) == 1 and result.stopped_by == why and taken[0]["event"]["text"] == why
+    t_taken = taken[0]["t_wall"]
+    setpoints = [t for t, m in sent if m.get_type() == "SET_ATTITUDE_TARGET"]
+    assert setpoints and not [t for t in setpoints if t > t_taken], "a setpoint after the takeover"
+    commands = [m.command for _, m in sent if m.get_type() == "COMMAND_LONG"]
+    assert mavlink.MAV_CMD_NAV_LAND not in commands
+    assert commands.count(mavlink.MAV_CMD_COMPONENT_ARM_DISARM) == 1        # the arm, only
+    assert commands.count(mavlink.MAV_CMD_DO_SET_MODE) == 1                 # into Offboard, only
+    assert result.stop_report is None and result.yielded
+    print(f"takeover seen {1e3 * (t_taken - t_ack):.0f} ms after the GCS's ACK, the run over "
+          f"{1e3 * (ended - t_ack):.0f} ms after it")
+    assert ended - t_ack < 1.0
+
+
+def test_a_gcs_switching_to_hold_takes_the_vehicle_and_the_companion_yields(tmp_path):
+    def pilot(gcs, records, flying):
+        wait_for_cycles(records, flying, 75)
+        assert gcs.set_mode(Mode.AUTO_LOITER) == Result.ACCEPTED
+        return time.time()
+
+    result, records, sent, truth, t_ack, ended, hb = fly_and_take_over(tmp_path, QUICK, pilot)
+    check_yielded(result, records, sent, t_ack, ended, "pilot took control: mode AUTO.LOITER")
+    assert truth["mode"] == "AUTO_LOITER" and truth["armed"]      # still in the pilot's Hold
+    assert hb.custom_mode == Mode.AUTO_LOITER.custom_mode
+
+
+def test_a_gcs_disarming_the_vehicle_ends_the_run_without_a_command(tmp_path):
+    def pilot(gcs, records, flying):
+        wait_for_cycles(records, flying, 75)
+        assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE) == Result.ACCEPTED
+        return time.time()
+
+    result, records, sent, truth, t_ack, ended, hb = fly_and_take_over(tmp_path, QUICK, pilot)
+    check_yielded(result, records, sent, t_ack, ended, "vehicle disarmed by the pilot or the autopilot")
+    assert not truth["armed"] and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_on_takeover_wait_resumes_when_the_gcs_hands_back_and_reaches_the_goal(tmp_path):
+    def pilot(gcs, records, flying):
+        wait_for_cycles(records, flying, 75)
+        assert gcs.set_mode(Mode.AUTO_LOITER) == Result.ACCEPTED
+        held = len(records)
+        wait_for_cycles(records, flying, held + 50)          # a second in Hold
+        assert gcs.set_mode(Mode.OFFBOARD) == Result.ACCEPTED  # the standby stream keeps it live
+        return time.time()
+
+    result, records, sent, truth, t_back, ended, hb = fly_and_take_over(
+        tmp_path, [*QUICK, 'link.on_takeover="wait"'], pilot)
+    kinds = [r["event"]["kind"] for r in records if r.get("event")]
+    assert kinds == ["takeover", "resume"], kinds
+    resumed = next(r for r in records if (r.get("event") or {}).get("kind") == "resume")
+    print(f"resumed {1e3 * (resumed['t_wall'] - t_back):.0f} ms after the GCS handed back")
+    assert resumed["planner"] is not None and resumed["reference_change"] is not None
+    commands = [m.command for _, m in sent if m.get_type() == "COMMAND_LONG"]
+    assert commands.count(mavlink.MAV_CMD_DO_SET_MODE) == 1   # it never switched back itself
+    assert result.stopped_by == "duration" and result.stop_report.landed, result.stop_report
+    x = np.asarray(truth["state"])
+    assert np.linalg.norm(x[0:3] - [1.0, 0.0, 0.0]) <= 0.15, x[0:3]
+    cfg = load_config(None, QUICK)
+    report = replay_cycles(records, cfg, seed=cfg.planner.seed)
+    assert report.ok, report.diagnosis()

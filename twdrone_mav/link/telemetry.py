@@ -24,7 +24,9 @@ from .transport import Transport
 
 ODOMETRY_PREFERENCE_S = 1.0             # ODOMETRY wins unless the other parts are this much newer
 STATE_MESSAGES = ("ODOMETRY", "LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION")
-STATUS_MESSAGES = ("EXTENDED_SYS_STATE", "SYS_STATUS")
+# HEARTBEAT too: its mode and armed flag tell the loop that a pilot took over (PX4 sends it at
+# 1 Hz unless asked; an autopilot that refuses leaves the loop to notice within its own period)
+STATUS_MESSAGES = ("EXTENDED_SYS_STATE", "SYS_STATUS", "HEARTBEAT")
 STATUS_RATE_MAX_HZ = 10.0
 
 
@@ -212,7 +214,7 @@ class Telemetry:
 
     def request_rates(self, hz: float | None = None, **kw) -> dict[str, str]:
         """MAV_CMD_SET_MESSAGE_INTERVAL for the state messages at hz (default link.telemetry_hz)
-        and EXTENDED_SYS_STATE/SYS_STATUS at min(hz, 10). Returns {message: MAV_RESULT name or
+        and EXTENDED_SYS_STATE/SYS_STATUS/HEARTBEAT at min(hz, 10). Returns {message: MAV_RESULT name or
         "TIMEOUT"}; refusals are reported, not raised (default streams may already suffice)."""
         hz = self._t.cfg.telemetry_hz if hz is None else float(hz)
         if not hz > 0:
