@@ -106,9 +106,11 @@ LAYERS = ("model", "planner", "link", "evidence", "control", "tools", "cli")
 BASE = {"twdrone_mav", "twdrone_mav.errors", "twdrone_mav.settings", "twdrone_mav.settings_loader"}
 SITL_MAY_USE = ("twdrone_mav.model", "twdrone_mav.link.encoding", "twdrone_mav.link.signing", "twdrone_mav.errors",
                 "twdrone_mav.settings", "twdrone_mav.settings_loader", "twdrone_mav.sitl")
-# settings validates planner.temperature_rule against the rules the planner implements, and
-# holds the SITL's sections: the one import of settings above the base.
-SETTINGS_MAY_USE = ("twdrone_mav.planner.temperature", "twdrone_mav.sitl.settings")
+# settings validates planner.temperature_rule against the rules the planner implements, checks
+# the scenario's start and goal against the inflated obstacles, and holds the SITL's sections:
+# the imports of settings above the base.
+SETTINGS_MAY_USE = ("twdrone_mav.planner.temperature", "twdrone_mav.sitl.settings",
+                    "twdrone_mav.model.obstacles")   # a scenario's start and goal outside them
 
 
 def layer_of(name: str) -> int | None:

@@ -103,6 +103,14 @@ def test_round_trip_to_dict(cfg, tmp_path):
     ("link.torque_rate_hz=0", "link.torque_rate_hz must be > 0"),
     ("link.heartbeat_timeout=0", "link.heartbeat_timeout must be > 0"),
     ("link.telemetry_timeout=-1", "link.telemetry_timeout must be > 0"),
+    ('link.on_takeover="land"', 'link.on_takeover must be "exit" or "wait"'),
+    ("link.bad_window_s=0", "link.bad_window_s must be > 0"),
+    ("link.bad_fraction=0", r"link.bad_fraction must be in \[0.01, 1.0\]"),
+    ("planner.max_consecutive_overruns=0", "planner.max_consecutive_overruns must be > 0"),
+    # the paper's posts: obstacles[1] stands at (0.6, 0.15), 0.294 m around it inflated
+    ("scenario.goal=[0.6, 0.0, 0.0]",
+     r"scenario.goal = \[0.6, 0.0, 0.0\] lies inside scenario.obstacles\[1\] \(0.144 m inside it"),
+    ("scenario.start=[1.6, 0.3, 0.0]", r"scenario.start = \[1.6, 0.3, 0.0\] lies inside scenario.obstacles\[2\]"),
     ("log.queue_size=0", "log.queue_size must be > 0"), ("log.chunk_size=0", "log.chunk_size must be > 0"),
     ("log.flush_interval=2", r"log.flush_interval must be in \[0.01, 1.0\]"),
     # types
@@ -143,3 +151,12 @@ def test_the_cli_turns_a_config_error_into_one_line_and_exit_1(capsys):
     assert main(["sim", "--set", "vehicle.m=-1", "--quiet"]) == 1
     err = capsys.readouterr().err
     assert err.strip() == "ConfigError: vehicle.m must be > 0 (got -1.0)"
+
+
+def test_a_start_or_goal_just_outside_the_inflated_obstacle_is_allowed():
+    cfg = load_config(None)
+    pad = 0.5 * (cfg.vehicle.d ** 2 + cfg.vehicle.l ** 2) ** 0.5 + cfg.planner.obstacle_margin
+    edge = 0.15 - (0.05 + pad)   # obstacles[1]: a post of radius 0.05 at (0.6, 0.15)
+    load_config(None, [f"scenario.goal=[0.6, {edge - 1e-6}, 0.0]"])
+    with pytest.raises(ConfigError, match=r"scenario.goal .* inside scenario.obstacles\[1\]"):
+        load_config(None, [f"scenario.goal=[0.6, {edge + 1e-6}, 0.0]"])

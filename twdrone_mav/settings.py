@@ -319,6 +319,26 @@ class Config:
     def check(self):
         for f in dataclasses.fields(self):
             getattr(self, f.name).check()
+        self._check_scenario_clear()
+
+    def _check_scenario_clear(self):
+        """The scenario's start and goal lie outside every obstacle as the planner inflates it
+        (half the drone's diagonal + planner.obstacle_margin): else no plan can reach the goal,
+        or every plan starts in collision."""
+        from .model.obstacles import clearance, pack_obstacles   # numba: only when there are obstacles
+        if not self.scenario.obstacles:
+            return
+        v = self.vehicle
+        rows = pack_obstacles(self.scenario.obstacles, v.d, v.l, self.planner.obstacle_margin)
+        for name in ("start", "goal"):
+            p = [float(c) for c in getattr(self.scenario, name)]
+            for i, row in enumerate(rows):
+                c = clearance(p[0], p[1], p[2], row)
+                if c < 0.0:
+                    raise ConfigError(
+                        f"scenario.{name} = {p} lies inside scenario.obstacles[{i}] ({-c:.3f} m "
+                        f"inside it, inflated by half the drone's diagonal + planner.obstacle_margin)"
+                        f"; move the {name} or the obstacle")
 
     def to_dict(self) -> dict:
         """The resolved config as plain TOML-style data (``lambda_`` written as ``lambda``)."""
