@@ -27,7 +27,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from helpers.childenv import LOCKSTEP_ARGS, untraced_env
-from helpers.clocks import FakeClock
+from helpers.clocks import FakeClock, run_loop_on
 from helpers.inprocess import (TELEMETRY_AGE, DrivingVehicle, Recorder, ScriptedLink,
                                realtime_loop, small_config, state, tally)
 from helpers.polling import wait_until
@@ -374,7 +374,7 @@ def _no_plan(*a, **k):
 
 def test_nan_state_is_the_safe_action_without_planning(cfg, monkeypatch):
     clock = FakeClock()
-    monkeypatch.setattr(loop_module, "time", clock)
+    run_loop_on(monkeypatch, clock)
     first = StateSample(1.0, state(yaw=0.7), clock.t, True)
 
     def nan_state():
@@ -486,7 +486,7 @@ def test_latency_compensation_predicts_the_state_with_F_and_clamps_to_one_period
     cfg = small_config()
     v, dt = cfg.vehicle, cfg.planner.dt
     clock = FakeClock()
-    monkeypatch.setattr(loop_module, "time", clock)
+    run_loop_on(monkeypatch, clock)
     loop = CompanionLoop(cfg, ScriptedLink(None, None), lockstep=False)
     x = np.zeros(12)
     x[0:3] = [1.0, 2.0, 1.0]       # in flight
@@ -571,7 +571,7 @@ def test_torque_thread_sends_zero_torque_on_stale_or_invalid_telemetry(monkeypat
     from twdrone_mav.model.attitude import attitude_torque
     cfg = small_config('link.output="torque"')
     clock = FakeClock()
-    monkeypatch.setattr(loop_module, "time", clock)
+    run_loop_on(monkeypatch, clock)
     x = state(yaw=0.2)
     x[4], x[9] = 0.1, 0.05          # pitched, turning: the law has work to do
     # (offsets of a fraction of a period keep every comparison clear of float ties)
@@ -590,8 +590,8 @@ def test_torque_thread_sends_zero_torque_on_stale_or_invalid_telemetry(monkeypat
     loop = CompanionLoop(cfg, link, lockstep=False)
     link.send_torque = sender = _StopAfter(loop, clock, 150)
     eta_d = np.array([0.5, 0.0, 0.0])
-    loop._setpoint = (7.0, eta_d)
-    loop._torque_loop()
+    loop.output.setpoint = (7.0, eta_d)
+    loop.output.torque_loop()
     period = 1.0 / cfg.link.torque_rate_hz
     t = np.array([s[0] for s in sender.sent])
     np.testing.assert_allclose(np.diff(t), period, rtol=1e-9)   # at link.torque_rate_hz

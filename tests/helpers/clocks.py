@@ -1,5 +1,6 @@
-"""A clock the test moves by hand, for code that reads time: the control loop (as its `time`
-module), the status line (likewise) and the SITL server (its `clock=`, given `.monotonic`)."""
+"""A clock the test moves by hand, for code that reads time: the control loop and its output (as
+their `time` module: run_loop_on), the status line (likewise) and the SITL server (its
+`clock=`, given `.monotonic`)."""
 from __future__ import annotations
 
 import time as _time
@@ -32,3 +33,13 @@ class FakeClock:
 
     def advance(self, seconds):
         self.t += seconds
+
+
+LOOP_MODULES = ("twdrone_mav.control.loop", "twdrone_mav.control.output")   # what reads `time`
+
+
+def run_loop_on(monkeypatch, clock: FakeClock) -> FakeClock:
+    """The control loop and its output (the pacing, the torque thread) on the fake clock."""
+    for module in LOOP_MODULES:
+        monkeypatch.setattr(f"{module}.time", clock)
+    return clock

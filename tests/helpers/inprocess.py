@@ -16,7 +16,7 @@ from twdrone_mav.evidence.record import (CommandRecord, CycleRecord, PlannerStat
 from twdrone_mav.link.connection import StateSample, StopReport
 from twdrone_mav.settings import load_config
 
-from helpers.clocks import FakeClock
+from helpers.clocks import FakeClock, run_loop_on
 
 # a planner small enough to plan in a few ms (the loop, not the planner, is under test)
 SMALL_PLANNER = ("planner.K=64", "planner.k_aux=16", "planner.horizon=25", "planner.threads=1")
@@ -143,7 +143,7 @@ def realtime_loop(monkeypatch, cfg, vehicle=None, *, duration=1.0, plan_time=Non
     plan_time(step) -> s of (fake) time a planning step takes; default none at all.
     Returns (loop, link, clock, recorder)."""
     clock = clock or (vehicle.clock if vehicle is not None else FakeClock())
-    monkeypatch.setattr(loop_module, "time", clock)
+    run_loop_on(monkeypatch, clock)
     vehicle = vehicle or DrivingVehicle(clock)
     link = ScriptedLink(vehicle.first(), vehicle)
     rec = Recorder(forward=logger)

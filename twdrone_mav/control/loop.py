@@ -52,20 +52,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import GuideRefused, LinkError, LinkTimeout
-from ..evidence.record import (CommandRecord, CycleRecord, EventRecord, GoalDecision, PlannerStats,
-                               PlanRecord, ReferenceChange, ReferenceRecord, ReplayKey, StateRecord,
-                               vec)
+from ..evidence.record import (CycleRecord, EventRecord, GoalDecision, PlannerStats, PlanRecord,
+                               ReferenceChange, ReferenceRecord, ReplayKey, StateRecord, vec)
 from ..link.dialect import dialect_for
-from ..model.attitude import attitude_torque
 from ..model.dynamics import MODE_NAMES
 from ..planner.kernels import SPACE_NAMES
 from ..planner.planner import Planner
 from . import decisions
 from . import goals as run_goals
 from .decisions import HISTORY, predict_through
+from .output import LOCKSTEP_STEP_TIMEOUT_S, Output, sleep_until
 
 FIRST_STATE_TIMEOUT_S = 60.0  # the SITL compiles its kernels on its first step
-LOCKSTEP_STEP_TIMEOUT_S = 5.0
 
 
 @dataclass
@@ -106,15 +104,8 @@ class CompanionLoop:
         realtime_threads = None if lockstep else (cfg.planner.realtime_threads or None)
         self.planner = Planner(cfg, seed=seed, threads=realtime_threads)
         self.dt = cfg.planner.dt
-        self.torque = cfg.link.output == "torque"
-        self.sub_steps = max(1, int(round(self.dt * cfg.link.torque_rate_hz))) if self.torque else 1
-        self.J = np.asarray(cfg.vehicle.J, dtype=float)
-        self.k_eta = np.asarray(cfg.attitude.k_eta, dtype=float)
-        self.k_eta_dot = np.asarray(cfg.attitude.k_eta_dot, dtype=float)
         self.hover = cfg.vehicle.m * cfg.vehicle.g
         self._stop = threading.Event()
-        self._setpoint = (0.0, np.zeros(3))          # (f, eta_d) for the real-time torque thread
-        self._setpoint_lock = threading.Lock()
         self._prev_seq = None
         self._plan_s = collections.deque(maxlen=25)   # recent planning times (latency estimate)
         self._last_cmd = np.zeros(4)                  # [f, eta_d] the vehicle is flying now
@@ -131,6 +122,7 @@ class CompanionLoop:
         self._yielded_at = None    # the heartbeat count at a takeover while it lasts ("wait")
         self._resuming = None      # (event, start, future) of the reference of a hand-back
         self._silent = threading.Event()   # nothing more may be sent (the pilot has the vehicle)
+        self.output = Output(cfg, link, lockstep, self._stop, self._silent)
         self._bad = collections.deque()    # monotonic times of the recent bad cycles
         self._overruns_in_a_row = 0
         search = getattr(self.planner.reference, "search", None)
@@ -160,11 +152,11 @@ class CompanionLoop:
         for change in self.link.prepare_autopilot():  # auto-disarm would stop a driving vehicle
             print(f"twdrone: autopilot parameter {change}", file=sys.stderr)
         att_thread = None
-        if self.torque and not self.lockstep:
+        if self.output.torque and not self.lockstep:
             # the torque stream must already run when offboard is asked for (the PX4 rule)
-            with self._setpoint_lock:
-                self._setpoint = (0.0, np.array([first.x[3], 0.0, 0.0]))
-            att_thread = threading.Thread(target=self._torque_loop, name="attitude", daemon=True)
+            with self.output.setpoint_lock:
+                self.output.setpoint = (0.0, np.array([first.x[3], 0.0, 0.0]))
+            att_thread = threading.Thread(target=self.output.torque_loop, name="attitude", daemon=True)
             att_thread.start()
         try:
             self._enter_offboard(first)
@@ -202,7 +194,7 @@ class CompanionLoop:
         self._history.append(self._last_cmd)
 
         def idle():
-            _, self._t_last = self._fly(0.0, level, first.x, first.t_vehicle)
+            _, self._t_last = self.output.fly(0.0, level, first.x, first.t_vehicle)
 
         self.link.start_offboard(idle, keepalive=not self.lockstep)
 
@@ -224,7 +216,7 @@ class CompanionLoop:
                     sample = self.link.wait_state_after(self._t_last, timeout=LOCKSTEP_STEP_TIMEOUT_S)
                 now = time.monotonic()
             else:
-                now = _sleep_until(deadline)
+                now = sleep_until(deadline)
                 res.jitter_ms.append(1e3 * (now - deadline))
                 sample = self.link.latest_state()
             t_wall = time.time()
@@ -376,7 +368,7 @@ class CompanionLoop:
         u = decisions.sent_input(plan.u, self._prev_seq, late)
         self._prev_seq = plan.u_seq
         f, eta_d = float(u[0]), u[1:4].copy()
-        tau, self._t_last = self._fly(f, eta_d, sample.x, sample.t_vehicle)
+        tau, self._t_last = self.output.fly(f, eta_d, sample.x, sample.t_vehicle)
         self._last_cmd = np.array([f, *eta_d])
         self._history.append(self._last_cmd)
         ref = self.planner.reference.sample([t_plan])[0]
@@ -386,7 +378,7 @@ class CompanionLoop:
             state=StateRecord.of(x), measured=StateRecord.of(sample.x) if delay else None,
             latency_s=delay, reference=ReferenceRecord(xi_d=vec(ref[0:3]), xi_dot_d=vec(ref[3:6])),
             mode=MODE_NAMES[plan.mode], input_space=SPACE_NAMES[plan.space],
-            command=self._command(f, eta_d, tau),
+            command=self.output.command_record(f, eta_d, tau),
             planner=PlannerStats(min_cost=s["min_cost"], mean_cost=s["mean_cost"], ess=s["ess"],
                                  lambda_=s["lambda"], collide_frac=s["collide_frac"],
                                  plan_ms=s["plan_ms"], aux_weight=s["aux_weight"],
@@ -457,76 +449,11 @@ class CompanionLoop:
         if math.isfinite(sample.x[3]):
             self._last_yaw = float(sample.x[3])
         f, eta_d = decisions.safe_command(self._last_yaw, self.hover)
-        tau, self._t_last = self._fly(f, eta_d, x, sample.t_vehicle)
+        tau, self._t_last = self.output.fly(f, eta_d, x, sample.t_vehicle)
         self._history.append(np.array([f, *eta_d]))
         return CycleRecord(cycle=step, t_sim=_finite_or_none(sample.t_vehicle), t_wall=t_wall,
                            state=StateRecord.of(x) if x is not None else StateRecord.unknown(),
-                           command=self._command(f, eta_d, tau), safety=problem)
-
-    # ---------------------------------------------------------------- output
-
-    def _command(self, f, eta_d, tau) -> CommandRecord:
-        """What the record says was sent; thrust_norm: the normalised thrust on the wire."""
-        norm = min(max(f / self.cfg.model.thrust_scale / self.cfg.vehicle.thrust_max, 0.0), 1.0)
-        return CommandRecord(f=f, eta_d=vec(eta_d), tau=None if tau is None else vec(tau),
-                             thrust_norm=norm)
-
-    def _fly(self, f, eta_d, x, t_vehicle):
-        """This cycle's output: one setpoint, or in lockstep with output = torque one torque per
-        vehicle step until the next cycle, each on that step's state. Returns (the last torque
-        sent, or None; the stamp of the last state flown on: the next lockstep wait is for a
-        newer one)."""
-        tau = self._send(f, eta_d, x, t_vehicle)
-        if self.torque and self.lockstep:
-            for _ in range(1, self.sub_steps):
-                sample = self.link.wait_state_after(t_vehicle, timeout=LOCKSTEP_STEP_TIMEOUT_S)
-                x, t_vehicle = sample.x, sample.t_vehicle
-                tau = self._send(f, eta_d, x, t_vehicle)
-        return tau, t_vehicle
-
-    def _send(self, f, eta_d, x, t_vehicle):
-        """Send one setpoint: the attitude, or (lockstep) the torque the attitude law makes on x;
-        real time with output = torque hands it to the torque thread. Returns the torque sent."""
-        if not self.torque:
-            self.link.send_attitude(f / self.cfg.model.thrust_scale, eta_d, _t_ms(t_vehicle))
-            return None
-        if not self.lockstep:
-            with self._setpoint_lock:
-                self._setpoint = (f, eta_d.copy())
-            return None
-        tau = self._torque(x, f, eta_d)
-        self.link.send_torque(tau, f / self.cfg.model.thrust_scale, int(t_vehicle * 1e3))
-        return tau
-
-    def _torque(self, x, f, eta_d):
-        if x is None or not np.all(np.isfinite(x)):
-            return np.zeros(3)
-        return attitude_torque(x[3:6].copy(), x[9:12].copy(), eta_d, np.zeros(3), self.J,
-                               self.k_eta, self.k_eta_dot)
-
-    def _torque_loop(self):
-        """Real time, output = torque: the attitude law at link.torque_rate_hz on the latest state."""
-        period = 1.0 / self.cfg.link.torque_rate_hz
-        deadline = time.monotonic()
-        while not self._stop.is_set():
-            _sleep_until(deadline)
-            deadline += period
-            sample = self.link.latest_state()
-            with self._setpoint_lock:
-                f, eta_d = self._setpoint
-            problem = decisions.safety_problem(sample.valid, sample.x,
-                                               time.monotonic() - sample.t_received,
-                                               self.cfg.link.telemetry_timeout)
-            x = None if problem else sample.x   # no torque on a stale or invalid state
-            if self._silent.is_set():
-                return   # the pilot took the vehicle: nothing more goes out
-            tau = self._torque(x, f, eta_d)
-            try:
-                self.link.send_torque(tau, f / self.cfg.model.thrust_scale, _t_ms(sample.t_vehicle))
-            except (LinkError, ValueError):
-                pass  # the control thread sees the same link failure and handles it
-            if time.monotonic() > deadline + period:
-                deadline = time.monotonic()
+                           command=self.output.command_record(f, eta_d, tau), safety=problem)
 
     def _log(self, record: CycleRecord):
         if self.logger is not None:
@@ -535,18 +462,5 @@ class CompanionLoop:
             self.status(record)
 
 
-def _sleep_until(deadline: float) -> float:
-    now = time.monotonic()
-    if deadline > now:
-        time.sleep(deadline - now)
-        now = time.monotonic()
-    return now
-
-
 def _finite_or_none(v):
     return float(v) if v is not None and math.isfinite(v) else None
-
-
-def _t_ms(t_vehicle) -> int:
-    """A setpoint's time_boot_ms from the vehicle stamp it answers (0 when there is none)."""
-    return int(max(t_vehicle, 0.0) * 1e3) if math.isfinite(t_vehicle) else 0

@@ -1,0 +1,112 @@
+"""What leaves the control loop: the setpoint of each cycle, as attitude or as torque.
+
+`Output.fly(f, eta_d, x, t_vehicle)` sends one cycle's command: an attitude setpoint, or with
+`link.output = "torque"` the attitude law's torque — in lockstep one per vehicle step until the
+next cycle (each on that step's state), in real time handed to the torque thread
+(`torque_loop`, at link.torque_rate_hz on the latest state). Thrust goes out as
+f / model.thrust_scale, so the vehicle makes the f the planner chose.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+
+from ..errors import LinkError
+from ..evidence.record import CommandRecord, vec
+from ..model.attitude import attitude_torque
+from . import decisions
+
+LOCKSTEP_STEP_TIMEOUT_S = 5.0
+
+
+class Output:
+    """The loop's sending side. stop, silent: events the loop sets (the run ended; the pilot has
+    the vehicle, so nothing more goes out)."""
+
+    def __init__(self, cfg, link, lockstep: bool, stop: threading.Event, silent: threading.Event):
+        self.cfg, self.link, self.lockstep = cfg, link, lockstep
+        self.torque = cfg.link.output == "torque"
+        self.sub_steps = max(1, int(round(cfg.planner.dt * cfg.link.torque_rate_hz))) if self.torque else 1
+        self.J = np.asarray(cfg.vehicle.J, dtype=float)
+        self.k_eta = np.asarray(cfg.attitude.k_eta, dtype=float)
+        self.k_eta_dot = np.asarray(cfg.attitude.k_eta_dot, dtype=float)
+        self._stop, self._silent = stop, silent
+        self.setpoint = (0.0, np.zeros(3))          # (f, eta_d) for the real-time torque thread
+        self.setpoint_lock = threading.Lock()
+
+    def command_record(self, f, eta_d, tau) -> CommandRecord:
+        """What the record says was sent; thrust_norm: the normalised thrust on the wire."""
+        norm = min(max(f / self.cfg.model.thrust_scale / self.cfg.vehicle.thrust_max, 0.0), 1.0)
+        return CommandRecord(f=f, eta_d=vec(eta_d), tau=None if tau is None else vec(tau),
+                             thrust_norm=norm)
+
+    def fly(self, f, eta_d, x, t_vehicle):
+        """This cycle's output. Returns (the last torque sent, or None; the stamp of the last
+        state flown on: the next lockstep wait is for a newer one)."""
+        tau = self.send(f, eta_d, x, t_vehicle)
+        if self.torque and self.lockstep:
+            for _ in range(1, self.sub_steps):
+                sample = self.link.wait_state_after(t_vehicle, timeout=LOCKSTEP_STEP_TIMEOUT_S)
+                x, t_vehicle = sample.x, sample.t_vehicle
+                tau = self.send(f, eta_d, x, t_vehicle)
+        return tau, t_vehicle
+
+    def send(self, f, eta_d, x, t_vehicle):
+        """Send one setpoint: the attitude, or (lockstep) the torque the attitude law makes on x;
+        real time with output = torque hands it to the torque thread. Returns the torque sent."""
+        if not self.torque:
+            self.link.send_attitude(f / self.cfg.model.thrust_scale, eta_d, t_ms(t_vehicle))
+            return None
+        if not self.lockstep:
+            with self.setpoint_lock:
+                self.setpoint = (f, eta_d.copy())
+            return None
+        tau = self.torque_on(x, f, eta_d)
+        self.link.send_torque(tau, f / self.cfg.model.thrust_scale, int(t_vehicle * 1e3))
+        return tau
+
+    def torque_on(self, x, f, eta_d):
+        if x is None or not np.all(np.isfinite(x)):
+            return np.zeros(3)
+        return attitude_torque(x[3:6].copy(), x[9:12].copy(), eta_d, np.zeros(3), self.J,
+                               self.k_eta, self.k_eta_dot)
+
+    def torque_loop(self):
+        """Real time, output = torque: the attitude law at link.torque_rate_hz on the latest state."""
+        period = 1.0 / self.cfg.link.torque_rate_hz
+        deadline = time.monotonic()
+        while not self._stop.is_set():
+            sleep_until(deadline)
+            deadline += period
+            sample = self.link.latest_state()
+            with self.setpoint_lock:
+                f, eta_d = self.setpoint
+            problem = decisions.safety_problem(sample.valid, sample.x,
+                                               time.monotonic() - sample.t_received,
+                                               self.cfg.link.telemetry_timeout)
+            x = None if problem else sample.x   # no torque on a stale or invalid state
+            if self._silent.is_set():
+                return   # the pilot took the vehicle: nothing more goes out
+            tau = self.torque_on(x, f, eta_d)
+            try:
+                self.link.send_torque(tau, f / self.cfg.model.thrust_scale, t_ms(sample.t_vehicle))
+            except (LinkError, ValueError):
+                pass  # the control thread sees the same link failure and handles it
+            if time.monotonic() > deadline + period:
+                deadline = time.monotonic()
+
+
+def sleep_until(deadline: float) -> float:
+    now = time.monotonic()
+    if deadline > now:
+        time.sleep(deadline - now)
+        now = time.monotonic()
+    return now
+
+
+def t_ms(t_vehicle) -> int:
+    """A setpoint's time_boot_ms from the vehicle stamp it answers (0 when there is none)."""
+    return int(max(t_vehicle, 0.0) * 1e3) if math.isfinite(t_vehicle) else 0
