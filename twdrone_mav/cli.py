@@ -79,6 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
     from .tools.sweep import add_arguments
     add_arguments(p)
 
+    p = sub.add_parser("courses", help="write N certified, procedurally generated courses (TOML)")
+    from .tools.courses import add_arguments as add_courses_arguments
+    add_courses_arguments(p)
+
     p = sub.add_parser("identify", help="estimate k_eta, k_eta_dot, thrust_scale, delay_s from a log")
     p.add_argument("log", help="an MCAP log written by twdrone sim/run")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of TOML")
@@ -126,6 +130,9 @@ def main(argv=None) -> int:
         if args.command == "sweep":
             from .tools.sweep import main_sweep
             return main_sweep(args)
+        if args.command == "courses":
+            from .tools.courses import main_courses
+            return main_courses(args)
         if args.command == "identify":
             from .tools.identify import main_identify
             return main_identify(args)

@@ -67,9 +67,9 @@ MAX_EXTENDS_DEPTH = 8
 
 
 def read_config_data(path: Path, depth: int = 0) -> dict:
-    """A config file's tables; `extends = "FILE"` (relative to this file) names a base config
-    whose tables this file's override key by key (a list, e.g. scenario.obstacles, is replaced
-    whole)."""
+    """A config file's tables; `extends = "FILE"` (relative to this file, or a bundled config's
+    name: extended_file) names a base config whose tables this file's override key by key (a
+    list, e.g. scenario.obstacles, is replaced whole)."""
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
@@ -83,7 +83,22 @@ def read_config_data(path: Path, depth: int = 0) -> dict:
         raise ConfigError(f"{path}: extends must be a file name (got {base!r})")
     if depth >= MAX_EXTENDS_DEPTH:
         raise ConfigError(f"{path}: extends nests deeper than {MAX_EXTENDS_DEPTH} (a cycle?)")
-    return _merge(read_config_data(path.parent / base, depth + 1), data)
+    return _merge(read_config_data(extended_file(path, base), depth + 1), data)
+
+
+def extended_file(path: Path, base: str) -> Path:
+    """The file `extends = base` in path names: a file relative to path's folder, else a bundled
+    config by name (`paper`, `scenarios/NAME`: a course written anywhere can extend the
+    installed paper.toml), else an error naming both."""
+    relative = path.parent / base
+    if relative.is_file():
+        return relative
+    name = Path(base).as_posix().removesuffix(".toml")
+    bundled = CONFIG_DIR / f"{name}.toml"
+    if not Path(base).is_absolute() and bundled.is_file():
+        return bundled
+    raise ConfigError(f"{path}: extends {base!r} not found (no file {relative}, nor a bundled "
+                      f"config of that name; bundled: {', '.join(bundled_configs())})")
 
 
 def _merge(base: dict, top: dict) -> dict:

@@ -13,6 +13,10 @@ Runs go to local processes (`--workers`, default every core) or to a Dask cluste
 (`--scheduler`, the optional `cluster` extra). Resumable: a row already in results.jsonl (same
 scenario, variant, seed) is not run again. At the end OUT/results.md holds a table (one line per
 scenario and variant) and OUT/figures.png the figures across seeds.
+
+Every row is judged (evidence/expectations.py): `expect` (the scenario's expect.behaviour),
+`expect_met` (true, false, or null without an expectation) with `expect_why`, and `failure`
+(null, or the failure's class); results.md counts both.
 """
 from __future__ import annotations
 
@@ -27,10 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import GuideRefused
+from ..evidence.expectations import FAILURES, expect_met, failure
 from ..evidence.stats import percentiles
 from ..settings import ConfigError, load_config
 
-ROW_KEYS = ("reached_goal", "final_distance_m", "collided", "collisions", "min_clearance_m",
+ROW_KEYS = ("reached_goal", "final_distance_m", "final_speed_m_s", "collided", "collisions", "min_clearance_m",
             "max_altitude_m", "flight_time_s", "cycles", "plan_ms", "ess", "roughness",
             "saturated_fraction", "energy_vs_hover", "ground_fraction")
 REALTIME_KEYS = ("overruns", "samples_used", "loop_jitter_ms")   # only real time has them
@@ -90,16 +96,26 @@ def run_job(job: dict) -> dict:
     else:
         figures = _run_in_process(job, overrides)
     return {"scenario": job["scenario"], "variant": job["variant"], "seed": job["seed"],
-            **figures, "host": socket.gethostname(), "pid": os.getpid(),
-            "wall_s": round(time.perf_counter() - t0, 2)}
+            **figures, **verdict(job.get("expect", ""), figures), "host": socket.gethostname(),
+            "pid": os.getpid(), "wall_s": round(time.perf_counter() - t0, 2)}
+
+
+def verdict(behaviour: str, figures: dict) -> dict:
+    """A row's judgement: the expectation, whether it was met and why not, the failure class."""
+    met, why = expect_met(behaviour, figures)
+    return {"expect": behaviour, "expect_met": met, "expect_why": why, "failure": failure(figures)}
 
 
 def _run_in_process(job, overrides) -> dict:
     from .harness import run_closed_loop
     cfg = load_config(job["config"], overrides)
-    r = run_closed_loop(cfg, seed=job["seed"])
+    try:
+        r = run_closed_loop(cfg, seed=job["seed"])
+    except GuideRefused as exc:   # as `twdrone sim` reports it (exit 1, nothing flown)
+        return {"error": f"GuideRefused: {exc}", "refused": True, "reached_goal": False}
     plan = np.asarray(r.plan_ms)
     return {"reached_goal": r.reached_goal, "final_distance_m": r.final_distance,
+            "final_speed_m_s": r.final_speed,
             "collided": r.collisions > 0, "collisions": r.collisions,
             "min_clearance_m": r.min_clearance, "max_altitude_m": r.max_altitude,
             "flight_time_s": r.flight_time, "cycles": r.cycles,
@@ -119,7 +135,9 @@ def _run_mavlink(job, overrides) -> dict:
     except subprocess.TimeoutExpired:
         return {"error": f"twdrone sim ran past {RUN_TIMEOUT_S} s and was stopped"}
     if proc.returncode != 0:
-        return {"error": (proc.stderr.strip().splitlines() or [f"exit {proc.returncode}"])[-1]}
+        why = (proc.stderr.strip().splitlines() or [f"exit {proc.returncode}"])[-1]
+        return {"error": why, "reached_goal": False,
+                **({"refused": True} if why.startswith("GuideRefused") else {})}
     s = json.loads((out / "summary.json").read_text())
     return {**{k: s[k] for k in (*ROW_KEYS, *REALTIME_KEYS) if k in s},
             "log_bytes": s["log"]["bytes"], "duration_s": s["duration_s"]}
@@ -133,11 +151,13 @@ def jobs_for(args) -> list[dict]:
         from ..settings import DEFAULT_CONFIG
         configs = [DEFAULT_CONFIG]
     variants = args.variant or [("defaults", [])]
+    expect = {}
     for c in configs:  # a bad config is an error before anything runs
-        for _, ov in variants:
-            load_config(c, [*args.overrides, *ov])
+        for name, ov in variants:
+            expect[c, name] = load_config(c, [*args.overrides, *ov]).expect.behaviour
     return [{"config": str(c.resolve()), "scenario": c.stem, "variant": name, "seed": seed,
              "overrides": [*args.overrides, *ov], "mavlink": args.mavlink,
+             "expect": expect[c, name],
              "realtime": args.realtime,
              "out": str(Path(args.out).resolve())}
             for c in configs for name, ov in variants for seed in args.seeds]
@@ -206,7 +226,11 @@ def markdown(rows: list[dict]) -> str:
     for r in rows:
         groups.setdefault((r["scenario"], r["variant"]), []).append(flat(r))
     head = "| scenario | variant | " + " | ".join(label for _, label in TABLE) + " |"
-    lines = [head, "|" + "---|" * (len(TABLE) + 2)]
+    head += " expect met | failures |"
+    lines = [head, "|" + "---|" * (len(TABLE) + 4)]
+    judged: dict = {}
+    for r in rows:
+        judged.setdefault((r["scenario"], r["variant"]), []).append(r)
     for (sc, var), fs in groups.items():
         n = len(fs)
         cells = [f"{sum(f['success'] for f in fs)}/{n}",
@@ -214,8 +238,12 @@ def markdown(rows: list[dict]) -> str:
         for key, _ in TABLE[2:]:
             vals = [f[key] for f in fs if key in f]
             cells.append(f"{np.median(vals):.3g}" if vals else "-")
+        cells += [expect_cell(judged[sc, var]), failures_cell(judged[sc, var])]
         lines.append(f"| {sc} | {var} | " + " | ".join(cells) + " |")
-    text = "\n".join(lines) + "\n\nCells: successes and collisions over seeds; medians elsewhere.\n"
+    text = "\n".join(lines) + ("\n\nCells: successes and collisions over seeds; medians elsewhere; "
+                               "expect met: of the runs whose scenario has an `[expect]` (- none, "
+                               "or rows older than the check); failures: their classes.\n")
+    text += totals(rows)
     realtime = [r for r in rows if "overruns" in r]
     if realtime:   # real time: the overruns over all runs, the worst run, the samples used
         over, cycles = sum(r["overruns"] for r in realtime), sum(r["cycles"] for r in realtime)
@@ -226,6 +254,29 @@ def markdown(rows: list[dict]) -> str:
                  + (f"; samples used per cycle, median of the runs' medians {np.median(used):.0f}"
                     if used else "") + ".\n")
     return text
+
+
+def expect_cell(rows: list[dict]) -> str:
+    judged = [r["expect_met"] for r in rows if r.get("expect_met") is not None]
+    return f"{sum(judged)}/{len(judged)}" if judged else "-"
+
+
+def failures_cell(rows: list[dict]) -> str:
+    """'stuck 2, collided 1' (the classes of FAILURES that occur), '-' for none."""
+    counts = [(c, sum(r.get("failure") == c for r in rows)) for c in FAILURES]
+    return ", ".join(f"{c} {k}" for c, k in counts if k) or "-"
+
+
+def totals(rows: list[dict]) -> str:
+    """The sweep's success rate, expectations met and failure classes over all its rows (only
+    for rows that carry the verdict)."""
+    judged = [r for r in rows if "failure" in r]
+    if not judged:
+        return ""
+    ok = sum(r["failure"] is None for r in judged)
+    return (f"\nAll {len(judged)} runs: {ok}/{len(judged)} succeeded "
+            f"({100.0 * ok / len(judged):.0f} %); expectations met {expect_cell(judged)}; "
+            f"failures: {failures_cell(judged)}.\n")
 
 
 def figures(rows: list[dict], path: Path):
