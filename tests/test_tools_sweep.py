@@ -92,3 +92,18 @@ def test_local_workers_share_the_cores_unless_threads_are_set():
     assert share_cores(jobs[:1], workers=3, cpus=16)[0]["overrides"] == ["planner.threads=5"]
     assert share_cores(jobs[:1], workers=8, cpus=2)[0]["overrides"] == ["planner.threads=1"]
     assert jobs[0]["overrides"] == []   # the caller's jobs are not changed
+
+
+def test_a_refused_course_is_a_row_classified_not_a_crash(tmp_path):
+    """In process the harness raises GuideRefused (nothing flown): the row says so, is classified
+    and fails the expectation; the sweep goes on."""
+    args = build_parser().parse_args(["sweep", "--config", "tests/data/enclosed_goal.toml",
+                                      "--config", "config/scenarios/posts.toml", "--seeds", "0",
+                                      *SMALL, "--workers", "1", "--out", str(tmp_path)])
+    assert main_sweep(args) == 0
+    refused, posts = read_rows(tmp_path / "results.jsonl")
+    assert refused["error"].startswith("GuideRefused") and refused["refused"] is True
+    assert refused["failure"] == "no path found" and refused["reached_goal"] is False
+    assert posts["expect"] == "drive" and posts["expect_met"] is False   # 0.4 s: not there yet
+    assert posts["failure"] in ("stuck", "timed out") and "final_speed_m_s" in posts
+    assert "no path found 1" in (tmp_path / "results.md").read_text()

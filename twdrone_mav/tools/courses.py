@@ -8,7 +8,7 @@ duration, the obstacles and `[expect]`; `twdrone sim --config FILE` flies one, `
 --scenarios DIR` all of them. Course i is of kind KINDS[i % len(KINDS)]:
 
 - posts:      2-12 vertical posts (infinite) scattered about the start-goal line;
-- wall:       a row of posts 0.3 m apart (no passage between them) across the line, 16 m long,
+- wall:       a row of posts 0.3 m apart (no passage between them) across the line, 16 m long about it,
               its only opening (post centres 1.2 m apart) anywhere within +-4 m of the line;
 - bars_over:  1-2 lying bars across the line low enough that their inflated region reaches the
               ground (fly over), and 0-3 posts;
@@ -91,9 +91,9 @@ def draw(kind: str, rng, max_altitude: float):
     elif kind == "wall":
         frac = rng.uniform(1.5, length - 1.5) / length if length > 3.0 else 0.5
         opening = rng.uniform(-OPENING_RANGE_M, OPENING_RANGE_M)
-        for off in np.arange(-WALL_HALF_LENGTH_M, WALL_HALF_LENGTH_M + 1e-9, WALL_SPACING_M):
-            if abs(off - opening) >= WALL_OPENING_M / 2:
-                obs.append(_post(*line.at(frac, off), 0.05))
+        below = np.arange(opening - WALL_OPENING_M / 2, -WALL_HALF_LENGTH_M - 1e-9, -WALL_SPACING_M)
+        above = np.arange(opening + WALL_OPENING_M / 2, WALL_HALF_LENGTH_M + 1e-9, WALL_SPACING_M)
+        obs = [_post(*line.at(frac, off), 0.05) for off in (*below[::-1], *above)]
     elif kind == "bars_over":
         fracs = [rng.uniform(0.3, 0.7)] if rng.random() < 0.5 else [rng.uniform(0.2, 0.4),
                                                                     rng.uniform(0.6, 0.8)]
