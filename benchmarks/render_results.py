@@ -20,7 +20,8 @@ RESULTS = REPO / "benchmarks" / "results"
 NOTES = REPO / "docs" / "results_notes.md"
 OUT = REPO / "docs" / "results.md"
 sys.path.insert(0, str(REPO))
-from twdrone_mav.tools.sweep import markdown as sweep_markdown  # noqa: E402
+from twdrone_mav.settings import load_config  # noqa: E402
+from twdrone_mav.tools.sweep import markdown as sweep_markdown, verdict  # noqa: E402
 from robustness import summarise as robustness_markdown  # noqa: E402
 
 PROVENANCE = json.loads((RESULTS / "PROVENANCE.json").read_text())
@@ -59,8 +60,17 @@ def provenances(*names):
     return "\n\n".join(provenance(n) for n in names)
 
 
+def judged(row):
+    """A row with its verdict: rows older than the check are judged now against their library
+    scenario's [expect] (config/scenarios/NAME.toml; a scenario not there has none)."""
+    if "failure" in row:
+        return row
+    path = REPO / "config" / "scenarios" / f"{row['scenario']}.toml"
+    return {**row, **verdict(load_config(path).expect.behaviour if path.is_file() else "", row)}
+
+
 def sweep(*names):
-    rows = [r for n in names for r in rows_of(n)]
+    rows = [judged(r) for n in names for r in rows_of(n)]
     return provenances(*names) + "\n\n" + sweep_markdown(rows).rstrip()
 
 

@@ -270,9 +270,8 @@ EXPECTED_BEHAVIOURS = ("", "drive", "fly")
 
 @dataclass(frozen=True)
 class Expect:
-    """What a scenario is for (config/scenarios/*.toml): a label for whoever reads the scenario
-    and its results. It is validated and nothing else: the run, the sweeps and the benchmarks
-    ignore it (tests/test_planner_sampling_and_library.py checks that every scenario carries one).
+    """What a scenario is for (config/scenarios/*.toml, `twdrone courses`): the run ignores it;
+    every sweep row is judged against it (evidence/expectations.py: expect_met, expect_why).
 
     behaviour: "drive" (the ground path is open), "fly" (something must be flown over), or ""
     (no expectation).
