@@ -45,6 +45,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds of control cycles (default: scenario.duration of the config)")
     _add_live_argument(p)
 
+    p = sub.add_parser("check", help="preflight report of a vehicle: exit 0 and \"ready\" only when it is")
+    add_config_arguments(p)
+    p.add_argument("--connect", required=True, help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or /dev/tty*:BAUD")
+    p.add_argument("--window", type=float, default=1.0, metavar="S",
+                   help="seconds of telemetry counted for the rates (default 1)")
+
     p = sub.add_parser("goal", help="send a running companion a goal (world frame, z up)")
     p.add_argument("x", type=float)
     p.add_argument("y", type=float)
@@ -111,6 +117,9 @@ def main(argv=None) -> int:
         if args.command == "run":
             from .control.session import main_run
             return main_run(args)
+        if args.command == "check":
+            from .tools.check import main_check
+            return main_check(args)
         if args.command == "goal":
             from .tools.goal import main_goal
             return main_goal(args)
@@ -131,15 +140,15 @@ def main(argv=None) -> int:
             return main_identify(args)
     except ConfigError as exc:
         print(f"ConfigError: {exc}", file=sys.stderr)
-        return 1
+        return 2 if args.command == "check" else 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # a clean one-line error for the project's own error types
-        from .errors import TwdroneError
+        from .errors import LinkError, LinkTimeout, TwdroneError
         if isinstance(exc, TwdroneError):
             print(f"{type(exc).__name__}: {exc}", file=sys.stderr)
-            return 1
+            return 2 if args.command == "check" and type(exc) is not LinkTimeout and isinstance(exc, LinkError) else 1
         raise
     return 2
 

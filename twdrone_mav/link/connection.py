@@ -8,6 +8,7 @@
     action.py      arm, disarm, mode switches, land_and_disarm
     offboard.py    start_offboard, the attitude and torque setpoints
     params.py      PARAM_REQUEST_READ / PARAM_SET; the parameter check before arming
+    probe.py       message rates, last SYS_STATUS / AUTOPILOT_VERSION, TIMESYNC (preflight)
     gcs.py         goal requests in, goal report and status texts out
     dialect.py     every PX4 / ArduPilot / SITL difference;  encoding.py  PX4's wire encodings
 
@@ -27,6 +28,7 @@ from .dialect import dialect_for
 from .gcs import POSITION_ONLY, GroundStation  # noqa: F401 - POSITION_ONLY: tools/goal.py imports it here
 from .offboard import Offboard
 from .params import Parameters
+from .probe import Probe
 from .telemetry import StateSample, Telemetry, VehicleStatus
 from .transport import DEFAULT_SERIAL_BAUD, RawTap, Transport, parse_connection  # noqa: F401
 
@@ -49,6 +51,7 @@ class Link:
         self.offboard = Offboard(self.transport, self.action, vehicle_cfg)
         self.params = Parameters(self.transport, self.dialect)
         self.gcs = GroundStation(self.transport)
+        self.probe = Probe(self.transport)      # last: it wraps the handlers above (preflight)
 
     # ---------------------------------------------------------------- lifecycle
 

@@ -56,10 +56,14 @@ class Parameters:
         link.configure_autopilot allows, else VehicleRefused naming each one and its value.
         Returns what was changed, in words."""
         t = self._t
-        setting = t.cfg.configure_autopilot
-        configure = self._dialect.configure_by_default if setting == "auto" else bool(setting)
-        return check(self._dialect.rules, self.read_param, self.set_param, configure,
+        return check(self._dialect.rules, self.read_param, self.set_param, self.configures(),
                      f"vehicle {t.sysid} on {t.url}")
+
+    def configures(self) -> bool:
+        """Whether prepare_autopilot() sets a wrong parameter (link.configure_autopilot, "auto":
+        the dialect's default) rather than refusing."""
+        setting = self._t.cfg.configure_autopilot
+        return self._dialect.configure_by_default if setting == "auto" else bool(setting)
 
     def _exchange(self, name: str, send, timeout: float, retries: int):
         """Send (and resend) until a PARAM_VALUE for name arrives; (value, type) or None."""
