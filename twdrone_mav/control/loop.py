@@ -22,6 +22,8 @@ read by the link's own thread and logging runs on the logger's thread, so a cycl
   switches back to that mode while armed; it then plans afresh (warm start reset, the reference
   re-timed from where the vehicle is to the goal: a `resume` event, replayed).
 - A stop() (Ctrl-C) before the vehicle is armed returns without arming it.
+- Preflight (`twdrone run`, preflight.py): before the parameters are set and the vehicle armed,
+  the checks of `twdrone check`; any FAIL refuses (VehicleRefused), nothing is armed.
 - output = "torque": the companion closes the attitude loop: at link.torque_rate_hz in its own
   thread in real time, or per SITL step in lockstep.
 - Goals at run time (goals.py): each planned cycle first takes the goal requests the link queued;
@@ -93,7 +95,8 @@ class CompanionLoop:
     """
 
     def __init__(self, cfg, link, *, lockstep: bool, seed: int | None = None, logger=None,
-                 status=None, duration: float | None = None, land_at_end: bool = True):
+                 status=None, duration: float | None = None, land_at_end: bool = True,
+                 preflight=None):
         self.cfg = cfg
         self.link = link
         self.lockstep = lockstep
@@ -101,6 +104,7 @@ class CompanionLoop:
         self.status = status
         self.duration = cfg.scenario.duration if duration is None else duration
         self.land_at_end = land_at_end
+        self.preflight = preflight   # preflight(link) before arming; raises VehicleRefused
         # real time on planner.realtime_threads: a parallel step waits for its slowest thread, on
         # a shared machine for a core that another process holds (docs/results.md, "Real time under load")
         realtime_threads = None if lockstep else (cfg.planner.realtime_threads or None)
@@ -157,6 +161,8 @@ class CompanionLoop:
         if self._stop.is_set():  # stopped (Ctrl-C) while connecting: never arm
             res.stopped_by = "stopped"
             return res
+        if self.preflight is not None:   # `twdrone run`: the checks of `twdrone check`
+            self.preflight(self.link)
         for change in self.link.prepare_autopilot():  # auto-disarm would stop a driving vehicle
             print(f"twdrone: autopilot parameter {change}", file=sys.stderr)
         att_thread = None

@@ -20,13 +20,14 @@ from ..evidence.writer import McapLogger
 from ..evidence.record import CycleRecord
 from ..link.connection import Link
 from ..settings import load_config
+from . import preflight
 from .loop import CompanionLoop
 from .summary import RunTally, make_summary
 
 
 def main_run(args) -> int:
     """`twdrone run --connect URL`: the loop against any vehicle (real time)."""
-    summary, out = run_session(args, connect=args.connect, lockstep=False)
+    summary, out = run_session(args, connect=args.connect, lockstep=False, preflight=True)
     print_summary(summary, out)
     return 0  # the run completed (also when stopped by Ctrl-C): summary.json says how
 
@@ -42,11 +43,11 @@ def load_run_config(args, connect: str | None = None):
 
 def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
                 land_at_end: bool = True, write_figures: bool = True,
-                out: Path | None = None) -> tuple[dict, Path]:
+                out: Path | None = None, preflight: bool = False) -> tuple[dict, Path]:
     """Run the loop; returns (summary, out_dir). truth_reader() -> the SITL's truth dict or None.
     out: the output folder (default --out, else the config's log.dir). The summary comes from
     the cycle records as the loop makes them (summary.RunTally), not from the log, which may
-    have dropped some."""
+    have dropped some. preflight: run preflight.py's checks before arming (`twdrone run`)."""
     cfg = cfg or load_run_config(args, connect)
     # the live view's address is checked before anything starts; it is served from link.open() on
     live = LiveView(args.live, cfg) if getattr(args, "live", None) else None
@@ -63,7 +64,8 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     publish = (lambda record: live.publish(record.to_dict())) if live is not None else None
     loop = CompanionLoop(cfg, link, lockstep=lockstep, logger=logger,
                          status=per_cycle(status, tally.add, publish),
-                         duration=getattr(args, "duration", None), land_at_end=land_at_end)
+                         duration=getattr(args, "duration", None), land_at_end=land_at_end,
+                         preflight=_preflight(cfg) if preflight else None)
     refused = loop.refusal()
     if refused is not None:   # before the link opens: nothing is sent, the vehicle never arms
         link.close()
@@ -98,6 +100,12 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
         from ..evidence.plots import write_plots
         summary["plots"] = write_plots(read_cycles(log_path), cfg, out)
     return summary, out
+
+
+def _preflight(cfg):
+    """The loop's check before arming: `twdrone check`'s, its WARN lines on stderr."""
+    return lambda link: preflight.require_ready(
+        link, cfg, report=lambda line: print(f"twdrone: preflight {line}", file=sys.stderr))
 
 
 def refused_summary(cfg, guide: dict, log_stats) -> dict:
