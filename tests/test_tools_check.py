@@ -1,0 +1,231 @@
+"""`twdrone check` (tools/check.py, control/preflight.py): each check's evaluation from facts, and
+the command end to end against the bundled SITL (a thread here, the CLI a child process); and
+`twdrone run` refusing in the same words."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+import twdrone_mav.sitl.server as server_mod  # MAVLink 2 before pymavlink is imported
+from twdrone_mav.control import preflight
+from twdrone_mav.control.preflight import FAIL, OK, WARN, Facts, evaluate, verdict
+from twdrone_mav.errors import VehicleRefused
+from twdrone_mav.link.dialect import PX4_RULES
+from twdrone_mav.link.probe import TimeSync
+from twdrone_mav.settings import load_config
+
+from helpers.childenv import untraced_env
+from helpers.mavlink_peers import QUICK, Client, Sitl, udpout
+from helpers.ports import free_udp_port
+
+mavlink = server_mod.mavlink
+REPO = Path(__file__).resolve().parent.parent
+CLI = [sys.executable, "-m", "twdrone_mav.cli"]
+SENSORS = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+
+GOOD = Facts(
+    who="vehicle 1 on udpout:127.0.0.1:14540", heartbeat_timeout=5.0, heartbeat_s=0.1,
+    autopilot_setting="px4", autopilot=mavlink.MAV_AUTOPILOT_PX4, version=(1, 14, 0),
+    rules=PX4_RULES, params={"COM_DISARM_LAND": -1.0, "COM_DISARM_PRFLT": -1.0, "COM_OF_LOSS_T": 0.5},
+    configure=False, configure_setting="auto", window_s=1.0,
+    rates={"ODOMETRY": 100.0, "LOCAL_POSITION_NED": 100.0, "ATTITUDE": 100.0}, dt=0.02,
+    telemetry_timeout=0.2, sys_status=(SENSORS | PREARM, SENSORS | PREARM, SENSORS | PREARM),
+    battery=(12.3, 80.0), armed=False, mode="POSCTL", landed_state=1,
+    signing={"signs": True, "key_file": "k.key", "rejected": 0}, timesync=TimeSync(0.002, 0.0))
+
+
+def only(facts, what):
+    items = [i for i in evaluate(facts) if i.what == what]
+    assert len(items) == 1, items
+    return items[0]
+
+
+def levels(facts):
+    return [i.level for i in evaluate(facts)]
+
+
+# -- evaluation, from facts ------------------------------------------------------------------
+def test_everything_right_is_ready_and_every_check_is_there():
+    items = evaluate(GOOD)
+    assert {i.level for i in items} == {OK} and verdict(items) == "ready"
+    assert [i.what for i in items] == ["heartbeat", "autopilot", "parameter", "parameter", "parameter",
+                                       "telemetry", "estimator", "battery", "vehicle", "signing", "clock"]
+
+
+def test_no_heartbeat_is_one_fail_and_nothing_else_checked():
+    items = evaluate(Facts("vehicle 1 on udpout:127.0.0.1:9", 2.0, None))
+    assert [i.level for i in items] == [FAIL] and "no HEARTBEAT from vehicle 1" in items[0].text
+    assert verdict(items) == "not ready: 1 problem"
+
+
+def test_a_wrong_parameter_fails_with_its_fix_or_warns_when_run_sets_it():
+    wrong = replace(GOOD, params={**GOOD.params, "COM_DISARM_LAND": 2.0})
+    bad = [i for i in evaluate(wrong) if i.level != OK]
+    assert len(bad) == 1 and bad[0].level == FAIL
+    assert bad[0].text.startswith("COM_DISARM_LAND = 2: PX4 disarms")
+    assert "set COM_DISARM_LAND = -1" in bad[0].text and "link.configure_autopilot = true" in bad[0].text
+    warned = [i for i in evaluate(replace(wrong, configure=True)) if i.level != OK]
+    assert [i.level for i in warned] == [WARN] and "will be set to -1 by twdrone run" in warned[0].text
+    assert verdict(evaluate(replace(wrong, configure=True))) == "ready"
+    unread = replace(GOOD, params={"COM_DISARM_LAND": -1.0, "COM_DISARM_PRFLT": -1.0})
+    assert [i.text for i in evaluate(unread) if i.level == FAIL] == [
+        "COM_OF_LOSS_T could not be read (no PARAM_VALUE), so auto-disarm and setpoint-loss "
+        "settings cannot be checked"]
+    loss = replace(GOOD, params={**GOOD.params, "COM_OF_LOSS_T": 5.0}, configure=True)
+    assert "will be set to 0.5" in [i for i in evaluate(loss) if i.level == WARN][0].text
+
+
+@pytest.mark.parametrize("rates, level", [
+    ({"ODOMETRY": 100.0}, OK),
+    ({"LOCAL_POSITION_NED": 60.0, "ATTITUDE_QUATERNION": 50.0}, OK),     # the parts: the slower
+    ({"LOCAL_POSITION_NED": 100.0, "ATTITUDE": 20.0}, WARN),             # < 1 / planner.dt
+    ({"LOCAL_POSITION_NED": 100.0}, FAIL),                               # no attitude: no state
+    ({"ODOMETRY": 4.0}, FAIL),                                           # < 1 / telemetry_timeout
+    ({}, FAIL)])
+def test_telemetry_rate_against_what_the_loop_needs(rates, level):
+    item = only(replace(GOOD, rates=rates), "telemetry")
+    assert item.level == level, item
+    if level == FAIL:
+        assert "link.telemetry_timeout = 0.2 s" in item.text
+
+
+def test_estimator_health_from_sys_status():
+    gyro = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    sick = replace(GOOD, sys_status=(SENSORS | PREARM, SENSORS | PREARM, (SENSORS & ~gyro) | PREARM))
+    item = only(sick, "estimator")
+    assert item.level == FAIL and "3D_GYRO" in item.text and "3D_ACCEL" not in item.text
+    disabled = replace(GOOD, sys_status=(SENSORS | PREARM, (SENSORS & ~gyro) | PREARM, PREARM))
+    assert only(disabled, "estimator").level == FAIL            # accel enabled and unhealthy
+    prearm = replace(GOOD, sys_status=(SENSORS | PREARM, SENSORS | PREARM, SENSORS))
+    assert only(prearm, "estimator").level == WARN and "pre-arm" in only(prearm, "estimator").text
+    assert only(replace(GOOD, sys_status=None), "estimator").level == WARN
+
+
+@pytest.mark.parametrize("battery, level, said", [
+    (None, WARN, "not reported"), ((None, None), WARN, "not reported"),
+    ((12.3, 80.0), OK, "12.30 V, 80 %"), ((11.1, None), OK, "11.10 V"),
+    ((10.5, 12.0), FAIL, "below 20 %")])
+def test_battery(battery, level, said):
+    item = only(replace(GOOD, battery=battery), "battery")
+    assert item.level == level and said in item.text
+
+
+def test_battery_from_sys_status_fields():
+    class Ss:
+        voltage_battery, battery_remaining = 0xFFFF, -1      # what the SITL sends: no battery
+    assert preflight._battery(Ss) == (None, None)
+    Ss.voltage_battery, Ss.battery_remaining = 12345, 55
+    assert preflight._battery(Ss) == (12.345, 55.0)
+
+
+def test_armed_autopilot_signing_and_clock():
+    assert only(replace(GOOD, armed=True), "vehicle").level == FAIL
+    mismatch = only(replace(GOOD, autopilot_setting="ardupilot"), "autopilot")
+    assert mismatch.level == FAIL and "link.autopilot = 'ardupilot'" in mismatch.text
+    assert only(replace(GOOD, version=None), "autopilot").level == WARN
+    assert only(replace(GOOD, signing={"signs": False}), "signing").level == WARN
+    assert only(replace(GOOD, signing={"signs": True, "key_file": "k", "rejected": 3}), "signing").level == WARN
+    assert only(replace(GOOD, timesync=None), "clock").level == WARN
+    assert only(replace(GOOD, timesync=TimeSync(0.05, 1.0)), "clock").level == WARN   # > planner.dt
+    assert "+1.000 s" in only(replace(GOOD, timesync=TimeSync(0.001, 1.0)), "clock").text
+    assert verdict(evaluate(replace(GOOD, armed=True, battery=(10.0, 5.0)))) == "not ready: 2 problems"
+
+
+def test_require_ready_refuses_in_the_words_of_the_check(monkeypatch):
+    facts = replace(GOOD, armed=True, params={**GOOD.params, "COM_DISARM_LAND": 2.0})
+    monkeypatch.setattr(preflight, "gather", lambda link, cfg, **kw: facts)
+    told = []
+    with pytest.raises(VehicleRefused) as info:
+        preflight.require_ready(None, None, report=told.append)
+    msg = str(info.value)
+    assert msg.startswith("refusing to arm vehicle 1 on udpout:127.0.0.1:14540: not ready: 2 problems: ")
+    for item in evaluate(facts):
+        assert (f"{item.what}: {item.text}" in msg) == (item.level == FAIL)
+    monkeypatch.setattr(preflight, "gather", lambda link, cfg, **kw: replace(GOOD, signing={}))
+    assert len(preflight.require_ready(None, None, report=told.append)) == 11
+    assert told == ["WARN  signing: the link is not signed: anyone on it can command the vehicle "
+                    "(link.signing_key_file, the same key on both ends)"]
+
+
+# -- end to end, against the bundled SITL ------------------------------------------------------
+def twdrone(*args, timeout=120):
+    return subprocess.run([*CLI, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout,
+                          env=untraced_env())
+
+
+@pytest.fixture
+def sitl():
+    """The SITL on two links: 0 for the command under test, 1 for a GCS."""
+    s = Sitl(load_config(), listen=("udpin:127.0.0.1:0", "udpin:127.0.0.1:0"))
+    yield s
+    s.stop()
+
+
+def test_check_against_the_bundled_sitl_is_ready(sitl):
+    proc = twdrone("check", "--connect", udpout(sitl.port()))
+    lines = proc.stdout.strip().splitlines()
+    assert proc.returncode == 0 and lines[-1] == "ready", proc.stdout + proc.stderr[-2000:]
+    text = proc.stdout
+    assert "OK    autopilot: PX4 1.14.0" in text and "OK    estimator" in text
+    assert "WARN  parameter: COM_DISARM_LAND = 2" in text and "will be set to -1 by twdrone run" in text
+    assert "WARN  battery: not reported" in text and "OK    clock: TIMESYNC round trip" in text
+    assert "OK    vehicle: disarmed, mode MANUAL, on the ground" in text
+    assert "OK    telemetry: state" in text
+    assert sitl.server.vehicle.counters["arms"] == 0 and sitl.server.vehicle.params["COM_DISARM_LAND"] == 2.0
+
+
+def test_com_disarm_land_2_is_named_with_its_fix_by_check_and_run(sitl, tmp_path):
+    gcs = Client(udpout(sitl.port(1)), waits=QUICK)
+    try:            # only COM_DISARM_LAND wrong, as a GCS left it
+        assert gcs.param_set("COM_DISARM_PRFLT", -1.0).param_value == -1.0
+        assert gcs.param_set("COM_DISARM_LAND", 2.0).param_value == 2.0
+    finally:
+        gcs.close()
+    url, off = udpout(sitl.port()), ("--set", "link.configure_autopilot=false")
+    proc = twdrone("check", "--connect", url, *off)
+    assert proc.returncode == 1, proc.stdout + proc.stderr[-2000:]
+    lines = proc.stdout.strip().splitlines()
+    assert lines[-1] == "not ready: 1 problem"
+    (fail,) = [line for line in lines if line.startswith("FAIL")]
+    assert fail.startswith("FAIL  parameter: COM_DISARM_LAND = 2: ") and "set COM_DISARM_LAND = -1" in fail
+    run = twdrone("run", "--connect", url, "--quiet", "--out", str(tmp_path), *off, timeout=240)
+    assert run.returncode == 1, run.stderr[-2000:]
+    refusal = run.stderr.strip().splitlines()[-1]
+    assert refusal.startswith("VehicleRefused: refusing to arm vehicle 1 on ") and "not ready: 1 problem" in refusal
+    assert fail[len("FAIL  "):] in refusal            # the same words
+    assert sitl.server.vehicle.counters["arms"] == 0
+
+
+def test_an_armed_vehicle_is_not_ready(sitl):
+    gcs = Client(udpout(sitl.port(1)), waits=QUICK)
+    try:
+        gcs.param_set("COM_DISARM_PRFLT", -1.0)        # stays armed on the ground
+        assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0) == mavlink.MAV_RESULT_ACCEPTED
+        proc = twdrone("check", "--connect", udpout(sitl.port()))
+    finally:
+        gcs.close()
+    assert proc.returncode == 1, proc.stdout + proc.stderr[-2000:]
+    assert "FAIL  vehicle: already armed" in proc.stdout
+
+
+def test_no_heartbeat_fails_within_the_heartbeat_timeout():
+    proc = twdrone("check", "--connect", f"udpout:127.0.0.1:{free_udp_port()}",
+                   "--set", "link.heartbeat_timeout=1", timeout=60)
+    lines = proc.stdout.strip().splitlines()
+    assert proc.returncode == 1 and lines[-1] == "not ready: 1 problem", proc.stdout + proc.stderr
+    assert lines[0].startswith("FAIL  heartbeat: no HEARTBEAT from vehicle 1 on udpout:127.0.0.1:")
+    assert "within 1 s" in lines[0]
+
+
+@pytest.mark.parametrize("args, named", [
+    (("--connect", "udp:127.0.0.1:14540"), "LinkError: unsupported connection URL 'udp:127.0.0.1:14540'"),
+    (("--connect", "udpout:127.0.0.1:14540", "--set", "link.bogus=1"), "ConfigError: unknown key 'link.bogus'"),
+    (("--connect", "udpout:127.0.0.1:14540", "--window", "0"), "ConfigError: --window must be > 0 s")])
+def test_a_bad_url_or_config_is_exit_2_naming_it(args, named):
+    proc = twdrone("check", *args, timeout=60)
+    assert proc.returncode == 2 and proc.stderr.strip().splitlines()[-1].startswith(named), proc.stderr
