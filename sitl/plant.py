@@ -163,6 +163,7 @@ class Plant:
         self.flight_time = 0.0
         self.ground_time = 0.0
         self.effects = effects
+        self.thrust = 0.0
         self._check_obstacles()
         if effects is not None:
             effects.start(self)
@@ -174,6 +175,7 @@ class Plant:
         f_ext = _NO_FORCE
         if self.effects is not None:
             f, tau, f_ext = self.effects.forces(self, f, tau)
+        self.thrust = f   # what the rotors delivered over this step (the battery's load)
         was_ground = self.on_ground
         self.x, self.on_ground, touched, _ = plant_step(
             self.x, self.on_ground, f, tau, self.m, self.g, self.J, self.e, self.dt, self.rest_speed,

@@ -50,6 +50,31 @@ class Px4Attitude:
 
 
 @dataclass(frozen=True)
+class Battery:
+    """The SITL's battery (sitl/battery.py): it reports over MAVLink, it never changes the plant.
+    Defaults: a 3S 2200 mAh LiPo and four 5-inch rotors."""
+    enabled: bool = True
+    capacity_ah: float = 2.2
+    cells: int = 3
+    r_internal_ohm: float = 0.03       # the pack's, ohm
+    figure_of_merit: float = 0.6       # rotor's ideal / actual power
+    rotor_radius_m: float = 0.0635     # 5-inch propellers
+    rotor_count: int = 4
+    avionics_w: float = 5.0            # autopilot, companion, radios
+    initial_soc: float = 1.0           # state of charge at start, 0..1
+
+    def check(self):
+        positive(self, "sitl.battery", "capacity_ah", "figure_of_merit", "rotor_radius_m")
+        in_range("sitl.battery.cells", self.cells, 1, 14)
+        in_range("sitl.battery.rotor_count", self.rotor_count, 1, 16)
+        in_range("sitl.battery.figure_of_merit", self.figure_of_merit, 0.05, 1.0)
+        in_range("sitl.battery.initial_soc", self.initial_soc, 0.0, 1.0)
+        for name in ("r_internal_ohm", "avionics_w"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"sitl.battery.{name} must be >= 0 (got {getattr(self, name)})")
+
+
+@dataclass(frozen=True)
 class Sitl:
     plant_dt: float = 0.001
     telemetry_hz: float = 100.0
@@ -62,6 +87,7 @@ class Sitl:
     seed: int = 0                              # wind gusts and telemetry noise
     attitude_control: str = "paper"            # "paper" (attitude.* gains) or "px4" (sitl.px4)
     px4: Px4Attitude = field(default_factory=Px4Attitude)
+    battery: Battery = field(default_factory=Battery)
     motor_tau: float = 0.0                     # s, first-order lag of thrust and torque
     mass_scale: float = 1.0                    # true mass / vehicle.m
     inertia_scale: float = 1.0                 # true inertia / vehicle.J
@@ -101,13 +127,23 @@ class Sitl:
         in_range("sitl.telemetry_delay", self.telemetry_delay, 0.0, 1.0)
         in_range("sitl.rolling_resistance", self.rolling_resistance, 0.0, 1.0)
         self.px4.check()
+        self.battery.check()
 
     def resolved(self, given) -> "Sitl":
         """The profile's values for every effect key not in `given` (the keys set explicitly)."""
         values = PROFILES.get(self.profile)
         if not values:
             return self
-        return dataclasses.replace(self, **{k: v for k, v in values.items() if k not in given})
+        out = dataclasses.replace(self, **{k: v for k, v in values.items()
+                                           if k not in given and k not in SECTIONS})
+        # a profile's sub-section values apply key by key too ([sitl.battery])
+        for section in SECTIONS:
+            sub_given = given.get(section, {}) if isinstance(given.get(section), dict) else {}
+            sub_values = {k: v for k, v in values.get(section, {}).items() if k not in sub_given}
+            if sub_values:
+                out = dataclasses.replace(out, **{
+                    section: dataclasses.replace(getattr(out, section), **sub_values)})
+        return out
 
 
 # sitl.profile = "realistic": the value of each effect (docs/sitl.md gives the source of each).
@@ -128,5 +164,8 @@ REALISTIC = {
     "attitude_noise": 0.0087,      # 0.5 deg
     "rate_noise": 0.005,
     "telemetry_delay": 0.02,
+    # a pack some cycles old: more internal resistance, not quite full at take-off
+    "battery": {"r_internal_ohm": 0.05, "initial_soc": 0.95},
 }
+SECTIONS = ("battery",)   # sub-sections a profile sets key by key
 PROFILES = {"ideal": {}, "realistic": REALISTIC}

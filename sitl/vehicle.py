@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from . import position
+from .battery import Battery
 from .cascade import Px4Cascade
 from .commander import Commander
 from .effects import make_effects, true_vehicle
@@ -53,6 +54,8 @@ class Vehicle(Commander, FlightControl):
         self.plant = Plant(true_vehicle(cfg), cfg.scenario.obstacles, cfg.sitl.plant_dt, x0,
                            effects=make_effects(cfg))
         self.cascade = Px4Cascade(cfg) if cfg.sitl.attitude_control == "px4" else None
+        b = cfg.sitl.battery
+        self.battery = Battery(b, cfg.sitl.air_density) if b.enabled else None
         self.params = Params(cfg)
         self.home = self.plant.x[0:3].copy()
         self.J = np.array(veh.J, dtype=float)
@@ -143,6 +146,8 @@ class Vehicle(Commander, FlightControl):
             f, tau = self.command()
             if self.plant.step(f, tau):
                 events.extend(self._collision_events())
+            if self.battery is not None:
+                self.battery.step(self.plant.thrust, self.plant.dt)
             if self.armed:
                 events.extend(self._after_step())
         return events

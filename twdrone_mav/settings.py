@@ -18,7 +18,7 @@ from .settings_loader import (CONFIG_DIR, DEFAULT_CONFIG, MAX_EXTENDS_DEPTH,  # 
                               ConfigError, Vec3, Vec4, all_nonneg, all_positive, apply_override,
                               build, bundled_configs, in_range, positive, read_config_data,
                               resolve_config, to_plain)
-from .sitl.settings import PROFILES, REALISTIC, Px4Attitude, Sitl  # noqa: F401
+from .sitl.settings import PROFILES, REALISTIC, Battery, Px4Attitude, Sitl  # noqa: F401
 
 ON_TAKEOVER = ("exit", "wait")       # link.on_takeover (control/loop.py: the companion yields)
 PRECISIONS = ("float64", "float32")   # the rollout lanes' float type (planner.kernels.score_block)
