@@ -22,7 +22,7 @@ OCV_SOC = np.array([0.0, 0.05, 0.10, 0.15, 0.20, 0.25, 0.30, 0.35, 0.40, 0.45, 0
                     0.65, 0.70, 0.75, 0.80, 0.85, 0.90, 0.95, 1.0])
 OCV_CELL = np.array([3.27, 3.61, 3.69, 3.71, 3.73, 3.75, 3.77, 3.79, 3.80, 3.82, 3.84, 3.85, 3.87,
                      3.91, 3.95, 3.98, 4.02, 4.08, 4.11, 4.15, 4.20])
-V_EMPTY_CELL = 3.5      # V per cell that PX4's BAT1_V_EMPTY defaults to
+V_EMPTY_CELL = 3.6      # V per cell, PX4 v1.14's BAT1_V_EMPTY default
 V_CHARGED_CELL = 4.05   # V per cell, PX4's BAT1_V_CHARGED default
 
 

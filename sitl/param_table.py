@@ -12,6 +12,8 @@ from dataclasses import dataclass
 from twdrone_mav.link.encoding import PARAM_TYPE_INT32 as INT32
 from twdrone_mav.link.encoding import PARAM_TYPE_REAL32 as REAL32
 
+from .battery import V_CHARGED_CELL, V_EMPTY_CELL
+
 
 @dataclass(frozen=True)
 class Spec:
@@ -26,6 +28,7 @@ class Spec:
 def specs(cfg) -> tuple[Spec, ...]:
     """The table. SITL defaults that differ from PX4's say so in `doc`."""
     s = cfg.sitl
+    b = s.battery
     return (
         Spec("COM_DISARM_LAND", REAL32, 2.0, -1.0, 20.0,
              "s landed after a flight before auto-disarm (<= 0: off)"),
@@ -40,6 +43,16 @@ def specs(cfg) -> tuple[Spec, ...]:
         Spec("MPC_LAND_SPEED", REAL32, 0.7, 0.6, 2.0, "m/s descent rate of Land"),
         Spec("RTL_RETURN_ALT", REAL32, 3.0, 0.0, 150.0,
              "m above home that Return climbs to before flying home (PX4: 60; the arena is small)"),
+        Spec("BAT1_N_CELLS", INT32, b.cells, 0, 14, "cells in series (sitl.battery.cells; PX4: 0)"),
+        Spec("BAT1_CAPACITY", REAL32, b.capacity_ah * 1000.0, -1.0, 100000.0,
+             "mAh (sitl.battery.capacity_ah; PX4: -1, unknown)"),
+        Spec("BAT1_R_INTERNAL", REAL32, b.r_internal_ohm / b.cells, -1.0, 0.2,
+             "ohm per cell (sitl.battery.r_internal_ohm / cells; PX4: -1, estimated)"),
+        Spec("BAT1_V_EMPTY", REAL32, V_EMPTY_CELL, 2.5, 4.2, "V per cell, empty"),
+        Spec("BAT1_V_CHARGED", REAL32, V_CHARGED_CELL, 3.0, 4.5, "V per cell, full"),
+        Spec("BAT_LOW_THR", REAL32, 0.15, 0.12, 0.5, "remaining fraction: low warning"),
+        Spec("BAT_CRIT_THR", REAL32, 0.07, 0.05, 0.5, "remaining fraction: critical"),
+        Spec("BAT_EMERGEN_THR", REAL32, 0.05, 0.03, 0.5, "remaining fraction: emergency"),
         Spec("SYS_HITL", INT32, 0, -1, 2, "0: not hardware in the loop (read by MAVSDK)"),
         Spec("MAV_SYS_ID", INT32, cfg.link.system_id, 1, 250, "this vehicle's system id (read only here)"),
         Spec("SITL_TELEM_HZ", REAL32, s.telemetry_hz, 1.0, 1000.0,

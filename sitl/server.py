@@ -20,7 +20,7 @@ from . import links, services
 from .commands import CommandService
 from .mav2 import AUTOPILOT_COMPONENT, mavlink
 from .setpoints import SetpointService
-from .telemetry import (EXTENDED_SYS_STATE_HZ, HEARTBEAT_PERIOD, SIM_STREAMS, STREAM_IDS, SYS_STATUS_HZ,  # noqa: F401
+from .telemetry import (BATTERY_STATUS_HZ, EXTENDED_SYS_STATE_HZ, HEARTBEAT_PERIOD, SIM_STREAMS, STREAM_IDS, SYS_STATUS_HZ,  # noqa: F401
                         WALL_DEFAULTS, WALL_STREAMS, TelemetryService)   # (the streams: also the server's API)
 from .vehicle import Vehicle, steps_per
 
@@ -110,6 +110,8 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         self.sim_streams = Streams({name: 1.0 / EXTENDED_SYS_STATE_HZ if name == "EXTENDED_SYS_STATE"
                                     else tel for name in SIM_STREAMS})
         self.wall_streams = Streams(WALL_DEFAULTS)
+        if self.vehicle.battery is None:   # sitl.battery.enabled = false: no BATTERY_STATUS
+            self.wall_streams.set_interval("BATTERY_STATUS", None)
         self._next_heartbeat = 0.0
         self.heartbeat_period = HEARTBEAT_PERIOD   # PX4: 1 Hz unless SET_MESSAGE_INTERVAL says
         self._pacer = None  # (wall t0, plant steps at t0) while real time runs
@@ -277,6 +279,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
             "lockstep": self.lockstep,
             "params": dict(v.params.values),
             "counters": counters,
+            "battery": None if v.battery is None else v.battery.truth(),
         }
 
 

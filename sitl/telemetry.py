@@ -23,8 +23,10 @@ EARTH_RADIUS = 6378137.0         # m, for HOME_POSITION's latitude/longitude
 # the order of a lockstep set.
 SIM_STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY",
                "EXTENDED_SYS_STATE")
-WALL_STREAMS = ("SYS_STATUS", "HOME_POSITION", "SYSTEM_TIME")
-WALL_DEFAULTS = {"SYS_STATUS": 1.0 / SYS_STATUS_HZ, "HOME_POSITION": 2.0, "SYSTEM_TIME": 1.0}
+BATTERY_STATUS_HZ = 1.0
+WALL_STREAMS = ("SYS_STATUS", "HOME_POSITION", "SYSTEM_TIME", "BATTERY_STATUS")
+WALL_DEFAULTS = {"SYS_STATUS": 1.0 / SYS_STATUS_HZ, "HOME_POSITION": 2.0, "SYSTEM_TIME": 1.0,
+                 "BATTERY_STATUS": 1.0 / BATTERY_STATUS_HZ}
 STREAM_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in SIM_STREAMS + WALL_STREAMS}
 REQUESTABLE_IDS = {**STREAM_IDS, "HEARTBEAT": mavlink.MAVLINK_MSG_ID_HEARTBEAT,
                    "AUTOPILOT_VERSION": mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
@@ -47,6 +49,26 @@ _CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL
 _AUTO_FLAGS = (mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
                | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED)
 _MANUAL_FLAGS = mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+
+
+_BATTERY = mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+
+
+def _battery_fields(bat):
+    """(voltage mV, current cA, remaining %) as SYS_STATUS and BATTERY_STATUS carry them."""
+    return (min(int(round(bat.voltage * 1000)), 0xFFFE), min(int(round(bat.current * 100)), 0x7FFF),
+            int(round(bat.soc * 100)))
+
+
+def _charge_state(soc, params):
+    """MAV_BATTERY_CHARGE_STATE from PX4's BAT_LOW_THR / BAT_CRIT_THR / BAT_EMERGEN_THR."""
+    if soc <= params["BAT_EMERGEN_THR"]:
+        return mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY
+    if soc <= params["BAT_CRIT_THR"]:
+        return mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL
+    if soc <= params["BAT_LOW_THR"]:
+        return mavlink.MAV_BATTERY_CHARGE_STATE_LOW
+    return mavlink.MAV_BATTERY_CHARGE_STATE_OK
 
 
 class TelemetryService:
@@ -142,7 +164,28 @@ class TelemetryService:
         if self.vehicle.armed or self.vehicle.can_arm(self.clock()):
             health |= _PREARM
         sensors = _SYS_SENSORS | _PREARM
-        self.mav.sys_status_send(sensors, sensors, health, 0, 0xFFFF, -1, -1, 0, errors, 0, 0, 0, 0)
+        bat = self.vehicle.battery
+        if bat is None:   # MAVLink's "unknown" for each battery field
+            volts, amps, remaining = 0xFFFF, -1, -1
+        else:             # PX4's units: mV, cA, %
+            sensors |= _BATTERY
+            health |= _BATTERY
+            volts, amps, remaining = _battery_fields(bat)
+        self.mav.sys_status_send(sensors, sensors, health, 0, volts, amps, remaining, 0, errors,
+                                 0, 0, 0, 0)
+
+    def _send_battery_status(self):
+        bat = self.vehicle.battery
+        if bat is None:
+            return
+        mv, ca, remaining = _battery_fields(bat)
+        cell = min(int(round(bat.cell_voltage() * 1000)), 0xFFFE)
+        # PX4 reports an even split of the pack voltage when cells are not measured one by one
+        cells = [cell] * min(bat.cells, 10) + [0xFFFF] * (10 - min(bat.cells, 10))
+        self.mav.battery_status_send(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
+                                     0x7FFF, cells, ca, int(round(bat.charge_c / 3.6)),
+                                     int(round(bat.energy_j / 100.0)), remaining, 0,
+                                     _charge_state(bat.soc, self.vehicle.params))
 
     def _send_home_position(self):
         home = self.vehicle.home
@@ -191,4 +234,5 @@ _SENDERS = {
     "SYS_STATUS": TelemetryService._send_sys_status,
     "HOME_POSITION": TelemetryService._send_home_position,
     "SYSTEM_TIME": TelemetryService._send_system_time,
+    "BATTERY_STATUS": TelemetryService._send_battery_status,
 }

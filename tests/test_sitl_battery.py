@@ -95,3 +95,51 @@ def test_battery_config_is_validated_and_the_realistic_profile_ages_it():
     assert load_config().sitl.battery.enabled
     off = Vehicle(load_config(overrides=["sitl.battery.enabled=false"]))
     assert off.battery is None
+
+
+# -- over MAVLink: SYS_STATUS, BATTERY_STATUS and PX4's BAT1_* parameters ------------------------
+def test_sys_status_and_battery_status_carry_the_battery_as_px4_sends_them():
+    from helpers.mavlink_peers import PATIENT, Client, Sitl
+    from twdrone_mav.sitl.mav2 import mavlink
+    cfg = load_config(overrides=["sitl.battery.initial_soc=0.5"])
+    sitl = Sitl(cfg)
+    client = Client(f"udpout:127.0.0.1:{sitl.port()}", waits=PATIENT)
+    try:
+        client.recv("SYS_STATUS")
+        st = client.recv("SYS_STATUS")    # the first may predate the first plant step
+        bat = sitl.server.vehicle.battery
+        # disarmed: only the avionics draw, so the reading holds still between messages
+        assert st.voltage_battery == pytest.approx(bat.voltage * 1000, abs=2)
+        assert st.current_battery == pytest.approx(bat.current * 100, abs=1)
+        assert st.battery_remaining == 50
+        assert st.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+        bs = client.recv("BATTERY_STATUS")
+        assert bs.id == 0 and bs.type == mavlink.MAV_BATTERY_TYPE_LIPO
+        assert bs.voltages[:3] == [pytest.approx(bat.voltage / 3 * 1000, abs=2)] * 3
+        assert bs.voltages[3:] == [0xFFFF] * 7
+        assert bs.battery_remaining == 50 and bs.current_battery == st.current_battery
+        assert bs.energy_consumed == pytest.approx(bat.energy_j / 100, abs=2)      # hJ
+        assert bs.current_consumed == pytest.approx(bat.charge_c / 3.6, abs=1)      # mAh
+        assert bs.charge_state == mavlink.MAV_BATTERY_CHARGE_STATE_OK
+        assert sitl.server.truth()["battery"]["soc"] == pytest.approx(0.5, abs=1e-3)
+    finally:
+        client.close()
+        sitl.stop()
+
+
+def test_px4_battery_parameters_come_from_the_config_and_no_battery_reports_unknown():
+    from twdrone_mav.sitl.param_table import Params
+    from twdrone_mav.sitl.server import SitlServer
+    p = Params(load_config(overrides=["sitl.battery.cells=4", "sitl.battery.capacity_ah=5.0"]))
+    assert p["BAT1_N_CELLS"] == 4 and p["BAT1_CAPACITY"] == 5000.0
+    assert p["BAT1_R_INTERNAL"] == pytest.approx(0.03 / 4) and p["BAT1_V_EMPTY"] == pytest.approx(3.6)
+    server = SitlServer(load_config(overrides=["sitl.battery.enabled=false"]), "udpin:127.0.0.1:0")
+    try:
+        sent = []
+        server.mav.sys_status_send = lambda *a: sent.append(a)
+        server._send_stream("SYS_STATUS")
+        assert sent[0][4:7] == (0xFFFF, -1, -1)          # voltage, current, remaining: unknown
+        assert not server.wall_streams.enabled("BATTERY_STATUS")
+        assert server.truth()["battery"] is None
+    finally:
+        server.close()

@@ -494,6 +494,7 @@ def test_stream_rates_are_as_configured(hz):
             assert rate(name) == pytest.approx(hz, abs=1), name
         assert rate("EXTENDED_SYS_STATE") == pytest.approx(server_mod.EXTENDED_SYS_STATE_HZ, abs=1)
         assert rate("SYS_STATUS") == pytest.approx(server_mod.SYS_STATUS_HZ, abs=1)
+        assert rate("BATTERY_STATUS") == pytest.approx(server_mod.BATTERY_STATUS_HZ, abs=1)
         # MAV_CMD_SET_MESSAGE_INTERVAL: 40 ms for ODOMETRY, off for ATTITUDE, default again
         ids = server_mod.STREAM_IDS
         assert server._cmd_set_message_interval((ids["ODOMETRY"], 40000, 0, 0, 0, 0, 0))[0] == Result.ACCEPTED
