@@ -306,6 +306,15 @@ class Goals:
 
 
 @dataclass(frozen=True)
+class Safety:
+    """What the companion checks of the vehicle before and while it flies (control/loop.py)."""
+    min_battery_start: float = 0.2   # remaining fraction below which it refuses to arm
+
+    def check(self):
+        in_range("safety.min_battery_start", self.min_battery_start, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
 class Config:
     vehicle: Vehicle
     planner: Planner = field(default_factory=Planner)
@@ -318,6 +327,7 @@ class Config:
     log: Log = field(default_factory=Log)
     expect: Expect = field(default_factory=Expect)
     goals: Goals = field(default_factory=Goals)
+    safety: Safety = field(default_factory=Safety)
 
     def check(self):
         for f in dataclasses.fields(self):

@@ -65,6 +65,12 @@ class ScriptedLink:
         """The vehicle's status (link.VehicleStatus) from `status()`, None (unknown) by default."""
         return self.status() if self.status is not None else None
 
+    def battery(self):          # no battery reported (summary battery: null)
+        return None
+
+    def refresh_battery(self, timeout=0.5):
+        return None
+
     def send_statustext(self, text, warning=False):
         self.texts.append(text)
 

@@ -61,6 +61,7 @@ from ..model.dynamics import MODE_NAMES
 from ..planner.kernels import SPACE_NAMES
 from ..planner.planner import Planner
 from . import decisions
+from .battery import BatteryMeter
 from . import goals as run_goals
 from .decisions import HISTORY, predict_through
 
@@ -82,6 +83,7 @@ class LoopResult:
     overruns_in_a_row_max: int = 0
     bad_fraction_max: float = 0.0   # of link.bad_window_s, the most that was bad at once
     yielded: bool = False           # the run ended with the vehicle in someone else's hands
+    battery: dict | None = None     # summary `battery` (control/battery.py); None: none reported
 
 
 class CompanionLoop:
@@ -133,6 +135,7 @@ class CompanionLoop:
         self._silent = threading.Event()   # nothing more may be sent (the pilot has the vehicle)
         self._bad = collections.deque()    # monotonic times of the recent bad cycles
         self._overruns_in_a_row = 0
+        self.battery = BatteryMeter()
         search = getattr(self.planner.reference, "search", None)
         self.guide = search.summary() if search is not None else None
 
@@ -157,6 +160,14 @@ class CompanionLoop:
         if self._stop.is_set():  # stopped (Ctrl-C) while connecting: never arm
             res.stopped_by = "stopped"
             return res
+        battery = self.link.refresh_battery()
+        if battery is not None and self.lockstep:   # a reading per cycle, not per wall second
+            self.link.request_battery_rate(1.0 / self.dt)
+        if refused := self._battery_refusal(battery):
+            print(f"twdrone: {refused}: refusing to arm", file=sys.stderr)
+            self.link.send_statustext(f"twdrone: {refused}", warning=True)
+            res.stopped_by = f"refused to arm: {refused}"
+            return res
         for change in self.link.prepare_autopilot():  # auto-disarm would stop a driving vehicle
             print(f"twdrone: autopilot parameter {change}", file=sys.stderr)
         att_thread = None
@@ -176,9 +187,24 @@ class CompanionLoop:
             if att_thread is not None:
                 att_thread.join(timeout=1.0)
             res.yielded = self._yielded_at is not None
+            self.battery.add(self.link.refresh_battery(), self._t_last)   # the run's end reading
+            res.battery = self.battery.summary()
             if self.land_at_end and not res.yielded:   # never land a vehicle the pilot holds
                 res.stop_report = self.link.land_and_disarm()
         return res
+
+    def _battery_refusal(self, sample) -> str | None:
+        """Why the battery forbids arming (below safety.min_battery_start), or None."""
+        least = self.cfg.safety.min_battery_start
+        if sample is None or sample.remaining is None:
+            if least > 0:
+                print("twdrone: the vehicle reports no battery charge: safety.min_battery_start "
+                      "is not checked", file=sys.stderr)
+            return None
+        if sample.remaining < least:
+            return (f"battery at {100 * sample.remaining:.0f} %, below safety.min_battery_start "
+                    f"= {100 * least:.0f} %")
+        return None
 
     def _first_state(self):
         if self.lockstep:
@@ -230,6 +256,7 @@ class CompanionLoop:
             t_wall = time.time()
             problem = self._check(sample, now)
             status = self.link.vehicle_status()
+            self.battery.add(self.link.battery(), sample.t_vehicle)
             lost = False
             if self._yielded_at is not None:    # link.on_takeover = "wait": the pilot has it
                 record = self._yielded_cycle(step, sample, problem, status, t_wall, deadline, res)

@@ -93,6 +93,15 @@ class Link:
     def vehicle_status(self) -> VehicleStatus:
         return self.telemetry.vehicle_status()
 
+    def battery(self):
+        return self.telemetry.battery()
+
+    def request_battery_rate(self, hz: float, **kw) -> str:
+        return self.telemetry.request_battery_rate(hz, **kw)
+
+    def refresh_battery(self, timeout: float = 0.5):
+        return self.telemetry.refresh_battery(timeout)
+
     def request_message(self, name: str, **kw) -> str:
         return self.telemetry.request_message(name, **kw)
 

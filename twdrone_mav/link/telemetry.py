@@ -26,7 +26,7 @@ ODOMETRY_PREFERENCE_S = 1.0             # ODOMETRY wins unless the other parts a
 STATE_MESSAGES = ("ODOMETRY", "LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION")
 # HEARTBEAT too: its mode and armed flag tell the loop that a pilot took over (PX4 sends it at
 # 1 Hz unless asked; an autopilot that refuses leaves the loop to notice within its own period)
-STATUS_MESSAGES = ("EXTENDED_SYS_STATE", "SYS_STATUS", "HEARTBEAT")
+STATUS_MESSAGES = ("EXTENDED_SYS_STATE", "SYS_STATUS", "HEARTBEAT", "BATTERY_STATUS")
 STATUS_RATE_MAX_HZ = 10.0
 
 
@@ -55,6 +55,21 @@ class VehicleStatus:
         return self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
 
 
+class BatterySample(NamedTuple):
+    """The vehicle's battery as last reported (SYS_STATUS, BATTERY_STATUS id 0); a field the
+    vehicle does not report (MAVLink's -1 / UINT16_MAX) is None."""
+    voltage: float | None        # V, the pack's
+    current: float | None        # A
+    remaining: float | None      # fraction 0..1
+    energy_j: float | None       # J consumed since boot (BATTERY_STATUS.energy_consumed)
+    t_received: float            # time.monotonic() of the last battery field
+    count: int                   # messages with a battery field received
+
+
+def _known(value, unknown, scale):
+    return None if value in unknown else value * scale
+
+
 class _Part:
     """One piece of the state as last received (reader thread writes, under the lock)."""
     __slots__ = ("t", "rx", "a", "b", "finite")
@@ -81,6 +96,7 @@ class Telemetry:
         self._custom_mode = 0
         self._system_status = 0
         self._landed_state = 0
+        self._battery = None     # BatterySample once a battery field arrived
         transport.handlers.update({
             "HEARTBEAT": self._on_heartbeat,
             "LOCAL_POSITION_NED": self._on_local_position,
@@ -88,7 +104,8 @@ class Telemetry:
             "ATTITUDE_QUATERNION": self._on_attitude_quaternion,
             "ODOMETRY": self._on_odometry,
             "EXTENDED_SYS_STATE": self._on_extended_sys_state,
-            "SYS_STATUS": lambda m, now: None,
+            "SYS_STATUS": self._on_sys_status,
+            "BATTERY_STATUS": self._on_battery_status,
         })
 
     # ---------------------------------------------------------------- waiting
@@ -158,6 +175,31 @@ class Telemetry:
             system_status=self._system_status,
             offboard=custom_enabled and self._dialect.is_offboard(self._custom_mode),
             landed_state=self._landed_state)
+
+    def battery(self) -> BatterySample | None:
+        """The battery as last reported, or None while the vehicle has reported none."""
+        with self._t.lock:
+            return self._battery
+
+    def refresh_battery(self, timeout: float = 0.5) -> BatterySample | None:
+        """Ask for BATTERY_STATUS once and wait up to timeout for it (a fresh reading at the
+        run's start and end; in lockstep the wall-clock streams lag sim time). None: no battery."""
+        if self.battery() is None:
+            return None
+        before = self.battery().count
+        self.request_message("BATTERY_STATUS", ack_timeout=timeout)
+        self._t.wait_for(lambda: self._battery.count > before, timeout)
+        return self.battery()
+
+    def request_battery_rate(self, hz: float, **kw) -> str:
+        """SYS_STATUS at hz (SET_MESSAGE_INTERVAL): in lockstep its wall-clock rate would hold
+        each reading over many cycles of sim time. Returns the MAV_RESULT name or "TIMEOUT"."""
+        try:
+            return enum_name("MAV_RESULT", self._commands.command(
+                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                (mavlink.MAVLINK_MSG_ID_SYS_STATUS, round(1e6 / hz), 0, 0, 0, 0, 0), **kw))
+        except LinkTimeout:
+            return "TIMEOUT"
 
     def assume(self, armed: bool | None = None, custom_mode: int | None = None) -> None:
         """An accepted command updates the vehicle status at once (the next HEARTBEAT, at 1 Hz,
@@ -286,6 +328,27 @@ class Telemetry:
 
     def _on_extended_sys_state(self, m, now):
         self._landed_state = m.landed_state
+
+    def _update_battery(self, now, **fields):
+        if all(v is None for v in fields.values()):
+            return                      # a vehicle without a battery monitor
+        old = self._battery or BatterySample(None, None, None, None, now, 0)
+        keep = {k: v for k, v in fields.items() if v is not None}
+        self._battery = old._replace(**keep, t_received=now, count=old.count + 1)
+
+    def _on_sys_status(self, m, now):
+        self._update_battery(now, voltage=_known(m.voltage_battery, (0, 0xFFFF), 1e-3),
+                             current=_known(m.current_battery, (-1,), 1e-2),
+                             remaining=_known(m.battery_remaining, (-1,), 1e-2))
+
+    def _on_battery_status(self, m, now):
+        if m.id != 0:
+            return                      # the first battery only (PX4's BAT1)
+        cells = [v for v in m.voltages if v != 0xFFFF]
+        self._update_battery(now, voltage=sum(cells) * 1e-3 if cells else None,
+                             current=_known(m.current_battery, (-1,), 1e-2),
+                             remaining=_known(m.battery_remaining, (-1,), 1e-2),
+                             energy_j=_known(m.energy_consumed, (-1,), 100.0))
 
 
 def _quat_to_eta(q) -> tuple[np.ndarray, bool]:
