@@ -18,7 +18,7 @@ from .settings_loader import (CONFIG_DIR, DEFAULT_CONFIG, MAX_EXTENDS_DEPTH,  # 
                               ConfigError, Vec3, Vec4, all_nonneg, all_positive, apply_override,
                               build, bundled_configs, in_range, positive, read_config_data,
                               resolve_config, to_plain)
-from .sitl.settings import PROFILES, REALISTIC, Px4Attitude, Sitl  # noqa: F401
+from .sitl.settings import PROFILES, REALISTIC, Battery, Px4Attitude, Sitl  # noqa: F401
 
 ON_TAKEOVER = ("exit", "wait")       # link.on_takeover (control/loop.py: the companion yields)
 PRECISIONS = ("float64", "float32")   # the rollout lanes' float type (planner.kernels.score_block)
@@ -305,6 +305,15 @@ class Goals:
 
 
 @dataclass(frozen=True)
+class Safety:
+    """What the companion checks of the vehicle before and while it flies (control/loop.py)."""
+    min_battery_start: float = 0.2   # remaining fraction below which it refuses to arm
+
+    def check(self):
+        in_range("safety.min_battery_start", self.min_battery_start, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
 class Config:
     vehicle: Vehicle
     planner: Planner = field(default_factory=Planner)
@@ -317,6 +326,7 @@ class Config:
     log: Log = field(default_factory=Log)
     expect: Expect = field(default_factory=Expect)
     goals: Goals = field(default_factory=Goals)
+    safety: Safety = field(default_factory=Safety)
 
     def check(self):
         for f in dataclasses.fields(self):

@@ -17,7 +17,7 @@ Only a FAIL makes the vehicle "not ready"; a WARN is said and flown with. What e
 - estimator: SYS_STATUS's sensors present and enabled but not healthy (FAIL, named); its pre-arm
   bit clear (WARN: the autopilot may refuse to arm); no SYS_STATUS: WARN.
 - battery: SYS_STATUS voltage / remaining; not reported: WARN; remaining below
-  BATTERY_MIN_PCT: FAIL.
+  safety.min_battery_start: FAIL.
 - vehicle: its mode (HEARTBEAT), armed already (FAIL: a preflight is for a disarmed vehicle),
   landed state (EXTENDED_SYS_STATE).
 - signing: whether this end signs (link.signing_key_file; unsigned: WARN) and rejected messages.
@@ -36,7 +36,6 @@ from ..errors import LinkTimeout, VehicleRefused
 from ..link.probe import TimeSync, sensor_names
 
 WINDOW_S = 1.0                      # s of telemetry counted
-BATTERY_MIN_PCT = 20.0              # % remaining below which a flight is not started
 VERSION_TIMEOUT_S = 0.5
 EXPECTED_AUTOPILOT = {"sitl": mavlink.MAV_AUTOPILOT_PX4, "px4": mavlink.MAV_AUTOPILOT_PX4,
                       "ardupilot": mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA}
@@ -74,6 +73,7 @@ class Facts:
     telemetry_timeout: float = 0.2
     sys_status: tuple | None = None             # (present, enabled, health) bits
     battery: tuple | None = None                # (volts or None, remaining % or None)
+    battery_min_pct: float = 20.0               # safety.min_battery_start, in %
     armed: bool = False
     mode: str = ""
     landed_state: int = 0
@@ -171,8 +171,9 @@ def battery_item(f: Facts) -> Item:
         return Item(WARN, "battery", "not reported by the vehicle (SYS_STATUS): check it yourself")
     said = ", ".join(s for s in (f"{volts:.2f} V" if volts is not None else "",
                                  f"{pct:.0f} %" if pct is not None else "") if s)
-    if pct is not None and pct < BATTERY_MIN_PCT:
-        return Item(FAIL, "battery", f"{said}: below {BATTERY_MIN_PCT:g} %; charge or change it")
+    if pct is not None and pct < f.battery_min_pct:
+        return Item(FAIL, "battery", f"{said}: below safety.min_battery_start = "
+                    f"{f.battery_min_pct:g} %; charge or change it")
     return Item(OK, "battery", said)
 
 
@@ -255,6 +256,7 @@ def gather(link, cfg, window_s: float = WINDOW_S, request_rates: bool = True) ->
                                             ss.onboard_control_sensors_enabled,
                                             ss.onboard_control_sensors_health),
         battery=None if ss is None else _battery(ss),
+        battery_min_pct=100.0 * cfg.safety.min_battery_start,
         armed=st.armed, mode=link.dialect.mode_name(st.custom_mode), landed_state=st.landed_state,
         signing=probe.signing(), timesync=timesync)
 

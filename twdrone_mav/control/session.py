@@ -29,7 +29,13 @@ def main_run(args) -> int:
     """`twdrone run --connect URL`: the loop against any vehicle (real time)."""
     summary, out = run_session(args, connect=args.connect, lockstep=False, preflight=True)
     print_summary(summary, out)
-    return 0  # the run completed (also when stopped by Ctrl-C): summary.json says how
+    return exit_code(summary)
+
+
+def exit_code(summary: dict) -> int:
+    """0: the run completed, whatever its outcome (also when stopped by Ctrl-C: summary.json says
+    how); 1: the companion refused to arm (e.g. a flat battery), so nothing was flown."""
+    return 1 if str(summary.get("stopped_by") or "").startswith("refused") else 0
 
 
 def load_run_config(args, connect: str | None = None):

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from ..errors import SitlError
-from ..control.session import load_run_config, print_summary, run_session
+from ..control.session import exit_code, load_run_config, print_summary, run_session
 
 SITL_START_TIMEOUT_S = 30.0
 LOG_TAIL_LINES = 15
@@ -161,4 +161,4 @@ def main_sim(args) -> int:
     print_summary(summary, out)
     if died and died[0] is not None:
         raise died[0]  # after the summary (from telemetry): the run's log and figures are written
-    return 0
+    return exit_code(summary)
