@@ -30,7 +30,7 @@ from twdrone_mav.link.params import check
 from twdrone_mav.errors import LinkError, VehicleRefused
 from twdrone_mav.settings import load_config
 
-from helpers.mavlink_peers import QUICK, Client, Sitl, udpout
+from helpers.mavlink_peers import QUICK, Client, Sitl, peers, udpout
 
 mavlink = server_mod.mavlink
 REPO = Path(__file__).resolve().parent.parent
@@ -55,18 +55,7 @@ def cfg():
 
 @pytest.fixture
 def make():
-    made = []
-
-    def _make(cfg, lockstep=False, listen=("udpin:127.0.0.1:0",)):
-        s = Sitl(cfg, listen, lockstep)
-        c = Client(udpout(s.port()), waits=QUICK)
-        made.append((s, c))
-        return s, c
-
-    yield _make
-    for s, c in made:
-        c.close()
-        s.stop()
+    yield from peers(QUICK)
 
 
 # -- parameters, missions, the small services ------------------------------------------------

@@ -32,7 +32,7 @@ from twdrone_mav.settings import Obstacle, load_config
 from twdrone_mav.link.signing import SigningKeyError, load_signing_key
 
 from helpers.clocks import FakeClock
-from helpers.mavlink_peers import PATIENT, Client, Sitl, udpout
+from helpers.mavlink_peers import PATIENT, Client, Sitl, peers, udpout
 from helpers.polling import wait_until
 
 mavlink = server_mod.mavlink
@@ -60,19 +60,8 @@ def cfg():
 
 
 @pytest.fixture
-def make(request):
-    made = []
-
-    def _make(cfg, lockstep=False, key=None, client_key=None):
-        s = Sitl(cfg, lockstep=lockstep, key=key)
-        c = Client(udpout(s.port()), waits=PATIENT, key=client_key)
-        made.append((s, c))
-        return s, c
-
-    yield _make
-    for s, c in made:
-        c.close()
-        s.stop()
+def make():
+    yield from peers(PATIENT)
 
 
 # -- frames and pure logic -------------------------------------------------------------------

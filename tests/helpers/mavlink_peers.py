@@ -185,3 +185,20 @@ class Client:
                     return got
                 got.clear()
         raise AssertionError("no lockstep telemetry set")
+
+
+def peers(waits: Waits):
+    """The body of a `make` fixture: make(cfg, lockstep=False, listen=..., key=None,
+    client_key=None) -> (Sitl, Client on its first link); all closed when the test ends."""
+    made = []
+
+    def make(cfg, lockstep=False, listen=("udpin:127.0.0.1:0",), key=None, client_key=None):
+        s = Sitl(cfg, listen, lockstep=lockstep, key=key)
+        c = Client(udpout(s.port()), waits=waits, key=client_key)
+        made.append((s, c))
+        return s, c
+
+    yield make
+    for s, c in made:
+        c.close()
+        s.stop()
