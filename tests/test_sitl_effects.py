@@ -47,8 +47,14 @@ def test_ideal_has_no_effects(cfg):
 def test_realistic_turns_every_effect_on_and_a_key_still_overrides():
     cfg = load_config(overrides=['sitl.profile="realistic"', "sitl.motor_tau=0.0"])
     for key, value in REALISTIC.items():
-        if key != "motor_tau":
-            assert getattr(cfg.sitl, key) == value, key
+        if key == "motor_tau":
+            continue
+        got = getattr(cfg.sitl, key)
+        if isinstance(value, dict):   # a sub-section (battery): the profile sets these of its keys
+            for sub, v in value.items():
+                assert getattr(got, sub) == v, f"{key}.{sub}"
+        else:
+            assert got == value, key
     assert cfg.sitl.motor_tau == 0.0
     # the resolved config rebuilds to itself (what a log stores)
     from twdrone_mav.settings import config_from_dict

@@ -109,7 +109,7 @@ def test_estimator_health_from_sys_status():
 @pytest.mark.parametrize("battery, level, said", [
     (None, WARN, "not reported"), ((None, None), WARN, "not reported"),
     ((12.3, 80.0), OK, "12.30 V, 80 %"), ((11.1, None), OK, "11.10 V"),
-    ((10.5, 12.0), FAIL, "below 20 %")])
+    ((10.5, 12.0), FAIL, "below safety.min_battery_start = 20 %")])
 def test_battery(battery, level, said):
     item = only(replace(GOOD, battery=battery), "battery")
     assert item.level == level and said in item.text
@@ -173,7 +173,7 @@ def test_check_against_the_bundled_sitl_is_ready(sitl):
     text = proc.stdout
     assert "OK    autopilot: PX4 1.14.0" in text and "OK    estimator" in text
     assert "WARN  parameter: COM_DISARM_LAND = 2" in text and "will be set to -1 by twdrone run" in text
-    assert "WARN  battery: not reported" in text and "OK    clock: TIMESYNC round trip" in text
+    assert "OK    battery: " in text and "OK    clock: TIMESYNC round trip" in text   # the SITL has one
     assert "OK    vehicle: disarmed, mode MANUAL, on the ground" in text
     assert "OK    telemetry: state" in text
     assert sitl.server.vehicle.counters["arms"] == 0 and sitl.server.vehicle.params["COM_DISARM_LAND"] == 2.0
