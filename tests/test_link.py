@@ -14,8 +14,8 @@ from twdrone_mav.model import frames
 from twdrone_mav.errors import LinkError, LinkTimeout, VehicleRefused
 from twdrone_mav.link.connection import Link, parse_connection
 from twdrone_mav.model.dynamics import phi_matrix
-from twdrone_mav.settings import Link as LinkConfig
-from twdrone_mav.settings import Vehicle
+from twdrone_mav.settings import LinkConfig
+from twdrone_mav.settings import VehicleConfig as Vehicle
 from twdrone_mav.link.signing import SigningKeyError, load_signing_key
 
 from helpers.polling import wait_until

@@ -25,7 +25,7 @@ PRECISIONS = ("float64", "float32")   # the rollout lanes' float type (planner.k
 
 
 @dataclass(frozen=True)
-class Vehicle:
+class VehicleConfig:
     m: float
     J: Vec3
     d: float
@@ -46,7 +46,7 @@ class Vehicle:
 
 
 @dataclass(frozen=True)
-class Planner:
+class PlannerConfig:
     K: int = 1500
     k_aux: int = 300
     horizon: int = 100
@@ -226,7 +226,7 @@ class Model:
 
 
 @dataclass(frozen=True)
-class Link:
+class LinkConfig:
     connection: str = "udpin:127.0.0.1:14540"
     system_id: int = 1
     component_id: int = 191
@@ -315,13 +315,13 @@ class Safety:
 
 @dataclass(frozen=True)
 class Config:
-    vehicle: Vehicle
-    planner: Planner = field(default_factory=Planner)
+    vehicle: VehicleConfig
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
     aux: Aux = field(default_factory=Aux)
     attitude: Attitude = field(default_factory=Attitude)
     scenario: Scenario = field(default_factory=Scenario)
     sitl: Sitl = field(default_factory=Sitl)
-    link: Link = field(default_factory=Link)
+    link: LinkConfig = field(default_factory=LinkConfig)
     model: Model = field(default_factory=Model)
     log: Log = field(default_factory=Log)
     expect: Expect = field(default_factory=Expect)

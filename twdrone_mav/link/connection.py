@@ -19,8 +19,8 @@ vehicle.torque_max (-1..1, FRD).
 """
 from __future__ import annotations
 
-from ..settings import Link as LinkConfig
-from ..settings import Vehicle as VehicleConfig
+from ..settings import LinkConfig
+from ..settings import VehicleConfig
 from .action import Action
 from .action import StopReport
 from .commands import Commands

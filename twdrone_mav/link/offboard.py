@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import LinkError
 from ..model import frames
-from ..settings import Vehicle as VehicleConfig
+from ..settings import VehicleConfig
 from .action import Action
 from .transport import AUTOPILOT_COMPONENT, Transport
 

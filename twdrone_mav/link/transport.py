@@ -25,7 +25,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkError
-from ..settings import Link as LinkConfig
+from ..settings import LinkConfig
 from .signing import load_signing_key
 
 AUTOPILOT_COMPONENT = 1                 # MAV_COMP_ID_AUTOPILOT1: the only component we trust
