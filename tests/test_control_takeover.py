@@ -103,7 +103,7 @@ def test_wait_streams_standby_then_resumes_from_a_fresh_plan_and_replays(monkeyp
     cfg = small_config('link.on_takeover="wait"')
     clock = FakeClock()
     loop, link, clock, rec = realtime_loop(monkeypatch, cfg, DrivingVehicle(clock), duration=3.0)
-    loop._builder = InlineBuilder()
+    loop.goals.builder = InlineBuilder()
     link.status = Heartbeats(clock, [(0.0, heartbeat(1)), (0.49, heartbeat(2, HOLD)),
                                      (1.2, heartbeat(3, HOLD)), (1.49, heartbeat(4))])
     res = loop.run()

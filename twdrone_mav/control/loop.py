@@ -44,7 +44,6 @@ its dict, the per-cycle hook the record (summary.RunTally builds the run's summa
 from __future__ import annotations
 
 import collections
-import concurrent.futures
 import math
 import sys
 import threading
@@ -54,7 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import GuideRefused, LinkError, LinkTimeout
-from ..evidence.record import (CycleRecord, EventRecord, GoalDecision, PlannerStats, PlanRecord,
+from ..evidence.record import (CycleRecord, EventRecord, PlannerStats, PlanRecord,
                                ReferenceChange, ReferenceRecord, ReplayKey, StateRecord, vec)
 from ..link.dialect import dialect_for
 from ..model.dynamics import MODE_NAMES
@@ -64,6 +63,8 @@ from . import decisions
 from .battery import BatteryMeter
 from . import goals as run_goals
 from .decisions import HISTORY, predict_through
+from .escalation import Escalation
+from .runtime_goals import RunTimeGoals
 from .output import LOCKSTEP_STEP_TIMEOUT_S, Output, sleep_until
 
 FIRST_STATE_TIMEOUT_S = 60.0  # the SITL compiles its kernels on its first step
@@ -119,18 +120,14 @@ class CompanionLoop:
         self._t_last = None                           # vehicle stamp of the last state used
         self._t0 = math.nan                           # the vehicle stamp the run's time counts from
         self._last_yaw = 0.0                          # of the last finite state (safe action)
-        self.goal = np.asarray(cfg.scenario.goal, dtype=float)   # the goal flown
-        self._wanted = self.goal                                  # the last one accepted
-        self._building = None      # (start, goal, future) of a reference being built
-        self._builder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="goal-reference")
+        self.goals = RunTimeGoals(cfg, link, lockstep)
         self.mode_name = dialect_for(cfg.link.autopilot).mode_name
         self._engaged = None       # the heartbeat count when the vehicle became the companion's
         self._yielded_at = None    # the heartbeat count at a takeover while it lasts ("wait")
         self._resuming = None      # (event, start, future) of the reference of a hand-back
         self._silent = threading.Event()   # nothing more may be sent (the pilot has the vehicle)
         self.output = Output(cfg, link, lockstep, self._stop, self._silent)
-        self._bad = collections.deque()    # monotonic times of the recent bad cycles
-        self._overruns_in_a_row = 0
+        self.escalation = Escalation(cfg)
         self.battery = BatteryMeter()
         search = getattr(self.planner.reference, "search", None)
         self.guide = search.summary() if search is not None else None
@@ -149,7 +146,7 @@ class CompanionLoop:
         if self.refusal():   # never a straight line into the wall: nothing is sent, nothing armed
             raise GuideRefused(f"the scenario's goal is refused: {self.refusal()}")
         self.planner.warmup()  # compile before arming: the vehicle's setpoint timeout is wall time
-        self.link.set_reported_goal(self.goal)
+        self.link.set_reported_goal(self.goals.goal)
         self.link.wait_heartbeat()
         first = self._first_state()
         self._last_yaw = float(first.x[3])
@@ -181,7 +178,8 @@ class CompanionLoop:
             self._cycles(res)
         finally:
             self._stop.set()
-            self._builder.shutdown(wait=False, cancel_futures=True)
+            self.goals.close()
+            res.references_failed = self.goals.references_failed
             if att_thread is not None:
                 att_thread.join(timeout=1.0)
             res.yielded = self._yielded_at is not None
@@ -237,7 +235,6 @@ class CompanionLoop:
     def _cycles(self, res: LoopResult):
         n_cycles = int(round(self.duration / self.dt))
         deadline = time.monotonic()
-        bad_since = None
         sample = self.link.latest_state()
         self._t_last = sample.t_vehicle
         self._t0 = res.t_vehicle_start = sample.t_vehicle
@@ -258,7 +255,7 @@ class CompanionLoop:
             lost = False
             if self._yielded_at is not None:    # link.on_takeover = "wait": the pilot has it
                 record = self._yielded_cycle(step, sample, problem, status, t_wall, deadline, res)
-                bad_since = None
+                self.escalation.good()
             elif why := decisions.takeover(status, self._engaged, self.mode_name):
                 event = self._event(res, "takeover", why, t_wall, status)
                 res.stopped_by = why
@@ -269,27 +266,19 @@ class CompanionLoop:
                     break
                 record = self._standby_cycle(step, sample, t_wall, event)
             elif problem:
-                bad_since = bad_since if bad_since is not None else now
-                self._bad.append(now)
                 record = self._safe_cycle(step, sample, problem, t_wall)
-                window = decisions.bad_window_exceeded(self._bad, now, self.cfg.link.bad_window_s,
-                                                       self.cfg.link.bad_fraction, self.dt)
-                res.bad_fraction_max = max(res.bad_fraction_max,
-                                           len(self._bad) * self.dt / self.cfg.link.bad_window_s)
-                spell = decisions.telemetry_lost(bad_since, now)
-                if spell:
-                    res.stopped_by = f"telemetry lost ({problem})"
-                elif window:
-                    res.stopped_by = (f"telemetry bad over more than {self.cfg.link.bad_fraction:g} "
-                                      f"of the last {self.cfg.link.bad_window_s:g} s ({problem})")
-                lost = spell or window   # this cycle still counts: it was sent and logged
-                if lost:
-                    record.event = self._event(res, "telemetry_lost" if spell else "bad_telemetry",
-                                               res.stopped_by, t_wall)
+                ended = self.escalation.bad(now, problem)
+                if ended is not None:   # this cycle still counts: it was sent and logged
+                    kind, res.stopped_by = ended
+                    record.event = self._event(res, kind, res.stopped_by, t_wall)
+                    lost = True
             else:
-                bad_since = None
+                self.escalation.good()
                 record = self._plan_cycle(step, sample, t_wall, deadline, res)
-                lost = self._count_overrun(record, res, t_wall)
+                if why := self.escalation.planned(record.planner.overrun):
+                    res.stopped_by = why
+                    record.event = self._event(res, "overruns", why, t_wall)
+                    lost = True
             self._log(record)
             if lost:
                 break
@@ -298,6 +287,8 @@ class CompanionLoop:
             if not self.lockstep and time.monotonic() > deadline + self.dt:
                 missed = int((time.monotonic() - deadline) // self.dt)
                 deadline += missed * self.dt  # skip the deadlines already gone; stay on the grid
+        res.bad_fraction_max = self.escalation.bad_fraction_max
+        res.overruns_in_a_row_max = self.escalation.overruns_in_a_row_max
         if self._stop.is_set() and res.stopped_by == "duration":
             res.stopped_by = "stopped"
 
@@ -311,17 +302,6 @@ class CompanionLoop:
             print(f"twdrone: {text}" if kind == "takeover" else f"twdrone: resumed ({text})",
                   file=sys.stderr, flush=True)
         return event
-
-    def _count_overrun(self, record, res, t_wall) -> bool:
-        """Count overruns in a row; True when there were too many (the run ends)."""
-        self._overruns_in_a_row = self._overruns_in_a_row + 1 if record.planner.overrun else 0
-        res.overruns_in_a_row_max = max(res.overruns_in_a_row_max, self._overruns_in_a_row)
-        if not decisions.overruns_exceeded(self._overruns_in_a_row,
-                                           self.cfg.planner.max_consecutive_overruns):
-            return False
-        res.stopped_by = f"planner overran {self._overruns_in_a_row} cycles in a row"
-        record.event = self._event(res, "overruns", res.stopped_by, t_wall)
-        return True
 
     def _silent_cycle(self, step, sample, t_wall, event) -> CycleRecord:
         """The cycle of a takeover with link.on_takeover = "exit": nothing is sent."""
@@ -346,8 +326,7 @@ class CompanionLoop:
             if problem or not decisions.handed_back(status, self._yielded_at):
                 return self._standby_cycle(step, sample, t_wall)
             start = vec(sample.x[0:3])
-            self._resuming = (start, self._builder.submit(
-                run_goals.reference_to, list(self.goal), start, 0.0, self.cfg, self.planner.obstacles))
+            self._resuming = (start, self.goals.build_to_goal(start, self.planner.obstacles))
         start, future = self._resuming
         if problem or not (self.lockstep or future.done()):
             return self._standby_cycle(step, sample, t_wall)
@@ -361,8 +340,7 @@ class CompanionLoop:
                             t_wall, status)
         self.planner.reset_warm_start()   # a fresh plan: nothing of the plan before the takeover
         self._prev_seq = None
-        self._overruns_in_a_row = 0
-        self._bad.clear()
+        self.escalation.reset()
         self._yielded_at = None
         self._engaged = status.heartbeats
         res.stopped_by = "duration"
@@ -384,8 +362,8 @@ class CompanionLoop:
         if resume is not None:
             start, reference = resume
             self.planner.set_reference(reference.start_at(t_plan))
-            resumed = ReferenceChange(start=start, goal=vec(self.goal), t0=t_plan)
-        goals, reference_change = self._take_goals(x, t_plan, res)
+            resumed = ReferenceChange(start=start, goal=vec(self.goals.goal), t0=t_plan)
+        goals, reference_change = self.goals.take(x, t_plan, self.planner)
         reference_change = reference_change or resumed
         crc = self.planner.warm_start_crc()
         plan_deadline = None
@@ -420,53 +398,6 @@ class CompanionLoop:
             plan=PlanRecord(positions=plan.trajectory.round(4).tolist()),
             replay=ReplayKey(seed=self.planner.seed, step=step, u_prev_crc=crc),
             goals=goals, reference_change=reference_change)
-
-    def _take_goals(self, x, t_plan, res):
-        """Decide on the goal requests that arrived since the last planned cycle (a refusal is
-        answered at once; the same goal again, a GCS streaming it, changes nothing), and hand the
-        planner an accepted goal's reference once it is built: off this thread in real time (the
-        guide's search takes up to a few hundred ms), at once in lockstep. Returns the record's
-        (goals, reference_change), each None when there is nothing to say."""
-        handled = []
-        for req in self.link.take_goal_requests():
-            verdict = decisions.judge_goal(req, self._wanted, self.cfg, self.planner.obstacles)
-            if verdict is None:
-                continue
-            handled.append(GoalDecision(goal=list(req.goal), source=list(req.source),
-                                        t_wall=req.t_wall, accepted=verdict.accepted,
-                                        reason=verdict.reason))
-            if verdict.accepted:
-                self._wanted = np.asarray(req.goal, dtype=float)
-                start = vec(x[0:3])
-                self._building = (start, list(req.goal), self._builder.submit(
-                    run_goals.reference_to, req.goal, start, 0.0, self.cfg, self.planner.obstacles),
-                    req)
-                self.link.send_statustext(f"goal {','.join(f'{c:.2f}' for c in req.goal)} accepted")
-            else:
-                self.link.send_statustext(f"goal refused: {verdict.reason}", warning=True)
-        change = None
-        if self._building is not None and (self.lockstep or self._building[2].done()):
-            start, goal, future, req = self._building
-            self._building = None
-            try:
-                reference = future.result()
-            except Exception as exc:  # noqa: BLE001 - the old goal stays in force
-                self.link.send_statustext(f"goal refused: {type(exc).__name__}", warning=True)
-                res.references_failed += 1
-                self._wanted = self.goal
-                return handled or None, None
-            why = run_goals.unplannable(reference)
-            if why is not None:   # no path: refused now, the current reference flies on
-                handled.append(GoalDecision(goal=list(req.goal), source=list(req.source),
-                                            t_wall=req.t_wall, accepted=False, reason=why))
-                self.link.send_statustext(f"goal refused: {why}", warning=True)
-                self._wanted = self.goal
-                return handled, None
-            self.planner.set_reference(reference.start_at(t_plan))
-            self.goal = np.asarray(goal, dtype=float)
-            self.link.set_reported_goal(self.goal)
-            change = ReferenceChange(start=start, goal=goal, t0=t_plan)
-        return handled or None, change
 
     def _compensate_latency(self, sample):
         """Plan from the state the command acts on (decisions.latency_delay after the measured

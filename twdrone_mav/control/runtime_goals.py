@@ -1,0 +1,79 @@
+"""Goals at run time (docs/goals.md): the goal requests a GCS sends, decided on the planned cycle
+after they arrive (decisions.judge_goal), and an accepted goal's reference built off the control
+thread (the guide's search can take a few hundred ms) and handed to the planner once ready."""
+from __future__ import annotations
+
+import concurrent.futures
+
+import numpy as np
+
+from ..evidence.record import GoalDecision, ReferenceChange, vec
+from . import decisions
+from . import goals as run_goals
+
+
+class RunTimeGoals:
+    """goal: the goal flown; wanted: the last one accepted (its reference may still be building)."""
+
+    def __init__(self, cfg, link, lockstep: bool):
+        self.cfg, self.link, self.lockstep = cfg, link, lockstep
+        self.goal = np.asarray(cfg.scenario.goal, dtype=float)
+        self.wanted = self.goal
+        self._building = None      # (start, goal, future, request) of a reference being built
+        self.builder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="goal-reference")
+        self.references_failed = 0   # accepted goals whose reference could not be built (then refused)
+
+    def build_to_goal(self, start, obstacles):
+        """The future reference from start to the goal flown (a hand-back from the pilot)."""
+        return self.builder.submit(run_goals.reference_to, list(self.goal), start, 0.0, self.cfg,
+                                   obstacles)
+
+    def close(self):
+        self.builder.shutdown(wait=False, cancel_futures=True)
+
+    def take(self, x, t_plan, planner):
+        """Decide on the goal requests that arrived since the last planned cycle (a refusal is
+        answered at once; the same goal again, a GCS streaming it, changes nothing), and hand the
+        planner an accepted goal's reference once it is built: off this thread in real time (the
+        guide's search takes up to a few hundred ms), at once in lockstep. Returns the record's
+        (goals, reference_change), each None when there is nothing to say."""
+        handled = []
+        for req in self.link.take_goal_requests():
+            verdict = decisions.judge_goal(req, self.wanted, self.cfg, planner.obstacles)
+            if verdict is None:
+                continue
+            handled.append(GoalDecision(goal=list(req.goal), source=list(req.source),
+                                        t_wall=req.t_wall, accepted=verdict.accepted,
+                                        reason=verdict.reason))
+            if verdict.accepted:
+                self.wanted = np.asarray(req.goal, dtype=float)
+                start = vec(x[0:3])
+                self._building = (start, list(req.goal), self.builder.submit(
+                    run_goals.reference_to, req.goal, start, 0.0, self.cfg, planner.obstacles),
+                    req)
+                self.link.send_statustext(f"goal {','.join(f'{c:.2f}' for c in req.goal)} accepted")
+            else:
+                self.link.send_statustext(f"goal refused: {verdict.reason}", warning=True)
+        change = None
+        if self._building is not None and (self.lockstep or self._building[2].done()):
+            start, goal, future, req = self._building
+            self._building = None
+            try:
+                reference = future.result()
+            except Exception as exc:  # noqa: BLE001 - the old goal stays in force
+                self.link.send_statustext(f"goal refused: {type(exc).__name__}", warning=True)
+                self.references_failed += 1
+                self.wanted = self.goal
+                return handled or None, None
+            why = run_goals.unplannable(reference)
+            if why is not None:   # no path: refused now, the current reference flies on
+                handled.append(GoalDecision(goal=list(req.goal), source=list(req.source),
+                                            t_wall=req.t_wall, accepted=False, reason=why))
+                self.link.send_statustext(f"goal refused: {why}", warning=True)
+                self.wanted = self.goal
+                return handled, None
+            planner.set_reference(reference.start_at(t_plan))
+            self.goal = np.asarray(goal, dtype=float)
+            self.link.set_reported_goal(self.goal)
+            change = ReferenceChange(start=start, goal=goal, t0=t_plan)
+        return handled or None, change
