@@ -9,7 +9,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from twdrone_mav.settings_loader import (ConfigError, Vec3, all_nonneg, all_positive, in_range,
-                                         positive)
+                                         nonneg, positive)
 
 
 @dataclass(frozen=True)
@@ -69,9 +69,7 @@ class Battery:
         in_range("sitl.battery.rotor_count", self.rotor_count, 1, 16)
         in_range("sitl.battery.figure_of_merit", self.figure_of_merit, 0.05, 1.0)
         in_range("sitl.battery.initial_soc", self.initial_soc, 0.0, 1.0)
-        for name in ("r_internal_ohm", "avionics_w"):
-            if not getattr(self, name) >= 0:
-                raise ConfigError(f"sitl.battery.{name} must be >= 0 (got {getattr(self, name)})")
+        nonneg(self, "sitl.battery", "r_internal_ohm", "avionics_w")
 
 
 @dataclass(frozen=True)

@@ -208,6 +208,13 @@ def positive(section, prefix, *names):
             raise ConfigError(f"{prefix}.{FIELD_TO_KEY.get(name, name)} must be > 0 (got {value})")
 
 
+def nonneg(section, prefix, *names):
+    for name in names:
+        value = getattr(section, name)
+        if not value >= 0:
+            raise ConfigError(f"{prefix}.{FIELD_TO_KEY.get(name, name)} must be >= 0 (got {value})")
+
+
 def all_positive(key, values):
     for i, v in enumerate(values):
         if not v > 0:
