@@ -70,7 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repair", default=None, metavar="OUT.mcap", help="write a repaired copy of a truncated log")
 
     p = sub.add_parser("plot", help="the paper's figures from a log, as PNG")
-    p.add_argument("log")
+    p.add_argument("log", help="a twdrone MCAP log, or a PX4 ULog, ArduPilot DataFlash .bin or MAVLink .tlog")
+    add_config_arguments(p)   # for an autopilot's log only (an MCAP log carries its config)
     p.add_argument("--out", default=None, help="output directory (default: beside the log)")
 
     p = sub.add_parser("bench", help="planner timing over a grid of K and T")
@@ -90,7 +91,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_courses_arguments(p)
 
     p = sub.add_parser("identify", help="estimate k_eta, k_eta_dot, thrust_scale, delay_s from a log")
-    p.add_argument("log", help="an MCAP log written by twdrone sim/run")
+    p.add_argument("log", help="a twdrone MCAP log, or a PX4 ULog, ArduPilot DataFlash .bin or MAVLink .tlog "
+                                "(chosen by content)")
+    add_config_arguments(p)   # for an autopilot's log only (an MCAP log carries its config)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of TOML")
     return parser
 

@@ -26,11 +26,19 @@ _AXES = "xyz"
 
 
 def main_plot(args) -> int:
-    """``twdrone plot LOG.mcap [--out DIR]``: writes the figures beside the log (or in DIR)."""
+    """``twdrone plot LOG [--out DIR]``: writes the figures beside the log (or in DIR). LOG: a
+    twdrone MCAP log, or an autopilot's (ULog, DataFlash, tlog), read against --config."""
+    from .autopilot_logs import read_autopilot_log, records as autopilot_records, sniff
     from .reader import read_config, read_cycles
 
-    records = read_cycles(args.log)
-    config = read_config(args.log)
+    if sniff(args.log) == "mcap":
+        records = read_cycles(args.log)
+        config = read_config(args.log)
+    else:
+        from ..settings import load_config, to_plain
+        cfg = load_config(getattr(args, "config", None), getattr(args, "overrides", ()))
+        records = autopilot_records(read_autopilot_log(args.log), cfg.planner.dt, cfg.vehicle.thrust_max)
+        config = {"vehicle": to_plain(cfg.vehicle), "scenario": {"obstacles": []}}
     out = args.out or os.path.dirname(os.path.abspath(args.log))
     for path in write_plots(records, config, out):
         print(path)

@@ -34,7 +34,9 @@ import numpy as np
 from numba import njit
 
 from ..errors import LogError
+from ..evidence.autopilot_logs import read_autopilot_log, records, sniff
 from ..planner.planner import expm2
+from ..settings import load_config
 from .replay import load_log, rebuild_config
 
 AXES = ("psi", "theta", "phi")
@@ -44,6 +46,7 @@ STRIDE = 2                # cycles between window starts
 THRUST_WINDOW = 10        # cycles per vertical-velocity window
 MIN_RANGE = math.radians(2.0)   # rad: an axis's command must span at least this (5..95 %)
 MIN_R2 = 0.5
+MIN_OMEGA = 1.0           # rad/s: a fitted sqrt(k_eta) below this is no attitude loop (it drifts)
 MIN_FLIGHT_WINDOWS = 5
 AIRBORNE_Z = 0.03         # m: measured altitude above which a sample counts as in flight
 DELAYS = np.arange(0.0, 0.1501, 0.01)
@@ -55,9 +58,10 @@ class IdentifyError(LogError):
 
 # ----------------------------------------------------------------------------- the data
 def log_arrays(cycles, thrust_max):
-    """(t, x (N, 12) measured, eta_d (N, 3), f (N,) N on the wire) of the cycles with a finite
-    measured state and a command, in order."""
-    t, xs, eta_d, f = [], [], [], []
+    """(t, x (N, 12) measured, eta_d (N, 3), f (N,) N on the wire, airborne (N,)) of the cycles
+    with a finite measured state and a command, in order. airborne: the record's own flag (an
+    autopilot's log says when it is landed) or the measured height above AIRBORNE_Z."""
+    t, xs, eta_d, f, air = [], [], [], [], []
     for rec in cycles:
         st = rec.get("measured") or rec.get("state")
         cmd = rec.get("command")
@@ -69,15 +73,16 @@ def log_arrays(cycles, thrust_max):
             thrust = float(cmd["thrust_norm"]) * thrust_max
         except (KeyError, TypeError, ValueError):
             continue
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u)) and math.isfinite(thrust)):
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
             continue
         t.append(float(rec["t_sim"]))
         xs.append(x)
         eta_d.append(u)
         f.append(thrust)
+        air.append(bool(rec["airborne"]) if "airborne" in rec else x[2] > AIRBORNE_Z)
     if len(t) < WINDOW + 2:
         raise IdentifyError(f"only {len(t)} usable cycles in the log; at least {WINDOW + 2} needed")
-    return np.array(t), np.array(xs), np.array(eta_d), np.array(f)
+    return np.array(t), np.array(xs), np.array(eta_d), np.array(f), np.array(air, dtype=bool)
 
 
 def contiguous_starts(t, dt, length, ok=None):
@@ -200,23 +205,26 @@ def axis_signals(x, eta_d, i):
     return angle, x[:, 9 + i].copy(), command
 
 
-def identify_attitude(t, x, eta_d, dt, a_max=(math.inf,) * 3):
+def identify_attitude(t, x, eta_d, dt, a_max=(math.inf,) * 3, airborne=None, ground_axes=("psi", "theta")):
     """{axis: (k, kd, r2) or reason string}, and the common delay (None when no axis is usable).
-    a_max: the angular-acceleration limit per eta axis (rad/s^2)."""
-    airborne = x[:, 2] > AIRBORNE_Z
+    a_max: the angular-acceleration limit per eta axis (rad/s^2); ground_axes: the axes the
+    attitude law also moves on the ground (the two-wheeled drone's yaw and pitch; none for a
+    multicopter's log), fitted wherever the contact does not change; the others in flight only."""
+    if airborne is None:
+        airborne = x[:, 2] > AIRBORNE_Z
     contact_steady = np.concatenate([[True], airborne[1:] == airborne[:-1]])
     usable = {}
     out = {}
     for i, name in enumerate(AXES):
         angle, rate, command = axis_signals(x, eta_d, i)
-        ok = airborne if name == "phi" else contact_steady
+        ok = contact_steady if name in ground_axes else airborne
         starts = contiguous_starts(t, dt, WINDOW, ok)[::STRIDE]
         sel = np.zeros(len(t), dtype=bool)
         for s in starts:
             sel[s:s + WINDOW + 1] = True
         if len(starts) < 3:
             out[name] = f"{AXIS_NAMES[name]} ({name}) has too few usable windows ({len(starts)})" + \
-                        (" in flight" if name == "phi" else "")
+                        ("" if name in ground_axes else " in flight")
             continue
         span = np.percentile(command[sel], 95) - np.percentile(command[sel], 5)
         if span < MIN_RANGE:
@@ -248,15 +256,20 @@ def identify_attitude(t, x, eta_d, dt, a_max=(math.inf,) * 3):
         if r2 < MIN_R2:
             out[name] = (f"{AXIS_NAMES[name]} ({name}): the second-order model explains too little "
                          f"(R^2 {r2:.2f} < {MIN_R2})")
+        elif math.sqrt(k) < MIN_OMEGA:
+            out[name] = (f"{AXIS_NAMES[name]} ({name}): the fit finds no restoring gain "
+                         f"(k_eta {k:.3g}: the angle drifts rather than follows its command)")
         else:
             out[name] = (k, kd, r2)
+    if not any(isinstance(v, tuple) for v in out.values()):
+        return out, None   # a delay is only as good as an accepted fit
     return out, delay
 
 
 # ----------------------------------------------------------------------------- thrust
-def identify_thrust(t, x, f, dt, m, g):
+def identify_thrust(t, x, f, dt, m, g, airborne):
     """(scale, r2, delay, seconds of flight) or a reason string."""
-    airborne = x[:, 2] > AIRBORNE_Z
+    airborne = airborne & np.isfinite(f)
     starts = contiguous_starts(t, dt, THRUST_WINDOW + 3, airborne)
     if len(starts) < MIN_FLIGHT_WINDOWS:
         return (f"thrust_scale needs at least {MIN_FLIGHT_WINDOWS} windows of "
@@ -287,15 +300,15 @@ def identify_thrust(t, x, f, dt, m, g):
 
 
 # ----------------------------------------------------------------------------- the whole
-def identify_cycles(cycles, cfg) -> dict:
+def identify_cycles(cycles, cfg, ground_axes=("psi", "theta")) -> dict:
     """The estimates of a run's cycle records (see the module docstring) as one dict."""
     dt = cfg.planner.dt
-    t, x, eta_d, f = log_arrays(cycles, cfg.vehicle.thrust_max)
+    t, x, eta_d, f, airborne = log_arrays(cycles, cfg.vehicle.thrust_max)
     # the torque limit as an angular-acceleration limit per eta axis: psi ~ z, theta ~ y, phi ~ x
     v = cfg.vehicle
     a_max = tuple(v.torque_max[b] / v.J[b] for b in (2, 1, 0))
-    att, delay = identify_attitude(t, x, eta_d, dt, a_max)
-    thrust = identify_thrust(t, x, f, dt, cfg.vehicle.m, cfg.vehicle.g)
+    att, delay = identify_attitude(t, x, eta_d, dt, a_max, airborne, ground_axes)
+    thrust = identify_thrust(t, x, f, dt, cfg.vehicle.m, cfg.vehicle.g, airborne)
     refused = {}
     k_eta, k_eta_dot, r2s = [], [], []
     for name in AXES:
@@ -308,7 +321,7 @@ def identify_cycles(cycles, cfg) -> dict:
     if isinstance(thrust, str):
         refused["thrust_scale"] = thrust
         scale = thrust_r2 = thrust_delay = None
-        flight_s = float(np.sum(x[:, 2] > AIRBORNE_Z) * dt)
+        flight_s = float(np.sum(airborne) * dt)
     else:
         scale, thrust_r2, thrust_delay, flight_s = thrust
     if delay is None:
@@ -333,10 +346,19 @@ def measured_latency(cycles, cfg) -> float:
     return max(float(np.median(lat)), 0.0) if lat else 0.0
 
 
-def identify_log(path) -> tuple[dict, object]:
-    run = load_log(path)
-    cfg = rebuild_config(run)
-    return identify_cycles(run.cycles, cfg), cfg
+def identify_log(path, config=None, overrides=()) -> tuple[dict, object]:
+    """(estimates, config) of a log. A twdrone MCAP log carries its config; an autopilot's log
+    (ULog, DataFlash, tlog: evidence/autopilot_logs.py) is read against `config` (a path or a
+    bundled name; default paper.toml) and fitted as a multicopter's: every axis in flight only."""
+    if sniff(path) == "mcap":
+        run = load_log(path)
+        cfg = rebuild_config(run)
+        return identify_cycles(run.cycles, cfg), cfg
+    cfg = load_config(config, overrides)
+    log = read_autopilot_log(path)
+    result = identify_cycles(records(log, cfg.planner.dt, cfg.vehicle.thrust_max), cfg, ground_axes=())
+    result["source"] = {"format": log.source, **{k: v for k, v in log.info.items() if k != "messages"}}
+    return result, cfg
 
 
 def _num(v, spec=".4g"):
@@ -376,7 +398,7 @@ def toml_fragment(result: dict, cfg, source: str = "") -> str:
 
 
 def main_identify(args) -> int:
-    result, cfg = identify_log(args.log)
+    result, cfg = identify_log(args.log, getattr(args, "config", None), getattr(args, "overrides", ()))
     if args.json:
         print(json.dumps(result, allow_nan=False))
     else:
