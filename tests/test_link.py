@@ -243,7 +243,7 @@ def test_state_from_local_position_and_attitude(fake, link):
     np.testing.assert_allclose(x[6:9], [0.4, -0.5, 0.6], rtol=1e-6)
     expected_eta_dot = phi_matrix(np.asarray(x[3:6])) @ np.array([0.1, -0.2, -0.3])
     np.testing.assert_allclose(x[9:12], expected_eta_dot, rtol=1e-5)
-    assert abs(s.t_received - time.monotonic()) < 1.0
+    assert abs(s.t_received - time.monotonic()) < 60.0   # the monotonic clock's domain, not a timing
 
 
 def test_state_from_attitude_quaternion_yaw_90(fake, link):

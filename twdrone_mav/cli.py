@@ -43,6 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="seconds of control cycles (default: scenario.duration of the config)")
+    p.add_argument("--wait-vehicle", type=float, default=None, metavar="S",
+                   help="wait up to S s (0: for ever) for the serial device to appear and the vehicle's "
+                        "HEARTBEAT, saying what is missing every 30 s (a companion that boots first)")
     _add_live_argument(p)
 
     p = sub.add_parser("check", help="preflight report of a vehicle: exit 0 and \"ready\" only when it is")
@@ -89,6 +92,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("courses", help="write N certified, procedurally generated courses (TOML)")
     from .tools.courses import add_arguments as add_courses_arguments
     add_courses_arguments(p)
+
+    p = sub.add_parser("service", help="a companion computer that boots into the controller (systemd)")
+    from .tools.service import add_arguments as add_service_arguments
+    add_service_arguments(p)
 
     p = sub.add_parser("identify", help="estimate k_eta, k_eta_dot, thrust_scale, delay_s from a log")
     p.add_argument("log", help="a twdrone MCAP log, or a PX4 ULog, ArduPilot DataFlash .bin or MAVLink .tlog "
@@ -145,6 +152,9 @@ def main(argv=None) -> int:
         if args.command == "courses":
             from .tools.courses import main_courses
             return main_courses(args)
+        if args.command == "service":
+            from .tools.service import main_service
+            return main_service(args)
         if args.command == "identify":
             from .tools.identify import main_identify
             return main_identify(args)

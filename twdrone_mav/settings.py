@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,7 +17,7 @@ from pathlib import Path
 from .planner.temperature import TEMPERATURE_RULES
 from .settings_loader import (CONFIG_DIR, DEFAULT_CONFIG, MAX_EXTENDS_DEPTH,  # noqa: F401
                               ConfigError, Vec3, Vec4, all_nonneg, all_positive, apply_override,
-                              build, bundled_configs, in_range, positive, read_config_data,
+                              build, bundled_configs, in_range, nonneg, positive, read_config_data,
                               resolve_config, to_plain)
 from .sitl.settings import PROFILES, REALISTIC, Battery, Px4Attitude, Sitl  # noqa: F401
 
@@ -267,10 +268,17 @@ class Log:
     flush_interval: float = 0.5
     chunk_size: int = 262144
     raw_mavlink: bool = True
+    keep_mb: float = 0.0      # with "{time}" in dir: older runs beside it are deleted down to this (0: keep all)
 
     def check(self):
         positive(self, "log", "queue_size", "chunk_size")
         in_range("log.flush_interval", self.flush_interval, 0.01, 1.0)
+        nonneg(self, "log", "keep_mb")
+        if self.keep_mb > 0 and "{time}" not in self.dir:
+            raise ConfigError(f"log.keep_mb = {self.keep_mb:g} needs a log.dir with {{time}} in its last "
+                              f"part (one folder per run, e.g. \"/var/lib/twdrone/runs/{{time}}\"); got {self.dir!r}")
+        if "{time}" in self.dir and "{time}" in os.path.dirname(self.dir):
+            raise ConfigError(f"log.dir: {{time}} may only be in the last part of the path (got {self.dir!r})")
 
 
 EXPECTED_BEHAVIOURS = ("", "drive", "fly")

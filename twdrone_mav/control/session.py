@@ -10,18 +10,21 @@ from __future__ import annotations
 import json
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
 from .. import __version__
 from ..errors import GuideRefused
 from ..evidence.live import LiveView
+from ..evidence.run_folders import new_run_folder
 from ..evidence.writer import McapLogger
 from ..evidence.record import CycleRecord
+from ..link.arrival import open_when_present
 from ..link.connection import Link
 from ..settings import load_config
 from . import preflight
-from .loop import CompanionLoop
+from .loop import CompanionLoop, LoopResult
 from .summary import RunTally, make_summary
 
 
@@ -57,7 +60,7 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     cfg = cfg or load_run_config(args, connect)
     # the live view's address is checked before anything starts; it is served from link.open() on
     live = LiveView(args.live, cfg) if getattr(args, "live", None) else None
-    out = Path(out or getattr(args, "out", None) or cfg.log.dir)
+    out = new_run_folder(out or getattr(args, "out", None), cfg)
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "log.mcap"
     logger = McapLogger.from_config(log_path, cfg, {
@@ -81,14 +84,26 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
         raise GuideRefused(f"the scenario's goal {list(cfg.scenario.goal)} is refused, not flown: "
                            f"{refused} (planner.guide_range = {cfg.planner.guide_range:g} m); "
                            f"{out / 'summary.json'} says so")
-    previous = {s: signal.signal(s, lambda *_: loop.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
+    stopping = threading.Event()
+
+    def stop(*_):
+        stopping.set()
+        loop.stop()
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         if live is not None:
             live.start()
             print(f"live view: {live.url} (in Foxglove: Open connection, Foxglove WebSocket)",
                   file=sys.stderr, flush=True)
-        link.open()
-        result = loop.run()
+        wait = getattr(args, "wait_vehicle", None)
+        if wait is None:
+            link.open()
+            result = loop.run()
+        elif open_when_present(link, wait, stopping.is_set,
+                               lambda text: print(text, file=sys.stderr, flush=True)):
+            result = loop.run()
+        else:   # stopped before any vehicle came: nothing was sent
+            result = LoopResult(guide=loop.guide, stopped_by="stopped while waiting for the vehicle")
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
@@ -101,7 +116,7 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     truth = truth_reader() if truth_reader else None
     summary = make_summary(cfg, tally, result, truth, log_stats, link_counters, live_stats)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    if write_figures:
+    if write_figures and summary.get("cycles"):
         from ..evidence.reader import read_cycles
         from ..evidence.plots import write_plots
         summary["plots"] = write_plots(read_cycles(log_path), cfg, out)

@@ -49,7 +49,8 @@ class ConnectionArgs(NamedTuple):
 
 
 _NET_RE = re.compile(r"^(udpin|udpout|tcp|tcpin):([A-Za-z0-9_.\-]+):(\d{1,5})$")
-_SERIAL_RE = re.compile(r"^(/dev/[A-Za-z0-9_.\-/]+|COM\d{1,3})(?::(\d{1,8}))?$", re.IGNORECASE)
+# any absolute path: /dev/ttyACM0, a udev link such as /dev/serial/by-id/..., or a link elsewhere
+_SERIAL_RE = re.compile(r"^(/[A-Za-z0-9_.\-/]+|COM\d{1,3})(?::(\d{1,8}))?$", re.IGNORECASE)
 
 
 def parse_connection(url: str) -> ConnectionArgs:

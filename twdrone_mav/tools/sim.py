@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 from ..errors import SitlError
+from ..evidence.run_folders import new_run_folder
 from ..control.session import exit_code, load_run_config, print_summary, run_session
 
 SITL_START_TIMEOUT_S = 30.0
@@ -138,7 +139,7 @@ class SitlProcess:
 def main_sim(args) -> int:
     lockstep = not args.realtime
     cfg = load_run_config(args)
-    out = Path(args.out or cfg.log.dir).resolve()
+    out = new_run_folder(args.out, cfg).resolve()
     out.mkdir(parents=True, exist_ok=True)
     with SitlProcess(args, out, lockstep) as sitl:
         cfg = load_run_config(args, connect=sitl.url)
