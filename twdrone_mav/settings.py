@@ -87,6 +87,7 @@ class PlannerConfig:
     guide_max_height: float = 1.0
     guide_fly_cost: float = 2.0
     guide_range: float = 15.0
+    guide_ceiling: float = 2.0
     anytime: bool = True
     anytime_reserve: float = 0.003
     max_consecutive_overruns: int = 25   # this many overruns in a row end the run (land, disarm)
@@ -154,6 +155,9 @@ class PlannerConfig:
             raise ConfigError(f"planner.guide_fly_cost must be >= 0 (got {self.guide_fly_cost})")
         if self.guide_clearance < 0:
             raise ConfigError(f"planner.guide_clearance must be >= 0 (got {self.guide_clearance})")
+        if not self.guide_ceiling >= self.guide_max_height:
+            raise ConfigError(f"planner.guide_ceiling must be >= planner.guide_max_height "
+                              f"({self.guide_max_height:g}; got {self.guide_ceiling})")
         if not 1.5 <= self.guide_range <= 100.0:  # 1.5: the guide's first grid (guide.GRID_MARGIN_M)
             raise ConfigError(f"planner.guide_range must be in [1.5, 100] m (got {self.guide_range})")
 

@@ -10,13 +10,17 @@ when the reference is built:
 
 1. a grid over the ground plane (GRID_STEP_M cells) marks each cell free (the CoG on the ground
    keeps `guide_clearance` from every inflated obstacle), flyable (the lowest such CoG height
-   is at most `guide_max_height`) or blocked (a post, a wall);
+   is at most `guide_ceiling`) or blocked (a post, a wall);
 2. Dijkstra on the 8-connected grid finds the cheapest path, a metre in the air costing
-   (1 + `guide_fly_cost`) metres on the ground, so the drone drives whenever a ground path is
-   not much longer, and flies only across what it cannot drive around;
+   (1 + `guide_fly_cost`) metres on the ground, and HIGH_FLIGHT_FACTOR times that above
+   `guide_max_height`, so the drone drives whenever a ground path is not much longer, flies only
+   across what it cannot drive around, and flies high only where nothing lower will do;
 3. the path is resampled and smoothed (moving average), its lift recomputed exactly, and the
    lifts are joined by climbs and descents of slope `guide_slope`, so the drone takes off before
-   the obstacle and lands after it;
+   the obstacle and lands after it. Where that profile enters the clearance band (a goal in the
+   air beyond a bar, a bar just before the goal, a bar to pass under on the way up), the
+   cheapest profile through free space in the path's vertical plane replaces it
+   (guide_profile.py), and the reference then runs along its 3-D length;
 4. the trapezoidal speed profile of the paper runs along the path's length.
 
 The grid starts GRID_MARGIN_M beyond the start-goal box and grows where it finds no path, up to
@@ -35,6 +39,8 @@ import numpy as np
 from numba import njit
 
 from ..model.obstacles import clearance
+from .guide_profile import (END_ZONE_M, MAX_SLOPE, band_entries, free_heights, height_levels,
+                            vertical_profile)
 from .reference import TrapezoidReference
 
 GRID_STEP_M = 0.05        # ground-grid cell
@@ -45,6 +51,8 @@ GRID_MARGIN_M = 1.5       # the first grid reaches this far beyond start and goa
 GUIDE_RANGE_M = 15.0      # planner.guide_range's default: the grid grows at most this far
 BLOCKED = -1.0
 ENDS_SLOPE = 4.0          # dz/ds of the guide's last descent onto the goal (and first climb)
+HIGH_FLIGHT_FACTOR = 3.0  # a metre flown higher than guide_max_height costs this much more again
+GUIDE_CEILING_M = 2.0     # planner.guide_ceiling's default: the guide never plans higher
 
 
 @njit(cache=True)
@@ -99,11 +107,13 @@ def goal_problem(goal, obstacles) -> str | None:
 
 
 def grid_path(start, goal, lift_at, fly_cost: float, guide_range: float = GUIDE_RANGE_M,
-              step: float = GRID_STEP_M) -> GuideSearch:
+              step: float = GRID_STEP_M, high_above: float = math.inf) -> GuideSearch:
     """Cheapest 8-connected path over the grid from start to goal (xy).
 
     lift_at(points (N, 3)) -> (N,) required lift or BLOCKED. Cost per metre: 1 on the ground,
-    1 + fly_cost where a lift is needed. The start and goal cells are always enterable. The grid
+    1 + fly_cost where a lift is needed, HIGH_FLIGHT_FACTOR times that where the lift is above
+    high_above (guide_max_height: flown over only where going round is much longer). The start
+    and goal cells are always enterable. The grid
     first reaches GRID_MARGIN_M beyond the start-goal box (the library's courses are found
     there); where it finds no path it doubles that margin, up to guide_range, and stops early
     when the start's or the goal's free region is enclosed within the grid (no larger grid
@@ -112,7 +122,7 @@ def grid_path(start, goal, lift_at, fly_cost: float, guide_range: float = GUIDE_
     t_start = time.perf_counter()
     margin = min(GRID_MARGIN_M, guide_range)
     while True:
-        pts, enclosed = _search(start, goal, lift_at, fly_cost, margin, step)
+        pts, enclosed = _search(start, goal, lift_at, fly_cost, margin, step, high_above)
         ms = 1e3 * (time.perf_counter() - t_start)
         if pts is not None:
             return GuideSearch(pts, True, None, ms, margin)
@@ -122,7 +132,7 @@ def grid_path(start, goal, lift_at, fly_cost: float, guide_range: float = GUIDE_
         margin = min(2.0 * margin, guide_range)
 
 
-def _search(start, goal, lift_at, fly_cost, margin, step):
+def _search(start, goal, lift_at, fly_cost, margin, step, high_above=math.inf):
     """One grid reaching margin beyond the start-goal box: (xy path or None, None or which end
     ("start", "goal") is enclosed by blocked cells inside the grid)."""
     lo = np.minimum(start[:2], goal[:2]) - margin
@@ -133,6 +143,7 @@ def _search(start, goal, lift_at, fly_cost, margin, step):
     cells = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
     lift = lift_at(cells).reshape(nx, ny)
     factor = np.where(lift > 0.0, 1.0 + fly_cost, 1.0)
+    factor = np.where(lift > high_above, HIGH_FLIGHT_FACTOR * (1.0 + fly_cost), factor)
     s = tuple(np.clip(np.round((start[:2] - lo) / step).astype(int), 0, [nx - 1, ny - 1]))
     g = tuple(np.clip(np.round((goal[:2] - lo) / step).astype(int), 0, [nx - 1, ny - 1]))
     factor[s] = factor[g] = 1.0
@@ -285,18 +296,21 @@ class GuideReference(TrapezoidReference):
 
     def __init__(self, start, goal, accel, vmax, obstacles, clearance_m: float, slope: float,
                  max_height: float, fly_cost: float, t0: float = 0.0,
-                 guide_range: float = GUIDE_RANGE_M):
+                 guide_range: float = GUIDE_RANGE_M, ceiling: float = GUIDE_CEILING_M):
         t_build = time.perf_counter()
         super().__init__(start, goal, accel, vmax, t0=t0)
 
+        top = max(ceiling, max_height)
+
         def lift_at(points):
-            return required_lift(points, obstacles, clearance_m, max_height, HEIGHT_STEP_M)
+            return required_lift(points, obstacles, clearance_m, top, HEIGHT_STEP_M)
 
         problem = goal_problem(self.goal, obstacles)
         if problem is not None:
             search = GuideSearch(None, False, problem, 0.0, 0.0)
         elif self.length > 0:
-            search = grid_path(self.start, self.goal, lift_at, fly_cost, guide_range)
+            search = grid_path(self.start, self.goal, lift_at, fly_cost, guide_range,
+                               high_above=max_height)
         else:
             search = GuideSearch(np.stack([self.start[:2], self.goal[:2]]), True, None, 0.0, 0.0)
         # not found: the line is kept only so the object is whole; the loop refuses such a goal
@@ -315,6 +329,9 @@ class GuideReference(TrapezoidReference):
             z = np.maximum(base, np.minimum(ramp(lift, s, slope), ends))
         else:
             z = base
+        if search.found and len(obstacles):
+            z, s, search = self._through_free_space(xy, s, z, search, obstacles, clearance_m,
+                                                    top, fly_cost, slope)
         self.path = np.column_stack([xy, z])   # (N, 3) points of the guide, every RESAMPLE_M
         self.s_path = s
         self.tangent = np.gradient(self.path, s, axis=0) if len(s) > 2 else \
@@ -322,6 +339,28 @@ class GuideReference(TrapezoidReference):
         self._set_profile(float(s[-1]))
         search.build_ms = 1e3 * (time.perf_counter() - t_build)   # the whole reference's
         self.search = search
+
+    def _through_free_space(self, xy, s, z, search, obstacles, margin, ceiling, fly_cost, slope):
+        """(z, s, search): the lifted profile where it keeps the clearance; else the cheapest
+        profile through free space (guide_profile.py), s then its 3-D length; else not found."""
+        n_z = height_levels(ceiling, self.start[2], self.goal[2], HEIGHT_STEP_M)
+        margins = np.full(len(xy), float(margin))
+        for end in (self.start, self.goal):   # near an end, at most that end's own clearance
+            own = max(min(clearance(end[0], end[1], end[2], ob) for ob in obstacles), 0.0)
+            near = np.hypot(xy[:, 0] - end[0], xy[:, 1] - end[1]) < END_ZONE_M
+            margins[near] = np.minimum(margins[near], own)
+        xy = np.ascontiguousarray(xy)
+        free = free_heights(xy, obstacles, margins, HEIGHT_STEP_M, n_z)
+        path = np.ascontiguousarray(np.column_stack([xy, z]))
+        if not band_entries(path, obstacles, margins, free.any(axis=1)).any():
+            return z, s, search
+        better = vertical_profile(free, s, self.start[2], self.goal[2], fly_cost, slope,
+                                  MAX_SLOPE, HEIGHT_STEP_M)
+        if better is None:
+            return z, s, GuideSearch(None, False, f"no height profile below {ceiling:g} m over "
+                                     "the path", search.build_ms, search.margin_m)
+        steps = np.linalg.norm(np.diff(np.column_stack([xy, better]), axis=0), axis=1)
+        return better, np.concatenate([[0.0], np.cumsum(steps)]), search
 
     @property
     def found(self) -> bool:
@@ -349,5 +388,6 @@ def make_reference(start, goal, scenario, planner_cfg, obstacles, t0: float = 0.
         return GuideReference(start, goal, scenario.accel, scenario.vmax, obstacles,
                               planner_cfg.guide_clearance, planner_cfg.guide_slope,
                               planner_cfg.guide_max_height, planner_cfg.guide_fly_cost, t0=t0,
-                              guide_range=planner_cfg.guide_range)
+                              guide_range=planner_cfg.guide_range,
+                              ceiling=planner_cfg.guide_ceiling)
     return TrapezoidReference(start, goal, scenario.accel, scenario.vmax, t0=t0)

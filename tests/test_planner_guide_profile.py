@@ -1,0 +1,93 @@
+"""The guide in three dimensions (planner/guide_profile.py, issue 18): a goal in the air beyond
+a bar, a bar just before the goal, a bar higher than guide_max_height that cannot be gone round,
+a bar to drive under on the way to a goal in the air. Checked against the geometry itself: every
+point of the reference outside every inflated obstacle, the ends where they must be."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from twdrone_mav.model.obstacles import clearance, pack_obstacles
+from twdrone_mav.planner.guide import make_reference
+from twdrone_mav.planner.guide_profile import MAX_SLOPE, cheapest_profile
+from twdrone_mav.settings import Obstacle, load_config
+
+CFG = load_config()
+
+
+def bar(x, z, r=0.05):
+    """A lying bar across the course (infinite along y)."""
+    return Obstacle(type="cylinder", center=[x, 0.0, z], axis=[0.0, 1.0, 0.0], radius=r)
+
+
+def guide_of(goal, obstacles, start=(0.0, 0.0, 0.0)):
+    rows = pack_obstacles(obstacles, CFG.vehicle.d, CFG.vehicle.l, CFG.planner.obstacle_margin)
+    ref = make_reference(np.array(start, float), np.array(goal, float), CFG.scenario, CFG.planner, rows)
+    worst = min(min(clearance(p[0], p[1], p[2], r) for r in rows) for p in ref.path)
+    return ref, worst
+
+
+def test_a_goal_in_the_air_beyond_a_bar_is_reached_over_it():
+    ref, worst = guide_of((3.0, 0.0, 0.8), [bar(1.5, 0.14)])
+    assert ref.found and worst >= CFG.planner.guide_clearance - 1e-9
+    assert ref.path[-1, 2] == pytest.approx(0.8)
+
+
+def test_a_goal_in_the_air_beyond_a_bar_it_could_pass_under():
+    ref, worst = guide_of((4.0, 0.0, 0.6), [bar(2.0, 0.75)])
+    assert ref.found and worst > 0.0
+    at_bar = np.argmin(np.abs(ref.path[:, 0] - 2.0))
+    assert ref.path[at_bar, 2] < 0.75     # under it: the way with less flight
+
+
+@pytest.mark.parametrize("x_bar", [2.6, 2.65, 2.7])
+def test_a_bar_just_before_the_goal_is_passed_and_the_goal_landed_on(x_bar):
+    """Before the profile search, the last descent cut 3.7 cm into the bar at 2.7 m."""
+    ref, worst = guide_of((3.0, 0.0, 0.0), [bar(x_bar, 0.14)])
+    assert ref.found and worst > 0.0
+    assert ref.path[-1, 2] == 0.0 and ref.path[:, 2].max() > 0.3
+    # the reference runs along the 3-D length: a steep descent takes its time
+    steps = np.linalg.norm(np.diff(ref.path, axis=0), axis=1)
+    assert ref.s_path[-1] == pytest.approx(steps.sum())
+
+
+def test_a_bar_higher_than_guide_max_height_is_flown_over_when_it_cannot_be_gone_round():
+    # a fence of 2.4 m posts 30 m wide with a bar across its top at 1.2 m: no way round within
+    # guide_range; over the bar is the only way
+    posts = [Obstacle(type="cylinder", center=[2.0, float(y), 0.0], axis=[0.0, 0.0, 1.0],
+                      radius=0.05, length=2.4) for y in np.arange(-16.0, 16.01, 0.3)]
+    ref, worst = guide_of((4.0, 0.0, 0.0), [bar(2.0, 1.0, 0.2)] + posts)
+    assert ref.found and worst > 0.0
+    assert ref.path[:, 2].max() > CFG.planner.guide_max_height
+    assert ref.path[:, 2].max() <= CFG.planner.guide_ceiling + 1e-9
+
+
+def test_a_bar_higher_than_the_ceiling_is_refused():
+    posts = [Obstacle(type="cylinder", center=[2.0, float(y), 0.0], axis=[0.0, 0.0, 1.0],
+                      radius=0.05, length=5.0) for y in np.arange(-16.0, 16.01, 0.3)]
+    ref, _ = guide_of((4.0, 0.0, 0.0), posts)
+    assert not ref.found and ref.search.reason
+
+
+def test_the_profile_drives_where_it_can_and_climbs_only_over_what_blocks():
+    n, n_z, dz = 101, 61, 0.01
+    free = np.ones((n, n_z), dtype=bool)
+    free[45:56, :31] = False            # a block 0.30 m high over 0.2 m of path
+    ds = np.full(n - 1, 0.02)
+    q = cheapest_profile(free, ds, dz, 0, 0, 3.0, 1.0, MAX_SLOPE)
+    z = q * dz
+    assert np.all(free[np.arange(n), q])                     # never inside
+    assert z[0] == 0.0 and z[-1] == 0.0 and z[:20].max() == 0.0 and z[80:].max() == 0.0
+    assert z[45:56].min() >= 0.31 - 1e-12
+    assert np.all(np.abs(np.diff(z)) <= MAX_SLOPE * 0.02 + 1e-12)
+    # no room to spare before the block: the climb there is as gentle as guide_slope allows
+    assert np.abs(np.diff(z[:45])).max() <= 1.0 * 0.02 + 1e-12
+
+
+def test_a_profile_that_would_need_to_be_steeper_than_allowed_is_none():
+    n, n_z, dz = 11, 101, 0.01
+    free = np.zeros((n, n_z), dtype=bool)
+    free[:5, 0] = True                  # on the ground, then only 1 m up one step later
+    free[5:, 100] = True
+    q = cheapest_profile(free, np.full(n - 1, 0.02), dz, 0, 100, 3.0, 1.0, MAX_SLOPE)
+    assert q.size == 0
