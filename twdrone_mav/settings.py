@@ -308,9 +308,27 @@ class Goals:
 class Safety:
     """What the companion checks of the vehicle before and while it flies (control/loop.py)."""
     min_battery_start: float = 0.2   # remaining fraction below which it refuses to arm
+    # mid-run (control/battery_levels.py), 0 = off: at or below battery_return it turns back to
+    # the run's start, at or below battery_land it lands where it is. Below min_battery_start
+    # (a run must not arm at a charge it would turn back at) and above PX4's own failsafe levels
+    # (BAT_CRIT_THR 0.07, BAT_EMERGEN_THR 0.05), so the companion acts first: it drives home
+    # where it can, PX4's return flies
+    battery_return: float = 0.15
+    battery_land: float = 0.08
 
     def check(self):
-        in_range("safety.min_battery_start", self.min_battery_start, 0.0, 1.0)
+        for key in ("min_battery_start", "battery_return", "battery_land"):
+            in_range(f"safety.{key}", getattr(self, key), 0.0, 1.0)
+        on = [(k, getattr(self, k)) for k in ("min_battery_start", "battery_return", "battery_land")
+              if getattr(self, k) > 0.0]
+        for (high, a), (low, b) in zip(on, on[1:]):   # each level set must lie below the one before
+            if not b < a:
+                raise ConfigError(f"safety.{low} ({b:g}) must be below safety.{high} ({a:g}), or 0 "
+                                  f"(off)")
+        for key in ("battery_return", "battery_land"):
+            if getattr(self, key) >= 1.0:
+                raise ConfigError(f"safety.{key} must be below 1 (got {getattr(self, key):g}): a "
+                                  f"full battery would act on it at once")
 
 
 @dataclass(frozen=True)

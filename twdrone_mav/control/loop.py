@@ -21,6 +21,11 @@ read by the link's own thread and logging runs on the logger's thread, so a cycl
   companion's mode; PX4 refuses a switch to Offboard without a live stream) until the pilot
   switches back to that mode while armed; it then plans afresh (warm start reset, the reference
   re-timed from where the vehicle is to the goal: a `resume` event, replayed).
+- Battery (battery_levels.py): a charge at or below safety.battery_return for a short while
+  turns the vehicle back: the run's start (its first telemetry position) becomes the goal, its
+  reference built as a run-time goal's is, and GCS goals are refused from then on; back there
+  the run ends. At safety.battery_land (or with no path back) the run ends where the vehicle is,
+  landed and disarmed as at any end. Events `battery_return` / `battery_land`, and a STATUSTEXT.
 - A stop() (Ctrl-C) before the vehicle is armed returns without arming it.
 - Preflight (`twdrone run`, preflight.py): before the parameters are set and the vehicle armed,
   the checks of `twdrone check`; any FAIL refuses (VehicleRefused), nothing is armed.
@@ -53,14 +58,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import GuideRefused, LinkError, LinkTimeout
-from ..evidence.record import (CycleRecord, EventRecord, PlannerStats, PlanRecord,
+from ..evidence.record import (BatteryRecord, CycleRecord, EventRecord, PlannerStats, PlanRecord,
                                ReferenceChange, ReferenceRecord, ReplayKey, StateRecord, vec)
 from ..link.dialect import dialect_for
 from ..model.dynamics import MODE_NAMES
 from ..planner.kernels import SPACE_NAMES
 from ..planner.planner import Planner
+from ..planner.reference import goal_reached
 from . import decisions
 from .battery import BatteryMeter
+from .battery_levels import LAND, BatteryLevels
 from . import goals as run_goals
 from .decisions import HISTORY, predict_through
 from .escalation import Escalation
@@ -129,6 +136,8 @@ class CompanionLoop:
         self.output = Output(cfg, link, lockstep, self._stop, self._silent)
         self.escalation = Escalation(cfg)
         self.battery = BatteryMeter()
+        self.levels = BatteryLevels(cfg.safety)
+        self._home = None          # the run's start: where safety.battery_return goes back to
         search = getattr(self.planner.reference, "search", None)
         self.guide = search.summary() if search is not None else None
 
@@ -150,6 +159,7 @@ class CompanionLoop:
         self.link.wait_heartbeat()
         first = self._first_state()
         self._last_yaw = float(first.x[3])
+        self._home = vec(first.x[0:3])
         if self._stop.is_set():  # stopped (Ctrl-C) while connecting: never arm
             res.stopped_by = "stopped"
             return res
@@ -185,6 +195,8 @@ class CompanionLoop:
             res.yielded = self._yielded_at is not None
             self.battery.add(self.link.refresh_battery(), self._t_last)   # the run's end reading
             res.battery = self.battery.summary()
+            if res.battery is not None:
+                res.battery.update(self.levels.summary())
             if self.land_at_end and not res.yielded:   # never land a vehicle the pilot holds
                 res.stop_report = self.link.land_and_disarm()
         return res
@@ -251,7 +263,8 @@ class CompanionLoop:
             t_wall = time.time()
             problem = self._check(sample, now)
             status = self.link.vehicle_status()
-            self.battery.add(self.link.battery(), sample.t_vehicle)
+            reading = self.link.battery()
+            self.battery.add(reading, sample.t_vehicle)
             lost = False
             if self._yielded_at is not None:    # link.on_takeover = "wait": the pilot has it
                 record = self._yielded_cycle(step, sample, problem, status, t_wall, deadline, res)
@@ -279,6 +292,9 @@ class CompanionLoop:
                     res.stopped_by = why
                     record.event = self._event(res, "overruns", why, t_wall)
                     lost = True
+                else:
+                    lost = self._battery_action(sample, reading, record, res, t_wall)
+            record.battery = BatteryRecord.of(reading)
             self._log(record)
             if lost:
                 break
@@ -291,6 +307,8 @@ class CompanionLoop:
         res.overruns_in_a_row_max = self.escalation.overruns_in_a_row_max
         if self._stop.is_set() and res.stopped_by == "duration":
             res.stopped_by = "stopped"
+        if self.goals.home is not None and res.stopped_by == "duration":
+            res.stopped_by = "duration (on the way back to the start: low battery)"
 
     # ---------------------------------------------------------------- yield and escalation
 
@@ -298,10 +316,35 @@ class CompanionLoop:
         mode = None if status is None else self.mode_name(status.custom_mode)
         event = EventRecord(kind=kind, text=text, mode=mode, t_wall=t_wall)
         res.events.append(event)
-        if kind == "takeover" or kind == "resume":
-            print(f"twdrone: {text}" if kind == "takeover" else f"twdrone: resumed ({text})",
+        if kind in ("takeover", "resume", "battery_return", "battery_land"):
+            print(f"twdrone: resumed ({text})" if kind == "resume" else f"twdrone: {text}",
                   file=sys.stderr, flush=True)
         return event
+
+    def _battery_action(self, sample, reading, record, res, t_wall) -> bool:
+        """safety.battery_return / battery_land on a planned cycle (battery_levels.py); True when
+        the run ends here: landing where it is, or back at the start."""
+        home = self.goals.home
+        if home is not None and np.array_equal(self.goals.goal, home) \
+                and goal_reached(sample.x, home)[0]:
+            res.stopped_by = "battery return: back at the start"
+            return True
+        level = self.levels.update(reading, sample.t_vehicle)
+        if level is None and self.goals.home_refused is None:
+            return False
+        charge = ("battery" if reading is None or reading.remaining is None
+                  else f"battery {100 * reading.remaining:.0f} %")
+        if level is not None and level != LAND:
+            text = f"{charge}: returning to the start"
+            record.event = self._event(res, "battery_return", text, t_wall)
+            self.link.send_statustext(f"twdrone: {text}", warning=True)
+            self.goals.go_home(self._home, record.state.vector(), self.planner.obstacles)
+            return False
+        why = "" if level == LAND else f" (no way back: {self.goals.home_refused})"
+        res.stopped_by = f"{charge}: landing where it is{why}"
+        record.event = self._event(res, "battery_land", res.stopped_by, t_wall)
+        self.link.send_statustext(f"twdrone: {charge}: landing", warning=True)
+        return True
 
     def _silent_cycle(self, step, sample, t_wall, event) -> CycleRecord:
         """The cycle of a takeover with link.on_takeover = "exit": nothing is sent."""

@@ -20,13 +20,25 @@ class RunTimeGoals:
         self.goal = np.asarray(cfg.scenario.goal, dtype=float)
         self.wanted = self.goal
         self._building = None      # (start, goal, future, request) of a reference being built
+                                   # (request None: the way home, go_home)
         self.builder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="goal-reference")
         self.references_failed = 0   # accepted goals whose reference could not be built (then refused)
+        self.home = None             # the start, once safety.battery_return sent the vehicle back
+        self.home_refused = None     # why the reference back to the start could not be built
 
     def build_to_goal(self, start, obstacles):
         """The future reference from start to the goal flown (a hand-back from the pilot)."""
         return self.builder.submit(run_goals.reference_to, list(self.goal), start, 0.0, self.cfg,
                                    obstacles)
+
+    def go_home(self, home, x, obstacles):
+        """safety.battery_return: the start becomes the goal, its reference built from the
+        planned-from position x as an accepted goal's is (handed over by take()); from now on
+        goals from a GCS are refused."""
+        self.home = self.wanted = np.asarray(home, dtype=float)
+        start = vec(x[0:3])
+        self._building = (start, vec(home), self.builder.submit(
+            run_goals.reference_to, vec(home), start, 0.0, self.cfg, obstacles), None)
 
     def close(self):
         self.builder.shutdown(wait=False, cancel_futures=True)
@@ -42,6 +54,8 @@ class RunTimeGoals:
             verdict = decisions.judge_goal(req, self.wanted, self.cfg, planner.obstacles)
             if verdict is None:
                 continue
+            if verdict.accepted and self.home is not None:
+                verdict = decisions.GoalVerdict(False, "returning: low battery")
             handled.append(GoalDecision(goal=list(req.goal), source=list(req.source),
                                         t_wall=req.t_wall, accepted=verdict.accepted,
                                         reason=verdict.reason))
@@ -61,11 +75,17 @@ class RunTimeGoals:
             try:
                 reference = future.result()
             except Exception as exc:  # noqa: BLE001 - the old goal stays in force
+                if req is None:   # the way home: the loop lands instead
+                    self.home_refused = f"{type(exc).__name__}: {exc}"
+                    return handled or None, None
                 self.link.send_statustext(f"goal refused: {type(exc).__name__}", warning=True)
                 self.references_failed += 1
                 self.wanted = self.goal
                 return handled or None, None
             why = run_goals.unplannable(reference)
+            if why is not None and req is None:   # no path home: the loop lands instead
+                self.home_refused = why
+                return handled or None, None
             if why is not None:   # no path: refused now, the current reference flies on
                 handled.append(GoalDecision(goal=list(req.goal), source=list(req.source),
                                             t_wall=req.t_wall, accepted=False, reason=why))

@@ -8,7 +8,8 @@ phi]); a vector is a list of 3 floats, NaN written as null.
 
 The schema is part of every log written, so it stays as logs have carried it so far: the fields
 marked ``in_schema=False`` (``measured``, ``latency_s``, ``planner.aux_weight``,
-``planner.late``, a goal's ``source`` and ``t_wall``, ``event``) are logged but not described in it.
+``planner.late``, a goal's ``source`` and ``t_wall``, ``event``, ``battery``) are logged but not
+described in it.
 """
 from __future__ import annotations
 
@@ -161,6 +162,21 @@ class EventRecord(Record):
 
 
 @dataclass(kw_only=True)
+class BatteryRecord(Record):
+    """The vehicle's battery as last reported when the cycle ran (link BatterySample); a field
+    the vehicle does not report is None."""
+    voltage: float | None = None     # V, the pack's
+    current: float | None = None     # A
+    remaining: float | None = None   # fraction 0..1
+
+    @classmethod
+    def of(cls, sample) -> "BatteryRecord | None":
+        if sample is None:
+            return None
+        return cls(voltage=sample.voltage, current=sample.current, remaining=sample.remaining)
+
+
+@dataclass(kw_only=True)
 class CycleRecord(Record):
     """One control cycle (one record per cycle, none skipped). A safe-action cycle (``safety``:
     "stale telemetry", "nan state") has no t_plan, reference, mode, planner, plan or replay, and
@@ -186,10 +202,13 @@ class CycleRecord(Record):
     reference_change: ReferenceChange | None = None
     # logged only on the cycles it happens (no key otherwise: the logs' bytes stay as they were)
     event: EventRecord | None = spec(in_schema=False, default=None)
+    # where the vehicle reports a battery (older logs, and vehicles without one: no key)
+    battery: BatteryRecord | None = spec(in_schema=False, default=None)
 
     def _omitted(self):
         omit = () if self.planner is not None else ("measured", "latency_s")
-        return omit if self.event is not None else (*omit, "event")
+        omit = omit if self.event is not None else (*omit, "event")
+        return omit if self.battery is not None else (*omit, "battery")
 
     @property
     def measured_state(self) -> StateRecord:
