@@ -473,6 +473,24 @@ def test_plots_are_built_from_the_log(logged, tmp_path, cfg, capsys):
         write_plots([], cfg.to_dict(), tmp_path / "none")
 
 
+def test_the_battery_figure_comes_only_with_a_battery_in_the_log(logged, tmp_path, cfg):
+    _, records, _ = logged
+    assert "battery" not in records[0]   # a log without the field: no battery.png
+    with_battery = [{**r, "battery": {"voltage": 12.4 - 0.01 * i, "current": 2.0,
+                                      "remaining": 0.9 - 0.002 * i}} for i, r in enumerate(records)]
+    paths = write_plots(with_battery, cfg.to_dict(), tmp_path / "battery")
+    assert [Path(p).name for p in paths] == [*FIGURES, "battery.png"]
+    d = _arrays(with_battery)
+    np.testing.assert_allclose(d["battery"][:, 0], [r["battery"]["voltage"] for r in with_battery])
+    unknown = [{**r, "battery": {"voltage": None, "current": None, "remaining": None}}
+               for r in with_battery]
+    empty = write_plots(unknown, cfg.to_dict(), tmp_path / "unknown")
+    assert "battery.png" not in [Path(p).name for p in empty]
+    flat = [{**r, "battery": {**r["battery"], "remaining": 0.5}} for r in with_battery]
+    other = write_plots(flat, cfg.to_dict(), tmp_path / "flat")
+    assert _drawn_fraction(paths[-1], other[-1]) > 0.005   # other data draws otherwise
+
+
 def test_figures_plot_the_records_values(logged):
     _, records, _ = logged
     d = _arrays(records)

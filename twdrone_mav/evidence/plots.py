@@ -3,6 +3,8 @@
 position.png  x, y, z vs the reference        attitude.png  psi, theta, phi vs eta_d
 thrust.png    f over time                     modes.png     the mode timeline
 path_top.png  x-y path with the obstacles     path_side.png x-z path with the obstacles
+battery.png   pack voltage and remaining charge (with safety.battery_return / battery_land),
+              only where the log has the vehicle's battery (the per-cycle ``battery``)
 Time is the vehicle time t_sim from the first record. Modes have one colour each everywhere:
 the path is drawn in the colour of the mode it was flown in, time plots shade the non-O-Ground
 spans.
@@ -56,6 +58,8 @@ def write_plots(records, obstacles_or_config, out_dir) -> list[str]:
         "path_side.png": _path(d, obstacles, scenario, inflation, (0, 2)),
         "modes.png": _modes(d),
     }
+    if np.any(np.isfinite(d["battery"])):
+        figures["battery.png"] = _battery(d, _levels(obstacles_or_config))
     paths = []
     for name, fig in figures.items():
         path = os.path.join(out_dir, name)
@@ -79,6 +83,13 @@ def _scene(src):
     d, l = _get(vehicle, "d"), _get(vehicle, "l")
     inflation = obstacle_inflation(d, l) if d is not None and l is not None else 0.0
     return list(_get(scenario, "obstacles", ()) or ()), scenario, inflation
+
+
+def _levels(src) -> dict:
+    """{label: remaining fraction} of the battery levels that act mid-run (0 = off: left out)."""
+    safety = {} if isinstance(src, (list, tuple)) else (_get(src, "safety") or {})
+    return {label: float(_get(safety, key)) for key, label in
+            (("battery_return", "return"), ("battery_land", "land")) if _get(safety, key)}
 
 
 def _vec(rec, *keys, n=3):
@@ -107,6 +118,9 @@ def _arrays(records) -> dict:
         "eta_d": np.array([_vec(r, "command", "eta_d") for r in records]),
         "f": np.array([_scalar(r, "command", "f") for r in records]),
         "mode": [r.get("mode", "O-Ground") for r in records],
+        # [V, remaining fraction] (NaN: not reported, or a log from before the field)
+        "battery": np.array([[_scalar(r, "battery", "voltage"), _scalar(r, "battery", "remaining")]
+                             for r in records]),
     }
 
 
@@ -188,6 +202,25 @@ def _modes(d):
     ax.set_xlabel("t [s]")
     ax.set_title("Mode (eq. 4)")
     ax.grid(alpha=0.3, axis="x")
+    fig.tight_layout()
+    return fig
+
+
+def _battery(d, levels):
+    fig = Figure(figsize=(8, 4.5))
+    axes = fig.subplots(2, 1, sharex=True)
+    volts, remaining = d["battery"][:, 0], 100.0 * d["battery"][:, 1]
+    for ax, values, label in ((axes[0], volts, "pack [V]"), (axes[1], remaining, "remaining [%]")):
+        _shade_modes(ax, d)
+        ax.plot(d["t"], values, color="k", lw=1.2)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    for (label, level), color in zip(levels.items(), ("tab:orange", "tab:red")):
+        axes[1].axhline(100.0 * level, color=color, ls="--", lw=1.0, label=f"battery_{label}")
+    axes[1].legend(handles=axes[1].get_legend_handles_labels()[0] + _mode_legend(),
+                   loc="upper right", fontsize=7, ncol=4)
+    axes[1].set_xlabel("t [s]")
+    axes[0].set_title("Battery (as the vehicle reports it)")
     fig.tight_layout()
     return fig
 
