@@ -77,6 +77,7 @@ def test_a_realtime_sweep_runs_twdrone_sim_realtime_and_reports_overruns(tmp_pat
     assert "error" not in r, r
     assert r["overruns"] >= 0 and r["cycles"] == 20
     assert 0 < r["samples_used"]["min"] <= r["samples_used"]["p50"] <= 128
+    assert r["battery_Wh"] > 0   # a --mavlink row: the SITL's battery, as summary.json says
     total = sum(x["overruns"] for x in rows)
     assert f"Real time: {total} overruns in {sum(x['cycles'] for x in rows)} cycles" in \
         (tmp_path / "rt" / "results.md").read_text()
@@ -107,3 +108,21 @@ def test_a_refused_course_is_a_row_classified_not_a_crash(tmp_path):
     assert posts["expect"] == "drive" and posts["expect_met"] is False   # 0.4 s: not there yet
     assert posts["failure"] in ("stuck", "timed out") and "final_speed_m_s" in posts
     assert "no path found 1" in (tmp_path / "results.md").read_text()
+
+
+def _row(scenario, **extra):
+    return {"scenario": scenario, "variant": "defaults", "seed": 0, "reached_goal": True,
+            "collided": False, "flight_time_s": 0.0, "energy_vs_hover": 0.02, "cycles": 500,
+            "roughness": {"rms_dtheta_rad": 0.01, "rms_df_N": 0.05}, "saturated_fraction": 0.0,
+            "ess": {"p50": 75}, "plan_ms": {"p50": 5.0}, **extra}
+
+
+def test_the_table_gives_the_battery_wh_where_rows_have_it_else_a_dash():
+    from twdrone_mav.tools.sweep import markdown
+    rows = [_row("mavlink", battery_Wh=0.09), _row("mavlink", battery_Wh=0.11),
+            _row("in_process"), _row("no_battery", battery_Wh=None)]
+    lines = markdown(rows).splitlines()
+    head = [c.strip() for c in lines[0].split("|")]
+    col = head.index("battery Wh")
+    cells = {line.split("|")[1].strip(): line.split("|")[col].strip() for line in lines[2:5]}
+    assert cells == {"mavlink": "0.1", "in_process": "-", "no_battery": "-"}

@@ -42,7 +42,8 @@ ROW_KEYS = ("reached_goal", "final_distance_m", "final_speed_m_s", "collided", "
 REALTIME_KEYS = ("overruns", "samples_used", "loop_jitter_ms")   # only real time has them
 RUN_TIMEOUT_S = 600   # a `twdrone sim` run (10 s of flight) that takes longer has hung
 TABLE = [("success", "success"), ("collided", "collided"), ("flight_time_s", "flight s"),
-         ("energy_vs_hover", "energy vs hover"), ("rms_dtheta_rad", "RMS d theta rad"),
+         ("energy_vs_hover", "energy vs hover"), ("battery_Wh", "battery Wh"),
+         ("rms_dtheta_rad", "RMS d theta rad"),
          ("rms_df_N", "RMS d f N"), ("saturated_fraction", "at limit"), ("ess_p50", "ESS p50"),
          ("plan_ms_p50", "plan ms p50")]
 
@@ -140,6 +141,7 @@ def _run_mavlink(job, overrides) -> dict:
                 **({"refused": True} if why.startswith("GuideRefused") else {})}
     s = json.loads((out / "summary.json").read_text())
     return {**{k: s[k] for k in (*ROW_KEYS, *REALTIME_KEYS) if k in s},
+            "battery_Wh": (s.get("battery") or {}).get("used_Wh"),   # None: no battery reported
             "log_bytes": s["log"]["bytes"], "duration_s": s["duration_s"]}
 
 
@@ -214,6 +216,8 @@ def flat(row: dict) -> dict:
                 "rms_df_N": row["roughness"]["rms_df_N"],
                 "saturated_fraction": row["saturated_fraction"], "ess_p50": row["ess"]["p50"],
                 "plan_ms_p50": row["plan_ms"]["p50"]})
+    if row.get("battery_Wh") is not None:   # --mavlink rows with the SITL's battery (else "-")
+        out["battery_Wh"] = row["battery_Wh"]
     if "overruns" in row:
         out["overrun_pct"] = 100.0 * row["overruns"] / max(row["cycles"], 1)
     if "samples_used" in row:
