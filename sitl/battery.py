@@ -7,6 +7,8 @@
   internal resistance R. The current that delivers P at the terminals solves
   P = (OCV - I R) I, the smaller root; a load beyond the pack's maximum power (OCV^2 / 4R) gets
   that maximum (counted in `overloads`).
+- A battery_sag fault (sitl/faults.py) lowers the open-circuit voltage by `sag_v`: the terminal
+  voltage falls and the current for the same power rises.
 - State: soc -= I dt / capacity, never below 0; energy_j integrates V I dt (what a power module
   measures), charge_c integrates I dt.
 """
@@ -46,6 +48,7 @@ class Battery:
         self.fm = b.figure_of_merit
         self.avionics_w = b.avionics_w
         self.soc = b.initial_soc
+        self.sag_v = 0.0                  # V off the open-circuit voltage (a battery_sag fault)
         self.current = 0.0
         self.voltage = self.ocv()
         self.energy_j = 0.0
@@ -54,7 +57,14 @@ class Battery:
         self.overloads = 0
 
     def ocv(self) -> float:
-        return self.cells * float(np.interp(self.soc, OCV_SOC, OCV_CELL))
+        """The open-circuit voltage (V), less a fault's sag (never below 1 mV)."""
+        return max(self.cells * float(np.interp(self.soc, OCV_SOC, OCV_CELL)) - self.sag_v, 1e-3)
+
+    def sag(self, volts: float) -> None:
+        """A fault: the open-circuit voltage drops by `volts` more (negative: it recovers)."""
+        self.sag_v = max(self.sag_v + volts, 0.0)
+        self.voltage = self.ocv() - self.current * self.r
+        self.min_voltage = min(self.min_voltage, self.voltage)
 
     def power(self, thrust: float) -> float:
         return rotor_power(thrust, self.rho, self.area, self.fm) + self.avionics_w

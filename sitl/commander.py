@@ -20,6 +20,8 @@ class Commander:
 
     def arming_refusal(self, now: float) -> str | None:
         """Why arming would be refused now (PX4's pre-arm checks as emulated); None if it can."""
+        if self.faults.killed:
+            return "Arming denied: kill-switch engaged"
         if not self.plant.on_ground:
             return "Arming denied: vehicle not landed"
         if not self.mode.armable:

@@ -20,7 +20,7 @@ class FlightControl:
 
     def command(self) -> tuple[float, np.ndarray]:
         """(thrust N, body torque FLU N m) for the next plant step."""
-        if not self.armed:
+        if not self.armed or self.faults.killed:   # the RC kill switch: motors off
             return 0.0, _ZERO3
         demand = self._demand()
         if demand is None:

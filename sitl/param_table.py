@@ -34,6 +34,8 @@ def specs(cfg) -> tuple[Spec, ...]:
              "s landed after a flight before auto-disarm (<= 0: off)"),
         Spec("COM_DISARM_PRFLT", REAL32, 10.0, -1.0, 20.0,
              "s armed without taking off before auto-disarm (<= 0: off)"),
+        Spec("COM_KILL_DISARM", REAL32, 5.0, 0.0, 30.0,
+             "s with the RC kill switch engaged before the vehicle disarms"),
         Spec("COM_OF_LOSS_T", REAL32, s.setpoint_timeout, 0.0, 60.0,
              "s without an offboard setpoint before the failsafe (Land); default sitl.setpoint_timeout "
              "(PX4: 1.0)"),

@@ -6,7 +6,9 @@ them) and one `Vehicle`, and runs the services: commands (sitl/commands.py), off
 only) and parameter / mission / TIMESYNC (sitl/services.py); this module dispatches and runs the plant either in real time (paced by
 time.monotonic with drift-free deadlines) or in lockstep (each setpoint advances one control
 period, then one telemetry set goes out stamped with the new sim time). docs/sitl.md describes
-the protocol for clients.
+the protocol for clients. Injected faults ([[sitl.faults]], sitl/faults.py) act in the vehicle; the
+server withholds the state messages a telemetry fault freezes and sends HEARTBEAT and SYS_STATUS at
+once when a fault changes what they say.
 """
 from __future__ import annotations
 
@@ -16,12 +18,15 @@ import time
 import traceback
 from collections import Counter
 
+from twdrone_mav.settings_loader import ConfigError
+
 from . import links, services
 from .commands import CommandService
 from .mav2 import AUTOPILOT_COMPONENT, mavlink
 from .setpoints import SetpointService
 from .telemetry import (BATTERY_STATUS_HZ, EXTENDED_SYS_STATE_HZ, HEARTBEAT_PERIOD, SIM_STREAMS, STREAM_IDS, SYS_STATUS_HZ,  # noqa: F401
                         WALL_DEFAULTS, WALL_STREAMS, TelemetryService)   # (the streams: also the server's API)
+from .settings import REALTIME_FAULTS
 from .vehicle import Vehicle, steps_per
 
 MAX_LAG = 0.25                   # s: real time further behind than this resynchronises (counted)
@@ -78,7 +83,13 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
     def __init__(self, cfg, listen: str | list[str] | tuple[str, ...], lockstep: bool = False,
                  key: bytes | None = None, clock=time.monotonic):
         self.cfg = cfg
+        realtime_only = [f.kind for f in cfg.sitl.faults if f.kind in REALTIME_FAULTS]
+        if lockstep and realtime_only:   # the companion would wait for the withheld set, not go stale
+            raise ConfigError(f"sitl.faults: {realtime_only[0]} needs real time (twdrone sim --realtime, "
+                              "twdrone sitl without --lockstep): in lockstep the companion waits for "
+                              "each telemetry set")
         self.vehicle = Vehicle(cfg)
+        self.vehicle.wall_clock = clock
         if lockstep:
             self.vehicle.min_timeout = cfg.sitl.lockstep_stall_timeout
         self.lockstep = lockstep
@@ -280,6 +291,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
             "params": dict(v.params.values),
             "counters": counters,
             "battery": None if v.battery is None else v.battery.truth(),
+            "faults": v.faults.record,
         }
 
 

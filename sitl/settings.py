@@ -72,6 +72,74 @@ class Battery:
         nonneg(self, "sitl.battery", "r_internal_ohm", "avionics_w")
 
 
+# [[sitl.faults]] (sitl/faults.py): what each kind is and which keys it takes besides at and kind
+FAULT_KEYS = {
+    "mode": ("mode",),                              # a pilot's mode switch (PX4's name, e.g. "Hold")
+    "rc_kill": ("duration",),                       # the RC kill switch: motors off (0: for good)
+    "battery_sag": ("volts", "remaining", "duration"),
+    "telemetry_freeze": ("duration",),              # the state messages stop for duration s
+    "telemetry_flap": ("duration", "period", "duty"),
+    "estimator_bad": ("duration",),                 # SYS_STATUS: AHRS / position estimate unhealthy
+}
+FAULT_MODES = ("Manual", "Offboard", "Hold", "Takeoff", "Land", "Return")   # sitl/modes.py's names
+REALTIME_FAULTS = ("telemetry_freeze", "telemetry_flap")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One timed fault; `at` and `duration` are vehicle (sim) time, s. Keys a kind does not take
+    keep their defaults (FAULT_KEYS)."""
+    at: float
+    kind: str
+    duration: float = 0.0       # s; 0: for good (rc_kill, estimator_bad, battery_sag's volts)
+    mode: str = ""
+    volts: float = 0.0          # V the pack's open-circuit voltage drops by
+    remaining: float = -1.0     # the state of charge drops to this fraction (-1: not)
+    period: float = 0.0         # s, telemetry_flap: one on-off cycle
+    duty: float = 0.0           # telemetry_flap: the fraction of each period telemetry flows
+
+    def check(self, key):
+        if self.kind not in FAULT_KEYS:
+            raise ConfigError(f"{key}.kind must be one of {', '.join(FAULT_KEYS)} (got {self.kind!r})")
+        if not self.at >= 0:
+            raise ConfigError(f"{key}.at must be >= 0 s of vehicle time (got {self.at})")
+        if not self.duration >= 0:
+            raise ConfigError(f"{key}.duration must be >= 0 s, 0 meaning for good (got {self.duration})")
+        defaults = Fault(0.0, self.kind)
+        for name in ("duration", "mode", "volts", "remaining", "period", "duty"):
+            if name not in FAULT_KEYS[self.kind] and getattr(self, name) != getattr(defaults, name):
+                raise ConfigError(f"{key}.{name} does not apply to kind {self.kind!r} (it takes: "
+                                  f"{', '.join(('at', 'kind') + FAULT_KEYS[self.kind])})")
+        getattr(self, f"_check_{self.kind}", lambda key: None)(key)
+
+    def _check_mode(self, key):
+        if self.mode not in FAULT_MODES:
+            raise ConfigError(f"{key}.mode must be a mode the SITL flies: {', '.join(FAULT_MODES)} "
+                              f"(got {self.mode!r}; PX4's Position, Altitude, ... need an RC)")
+
+    def _check_battery_sag(self, key):
+        if not self.volts >= 0:
+            raise ConfigError(f"{key}.volts must be >= 0 V (got {self.volts})")
+        if self.remaining != -1.0:
+            in_range(f"{key}.remaining", self.remaining, 0.0, 1.0)
+        if self.volts == 0 and self.remaining == -1.0:
+            raise ConfigError(f"{key}: battery_sag needs volts (V) or remaining (0..1)")
+        if self.duration > 0 and self.remaining != -1.0:
+            raise ConfigError(f"{key}: remaining is charge lost for good; duration applies to volts only")
+
+    def _check_telemetry_freeze(self, key):
+        if not self.duration > 0:
+            raise ConfigError(f"{key}.duration must be > 0 s for {self.kind} (got {self.duration})")
+
+    def _check_telemetry_flap(self, key):
+        self._check_telemetry_freeze(key)
+        if not self.period > 0:
+            raise ConfigError(f"{key}.period must be > 0 s (got {self.period})")
+        if not 0 < self.duty < 1:
+            raise ConfigError(f"{key}.duty must be in (0, 1): the fraction of each period "
+                              f"telemetry flows (got {self.duty})")
+
+
 @dataclass(frozen=True)
 class Sitl:
     plant_dt: float = 0.001
@@ -102,6 +170,7 @@ class Sitl:
     attitude_noise: float = 0.0                # rad
     rate_noise: float = 0.0                    # rad/s
     telemetry_delay: float = 0.0               # s, age of the telemetry when it is sent
+    faults: tuple[Fault, ...] = ()             # [[sitl.faults]]: timed faults (sitl/faults.py)
 
     def check(self):
         positive(self, "sitl", "plant_dt", "telemetry_hz", "setpoint_timeout",
@@ -126,6 +195,10 @@ class Sitl:
         in_range("sitl.rolling_resistance", self.rolling_resistance, 0.0, 1.0)
         self.px4.check()
         self.battery.check()
+        for i, fault in enumerate(self.faults):
+            fault.check(f"sitl.faults[{i}]")
+            if fault.kind == "battery_sag" and not self.battery.enabled:
+                raise ConfigError(f"sitl.faults[{i}]: battery_sag needs sitl.battery.enabled = true")
 
     def resolved(self, given) -> "Sitl":
         """The profile's values for every effect key not in `given` (the keys set explicitly)."""

@@ -8,6 +8,7 @@ import time
 from twdrone_mav.model import frames
 from twdrone_mav.model.dynamics import wrap_angle
 
+from .faults import STATE_STREAMS
 from .mav2 import mavlink
 from .modes import Mode
 from .vehicle_io import HOME_LAT_LON_ALT, Event
@@ -37,7 +38,9 @@ _SYS_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_S
                 | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
                 | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
                 | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-                | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+                | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_AHRS)
+# the bits PX4 fills from its estimator's health (SYS_STATUS.hpp: attitude / local position estimate)
+_ESTIMATOR = mavlink.MAV_SYS_STATUS_AHRS | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 _PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 # What this SITL really does (no FTP, no mission items: a GCS would try them otherwise).
 _CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
@@ -90,7 +93,9 @@ class TelemetryService:
         base |= _MANUAL_FLAGS if v.mode is Mode.MANUAL else _AUTO_FLAGS
         if v.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        if v.failsafe:
+        if v.faults.killed:   # PX4's HEARTBEAT.hpp: manual_lockdown overrides, armed or not
+            status = mavlink.MAV_STATE_FLIGHT_TERMINATION
+        elif v.failsafe:
             status = mavlink.MAV_STATE_CRITICAL
         else:
             status = mavlink.MAV_STATE_ACTIVE if v.armed else mavlink.MAV_STATE_STANDBY
@@ -106,6 +111,9 @@ class TelemetryService:
             self._send_stream(name)
 
     def _send_stream(self, name):
+        if name in STATE_STREAMS and self.vehicle.faults.telemetry_withheld(self.vehicle.plant.t):
+            self.counters["telemetry_withheld"] += 1   # a telemetry_freeze / _flap fault
+            return
         _SENDERS[name](self)
 
     def _times(self):
@@ -161,6 +169,8 @@ class TelemetryService:
         # health also says "no geofence breach" (there is no fence): GCSs such as MAVProxy
         # otherwise announce a breach; the pre-arm bit is what MAVSDK's is_armable reads
         health = _SYS_SENSORS | mavlink.MAV_SYS_STATUS_GEOFENCE
+        if not self.vehicle.faults.estimator_ok:   # an estimator_bad fault
+            health &= ~_ESTIMATOR
         if self.vehicle.armed or self.vehicle.can_arm(self.clock()):
             health |= _PREARM
         sensors = _SYS_SENSORS | _PREARM
@@ -215,8 +225,11 @@ class TelemetryService:
                                         mavlink.MAV_COLLISION_THREAT_LEVEL_HIGH,
                                         0.0, 0.0, ev.clearance)
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, ev.text)
-            elif ev.kind == "failsafe":
+            elif ev.kind in ("failsafe", "kill", "refusal"):
                 self.statustext(mavlink.MAV_SEVERITY_CRITICAL, ev.text)
+            elif ev.kind == "status":   # a fault changed the vehicle's status: say so at once
+                self.send_heartbeat()
+                self._send_sys_status()
             else:
                 self.statustext(mavlink.MAV_SEVERITY_INFO, ev.text)
 

@@ -15,6 +15,9 @@ for at any time except OFFBOARD without a live stream and MANUAL while armed in 
 refusal is TEMPORARILY_REJECTED with PX4's reason in `last_refusal`. Land and Return cannot be
 armed in. Disarming returns to MANUAL (so a re-arm never resumes a stale auto mode).
 
+Faults ([[sitl.faults]]): sitl/faults.py, checked at every plant step on sim time; an RC kill
+cuts the motors (command() gives no thrust) and disarms after COM_KILL_DISARM s.
+
 Failsafe: armed in OFFBOARD with no setpoint for COM_OF_LOSS_T (wall clock): Land.
 Auto-disarm (PX4 Commander::checkForAutoDisarm): armed and never airborne for COM_DISARM_PRFLT s,
 or on the ground for COM_DISARM_LAND s after having been airborne; <= 0 turns each off. "On the
@@ -23,6 +26,7 @@ ground" is the plant's contact state (PX4's land detector adds its own ~1 s of h
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -31,6 +35,7 @@ from .battery import Battery
 from .cascade import Px4Cascade
 from .commander import Commander
 from .effects import make_effects, true_vehicle
+from .faults import Faults
 from .flight_control import FlightControl
 from .modes import Mode
 from .param_table import Params
@@ -85,6 +90,9 @@ class Vehicle(Commander, FlightControl):
         self._events: list[Event] = []
         self.counters = {"setpoints": 0, "failsafes": 0, "arms": 0, "disarms": 0, "mode_changes": 0,
                          "auto_disarms": 0}
+        self.wall_clock = time.monotonic  # the server's clock: a fault's switch to Offboard asks it
+        self.faults = Faults(cfg.sitl.faults)   # [[sitl.faults]]; those at 0 s apply before any step
+        self._events += self.faults.update(self, 0.0)
 
     @property
     def timeout(self) -> float:
@@ -148,6 +156,8 @@ class Vehicle(Commander, FlightControl):
                 events.extend(self._collision_events())
             if self.battery is not None:
                 self.battery.step(self.plant.thrust, self.plant.dt)
+            if self.faults.busy:
+                events.extend(self.faults.update(self, self.plant.t))
             if self.armed:
                 events.extend(self._after_step())
         return events
@@ -156,6 +166,8 @@ class Vehicle(Commander, FlightControl):
         p = self.plant
         if not p.on_ground:
             self.taken_off = True
+        if self.faults.killed and p.t - self.faults.killed_at >= self.params["COM_KILL_DISARM"] - 1e-9:
+            return self._auto_disarm("Disarmed by kill-switch") + [Event("status", "")]
         if self.mode.is_auto and p.steps % self.pos_div == 0:
             self._navigate()
         land_t, pre_t = self.params["COM_DISARM_LAND"], self.params["COM_DISARM_PRFLT"]

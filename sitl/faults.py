@@ -1,0 +1,123 @@
+"""Fault injection ([[sitl.faults]], docs/sitl.md "Fault injection"): timed events in vehicle
+(sim) time, so a lockstep run meets each at the same plant step every time.
+
+    mode              a pilot's mode switch (PX4's name): the commander's own rules apply, a
+                      refusal is PX4's STATUSTEXT
+    rc_kill           the RC kill switch, as PX4 1.14 does it (Commander: manual_lockdown): motors
+                      off at once, still armed and in its mode, HEARTBEAT system_status
+                      MAV_STATE_FLIGHT_TERMINATION, "Kill-switch engaged"; disarmed after
+                      COM_KILL_DISARM s ("Disarmed by kill-switch"); arming refused while engaged
+    battery_sag       the pack's open-circuit voltage drops by `volts` (for `duration`, 0: for
+                      good) and/or its charge drops to `remaining` (for good)
+    telemetry_freeze  the state messages (ODOMETRY, LOCAL_POSITION_NED, ATTITUDE[_QUATERNION])
+                      stop for `duration` s; real time only (in lockstep the companion waits for them)
+    telemetry_flap    they flow for `duty` of every `period` s, for `duration` s; real time only
+    estimator_bad     SYS_STATUS reports the estimate unhealthy (MAV_SYS_STATUS_AHRS and
+                      XY_POSITION_CONTROL present and enabled, not healthy: the bits PX4 fills from
+                      its estimator's health) for `duration` s (0: for good)
+
+A change the companion must see (mode, armed, kill, estimator) returns a "status" event: the
+server then sends HEARTBEAT and SYS_STATUS at once, before the step's telemetry set. Every fault
+and its end are recorded (`record`, in the truth file's "faults").
+"""
+from __future__ import annotations
+
+import sys
+from collections import deque
+
+from .modes import Mode
+from .vehicle_io import Event, Result
+
+STATE_STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY")
+_BY_NAME = {m.px4_name: m for m in Mode}
+_EPS = 1e-9
+
+
+class Faults:
+    """The schedule of one vehicle's faults and the state they hold it in."""
+
+    def __init__(self, faults):
+        self._pending = deque(sorted(faults, key=lambda f: f.at))   # stable: config order at ties
+        self._active: list = []        # [(fault, end t)]
+        self.record: list[dict] = []   # {kind, at, t, text[, ended]} for the truth file
+        self.killed = False
+        self.killed_at = 0.0
+        self.estimator_ok = True
+
+    @property
+    def busy(self) -> bool:
+        return bool(self._pending or self._active)
+
+    def update(self, vehicle, t: float) -> list[Event]:
+        """Start the faults due at vehicle time t and end those whose duration is over."""
+        events = []
+        while self._pending and self._pending[0].at <= t + _EPS:
+            events += self._start(vehicle, self._pending.popleft(), t)
+        for entry in [e for e in self._active if t >= e[1] - _EPS]:
+            self._active.remove(entry)
+            events += self._end(vehicle, entry[0], t)
+        return events
+
+    def telemetry_withheld(self, t: float) -> bool:
+        """Whether the state messages are held back at vehicle time t (freeze, flap's off part)."""
+        for fault, _ in self._active:
+            if fault.kind == "telemetry_freeze":
+                return True
+            if fault.kind == "telemetry_flap" and (t - fault.at) % fault.period >= fault.duty * fault.period:
+                return True
+        return False
+
+    # -- one fault -------------------------------------------------------------------------
+    def _start(self, vehicle, fault, t):
+        entry = {"kind": fault.kind, "at": fault.at, "t": t}
+        self.record.append(entry)
+        if fault.duration > 0 and fault.kind != "mode":
+            self._active.append((fault, t + fault.duration))
+        events = getattr(self, f"_start_{fault.kind}")(vehicle, fault)
+        entry["text"] = "; ".join(e.text for e in events if e.text) or fault.kind
+        print(f"sitl: fault {fault.kind} at {t:.3f} s: {entry['text']}", file=sys.stderr, flush=True)
+        return events
+
+    def _end(self, vehicle, fault, t):
+        for entry in self.record:
+            if entry["kind"] == fault.kind and entry["at"] == fault.at and "ended" not in entry:
+                entry["ended"] = t
+                break
+        if fault.kind == "rc_kill":
+            self.killed = False
+            return [Event("info", "Kill-switch disengaged"), Event("status", "")]
+        if fault.kind == "battery_sag":
+            vehicle.battery.sag(-fault.volts)
+            return [Event("status", "")]
+        if fault.kind == "estimator_bad":
+            self.estimator_ok = True
+            return [Event("status", "")]
+        return []
+
+    def _start_mode(self, vehicle, fault):
+        mode = _BY_NAME[fault.mode]
+        if vehicle.request_mode(mode, vehicle.wall_clock()) is not Result.ACCEPTED:
+            return [Event("refusal", vehicle.last_refusal)]
+        return [Event("status", f"mode {mode.px4_name} (a pilot's switch)")]
+
+    def _start_rc_kill(self, vehicle, fault):
+        if not self.killed:
+            self.killed, self.killed_at = True, vehicle.plant.t
+        return [Event("kill", "Kill-switch engaged"), Event("status", "")]
+
+    def _start_battery_sag(self, vehicle, fault):
+        bat = vehicle.battery
+        if fault.volts:
+            bat.sag(fault.volts)
+        if fault.remaining >= 0:
+            bat.soc = min(bat.soc, fault.remaining)
+        return [Event("status", f"battery: {bat.voltage:.2f} V, {100 * bat.soc:.0f} %")]
+
+    def _start_telemetry_freeze(self, vehicle, fault):
+        return []
+
+    _start_telemetry_flap = _start_telemetry_freeze
+
+    def _start_estimator_bad(self, vehicle, fault):
+        self.estimator_ok = False
+        return [Event("status", "estimator unhealthy")]
