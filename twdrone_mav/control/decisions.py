@@ -8,7 +8,8 @@ harness use the same ones, so a rule is written once and tested beside itself).
 - latency: how far ahead of the measured state the command acts (`latency_delay`) and the state
   there under the commands already sent (`predict_through`);
 - goals at run time: ignore, accept or refuse a requested goal (`judge_goal`);
-- yield: the pilot (or anyone else) took the vehicle (`takeover`) or handed it back (`handed_back`);
+- yield: the pilot (or anyone else) took the vehicle (`takeover`: another mode, disarmed, or
+  PX4's RC kill switch) or handed it back (`handed_back`);
 - escalation: bad telemetry over a sliding window (`bad_window_exceeded`) and overruns in a row
   (`overruns_exceeded`) end the run as lost telemetry does.
 """
@@ -24,20 +25,27 @@ from ..planner.planner import attitude_transition
 from . import goals as run_goals
 
 NAN_STATE, STALE_TELEMETRY = "nan state", "stale telemetry"
-YIELDED = "pilot in control"  # a cycle's `safety` while the companion has yielded the vehicle
+ESTIMATOR_BAD = "estimator bad"   # the autopilot says its estimate is unhealthy (SYS_STATUS AHRS)
+YIELDED = "pilot in control"
+KILLED = "RC kill switch engaged: motors off (HEARTBEAT: flight termination)"  # a cycle's `safety` while the companion has yielded the vehicle
 SAFE_THRUST_FRACTION = 0.85   # of m g: level and descend slowly while telemetry is bad
 TELEMETRY_LOST_S = 1.0        # bad telemetry this long ends the run (land, disarm)
 HISTORY = 16                  # commands kept for the latency prediction (0.32 s at 50 Hz)
 
 
 # ---------------------------------------------------------------------------------- safety
-def safety_problem(valid: bool, x, age_s: float | None, telemetry_timeout: float) -> str | None:
+def safety_problem(valid: bool, x, age_s: float | None, telemetry_timeout: float,
+                   estimator_ok: bool | None = None) -> str | None:
     """Why the state cannot be planned on, or None. age_s: how old the telemetry is (s), None in
-    lockstep (sim time: the vehicle waits, so it is never stale)."""
+    lockstep (sim time: the vehicle waits, so it is never stale). estimator_ok: the vehicle's
+    own word on its estimate (False: unhealthy, so the finite state it sends is not to be
+    trusted either; None: not reported)."""
     if not valid or not np.all(np.isfinite(x)):
         return NAN_STATE
     if age_s is not None and age_s > telemetry_timeout:
         return STALE_TELEMETRY
+    if estimator_ok is False:
+        return ESTIMATOR_BAD
     return None
 
 
@@ -79,6 +87,9 @@ def takeover(status, engaged_heartbeats: int, mode_name) -> str | None:
         return None
     if not status.armed:
         return "vehicle disarmed by the pilot or the autopilot"
+    if status.flight_terminated:   # PX4: armed, still in its mode, motors off
+        return (KILLED if status.offboard
+                else f"flight terminated: mode {mode_name(status.custom_mode)}")
     if not status.offboard:
         return f"pilot took control: mode {mode_name(status.custom_mode)}"
     return None
@@ -88,7 +99,7 @@ def handed_back(status, since_heartbeats: int) -> bool:
     """The pilot gave the vehicle back (link.on_takeover = "wait"): a HEARTBEAT received after
     the takeover (since_heartbeats: the count then) says armed and in the companion's mode."""
     return (status is not None and status.heartbeats > since_heartbeats and status.armed
-            and status.offboard)
+            and status.offboard and not status.flight_terminated)
 
 
 # ---------------------------------------------------------------------------------- overrun

@@ -36,6 +36,9 @@ class Escalation:
         window = decisions.bad_window_exceeded(self._bad, now, self.window_s, self.fraction, self.dt)
         self.bad_fraction_max = max(self.bad_fraction_max, len(self._bad) * self.dt / self.window_s)
         if decisions.telemetry_lost(self._bad_since, now):
+            if problem == decisions.ESTIMATOR_BAD:
+                return "estimator_bad", (f"estimator bad for {decisions.TELEMETRY_LOST_S:g} s "
+                                         "(SYS_STATUS: AHRS unhealthy)")
             return "telemetry_lost", f"telemetry lost ({problem})"
         if window:
             return "bad_telemetry", (f"telemetry bad over more than {self.fraction:g} of the last "

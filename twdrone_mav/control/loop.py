@@ -8,13 +8,16 @@ read by the link's own thread and logging runs on the logger's thread, so a cycl
 - Real time: the cycle plans on the latest telemetry. A planning step that ends after the next
   deadline is an overrun: the command sent is the previous plan, shifted by the cycles that went
   by (what the vehicle was already flying); the late solution still becomes the warm start.
-- Safe action: telemetry older than link.telemetry_timeout, or a state that is not finite, stops
-  planning: the vehicle is held level (at the last known heading) with thrust 0.85 m g (a gentle
+- Safe action: telemetry older than link.telemetry_timeout, a state that is not finite, or an
+  estimator the vehicle reports unhealthy (SYS_STATUS AHRS: an `estimator_bad` event when it lasts
+  TELEMETRY_LOST_S) stops planning: the vehicle is held level (at the last known heading) with thrust 0.85 m g (a gentle
   descent). Telemetry missing for decisions.TELEMETRY_LOST_S ends the run with land and disarm,
   and so do bad cycles over more than link.bad_fraction of the last link.bad_window_s (a link
   that flaps) and planner.max_consecutive_overruns overruns in a row (each logged as an `event`).
+  In lockstep these spans are counted in vehicle time (a cycle is planner.dt).
 - Yield: once the companion has engaged the vehicle (its mode, armed), a HEARTBEAT that says
-  another mode or disarmed (the pilot, a GCS, an RC switch, the autopilot's failsafe) makes it
+  another mode, disarmed or PX4's RC kill switch (flight termination: still armed, motors off)
+  (the pilot, a GCS, an RC switch, the autopilot's failsafe) makes it
   stop sending setpoints from that cycle on, never switch the mode back and never land or disarm
   it (a `takeover` event; stopped_by says who). link.on_takeover = "wait": it stays connected
   and streams a standby setpoint (the safe action's, which the autopilot ignores outside the
@@ -243,14 +246,14 @@ class CompanionLoop:
             if self.lockstep:
                 if step > 0:
                     sample = self.link.wait_state_after(self._t_last, timeout=LOCKSTEP_STEP_TIMEOUT_S)
-                now = time.monotonic()
+                now = step * self.dt   # the escalation's clock: a lockstep cycle is dt of vehicle time
             else:
                 now = sleep_until(deadline)
                 res.jitter_ms.append(1e3 * (now - deadline))
                 sample = self.link.latest_state()
             t_wall = time.time()
-            problem = self._check(sample, now)
             status = self.link.vehicle_status()
+            problem = self._check(sample, now, status)
             self.battery.add(self.link.battery(), sample.t_vehicle)
             lost = False
             if self._yielded_at is not None:    # link.on_takeover = "wait": the pilot has it
@@ -348,9 +351,10 @@ class CompanionLoop:
         record.event = event
         return record
 
-    def _check(self, sample, now) -> str | None:
+    def _check(self, sample, now, status=None) -> str | None:
         age = None if self.lockstep else now - sample.t_received
-        return decisions.safety_problem(sample.valid, sample.x, age, self.cfg.link.telemetry_timeout)
+        return decisions.safety_problem(sample.valid, sample.x, age, self.cfg.link.telemetry_timeout,
+                                        None if status is None else status.estimator_ok)
 
     def _plan_cycle(self, step, sample, t_wall, deadline, res, resume=None) -> CycleRecord:
         """resume: (start, reference) of a hand-back: flown from this cycle's t_plan on (a goal

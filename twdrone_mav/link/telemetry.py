@@ -40,7 +40,7 @@ class StateSample(NamedTuple):
 
 @dataclass(frozen=True)
 class VehicleStatus:
-    """The vehicle's last HEARTBEAT and EXTENDED_SYS_STATE."""
+    """The vehicle's last HEARTBEAT and EXTENDED_SYS_STATE, and its estimator's health."""
     heartbeats: int          # count of vehicle HEARTBEATs received since open()
     t_heartbeat: float       # time.monotonic() of the last one (nan if none)
     armed: bool              # the last HEARTBEAT's, or our last accepted arm/disarm if newer
@@ -49,10 +49,19 @@ class VehicleStatus:
     system_status: int       # MAV_STATE
     offboard: bool           # in the offboard-like mode of link.autopilot
     landed_state: int        # MAV_LANDED_STATE (0 = undefined / never reported)
+    # SYS_STATUS's MAV_SYS_STATUS_AHRS health where present and enabled (PX4 fills it from its
+    # estimator's attitude / local position health); None: not reported
+    estimator_ok: bool | None = None
 
     @property
     def on_ground(self) -> bool:
         return self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+
+    @property
+    def flight_terminated(self) -> bool:
+        """MAV_STATE_FLIGHT_TERMINATION: PX4's RC kill switch (motors off, still armed and in
+        its mode) or flight termination."""
+        return self.system_status == mavlink.MAV_STATE_FLIGHT_TERMINATION
 
 
 class BatterySample(NamedTuple):
@@ -96,6 +105,7 @@ class Telemetry:
         self._custom_mode = 0
         self._system_status = 0
         self._landed_state = 0
+        self._estimator_ok = None
         self._battery = None     # BatterySample once a battery field arrived
         transport.handlers.update({
             "HEARTBEAT": self._on_heartbeat,
@@ -174,7 +184,7 @@ class Telemetry:
             base_mode=self._base_mode, custom_mode=self._custom_mode,
             system_status=self._system_status,
             offboard=custom_enabled and self._dialect.is_offboard(self._custom_mode),
-            landed_state=self._landed_state)
+            landed_state=self._landed_state, estimator_ok=self._estimator_ok)
 
     def battery(self) -> BatterySample | None:
         """The battery as last reported, or None while the vehicle has reported none."""
@@ -337,6 +347,9 @@ class Telemetry:
         self._battery = old._replace(**keep, t_received=now, count=old.count + 1)
 
     def _on_sys_status(self, m, now):
+        ahrs = mavlink.MAV_SYS_STATUS_AHRS
+        if m.onboard_control_sensors_present & m.onboard_control_sensors_enabled & ahrs:
+            self._estimator_ok = bool(m.onboard_control_sensors_health & ahrs)
         self._update_battery(now, voltage=_known(m.voltage_battery, (0, 0xFFFF), 1e-3),
                              current=_known(m.current_battery, (-1,), 1e-2),
                              remaining=_known(m.battery_remaining, (-1,), 1e-2))
