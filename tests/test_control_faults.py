@@ -1,0 +1,164 @@
+"""The companion against each injected fault, end to end: `twdrone sim` with [[sitl.faults]]
+(the SITL a child process, MAVLink on loopback), in lockstep where the fault lets the run stay
+deterministic, in real time for the telemetry faults (in lockstep the companion waits for each
+telemetry set, so nothing is ever stale) and for the kill switch (a real-time run lands at its
+end unless it yielded: that no Land goes out is part of what is tested).
+
+What each test reads: summary.json (stopped_by, events, counts), the log's cycle records and its
+raw MAVLink sent by the companion, and the SITL's truth file (its record of the faults)."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import twdrone_mav.sitl.server  # noqa: F401  (MAVLink 2 before pymavlink is imported)
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from helpers.childenv import LOCKSTEP_ARGS, untraced_env
+from twdrone_mav.control.decisions import ESTIMATOR_BAD, KILLED, TELEMETRY_LOST_S
+from twdrone_mav.evidence.reader import read_cycles, read_log
+from twdrone_mav.evidence.schema import MAVLINK_TOPICS
+
+REPO = Path(__file__).resolve().parent.parent
+CLI = [sys.executable, "-m", "twdrone_mav.cli"]
+QUICK = ("planner.K=256", "planner.k_aux=64", "planner.threads=1", "scenario.goal=[1.0, 0.0, 0.0]")
+
+
+def sim(out: Path, faults: str, duration: float, *, realtime=False, expect_rc=0):
+    """`twdrone sim` with sitl.faults = [faults]; returns (summary, cycle records or None, the
+    SITL's truth, [(t_wall, message)] the companion sent)."""
+    args = [*CLI, "sim", "--out", str(out), "--quiet", "--no-plots"]
+    for item in (*QUICK, f"scenario.duration={duration}", f"sitl.faults=[{faults}]"):
+        args += ["--set", item]
+    args += ["--realtime"] if realtime else list(LOCKSTEP_ARGS)
+    t0 = time.monotonic()
+    proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=240,
+                          env=untraced_env() if realtime else {**os.environ})
+    print(f"twdrone sim ({'real time' if realtime else 'lockstep'}) {faults}: "
+          f"{time.monotonic() - t0:.1f} s wall, rc {proc.returncode}")
+    assert proc.returncode == expect_rc, proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    truth = json.loads((out / "sitl_truth.json").read_text())
+    if expect_rc != 0:   # refused: nothing flown
+        return summary, None, truth, []
+    return summary, read_cycles(out / "log.mcap"), truth, sent(out / "log.mcap")
+
+
+def sent(log: Path):
+    """The companion's own messages in the log's raw MAVLink (topic tx), with their wall time."""
+    parser = mavlink.MAVLink(None)
+    out = []
+    _, messages = read_log(log)
+    for topic, t_ns, msg in messages:
+        if topic == MAVLINK_TOPICS["tx"]:
+            out += [(t_ns * 1e-9, m) for m in parser.parse_buffer(bytes(msg["raw"])) or []]
+    return out
+
+
+def event_cycle(records, kind):
+    hits = [r for r in records if (r.get("event") or {}).get("kind") == kind]
+    assert len(hits) == 1, [r.get("event") for r in records if r.get("event")]
+    return hits[0]
+
+
+def check_yielded(summary, records, messages, why):
+    """Nothing sent after the takeover's cycle; no Land, no Disarm, no mode switch but the one
+    into Offboard; the summary says who took the vehicle."""
+    taken = event_cycle(records, "takeover")
+    assert taken is records[-1] and taken["command"] is None and taken["safety"] == "pilot in control"
+    assert summary["stopped_by"] == why and taken["event"]["text"] == why
+    assert [e["kind"] for e in summary["events"]] == ["takeover"]
+    assert summary["yielded_cycles"] == 1 and summary["stop"] is None
+    setpoints = [t for t, m in messages if m.get_type() == "SET_ATTITUDE_TARGET"]
+    assert setpoints and max(setpoints) <= taken["t_wall"], "a setpoint after the takeover"
+    commands = [m for _, m in messages if m.get_type() == "COMMAND_LONG"]
+    assert not [m for m in commands if m.command == mavlink.MAV_CMD_NAV_LAND]
+    arming = [m.param1 for m in commands if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert arming == [1.0], arming                                       # the arm, only
+    assert sum(m.command == mavlink.MAV_CMD_DO_SET_MODE for m in commands) == 1   # into Offboard
+    return taken
+
+
+# -- lockstep ------------------------------------------------------------------------------
+def test_a_pilots_mode_switch_mid_run_is_a_takeover_at_that_step_and_a_sag_shows_in_the_battery(tmp_path):
+    faults = ('{at=1.0, kind="battery_sag", volts=1.5}, {at=2.0, kind="mode", mode="Hold"}')
+    summary, records, truth, messages = sim(tmp_path, faults, 6.0)
+    taken = check_yielded(summary, records, messages, "pilot took control: mode AUTO.LOITER")
+    # seen on the first cycle whose telemetry set came after the switch (the SITL sends its
+    # HEARTBEAT at once, before that set): deterministic in lockstep
+    assert taken["t_sim"] >= 2.0 > records[-2]["t_sim"], (records[-2]["t_sim"], taken["t_sim"])
+    assert all(r["planner"] is not None for r in records[:-1])
+    assert truth["mode"] == "AUTO_LOITER" and truth["armed"]
+    assert [(f["kind"], f["at"]) for f in truth["faults"]] == [("battery_sag", 1.0), ("mode", 2.0)]
+    assert truth["faults"][1]["t"] == pytest.approx(2.0, abs=1e-3)
+    assert summary["battery"]["min_V"] < truth["battery"]["voltage"] + 0.1 < 12.6 - 1.4, summary["battery"]
+
+
+def test_a_bad_estimator_is_the_safe_action_then_ends_the_run_as_estimator_bad(tmp_path):
+    summary, records, truth, messages = sim(tmp_path, '{at=2.0, kind="estimator_bad"}', 8.0)
+    ended = event_cycle(records, "estimator_bad")
+    assert ended is records[-1]
+    assert summary["stopped_by"] == ended["event"]["text"] == (
+        f"estimator bad for {TELEMETRY_LOST_S:g} s (SYS_STATUS: AHRS unhealthy)")
+    assert [e["kind"] for e in summary["events"]] == ["estimator_bad"]
+    first = next(i for i, r in enumerate(records) if r["safety"] is not None)
+    bad = records[first:]
+    assert records[first]["t_sim"] >= 2.0 > records[first - 1]["t_sim"]
+    assert all(r["safety"] == ESTIMATOR_BAD and r["planner"] is None for r in bad)   # no planning
+    assert all(r["command"]["eta_d"][1:] == [0.0, 0.0] for r in bad)                # held level
+    # lockstep counts the spell in vehicle time: TELEMETRY_LOST_S of cycles, plus the one that ends it
+    assert abs(len(bad) - (TELEMETRY_LOST_S / 0.02 + 1)) <= 1, len(bad)
+    assert summary["safe_action_cycles"] == len(bad) and summary["planned_cycles"] == first
+    assert truth["faults"][0]["kind"] == "estimator_bad"
+
+
+def test_a_battery_that_dropped_before_the_start_is_refused(tmp_path):
+    summary, records, truth, messages = sim(tmp_path, '{at=0.0, kind="battery_sag", remaining=0.1}',
+                                            4.0, expect_rc=1)
+    assert summary["stopped_by"] == ("refused to arm: battery at 10 %, below "
+                                     "safety.min_battery_start = 20 %"), summary["stopped_by"]
+    assert not truth["armed"] and truth["counters"]["arms"] == 0
+
+
+# -- real time -----------------------------------------------------------------------------
+def test_an_rc_kill_is_a_takeover_and_nothing_lands_or_disarms_afterwards(tmp_path):
+    summary, records, truth, messages = sim(tmp_path, '{at=3.0, kind="rc_kill"}', 8.0, realtime=True)
+    taken = check_yielded(summary, records, messages, KILLED)
+    assert taken["t_sim"] >= 3.0
+    assert truth["faults"][0]["kind"] == "rc_kill" and truth["faults"][0]["text"] == "Kill-switch engaged"
+
+
+def test_a_telemetry_freeze_is_the_safe_action_then_lost_telemetry(tmp_path):
+    summary, records, truth, messages = sim(
+        tmp_path, '{at=3.0, kind="telemetry_freeze", duration=2.0}', 10.0, realtime=True)
+    ended = event_cycle(records, "telemetry_lost")
+    assert ended is records[-1] and summary["stopped_by"] == "telemetry lost (stale telemetry)"
+    first = next(i for i, r in enumerate(records) if r["safety"] is not None)
+    stale = records[first:]
+    assert all(r["safety"] == "stale telemetry" and r["planner"] is None for r in stale)
+    span = stale[-1]["t_wall"] - stale[0]["t_wall"]
+    assert TELEMETRY_LOST_S - 0.05 < span < TELEMETRY_LOST_S + 0.5, span
+    assert summary["stop"]["landed"] and summary["stop"]["disarmed"], summary["stop"]
+    assert truth["counters"]["telemetry_withheld"] > 0
+
+
+def test_a_flapping_link_ends_the_run_on_the_window(tmp_path):
+    summary, records, truth, messages = sim(
+        tmp_path, '{at=2.0, kind="telemetry_flap", duration=10.0, period=1.0, duty=0.2}', 14.0,
+        realtime=True)
+    ended = event_cycle(records, "bad_telemetry")
+    assert ended is records[-1]
+    assert summary["stopped_by"] == ("telemetry bad over more than 0.34 of the last 3 s "
+                                     "(stale telemetry)"), summary["stopped_by"]
+    assert summary["bad_telemetry_fraction_max"] > 0.34
+    # every stale spell is shorter than the 1 s that ends a run: only the window could end it
+    planned_after = [r for r in records if r["t_sim"] and r["t_sim"] > 2.5 and r["planner"] is not None]
+    assert planned_after, "no good samples between the flaps"
+    assert ended["t_sim"] < 2.0 + 4.0
+    assert summary["stop"]["landed"], summary["stop"]
