@@ -145,6 +145,25 @@ def test_handed_back_needs_a_newer_heartbeat_armed_in_the_companions_mode():
     assert d.handed_back(_status(4), 3)
 
 
+def test_an_rc_kill_is_a_takeover_never_handed_back_while_it_lasts_and_a_bad_estimator_a_problem():
+    """PX4's kill switch: HEARTBEAT still armed and in Offboard, system_status flight termination."""
+    import dataclasses
+    from twdrone_mav.link.dialect import dialect_for
+    name = dialect_for("px4").mode_name
+    killed = dataclasses.replace(_status(6), system_status=8)      # MAV_STATE_FLIGHT_TERMINATION
+    assert killed.flight_terminated and not _status(6).flight_terminated
+    assert d.takeover(killed, 5, name) == d.KILLED
+    terminated = dataclasses.replace(killed, offboard=False, custom_mode=1 << 16)
+    assert d.takeover(terminated, 5, name) == "flight terminated: mode MANUAL"
+    assert d.takeover(dataclasses.replace(killed, armed=False), 5, name).startswith("vehicle disarmed")
+    assert not d.handed_back(killed, 3)
+    x = np.zeros(12)
+    assert d.safety_problem(True, x, 0.01, TIMEOUT, estimator_ok=False) == d.ESTIMATOR_BAD
+    assert d.safety_problem(True, x, 0.01, TIMEOUT, estimator_ok=None) is None   # not reported
+    assert d.safety_problem(True, x, TIMEOUT + 1, TIMEOUT, estimator_ok=False) == d.STALE_TELEMETRY
+    assert d.ESTIMATOR_BAD == "estimator bad"                                    # a logged string
+
+
 # -- escalation ------------------------------------------------------------------------------
 def test_bad_window_counts_bad_cycles_over_the_window_whatever_lies_between():
     from collections import deque
