@@ -152,8 +152,9 @@ class ReferenceChange(Record):
 @dataclass(kw_only=True)
 class EventRecord(Record):
     """Something that happened to the run this cycle (control/decisions.py): "takeover" (the
-    pilot took the vehicle: mode, or disarmed), "resume" (handed back: the planner starts afresh
-    from this cycle), "bad_telemetry" / "overruns" (the escalations that end the run)."""
+    pilot took the vehicle: mode, disarmed, or an RC kill), "resume" (handed back: the planner
+    starts afresh from this cycle), "telemetry_lost" / "bad_telemetry" / "estimator_bad" /
+    "overruns" (the escalations that end the run)."""
     kind: str
     text: str                  # in words, as summary.json's stopped_by says it
     mode: str | None = None    # the vehicle's mode from its HEARTBEAT (takeover, resume)
@@ -163,7 +164,7 @@ class EventRecord(Record):
 @dataclass(kw_only=True)
 class CycleRecord(Record):
     """One control cycle (one record per cycle, none skipped). A safe-action cycle (``safety``:
-    "stale telemetry", "nan state") has no t_plan, reference, mode, planner, plan or replay, and
+    "stale telemetry", "nan state", "estimator bad") has no t_plan, reference, mode, planner, plan or replay, and
     its dict no ``measured`` / ``latency_s`` keys."""
     cycle: int = spec(required=True, minimum=0)
     t_sim: float | None = spec(required=True)      # vehicle time of the state (sim time in lockstep)

@@ -348,7 +348,9 @@ class Telemetry:
 
     def _on_sys_status(self, m, now):
         ahrs = mavlink.MAV_SYS_STATUS_AHRS
-        if m.onboard_control_sensors_present & m.onboard_control_sensors_enabled & ahrs:
+        reported = getattr(m, "onboard_control_sensors_present", 0) & getattr(
+            m, "onboard_control_sensors_enabled", 0)
+        if reported & ahrs:
             self._estimator_ok = bool(m.onboard_control_sensors_health & ahrs)
         self._update_battery(now, voltage=_known(m.voltage_battery, (0, 0xFFFF), 1e-3),
                              current=_known(m.current_battery, (-1,), 1e-2),
