@@ -9,15 +9,15 @@ read by the link's own thread and logging runs on the logger's thread, so a cycl
   deadline is an overrun: the command sent is the previous plan, shifted by the cycles that went
   by (what the vehicle was already flying); the late solution still becomes the warm start.
 - Safe action: telemetry older than link.telemetry_timeout, a state that is not finite, or an
-  estimator the vehicle reports unhealthy (SYS_STATUS AHRS: an `estimator_bad` event when it lasts
-  TELEMETRY_LOST_S) stops planning: the vehicle is held level (at the last known heading) with thrust 0.85 m g (a gentle
-  descent). Telemetry missing for decisions.TELEMETRY_LOST_S ends the run with land and disarm,
+  estimator the vehicle reports unhealthy (SYS_STATUS AHRS; `estimator_bad` when it lasts
+  TELEMETRY_LOST_S) stops planning: the vehicle is held level (at the last known heading) with
+  thrust 0.85 m g (a gentle descent). Telemetry missing for decisions.TELEMETRY_LOST_S ends the run with land and disarm,
   and so do bad cycles over more than link.bad_fraction of the last link.bad_window_s (a link
   that flaps) and planner.max_consecutive_overruns overruns in a row (each logged as an `event`).
   In lockstep these spans are counted in vehicle time (a cycle is planner.dt).
 - Yield: once the companion has engaged the vehicle (its mode, armed), a HEARTBEAT that says
-  another mode, disarmed or PX4's RC kill switch (flight termination: still armed, motors off)
-  (the pilot, a GCS, an RC switch, the autopilot's failsafe) makes it
+  another mode, disarmed or flight termination (PX4's RC kill switch: still armed, motors off;
+  the pilot, a GCS, an RC switch, the autopilot's failsafe) makes it
   stop sending setpoints from that cycle on, never switch the mode back and never land or disarm
   it (a `takeover` event; stopped_by says who). link.on_takeover = "wait": it stays connected
   and streams a standby setpoint (the safe action's, which the autopilot ignores outside the
