@@ -165,6 +165,8 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         if self.realtime:
             self._run_realtime(now)
         else:
+            if self._pacer is not None:   # back in lockstep (e.g. Offboard again): the set a
+                self._send_set()          # lockstep client waits for, at the time reached
             self._pacer = None
         self._receive()
         now = self.clock()
@@ -259,6 +261,10 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         if self.realtime:
             return
         self._announce(self.vehicle.advance(steps))
+        self._send_set()
+
+    def _send_set(self):
+        """One lockstep telemetry set, stamped with the current sim time."""
         for name in SIM_STREAMS:
             if self.sim_streams.enabled(name):
                 self._send_stream(name)

@@ -30,11 +30,11 @@ CLI = [sys.executable, "-m", "twdrone_mav.cli"]
 QUICK = ("planner.K=256", "planner.k_aux=64", "planner.threads=1", "scenario.goal=[1.0, 0.0, 0.0]")
 
 
-def sim(out: Path, faults: str, duration: float, *, realtime=False, expect_rc=0):
+def sim(out: Path, faults: str, duration: float, *extra, realtime=False, expect_rc=0):
     """`twdrone sim` with sitl.faults = [faults]; returns (summary, cycle records or None, the
     SITL's truth, [(t_wall, message)] the companion sent)."""
     args = [*CLI, "sim", "--out", str(out), "--quiet", "--no-plots"]
-    for item in (*QUICK, f"scenario.duration={duration}", f"sitl.faults=[{faults}]"):
+    for item in (*QUICK, f"scenario.duration={duration}", f"sitl.faults=[{faults}]", *extra):
         args += ["--set", item]
     args += ["--realtime"] if realtime else list(LOCKSTEP_ARGS)
     t0 = time.monotonic()
@@ -98,6 +98,20 @@ def test_a_pilots_mode_switch_mid_run_is_a_takeover_at_that_step_and_a_sag_shows
     assert [(f["kind"], f["at"]) for f in truth["faults"]] == [("battery_sag", 1.0), ("mode", 2.0)]
     assert truth["faults"][1]["t"] == pytest.approx(2.0, abs=1e-3)
     assert summary["battery"]["min_V"] < truth["battery"]["voltage"] + 0.1 < 12.6 - 1.4, summary["battery"]
+
+
+def test_with_on_takeover_wait_a_pilot_who_switches_back_to_offboard_hands_the_vehicle_back(tmp_path):
+    faults = '{at=2.0, kind="mode", mode="Hold"}, {at=3.0, kind="mode", mode="Offboard"}'
+    summary, records, truth, messages = sim(tmp_path, faults, 8.0, 'link.on_takeover="wait"')
+    taken, resumed = event_cycle(records, "takeover"), event_cycle(records, "resume")
+    assert taken["t_sim"] >= 2.0 and resumed["t_sim"] >= 3.0
+    assert resumed["planner"] is not None and resumed["reference_change"] is not None
+    standby = records[records.index(taken):records.index(resumed)]
+    assert all(r["safety"] == "pilot in control" and r["planner"] is None for r in standby)
+    assert summary["stopped_by"] == "duration" and summary["final_distance_m"] < 0.15, summary
+    commands = [m for _, m in messages if m.get_type() == "COMMAND_LONG"]
+    assert sum(m.command == mavlink.MAV_CMD_DO_SET_MODE for m in commands) == 1   # never switched back itself
+    assert [f["kind"] for f in truth["faults"]] == ["mode", "mode"] and truth["mode"] == "OFFBOARD"
 
 
 def test_a_bad_estimator_is_the_safe_action_then_ends_the_run_as_estimator_bad(tmp_path):
