@@ -176,3 +176,22 @@ def test_a_flapping_link_ends_the_run_on_the_window(tmp_path):
     assert planned_after, "no good samples between the flaps"
     assert ended["t_sim"] < 2.0 + 4.0
     assert summary["stop"]["landed"], summary["stop"]
+
+
+def test_twdrone_check_names_a_bad_estimator_and_twdrone_run_refuses_in_its_words(tmp_path):
+    from helpers.mavlink_peers import Sitl, udpout
+    from twdrone_mav.settings import load_config
+    s = Sitl(load_config(None, ['sitl.faults=[{at=0.0, kind="estimator_bad"}]']))
+    try:
+        url = udpout(s.port())
+        check = subprocess.run([*CLI, "check", "--connect", url], cwd=REPO, capture_output=True,
+                               text=True, timeout=120, env=untraced_env())
+        assert check.returncode == 1, check.stdout + check.stderr[-2000:]
+        (fail,) = [line for line in check.stdout.splitlines() if line.startswith("FAIL")]
+        assert fail.startswith("FAIL  estimator: SYS_STATUS reports unhealthy: ") and "AHRS" in fail, fail
+        run = subprocess.run([*CLI, "run", "--connect", url, "--quiet", "--out", str(tmp_path)],
+                             cwd=REPO, capture_output=True, text=True, timeout=240, env=untraced_env())
+        assert run.returncode == 1 and fail[len("FAIL  "):] in run.stderr, run.stderr[-2000:]
+        assert s.server.vehicle.counters["arms"] == 0
+    finally:
+        s.stop()
