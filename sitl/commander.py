@@ -40,6 +40,7 @@ class Commander:
         if reason:
             return self._refuse(reason)
         self.armed = True
+        self.faults.armed(self.plant.t)
         self.taken_off = False
         self._armed_t = self.plant.t
         self._landed_since = None

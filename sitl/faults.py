@@ -1,5 +1,6 @@
 """Fault injection ([[sitl.faults]], docs/sitl.md "Fault injection"): timed events in vehicle
-(sim) time, so a lockstep run meets each at the same plant step every time.
+(sim) time, from the SITL's start or (since = "arming") from the first arming, so a lockstep run
+meets each at the same plant step every time.
 
     mode              a pilot's mode switch (PX4's name): the commander's own rules apply, a
                       refusal is PX4's STATUSTEXT
@@ -23,7 +24,6 @@ and its end are recorded (`record`, in the truth file's "faults").
 from __future__ import annotations
 
 import sys
-from collections import deque
 
 from .modes import Mode
 from .vehicle_io import Event, Result
@@ -37,8 +37,9 @@ class Faults:
     """The schedule of one vehicle's faults and the state they hold it in."""
 
     def __init__(self, faults):
-        self._pending = deque(sorted(faults, key=lambda f: f.at))   # stable: config order at ties
+        self._pending = list(faults)    # in config order; each fires once due
         self._active: list = []        # [(fault, end t)]
+        self.armed_at = None           # sim time of the first arming (faults `since = "arming"`)
         self.record: list[dict] = []   # {kind, at, t, text[, ended]} for the truth file
         self.killed = False
         self.killed_at = 0.0
@@ -51,25 +52,37 @@ class Faults:
     def update(self, vehicle, t: float) -> list[Event]:
         """Start the faults due at vehicle time t and end those whose duration is over."""
         events = []
-        while self._pending and self._pending[0].at <= t + _EPS:
-            events += self._start(vehicle, self._pending.popleft(), t)
+        for fault in [f for f in self._pending if self._due(f, t)]:
+            self._pending.remove(fault)
+            events += self._start(vehicle, fault, t)
         for entry in [e for e in self._active if t >= e[1] - _EPS]:
             self._active.remove(entry)
             events += self._end(vehicle, entry[0], t)
         return events
 
+    def armed(self, t: float) -> None:
+        """The vehicle armed at sim time t: the clock of the faults `since = "arming"` starts."""
+        if self.armed_at is None:
+            self.armed_at = t
+
+    def _due(self, fault, t):
+        if fault.since == "arming":
+            return self.armed_at is not None and self.armed_at + fault.at <= t + _EPS
+        return fault.at <= t + _EPS
+
     def telemetry_withheld(self, t: float) -> bool:
         """Whether the state messages are held back at vehicle time t (freeze, flap's off part)."""
-        for fault, _ in self._active:
+        for fault, end in self._active:
+            start = end - fault.duration
             if fault.kind == "telemetry_freeze":
                 return True
-            if fault.kind == "telemetry_flap" and (t - fault.at) % fault.period >= fault.duty * fault.period:
+            if fault.kind == "telemetry_flap" and (t - start) % fault.period >= fault.duty * fault.period:
                 return True
         return False
 
     # -- one fault -------------------------------------------------------------------------
     def _start(self, vehicle, fault, t):
-        entry = {"kind": fault.kind, "at": fault.at, "t": t}
+        entry = {"kind": fault.kind, "at": fault.at, "since": fault.since, "t": t}
         self.record.append(entry)
         if fault.duration > 0 and fault.kind != "mode":
             self._active.append((fault, t + fault.duration))

@@ -87,10 +87,13 @@ REALTIME_FAULTS = ("telemetry_freeze", "telemetry_flap")
 
 @dataclass(frozen=True)
 class Fault:
-    """One timed fault; `at` and `duration` are vehicle (sim) time, s. Keys a kind does not take
-    keep their defaults (FAULT_KEYS)."""
+    """One timed fault; `at` and `duration` are vehicle (sim) time, s, `at` counted from the
+    SITL's start (sim time 0) or, since = "arming", from the vehicle's first arming (in real time
+    the start is whenever the SITL was launched). Keys a kind does not take keep their defaults
+    (FAULT_KEYS)."""
     at: float
     kind: str
+    since: str = "start"        # "start" | "arming"
     duration: float = 0.0       # s; 0: for good (rc_kill, estimator_bad, battery_sag's volts)
     mode: str = ""
     volts: float = 0.0          # V the pack's open-circuit voltage drops by
@@ -103,13 +106,15 @@ class Fault:
             raise ConfigError(f"{key}.kind must be one of {', '.join(FAULT_KEYS)} (got {self.kind!r})")
         if not self.at >= 0:
             raise ConfigError(f"{key}.at must be >= 0 s of vehicle time (got {self.at})")
+        if self.since not in ("start", "arming"):
+            raise ConfigError(f"{key}.since must be \"start\" or \"arming\" (got {self.since!r})")
         if not self.duration >= 0:
             raise ConfigError(f"{key}.duration must be >= 0 s, 0 meaning for good (got {self.duration})")
         defaults = Fault(0.0, self.kind)
         for name in ("duration", "mode", "volts", "remaining", "period", "duty"):
             if name not in FAULT_KEYS[self.kind] and getattr(self, name) != getattr(defaults, name):
                 raise ConfigError(f"{key}.{name} does not apply to kind {self.kind!r} (it takes: "
-                                  f"{', '.join(('at', 'kind') + FAULT_KEYS[self.kind])})")
+                                  f"{', '.join(('at', 'kind', 'since') + FAULT_KEYS[self.kind])})")
         getattr(self, f"_check_{self.kind}", lambda key: None)(key)
 
     def _check_mode(self, key):

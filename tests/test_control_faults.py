@@ -142,15 +142,16 @@ def test_a_battery_that_dropped_before_the_start_is_refused(tmp_path):
 
 # -- real time -----------------------------------------------------------------------------
 def test_an_rc_kill_is_a_takeover_and_nothing_lands_or_disarms_afterwards(tmp_path):
-    summary, records, truth, messages = sim(tmp_path, '{at=3.0, kind="rc_kill"}', 8.0, realtime=True)
+    summary, records, truth, messages = sim(tmp_path, '{at=1.5, kind="rc_kill", since="arming"}', 8.0,
+                                            realtime=True)
     taken = check_yielded(summary, records, messages, KILLED)
-    assert taken["t_sim"] >= 3.0
+    assert taken["t_sim"] >= truth["faults"][0]["t"] - 0.05 and truth["faults"][0]["t"] > 1.5
     assert truth["faults"][0]["kind"] == "rc_kill" and truth["faults"][0]["text"] == "Kill-switch engaged"
 
 
 def test_a_telemetry_freeze_is_the_safe_action_then_lost_telemetry(tmp_path):
     summary, records, truth, messages = sim(
-        tmp_path, '{at=3.0, kind="telemetry_freeze", duration=2.0}', 10.0, realtime=True)
+        tmp_path, '{at=1.5, kind="telemetry_freeze", duration=2.0, since="arming"}', 10.0, realtime=True)
     ended = event_cycle(records, "telemetry_lost")
     assert ended is records[-1] and summary["stopped_by"] == "telemetry lost (stale telemetry)"
     first = next(i for i, r in enumerate(records) if r["safety"] is not None)
@@ -164,17 +165,18 @@ def test_a_telemetry_freeze_is_the_safe_action_then_lost_telemetry(tmp_path):
 
 def test_a_flapping_link_ends_the_run_on_the_window(tmp_path):
     summary, records, truth, messages = sim(
-        tmp_path, '{at=2.0, kind="telemetry_flap", duration=10.0, period=1.0, duty=0.2}', 14.0,
-        realtime=True)
+        tmp_path, '{at=1.5, kind="telemetry_flap", duration=10.0, period=1.0, duty=0.2, since="arming"}',
+        14.0, realtime=True)
     ended = event_cycle(records, "bad_telemetry")
     assert ended is records[-1]
     assert summary["stopped_by"] == ("telemetry bad over more than 0.34 of the last 3 s "
                                      "(stale telemetry)"), summary["stopped_by"]
     assert summary["bad_telemetry_fraction_max"] > 0.34
     # every stale spell is shorter than the 1 s that ends a run: only the window could end it
-    planned_after = [r for r in records if r["t_sim"] and r["t_sim"] > 2.5 and r["planner"] is not None]
+    t_flap = truth["faults"][0]["t"]
+    planned_after = [r for r in records if r["t_sim"] and r["t_sim"] > t_flap + 0.5 and r["planner"] is not None]
     assert planned_after, "no good samples between the flaps"
-    assert ended["t_sim"] < 2.0 + 4.0
+    assert ended["t_sim"] < t_flap + 4.0
     assert summary["stop"]["landed"], summary["stop"]
 
 

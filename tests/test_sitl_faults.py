@@ -55,6 +55,7 @@ def test_a_fault_list_parses_in_config_order_and_every_kind_is_accepted():
     ('{at=1, kind="telemetry_flap", duration=2, period=1, duty=1.0}', "sitl.faults[0].duty must be in (0, 1)"),
     ('{at=1, kind="telemetry_flap", duration=2, duty=0.5}', "sitl.faults[0].period must be > 0 s"),
     ('{at=1, kind="rc_kill", when=3}', "unknown key 'sitl.faults[0].when'"),
+    ('{at=1, kind="rc_kill", since="takeoff"}', 'sitl.faults[0].since must be "start" or "arming"'),
     ('{kind="rc_kill"}', "missing key 'sitl.faults[0].at'"),
     ('{at="soon", kind="rc_kill"}', "sitl.faults[0].at must be a number"),
 ])
@@ -95,9 +96,24 @@ def test_a_flap_withholds_telemetry_for_the_off_part_of_each_period_and_ends():
     phase = (t - 1.0) % 0.5
     inside = (t >= 1.0 - 1e-9) & (t < 3.0 - 1e-9)
     assert np.array_equal(w[inside], phase[inside] >= 0.1 - 1e-9)   # on 0.1 s, off 0.4 s
-    assert f.record == [{"kind": "telemetry_flap", "at": 1.0, "t": 1.0, "text": "telemetry_flap",
+    assert f.record == [{"kind": "telemetry_flap", "at": 1.0, "since": "start", "t": 1.0, "text": "telemetry_flap",
                          "ended": pytest.approx(3.0)}]
     assert not f.busy
+
+
+def test_a_fault_since_arming_counts_from_the_first_arming_whenever_that_is():
+    cfg = faults('{at=0.3, kind="estimator_bad", since="arming"}', '{at=0.1, kind="estimator_bad", duration=0.1}')
+    v = Vehicle(cfg)
+    v.advance(1000)                                    # 1 s disarmed: only the one since the start
+    assert [f["at"] for f in v.faults.record] == [0.1] and v.faults.estimator_ok
+    now = time.monotonic()
+    assert v.arm(now) == Result.ACCEPTED
+    v.advance(299)
+    assert v.faults.estimator_ok
+    v.advance(1)
+    assert not v.faults.estimator_ok
+    assert v.faults.record[1] == {"kind": "estimator_bad", "at": 0.3, "since": "arming",
+                                  "t": pytest.approx(1.3), "text": "estimator unhealthy"}
 
 
 def flying_vehicle(*tables, thrust_fraction=1.2):
