@@ -43,6 +43,11 @@ def specs(cfg) -> tuple[Spec, ...]:
         Spec("MPC_LAND_SPEED", REAL32, 0.7, 0.6, 2.0, "m/s descent rate of Land"),
         Spec("RTL_RETURN_ALT", REAL32, 3.0, 0.0, 150.0,
              "m above home that Return climbs to before flying home (PX4: 60; the arena is small)"),
+        Spec("GF_MAX_HOR_DIST", REAL32, 0.0, 0.0, 10000.0,
+             "m from home, horizontally, the geofence allows (0: off); read by the companion, "
+             "not enforced by the SITL"),
+        Spec("GF_MAX_VER_DIST", REAL32, 0.0, 0.0, 10000.0,
+             "m above home the geofence allows (0: off); read by the companion, not enforced"),
         Spec("BAT1_N_CELLS", INT32, b.cells, 0, 14, "cells in series (sitl.battery.cells; PX4: 0)"),
         Spec("BAT1_CAPACITY", REAL32, b.capacity_ah * 1000.0, -1.0, 100000.0,
              "mAh (sitl.battery.capacity_ah; PX4: -1, unknown)"),

@@ -21,6 +21,7 @@ from .settings_loader import (CONFIG_DIR, DEFAULT_CONFIG, MAX_EXTENDS_DEPTH,  # 
 from .sitl.settings import PROFILES, REALISTIC, Battery, Px4Attitude, Sitl  # noqa: F401
 
 ON_TAKEOVER = ("exit", "wait")       # link.on_takeover (control/loop.py: the companion yields)
+FENCE_BREACH = ("hold", "land")      # safety.fence_breach (control/fence.py)
 PRECISIONS = ("float64", "float32")   # the rollout lanes' float type (planner.kernels.score_block)
 
 
@@ -308,9 +309,28 @@ class Goals:
 class Safety:
     """What the companion checks of the vehicle before and while it flies (control/loop.py)."""
     min_battery_start: float = 0.2   # remaining fraction below which it refuses to arm
+    # the fence (model/fence.py): a polygon of [x, y] world vertices (() = none), a ceiling (m
+    # above the ground, 0 = none), the margin the plan keeps inside, what a breach does
+    fence: tuple[tuple[float, float], ...] = ()
+    ceiling: float = 0.0
+    fence_margin: float = 0.1
+    fence_breach: str = "hold"
 
     def check(self):
         in_range("safety.min_battery_start", self.min_battery_start, 0.0, 1.0)
+        self._check_fence()
+
+    def _check_fence(self):
+        from .model.fence import polygon_problem
+        if self.fence and (why := polygon_problem(self.fence)):
+            raise ConfigError(f"safety.fence {why}: a list of [x, y] vertices of a simple polygon")
+        if self.fence_breach not in FENCE_BREACH:
+            raise ConfigError(f"safety.fence_breach must be \"hold\" or \"land\" "
+                              f"(got {self.fence_breach!r})")
+        in_range("safety.fence_margin", self.fence_margin, 0.0, 5.0)
+        if self.ceiling < 0 or 0 < self.ceiling <= self.fence_margin:
+            raise ConfigError(f"safety.ceiling must be 0 (none) or above safety.fence_margin = "
+                              f"{self.fence_margin:g} m (got {self.ceiling})")
 
 
 @dataclass(frozen=True)
@@ -332,6 +352,20 @@ class Config:
         for f in dataclasses.fields(self):
             getattr(self, f.name).check()
         self._check_scenario_clear()
+        self._check_scenario_fenced()
+
+    def _check_scenario_fenced(self):
+        """The scenario's start lies inside the fence, its goal at least safety.fence_margin
+        inside (where the plan may end)."""
+        from .model.fence import Fence
+        fence = Fence.from_config(self.safety)
+        for name, least in (("start", 0.0), ("goal", fence.margin)):
+            p = [float(c) for c in getattr(self.scenario, name)]
+            if fence.clearance(p)[0] < least:
+                raise ConfigError(
+                    f"scenario.{name} = {p} lies outside the fence (safety.fence, safety.ceiling"
+                    + (", less than safety.fence_margin inside" if least else "")
+                    + f"); move the {name} or the fence")
 
     def _check_scenario_clear(self):
         """The scenario's start and goal lie outside every obstacle as the planner inflates it

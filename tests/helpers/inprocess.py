@@ -45,6 +45,7 @@ class ScriptedLink:
         self.landed = 0
         self.status = None       # a callable -> VehicleStatus (the HEARTBEATs a test scripts)
         self.texts = []          # STATUSTEXTs sent
+        self.params = {}         # parameter name -> value read_param answers (default 0.0)
 
     def wait_heartbeat(self, timeout=None):
         return None
@@ -73,6 +74,9 @@ class ScriptedLink:
 
     def send_statustext(self, text, warning=False):
         self.texts.append(text)
+
+    def read_param(self, name, **kw):   # PX4's defaults: the geofence parameters 0 (off)
+        return self.params.get(name, 0.0)
 
     def prepare_autopilot(self):
         return []

@@ -9,6 +9,7 @@ harness use the same ones, so a rule is written once and tested beside itself).
   there under the commands already sent (`predict_through`);
 - goals at run time: ignore, accept or refuse a requested goal (`judge_goal`);
 - yield: the pilot (or anyone else) took the vehicle (`takeover`) or handed it back (`handed_back`);
+- fence: the vehicle outside the fence in force (`fence_breach`);
 - escalation: bad telemetry over a sliding window (`bad_window_exceeded`) and overruns in a row
   (`overruns_exceeded`) end the run as lost telemetry does.
 """
@@ -66,6 +67,15 @@ def bad_window_exceeded(bad: deque, now: float, window_s: float, fraction: float
 def overruns_exceeded(in_a_row: int, limit: int) -> bool:
     """planner.max_consecutive_overruns overruns in a row: the planner cannot keep up."""
     return in_a_row >= limit
+
+
+BREACH_TOLERANCE_M = 0.05     # outside the fence by more than this is a breach (control/fence.py)
+
+
+def fence_breach(x, fence) -> str | None:
+    """Why the vehicle at state x has breached the fence (model.fence.Fence: outside it by more
+    than BREACH_TOLERANCE_M, or above its ceiling by more), or None."""
+    return fence.problem(x[0:3], BREACH_TOLERANCE_M) if fence.active else None
 
 
 # ---------------------------------------------------------------------------------- yield
@@ -159,10 +169,10 @@ class GoalVerdict(NamedTuple):
     reason: str | None   # why it was refused (None when accepted)
 
 
-def judge_goal(request, wanted, cfg, obstacles) -> GoalVerdict | None:
+def judge_goal(request, wanted, cfg, obstacles, fence=None) -> GoalVerdict | None:
     """None for the goal already wanted again (a GCS streaming it: nothing to decide), else
     accepted or refused with its reason (goals.refusal)."""
     if run_goals.is_current(request, wanted):
         return None
-    reason = run_goals.refusal(request, cfg, obstacles)
+    reason = run_goals.refusal(request, cfg, obstacles, fence)
     return GoalVerdict(reason is None, reason)

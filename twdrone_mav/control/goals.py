@@ -22,8 +22,9 @@ from ..model.obstacles import clearance
 UNCHANGED_M = 1e-3  # a goal this close to the current one is the same goal (a GCS streaming it)
 
 
-def refusal(request: GoalRequest, cfg, obstacles) -> str | None:
-    """Why the goal is refused, or None. obstacles: the planner's packed rows (inflated + margin)."""
+def refusal(request: GoalRequest, cfg, obstacles, fence=None) -> str | None:
+    """Why the goal is refused, or None. obstacles: the planner's packed rows (inflated + margin);
+    fence: the planner's (model.fence.Fence): a goal must lie safety.fence_margin inside it."""
     if request.problem:
         return request.problem
     if not cfg.goals.accept:
@@ -39,6 +40,8 @@ def refusal(request: GoalRequest, cfg, obstacles) -> str | None:
     for i, row in enumerate(obstacles):
         if clearance(goal[0], goal[1], goal[2], row) < 0.0:
             return f"inside obstacle {i}"
+    if fence is not None and fence.active and fence.clearance(goal)[0] < fence.margin:
+        return "outside the fence"
     return None
 
 
@@ -53,8 +56,8 @@ def is_current(request: GoalRequest, goal) -> bool:
     return bool(np.all(np.isfinite(g)) and np.max(np.abs(g - np.asarray(goal, dtype=float))) < UNCHANGED_M)
 
 
-def reference_to(goal, start, t0: float, cfg, obstacles):
+def reference_to(goal, start, t0: float, cfg, obstacles, fence=None):
     """The reference an accepted goal makes: from start (the vehicle's position) from time t0 on,
     of the planner's kind (the guide around and over the obstacles, or the paper's line); it
     takes up to a few hundred ms (the guide's grid search), so the loop builds it off its thread."""
-    return make_reference(start, goal, cfg.scenario, cfg.planner, obstacles, t0=t0)
+    return make_reference(start, goal, cfg.scenario, cfg.planner, obstacles, t0=t0, fence=fence)

@@ -53,13 +53,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import GuideRefused, LinkError, LinkTimeout
-from ..evidence.record import (CycleRecord, EventRecord, PlannerStats, PlanRecord,
+from ..evidence.record import (CycleRecord, EventRecord, FenceRecord, PlannerStats, PlanRecord,
                                ReferenceChange, ReferenceRecord, ReplayKey, StateRecord, vec)
 from ..link.dialect import dialect_for
 from ..model.dynamics import MODE_NAMES
 from ..planner.kernels import SPACE_NAMES
 from ..planner.planner import Planner
-from . import decisions
+from . import decisions, fence as run_fence
 from .battery import BatteryMeter
 from . import goals as run_goals
 from .decisions import HISTORY, predict_through
@@ -85,6 +85,7 @@ class LoopResult:
     bad_fraction_max: float = 0.0   # of link.bad_window_s, the most that was bad at once
     yielded: bool = False           # the run ended with the vehicle in someone else's hands
     battery: dict | None = None     # summary `battery` (control/battery.py); None: none reported
+    fence: dict | None = None       # summary `fence`: the fence in force (control/fence.py); None: none
 
 
 class CompanionLoop:
@@ -131,6 +132,8 @@ class CompanionLoop:
         self.battery = BatteryMeter()
         search = getattr(self.planner.reference, "search", None)
         self.guide = search.summary() if search is not None else None
+        self._fence_to_log = None   # the fence in force, for the first planned cycle's record
+        self._breached = False      # a fence breach was acted on (once)
 
     def refusal(self) -> str | None:
         """Why the scenario's own goal must not be flown (its guide found no path), or None."""
@@ -161,6 +164,10 @@ class CompanionLoop:
         if refused := self._battery_refusal(battery):
             print(f"twdrone: {refused}: refusing to arm", file=sys.stderr)
             self.link.send_statustext(f"twdrone: {refused}", warning=True)
+            res.stopped_by = f"refused to arm: {refused}"
+            return res
+        if refused := self._fence_in_force(first, res):
+            print(f"twdrone: {refused}: refusing to arm", file=sys.stderr)
             res.stopped_by = f"refused to arm: {refused}"
             return res
         for change in self.link.prepare_autopilot():  # auto-disarm would stop a driving vehicle
@@ -200,6 +207,28 @@ class CompanionLoop:
         if sample.remaining < least:
             return (f"battery at {100 * sample.remaining:.0f} %, below safety.min_battery_start "
                     f"= {100 * least:.0f} %")
+        return None
+
+    def _fence_in_force(self, first, res) -> str | None:
+        """The companion's fence tightened by the autopilot's geofence (control/fence.py), home
+        where the vehicle stands now; why the scenario cannot be flown inside it, or None."""
+        fence, notes = run_fence.with_autopilot(self.planner.fence, self.cfg.link.autopilot,
+                                                self.link.read_param, first.x[0:3])
+        for note in notes:
+            print(f"twdrone: fence: {note}", file=sys.stderr)
+        if fence != self.planner.fence:   # the autopilot's limits: the guide searches inside them
+            self.planner.set_fence(fence)
+            search = getattr(self.planner.reference, "search", None)
+            self.guide = res.guide = search.summary() if search is not None else None
+        if fence.active:
+            print(f"twdrone: fence in force: {run_fence.describe(fence)}", file=sys.stderr)
+            res.fence = fence.describe()
+            self._fence_to_log = FenceRecord(**res.fence)
+        sc = self.cfg.scenario
+        if why := run_fence.outside_problem(fence, sc.start, sc.goal):
+            return why
+        if why := run_goals.unplannable(self.planner.reference):
+            return f"no path inside the fence ({why})"
         return None
 
     def _first_state(self):
@@ -265,6 +294,9 @@ class CompanionLoop:
                     self._log(self._silent_cycle(step, sample, t_wall, event))
                     break
                 record = self._standby_cycle(step, sample, t_wall, event)
+            elif not (problem or self._breached) and (
+                    why := decisions.fence_breach(sample.x, self.planner.fence)):
+                record, lost = self._fence_breach(step, sample, why, t_wall, deadline, res)
             elif problem:
                 record = self._safe_cycle(step, sample, problem, t_wall)
                 ended = self.escalation.bad(now, problem)
@@ -326,7 +358,8 @@ class CompanionLoop:
             if problem or not decisions.handed_back(status, self._yielded_at):
                 return self._standby_cycle(step, sample, t_wall)
             start = vec(sample.x[0:3])
-            self._resuming = (start, self.goals.build_to_goal(start, self.planner.obstacles))
+            self._resuming = (start, self.goals.build_to_goal(start, self.planner.obstacles,
+                                                              self.planner.fence))
         start, future = self._resuming
         if problem or not (self.lockstep or future.done()):
             return self._standby_cycle(step, sample, t_wall)
@@ -347,6 +380,27 @@ class CompanionLoop:
         record = self._plan_cycle(step, sample, t_wall, deadline, res, resume=(start, reference))
         record.event = event
         return record
+
+    def _fence_breach(self, step, sample, why, t_wall, deadline, res):
+        """(record, ends the run) of a breach: safety.fence_breach "land" ends the run (land and
+        disarm); "hold" plans on to the ground below where the vehicle is (a reference change,
+        replayed)."""
+        self._breached = True
+        action = self.cfg.safety.fence_breach
+        res.stopped_by = f"fence breach: {why}: {action}"
+        self.link.send_statustext(f"fence breach: {why}: {action}", warning=True)
+        print(f"twdrone: {res.stopped_by}", file=sys.stderr, flush=True)
+        if action == "land":
+            record = self._safe_cycle(step, sample, "fence breach", t_wall)
+        else:
+            start = vec(sample.x[0:3])
+            self.goals.goal = self.goals.wanted = np.array([start[0], start[1], 0.0])
+            self.link.set_reported_goal(self.goals.goal)
+            reference = run_goals.reference_to(list(self.goals.goal), start, 0.0, self.cfg,
+                                               self.planner.obstacles, self.planner.fence)
+            record = self._plan_cycle(step, sample, t_wall, deadline, res, resume=(start, reference))
+        record.event = self._event(res, "fence_breach", res.stopped_by, t_wall)
+        return record, action == "land"
 
     def _check(self, sample, now) -> str | None:
         age = None if self.lockstep else now - sample.t_received
@@ -397,7 +451,11 @@ class CompanionLoop:
                                  overrun=bool(overrun), late=late, cost_terms=s["cost_terms"]),
             plan=PlanRecord(positions=plan.trajectory.round(4).tolist()),
             replay=ReplayKey(seed=self.planner.seed, step=step, u_prev_crc=crc),
-            goals=goals, reference_change=reference_change)
+            goals=goals, reference_change=reference_change, fence=self._take_fence_record())
+
+    def _take_fence_record(self):
+        record, self._fence_to_log = self._fence_to_log, None
+        return record
 
     def _compensate_latency(self, sample):
         """Plan from the state the command acts on (decisions.latency_delay after the measured

@@ -23,10 +23,10 @@ class RunTimeGoals:
         self.builder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="goal-reference")
         self.references_failed = 0   # accepted goals whose reference could not be built (then refused)
 
-    def build_to_goal(self, start, obstacles):
+    def build_to_goal(self, start, obstacles, fence=None):
         """The future reference from start to the goal flown (a hand-back from the pilot)."""
         return self.builder.submit(run_goals.reference_to, list(self.goal), start, 0.0, self.cfg,
-                                   obstacles)
+                                   obstacles, fence)
 
     def close(self):
         self.builder.shutdown(wait=False, cancel_futures=True)
@@ -39,7 +39,8 @@ class RunTimeGoals:
         (goals, reference_change), each None when there is nothing to say."""
         handled = []
         for req in self.link.take_goal_requests():
-            verdict = decisions.judge_goal(req, self.wanted, self.cfg, planner.obstacles)
+            verdict = decisions.judge_goal(req, self.wanted, self.cfg, planner.obstacles,
+                                           planner.fence)
             if verdict is None:
                 continue
             handled.append(GoalDecision(goal=list(req.goal), source=list(req.source),
@@ -49,7 +50,8 @@ class RunTimeGoals:
                 self.wanted = np.asarray(req.goal, dtype=float)
                 start = vec(x[0:3])
                 self._building = (start, list(req.goal), self.builder.submit(
-                    run_goals.reference_to, req.goal, start, 0.0, self.cfg, planner.obstacles),
+                    run_goals.reference_to, req.goal, start, 0.0, self.cfg, planner.obstacles,
+                    planner.fence),
                     req)
                 self.link.send_statustext(f"goal {','.join(f'{c:.2f}' for c in req.goal)} accepted")
             else:

@@ -153,11 +153,23 @@ class ReferenceChange(Record):
 class EventRecord(Record):
     """Something that happened to the run this cycle (control/decisions.py): "takeover" (the
     pilot took the vehicle: mode, or disarmed), "resume" (handed back: the planner starts afresh
-    from this cycle), "bad_telemetry" / "overruns" (the escalations that end the run)."""
+    from this cycle), "bad_telemetry" / "overruns" (the escalations that end the run),
+    "fence_breach" (outside the fence: held or landed, safety.fence_breach)."""
     kind: str
     text: str                  # in words, as summary.json's stopped_by says it
     mode: str | None = None    # the vehicle's mode from its HEARTBEAT (takeover, resume)
     t_wall: float              # time.time() when the loop decided
+
+
+@dataclass(kw_only=True)
+class FenceRecord(Record):
+    """The fence in force (model.fence.Fence.describe), logged on the first planned cycle where
+    there is one: the autopilot's limits are read at run time, so replay needs them."""
+    polygon: list[list[float]] | None = None   # [[x, y], ...] (safety.fence)
+    circle: list[float] | None = None          # [cx, cy, r] (GF_MAX_HOR_DIST around home)
+    ceiling_m: float | None = None
+    margin_m: float = 0.0
+    sources: list[str] = field(default_factory=list)
 
 
 @dataclass(kw_only=True)
@@ -186,9 +198,11 @@ class CycleRecord(Record):
     reference_change: ReferenceChange | None = None
     # logged only on the cycles it happens (no key otherwise: the logs' bytes stay as they were)
     event: EventRecord | None = spec(in_schema=False, default=None)
+    fence: FenceRecord | None = spec(in_schema=False, default=None)   # likewise (the first planned)
 
     def _omitted(self):
         omit = () if self.planner is not None else ("measured", "latency_s")
+        omit = omit if self.fence is not None else (*omit, "fence")
         return omit if self.event is not None else (*omit, "event")
 
     @property

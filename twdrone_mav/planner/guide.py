@@ -285,12 +285,19 @@ class GuideReference(TrapezoidReference):
 
     def __init__(self, start, goal, accel, vmax, obstacles, clearance_m: float, slope: float,
                  max_height: float, fly_cost: float, t0: float = 0.0,
-                 guide_range: float = GUIDE_RANGE_M):
+                 guide_range: float = GUIDE_RANGE_M, fence=None):
         t_build = time.perf_counter()
         super().__init__(start, goal, accel, vmax, t0=t0)
+        if fence is not None and math.isfinite(fence.ceiling):   # no climb through the ceiling
+            max_height = max(0.0, min(max_height, fence.ceiling - fence.margin - clearance_m))
 
         def lift_at(points):
-            return required_lift(points, obstacles, clearance_m, max_height, HEIGHT_STEP_M)
+            lift = required_lift(points, obstacles, clearance_m, max_height, HEIGHT_STEP_M)
+            if fence is None or not fence.active:
+                return lift
+            # outside the fence (less its margin and the guide's clearance) is blocked
+            outside = fence.horizontal_clearance(points) < fence.margin + clearance_m
+            return np.where(outside, BLOCKED, lift)
 
         problem = goal_problem(self.goal, obstacles)
         if problem is not None:
@@ -342,12 +349,15 @@ class GuideReference(TrapezoidReference):
         return out
 
 
-def make_reference(start, goal, scenario, planner_cfg, obstacles, t0: float = 0.0):
+def make_reference(start, goal, scenario, planner_cfg, obstacles, t0: float = 0.0, fence=None):
     """The planner's reference from start to goal: the guide (default) or the paper's line;
-    t0: when it starts (a goal given at run time, reference.TrapezoidReference)."""
-    if planner_cfg.guide:
+    t0: when it starts (a goal given at run time, reference.TrapezoidReference); fence: a
+    model.fence.Fence the guide keeps inside (the line knows none: the planner's cost does). A
+    goal straight above or below the start is the line (the guide's path runs along the ground
+    and cannot hold a vertical move: a hold after a fence breach, control/fence.py)."""
+    if planner_cfg.guide and math.dist(start[:2], goal[:2]) > 0.0:
         return GuideReference(start, goal, scenario.accel, scenario.vmax, obstacles,
                               planner_cfg.guide_clearance, planner_cfg.guide_slope,
                               planner_cfg.guide_max_height, planner_cfg.guide_fly_cost, t0=t0,
-                              guide_range=planner_cfg.guide_range)
+                              guide_range=planner_cfg.guide_range, fence=fence)
     return TrapezoidReference(start, goal, scenario.accel, scenario.vmax, t0=t0)

@@ -25,7 +25,9 @@ from numba import njit, prange
 from ..model.dynamics import FAST, predict
 from ..model.obstacles import (OB_AXIS, OB_CENTER, OB_HALF_LENGTH, OB_PAD, OB_RADIUS,
                                OBSTACLE_COLUMNS, cylinder_inside, in_collision)
-from .packing import (N_REF, N_WEIGHTS, NOISE_A, NOISE_B, NOISE_STD, PHYS_CONTROL, PHYS_DT,
+from .packing import (BOUND_CENTER, BOUND_CEILING, BOUND_MARGIN2, BOUND_ON, BOUND_RADIUS2,
+                      FE_D, FE_INV_DY, FE_INV_LEN2, FE_X, FENCE_COLUMNS, N_BOUNDS, NO_LIMIT,
+                      N_REF, N_WEIGHTS, NOISE_A, NOISE_B, NOISE_STD, PHYS_CONTROL, PHYS_DT,
                       PHYS_E, PHYS_G, PHYS_INV_WEIGHT, PHYS_M, PHYS_REST_SPEED, REF_DRIVE,
                       REF_XI, REF_XI_DOT, W_DU, W_ENERGY, W_OBS, W_U, W_XI, W_XI_DOT,
                       W_XI_DOT_TERM, W_XI_TERM)
@@ -126,8 +128,51 @@ def terminal_cost(w, e0, e1, e2, d0, d1, d2):
             + w[W_XI_DOT_TERM + 2] * d2 * d2)
 
 
+@njit(cache=True, inline="always")
+def crosses(px, py, ax, ay, dx, dy, inv_dy):
+    """Whether the ray from (px, py) towards +x crosses the edge (ax, ay) -> (ax + dx, ay + dy),
+    the edge half-open in y (crossing number: inside iff an odd count). inv_dy = 1 / dy, 0 for
+    an edge along x, which never straddles."""
+    return ((ay > py) != (ay + dy > py)) & (px < ax + (py - ay) * inv_dy * dx)
+
+
+@njit(cache=True, inline="always")
+def edge_d2(px, py, ax, ay, dx, dy, inv_len2, zero, one):
+    """Squared distance from (px, py) to the edge (segment) (ax, ay) -> (ax + dx, ay + dy)."""
+    s = min(max(((px - ax) * dx + (py - ay) * dy) * inv_len2, zero), one)
+    ex, ey = px - ax - s * dx, py - ay - s * dy
+    return ex * ex + ey * ey
+
+
+@njit(cache=True, inline="always")
+def beyond_bounds(px, py, pz, ceiling, cx, cy, r2):
+    """Above the ceiling, or outside the circle (r2: its squared radius)."""
+    rx, ry = px - cx, py - cy
+    return (pz > ceiling) | (rx * rx + ry * ry > r2)
+
+
+@njit(cache=True, inline="always")
+def outside_fence(px, py, pz, fence, bounds):
+    """True when the CoG lies outside the fence less its margin (packing.pack_fence): outside
+    the polygon or within the margin of an edge, outside the circle or above the ceiling; the
+    one-sample form of score_block's fence test."""
+    if bounds[BOUND_ON] > 0.5 and beyond_bounds(px, py, pz, bounds[BOUND_CEILING],
+                                                bounds[BOUND_CENTER], bounds[BOUND_CENTER + 1],
+                                                bounds[BOUND_RADIUS2]):
+        return True
+    if fence.shape[0] == 0:
+        return False
+    odd, d2 = False, NO_LIMIT
+    for q in range(fence.shape[0]):
+        ax, ay, dx, dy = fence[q, FE_X], fence[q, FE_X + 1], fence[q, FE_D], fence[q, FE_D + 1]
+        odd = odd != crosses(px, py, ax, ay, dx, dy, fence[q, FE_INV_DY])
+        d2 = min(d2, edge_d2(px, py, ax, ay, dx, dy, fence[q, FE_INV_LEN2], 0.0, 1.0))
+    return (not odd) or d2 < bounds[BOUND_MARGIN2]
+
+
 @njit(cache=True, fastmath=FAST)
-def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, phys, att, terms, positions):
+def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, fence, bounds, phys, att,
+                 terms, positions):
     """Roll one sample out with F and return its cost; the cost terms go into terms (N_TERMS,).
 
     The readable one-sample form (predict_trajectory uses it); score_block computes the same over
@@ -137,6 +182,8 @@ def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, phys, att, t
     sample is u_j = clip(prior_j + eps_j); u_last: (4,) the input before u_0 (rate term);
     ref: (T+1, N_REF) [xi_d, xi_dot_d, drive] (packing.pack_reference); w: (N_WEIGHTS,) the
     weights, phys: (N_PHYS,) the model's constants (packing.pack_weights, pack_phys).
+    fence, bounds: the fence (packing.pack_fence); a step outside it costs w_obs, as one in an
+    obstacle does (the collision term, once per step).
     att: (3, 5) the attitude part of F (model.dynamics.INSTANT_ATTITUDE, attitude_transition).
     positions: (T+1, 3) to record the trajectory into, or (0, 3) not to.
     """
@@ -164,7 +211,7 @@ def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, phys, att, t
                          uph, qf, qp, qt, qr, ref[j, REF_DRIVE])
         for t in range(RUNNING_TERMS):
             terms[t] += c[t]
-        if in_collision(px, py, pz, obstacles):
+        if in_collision(px, py, pz, obstacles) or outside_fence(px, py, pz, fence, bounds):
             terms[COLLISION_TERM] += w[W_OBS]
         qf, qp, qt, qr = f, upsi, uth, uph
         px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r = predict(
@@ -189,13 +236,13 @@ STATE_ORDER = (0, 1, 2, 6, 7, 8, 3, 4, 5, 9, 10, 11)
 
 
 # scratch rows of score_block: one flat array, row r of lane b at r * LANES + b
-ROW_STATE, ROW_U, ROW_N, ROW_C, ROW_HIT, ROW_AUX = 0, 12, 16, 20, 28, 29
-SCRATCH_ROWS = 30
+ROW_STATE, ROW_U, ROW_N, ROW_C, ROW_HIT, ROW_AUX, ROW_ODD, ROW_D2 = 0, 12, 16, 20, 28, 29, 30, 31
+SCRATCH_ROWS = 32
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo, hi, ref, w,
-                obstacles, phys, att, costs, terms, ft=np.float64):
+                obstacles, fence, bounds, phys, att, costs, terms, ft=np.float64):
     """rollout_cost for the LANES samples base .. base + LANES - 1, as structure-of-arrays.
 
     Each horizon step runs two branch-free loops over the lanes (the collision test; sample,
@@ -231,6 +278,10 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
            (ft(att[2, 0]), ft(att[2, 1]), ft(att[2, 2]), ft(att[2, 3]), ft(att[2, 4])))
     w_obs = w[W_OBS]
     one, zero = ft(1.0), ft(0.0)
+    n_edges, bounded = fence.shape[0], bounds[BOUND_ON] > 0.5
+    ceiling, r2 = ft(bounds[BOUND_CEILING]), ft(bounds[BOUND_RADIUS2])
+    fcx, fcy = ft(bounds[BOUND_CENTER]), ft(bounds[BOUND_CENTER + 1])
+    margin2, far = ft(bounds[BOUND_MARGIN2]), ft(NO_LIMIT)
     X = np.zeros(SCRATCH_ROWS * L, dtype=ft)
     o = offsets[base]   # the block's window: lane b's normal i of step j at o + b + L (4 j + i)
     for b in range(L):
@@ -262,6 +313,27 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
                 inside = cylinder_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, ax, ay, az, rad,
                                          half, pad, ft)
                 X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
+        # the fence: outside it (less its margin) counts as a collision (outside_fence)
+        if bounded:
+            for b in range(L):
+                out = beyond_bounds(X[b], X[L + b], X[2 * L + b], ceiling, fcx, fcy, r2)
+                X[ROW_HIT * L + b] = one if out else X[ROW_HIT * L + b]
+        if n_edges > 0:
+            for b in range(L):
+                X[ROW_ODD * L + b], X[ROW_D2 * L + b] = zero, far
+            for q in range(n_edges):
+                ax, ay = ft(fence[q, FE_X]), ft(fence[q, FE_X + 1])
+                dx, dy = ft(fence[q, FE_D]), ft(fence[q, FE_D + 1])
+                inv_len2, inv_dy = ft(fence[q, FE_INV_LEN2]), ft(fence[q, FE_INV_DY])
+                for b in range(L):
+                    px, py = X[b], X[L + b]
+                    odd = X[ROW_ODD * L + b]
+                    X[ROW_ODD * L + b] = one - odd if crosses(px, py, ax, ay, dx, dy, inv_dy) else odd
+                    X[ROW_D2 * L + b] = min(X[ROW_D2 * L + b],
+                                            edge_d2(px, py, ax, ay, dx, dy, inv_len2, zero, one))
+            for b in range(L):
+                out = (X[ROW_ODD * L + b] < ft(0.5)) | (X[ROW_D2 * L + b] < margin2)
+                X[ROW_HIT * L + b] = one if out else X[ROW_HIT * L + b]
         for b in range(L):
             n0 = ca * X[ROW_N * L + b] + cb * ft(nj[b])
             n1 = ca * X[(ROW_N + 1) * L + b] + cb * ft(nj[L + b])
@@ -309,12 +381,12 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
 
 @njit(cache=True, parallel=True, nogil=True)
 def score_samples(x0, u_aux, u_prev, k_aux, pool, offsets, noise, u_last, lo, hi, ref, w, obstacles,
-                  phys, att, costs, terms, blocks, ft=np.float64):
+                  fence, bounds, phys, att, costs, terms, blocks, ft=np.float64):
     """Costs and cost terms of the samples of the given blocks (LANES samples each; the arrays
     are padded to a multiple of LANES), on lanes of float type ft."""
     for n in prange(blocks.shape[0]):
         score_block(x0, u_aux, u_prev, k_aux, pool, offsets, blocks[n] * LANES, noise, u_last, lo,
-                    hi, ref, w, obstacles, phys, att, costs, terms, ft)
+                    hi, ref, w, obstacles, fence, bounds, phys, att, costs, terms, ft)
 
 
 @functools.lru_cache(maxsize=4)
@@ -425,6 +497,6 @@ def predict_trajectory(x0, u_seq, phys, att):
     terms = np.zeros(N_TERMS)
     rollout_cost(x0, u_seq, np.zeros((T, 4)), np.zeros(4), np.full(4, -1e30),
                  np.full(4, 1e30), np.zeros((T + 1, N_REF)), np.zeros(N_WEIGHTS),
-                 np.zeros((0, OBSTACLE_COLUMNS)),
+                 np.zeros((0, OBSTACLE_COLUMNS)), np.zeros((0, FENCE_COLUMNS)), np.zeros(N_BOUNDS),
                  phys, att, terms, out)
     return out

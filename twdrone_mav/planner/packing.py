@@ -3,7 +3,8 @@
 The kernels take plain float arrays (numba compiles them once for every config); each index
 has a name here, next to the packing. Numba compiles module-level ints as constants, so the
 names cost the kernels nothing. The attitude rows (att) are laid out in model/dynamics.py and
-the obstacle rows in model/obstacles.py, next to their packing.
+the obstacle rows in model/obstacles.py, next to their packing; the fence (model/fence.py) is
+packed here (pack_fence).
 """
 from __future__ import annotations
 
@@ -87,3 +88,45 @@ def pack_reference(ref) -> np.ndarray:
     out[:, REF_XI_DOT:REF_XI_DOT + 3] = ref[:, 3:6]
     out[:, REF_DRIVE] = ref[:, 2] <= GROUND_TOLERANCE
     return out
+
+
+# fence: one row per edge of the polygon (none: no polygon), the edge from (x, y) to (x + dx, y + dy)
+FE_X = 0            # x, y (2): the edge's first vertex
+FE_D = 2            # dx, dy (2): to the next vertex
+FE_INV_LEN2 = 4     # 1 / (dx^2 + dy^2): the projection onto the edge (distance)
+FE_INV_DY = 5       # 1 / dy, or 0 for an edge along x (never crossed: the inside test)
+FENCE_COLUMNS = 6
+
+# bounds: the fence's margin and the limits beside the polygon
+BOUND_ON = 0        # 1 when the circle or the ceiling is set, else 0 (the kernel skips them)
+BOUND_CEILING = 1   # the ceiling less the margin (NO_LIMIT: none)
+BOUND_CENTER = 2    # cx, cy (2): the circle's centre
+BOUND_RADIUS2 = 4   # (r - margin)^2 (NO_LIMIT: none)
+BOUND_MARGIN2 = 5   # margin^2: the least squared distance to the polygon's edges
+N_BOUNDS = 6
+NO_LIMIT = 1e30     # a finite stand-in for no limit (fast-math kernels never meet an inf)
+
+
+def pack_fence(fence) -> tuple[np.ndarray, np.ndarray]:
+    """(edges (N, FENCE_COLUMNS), bounds (N_BOUNDS,)) of a model.fence.Fence; the plan keeps
+    fence.margin inside every limit."""
+    poly = np.asarray(fence.polygon, dtype=float).reshape(-1, 2)
+    edges = np.zeros((len(poly), FENCE_COLUMNS))
+    if len(poly):
+        d = np.roll(poly, -1, axis=0) - poly
+        edges[:, FE_X:FE_X + 2] = poly
+        edges[:, FE_D:FE_D + 2] = d
+        edges[:, FE_INV_LEN2] = 1.0 / np.sum(d * d, axis=1)
+        nonzero = d[:, 1] != 0.0
+        edges[nonzero, FE_INV_DY] = 1.0 / d[nonzero, 1]
+    m = fence.margin
+    bounds = np.zeros(N_BOUNDS)
+    bounds[BOUND_CEILING] = fence.ceiling - m if math.isfinite(fence.ceiling) else NO_LIMIT
+    bounds[BOUND_RADIUS2] = NO_LIMIT
+    if fence.circle is not None:
+        cx, cy, r = fence.circle
+        bounds[BOUND_CENTER:BOUND_CENTER + 2] = cx, cy
+        bounds[BOUND_RADIUS2] = max(r - m, 0.0) ** 2
+    bounds[BOUND_ON] = float(fence.circle is not None or math.isfinite(fence.ceiling))
+    bounds[BOUND_MARGIN2] = m * m
+    return edges, bounds

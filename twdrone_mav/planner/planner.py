@@ -18,14 +18,15 @@ from .prior import FLIGHT_SPACE, GROUND_SPACE, aux_rollout
 from .guide import make_reference
 from ..model.dynamics import (ATT_A00, ATT_A11, FLIGHT, INSTANT_ATTITUDE, select_mode,
                               switch_altitude)
+from ..model.fence import Fence
 from ..model.obstacles import pack_obstacles
 from .smoothing import SequenceSmoother
 from .temperature import TEMPERATURE_RULES, choose_temperature, softmax_weights  # noqa: F401
 from .kernels import (ANYTIME_CHUNK, ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, N_TERMS,
                       TERM_NAMES, interleaved_blocks, noise_offsets, noise_pool,
                       predict_trajectory, sample_inputs, score_samples, weighted_update)
-from .packing import (PHYS_E, PHYS_REST_SPEED, pack_noise, pack_phys, pack_reference,
-                      pack_weights)
+from .packing import (PHYS_E, PHYS_REST_SPEED, pack_fence, pack_noise, pack_phys,
+                      pack_reference, pack_weights)
 
 
 @dataclass
@@ -64,8 +65,7 @@ class Planner:
         self.z_switch = v.alpha * switch_altitude(v.d, v.l)
         self.m, self.g = v.m, v.g
         self.obstacles = pack_obstacles(cfg.scenario.obstacles, v.d, v.l, p.obstacle_margin)
-        self.reference = make_reference(cfg.scenario.start, cfg.scenario.goal, cfg.scenario, p,
-                                        self.obstacles)
+        self.set_fence(Fence.from_config(cfg.safety))
         sigma = np.asarray(p.sigma, dtype=float)
         self.std = np.sqrt(sigma)
         self.noise = pack_noise(self.std, p.noise_corr)
@@ -124,6 +124,15 @@ class Planner:
             lo[3] = hi[3] = 0.0
         return lo, hi
 
+    def set_fence(self, fence: Fence):
+        """Plan inside fence (the companion's, tightened by the autopilot's before the run:
+        control/fence.py) and fly the scenario's reference built inside it."""
+        self.fence = fence
+        self.fence_edges, self.fence_bounds = pack_fence(fence)
+        sc = self.cfg.scenario
+        self.reference = make_reference(sc.start, sc.goal, sc, self.cfg.planner, self.obstacles,
+                                        fence=fence)
+
     def set_reference(self, reference):
         """Fly to another reference from the next plan() on (a goal given at run time); it needs
         only sample(t) -> (len(t), 6) [xi_d, xi_dot_d]. The warm start is kept."""
@@ -154,7 +163,8 @@ class Planner:
                     self.phys[PHYS_E], self.dt, self.phys[PHYS_REST_SPEED], lo, hi, self.u_aux)
         offsets = noise_offsets(self.seed, step, self.K_pad, self.span)
         args = (x, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, u_last, lo, hi,
-                ref, self.w, self.obstacles, self.phys, self.att, self._costs, self._terms)
+                ref, self.w, self.obstacles, self.fence_edges, self.fence_bounds, self.phys, self.att,
+                self._costs, self._terms)
         n_blocks = len(self.block_order) if blocks is None else int(blocks)
         if deadline is None or blocks is not None:
             score_samples(*args, self.block_order[:n_blocks], self.ft)

@@ -289,7 +289,7 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
         change = rec.get("reference_change")
         if change:
             planner.set_reference(reference_to(change["goal"], change["start"], change["t0"], cfg,
-                                               planner.obstacles))
+                                               planner.obstacles, planner.fence))
         if planner.warm_start_crc() != rp.get("u_prev_crc"):
             rep.crc_mismatches += 1
             if rep.first_crc_mismatch is None:

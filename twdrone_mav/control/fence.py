@@ -1,0 +1,69 @@
+"""The fence in force and what a breach does (docs/design.md 4, [safety]).
+
+Before arming, the companion's own fence (safety.fence, safety.ceiling) is tightened by the
+autopilot's where its geofence parameters are set (> 0): PX4's GF_MAX_HOR_DIST, a horizontal
+circle of that radius around home (where the vehicle stands before arming), and GF_MAX_VER_DIST,
+a ceiling that far above home; both kinds of limit stay in force (the ceiling: the lower). A
+position outside the fence by more than BREACH_TOLERANCE_M, or above the ceiling, is a breach
+(decisions.fence_breach): safety.fence_breach = "land" ends the run (land and disarm, as the
+escalations do), "hold" flies a reference to the ground below where the vehicle is (on the
+ground: it stops; in the air: straight down), the fence's cost drawing the plan back inside.
+"""
+from __future__ import annotations
+
+import math
+
+from ..model.fence import Fence
+
+# the geofence parameters read per autopilot (link.autopilot); ArduPilot's FENCE_* are not read
+GEOFENCE_PARAMS = {"px4": ("GF_MAX_HOR_DIST", "GF_MAX_VER_DIST"),
+                   "sitl": ("GF_MAX_HOR_DIST", "GF_MAX_VER_DIST")}
+
+
+def with_autopilot(fence: Fence, autopilot: str, read_param, home) -> tuple[Fence, list[str]]:
+    """(fence tightened by the autopilot's geofence parameters, notes in words: what was read
+    and what could not be). read_param(name) -> value or None; home: the vehicle's position
+    (world, z up) before arming."""
+    names = GEOFENCE_PARAMS.get(autopilot)
+    if names is None:
+        return fence, [f"the {autopilot} geofence parameters are not read (only PX4's)"]
+    horizontal, vertical = names
+    notes = []
+    values = {}
+    for name in names:
+        value = read_param(name)
+        if value is None:
+            notes.append(f"{name} could not be read: the autopilot's fence is not known")
+        elif value > 0:
+            values[name] = float(value)
+    if horizontal in values:
+        r = values[horizontal]
+        fence = fence.tightened(circle=(float(home[0]), float(home[1]), r),
+                                source=f"{horizontal} = {r:g} m around home")
+    if vertical in values:
+        ceiling = float(home[2]) + values[vertical]
+        if ceiling < fence.ceiling:
+            fence = fence.tightened(ceiling=ceiling, source=f"{vertical} = {values[vertical]:g} m")
+        else:
+            notes.append(f"{vertical} = {values[vertical]:g} m: above safety.ceiling")
+    return fence, notes
+
+
+def outside_problem(fence: Fence, start, goal) -> str | None:
+    """Why the scenario cannot be flown inside the fence in force (the autopilot's limits may
+    exclude what the config check passed), or None."""
+    if not fence.active:
+        return None
+    if fence.clearance(start)[0] < 0.0:
+        return f"the start {list(map(float, start))} lies outside the fence ({describe(fence)})"
+    if fence.clearance(goal)[0] < fence.margin:
+        return f"scenario.goal {list(map(float, goal))} lies outside the fence ({describe(fence)})"
+    return None
+
+
+def describe(fence: Fence) -> str:
+    """The fence in force in words (stderr, STATUSTEXT-free): its sources."""
+    if not fence.active:
+        return "no fence"
+    ceiling = f", ceiling {fence.ceiling:g} m" if math.isfinite(fence.ceiling) else ""
+    return "; ".join(fence.sources) + ceiling + f", margin {fence.margin:g} m"
