@@ -279,7 +279,7 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
     w_obs = w[W_OBS]
     one, zero = ft(1.0), ft(0.0)
     n_edges, bounded = fence.shape[0], bounds[BOUND_ON] > 0.5
-    ceiling, r2 = ft(bounds[BOUND_CEILING]), ft(bounds[BOUND_RADIUS2])
+    ceiling, fr2 = ft(bounds[BOUND_CEILING]), ft(bounds[BOUND_RADIUS2])
     fcx, fcy = ft(bounds[BOUND_CENTER]), ft(bounds[BOUND_CENTER + 1])
     margin2, far = ft(bounds[BOUND_MARGIN2]), ft(NO_LIMIT)
     X = np.zeros(SCRATCH_ROWS * L, dtype=ft)
@@ -316,7 +316,7 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
         # the fence: outside it (less its margin) counts as a collision (outside_fence)
         if bounded:
             for b in range(L):
-                out = beyond_bounds(X[b], X[L + b], X[2 * L + b], ceiling, fcx, fcy, r2)
+                out = beyond_bounds(X[b], X[L + b], X[2 * L + b], ceiling, fcx, fcy, fr2)
                 X[ROW_HIT * L + b] = one if out else X[ROW_HIT * L + b]
         if n_edges > 0:
             for b in range(L):
