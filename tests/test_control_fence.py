@@ -17,7 +17,7 @@ from twdrone_mav.link.connection import Link
 from twdrone_mav.model.fence import Fence
 from twdrone_mav.planner.reference import goal_reached
 from twdrone_mav.settings import load_config
-from twdrone_mav.tools.replay import replay_log
+from twdrone_mav.tools.replay import replay_cycles, replay_log
 from twdrone_mav.tools.sim import SitlProcess
 
 BOX = "safety.fence=[[-1.0, -1.0], [0.5, -1.0], [0.5, 1.0], [-1.0, 1.0]]"   # x <= 0.5
@@ -58,6 +58,24 @@ def test_a_breach_holds_by_default_planning_on_to_the_ground_below(monkeypatch):
     assert r["reference_change"]["goal"] == [x, y, 0.0] and r["reference_change"]["t0"] == r["t_plan"]
     assert len(records) == 200 and records[-1]["reference"]["xi_d"][0] == x   # the run goes on, held
     assert res.stopped_by.endswith(": hold") and link.landed == 1   # landed at the end, as always
+
+
+def test_the_autopilots_circle_is_planned_in_logged_and_replayed(monkeypatch):
+    """GF_MAX_HOR_DIST = 0.6 m (read at run time): the fence in force is the circle around
+    home, logged on the first planned cycle; replay sets it from the log and re-plans every
+    command bit for bit (without it, the plans differ)."""
+    cfg = small_config(NEAR_GOAL, "planner.w_obs=1e4")
+    loop, link, clock, rec = realtime_loop(monkeypatch, cfg, DrivingVehicle(FakeClock()),
+                                           duration=4.0)
+    link.params = {"GF_MAX_HOR_DIST": 0.6}
+    res = loop.run()
+    assert res.fence["circle"] == [0.0, 0.0, 0.6] and res.fence["polygon"] is None
+    assert rec.records[0]["fence"]["sources"] == ["GF_MAX_HOR_DIST = 0.6 m around home"]
+    assert res.stopped_by == "fence breach: 0.05 m outside the fence: hold"
+    report = replay_cycles(rec.records, cfg, loop.planner.seed)
+    assert report.ok, report.diagnosis()
+    unfenced = [{k: v for k, v in r.items() if k != "fence"} for r in rec.records]
+    assert not replay_cycles(unfenced, cfg, loop.planner.seed).ok
 
 
 def test_no_fence_means_no_fence_record_and_no_summary_fence(monkeypatch):

@@ -156,6 +156,7 @@ def print_summary(summary: dict, out: Path, file=sys.stdout):
         ("roughness df / dtheta", "{rms_df_N:.2f} N / {rms_dtheta_rad:.3f} rad per cycle".format(
             **summary["roughness"])),
         ("energy vs hover", f"{summary['energy_vs_hover']:.3f}"),
+        *([("fence", "; ".join(summary["fence"]["sources"]))] if summary.get("fence") else []),
         ("stopped by", summary["stopped_by"]),
         *([("stop problems", " | ".join(summary["stop"]["problems"]))]
           if summary.get("stop") and summary["stop"]["problems"] else []),

@@ -9,6 +9,8 @@ order:
   not plan on it;
 - a goal given at run time (``reference_change``, record.py) sets the same reference as in the
   loop (goals.reference_to from the logged start, goal and t0) before the step is re-planned;
+- a ``fence`` (the fence in force, logged on the first planned cycle: the autopilot's geofence
+  is read at run time) is set on the planner, which rebuilds the scenario's reference inside it;
 - a ``resume`` event (the pilot handed the vehicle back, loop.py) resets the warm start first,
   as the loop did;
 - the logged ``replay.u_prev_crc`` is compared with the replay's warm start
@@ -42,6 +44,7 @@ from ..evidence.reader import log_is_complete, read_log
 from ..evidence.repair import repair_log
 from ..settings import ConfigError, config_from_dict
 from ..evidence.record import CYCLE_TOPIC, state_from_dict
+from ..model.fence import Fence
 from ..planner.reference import goal_reached
 
 
@@ -273,6 +276,8 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
     rep = ReplayReport(seed=seed, missing_cycles=missing_cycles(cycles))
     prev_seq = None
     for rec in cycles:
+        if rec.get("fence"):   # the fence in force (the autopilot's limits were read at run time)
+            planner.set_fence(Fence.from_description(rec["fence"]))
         if (rec.get("event") or {}).get("kind") == "resume":   # handed back: a fresh planner
             planner.reset_warm_start()
             prev_seq = None
