@@ -210,26 +210,16 @@ class CompanionLoop:
         return None
 
     def _fence_in_force(self, first, res) -> str | None:
-        """The companion's fence tightened by the autopilot's geofence (control/fence.py), home
-        where the vehicle stands now; why the scenario cannot be flown inside it, or None."""
-        fence, notes = run_fence.with_autopilot(self.planner.fence, self.cfg.link.autopilot,
-                                                self.link.read_param, first.x[0:3])
-        for note in notes:
-            print(f"twdrone: fence: {note}", file=sys.stderr)
-        if fence != self.planner.fence:   # the autopilot's limits: the guide searches inside them
-            self.planner.set_fence(fence)
-            search = getattr(self.planner.reference, "search", None)
-            self.guide = res.guide = search.summary() if search is not None else None
+        """The fence in force (control/fence.py: the autopilot's geofence read, home where the
+        vehicle stands now), set on the planner; why the scenario cannot be flown in it, or None."""
+        fence, refused = run_fence.put_in_force(self.planner, self.cfg, self.link.read_param,
+                                                first.x[0:3])
+        search = getattr(self.planner.reference, "search", None)
+        self.guide = res.guide = search.summary() if search is not None else None
         if fence.active:
-            print(f"twdrone: fence in force: {run_fence.describe(fence)}", file=sys.stderr)
             res.fence = fence.describe()
             self._fence_to_log = FenceRecord(**res.fence)
-        sc = self.cfg.scenario
-        if why := run_fence.outside_problem(fence, sc.start, sc.goal):
-            return why
-        if why := run_goals.unplannable(self.planner.reference):
-            return f"no path inside the fence ({why})"
-        return None
+        return refused
 
     def _first_state(self):
         if self.lockstep:
