@@ -61,14 +61,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import GuideRefused, LinkError, LinkTimeout
-from ..evidence.record import (BatteryRecord, CycleRecord, EventRecord, PlannerStats, PlanRecord,
+from ..evidence.record import (BatteryRecord, CycleRecord, EventRecord, FenceRecord, PlannerStats,
+                               PlanRecord,
                                ReferenceChange, ReferenceRecord, ReplayKey, StateRecord, vec)
 from ..link.dialect import dialect_for
 from ..model.dynamics import MODE_NAMES
 from ..planner.kernels import SPACE_NAMES
 from ..planner.planner import Planner
 from ..planner.reference import goal_reached
-from . import decisions
+from . import decisions, fence as run_fence
 from .battery import BatteryMeter
 from .battery_levels import LAND, BatteryLevels
 from . import goals as run_goals
@@ -95,6 +96,7 @@ class LoopResult:
     bad_fraction_max: float = 0.0   # of link.bad_window_s, the most that was bad at once
     yielded: bool = False           # the run ended with the vehicle in someone else's hands
     battery: dict | None = None     # summary `battery` (control/battery.py); None: none reported
+    fence: dict | None = None       # summary `fence`: the fence in force (control/fence.py); None: none
 
 
 class CompanionLoop:
@@ -143,6 +145,8 @@ class CompanionLoop:
         self._home = None          # the run's start: where safety.battery_return goes back to
         search = getattr(self.planner.reference, "search", None)
         self.guide = search.summary() if search is not None else None
+        self._fence_to_log = None   # the fence in force, for the first planned cycle's record
+        self._breached = False      # a fence breach was acted on (once)
 
     def refusal(self) -> str | None:
         """Why the scenario's own goal must not be flown (its guide found no path), or None."""
@@ -174,6 +178,10 @@ class CompanionLoop:
         if refused := self._battery_refusal(battery):
             print(f"twdrone: {refused}: refusing to arm", file=sys.stderr)
             self.link.send_statustext(f"twdrone: {refused}", warning=True)
+            res.stopped_by = f"refused to arm: {refused}"
+            return res
+        if refused := self._fence_in_force(first, res):
+            print(f"twdrone: {refused}: refusing to arm", file=sys.stderr)
             res.stopped_by = f"refused to arm: {refused}"
             return res
         for change in self.link.prepare_autopilot():  # auto-disarm would stop a driving vehicle
@@ -216,6 +224,18 @@ class CompanionLoop:
             return (f"battery at {100 * sample.remaining:.0f} %, below safety.min_battery_start "
                     f"= {100 * least:.0f} %")
         return None
+
+    def _fence_in_force(self, first, res) -> str | None:
+        """The fence in force (control/fence.py: the autopilot's geofence read, home where the
+        vehicle stands now), set on the planner; why the scenario cannot be flown in it, or None."""
+        fence, refused = run_fence.put_in_force(self.planner, self.cfg, self.link.read_param,
+                                                first.x[0:3])
+        search = getattr(self.planner.reference, "search", None)
+        self.guide = res.guide = search.summary() if search is not None else None
+        if fence.active:
+            res.fence = fence.describe()
+            self._fence_to_log = FenceRecord(**res.fence)
+        return refused
 
     def _first_state(self):
         if self.lockstep:
@@ -281,6 +301,9 @@ class CompanionLoop:
                     self._log(self._silent_cycle(step, sample, t_wall, event))
                     break
                 record = self._standby_cycle(step, sample, t_wall, event)
+            elif not (problem or self._breached) and (
+                    why := decisions.fence_breach(sample.x, self.planner.fence)):
+                record, lost = self._fence_breach(step, sample, why, t_wall, deadline, res)
             elif problem:
                 record = self._safe_cycle(step, sample, problem, t_wall)
                 ended = self.escalation.bad(now, problem)
@@ -372,7 +395,8 @@ class CompanionLoop:
             if problem or not decisions.handed_back(status, self._yielded_at):
                 return self._standby_cycle(step, sample, t_wall)
             start = vec(sample.x[0:3])
-            self._resuming = (start, self.goals.build_to_goal(start, self.planner.obstacles))
+            self._resuming = (start, self.goals.build_to_goal(start, self.planner.obstacles,
+                                                              self.planner.fence))
         start, future = self._resuming
         if problem or not (self.lockstep or future.done()):
             return self._standby_cycle(step, sample, t_wall)
@@ -393,6 +417,27 @@ class CompanionLoop:
         record = self._plan_cycle(step, sample, t_wall, deadline, res, resume=(start, reference))
         record.event = event
         return record
+
+    def _fence_breach(self, step, sample, why, t_wall, deadline, res):
+        """(record, ends the run) of a breach: safety.fence_breach "land" ends the run (land and
+        disarm); "hold" plans on to the ground below where the vehicle is (a reference change,
+        replayed)."""
+        self._breached = True
+        action = self.cfg.safety.fence_breach
+        res.stopped_by = f"fence breach: {why}: {action}"
+        self.link.send_statustext(f"fence breach: {why}: {action}", warning=True)
+        print(f"twdrone: {res.stopped_by}", file=sys.stderr, flush=True)
+        if action == "land":
+            record = self._safe_cycle(step, sample, "fence breach", t_wall)
+        else:
+            start = vec(sample.x[0:3])
+            self.goals.goal = self.goals.wanted = np.array([start[0], start[1], 0.0])
+            self.link.set_reported_goal(self.goals.goal)
+            reference = run_goals.reference_to(list(self.goals.goal), start, 0.0, self.cfg,
+                                               self.planner.obstacles, self.planner.fence)
+            record = self._plan_cycle(step, sample, t_wall, deadline, res, resume=(start, reference))
+        record.event = self._event(res, "fence_breach", res.stopped_by, t_wall)
+        return record, action == "land"
 
     def _check(self, sample, now, status=None) -> str | None:
         age = None if self.lockstep else now - sample.t_received
@@ -444,7 +489,11 @@ class CompanionLoop:
                                  overrun=bool(overrun), late=late, cost_terms=s["cost_terms"]),
             plan=PlanRecord(positions=plan.trajectory.round(4).tolist()),
             replay=ReplayKey(seed=self.planner.seed, step=step, u_prev_crc=crc),
-            goals=goals, reference_change=reference_change)
+            goals=goals, reference_change=reference_change, fence=self._take_fence_record())
+
+    def _take_fence_record(self):
+        record, self._fence_to_log = self._fence_to_log, None
+        return record
 
     def _compensate_latency(self, sample):
         """Plan from the state the command acts on (decisions.latency_delay after the measured

@@ -26,10 +26,10 @@ class RunTimeGoals:
         self.home = None             # the start, once safety.battery_return sent the vehicle back
         self.home_refused = None     # why the reference back to the start could not be built
 
-    def build_to_goal(self, start, obstacles):
+    def build_to_goal(self, start, obstacles, fence=None):
         """The future reference from start to the goal flown (a hand-back from the pilot)."""
         return self.builder.submit(run_goals.reference_to, list(self.goal), start, 0.0, self.cfg,
-                                   obstacles)
+                                   obstacles, fence)
 
     def go_home(self, home, x, obstacles):
         """safety.battery_return: the start becomes the goal, its reference built from the
@@ -51,7 +51,8 @@ class RunTimeGoals:
         (goals, reference_change), each None when there is nothing to say."""
         handled = []
         for req in self.link.take_goal_requests():
-            verdict = decisions.judge_goal(req, self.wanted, self.cfg, planner.obstacles)
+            verdict = decisions.judge_goal(req, self.wanted, self.cfg, planner.obstacles,
+                                           planner.fence)
             if verdict is None:
                 continue
             if verdict.accepted and self.home is not None:
@@ -63,7 +64,8 @@ class RunTimeGoals:
                 self.wanted = np.asarray(req.goal, dtype=float)
                 start = vec(x[0:3])
                 self._building = (start, list(req.goal), self.builder.submit(
-                    run_goals.reference_to, req.goal, start, 0.0, self.cfg, planner.obstacles),
+                    run_goals.reference_to, req.goal, start, 0.0, self.cfg, planner.obstacles,
+                    planner.fence),
                     req)
                 self.link.send_statustext(f"goal {','.join(f'{c:.2f}' for c in req.goal)} accepted")
             else:
