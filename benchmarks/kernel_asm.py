@@ -41,8 +41,9 @@ off = M.noise_offsets(p.seed, 0, p.K_pad, p.span)
 code = M.score_block.py_func.__code__
 extra = (p._samples,) if "samples" in code.co_varnames[:code.co_argcount] else ()  # before issue 11
 space = (0,) if "space" in code.co_varnames[:code.co_argcount] else ()  # before issue 20
+dist = (p._no_disturbance,) if "dist" in code.co_varnames[:code.co_argcount] else ()  # issue 23
 M.score_block(x, *space, p.u_aux, p.u_prev, p.k_aux, p.pool, off, 0, p.noise, p.u_last, lo, hi, ref,
-              p.w, p.obstacles, p.phys, p.att, p._costs, p._terms, *extra)
+              p.w, p.obstacles, p.phys, p.att, *dist, p._costs, p._terms, *extra)
 names = ["score_block"]
 if hasattr(M, "add_block_inputs"):
     M.add_block_inputs(p.u_aux, p.u_prev, p.k_aux, p.pool, off, p.noise, lo, hi, 0, p.weights,
@@ -50,7 +51,7 @@ if hasattr(M, "add_block_inputs"):
     names.append("add_block_inputs")
 if "ft" in code.co_varnames[:code.co_argcount]:   # float32 lanes (planner.precision)
     M.score_block(x, *space, p.u_aux, p.u_prev, p.k_aux, p.pool, off, 0, p.noise, p.u_last, lo, hi,
-                  ref, p.w, p.obstacles, p.phys, p.att, p._costs, p._terms, np.float32)
+                  ref, p.w, p.obstacles, p.phys, p.att, *dist, p._costs, p._terms, np.float32)
 rows = []
 for name in names:
     fn = getattr(M, name)

@@ -93,7 +93,7 @@ CTL = LAM / (2 * SIGMA)
 
 
 def score(x0, u_aux, u_prev, k_aux, obstacles, att=INSTANT_ATTITUDE, w_energy=0.0,
-          w_du=(0.0, 0.0, 0.0, 0.0), u_last=np.zeros(4), drive=1.0):
+          w_du=(0.0, 0.0, 0.0, 0.0), u_last=np.zeros(4), drive=1.0, dist=np.zeros(5)):
     """score_samples with no noise (std = 0) for one block of LANES samples; ref fixed at (1, 0, 0)."""
     T = len(u_aux)
     ref = np.zeros((T + 1, 7))
@@ -109,7 +109,7 @@ def score(x0, u_aux, u_prev, k_aux, obstacles, att=INSTANT_ATTITUDE, w_energy=0.
     costs, terms = np.empty(LANES), np.empty((LANES, N_TERMS))
     noise = np.array([0.0, 0.0, 0.0, 0.0, 0.9, math.sqrt(1 - 0.81)])   # std = 0: no noise
     score_samples(x0, u_aux, u_prev, k_aux, pool, offsets, noise, u_last, lo, hi, ref, w, obstacles,
-                  phys, att, costs, terms, np.zeros(1, dtype=np.int64))
+                  phys, att, dist, costs, terms, np.zeros(1, dtype=np.int64))
     drawn = np.empty((LANES, T, 4))
     for k in range(LANES):
         sample_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, k, drawn[k])
@@ -119,7 +119,7 @@ def score(x0, u_aux, u_prev, k_aux, obstacles, att=INSTANT_ATTITUDE, w_energy=0.
     for k, prior in ((0, u_aux), (LANES - 1, u_prev)):
         t1 = np.empty(N_TERMS)
         c1 = rollout_cost(x0, prior, np.zeros((T, 4)), u_last, lo, hi, ref, w, obstacles, phys,
-                          att, t1, np.zeros((0, 3)))
+                          att, dist, t1, np.zeros((0, 3)))
         np.testing.assert_allclose(t1, terms[k], rtol=1e-12, atol=1e-12)
         assert c1 == pytest.approx(costs[k], rel=1e-12)
     return costs, terms
@@ -556,7 +556,8 @@ def test_a_samples_bits_do_not_depend_on_its_lane_or_block(cfg, precision):
     offsets[3 * LANES:4 * LANES] = offsets[2 * LANES] - 7 + lanes  # lane 7 of block 3 = 0 of 2
     costs, terms = np.empty(p.K_pad), np.empty((p.K_pad, N_TERMS))
     score_samples(x, p.u_aux, p.u_prev, p.k_aux, p.pool, offsets, p.noise, p.u_last, lo, hi, ref,
-                  p.w, p.obstacles, p.phys, p.att, costs, terms, np.arange(p.K_pad // LANES), p.ft)
+                  p.w, p.obstacles, p.phys, p.att, p._no_disturbance, costs, terms,
+                  np.arange(p.K_pad // LANES), p.ft)
     for a, b in ((3, 11 + LANES), (2 * LANES, 3 * LANES + 7)):
         assert costs[a] == costs[b] and np.array_equal(terms[a], terms[b])
     assert costs[3] != costs[4] and costs[3] != costs[2 * LANES]   # other windows, other priors

@@ -314,6 +314,23 @@ class Safety:
 
 
 @dataclass(frozen=True)
+class Disturbance:
+    """The online disturbance estimate (control/disturbance.py): the unmodelled acceleration the
+    planner's model adds, on the ground and in the air apart."""
+    enabled: bool = False
+    tau: float = 1.0      # s: the low-pass filter's time constant
+    clamp: float = 3.0    # m/s^2: the most of each component (and of any one cycle's residual)
+    hold_s: float = 0.3   # s after a touchdown or take-off during which the estimate is frozen
+    ground_band: float = 0.03   # m: telemetry this low counts as on the ground (its z noise)
+
+    def check(self):
+        positive(self, "disturbance", "tau", "clamp")
+        in_range("disturbance.ground_band", self.ground_band, 0.0, 0.5)
+        in_range("disturbance.clamp", self.clamp, 0.0, 20.0)
+        in_range("disturbance.hold_s", self.hold_s, 0.0, 10.0)
+
+
+@dataclass(frozen=True)
 class Config:
     vehicle: VehicleConfig
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -327,6 +344,7 @@ class Config:
     expect: Expect = field(default_factory=Expect)
     goals: Goals = field(default_factory=Goals)
     safety: Safety = field(default_factory=Safety)
+    disturbance: Disturbance = field(default_factory=Disturbance)
 
     def check(self):
         for f in dataclasses.fields(self):

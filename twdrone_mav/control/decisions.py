@@ -128,10 +128,11 @@ def latency_delay(cfg, lockstep: bool, age_s: float = 0.0, recent_plan_s=()) -> 
     return delay if delay > 0.0 else 0.0
 
 
-def predict_through(x, history, delay, cfg):
+def predict_through(x, history, delay, cfg, dist=None):
     """The state `delay` s after x under the commands sent, `history` ([f, eta_d], oldest first,
     each flown for planner.dt, the newest the most recent): the planner's own one-step model F per
-    piece. Older than the history reaches, the oldest command is assumed."""
+    piece. Older than the history reaches, the oldest command is assumed. dist: the external
+    acceleration the planner's model adds (control/disturbance.py), None for none."""
     dt = cfg.planner.dt
     pieces = []  # (command, duration), newest first
     left = delay
@@ -148,7 +149,7 @@ def predict_through(x, history, delay, cfg):
         att = (attitude_transition(cfg.attitude.k_eta, cfg.attitude.k_eta_dot, h)
                if cfg.planner.attitude_model == "second_order" else INSTANT_ATTITUDE)
         nxt = np.empty(12)
-        predict_step(out, u, att, v.m, v.g, v.e, h, v.g * dt, nxt)
+        predict_step(out, u, att, v.m, v.g, v.e, h, v.g * dt, nxt, dist)
         out = nxt
     return out
 

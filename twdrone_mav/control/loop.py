@@ -61,6 +61,7 @@ from ..planner.kernels import SPACE_NAMES
 from ..planner.planner import Planner
 from . import decisions
 from .battery import BatteryMeter
+from .disturbance import DisturbanceEstimator
 from . import goals as run_goals
 from .decisions import HISTORY, predict_through
 from .escalation import Escalation
@@ -129,6 +130,8 @@ class CompanionLoop:
         self.output = Output(cfg, link, lockstep, self._stop, self._silent)
         self.escalation = Escalation(cfg)
         self.battery = BatteryMeter()
+        # disturbance.enabled: the unmodelled acceleration the planner's model adds
+        self.disturbance = DisturbanceEstimator(cfg) if cfg.disturbance.enabled else None
         search = getattr(self.planner.reference, "search", None)
         self.guide = search.summary() if search is not None else None
 
@@ -356,7 +359,11 @@ class CompanionLoop:
         """resume: (start, reference) of a hand-back: flown from this cycle's t_plan on (a goal
         whose reference is ready this cycle still wins: it is set after)."""
         self._last_yaw = float(sample.x[3])
-        x, delay = self._compensate_latency(sample)
+        estimate, dist = None, None
+        if self.disturbance is not None:   # from the interval the telemetry just closed
+            estimate = self.disturbance.update(sample.x, sample.t_vehicle, self._history)
+            dist = self.disturbance.vector()
+        x, delay = self._compensate_latency(sample, dist)
         t_plan = sample.t_vehicle - self._t0 + delay
         resumed = None
         if resume is not None:
@@ -371,7 +378,7 @@ class CompanionLoop:
             # anytime planning: stop scoring so the command still goes out before the next cycle
             left = deadline + self.dt - self.cfg.planner.anytime_reserve - time.monotonic()
             plan_deadline = time.perf_counter() + left
-        plan = self.planner.plan(x, t_plan, step, deadline=plan_deadline)
+        plan = self.planner.plan(x, t_plan, step, deadline=plan_deadline, disturbance=dist)
         self._plan_s.append(plan.stats["plan_ms"] * 1e-3)
         # an overrun counts also on the first plan, which has no previous plan to send instead
         overrun, late = decisions.overrun_shift(self.lockstep, time.monotonic(), deadline, self.dt,
@@ -397,18 +404,20 @@ class CompanionLoop:
                                  overrun=bool(overrun), late=late, cost_terms=s["cost_terms"]),
             plan=PlanRecord(positions=plan.trajectory.round(4).tolist()),
             replay=ReplayKey(seed=self.planner.seed, step=step, u_prev_crc=crc),
-            goals=goals, reference_change=reference_change)
+            goals=goals, reference_change=reference_change, disturbance=estimate)
 
-    def _compensate_latency(self, sample):
+    def _compensate_latency(self, sample, dist=None):
         """Plan from the state the command acts on (decisions.latency_delay after the measured
         one), predicted with the planner's own model F under the commands already sent."""
         delay = decisions.latency_delay(self.cfg, self.lockstep, time.monotonic() - sample.t_received,
                                         self._plan_s)
         if delay == 0.0:
             return sample.x, 0.0
-        return predict_through(sample.x, self._history, delay, self.cfg), delay
+        return predict_through(sample.x, self._history, delay, self.cfg, dist), delay
 
     def _safe_cycle(self, step, sample, problem, t_wall) -> CycleRecord:
+        if self.disturbance is not None:   # kept, not updated: no interval to judge
+            self.disturbance.invalidate()
         x = sample.x if np.all(np.isfinite(sample.x)) else None
         if math.isfinite(sample.x[3]):
             self._last_yaw = float(sample.x[3])

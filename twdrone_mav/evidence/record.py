@@ -8,7 +8,8 @@ phi]); a vector is a list of 3 floats, NaN written as null.
 
 The schema is part of every log written, so it stays as logs have carried it so far: the fields
 marked ``in_schema=False`` (``measured``, ``latency_s``, ``planner.aux_weight``,
-``planner.late``, a goal's ``source`` and ``t_wall``, ``event``) are logged but not described in it.
+``planner.late``, a goal's ``source`` and ``t_wall``, ``event``, ``disturbance``) are logged but
+not described in it.
 """
 from __future__ import annotations
 
@@ -161,6 +162,17 @@ class EventRecord(Record):
 
 
 @dataclass(kw_only=True)
+class DisturbanceRecord(Record):
+    """The disturbance estimate the planner used this cycle (control/disturbance.py), m/s^2,
+    world frame: ground (x, y), air (x, y, z); the cycle's residual (None when frozen) and why
+    the estimate was frozen (None when it was updated)."""
+    ground: list[float]
+    air: Vec3
+    residual: Vec3 | None = None
+    frozen: str | None = None
+
+
+@dataclass(kw_only=True)
 class CycleRecord(Record):
     """One control cycle (one record per cycle, none skipped). A safe-action cycle (``safety``:
     "stale telemetry", "nan state") has no t_plan, reference, mode, planner, plan or replay, and
@@ -186,9 +198,12 @@ class CycleRecord(Record):
     reference_change: ReferenceChange | None = None
     # logged only on the cycles it happens (no key otherwise: the logs' bytes stay as they were)
     event: EventRecord | None = spec(in_schema=False, default=None)
+    # with disturbance.enabled only (no key otherwise)
+    disturbance: DisturbanceRecord | None = spec(in_schema=False, default=None)
 
     def _omitted(self):
         omit = () if self.planner is not None else ("measured", "latency_s")
+        omit = omit if self.disturbance is not None else (*omit, "disturbance")
         return omit if self.event is not None else (*omit, "event")
 
     @property

@@ -18,6 +18,14 @@ N_GROUND = 1
 FLIGHT = 2
 MODE_NAMES = ("O-Ground", "N-Ground", "Flight")
 
+# The external acceleration's layout (world frame, m/s^2; `transition`): on the ground the
+# horizontal (x, y) (rolling resistance, a slope: the constraint keeps the part along the
+# heading), in the air (x, y, z) (wind, a payload). The planner packs it (planner/packing.py).
+DIST_GROUND = 0     # (2)
+DIST_AIR = 2        # (3)
+N_DIST = 5
+NO_DISTURBANCE = (0.0, 0.0, 0.0, 0.0, 0.0)
+
 # Altitude below which telemetry counts as "on the ground" (xi_z = 0 of eq. 4 on a real sensor).
 GROUND_TOLERANCE = 1e-3
 
@@ -253,21 +261,28 @@ def sincos_small(a, ft=np.float64):
 
 @njit(cache=True, fastmath=FAST, inline="always", error_model="numpy")
 def transition(px, py, pz, vx, vy, vz, psi_rate, cps, sps, cth, sth, cph, sph, f,
-               m, g, e, dt, rest_speed, ft=np.float64):
+               dist, m, g, e, dt, rest_speed, ft=np.float64):
     """The translational part of F (eq. 10) for one sample, on scalars, without branches.
 
     The attitude of step j is given by its sines and cosines; thrust f acts along R(eta_j) e_z.
     Returns (px, py, pz, vx, vy, vz, h, contact): h is the time the step covered (dt, or
     dt_bar = -z / z_dot when F_cnt applies) and contact is True at a touchdown. Both branches
     are computed and selected, so the planner's loop over samples vectorises.
+    dist: the external acceleration (DIST_GROUND, DIST_AIR above: on the ground (x, y), in
+    the air (x, y, z); world frame, m/s^2), added to the applied force before the ground constraint,
+    which removes its lateral and downward parts as it does the thrust's. With dist zero every
+    result is the bits it was without it (x + 0 * m = x).
     """
     zero = ft(0.0)
     contact = (pz > zero) & (pz + vz * dt <= zero)
     ground = pz <= zero
+    dx = dist[DIST_GROUND] if ground else dist[DIST_AIR]
+    dy = dist[DIST_GROUND + 1] if ground else dist[DIST_AIR + 1]
+    dz = zero if ground else dist[DIST_AIR + 2]
     # F_eul, with the one-sided ground constraint of eq. (6) when xi_z = 0
-    fx = f * (cph * sth * cps + sph * sps)
-    fy = f * (cph * sth * sps - sph * cps)
-    fz = f * (cph * cth) - m * g
+    fx = f * (cph * sth * cps + sph * sps) + m * dx
+    fy = f * (cph * sth * sps - sph * cps) + m * dy
+    fz = f * (cph * cth) - m * g + m * dz
     lam1 = min(fz, zero) if ground else zero
     lam2 = ((-sps * fx + cps * fy) - m * psi_rate * (cps * vx + sps * vy)) if ground else zero
     k = dt / m
@@ -308,7 +323,7 @@ def angle_trig(a, ref, c_ref, s_ref, ft=np.float64):
 
 @njit(cache=True, fastmath=FAST, inline="always", error_model="numpy")
 def predict(px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth, uph,
-            psi0, c0, s0, att, m, g, e, dt, rest_speed, ft=np.float64):
+            psi0, c0, s0, att, dist, m, g, e, dt, rest_speed, ft=np.float64):
     """One step of the prediction model F on scalars: the 12 state values after input u.
 
     Translation by `transition` (F_eul / F_cnt). Attitude by the coefficients att (3, 5) (see
@@ -317,6 +332,7 @@ def predict(px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth
     (cos, sin) psi0 anchors the yaw series. Roll and roll rate vanish at a touchdown (eq. 8).
     No branches: the planner vectorises this over samples. att may be an array or nested tuples
     (att[i][j] reads either; the planner's lane loops pass tuples, values no store can alias).
+    dist: the external acceleration (transition), an array or tuple of N_DIST.
     """
     # the yaw's trig in float64 whatever ft: with it in float32 too, LLVM compiles the planner's
     # float32 lane loop ~1.4x slower (docs/results.md, "Planner timing"; not understood)
@@ -325,8 +341,8 @@ def predict(px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth
     sth, cth = sincos_small(th, ft)
     sph, cph = sincos_small(ph, ft)
     px, py, pz, vx, vy, vz, h, contact = transition(
-        px, py, pz, vx, vy, vz, psi_r, cps, sps, cth, sth, cph, sph, f, m, g, e, dt, rest_speed,
-        ft)
+        px, py, pz, vx, vy, vz, psi_r, cps, sps, cth, sth, cph, sph, f, dist, m, g, e, dt,
+        rest_speed, ft)
     ea, eb, ec = psi - upsi, th - uth, ph - uph
     inv_h = ft(1.0) / h
     psi, psi_r = (upsi + att[ATT_PSI][ATT_A00] * ea + att[ATT_PSI][ATT_A01] * psi_r,
@@ -344,10 +360,12 @@ def predict(px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth
 
 
 @njit(cache=True)
-def predict_step(x, u, att, m, g, e, dt, rest_speed, out):
-    """`predict` on (12,) arrays: x -> out under u = [f, psi_d, theta_d, phi_d]."""
+def predict_step(x, u, att, m, g, e, dt, rest_speed, out, dist=None):
+    """`predict` on (12,) arrays: x -> out under u = [f, psi_d, theta_d, phi_d]; dist (N_DIST,)
+    the external acceleration, None for none."""
+    d = NO_DISTURBANCE if dist is None else (dist[0], dist[1], dist[2], dist[3], dist[4])
     r = predict(x[0], x[1], x[2], x[6], x[7], x[8], x[3], x[4], x[5], x[9], x[10], x[11],
-                u[0], u[1], u[2], u[3], x[3], math.cos(x[3]), math.sin(x[3]), att,
+                u[0], u[1], u[2], u[3], x[3], math.cos(x[3]), math.sin(x[3]), att, d,
                 m, g, e, dt, rest_speed)
     out[0], out[1], out[2], out[6], out[7], out[8] = r[0], r[1], r[2], r[3], r[4], r[5]
     out[3], out[4], out[5], out[9], out[10], out[11] = r[6], r[7], r[8], r[9], r[10], r[11]

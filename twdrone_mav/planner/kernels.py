@@ -127,7 +127,8 @@ def terminal_cost(w, e0, e1, e2, d0, d1, d2):
 
 
 @njit(cache=True, fastmath=FAST)
-def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, phys, att, terms, positions):
+def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, phys, att, dist, terms,
+                 positions):
     """Roll one sample out with F and return its cost; the cost terms go into terms (N_TERMS,).
 
     The readable one-sample form (predict_trajectory uses it); score_block computes the same over
@@ -138,6 +139,7 @@ def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, phys, att, t
     ref: (T+1, N_REF) [xi_d, xi_dot_d, drive] (packing.pack_reference); w: (N_WEIGHTS,) the
     weights, phys: (N_PHYS,) the model's constants (packing.pack_weights, pack_phys).
     att: (3, 5) the attitude part of F (model.dynamics.INSTANT_ATTITUDE, attitude_transition).
+    dist: (N_DIST,) the external acceleration (model.dynamics DIST_*; packing.pack_disturbance).
     positions: (T+1, 3) to record the trajectory into, or (0, 3) not to.
     """
     T = prior.shape[0]
@@ -169,7 +171,7 @@ def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, phys, att, t
         qf, qp, qt, qr = f, upsi, uth, uph
         px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r = predict(
             px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth, uph,
-            psi0, c0, s0, att, m, g, e, dt, rest)
+            psi0, c0, s0, att, dist, m, g, e, dt, rest)
     if record:
         positions[T, 0], positions[T, 1], positions[T, 2] = px, py, pz
     terms[TERMINAL_TERM] = terminal_cost(
@@ -195,7 +197,7 @@ SCRATCH_ROWS = 30
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo, hi, ref, w,
-                obstacles, phys, att, costs, terms, ft=np.float64):
+                obstacles, phys, att, dist, costs, terms, ft=np.float64):
     """rollout_cost for the LANES samples base .. base + LANES - 1, as structure-of-arrays.
 
     Each horizon step runs two branch-free loops over the lanes (the collision test; sample,
@@ -229,6 +231,7 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
     att = ((ft(att[0, 0]), ft(att[0, 1]), ft(att[0, 2]), ft(att[0, 3]), ft(att[0, 4])),
            (ft(att[1, 0]), ft(att[1, 1]), ft(att[1, 2]), ft(att[1, 3]), ft(att[1, 4])),
            (ft(att[2, 0]), ft(att[2, 1]), ft(att[2, 2]), ft(att[2, 3]), ft(att[2, 4])))
+    dist = (ft(dist[0]), ft(dist[1]), ft(dist[2]), ft(dist[3]), ft(dist[4]))
     w_obs = w[W_OBS]
     one, zero = ft(1.0), ft(0.0)
     X = np.zeros(SCRATCH_ROWS * L, dtype=ft)
@@ -292,8 +295,8 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
              X[6 * L + b], X[7 * L + b], X[8 * L + b], X[9 * L + b], X[10 * L + b],
              X[11 * L + b]) = predict(
                 px, py, pz, vx, vy, vz, X[6 * L + b], X[7 * L + b], X[8 * L + b], X[9 * L + b],
-                X[10 * L + b], X[11 * L + b], uf, up, ut, ur, psi0, c0, s0, att, m, g, e, dt, rest,
-                ft)
+                X[10 * L + b], X[11 * L + b], uf, up, ut, ur, psi0, c0, s0, att, dist, m, g, e, dt,
+                rest, ft)
     for b in range(L):
         X[(ROW_C + TERMINAL_TERM) * L + b] = terminal_cost(
             w, X[b] - ft(ref[T, REF_XI]), X[L + b] - ft(ref[T, REF_XI + 1]),
@@ -309,12 +312,12 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
 
 @njit(cache=True, parallel=True, nogil=True)
 def score_samples(x0, u_aux, u_prev, k_aux, pool, offsets, noise, u_last, lo, hi, ref, w, obstacles,
-                  phys, att, costs, terms, blocks, ft=np.float64):
+                  phys, att, dist, costs, terms, blocks, ft=np.float64):
     """Costs and cost terms of the samples of the given blocks (LANES samples each; the arrays
     are padded to a multiple of LANES), on lanes of float type ft."""
     for n in prange(blocks.shape[0]):
         score_block(x0, u_aux, u_prev, k_aux, pool, offsets, blocks[n] * LANES, noise, u_last, lo,
-                    hi, ref, w, obstacles, phys, att, costs, terms, ft)
+                    hi, ref, w, obstacles, phys, att, dist, costs, terms, ft)
 
 
 @functools.lru_cache(maxsize=4)
@@ -418,7 +421,7 @@ def weighted_update(weights, u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi,
 
 
 @njit(cache=True, nogil=True)
-def predict_trajectory(x0, u_seq, phys, att):
+def predict_trajectory(x0, u_seq, phys, att, dist):
     """Positions (T+1, 3) the planner expects under u_seq: rollout_cost's model without noise."""
     T = u_seq.shape[0]
     out = np.empty((T + 1, 3))
@@ -426,5 +429,5 @@ def predict_trajectory(x0, u_seq, phys, att):
     rollout_cost(x0, u_seq, np.zeros((T, 4)), np.zeros(4), np.full(4, -1e30),
                  np.full(4, 1e30), np.zeros((T + 1, N_REF)), np.zeros(N_WEIGHTS),
                  np.zeros((0, OBSTACLE_COLUMNS)),
-                 phys, att, terms, out)
+                 phys, att, dist, terms, out)
     return out

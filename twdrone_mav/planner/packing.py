@@ -2,8 +2,8 @@
 
 The kernels take plain float arrays (numba compiles them once for every config); each index
 has a name here, next to the packing. Numba compiles module-level ints as constants, so the
-names cost the kernels nothing. The attitude rows (att) are laid out in model/dynamics.py and
-the obstacle rows in model/obstacles.py, next to their packing.
+names cost the kernels nothing. The attitude rows (att) and the external acceleration (dist) are
+laid out in model/dynamics.py and the obstacle rows in model/obstacles.py, next to their packing.
 """
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from ..model.dynamics import GROUND_TOLERANCE
+from ..model.dynamics import DIST_AIR, DIST_GROUND, GROUND_TOLERANCE, N_DIST
 
 # w: the cost weights (running_cost, terminal_cost, the collision term)
 W_XI = 0            # w_xi (3): the position error, per step
@@ -87,3 +87,12 @@ def pack_reference(ref) -> np.ndarray:
     out[:, REF_XI_DOT:REF_XI_DOT + 3] = ref[:, 3:6]
     out[:, REF_DRIVE] = ref[:, 2] <= GROUND_TOLERANCE
     return out
+
+
+def pack_disturbance(ground=(0.0, 0.0), air=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """dist (N_DIST,): the external acceleration (m/s^2, world frame) on the ground (x, y) and
+    in the air (x, y, z) (model.dynamics.transition)."""
+    dist = np.zeros(N_DIST)
+    dist[DIST_GROUND:DIST_GROUND + 2] = ground
+    dist[DIST_AIR:DIST_AIR + 3] = air
+    return dist

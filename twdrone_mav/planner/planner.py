@@ -24,8 +24,8 @@ from .temperature import TEMPERATURE_RULES, choose_temperature, softmax_weights 
 from .kernels import (ANYTIME_CHUNK, ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, N_TERMS,
                       TERM_NAMES, interleaved_blocks, noise_offsets, noise_pool,
                       predict_trajectory, sample_inputs, score_samples, weighted_update)
-from .packing import (PHYS_E, PHYS_REST_SPEED, pack_noise, pack_phys, pack_reference,
-                      pack_weights)
+from .packing import (PHYS_E, PHYS_REST_SPEED, pack_disturbance, pack_noise, pack_phys,
+                      pack_reference, pack_weights)
 
 
 @dataclass
@@ -88,6 +88,7 @@ class Planner:
             self.att = attitude_transition(cfg.attitude.k_eta, cfg.attitude.k_eta_dot, p.dt)
         else:
             self.att = INSTANT_ATTITUDE.copy()
+        self._no_disturbance = pack_disturbance()
         self.ft = np.float32 if p.precision == "float32" else np.float64   # the lanes' type
         self.pool = noise_pool(self.seed, p.noise_pool)
         self.span = p.noise_pool - 4 * self.T * LANES
@@ -134,11 +135,13 @@ class Planner:
         return pack_reference(self.reference.sample(t + self.dt * np.arange(self.T + 1)))
 
     def plan(self, x, t, step: int, deadline: float | None = None,
-             blocks: int | None = None) -> PlanResult:
+             blocks: int | None = None, disturbance=None) -> PlanResult:
         """One planning step. Anytime planning: with `deadline` (a time.perf_counter() value) the
         sample blocks are scored in `block_order`, ANYTIME_CHUNK at a time, until the deadline
         (at least min_blocks); with `blocks` exactly that many (replay). By default all K.
-        stats["blocks_used"] and stats["samples_used"] say how many were used."""
+        stats["blocks_used"] and stats["samples_used"] say how many were used.
+        disturbance: (N_DIST,) the external acceleration the model adds (pack_disturbance; the
+        companion's estimate, control/disturbance.py), None for none."""
         t0 = time.perf_counter()
         numba.set_num_threads(self.threads)  # per calling thread; the result does not depend on it
         x = np.asarray(x, dtype=float).copy()
@@ -148,13 +151,15 @@ class Planner:
             x[8] = max(x[8], 0.0)
         lo, hi = self.limits(x, space)
         ref = self.horizon_reference(t)
+        dist = self._no_disturbance if disturbance is None else np.asarray(disturbance, dtype=float)
         u_prev = np.clip(near_yaw(self.u_prev, x[3]), lo, hi)
         u_last = near_yaw(self.u_last, x[3])
         aux_rollout(x, ref, self.k_xi, self.k_xi_dot, space, self.att, self.m, self.g,
-                    self.phys[PHYS_E], self.dt, self.phys[PHYS_REST_SPEED], lo, hi, self.u_aux)
+                    self.phys[PHYS_E], self.dt, self.phys[PHYS_REST_SPEED], lo, hi, self.u_aux,
+                    dist)
         offsets = noise_offsets(self.seed, step, self.K_pad, self.span)
         args = (x, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, u_last, lo, hi,
-                ref, self.w, self.obstacles, self.phys, self.att, self._costs, self._terms)
+                ref, self.w, self.obstacles, self.phys, self.att, dist, self._costs, self._terms)
         n_blocks = len(self.block_order) if blocks is None else int(blocks)
         if deadline is None or blocks is not None:
             score_samples(*args, self.block_order[:n_blocks], self.ft)
@@ -186,7 +191,7 @@ class Planner:
         self.u_last = u_star[0].copy()
         if len(self.past):
             self.past = np.concatenate([self.past[1:], u_star[:1]])
-        traj = predict_trajectory(x, u_star, self.phys, self.att)
+        traj = predict_trajectory(x, u_star, self.phys, self.att, dist)
         terms = self.terms if used is None else self.terms[used]
         best_row = terms[int(np.argmin(costs))]
         stats = {

@@ -58,12 +58,14 @@ def aux_input(x, ref, k_xi, k_xi_dot, space, m, g, u):
 
 
 @njit(cache=True, nogil=True)
-def aux_rollout(x0, ref, k_xi, k_xi_dot, space, att, m, g, e, dt, rest_speed, lo, hi, out_u):
+def aux_rollout(x0, ref, k_xi, k_xi_dot, space, att, m, g, e, dt, rest_speed, lo, hi, out_u,
+                dist=None):
     """Roll the auxiliary controller out over the horizon with the prediction model F.
 
     ref: (T+1, N_REF) the reference (packing.pack_reference); att: the attitude part of F
     (model.dynamics.predict); lo/hi: (4,) input limits (yaw limits relative to x0's yaw);
-    out_u: (T, 4) the auxiliary input sequence u_aux, clipped to the limits.
+    out_u: (T, 4) the auxiliary input sequence u_aux, clipped to the limits. dist: the external
+    acceleration the model adds (packing.pack_disturbance), None for none.
     """
     T = out_u.shape[0]
     x = x0.copy()
@@ -74,5 +76,5 @@ def aux_rollout(x0, ref, k_xi, k_xi_dot, space, att, m, g, e, dt, rest_speed, lo
         for i in range(4):
             u[i] = min(max(u[i], lo[i]), hi[i])
         out_u[j, :] = u
-        predict_step(x, u, att, m, g, e, dt, rest_speed, xn)
+        predict_step(x, u, att, m, g, e, dt, rest_speed, xn, dist)
         x[:] = xn

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..control.decisions import HISTORY, latency_delay, predict_through
+from ..control.disturbance import DisturbanceEstimator
 from ..control.goals import unplannable
 from ..errors import GuideRefused
 from ..evidence.quality import control_quality
@@ -49,6 +50,7 @@ class RunResult:
     modes: list = field(default_factory=list)
     ess: list = field(default_factory=list)
     quality: dict = field(default_factory=dict)  # quality.control_quality of the run
+    disturbance: np.ndarray | None = None   # (cycles, N_DIST) the estimate used (disturbance.enabled)
 
     @property
     def success(self) -> bool:
@@ -94,10 +96,17 @@ def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> R
     states, commands, modes, plan_ms, ess = [], [], [], [], []
     zero = np.zeros(3)
     tau = np.zeros(3)
+    estimator = DisturbanceEstimator(cfg) if cfg.disturbance.enabled else None
+    estimates = []
     for c in range(n_cycles):
         x_meas = plant.telemetry()[0]
-        x = predict_through(x_meas, history, delay, cfg) if delay > 0.0 else x_meas
-        res = planner.plan(x, c * cfg.planner.dt + delay, c)
+        dist = None
+        if estimator is not None:   # as the companion does (control/loop.py)
+            estimator.update(x_meas, c * cfg.planner.dt, history)
+            dist = estimator.vector()
+            estimates.append(dist)
+        x = predict_through(x_meas, history, delay, cfg, dist) if delay > 0.0 else x_meas
+        res = planner.plan(x, c * cfg.planner.dt + delay, c, disturbance=dist)
         states.append(x_meas)
         commands.append(res.u)
         modes.append(res.mode)
@@ -112,7 +121,9 @@ def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> R
                 tau = attitude_torque(plant.x[3:6].copy(), plant.x[9:12].copy(), res.eta_d, zero,
                                       J, k_eta, k_eta_dot)
             plant.step(f_wire, tau)
-    return run_result(cfg, plant, n_cycles, states, commands, modes, plan_ms, ess)
+    out = run_result(cfg, plant, n_cycles, states, commands, modes, plan_ms, ess)
+    out.disturbance = np.array(estimates) if estimator is not None else None
+    return out
 
 
 def run_result(cfg, plant, n_cycles, states, commands, modes, plan_ms, ess) -> RunResult:
