@@ -18,6 +18,7 @@ replay recomputes the same bits from the logged telemetry, stamps and commands.
 """
 from __future__ import annotations
 
+import collections
 import math
 
 import numpy as np
@@ -33,8 +34,9 @@ FIRST, BAD_TELEMETRY, INTERVAL, TOUCHDOWN, TAKEOFF, SETTLING = (
 
 
 class DisturbanceEstimator:
-    """The companion's estimate; `update(x, t, history)` once per planned cycle, `invalidate()`
-    on a cycle that does not plan (bad telemetry), `vector()` what the planner gets."""
+    """The companion's estimate: `update(x, t)` once per planned cycle (before it plans),
+    `invalidate()` on a cycle that does not plan (bad telemetry), `sent(u)` after every command
+    sent (the logged ones: a replay feeds the same), `vector()` what the planner gets."""
 
     def __init__(self, cfg):
         d, v, p = cfg.disturbance, cfg.vehicle, cfg.planner
@@ -48,6 +50,7 @@ class DisturbanceEstimator:
         self._att_dt = self._attitude(self.dt)
         # the command flown over the telemetry's last interval: model.delay_s behind the newest
         self.lag = int(round(cfg.model.delay_s / p.dt))
+        self.history = collections.deque(maxlen=self.lag + 1)   # the commands sent, newest last
         self.ground = np.zeros(2)
         self.air = np.zeros(3)
         self._prev = None          # (x, t) of the last good sample
@@ -64,15 +67,19 @@ class DisturbanceEstimator:
         """A cycle without usable telemetry: the next update has no interval to judge."""
         self._prev = None
 
-    def update(self, x, t, history) -> DisturbanceRecord:
-        """Fold in the interval from the last good sample to (x, t); history: the commands sent
-        ([f, eta_d], oldest first, the newest the one sent last). Returns the cycle's record."""
+    def sent(self, u):
+        """The command [f, eta_d] sent this cycle (flown until the next)."""
+        self.history.append(np.array(u, dtype=float))
+
+    def update(self, x, t) -> DisturbanceRecord:
+        """Fold in the interval from the last good sample to (x, t) (the telemetry's state and
+        stamp, s). Returns the cycle's record."""
         x = np.asarray(x, dtype=float)
         prev, self._prev = self._prev, (x.copy(), float(t))
         residual, frozen = None, self._why_frozen(prev, x, t)
         if frozen is None:
             x0, t0 = prev
-            residual = self._residual(x0, x, t - t0, history)
+            residual = self._residual(x0, x, t - t0)
             alpha = 1.0 - math.exp(-(t - t0) / self.tau)
             if self.on_ground(x):
                 self.ground += alpha * (residual[0:2] - self.ground)
@@ -83,7 +90,7 @@ class DisturbanceEstimator:
                                  frozen=frozen)
 
     def _why_frozen(self, prev, x, t) -> str | None:
-        if prev is None:
+        if prev is None or len(self.history) <= self.lag:
             return FIRST
         x0, t0 = prev
         h = t - t0
@@ -100,13 +107,13 @@ class DisturbanceEstimator:
         return (attitude_transition(self.k_eta, self.k_eta_dot, h) if self.second_order
                 else INSTANT_ATTITUDE)
 
-    def _residual(self, x0, x, h, history) -> np.ndarray:
+    def _residual(self, x0, x, h) -> np.ndarray:
         """(v_measured - v_predicted) / h, clipped to +-clamp; v_predicted by F with no disturbance."""
         x0 = x0.copy()
         if self.on_ground(x0):   # on the constraint manifold (the planner's O-Ground)
             x0[2] = 0.0
             x0[8] = max(x0[8], 0.0)
-        u = np.asarray(history[max(len(history) - 1 - self.lag, 0)], dtype=float)
+        u = self.history[0]   # model.delay_s behind the newest: what acted over the interval
         att = self._att_dt if abs(h - self.dt) < 1e-9 else self._attitude(h)
         pred = np.empty(12)
         predict_step(x0, u, att, self.m, self.g, self.e, h, self.rest_speed, pred)

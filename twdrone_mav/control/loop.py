@@ -361,7 +361,7 @@ class CompanionLoop:
         self._last_yaw = float(sample.x[3])
         estimate, dist = None, None
         if self.disturbance is not None:   # from the interval the telemetry just closed
-            estimate = self.disturbance.update(sample.x, sample.t_vehicle, self._history)
+            estimate = self.disturbance.update(sample.x, sample.t_vehicle)
             dist = self.disturbance.vector()
         x, delay = self._compensate_latency(sample, dist)
         t_plan = sample.t_vehicle - self._t0 + delay
@@ -389,6 +389,8 @@ class CompanionLoop:
         tau, self._t_last = self.output.fly(f, eta_d, sample.x, sample.t_vehicle)
         self._last_cmd = np.array([f, *eta_d])
         self._history.append(self._last_cmd)
+        if self.disturbance is not None:
+            self.disturbance.sent(self._last_cmd)
         ref = self.planner.reference.sample([t_plan])[0]
         s = plan.stats
         return CycleRecord(
@@ -424,6 +426,8 @@ class CompanionLoop:
         f, eta_d = decisions.safe_command(self._last_yaw, self.hover)
         tau, self._t_last = self.output.fly(f, eta_d, x, sample.t_vehicle)
         self._history.append(np.array([f, *eta_d]))
+        if self.disturbance is not None:
+            self.disturbance.sent(self._history[-1])
         return CycleRecord(cycle=step, t_sim=_finite_or_none(sample.t_vehicle), t_wall=t_wall,
                            state=StateRecord.of(x) if x is not None else StateRecord.unknown(),
                            command=self.output.command_record(f, eta_d, tau), safety=problem)

@@ -102,7 +102,7 @@ def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> R
         x_meas = plant.telemetry()[0]
         dist = None
         if estimator is not None:   # as the companion does (control/loop.py)
-            estimator.update(x_meas, c * cfg.planner.dt, history)
+            estimator.update(x_meas, c * cfg.planner.dt)
             dist = estimator.vector()
             estimates.append(dist)
         x = predict_through(x_meas, history, delay, cfg, dist) if delay > 0.0 else x_meas
@@ -113,6 +113,8 @@ def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> R
         plan_ms.append(res.stats["plan_ms"])
         ess.append(res.stats["ess"])
         history = (history + [res.u.copy()])[-HISTORY:]
+        if estimator is not None:
+            estimator.sent(res.u)
         f_wire = min(max(res.f / thrust_scale, 0.0), cfg.vehicle.thrust_max)
         for _ in range(steps_per_cycle):
             if cascade is not None:

@@ -17,7 +17,10 @@ order:
   rule (control/decisions.py `sent_input`): ``plan.u``, or for an overrun cycle (real time) the
   previous plan shifted, ``u_seq_prev[planner.late]``; logs written before ``late`` was recorded
   get it inferred from the previous plan;
-- the logged [f, eta_d] is compared with it bit for bit.
+- the logged [f, eta_d] is compared with it bit for bit;
+- with disturbance.enabled the estimate (control/disturbance.py) is recomputed from the logged
+  telemetry, stamps and commands and compared with the logged one bit for bit; the planner is
+  given the logged estimate, so a differing estimate and a differing plan are told apart.
 
 The run's summary comes from the log alone (cycle records + config metadata). Logs cut short
 (kill -9, a crash: no footer) are read up to their last complete chunk; ``--repair`` writes a
@@ -37,11 +40,13 @@ import numpy as np
 
 from ..errors import LogError
 from ..control.decisions import sent_input
+from ..control.disturbance import DisturbanceEstimator
 from ..control.goals import reference_to
 from ..evidence.reader import log_is_complete, read_log
 from ..evidence.repair import repair_log
 from ..settings import ConfigError, config_from_dict
-from ..evidence.record import CYCLE_TOPIC, state_from_dict
+from ..evidence.record import CYCLE_TOPIC, CycleRecord, state_from_dict
+from ..planner.packing import pack_disturbance
 from ..planner.reference import goal_reached
 
 
@@ -221,6 +226,9 @@ class ReplayReport:
     diffs: list = field(default_factory=list)   # the first MAX_DIFFS CycleDiffs
     crc_mismatches: int = 0
     first_crc_mismatch: int | None = None
+    disturbance_checked: int = 0               # estimates recomputed (disturbance.enabled)
+    disturbance_differing: int = 0             # of them, not the logged bits
+    first_disturbance_diff: int | None = None
     missing_cycles: list = field(default_factory=list)
 
     MAX_DIFFS = 20
@@ -228,7 +236,8 @@ class ReplayReport:
     @property
     def ok(self) -> bool:
         """Every planned command reproduced bit for bit (and there was at least one)."""
-        return self.replayed > 0 and self.differing == 0 and self.skipped_null == 0
+        return (self.replayed > 0 and self.differing == 0 and self.skipped_null == 0
+                and self.disturbance_differing == 0)
 
     def diagnosis(self) -> str:
         if self.replayed == 0:
@@ -252,6 +261,9 @@ class ReplayReport:
         if self.skipped_null:
             parts.append(f"{self.skipped_null} planned records have null states and could not be "
                          "replayed")
+        if self.disturbance_differing:
+            parts.append(f"the disturbance estimate recomputed from the log differs from the "
+                         f"logged one from cycle {self.first_disturbance_diff} on")
         return "; ".join(parts)
 
 
@@ -271,6 +283,7 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
     from ..planner.planner import Planner
     planner = planner or Planner(cfg, seed=seed)
     rep = ReplayReport(seed=seed, missing_cycles=missing_cycles(cycles))
+    estimator = DisturbanceEstimator(cfg) if cfg.disturbance.enabled else None
     prev_seq = None
     for rec in cycles:
         if (rec.get("event") or {}).get("kind") == "resume":   # handed back: a fresh planner
@@ -279,6 +292,9 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
         rp = rec.get("replay")
         if rp is None:
             rep.skipped_safe += 1
+            if estimator is not None:   # as the loop's safe action
+                estimator.invalidate()
+                _estimator_sent(estimator, rec)
             continue
         rep.planned += 1
         x = _finite_state(rec)
@@ -296,8 +312,10 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
                 rep.first_crc_mismatch = rec.get("cycle")
         stats = rec.get("planner") or {}
         blocks = stats.get("blocks_used")  # anytime planning: the prefix of blocks it scored
+        dist = _check_disturbance(estimator, rec, rep)
         plan = planner.plan(x, float(t_plan), int(rp["step"]),
-                            blocks=int(blocks) if isinstance(blocks, int) else None)
+                            blocks=int(blocks) if isinstance(blocks, int) else None,
+                            disturbance=dist)
         logged = _logged_command(rec)
         late = None
         if stats.get("overrun"):
@@ -325,6 +343,34 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
         if len(rep.diffs) < rep.MAX_DIFFS:
             rep.diffs.append(diff)
     return rep
+
+
+def _check_disturbance(estimator, rec, rep):
+    """The estimate the loop planned with (the logged one), after recomputing it from the
+    logged telemetry and comparing the bits; None when the run had none."""
+    logged = rec.get("disturbance")
+    if estimator is None:
+        return None if logged is None else pack_disturbance(logged["ground"], logged["air"])
+    try:
+        x = CycleRecord.from_dict(rec).measured_state.vector()
+        again = estimator.update(x, float(rec["t_sim"])).to_dict()
+    except (KeyError, TypeError, ValueError):
+        again = None
+    rep.disturbance_checked += 1
+    if again != logged:   # the floats compare as their bits (JSON round-trips them exactly)
+        rep.disturbance_differing += 1
+        if rep.first_disturbance_diff is None:
+            rep.first_disturbance_diff = rec.get("cycle")
+    _estimator_sent(estimator, rec)
+    if logged is None:
+        return estimator.vector()
+    return pack_disturbance(logged["ground"], logged["air"])
+
+
+def _estimator_sent(estimator, rec):
+    command = _logged_command(rec)
+    if np.all(np.isfinite(command)):
+        estimator.sent(command)
 
 
 def _nanmax(a, b):
@@ -398,6 +444,8 @@ def print_report(rep: ReplayReport, file=None):
         ("max |d eta_d|", f"{rep.max_deta:.3e} rad"),
         ("warm-start CRC", "matches at every cycle" if rep.crc_mismatches == 0 else
          f"{rep.crc_mismatches} mismatches, first at cycle {rep.first_crc_mismatch}"),
+        *([("disturbance estimate", f"{rep.disturbance_checked - rep.disturbance_differing} / "
+            f"{rep.disturbance_checked} recomputed bit for bit")] if rep.disturbance_checked else []),
         ("diagnosis", rep.diagnosis()),
     ]
     file = file or sys.stdout
