@@ -54,6 +54,7 @@ class DisturbanceEstimator:
         self.ground = np.zeros(2)
         self.air = np.zeros(3)
         self._prev = None          # (x, t) of the last good sample
+        self._no_prev = FIRST      # why there is none
         self._hold_until = -math.inf
 
     def on_ground(self, x) -> bool:
@@ -65,7 +66,7 @@ class DisturbanceEstimator:
 
     def invalidate(self):
         """A cycle without usable telemetry: the next update has no interval to judge."""
-        self._prev = None
+        self._prev, self._no_prev = None, BAD_TELEMETRY
 
     def sent(self, u):
         """The command [f, eta_d] sent this cycle (flown until the next)."""
@@ -90,7 +91,9 @@ class DisturbanceEstimator:
                                  frozen=frozen)
 
     def _why_frozen(self, prev, x, t) -> str | None:
-        if prev is None or len(self.history) <= self.lag:
+        if prev is None:
+            return self._no_prev
+        if len(self.history) <= self.lag:
             return FIRST
         x0, t0 = prev
         h = t - t0
