@@ -3,6 +3,7 @@
 position.png  x, y, z vs the reference        attitude.png  psi, theta, phi vs eta_d
 thrust.png    f over time                     modes.png     the mode timeline
 path_top.png  x-y path with the obstacles     path_side.png x-z path with the obstacles
+disturbance.png  the disturbance estimate (only for logs that have it: disturbance.enabled)
 Time is the vehicle time t_sim from the first record. Modes have one colour each everywhere:
 the path is drawn in the colour of the mode it was flown in, time plots shade the non-O-Ground
 spans.
@@ -56,6 +57,8 @@ def write_plots(records, obstacles_or_config, out_dir) -> list[str]:
         "path_side.png": _path(d, obstacles, scenario, inflation, (0, 2)),
         "modes.png": _modes(d),
     }
+    if any(r.get("disturbance") for r in records):
+        figures["disturbance.png"] = _disturbance(d, records)
     paths = []
     for name, fig in figures.items():
         path = os.path.join(out_dir, name)
@@ -170,6 +173,28 @@ def _thrust(d):
     ax.set_title("Thrust")
     ax.grid(alpha=0.3)
     ax.legend(handles=_mode_legend(), loc="upper left", fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def _disturbance(d, records):
+    """The estimate the planner used (control/disturbance.py): ground (x, y), air (x, y, z);
+    frozen cycles marked."""
+    ground = np.array([_vec(r, "disturbance", "ground", n=2) for r in records])
+    air = np.array([_vec(r, "disturbance", "air") for r in records])
+    frozen = np.array([bool((r.get("disturbance") or {}).get("frozen")) for r in records])
+    fig = Figure(figsize=(8, 5))
+    axes = fig.subplots(2, 1, sharex=True)
+    for ax, values, name in ((axes[0], ground, "ground"), (axes[1], air, "air")):
+        _shade_modes(ax, d)
+        for k in range(values.shape[1]):
+            ax.plot(d["t"], values[:, k], lw=1.2, label=f"{name} {_AXES[k]}")
+        ax.plot(d["t"][frozen], np.zeros(frozen.sum()), "|", color="grey", ms=4, label="frozen")
+        ax.set_ylabel("[m/s^2]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper left", fontsize=7, ncol=5)
+    axes[0].set_title("Disturbance estimate (unmodelled acceleration, world frame)")
+    axes[-1].set_xlabel("t [s]")
     fig.tight_layout()
     return fig
 
