@@ -145,3 +145,22 @@ def test_cli_on_a_logged_run(cfg, tmp_path, capsys):
     frag = tomllib.loads(text)
     assert frag["model"]["thrust_scale"] == pytest.approx(0.8, abs=0.01)
     assert len(frag["attitude"]["k_eta"]) == 3
+
+
+def test_sitl_ground_resistance_is_identified_and_printed_as_the_sitl_keys(cfg):
+    """A SITL run (ideal profile but for the ground: rolling resistance 0.05, wheel drag 0.3
+    N s/m): identify reports both within their fit, and the TOML fragment says them as [sitl]."""
+    import tomllib
+    from twdrone_mav.settings import load_config
+    from twdrone_mav.tools.harness import run_sitl_closed_loop
+    c = load_config(overrides=["sitl.rolling_resistance=0.05", "sitl.wheel_drag=0.3",
+                               "disturbance.enabled=true"])
+    run = run_sitl_closed_loop(c, seed=1)
+    out = identify_cycles(records_from_run(run, c), c)
+    res = out["resistance"]
+    assert res["rolling_resistance"] == pytest.approx(0.05, abs=0.01), res
+    assert res["wheel_drag"] == pytest.approx(0.3, abs=0.15), res
+    assert res["ground_r2"] > 0.5 and "rolling_resistance" not in out["resistance_unknown"]
+    frag = tomllib.loads(toml_fragment(out, c, "test"))
+    assert frag["sitl"]["rolling_resistance"] == pytest.approx(res["rolling_resistance"], abs=1e-4)
+    assert frag["sitl"]["wheel_drag"] == pytest.approx(res["wheel_drag"], abs=1e-4)

@@ -18,7 +18,18 @@ as a SITL's. Estimates:
   plus g t is regressed on the integral of thrust_norm * thrust_max * cos(theta) cos(phi) / m
   (the config's m: a mass error shows up as a scale), with its own delay searched on a grid;
   R^2 is against "the vertical velocity does not change";
-- delay_s: the attitude fit's delay (the thrust fit's when no attitude axis is excited).
+- delay_s: the attitude fit's delay (the thrust fit's when no attitude axis is excited);
+- ground resistance (on the wheels, moving): over windows of THRUST_WINDOW cycles, the impulse
+  along the heading that the thrust does not explain, m dv - f cos(phi) sin(theta) dt (the
+  identified thrust scale, the config's m), regressed on -N sign(v) dt and -v dt (N = m g - f
+  cos(theta) cos(phi), the normal load): the rolling-resistance coefficient and the wheel drag
+  (N s/m), as the SITL's plant models them (sitl/effects.py ground_drag); R^2 against "nothing
+  unexplained";
+- air drag (in flight): the horizontal impulse the thrust does not explain, regressed on
+  -|v| v dt per axis plus a steady force per axis (an unknown wind): 1/2 rho CdA, given as
+  drag_area at sitl.air_density.
+The last two are printed as the [sitl] keys that make the bundled SITL behave as the log's
+vehicle, and they are what the online estimate (control/disturbance.py) learns while it flies.
 
 An axis whose command hardly moves (range below MIN_RANGE) or whose fit explains too little
 (R^2 below MIN_R2) is refused, by name; so is the thrust scale without enough flight. The TOML
@@ -286,6 +297,87 @@ def identify_thrust(t, x, f, dt, m, g):
     return scale, r2, delay, float(np.sum(airborne) * dt)
 
 
+# ----------------------------------------------------------------------------- resistance
+MIN_SPEED = 0.05   # m/s: a ground window counts (Coulomb friction acts) while moving this fast
+
+
+def _unexplained(x, f, dt, m, s0, n, scale, j):
+    """Per window: (thrust, the velocity's change) with the thrust as the vehicle made it."""
+    cmd = scale * f[np.maximum(n - j, 0)]
+    return cmd, x[s0 + THRUST_WINDOW, 6:9] - x[s0, 6:9]
+
+
+def _lstsq(A, b):
+    """Least squares with non-negative coefficients (a negative one is dropped and refitted)."""
+    coef = np.linalg.lstsq(A, b, rcond=None)[0]
+    for i in range(A.shape[1]):
+        if coef[i] < 0.0:
+            keep = [k for k in range(A.shape[1]) if k != i]
+            sub = np.linalg.lstsq(A[:, keep], b, rcond=None)[0]
+            coef = np.zeros(A.shape[1])
+            coef[keep] = np.maximum(sub, 0.0)
+            break
+    sse = float(np.sum((b - A @ coef) ** 2))
+    tot = float(np.sum(b ** 2))
+    return coef, (1.0 - sse / tot if tot > 0 else -math.inf)
+
+
+def identify_ground(t, x, f, dt, m, g, scale, delay):
+    """(rolling_resistance, wheel_drag, r2, windows) or a reason string."""
+    j = int(round(delay / dt))
+    c, s_ = np.cos(x[:, 3]), np.sin(x[:, 3])
+    v = c * x[:, 6] + s_ * x[:, 7]
+    ok = (x[:, 2] <= AIRBORNE_Z) & (np.abs(v) > MIN_SPEED)
+    rows, b = [], []
+    for s0 in contiguous_starts(t, dt, THRUST_WINDOW + 1, ok):
+        n = np.arange(s0, s0 + THRUST_WINDOW)
+        if len(set(np.sign(v[n]))) != 1:
+            continue
+        thrust, _ = _unexplained(x, f, dt, m, s0, n, scale, j)
+        th, ph = x[n, 4], x[n, 5]
+        drive = thrust * np.cos(ph) * np.sin(th)
+        normal = np.maximum(m * g - thrust * np.cos(th) * np.cos(ph), 0.0)
+        b.append(m * (v[s0 + THRUST_WINDOW] - v[s0]) - np.sum(drive) * dt)
+        rows.append([-np.sum(normal * np.sign(v[n])) * dt, -np.sum(v[n]) * dt])
+    if len(rows) < MIN_FLIGHT_WINDOWS:
+        return (f"ground resistance needs at least {MIN_FLIGHT_WINDOWS} windows of "
+                f"{THRUST_WINDOW * dt:.2f} s driving faster than {MIN_SPEED} m/s (found {len(rows)})")
+    coef, r2 = _lstsq(np.array(rows), np.array(b))
+    if r2 < MIN_R2:
+        return f"the fit explains too little of the motion on the ground (R^2 {r2:.2f} < {MIN_R2})"
+    return float(coef[0]), float(coef[1]), r2, len(rows)
+
+
+def identify_air_drag(t, x, f, dt, m, scale, delay, rho):
+    """(drag_area, r2, windows) or a reason string: the body's quadratic drag in flight."""
+    j = int(round(delay / dt))
+    starts = contiguous_starts(t, dt, THRUST_WINDOW + 1, x[:, 2] > AIRBORNE_Z)
+    if len(starts) < MIN_FLIGHT_WINDOWS:
+        return (f"air drag needs at least {MIN_FLIGHT_WINDOWS} windows of "
+                f"{THRUST_WINDOW * dt:.2f} s in flight (found {len(starts)})")
+    rows, b = [], []
+    for s0 in starts:
+        n = np.arange(s0, s0 + THRUST_WINDOW)
+        thrust, dv = _unexplained(x, f, dt, m, s0, n, scale, j)
+        ps, th, ph = x[n, 3], x[n, 4], x[n, 5]
+        fx = thrust * (np.cos(ph) * np.sin(th) * np.cos(ps) + np.sin(ph) * np.sin(ps))
+        fy = thrust * (np.cos(ph) * np.sin(th) * np.sin(ps) - np.sin(ph) * np.cos(ps))
+        speed = np.hypot(x[n, 6], x[n, 7])
+        for k, fk in ((0, fx), (1, fy)):
+            b.append(m * dv[k] - np.sum(fk) * dt)
+            rows.append([-np.sum(speed * x[n, 6 + k]) * dt, THRUST_WINDOW * dt * (k == 0),
+                         THRUST_WINDOW * dt * (k == 1)])
+    A, b = np.array(rows), np.array(b)
+    coef = np.linalg.lstsq(A, b, rcond=None)[0]
+    if coef[0] < 0.0:
+        coef = np.array([0.0, *np.linalg.lstsq(A[:, 1:], b, rcond=None)[0]])
+    tot = float(np.sum(b ** 2))
+    r2 = 1.0 - float(np.sum((b - A @ coef) ** 2)) / tot if tot > 0 else -math.inf
+    if r2 < MIN_R2:
+        return f"the fit explains too little of the horizontal motion in flight (R^2 {r2:.2f} < {MIN_R2})"
+    return float(2.0 * coef[0] / rho), r2, len(starts)
+
+
 # ----------------------------------------------------------------------------- the whole
 def identify_cycles(cycles, cfg) -> dict:
     """The estimates of a run's cycle records (see the module docstring) as one dict."""
@@ -317,9 +409,25 @@ def identify_cycles(cycles, cfg) -> dict:
         refused["delay_s"] = "no attitude axis and no thrust fit to measure a delay from"
     else:  # real time: the loop already predicts over the telemetry's age and the planning time
         delay = max(delay - measured_latency(cycles, cfg), 0.0)
+    made = scale if scale is not None else cfg.model.thrust_scale
+    lag = thrust_delay if thrust_delay is not None else (delay or 0.0)
+    ground = identify_ground(t, x, f, dt, cfg.vehicle.m, cfg.vehicle.g, made, lag)
+    air = identify_air_drag(t, x, f, dt, cfg.vehicle.m, made, lag, cfg.sitl.air_density)
+    # not identified is said, but is no refusal (exit status): nothing the companion assumes
+    resistance, unknown = {}, {}
+    if isinstance(ground, str):
+        unknown["rolling_resistance"] = ground
+    else:
+        resistance.update(rolling_resistance=ground[0], wheel_drag=ground[1], ground_r2=ground[2],
+                          ground_windows=ground[3])
+    if isinstance(air, str):
+        unknown["drag_area"] = air
+    else:
+        resistance.update(drag_area=air[0], air_r2=air[1], air_windows=air[2])
     return {
         "k_eta": k_eta, "k_eta_dot": k_eta_dot, "thrust_scale": scale, "delay_s": delay,
         "fit": {"attitude_r2": r2s, "thrust_r2": thrust_r2, "thrust_delay_s": thrust_delay},
+        "resistance": resistance, "resistance_unknown": unknown,
         "refused": refused,
         "samples": {"cycles": int(len(t)), "duration_s": float(t[-1] - t[0]), "flight_s": flight_s},
     }
@@ -372,6 +480,20 @@ def toml_fragment(result: dict, cfg, source: str = "") -> str:
     else:
         lines.append(f"delay_s = {result['delay_s']:.3f}          # command to response, beyond the "
                      "telemetry's measured age")
+    lines += ["", "# the resistance the log implies, as the SITL's keys (simulate this vehicle: twdrone "
+              "sim); the companion learns it online (disturbance.enabled)", "[sitl]"]
+    res, unknown = result.get("resistance", {}), result.get("resistance_unknown", {})
+    if "rolling_resistance" in res:
+        lines.append(f"rolling_resistance = {res['rolling_resistance']:.4f}   # fit R^2 "
+                     f"{res['ground_r2']:.3f} ({res['ground_windows']} windows driving)")
+        lines.append(f"wheel_drag = {res['wheel_drag']:.4f}           # N s/m")
+    else:
+        lines.append(f"# rolling_resistance, wheel_drag: not identified: {unknown['rolling_resistance']}")
+    if "drag_area" in res:
+        lines.append(f"drag_area = {res['drag_area']:.4f}            # m^2; fit R^2 {res['air_r2']:.3f} "
+                     f"({res['air_windows']} windows in flight, a steady wind fitted too)")
+    else:
+        lines.append(f"# drag_area: not identified: {unknown['drag_area']}")
     return "\n".join(lines) + "\n"
 
 
@@ -383,4 +505,6 @@ def main_identify(args) -> int:
         print(toml_fragment(result, cfg, args.log), end="")
     for name, why in result["refused"].items():
         print(f"identify: refused {name}: {why}", file=sys.stderr)
+    for name, why in result.get("resistance_unknown", {}).items():
+        print(f"identify: {name} not identified: {why}", file=sys.stderr)
     return 2 if result["refused"] else 0
