@@ -406,3 +406,30 @@ def test_a_log_whose_config_does_not_rebuild_is_a_log_error(lockstep_run, tmp_pa
     bad = dataclasses_replace(run, config={**run.config, "planner": {**run.config["planner"], "K": -1}})
     with pytest.raises(LogError, match="the logged config does not rebuild: .*planner.K"):
         rebuild_config(bad)
+
+
+def test_a_run_with_the_disturbance_estimate_replays_and_a_changed_estimate_is_caught(tmp_path,
+                                                                                      capsys):
+    """disturbance.enabled (realistic profile, carpet-like ground): the estimate is recomputed
+    from the logged telemetry and commands bit for bit; one ulp off in one cycle's logged
+    estimate fails the check at that cycle."""
+    log, _ = _sim(tmp_path / "run", "--set", 'sitl.profile="realistic"', "--set",
+                  "sitl.rolling_resistance=0.06", "--set", "disturbance.enabled=true")
+    run = load_log(log)
+    cfg = rebuild_config(run)
+    report = replay_cycles(run.cycles, cfg, logged_seed(run, cfg))
+    assert report.ok and report.disturbance_checked == report.replayed > 0
+    assert any(r["disturbance"]["ground"] != [0.0, 0.0] for r in run.cycles)
+    target = 80
+    tampered = tmp_path / "tampered.mcap"
+
+    def edit(rec):
+        if rec["cycle"] == target:
+            g = rec["disturbance"]["ground"]
+            g[0] = float(np.nextafter(g[0], np.inf))
+    _rewrite(log, tampered, edit)
+    rc, out, _ = _replay(capsys, tampered, "--check")
+    assert rc == 1 and "disturbance estimate recomputed from the log differs" in out
+    run = load_log(tampered)
+    report = replay_cycles(run.cycles, cfg, logged_seed(run, cfg))
+    assert report.first_disturbance_diff == target and report.disturbance_differing == 1
