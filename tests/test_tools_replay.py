@@ -413,8 +413,9 @@ def test_a_run_with_the_disturbance_estimate_replays_and_a_changed_estimate_is_c
     """disturbance.enabled (realistic profile, carpet-like ground): the estimate is recomputed
     from the logged telemetry and commands bit for bit; one ulp off in one cycle's logged
     estimate fails the check at that cycle."""
-    log, _ = _sim(tmp_path / "run", "--set", 'sitl.profile="realistic"', "--set",
-                  "sitl.rolling_resistance=0.06", "--set", "disturbance.enabled=true")
+    log, summary = _sim(tmp_path / "run", "--set", 'sitl.profile="realistic"', "--set",
+                        "sitl.rolling_resistance=0.06", "--set", "disturbance.enabled=true")
+    assert len(summary["disturbance"]["ground"]) == 2 and summary["disturbance"]["frozen_cycles"] >= 1
     run = load_log(log)
     cfg = rebuild_config(run)
     report = replay_cycles(run.cycles, cfg, logged_seed(run, cfg))

@@ -37,6 +37,10 @@ read by the link's own thread and logging runs on the logger's thread, so a cycl
   so the vehicle makes the f the planner chose; model.delay_s adds to the latency compensation
   (also in lockstep), predicting through the commands already sent (`predict_through`).
 
+- Disturbance (disturbance.enabled, disturbance.py): before each plan the telemetry updates the
+  estimate of the unmodelled acceleration, which the planner's model adds; a safe-action cycle
+  invalidates its interval. Logged per cycle (``disturbance``), recomputed by replay.
+
 Each rule above is a pure function in decisions.py; this module wires them to the link, the
 planner and the clock. Every cycle makes one CycleRecord (evidence/record.py): the logger gets
 its dict, the per-cycle hook the record (summary.RunTally builds the run's summary from them).

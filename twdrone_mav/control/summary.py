@@ -31,6 +31,8 @@ class RunTally:
         self.goal_changes = self.goals_refused = 0
         self.plan_ms, self.commands, self.altitudes = [], [], []   # of the planned cycles
         self.ess, self.samples_used, self.latency_ms = [], [], []
+        self.disturbance = None         # the last cycle's estimate (DisturbanceRecord), if any
+        self.disturbance_frozen = 0     # planned cycles whose estimate was frozen
         self.last_state = None          # the last valid telemetry state (12,)
         self.t_vehicle_end = math.nan   # and its stamp
 
@@ -60,6 +62,9 @@ class RunTally:
             self.safe_cycles += 1
             return
         self.planned += 1
+        if rec.disturbance is not None:
+            self.disturbance = rec.disturbance
+            self.disturbance_frozen += rec.disturbance.frozen is not None
         self.overruns += p.overrun
         self.plan_ms.append(p.plan_ms)
         self.commands.append([rec.command.f, *rec.command.eta_d])
@@ -129,6 +134,9 @@ def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
                                              "p99": float(np.percentile(lat, 99))}
     if result.jitter_ms:
         summary["loop_jitter_ms"] = _p50_p99_max(np.asarray(result.jitter_ms))
+    if tally.disturbance is not None:   # disturbance.enabled (control/disturbance.py)
+        summary["disturbance"] = {"ground": tally.disturbance.ground, "air": tally.disturbance.air,
+                                  "frozen_cycles": tally.disturbance_frozen}
     if live_stats is not None:
         summary["live"] = live_stats
     return summary
