@@ -56,7 +56,8 @@ def run_paper(args, out: Path):
            "--config", str(REPO / "config/scenarios/paper.toml"), "--seeds", args.seeds,
            "--set", REALISTIC, "--workers", str(args.workers), "--out", str(out / "paper"),
            *variant_args(args.only.split(","))]
-    subprocess.run(cmd, check=True)
+    if not args.table_only:
+        subprocess.run(cmd, check=True)
     rows = [json.loads(line) for line in (out / "paper" / "results.jsonl").read_text().splitlines()
             if line.strip()]
     wanted = {f"{n} est {o}" for g in args.only.split(",") for n, _ in GROUPS[g] for o in ("on", "off")}
@@ -76,7 +77,7 @@ def run_library(args, out: Path) -> list[dict]:
                 for on in ("on", "off"):
                     for seed in parse_seeds(args.seeds):
                         key = (config.stem, plant, on, seed)
-                        if key in done:
+                        if key in done or args.table_only:
                             continue
                         cfg = load_config(str(config), [*extra, f"disturbance.enabled={on == 'on'}".lower(),
                                                         f"planner.seed={seed}"])
@@ -124,6 +125,8 @@ def main():
     p.add_argument("--only", default="rr,wind,payload", help="the paper's groups: rr, wind, payload")
     p.add_argument("--no-paper", action="store_true", help="skip the MAVLink paper table")
     p.add_argument("--library", action="store_true", help="also the library in process")
+    p.add_argument("--table-only", action="store_true",
+                   help="no runs: tabulate the paper rows already in OUT (a subset of seeds or groups)")
     p.add_argument("--out", default=str(REPO / "benchmarks/results/disturbance"))
     args = p.parse_args()
     out = Path(args.out)

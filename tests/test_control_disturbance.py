@@ -199,6 +199,10 @@ def test_bad_disturbance_keys_are_refused_by_name(key, value):
         load_config(None, [f"disturbance.{key}={value}"])
 
 
+def test_the_estimate_is_on_by_default():
+    assert load_config(None, []).disturbance.enabled
+
+
 def test_the_record_field_is_optional_and_omitted_when_off():
     rec = CycleRecord.from_dict({"cycle": 0, "t_sim": 0.0, "t_wall": 0.0, "state": {
         "xi": [0, 0, 0], "eta": [0, 0, 0], "xi_dot": [0, 0, 0], "eta_dot": [0, 0, 0]},
@@ -212,7 +216,7 @@ def test_with_the_estimate_the_planner_reaches_a_goal_it_misses_without():
     """The realistic profile on carpet-like ground (rolling resistance 0.06): without the
     estimate the planner stops short (docs/results.md), with it it creeps the last centimetres."""
     over = ["sitl.profile=realistic", "sitl.rolling_resistance=0.06"]
-    off = run_sitl_closed_loop(load_config(None, over), seed=0)
+    off = run_sitl_closed_loop(load_config(None, [*over, "disturbance.enabled=false"]), seed=0)
     on = run_sitl_closed_loop(load_config(None, [*over, "disturbance.enabled=true"]), seed=0)
     assert not off.reached_goal and off.final_distance > 0.12
     assert on.reached_goal and on.final_distance < 0.08

@@ -316,8 +316,9 @@ class Safety:
 @dataclass(frozen=True)
 class Disturbance:
     """The online disturbance estimate (control/disturbance.py): the unmodelled acceleration the
-    planner's model adds, on the ground and in the air apart."""
-    enabled: bool = False
+    planner's model adds, on the ground and in the air apart (on by default: docs/design.md 8.1
+    gives the measurements)."""
+    enabled: bool = True
     tau: float = 1.0      # s: the low-pass filter's time constant
     clamp: float = 3.0    # m/s^2: the most of each component (and of any one cycle's residual)
     hold_s: float = 0.3   # s after a touchdown or take-off during which the estimate is frozen
