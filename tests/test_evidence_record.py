@@ -148,4 +148,6 @@ def test_the_loop_hands_the_logger_the_records_dict(monkeypatch):
     for d, r in zip(rec.records, typed):
         assert isinstance(r, CycleRecord) and _bytes(r.to_dict()) == _bytes(d)
         assert _bytes(CycleRecord.from_dict(json.loads(_bytes(d))).to_dict()) == _bytes(d)
-        assert list(d) == list(PLANNED)
+        # disturbance.enabled (the default) adds its key last (absent when off)
+        assert list(d) == [*PLANNED, "disturbance"]
+        assert set(d["disturbance"]) == {"ground", "air", "residual", "frozen"}
