@@ -45,6 +45,10 @@ read by the link's own thread and logging runs on the logger's thread, so a cycl
   so the vehicle makes the f the planner chose; model.delay_s adds to the latency compensation
   (also in lockstep), predicting through the commands already sent (`predict_through`).
 
+- Disturbance (disturbance.enabled, disturbance.py): before each plan the telemetry updates the
+  estimate of the unmodelled acceleration, which the planner's model adds; a safe-action cycle
+  invalidates its interval. Logged per cycle (``disturbance``), recomputed by replay.
+
 Each rule above is a pure function in decisions.py; this module wires them to the link, the
 planner and the clock. Every cycle makes one CycleRecord (evidence/record.py): the logger gets
 its dict, the per-cycle hook the record (summary.RunTally builds the run's summary from them).
@@ -72,6 +76,7 @@ from ..planner.reference import goal_reached
 from . import decisions, fence as run_fence
 from .battery import BatteryMeter
 from .battery_levels import LAND, BatteryLevels
+from .disturbance import DisturbanceEstimator
 from . import goals as run_goals
 from .decisions import HISTORY, predict_through
 from .escalation import Escalation
@@ -143,6 +148,8 @@ class CompanionLoop:
         self.battery = BatteryMeter()
         self.levels = BatteryLevels(cfg.safety)
         self._home = None          # the run's start: where safety.battery_return goes back to
+        # disturbance.enabled: the unmodelled acceleration the planner's model adds
+        self.disturbance = DisturbanceEstimator(cfg) if cfg.disturbance.enabled else None
         search = getattr(self.planner.reference, "search", None)
         self.guide = search.summary() if search is not None else None
         self._fence_to_log = None   # the fence in force, for the first planned cycle's record
@@ -448,7 +455,11 @@ class CompanionLoop:
         """resume: (start, reference) of a hand-back: flown from this cycle's t_plan on (a goal
         whose reference is ready this cycle still wins: it is set after)."""
         self._last_yaw = float(sample.x[3])
-        x, delay = self._compensate_latency(sample)
+        estimate, dist = None, None
+        if self.disturbance is not None:   # from the interval the telemetry just closed
+            estimate = self.disturbance.update(sample.x, sample.t_vehicle)
+            dist = self.disturbance.vector()
+        x, delay = self._compensate_latency(sample, dist)
         t_plan = sample.t_vehicle - self._t0 + delay
         resumed = None
         if resume is not None:
@@ -463,7 +474,7 @@ class CompanionLoop:
             # anytime planning: stop scoring so the command still goes out before the next cycle
             left = deadline + self.dt - self.cfg.planner.anytime_reserve - time.monotonic()
             plan_deadline = time.perf_counter() + left
-        plan = self.planner.plan(x, t_plan, step, deadline=plan_deadline)
+        plan = self.planner.plan(x, t_plan, step, deadline=plan_deadline, disturbance=dist)
         self._plan_s.append(plan.stats["plan_ms"] * 1e-3)
         # an overrun counts also on the first plan, which has no previous plan to send instead
         overrun, late = decisions.overrun_shift(self.lockstep, time.monotonic(), deadline, self.dt,
@@ -474,6 +485,8 @@ class CompanionLoop:
         tau, self._t_last = self.output.fly(f, eta_d, sample.x, sample.t_vehicle)
         self._last_cmd = np.array([f, *eta_d])
         self._history.append(self._last_cmd)
+        if self.disturbance is not None:
+            self.disturbance.sent(self._last_cmd)
         ref = self.planner.reference.sample([t_plan])[0]
         s = plan.stats
         return CycleRecord(
@@ -489,28 +502,33 @@ class CompanionLoop:
                                  overrun=bool(overrun), late=late, cost_terms=s["cost_terms"]),
             plan=PlanRecord(positions=plan.trajectory.round(4).tolist()),
             replay=ReplayKey(seed=self.planner.seed, step=step, u_prev_crc=crc),
-            goals=goals, reference_change=reference_change, fence=self._take_fence_record())
+            goals=goals, reference_change=reference_change, fence=self._take_fence_record(),
+            disturbance=estimate)
 
     def _take_fence_record(self):
         record, self._fence_to_log = self._fence_to_log, None
         return record
 
-    def _compensate_latency(self, sample):
+    def _compensate_latency(self, sample, dist=None):
         """Plan from the state the command acts on (decisions.latency_delay after the measured
         one), predicted with the planner's own model F under the commands already sent."""
         delay = decisions.latency_delay(self.cfg, self.lockstep, time.monotonic() - sample.t_received,
                                         self._plan_s)
         if delay == 0.0:
             return sample.x, 0.0
-        return predict_through(sample.x, self._history, delay, self.cfg), delay
+        return predict_through(sample.x, self._history, delay, self.cfg, dist), delay
 
     def _safe_cycle(self, step, sample, problem, t_wall) -> CycleRecord:
+        if self.disturbance is not None:   # kept, not updated: no interval to judge
+            self.disturbance.invalidate()
         x = sample.x if np.all(np.isfinite(sample.x)) else None
         if math.isfinite(sample.x[3]):
             self._last_yaw = float(sample.x[3])
         f, eta_d = decisions.safe_command(self._last_yaw, self.hover)
         tau, self._t_last = self.output.fly(f, eta_d, x, sample.t_vehicle)
         self._history.append(np.array([f, *eta_d]))
+        if self.disturbance is not None:
+            self.disturbance.sent(self._history[-1])
         return CycleRecord(cycle=step, t_sim=_finite_or_none(sample.t_vehicle), t_wall=t_wall,
                            state=StateRecord.of(x) if x is not None else StateRecord.unknown(),
                            command=self.output.command_record(f, eta_d, tau), safety=problem)

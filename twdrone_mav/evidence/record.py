@@ -8,8 +8,8 @@ phi]); a vector is a list of 3 floats, NaN written as null.
 
 The schema is part of every log written, so it stays as logs have carried it so far: the fields
 marked ``in_schema=False`` (``measured``, ``latency_s``, ``planner.aux_weight``,
-``planner.late``, a goal's ``source`` and ``t_wall``, ``event``, ``battery``) are logged but not
-described in it.
+``planner.late``, a goal's ``source`` and ``t_wall``, ``event``, ``battery``, ``fence``,
+``disturbance``) are logged but not described in it.
 """
 from __future__ import annotations
 
@@ -190,6 +190,17 @@ class FenceRecord(Record):
 
 
 @dataclass(kw_only=True)
+class DisturbanceRecord(Record):
+    """The disturbance estimate the planner used this cycle (control/disturbance.py), m/s^2,
+    world frame: ground (x, y), air (x, y, z); the cycle's residual (None when frozen) and why
+    the estimate was frozen (None when it was updated)."""
+    ground: list[float]
+    air: Vec3
+    residual: Vec3 | None = None
+    frozen: str | None = None
+
+
+@dataclass(kw_only=True)
 class CycleRecord(Record):
     """One control cycle (one record per cycle, none skipped). A safe-action cycle (``safety``:
     "stale telemetry", "nan state", "estimator bad") has no t_plan, reference, mode, planner, plan or replay, and
@@ -218,10 +229,13 @@ class CycleRecord(Record):
     # where the vehicle reports a battery (older logs, and vehicles without one: no key)
     battery: BatteryRecord | None = spec(in_schema=False, default=None)
     fence: FenceRecord | None = spec(in_schema=False, default=None)   # likewise (the first planned)
+    # with disturbance.enabled only (no key otherwise)
+    disturbance: DisturbanceRecord | None = spec(in_schema=False, default=None)
 
     def _omitted(self):
         omit = () if self.planner is not None else ("measured", "latency_s")
         omit = omit if self.fence is not None else (*omit, "fence")
+        omit = omit if self.disturbance is not None else (*omit, "disturbance")
         omit = omit if self.event is not None else (*omit, "event")
         return omit if self.battery is not None else (*omit, "battery")
 

@@ -172,7 +172,7 @@ def outside_fence(px, py, pz, fence, bounds):
 
 @njit(cache=True, fastmath=FAST)
 def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, fence, bounds, phys, att,
-                 terms, positions):
+                 dist, terms, positions):
     """Roll one sample out with F and return its cost; the cost terms go into terms (N_TERMS,).
 
     The readable one-sample form (predict_trajectory uses it); score_block computes the same over
@@ -185,6 +185,7 @@ def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, fence, bound
     fence, bounds: the fence (packing.pack_fence); a step outside it costs w_obs, as one in an
     obstacle does (the collision term, once per step).
     att: (3, 5) the attitude part of F (model.dynamics.INSTANT_ATTITUDE, attitude_transition).
+    dist: (N_DIST,) the external acceleration (model.dynamics DIST_*; packing.pack_disturbance).
     positions: (T+1, 3) to record the trajectory into, or (0, 3) not to.
     """
     T = prior.shape[0]
@@ -216,7 +217,7 @@ def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, fence, bound
         qf, qp, qt, qr = f, upsi, uth, uph
         px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r = predict(
             px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r, f, upsi, uth, uph,
-            psi0, c0, s0, att, m, g, e, dt, rest)
+            psi0, c0, s0, att, dist, m, g, e, dt, rest)
     if record:
         positions[T, 0], positions[T, 1], positions[T, 2] = px, py, pz
     terms[TERMINAL_TERM] = terminal_cost(
@@ -242,7 +243,7 @@ SCRATCH_ROWS = 32
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo, hi, ref, w,
-                obstacles, fence, bounds, phys, att, costs, terms, ft=np.float64):
+                obstacles, fence, bounds, phys, att, dist, costs, terms, ft=np.float64):
     """rollout_cost for the LANES samples base .. base + LANES - 1, as structure-of-arrays.
 
     Each horizon step runs two branch-free loops over the lanes (the collision test; sample,
@@ -276,6 +277,7 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
     att = ((ft(att[0, 0]), ft(att[0, 1]), ft(att[0, 2]), ft(att[0, 3]), ft(att[0, 4])),
            (ft(att[1, 0]), ft(att[1, 1]), ft(att[1, 2]), ft(att[1, 3]), ft(att[1, 4])),
            (ft(att[2, 0]), ft(att[2, 1]), ft(att[2, 2]), ft(att[2, 3]), ft(att[2, 4])))
+    dist = (ft(dist[0]), ft(dist[1]), ft(dist[2]), ft(dist[3]), ft(dist[4]))
     w_obs = w[W_OBS]
     one, zero = ft(1.0), ft(0.0)
     n_edges, bounded = fence.shape[0], bounds[BOUND_ON] > 0.5
@@ -364,8 +366,8 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
              X[6 * L + b], X[7 * L + b], X[8 * L + b], X[9 * L + b], X[10 * L + b],
              X[11 * L + b]) = predict(
                 px, py, pz, vx, vy, vz, X[6 * L + b], X[7 * L + b], X[8 * L + b], X[9 * L + b],
-                X[10 * L + b], X[11 * L + b], uf, up, ut, ur, psi0, c0, s0, att, m, g, e, dt, rest,
-                ft)
+                X[10 * L + b], X[11 * L + b], uf, up, ut, ur, psi0, c0, s0, att, dist, m, g, e, dt,
+                rest, ft)
     for b in range(L):
         X[(ROW_C + TERMINAL_TERM) * L + b] = terminal_cost(
             w, X[b] - ft(ref[T, REF_XI]), X[L + b] - ft(ref[T, REF_XI + 1]),
@@ -381,12 +383,12 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
 
 @njit(cache=True, parallel=True, nogil=True)
 def score_samples(x0, u_aux, u_prev, k_aux, pool, offsets, noise, u_last, lo, hi, ref, w, obstacles,
-                  fence, bounds, phys, att, costs, terms, blocks, ft=np.float64):
+                  fence, bounds, phys, att, dist, costs, terms, blocks, ft=np.float64):
     """Costs and cost terms of the samples of the given blocks (LANES samples each; the arrays
     are padded to a multiple of LANES), on lanes of float type ft."""
     for n in prange(blocks.shape[0]):
         score_block(x0, u_aux, u_prev, k_aux, pool, offsets, blocks[n] * LANES, noise, u_last, lo,
-                    hi, ref, w, obstacles, fence, bounds, phys, att, costs, terms, ft)
+                    hi, ref, w, obstacles, fence, bounds, phys, att, dist, costs, terms, ft)
 
 
 @functools.lru_cache(maxsize=4)
@@ -490,7 +492,7 @@ def weighted_update(weights, u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi,
 
 
 @njit(cache=True, nogil=True)
-def predict_trajectory(x0, u_seq, phys, att):
+def predict_trajectory(x0, u_seq, phys, att, dist):
     """Positions (T+1, 3) the planner expects under u_seq: rollout_cost's model without noise."""
     T = u_seq.shape[0]
     out = np.empty((T + 1, 3))
@@ -498,5 +500,5 @@ def predict_trajectory(x0, u_seq, phys, att):
     rollout_cost(x0, u_seq, np.zeros((T, 4)), np.zeros(4), np.full(4, -1e30),
                  np.full(4, 1e30), np.zeros((T + 1, N_REF)), np.zeros(N_WEIGHTS),
                  np.zeros((0, OBSTACLE_COLUMNS)), np.zeros((0, FENCE_COLUMNS)), np.zeros(N_BOUNDS),
-                 phys, att, terms, out)
+                 phys, att, dist, terms, out)
     return out
