@@ -8,7 +8,6 @@ import numpy as np
 
 from twdrone_mav.model import frames
 from twdrone_mav.model.attitude import attitude_torque
-from twdrone_mav.model.obstacles import clearance
 
 from . import position
 from .modes import Mode
@@ -89,10 +88,6 @@ class FlightControl:
         return self._tau
 
     def _collision_events(self):
-        x = self.plant.x
-        events = []
-        for i, row in enumerate(self.plant.obstacles):
-            c = clearance(x[0], x[1], x[2], row)
-            if c < 0.0:
-                events.append(Event("collision", f"collision with obstacle {i}", i, float(c)))
-        return events
+        # the plant says what it is in: the inflated cylinders (paper) or a contact (MuJoCo)
+        return [Event("collision", f"collision with obstacle {i}", i, float(c))
+                for i, c in self.plant.touching()]

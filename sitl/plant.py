@@ -150,9 +150,7 @@ class Plant:
         self.rest_speed = rest_speed
         self.obstacles = pack_obstacles(obstacles, vehicle.d, vehicle.l)
         self.x = np.zeros(12) if x0 is None else np.array(x0, dtype=float)
-        self.on_ground = bool(self.x[2] <= 0.0 and self.x[8] <= 0.0)
-        if self.on_ground:
-            project_ground(self.x)
+        self.on_ground = self._start_contact()
         self.t = 0.0
         self.steps = 0
         self.touchdowns = 0
@@ -199,13 +197,22 @@ class Plant:
             return self.effects.telemetry(self)
         return self.x.copy(), self.body_rates()
 
+    def _start_contact(self):
+        """Whether the start state x stands on the ground (then made to satisfy the constraints)."""
+        on = bool(self.x[2] <= 0.0 and self.x[8] <= 0.0)
+        if on:
+            project_ground(self.x)
+        return on
+
+    def touching(self):
+        """[(obstacle index, signed clearance < 0)] of the obstacles the vehicle is in now."""
+        return [(i, c) for i, c in enumerate(self._clearance) if c < 0.0]
+
     def _check_obstacles(self):
         entered = False
-        inside = False
-        for i in range(len(self.obstacles)):
-            c = clearance(self.x[0], self.x[1], self.x[2], self.obstacles[i])
-            self.min_clearance[i] = min(self.min_clearance[i], c)
-            inside |= c < 0.0
+        self._clearance = [clearance(self.x[0], self.x[1], self.x[2], ob) for ob in self.obstacles]
+        self.min_clearance = np.minimum(self.min_clearance, self._clearance)
+        inside = bool(self.touching())
         if inside and not self.in_collision:
             self.collisions += 1
             entered = True

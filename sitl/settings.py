@@ -83,6 +83,7 @@ class Sitl:
     # telemetry. "realistic": every effect below at REALISTIC's value unless set explicitly.
     profile: str = "ideal"
     seed: int = 0                              # wind gusts and telemetry noise
+    plant: str = "paper"                       # "paper" (sitl/plant.py) or "mujoco" (the [mujoco] extra)
     attitude_control: str = "paper"            # "paper" (attitude.* gains) or "px4" (sitl.px4)
     px4: Px4Attitude = field(default_factory=Px4Attitude)
     battery: Battery = field(default_factory=Battery)
@@ -115,6 +116,8 @@ class Sitl:
         if self.attitude_control not in ("paper", "px4"):
             raise ConfigError("sitl.attitude_control must be \"paper\" or \"px4\" "
                               f"(got {self.attitude_control!r})")
+        if self.plant not in PLANTS:
+            raise ConfigError(f"sitl.plant must be \"paper\" or \"mujoco\" (got {self.plant!r})")
         if self.seed < 0:
             raise ConfigError(f"sitl.seed must be >= 0 (got {self.seed})")
         for name in ("motor_tau", "rolling_resistance", "wheel_drag", "drag_area", "position_noise",
@@ -165,5 +168,6 @@ REALISTIC = {
     # a pack some cycles old: more internal resistance, not quite full at take-off
     "battery": {"r_internal_ohm": 0.05, "initial_soc": 0.95},
 }
+PLANTS = ("paper", "mujoco")
 SECTIONS = ("battery",)   # sub-sections a profile sets key by key
 PROFILES = {"ideal": {}, "realistic": REALISTIC}

@@ -39,7 +39,7 @@ from .vehicle_io import (FORCE_DISARM_MAGIC, HOME_LAT_LON_ALT, POSITION_PERIOD, 
                          PositionSetpoint, Result, TorqueSetpoint)
 
 __all__ = ["Mode", "Result", "Vehicle", "Event", "AttitudeSetpoint", "TorqueSetpoint",
-           "PositionSetpoint", "FORCE_DISARM_MAGIC", "HOME_LAT_LON_ALT", "steps_per"]
+           "PositionSetpoint", "FORCE_DISARM_MAGIC", "HOME_LAT_LON_ALT", "steps_per", "make_plant"]
 
 class Vehicle(Commander, FlightControl):
     """The vehicle: the plant plus armed state, mode, setpoints, navigation and the failsafes."""
@@ -51,8 +51,7 @@ class Vehicle(Commander, FlightControl):
         x0[0:3] = cfg.scenario.start
         # the realistic profile's seam (docs/sitl.md): the true vehicle and its effects, and PX4's
         # attitude cascade instead of the paper's law
-        self.plant = Plant(true_vehicle(cfg), cfg.scenario.obstacles, cfg.sitl.plant_dt, x0,
-                           effects=make_effects(cfg))
+        self.plant = make_plant(cfg, x0)
         self.cascade = Px4Cascade(cfg) if cfg.sitl.attitude_control == "px4" else None
         b = cfg.sitl.battery
         self.battery = Battery(b, cfg.sitl.air_density) if b.enabled else None
@@ -171,6 +170,16 @@ class Vehicle(Commander, FlightControl):
             return self._auto_disarm("Disarmed by auto preflight disarming")
         return []
 
+
+
+def make_plant(cfg, x0):
+    """The plant sitl.plant names ("paper": sitl/plant.py, "mujoco": sitl/mujoco_plant.py, imported
+    only then) for the true vehicle, with the [sitl] effects."""
+    args = (true_vehicle(cfg), cfg.scenario.obstacles, cfg.sitl.plant_dt, x0)
+    if cfg.sitl.plant == "mujoco":
+        from .mujoco_plant import MujocoPlant
+        return MujocoPlant(*args, effects=make_effects(cfg))
+    return Plant(*args, effects=make_effects(cfg))
 
 
 def steps_per(period: float, dt: float) -> int:

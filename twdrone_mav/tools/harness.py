@@ -29,8 +29,8 @@ from ..model.attitude import attitude_torque
 from ..planner.planner import Planner
 from ..planner.reference import goal_reached
 from ..sitl.cascade import Px4Cascade
-from ..sitl.effects import make_effects, true_vehicle
 from ..sitl.plant import Plant
+from ..sitl.vehicle import make_plant
 
 
 @dataclass
@@ -77,7 +77,7 @@ def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> R
     x0 = np.zeros(12)
     x0[0:3] = cfg.scenario.start
     if sitl_profile:
-        plant = Plant(true_vehicle(cfg), cfg.scenario.obstacles, dt, x0, effects=make_effects(cfg))
+        plant = make_plant(cfg, x0)   # sitl.plant: the paper's or MuJoCo
         cascade = Px4Cascade(cfg) if cfg.sitl.attitude_control == "px4" else None
         delay = latency_delay(cfg, lockstep=True)
         thrust_scale = cfg.model.thrust_scale

@@ -109,6 +109,8 @@ def verdict(behaviour: str, figures: dict) -> dict:
 def _run_in_process(job, overrides) -> dict:
     from .harness import run_closed_loop
     cfg = load_config(job["config"], overrides)
+    if cfg.sitl.plant != "paper":   # the in-process harness flies the paper's vehicle exactly
+        raise ConfigError(f"sitl.plant = {cfg.sitl.plant!r} needs --mavlink (each run on the SITL)")
     try:
         r = run_closed_loop(cfg, seed=job["seed"])
     except GuideRefused as exc:   # as `twdrone sim` reports it (exit 1, nothing flown)
