@@ -266,6 +266,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
                                               for port in self.ports for mav in port.parsers())
         return {
             "t": p.t,
+            "plant": self.cfg.sitl.plant,   # which physics engine this truth is from
             "state": [float(c) for c in p.x],
             "on_ground": bool(p.on_ground),
             "collisions": int(p.collisions),

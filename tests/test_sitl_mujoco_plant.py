@@ -94,18 +94,18 @@ def test_plant_key_is_validated():
 
 @needs_mujoco
 def test_mass_and_inertia_add_up_to_the_vehicle(cfg):
-    """One step of torque from rest in the air: omega = tau dt / J per axis (no gyroscopic term at
-    rest), and the model's total mass is m."""
+    """One step of body torque from rest in the air, tilted: omega = tau dt / J about that body
+    axis only (no gyroscopic term at rest), and the model's total mass is m."""
     v = cfg.vehicle
     p = make(cfg, z=1.0)
     assert p.model.body_subtreemass[p._body] == pytest.approx(v.m, rel=1e-12)
     for axis in range(3):
-        p = make(cfg, z=1.0)
+        p = make(cfg, z=1.0, psi=0.7, theta=-0.3, phi=0.2)
         tau = np.zeros(3)
         tau[axis] = 0.5
         p.step(v.m * v.g, tau)
-        omega = p.body_rates()
-        assert omega[axis] == pytest.approx(0.5 * p.dt / v.J[axis], rel=1e-9)
+        expected = tau * p.dt / np.asarray(v.J)
+        np.testing.assert_allclose(p.body_rates(), expected, rtol=1e-9, atol=1e-12)
 
 
 @needs_mujoco
@@ -149,6 +149,23 @@ def test_hover_stays_put(cfg):
     x0 = make(cfg, z=1.0, psi=0.4).x
     np.testing.assert_allclose(p.x, x0, atol=1e-9)
     assert p.flight_time == pytest.approx(2.0) and p.ground_time == 0.0
+
+
+@needs_mujoco
+@pytest.mark.parametrize("command", ["thrust pulses", "yawing"])
+def test_light_load_stays_on_the_ground(cfg, command):
+    """Thrust pulses just over m g (3 ms: the wheels rise a few micrometres), or yawing on the
+    spot: MuJoCo's contact list flickers, yet the vehicle is on the ground throughout (within
+    GROUND_TOLERANCE), with no touchdowns counted."""
+    m, g = cfg.vehicle.m, cfg.vehicle.g
+    p = make(cfg, vx=0.5)
+    for n in range(2000):
+        if command == "yawing":
+            p.step(0.5 * m * g, np.array([0.0, 0.0, 0.3 * math.sin(0.02 * n)]))
+        else:
+            p.step(m * g * (1.05 if n % 20 < 3 else 0.9), Z3)
+        assert p.on_ground and p.x[2] < 1e-3
+    assert p.touchdowns == 0 and p.flight_time == 0.0
 
 
 @needs_mujoco

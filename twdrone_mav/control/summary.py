@@ -76,7 +76,7 @@ def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
     estimated from telemetry); live_stats the live view's counters (None: no live view)."""
     if truth:
         x = np.asarray(truth["state"], dtype=float)
-        outcome = {"source": "sitl ground truth",
+        outcome = {"source": "sitl ground truth", "sitl_plant": truth.get("plant", "paper"),
                    "collisions": int(truth["collisions"]), "collided": truth["collisions"] > 0,
                    "min_clearance_m": truth["min_clearance"], "max_altitude_m": truth["max_altitude"],
                    "flight_time_s": truth["flight_time"], "ground_time_s": truth["ground_time"]}
