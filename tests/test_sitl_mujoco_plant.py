@@ -236,3 +236,50 @@ def test_an_obstacle_is_a_contact(cfg):
     assert p.x[6] < 0.5                  # it lost most of its speed in the impact
     assert entered >= 1 and p.collisions == entered and touched == {1}
     assert p.min_clearance[1] < 0.0      # and the paper's measure agrees: inside the inflation
+
+
+@pytest.fixture
+def make_peers():
+    from helpers.mavlink_peers import PATIENT, peers
+    yield from peers(PATIENT)
+
+
+@needs_mujoco
+def test_lockstep_over_mavlink_climbs_lands_and_collides(make_peers):
+    """The same MAVLink vehicle on MuJoCo, in lockstep: armed in OFFBOARD it climbs on thrust,
+    lands on none (EXTENDED_SYS_STATE says so), and flying into a bar is a collision event and a
+    count in the truth file, which names the plant."""
+    import twdrone_mav.sitl.server as server_mod
+    from twdrone_mav.sitl.modes import Mode
+    from twdrone_mav.sitl.vehicle_io import Result
+    mavlink = server_mod.mavlink
+    # a horizontal bar 0.6 m up across the climb (paper coordinates)
+    cfg = load_config(overrides=['sitl.plant="mujoco"', "scenario.obstacles=[{center = [0.0, 0.0, 0.6], "
+                                 "axis = [0.0, 1.0, 0.0], radius = 0.05}]", "scenario.goal=[3.0, 0.0, 0.0]"])
+    s, c = make_peers(cfg, lockstep=True)
+    step = lambda thrust: c.step(lambda: c.attitude(thrust), cfg.planner.dt)  # noqa: E731
+    assert c.heartbeat() is not None
+    for _ in range(3):
+        step(0.0)
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == Result.ACCEPTED
+    assert c.set_mode(Mode.OFFBOARD) == Result.ACCEPTED
+    for _ in range(150):
+        got = step(0.65)
+        if s.server.truth()["collisions"]:
+            break
+    else:
+        pytest.fail("never reached the bar")
+    assert got["EXTENDED_SYS_STATE"].landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+    assert c.wait_text("collision with obstacle 0", 5.0) is not None
+    z_hit = -got["LOCAL_POSITION_NED"].z
+    assert z_hit < 0.6 - 0.05   # stopped below the bar by the contact (the top of the frame)
+    for _ in range(200):
+        got = step(0.0)
+        if got["EXTENDED_SYS_STATE"].landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND:
+            break
+    else:
+        pytest.fail("did not land")
+    truth = s.server.truth()
+    assert truth["plant"] == "mujoco" and truth["on_ground"] and truth["touchdowns"] >= 1
+    assert truth["collisions"] >= 1 and truth["max_altitude"] < 0.6
+    assert truth["counters"]["handler_errors"] == 0
