@@ -283,3 +283,15 @@ def test_lockstep_over_mavlink_climbs_lands_and_collides(make_peers):
     assert truth["plant"] == "mujoco" and truth["on_ground"] and truth["touchdowns"] >= 1
     assert truth["collisions"] >= 1 and truth["max_altitude"] < 0.6
     assert truth["counters"]["handler_errors"] == 0
+
+
+def test_an_in_process_sweep_refuses_the_mujoco_plant(tmp_path):
+    """In process the sweep flies the paper's plant: asking for MuJoCo there is an error before
+    anything runs, not a silent paper run."""
+    from twdrone_mav.cli import build_parser
+    from twdrone_mav.tools.sweep import main_sweep
+    args = build_parser().parse_args(["sweep", "--seeds", "0", "--set", 'sitl.plant="mujoco"',
+                                      "--out", str(tmp_path)])
+    with pytest.raises(ConfigError, match="sitl.plant = 'mujoco'.*needs --mavlink"):
+        main_sweep(args)
+    assert not (tmp_path / "results.jsonl").exists() or not (tmp_path / "results.jsonl").read_text()

@@ -109,8 +109,6 @@ def verdict(behaviour: str, figures: dict) -> dict:
 def _run_in_process(job, overrides) -> dict:
     from .harness import run_closed_loop
     cfg = load_config(job["config"], overrides)
-    if cfg.sitl.plant != "paper":   # the in-process harness flies the paper's vehicle exactly
-        raise ConfigError(f"sitl.plant = {cfg.sitl.plant!r} needs --mavlink (each run on the SITL)")
     try:
         r = run_closed_loop(cfg, seed=job["seed"])
     except GuideRefused as exc:   # as `twdrone sim` reports it (exit 1, nothing flown)
@@ -156,7 +154,11 @@ def jobs_for(args) -> list[dict]:
     expect = {}
     for c in configs:  # a bad config is an error before anything runs
         for name, ov in variants:
-            expect[c, name] = load_config(c, [*args.overrides, *ov]).expect.behaviour
+            cfg = load_config(c, [*args.overrides, *ov])
+            expect[c, name] = cfg.expect.behaviour
+            if cfg.sitl.plant != "paper" and not args.mavlink:  # in process: the paper's vehicle
+                raise ConfigError(f"sitl.plant = {cfg.sitl.plant!r} ({c.name}, variant {name}) "
+                                  "needs --mavlink: in process the sweep flies the paper's plant")
     return [{"config": str(c.resolve()), "scenario": c.stem, "variant": name, "seed": seed,
              "overrides": [*args.overrides, *ov], "mavlink": args.mavlink,
              "expect": expect[c, name],
