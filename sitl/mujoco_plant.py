@@ -25,11 +25,14 @@ import math
 import numpy as np
 
 from twdrone_mav.model import frames
-from twdrone_mav.model.dynamics import GROUND_TOLERANCE, rotation
+from numba import njit
+
+from twdrone_mav.model.dynamics import GROUND_TOLERANCE, phi_matrix, rotation, wrap_angle
 from twdrone_mav.settings_loader import ConfigError
 
 from .plant import Plant
 
+_NO_FORCE = np.zeros(3)
 INSTALL_HINT = "pip install 'twdrone-mav[mujoco]'"
 WHEEL_MASS_FRACTION = 0.01  # each wheel's share of m (the frame keeps the rest)
 WHEEL_HALF_WIDTH = 0.01     # m
@@ -129,19 +132,43 @@ def to_state(qpos, qvel, r, psi_prev=None):
 
     psi_prev: the last reported yaw, so that yaw stays continuous like the paper plant's (MuJoCo's
     quaternion gives it only modulo 2 pi)."""
-    x = np.empty(12)
-    x[0:3] = qpos[0:3]
-    x[2] -= r
-    psi, theta, phi = frames.quaternion_to_euler(qpos[3:7])
-    if psi_prev is not None:
-        psi = psi_prev + math.remainder(psi - psi_prev, 2 * math.pi)
-    x[3:6] = psi, theta, phi
-    x[6:9] = qvel[0:3]                       # world frame
-    if abs(math.cos(theta)) < 1e-9:          # Phi is singular at theta = +-pi/2
-        x[9:12] = 0.0
-    else:
-        x[9:12] = frames.euler_rates_from_body_rates(x[3:6], qvel[3:6])  # body frame -> eta_dot
-    return x
+    out = np.empty(12)
+    _to_state(qpos, qvel, r, math.nan if psi_prev is None else psi_prev, out)
+    return out
+
+
+@njit(cache=True)
+def _to_state(qpos, qvel, r, psi_prev, x):
+    """to_state into x (numba: it runs every plant step). eta is frames.quaternion_to_euler's
+    ZYX of the quaternion, eta_dot = Phi(eta) omega_body."""
+    x[0], x[1], x[2] = qpos[0], qpos[1], qpos[2] - r
+    w, a, b, c = qpos[3], qpos[4], qpos[5], qpos[6]
+    n = math.sqrt(w * w + a * a + b * b + c * c)
+    w, a, b, c = w / n, a / n, b / n, c / n
+    sin_theta = min(max(2.0 * (w * b - c * a), -1.0), 1.0)
+    psi = math.atan2(2.0 * (w * c + a * b), 1.0 - 2.0 * (b * b + c * c))
+    if psi_prev == psi_prev:   # not NaN
+        psi = psi_prev + wrap_angle(psi - psi_prev)
+    x[3] = psi
+    x[4] = math.asin(sin_theta)
+    x[5] = math.atan2(2.0 * (w * a + b * c), 1.0 - 2.0 * (a * a + b * b))
+    x[6], x[7], x[8] = qvel[0], qvel[1], qvel[2]          # world frame
+    if abs(math.cos(x[4])) < 1e-9:                          # Phi is singular at theta = +-pi/2
+        x[9] = x[10] = x[11] = 0.0
+        return
+    P = phi_matrix(x[3:6])                                  # body-frame rates -> eta_dot
+    for i in range(3):
+        x[9 + i] = P[i, 0] * qvel[3] + P[i, 1] * qvel[4] + P[i, 2] * qvel[5]
+
+
+@njit(cache=True)
+def _wrench(eta, f, tau, f_ext, out):
+    """The world-frame [force, torque] on the frame: thrust f along body z plus f_ext, and the
+    body torque tau rotated into the world."""
+    R = rotation(eta)
+    for i in range(3):
+        out[i] = f * R[i, 2] + f_ext[i]
+        out[3 + i] = R[i, 0] * tau[0] + R[i, 1] * tau[1] + R[i, 2] * tau[2]
 
 
 def from_state(x, r):
@@ -177,6 +204,9 @@ class MujocoPlant(Plant):
         self.data = mj.MjData(self.model)
         model = self.model
         self._body = model.body("frame").id
+        # views into MuJoCo's buffers (they never move): the free joint's state, the wrench
+        self._qpos, self._qvel = self.data.qpos, self.data.qvel
+        self._xfrc = self.data.xfrc_applied[self._body]
         self._floor = model.geom("floor").id
         self._vehicle_geoms = {model.geom(n).id for n in ("frame", "wheel_left", "wheel_right")}
         self._obstacle_of = {model.geom(f"obstacle{i}").id: i for i in range(len(obstacles))}
@@ -209,7 +239,7 @@ class MujocoPlant(Plant):
                     i = self._obstacle_of[other]
                     touching[i] = min(touching.get(i, 0.0), dd)
         if not ground:   # within the tolerance counts too (no contact chatter on light load)
-            q = self.data.qpos
+            q = self._qpos
             R_zy = 2.0 * (q[5] * q[6] + q[3] * q[4])   # R[2, 1] of the quaternion [w x y z]
             ground = wheel_clearance(q[2], R_zy, self._axle_length, self.radius,
                                      WHEEL_HALF_WIDTH) <= GROUND_TOLERANCE
@@ -220,18 +250,17 @@ class MujocoPlant(Plant):
         """Advance one plant step; returns True when this step came into contact with an obstacle."""
         f = min(max(float(f), 0.0), self.thrust_max)
         tau = np.clip(np.asarray(tau, dtype=float), -self.torque_max, self.torque_max)
-        f_ext = None
+        f_ext = _NO_FORCE
         if self.effects is not None:
             f, tau, f_ext = self.effects.forces(self, f, tau)
         self.thrust = f
-        R = rotation(self.x[3:6])
-        wrench = self.data.xfrc_applied[self._body]
-        wrench[0:3] = f * R[:, 2] if f_ext is None else f * R[:, 2] + f_ext
-        wrench[3:6] = R @ tau
+        _wrench(self.x[3:6], f, tau, f_ext, self._xfrc)
         was_ground = self.on_ground
         self._mj.mj_step2(self.model, self.data)
         self._contacts()
-        self.x = to_state(self.data.qpos, self.data.qvel, self.radius, self.x[3])
+        x = np.empty(12)
+        _to_state(self._qpos, self._qvel, self.radius, self.x[3], x)
+        self.x = x
         self.on_ground = self._ground
         self.touchdowns += int(self.on_ground and not was_ground)
         self.steps += 1

@@ -13,6 +13,7 @@ import sys
 import numpy as np
 import pytest
 
+from twdrone_mav.model import frames
 from twdrone_mav.model.dynamics import psi_matrix, rotation
 from twdrone_mav.settings import ConfigError, load_config
 from twdrone_mav.sitl import mujoco_plant as mp
@@ -40,6 +41,11 @@ def test_state_conversion_round_trip():
         qpos, qvel = mp.from_state(x, r)
         assert qpos[2] == pytest.approx(x[2] + r)
         np.testing.assert_allclose(mp.to_state(qpos, qvel, r), x, atol=1e-12)
+        # the kernel's ZYX is frames.quaternion_to_euler's, rates are Phi(eta) omega_body
+        np.testing.assert_allclose(mp.to_state(qpos, qvel, r)[3:6],
+                                   frames.quaternion_to_euler(qpos[3:7]), atol=1e-12)
+        np.testing.assert_allclose(mp.to_state(qpos, qvel, r)[9:12],
+                                   frames.euler_rates_from_body_rates(x[3:6], qvel[3:6]), atol=1e-12)
 
 
 def test_yaw_stays_continuous_across_pi():
