@@ -98,6 +98,9 @@ def warm_up_kernels(cfg) -> None:
     plant.step(0.0, np.zeros(3))
     airborne = Plant(cfg.vehicle, (), cfg.sitl.plant_dt, np.r_[0, 0, 0.0005, np.zeros(5), -1.0, 0, 0, 0])
     airborne.step(0.0, np.zeros(3))  # the touchdown path
+    if cfg.sitl.plant == "mujoco":   # its conversion kernels
+        from .mujoco_plant import MujocoPlant
+        MujocoPlant(cfg.vehicle, (), cfg.sitl.plant_dt, np.zeros(12)).step(0.0, np.zeros(3))
 
 
 def main_sitl(args) -> int:
