@@ -161,6 +161,24 @@ def _to_state(qpos, qvel, r, psi_prev, x):
         x[9 + i] = P[i, 0] * qvel[3] + P[i, 1] * qvel[4] + P[i, 2] * qvel[5]
 
 
+VEHICLE, OTHER = -1, -2   # geom kinds besides an obstacle's index (>= 0)
+
+
+@njit(cache=True)
+def _obstacle_depths(geom, dist, kind, depth):
+    """depth[i] = the deepest contact distance (<= 0) between the vehicle and obstacle i, +inf
+    where none; True when there is any."""
+    depth[:] = np.inf
+    found = False
+    for k in range(geom.shape[0]):
+        a, b = kind[geom[k, 0]], kind[geom[k, 1]]
+        ob = b if a == VEHICLE else a if b == VEHICLE else -1
+        if ob >= 0:
+            depth[ob] = min(depth[ob], min(dist[k], 0.0))
+            found = True
+    return found
+
+
 @njit(cache=True)
 def _wrench(eta, f, tau, f_ext, out):
     """The world-frame [force, torque] on the frame: thrust f along body z plus f_ext, and the
@@ -186,10 +204,10 @@ def from_state(x, r):
 class MujocoPlant(Plant):
     """Plant's interface (sitl/plant.py) on MuJoCo: `step(f, tau)`, `x`, `on_ground`, the counts.
 
-    on_ground: a vehicle geom touches the floor, or a wheel's lowest point is within
-    model.dynamics.GROUND_TOLERANCE of it (`wheel_clearance`): a wheel that skims the floor with
-    almost no load (thrust near m g) stays on the ground, as in the paper's plant, instead of
-    chattering in and out of MuJoCo's contact list.
+    on_ground: a wheel's lowest point is within model.dynamics.GROUND_TOLERANCE of the floor
+    (`wheel_clearance`; the frame plate lies inside the wheels' reach, so only a wheel can touch
+    it): a wheel that skims the floor with almost no load (thrust near m g) stays on the ground,
+    as in the paper's plant, instead of chattering in and out of MuJoCo's contact list.
     collisions: entries into contact with any obstacle geom; min_clearance keeps the paper's
     measure (the CoG against the inflated cylinders) so that the two plants' tables compare.
     """
@@ -207,9 +225,13 @@ class MujocoPlant(Plant):
         # views into MuJoCo's buffers (they never move): the free joint's state, the wrench
         self._qpos, self._qvel = self.data.qpos, self.data.qvel
         self._xfrc = self.data.xfrc_applied[self._body]
-        self._floor = model.geom("floor").id
-        self._vehicle_geoms = {model.geom(n).id for n in ("frame", "wheel_left", "wheel_right")}
-        self._obstacle_of = {model.geom(f"obstacle{i}").id: i for i in range(len(obstacles))}
+        # per geom: VEHICLE, an obstacle's index, or OTHER (the floor)
+        self._geom_kind = np.full(model.ngeom, OTHER, dtype=np.int64)
+        for name in ("frame", "wheel_left", "wheel_right"):
+            self._geom_kind[model.geom(name).id] = VEHICLE
+        for i in range(len(obstacles)):
+            self._geom_kind[model.geom(f"obstacle{i}").id] = i
+        self._depth = np.zeros(len(obstacles))
         self._wheel_dofs = [model.joint(f"axle_{s}").dofadr[0] for s in ("left", "right")]
         x = np.zeros(12) if x0 is None else np.array(x0, dtype=float)
         qpos, qvel = from_state(x, self.radius)
@@ -226,25 +248,16 @@ class MujocoPlant(Plant):
         """Kinematics and collision of the present state (MuJoCo's mj_step1); sets on_ground and
         the obstacles in contact."""
         self._mj.mj_step1(self.model, self.data)
+        q = self._qpos
+        R_zy = 2.0 * (q[5] * q[6] + q[3] * q[4])   # R[2, 1] of the quaternion [w x y z]
+        self._ground = wheel_clearance(q[2], R_zy, self._axle_length, self.radius,
+                                       WHEEL_HALF_WIDTH) <= GROUND_TOLERANCE
+        self._touching = []
         n = self.data.ncon
-        touching, ground = {}, False
-        if n:
-            pairs = self.data.contact.geom[:n]
-            dist = self.data.contact.dist[:n]
-            for (g1, g2), dd in zip(pairs.tolist(), dist.tolist()):
-                other = g2 if g1 in self._vehicle_geoms else g1 if g2 in self._vehicle_geoms else None
-                if other == self._floor:
-                    ground = True
-                elif other in self._obstacle_of:
-                    i = self._obstacle_of[other]
-                    touching[i] = min(touching.get(i, 0.0), dd)
-        if not ground:   # within the tolerance counts too (no contact chatter on light load)
-            q = self._qpos
-            R_zy = 2.0 * (q[5] * q[6] + q[3] * q[4])   # R[2, 1] of the quaternion [w x y z]
-            ground = wheel_clearance(q[2], R_zy, self._axle_length, self.radius,
-                                     WHEEL_HALF_WIDTH) <= GROUND_TOLERANCE
-        self._ground = ground
-        self._touching = sorted(touching.items())
+        if n and len(self._depth):
+            contact = self.data.contact
+            if _obstacle_depths(contact.geom[:n], contact.dist[:n], self._geom_kind, self._depth):
+                self._touching = [(i, float(c)) for i, c in enumerate(self._depth) if c <= 0.0]
 
     def step(self, f, tau):
         """Advance one plant step; returns True when this step came into contact with an obstacle."""
