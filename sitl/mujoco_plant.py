@@ -23,10 +23,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from twdrone_mav.model import frames
 from numba import njit
 
+from twdrone_mav.model import frames
 from twdrone_mav.model.dynamics import GROUND_TOLERANCE, phi_matrix, rotation, wrap_angle
 from twdrone_mav.settings_loader import ConfigError
 
