@@ -156,7 +156,11 @@ def jobs_for(args) -> list[dict]:
     expect = {}
     for c in configs:  # a bad config is an error before anything runs
         for name, ov in variants:
-            expect[c, name] = load_config(c, [*args.overrides, *ov]).expect.behaviour
+            cfg = load_config(c, [*args.overrides, *ov])
+            expect[c, name] = cfg.expect.behaviour
+            if cfg.sitl.plant != "paper" and not args.mavlink:  # in process: the paper's vehicle
+                raise ConfigError(f"sitl.plant = {cfg.sitl.plant!r} ({c.name}, variant {name}) "
+                                  "needs --mavlink: in process the sweep flies the paper's plant")
     return [{"config": str(c.resolve()), "scenario": c.stem, "variant": name, "seed": seed,
              "overrides": [*args.overrides, *ov], "mavlink": args.mavlink,
              "expect": expect[c, name],
