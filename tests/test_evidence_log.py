@@ -513,6 +513,9 @@ def test_plots_of_a_real_log_with_safe_action_cycles(real_log, tmp_path):
     path, records, _ = real_log
     out = tmp_path / "plots"
     assert main_plot(argparse.Namespace(log=str(path), out=str(out))) == 0
-    assert sorted(p.name for p in out.iterdir()) == sorted(FIGURES)
-    for name in FIGURES:
+    # the SITL reports a battery and the estimate is on by default: their figures come too
+    extra = [name for name, key in (("battery.png", "battery"), ("disturbance.png", "disturbance"))
+             if any(r.get(key) for r in records)]
+    assert sorted(p.name for p in out.iterdir()) == sorted(FIGURES + extra)
+    for name in FIGURES + extra:
         assert _pixels(out / name).std() > 0.05, name
