@@ -45,6 +45,29 @@ def test_small_planner_matches_the_numpy_oracle(cfg, model, temperature):
     assert dict(zip(TERM_NAMES, seen)) == {name: True for name in TERM_NAMES}
 
 
+BOXES_AND_SPHERES = (
+    # a turned box where the flight state passes the bar, a sphere on the drive
+    Obstacle(type="box", center=(1.8, 0.2, 0.2), size=(0.3, 0.6, 0.2), yaw=0.3, pitch=0.2, roll=-0.1),
+    Obstacle(type="sphere", center=(1.05, 0.1, 0.05), radius=0.1),
+)
+
+
+@pytest.mark.parametrize("precision, tol", [("float64", {}),
+                                            ("float32", dict(cost_rtol=1e-5, lam_rtol=1e-3,
+                                                             u_atol=1e-4))])
+def test_boxes_and_spheres_in_the_kernel_match_the_oracle(cfg, precision, tol):
+    """The kernel's box and sphere branches (their lane loops) against the NumPy oracle's
+    distances, the collision term non-zero on both."""
+    scenario = dataclasses.replace(cfg.scenario, obstacles=BOXES_AND_SPHERES)
+    p = Planner(cfg.replace(scenario=scenario, planner=dataclasses.replace(
+        cfg.planner, precision=precision, **SMALL)), seed=3)
+    hits = []
+    for n, (x, t) in enumerate(STATES):
+        plan_against_the_oracle(p, [(x, t)], **tol)
+        hits.append(bool(np.any(p.terms[:, TERM_NAMES.index("collision")] > 0)))
+    assert hits[1] and hits[3]   # the sphere on the drive, the box in flight
+
+
 def test_float32_lanes_agree_with_the_float64_oracle(cfg):
     """planner.precision = "float32": the rollouts in float32 (eps 6e-8) over a 20-step horizon;
     the costs within 1e-5 relative of the float64 oracle (seen: 3e-7), lambda within the

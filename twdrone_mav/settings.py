@@ -184,23 +184,63 @@ class Attitude:
         positive(self, "attitude", "rate_hz")
 
 
+# the keys of each obstacle type: (required, optional), besides type
+OBSTACLE_KEYS = {
+    "cylinder": (("center", "axis", "radius"), ("length", "name")),
+    "sphere": (("center", "radius"), ("name",)),
+    "box": (("center", "size"), ("yaw", "pitch", "roll", "name")),
+    "map": (("file",), ("voxel", "origin", "name")),
+}
+
+
 @dataclass(frozen=True)
 class Obstacle:
-    center: Vec3
-    axis: Vec3
-    radius: float
+    """One [[scenario.obstacles]] entry; which keys it takes depends on its type (OBSTACLE_KEYS).
+    A map is turned into boxes when the config loads (model.maps), so a loaded config's
+    obstacles are cylinders, spheres and boxes only."""
+    center: Vec3 = None          # cylinder, sphere, box (required)
+    axis: Vec3 = None            # cylinder (required)
+    radius: float = None         # cylinder, sphere (required)
     type: str = "cylinder"
-    length: float = 0.0  # 0 = infinite
+    length: float = 0.0          # cylinder: 0 = infinite
+    size: Vec3 = None            # box: the full sizes along its local x, y, z (required)
+    yaw: float = 0.0             # box: rad about z, after pitch about y, after roll about x
+    pitch: float = 0.0
+    roll: float = 0.0
+    file: str = ""               # map: a mesh (.stl .obj .ply) or an occupancy/height grid (.npy)
+    voxel: float = 0.05          # map: m, the voxel size it is turned into boxes at
+    origin: Vec3 = (0.0, 0.0, 0.0)   # map: where its (0, 0, 0) (a grid's corner) lies
+    name: str = ""               # shown in messages and views (a map's boxes: "room.stl box 3")
+
+    def plain_keys(self) -> tuple[str, ...]:
+        """The keys written out for this type (to_plain): its own, the unset ones left out."""
+        required, optional = OBSTACLE_KEYS.get(self.type, ((), ()))
+        return ("type",) + tuple(k for k in required + optional
+                                 if getattr(self, k) is not None and (k != "name" or self.name))
 
     def check(self, key="scenario.obstacles[]"):
-        if self.type != "cylinder":
-            raise ConfigError(f"{key}.type must be \"cylinder\" (got {self.type!r})")
-        if not self.radius > 0:
+        if self.type not in OBSTACLE_KEYS:
+            raise ConfigError(f"{key}.type must be one of {', '.join(map(repr, OBSTACLE_KEYS))} "
+                              f"(got {self.type!r})")
+        required, optional = OBSTACLE_KEYS[self.type]
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name in required and value in (None, ""):
+                raise ConfigError(f"missing key '{key}.{f.name}' (a {self.type} needs "
+                                  f"{', '.join(required)})")
+            if f.name != "type" and f.name not in required + optional and value != f.default:
+                raise ConfigError(f"{key}.{f.name} is not a key of a {self.type} (its keys: "
+                                  f"{', '.join(required + optional)})")
+        if self.radius is not None and not self.radius > 0:
             raise ConfigError(f"{key}.radius must be > 0 (got {self.radius})")
         if self.length < 0:
             raise ConfigError(f"{key}.length must be >= 0, 0 meaning infinite (got {self.length})")
-        if math.hypot(*self.axis) < 1e-9:
+        if self.axis is not None and math.hypot(*self.axis) < 1e-9:
             raise ConfigError(f"{key}.axis must be a non-zero vector")
+        if self.size is not None:
+            all_positive(f"{key}.size", self.size)
+        if not self.voxel > 0:
+            raise ConfigError(f"{key}.voxel must be > 0 (got {self.voxel})")
 
 
 @dataclass(frozen=True)
@@ -377,8 +417,10 @@ class Config:
             for i, row in enumerate(rows):
                 c = clearance(p[0], p[1], p[2], row)
                 if c < 0.0:
+                    label = self.scenario.obstacles[i].name
                     raise ConfigError(
-                        f"scenario.{name} = {p} lies inside scenario.obstacles[{i}] ({-c:.3f} m "
+                        f"scenario.{name} = {p} lies inside scenario.obstacles[{i}]"
+                        f"{f' ({label})' if label else ''} ({-c:.3f} m "
                         f"inside it, inflated by half the drone's diagonal + planner.obstacle_margin)"
                         f"; move the {name} or the obstacle")
 
@@ -401,10 +443,30 @@ def load_config(path: str | Path | None = None, overrides: typing.Iterable[str] 
 
 def config_from_dict(data: dict) -> Config:
     cfg = build(Config, data, "")
+    cfg = cfg.replace(scenario=expand_maps(cfg.scenario))
     sitl_given = data.get("sitl", {})
     cfg = cfg.replace(sitl=cfg.sitl.resolved(sitl_given if isinstance(sitl_given, dict) else {}))
     cfg.check()
     return cfg
+
+
+def expand_maps(scenario: Scenario) -> Scenario:
+    """The scenario with each type = "map" obstacle replaced by the boxes its voxels merge into
+    (model.maps), named after the map; the other obstacles as they are."""
+    if not any(ob.type == "map" for ob in scenario.obstacles):
+        return scenario
+    from .model.maps import map_boxes   # numpy (and trimesh for a mesh): only for a map
+    out = []
+    for i, ob in enumerate(scenario.obstacles):
+        if ob.type != "map":
+            out.append(ob)
+            continue
+        key = f"scenario.obstacles[{i}]"
+        ob.check(key)
+        label = ob.name or Path(ob.file).name
+        for n, (center, size) in enumerate(map_boxes(ob.file, ob.voxel, ob.origin, key)):
+            out.append(Obstacle(type="box", center=center, size=size, name=f"{label} box {n}"))
+    return dataclasses.replace(scenario, obstacles=tuple(out))
 
 
 def add_config_arguments(parser) -> None:

@@ -76,6 +76,7 @@ def read_config_data(path: Path, depth: int = 0) -> dict:
         raise ConfigError(f"config file not found: {path}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    _resolve_map_files(data, path)
     base = data.pop("extends", None)
     if base is None:
         return data
@@ -84,6 +85,15 @@ def read_config_data(path: Path, depth: int = 0) -> dict:
     if depth >= MAX_EXTENDS_DEPTH:
         raise ConfigError(f"{path}: extends nests deeper than {MAX_EXTENDS_DEPTH} (a cycle?)")
     return _merge(read_config_data(extended_file(path, base), depth + 1), data)
+
+
+def _resolve_map_files(data: dict, path: Path) -> None:
+    """A relative `file` of a [[scenario.obstacles]] entry (a map) is relative to the config
+    file that names it: made absolute here, before the files are merged."""
+    obstacles = data.get("scenario", {}).get("obstacles") if isinstance(data.get("scenario"), dict) else None
+    for ob in obstacles if isinstance(obstacles, list) else ():
+        if isinstance(ob, dict) and isinstance(ob.get("file"), str) and ob["file"]:
+            ob["file"] = str((path.parent / Path(ob["file"]).expanduser()).resolve())
 
 
 def extended_file(path: Path, base: str) -> Path:
@@ -192,8 +202,9 @@ def _coerce(hint, value, key):
 def to_plain(obj):
     """A dataclass as plain TOML-style data (``lambda_`` written as ``lambda``)."""
     if dataclasses.is_dataclass(obj):
-        return {FIELD_TO_KEY.get(f.name, f.name): to_plain(getattr(obj, f.name))
-                for f in dataclasses.fields(obj)}
+        # plain_keys: a dataclass whose keys depend on a value (an obstacle's type) names its own
+        names = obj.plain_keys() if hasattr(obj, "plain_keys") else [f.name for f in dataclasses.fields(obj)]
+        return {FIELD_TO_KEY.get(n, n): to_plain(getattr(obj, n)) for n in names}
     if isinstance(obj, tuple):
         return [to_plain(v) for v in obj]
     return obj

@@ -77,23 +77,54 @@ def cylinder(ob, radius: float, color: dict) -> dict:
     }
 
 
+def cube(ob, grow: float, color: dict) -> dict:
+    """A box obstacle (center, size, yaw, pitch, roll) as a CubePrimitive, grown by ``grow`` on
+    every side (the inflated box drawn with square edges: the CoG's region has rounded ones)."""
+    q = quaternion_from_eta([float(_get(ob, k, 0.0) or 0.0) for k in ("yaw", "pitch", "roll")])
+    size = [float(s) + 2.0 * grow for s in _get(ob, "size")]
+    return {"pose": {"position": vector3(_get(ob, "center")), "orientation": q},
+            "size": vector3(size), "color": color}
+
+
+def sphere(ob, radius: float, color: dict) -> dict:
+    d = 2.0 * radius
+    return {"pose": {"position": vector3(_get(ob, "center")), "orientation": dict(_IDENTITY)},
+            "size": {"x": d, "y": d, "z": d}, "color": color}
+
+
 def scene_update(obstacles, t_ns: int, inflation: float = 0.0) -> dict:
-    """foxglove.SceneUpdate: one entity per obstacle (``obstacle/<i>``), the solid cylinder plus,
-    when ``inflation`` > 0, the translucent region the CoG must stay out of."""
+    """foxglove.SceneUpdate: one entity per obstacle (``obstacle/<i>``), the solid cylinder, cube
+    or sphere plus, when ``inflation`` > 0, the translucent region the CoG must stay out of."""
     entities = []
     for i, ob in enumerate(obstacles):
-        radius = float(_get(ob, "radius"))
-        cylinders = [cylinder(ob, radius, _OBSTACLE_COLOR)]
-        if inflation > 0:
-            cylinders.append(cylinder(ob, radius + inflation, _INFLATED_COLOR))
-        length = float(_get(ob, "length", 0.0) or 0.0)
+        kind = _get(ob, "type", "cylinder") or "cylinder"
+        prims = {"cubes": [], "spheres": [], "cylinders": []}
+        meta = [{"key": "type", "value": kind}]
+        if _get(ob, "name"):
+            meta.append({"key": "name", "value": str(_get(ob, "name"))})
+        if kind == "box":
+            prims["cubes"].append(cube(ob, 0.0, _OBSTACLE_COLOR))
+            if inflation > 0:
+                prims["cubes"].append(cube(ob, inflation, _INFLATED_COLOR))
+            meta.append({"key": "size", "value": repr([float(v) for v in _get(ob, "size")])})
+        elif kind == "sphere":
+            radius = float(_get(ob, "radius"))
+            prims["spheres"].append(sphere(ob, radius, _OBSTACLE_COLOR))
+            if inflation > 0:
+                prims["spheres"].append(sphere(ob, radius + inflation, _INFLATED_COLOR))
+            meta.append({"key": "radius", "value": repr(radius)})
+        else:
+            radius = float(_get(ob, "radius"))
+            prims["cylinders"].append(cylinder(ob, radius, _OBSTACLE_COLOR))
+            if inflation > 0:
+                prims["cylinders"].append(cylinder(ob, radius + inflation, _INFLATED_COLOR))
+            length = float(_get(ob, "length", 0.0) or 0.0)
+            meta = [{"key": "radius", "value": repr(radius)},
+                    {"key": "length", "value": repr(length) if length > 0 else "inf"}]
         entities.append({
             "timestamp": time_msg(t_ns), "frame_id": WORLD_FRAME, "id": f"obstacle/{i}",
-            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
-            "metadata": [{"key": "radius", "value": repr(radius)},
-                         {"key": "length", "value": repr(length) if length > 0 else "inf"}],
-            "arrows": [], "cubes": [], "spheres": [], "cylinders": cylinders, "lines": [],
-            "triangles": [], "texts": [], "models": [],
+            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": meta,
+            "arrows": [], **prims, "lines": [], "triangles": [], "texts": [], "models": [],
         })
     return {"deletions": [], "entities": entities}
 

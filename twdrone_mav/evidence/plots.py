@@ -20,7 +20,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
-from ..model.obstacles import inflation as obstacle_inflation
+from ..model.obstacles import box_axes, inflation as obstacle_inflation
 
 MODES = ("O-Ground", "N-Ground", "Flight")
 MODE_COLORS = {"O-Ground": "tab:blue", "N-Ground": "tab:orange", "Flight": "tab:red"}
@@ -274,10 +274,21 @@ def _path(d, obstacles, scenario, inflation, plane):
 
 
 def _obstacle_patches(ob, plane, inflation, far):
-    """A cylinder seen along the remaining axis: a circle if its axis points that way, else a band
-    (its outline projected on the plane; infinite cylinders run ``far`` each way)."""
+    """An obstacle seen along the remaining axis: a cylinder a circle if its axis points that
+    way, else a band (its outline projected on the plane; infinite cylinders run ``far`` each
+    way); a sphere a circle; a box the outline of its corners projected (inflated: the box grown
+    by the inflation, its rounded edges drawn square)."""
+    kind = _get(ob, "type", "cylinder") or "cylinder"
+    if kind == "box":
+        return _box_patches(ob, plane, inflation)
     i, j = plane
     c = np.asarray(_get(ob, "center"), dtype=float)
+    if kind == "sphere":
+        r = float(_get(ob, "radius"))
+        out = [Circle((c[i], c[j]), r, color="0.35", alpha=0.9)]
+        if inflation > 0:
+            out.append(Circle((c[i], c[j]), r + inflation, fill=False, ls=":", ec="0.35"))
+        return out
     a = np.asarray(_get(ob, "axis"), dtype=float)
     a = a / np.linalg.norm(a)
     r = float(_get(ob, "radius"))
@@ -301,3 +312,36 @@ def _obstacle_patches(ob, plane, inflation, far):
         corners = [c2 - e - w, c2 + e - w, c2 + e + w, c2 - e + w]
         out.append(Polygon(corners, closed=True, **style))
     return out
+
+
+def _box_patches(ob, plane, inflation):
+    i, j = plane
+    z, x = box_axes(*(float(_get(ob, k, 0.0) or 0.0) for k in ("yaw", "pitch", "roll")))
+    z, x = np.array(z), np.array(x)
+    axes = np.stack([x, np.cross(z, x), z])   # rows: the box's local x, y, z
+    c = np.asarray(_get(ob, "center"), dtype=float)
+    half = 0.5 * np.asarray(_get(ob, "size"), dtype=float)
+    out = []
+    for grow, style in ((0.0, dict(color="0.35", alpha=0.9)),
+                        (inflation, dict(fill=False, ls=":", ec="0.35"))):
+        if grow <= 0 and style.get("fill") is False:
+            continue
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        corners = c + (signs * (half + grow)) @ axes
+        out.append(Polygon(_hull(corners[:, [i, j]]), closed=True, **style))
+    return out
+
+
+def _hull(pts):
+    """The convex hull of 2-D points, counter-clockwise (Andrew's monotone chain)."""
+    pts = sorted(map(tuple, np.round(pts, 12)))
+    def half(seq):
+        h = []
+        for p in seq:
+            while len(h) >= 2 and ((h[-1][0] - h[-2][0]) * (p[1] - h[-2][1])
+                                   - (h[-1][1] - h[-2][1]) * (p[0] - h[-2][0])) <= 0:
+                h.pop()
+            h.append(p)
+        return h
+    lower, upper = half(pts), half(reversed(pts))
+    return lower[:-1] + upper[:-1]

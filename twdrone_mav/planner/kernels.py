@@ -23,8 +23,10 @@ import numpy as np
 from numba import njit, prange
 
 from ..model.dynamics import FAST, predict
-from ..model.obstacles import (OB_AXIS, OB_CENTER, OB_HALF_LENGTH, OB_PAD, OB_RADIUS,
-                               OBSTACLE_COLUMNS, cylinder_inside, in_collision)
+from ..model.obstacles import (KIND_BOX, KIND_SPHERE, OB_AXIS, OB_CENTER, OB_HALF,
+                               OB_HALF_LENGTH, OB_KIND, OB_PAD, OB_RADIUS, OB_XAXIS,
+                               OBSTACLE_COLUMNS, box_inside, box_y_axis, cylinder_inside,
+                               in_collision, sphere_inside)
 from .packing import (N_REF, N_WEIGHTS, NOISE_A, NOISE_B, NOISE_STD, PHYS_CONTROL, PHYS_DT,
                       PHYS_E, PHYS_G, PHYS_INV_WEIGHT, PHYS_M, PHYS_REST_SPEED, REF_DRIVE,
                       REF_XI, REF_XI_DOT, W_DU, W_ENERGY, W_OBS, W_U, W_XI, W_XI_DOT,
@@ -258,10 +260,29 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
             ay, az = ft(obstacles[q, OB_AXIS + 1]), ft(obstacles[q, OB_AXIS + 2])
             rad, half = ft(obstacles[q, OB_RADIUS]), ft(obstacles[q, OB_HALF_LENGTH])
             pad = ft(obstacles[q, OB_PAD])
-            for b in range(L):
-                inside = cylinder_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, ax, ay, az, rad,
-                                         half, pad, ft)
-                X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
+            kind = obstacles[q, OB_KIND]
+            # the kind is chosen here, once per obstacle: each lane loop stays branch-free
+            if kind == KIND_BOX:
+                bx = ft(obstacles[q, OB_XAXIS])
+                by, bz = ft(obstacles[q, OB_XAXIS + 1]), ft(obstacles[q, OB_XAXIS + 2])
+                yx, yy, yz = box_y_axis(ax, ay, az, bx, by, bz)
+                hx = ft(obstacles[q, OB_HALF])
+                hy, hz = ft(obstacles[q, OB_HALF + 1]), ft(obstacles[q, OB_HALF + 2])
+                pad2 = pad * pad
+                for b in range(L):
+                    inside = box_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, bx, by, bz,
+                                        yx, yy, yz, ax, ay, az, hx, hy, hz, pad2, ft)
+                    X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
+            elif kind == KIND_SPHERE:
+                outer2 = (rad + pad) * (rad + pad)
+                for b in range(L):
+                    inside = sphere_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, outer2)
+                    X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
+            else:
+                for b in range(L):
+                    inside = cylinder_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, ax, ay, az,
+                                             rad, half, pad, ft)
+                    X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
         for b in range(L):
             n0 = ca * X[ROW_N * L + b] + cb * ft(nj[b])
             n1 = ca * X[(ROW_N + 1) * L + b] + cb * ft(nj[L + b])

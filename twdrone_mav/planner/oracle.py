@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..model.dynamics import ATT_A00, ATT_A01, ATT_A10, ATT_A11, ATT_INSTANT, ATT_PSI
-from ..model.obstacles import OB_AXIS, OB_CENTER, OB_HALF_LENGTH, OB_PAD, OB_RADIUS
+from ..model.obstacles import (KIND_BOX, KIND_SPHERE, OB_AXIS, OB_CENTER, OB_HALF,
+                               OB_HALF_LENGTH, OB_KIND, OB_PAD, OB_RADIUS, OB_XAXIS)
 from .prior import FLIGHT_SPACE, STEER_DEADBAND
 from .kernels import COLLISION_TERM, LANES, N_TERMS, TERMINAL_TERM, noise_offsets
 from .packing import (PHYS_CONTROL, PHYS_DT, PHYS_E, PHYS_G, PHYS_M, PHYS_REST_SPEED, REF_DRIVE,
@@ -145,9 +146,20 @@ def reference_costs(p, x0, U, ref, u_last):
 
 
 def collides(obstacles, P):
-    """(K,) bool: CoG inside any inflated cylinder (Minkowski sum with a ball)."""
+    """(K,) bool: CoG inside any inflated obstacle (Minkowski sum with a ball)."""
     hit = np.zeros(len(P), dtype=bool)
     for ob in obstacles:
+        if ob[OB_KIND] == KIND_SPHERE:
+            dist = np.linalg.norm(P - ob[OB_CENTER:OB_CENTER + 3], axis=1) - ob[OB_RADIUS]
+            hit |= dist - ob[OB_PAD] < 0
+            continue
+        if ob[OB_KIND] == KIND_BOX:
+            z, x = ob[OB_AXIS:OB_AXIS + 3], ob[OB_XAXIS:OB_XAXIS + 3]
+            q = np.abs((P - ob[OB_CENTER:OB_CENTER + 3]) @ np.stack([x, np.cross(z, x), z]).T)
+            q -= ob[OB_HALF:OB_HALF + 3]
+            dist = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
+            hit |= dist - ob[OB_PAD] < 0
+            continue
         axis = ob[OB_AXIS:OB_AXIS + 3]
         d = P - ob[OB_CENTER:OB_CENTER + 3]
         s = d @ axis
