@@ -100,6 +100,8 @@ def test_wheel_installs_and_sims_from_an_empty_directory(tmp_path):
     assert top == {"twdrone_mav"}, f"the wheel installs other top-level names: {sorted(top)}"
     for toml in CONFIG_DIR.rglob("*.toml"):  # every bundled config, scenarios included
         assert f"twdrone_mav/config/{toml.relative_to(CONFIG_DIR).as_posix()}" in names
+    for mesh in CONFIG_DIR.rglob("*.stl"):   # the maps the bundled configs name
+        assert f"twdrone_mav/config/{mesh.relative_to(CONFIG_DIR).as_posix()}" in names
     assert "twdrone_mav/sitl/__main__.py" in names
 
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)

@@ -155,3 +155,35 @@ def test_the_harness_refuses_a_blocked_course():
     from twdrone_mav.tools.harness import run_closed_loop
     with pytest.raises(GuideRefused, match="goal enclosed"):
         run_closed_loop(load_config(DATA / "enclosed_goal.toml", []), seed=0)
+
+
+ROOM = ROOT / "config" / "maps" / "room.toml"
+
+
+def test_the_room_map_is_guided_through_the_door_under_the_table_and_over_the_box():
+    """config/maps/room.toml (a mesh: a wall with a door 0 < y < 1, a table with its top at
+    0.6 m over 2 < x < 3, a box 0.3 m high across the room over 4 < x < 4.3): the guide goes
+    through the door, drives under the table and flies over the box, clear of every box."""
+    pytest.importorskip("trimesh")
+    cfg, rows, _, start, goal = course(ROOM)
+    ref = make_reference(start, goal, cfg.scenario, cfg.planner, rows)
+    assert ref.found
+    path = ref.path
+    at_door = path[np.argmin(np.abs(path[:, 0] - 1.05))]
+    assert 0.0 < at_door[1] < 1.0 and at_door[2] < 0.3                  # through the door
+    under = path[(path[:, 0] > 2.1) & (path[:, 0] < 2.9)]
+    assert len(under) and np.all(under[:, 2] == 0.0) and np.all(np.abs(under[:, 1]) < 0.9)
+    over = path[(path[:, 0] > 4.0) & (path[:, 0] < 4.3)]
+    assert len(over) and np.all(over[:, 2] > 0.3)                       # over the box
+    gaps = [min(clearance(x, y, z, row) for row in rows) for x, y, z in path]
+    assert min(gaps) > 0.0
+
+
+def test_the_room_map_is_flown_through_the_door_in_closed_loop():
+    """In process, one seed: through the door, under the table, over the box to the goal without
+    touching a box (seen: 0.09 m the least clearance, 3.2 s in the air, at the goal by 12 s)."""
+    pytest.importorskip("trimesh")
+    from twdrone_mav.tools.harness import run_closed_loop
+    run = run_closed_loop(load_config(ROOM, ["scenario.duration=14"]), seed=0)
+    assert run.success, (run.final_distance, run.collisions, min(run.min_clearance))
+    assert min(run.min_clearance) > 0.0 and run.flight_time > 0.0   # it flew over the box

@@ -222,8 +222,12 @@ def test_lockstep_failsafe_falls_back_to_real_time(make):
     assert s.server.vehicle.plant.t == t
 
 
-def test_collision_reported(cfg, make):
-    ob = Obstacle(center=(0.0, 0.0, 0.6), axis=(0.0, 1.0, 0.0), radius=0.05)
+@pytest.mark.parametrize("ob", [
+    Obstacle(center=(0.0, 0.0, 0.6), axis=(0.0, 1.0, 0.0), radius=0.05),
+    Obstacle(type="box", center=(0.0, 0.0, 0.65), size=(1.0, 0.6, 0.1), yaw=0.4),  # a ceiling
+    Obstacle(type="sphere", center=(0.0, 0.0, 0.6), radius=0.05),
+], ids=["cylinder", "box", "sphere"])
+def test_collision_reported(cfg, make, ob):
     cfg = cfg.replace(scenario=dataclasses.replace(cfg.scenario, obstacles=(ob,)))
     s, c = make(cfg, lockstep=True)
     step = lambda thrust: c.step(lambda: c.attitude(thrust), cfg.planner.dt)  # noqa: E731
