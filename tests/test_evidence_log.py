@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import subprocess
@@ -516,3 +517,27 @@ def test_plots_of_a_real_log_with_safe_action_cycles(real_log, tmp_path):
     assert sorted(p.name for p in out.iterdir()) == sorted(FIGURES)
     for name in FIGURES:
         assert _pixels(out / name).std() > 0.05, name
+
+
+def test_boxes_and_spheres_are_drawn_as_cubes_and_spheres():
+    """foxglove.SceneUpdate of a turned box, a sphere and a cylinder: valid against the official
+    schema; the box a cube of its size turned by its yaw (and one grown by the inflation), the
+    sphere a sphere of its diameter."""
+    from twdrone_mav.settings import Obstacle
+    obstacles = [Obstacle(type="box", center=(1.0, 2.0, 0.3), size=(0.4, 0.2, 0.6), yaw=0.5,
+                          name="room.stl box 0"),
+                 Obstacle(type="sphere", center=(0.0, 1.0, 0.5), radius=0.25),
+                 Obstacle(center=(2.0, 0.0, 0.14), axis=(0.0, 1.0, 0.0), radius=0.05)]
+    msg = fg.scene_update(obstacles, 10**9, inflation=0.2)
+    official = json.loads((OFFICIAL / "SceneUpdate.json").read_text())
+    jsonschema.Draft202012Validator(official).validate(msg)
+    box, sphere, cyl = msg["entities"]
+    assert [len(e["cubes"]) for e in msg["entities"]] == [2, 0, 0]
+    assert box["cubes"][0]["size"] == {"x": 0.4, "y": 0.2, "z": 0.6}
+    assert box["cubes"][1]["size"] == pytest.approx({"x": 0.8, "y": 0.6, "z": 1.0})
+    q = box["cubes"][0]["pose"]["orientation"]
+    assert (q["z"], q["w"]) == pytest.approx((math.sin(0.25), math.cos(0.25)))
+    assert {"key": "name", "value": "room.stl box 0"} in box["metadata"]
+    assert sphere["spheres"][0]["size"] == {"x": 0.5, "y": 0.5, "z": 0.5}
+    assert sphere["spheres"][1]["size"]["x"] == pytest.approx(0.9)
+    assert len(cyl["cylinders"]) == 2 and not cyl["cubes"] and not cyl["spheres"]

@@ -58,16 +58,17 @@ def test_a_mesh_on_the_grid_loads_to_its_exact_boxes(tmp_path):
     solids count once) gives back its geometry exactly at voxel = 0.05."""
     parts = [((0.0, 0.0, 0.6), (1.0, 0.8, 0.7))]
     parts += [((x, y, 0.0), (x + 0.1, y + 0.1, 0.65)) for x in (0.0, 0.9) for y in (0.0, 0.7)]
+    parts.append(((1.5, 0.0, 0.0), (1.6, 0.1, 1.0)))   # a post: the grid reaches above the table
     path = tmp_path / "table.stl"
     trimesh.util.concatenate([_box_mesh(lo, hi) for lo, hi in parts]).export(str(path))
     boxes = map_boxes(str(path), 0.05)
     volume = sum(math.prod(size) for _, size in boxes)
-    assert volume == pytest.approx(1.0 * 0.8 * 0.1 + 4 * 0.1 * 0.1 * 0.6, rel=1e-9)
+    assert volume == pytest.approx(1.0 * 0.8 * 0.1 + 4 * 0.1 * 0.1 * 0.6 + 0.01, rel=1e-9)
     lo = np.min([np.subtract(c, np.divide(s, 2)) for c, s in boxes], axis=0)
     hi = np.max([np.add(c, np.divide(s, 2)) for c, s in boxes], axis=0)
     np.testing.assert_allclose(lo, (0.0, 0.0, 0.0), atol=1e-9)
-    np.testing.assert_allclose(hi, (1.0, 0.8, 0.7), atol=1e-9)
-    assert len(boxes) <= 5 + 4
+    np.testing.assert_allclose(hi, (1.6, 0.8, 1.0), atol=1e-9)
+    assert len(boxes) <= 6 + 4
 
 
 def test_a_mesh_off_the_grid_is_covered_to_a_voxel(tmp_path):

@@ -258,7 +258,7 @@ def _path(d, obstacles, scenario, inflation, plane):
     lo, hi = (pts.min(0), pts.max(0)) if len(pts) else (np.zeros(2), np.ones(2))
     span = max(float(np.max(hi - lo)), 0.5)
     for ob in obstacles:
-        for patch in _obstacle_patches(ob, plane, inflation, 10 * span):
+        for patch in _obstacle_patches(ob, plane, inflation, 10 * span, xi):
             ax.add_patch(patch)
     pad = 0.15 * span
     ax.set_xlim(lo[0] - pad, hi[0] + pad)
@@ -273,14 +273,16 @@ def _path(d, obstacles, scenario, inflation, plane):
     return fig
 
 
-def _obstacle_patches(ob, plane, inflation, far):
+def _obstacle_patches(ob, plane, inflation, far, path=None):
     """An obstacle seen along the remaining axis: a cylinder a circle if its axis points that
     way, else a band (its outline projected on the plane; infinite cylinders run ``far`` each
     way); a sphere a circle; a box the outline of its corners projected (inflated: the box grown
-    by the inflation, its rounded edges drawn square)."""
+    by the inflation, its rounded edges drawn square), filled only where the path passes beside
+    it rather than above, below or in front of it (a room's side walls would hide the side view,
+    a table top the drive under it)."""
     kind = _get(ob, "type", "cylinder") or "cylinder"
     if kind == "box":
-        return _box_patches(ob, plane, inflation)
+        return _box_patches(ob, plane, inflation, path)
     i, j = plane
     c = np.asarray(_get(ob, "center"), dtype=float)
     if kind == "sphere":
@@ -314,22 +316,37 @@ def _obstacle_patches(ob, plane, inflation, far):
     return out
 
 
-def _box_patches(ob, plane, inflation):
+def _box_patches(ob, plane, inflation, path=None):
     i, j = plane
     z, x = box_axes(*(float(_get(ob, k, 0.0) or 0.0) for k in ("yaw", "pitch", "roll")))
     z, x = np.array(z), np.array(x)
     axes = np.stack([x, np.cross(z, x), z])   # rows: the box's local x, y, z
     c = np.asarray(_get(ob, "center"), dtype=float)
     half = 0.5 * np.asarray(_get(ob, "size"), dtype=float)
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    grown = c + (signs * (half + inflation)) @ axes
+    solid = dict(color="0.35", alpha=0.9) if _beside(grown, plane, path) else \
+        dict(fill=False, ec="0.55", lw=0.8)
     out = []
-    for grow, style in ((0.0, dict(color="0.35", alpha=0.9)),
-                        (inflation, dict(fill=False, ls=":", ec="0.35"))):
-        if grow <= 0 and style.get("fill") is False:
+    for grow, style in ((0.0, solid), (inflation, dict(fill=False, ls=":", ec="0.35"))):
+        if grow <= 0 and style.get("fill") is False and style.get("ls") == ":":
             continue
-        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
         corners = c + (signs * (half + grow)) @ axes
         out.append(Polygon(_hull(corners[:, [i, j]]), closed=True, **style))
     return out
+
+
+def _beside(corners, plane, path):
+    """Whether the path, where it crosses the (inflated) box's shadow on the plane, meets it along
+    the axis the view hides (no path: yes). Axis-aligned bounds of the corners."""
+    if path is None or not len(path):
+        return True
+    i, j = plane
+    k = 3 - i - j
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    p = path[np.all(np.isfinite(path), axis=1)]
+    over = (p[:, i] >= lo[i]) & (p[:, i] <= hi[i]) & (p[:, j] >= lo[j]) & (p[:, j] <= hi[j])
+    return bool(np.any((p[over, k] >= lo[k]) & (p[over, k] <= hi[k]))) or not over.any()
 
 
 def _hull(pts):
