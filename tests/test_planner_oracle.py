@@ -46,9 +46,10 @@ def test_small_planner_matches_the_numpy_oracle(cfg, model, temperature):
 
 
 BOXES_AND_SPHERES = (
-    # a turned box where the flight state passes the bar, a sphere on the drive
-    Obstacle(type="box", center=(1.8, 0.2, 0.2), size=(0.3, 0.6, 0.2), yaw=0.3, pitch=0.2, roll=-0.1),
-    Obstacle(type="sphere", center=(1.05, 0.1, 0.05), radius=0.1),
+    # a turned box just ahead of the flight state, a sphere just ahead of the driving state:
+    # the samples cross the inflated surfaces, where an inside test that is a little off shows
+    Obstacle(type="box", center=(2.2, 0.2, 0.3), size=(0.3, 0.6, 0.4), yaw=0.3, pitch=0.2, roll=-0.1),
+    Obstacle(type="sphere", center=(1.35, 0.15, 0.05), radius=0.1),
 )
 
 
