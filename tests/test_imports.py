@@ -110,7 +110,8 @@ SITL_MAY_USE = ("twdrone_mav.model", "twdrone_mav.link.encoding", "twdrone_mav.l
 # the scenario's start and goal against the inflated obstacles, and holds the SITL's sections:
 # the imports of settings above the base.
 SETTINGS_MAY_USE = ("twdrone_mav.planner.temperature", "twdrone_mav.sitl.settings",
-                    "twdrone_mav.model.obstacles")   # a scenario's start and goal outside them
+                    "twdrone_mav.model.obstacles",   # a scenario's start and goal outside them
+                    "twdrone_mav.model.maps")        # a map obstacle turned into boxes on load
 
 
 def layer_of(name: str) -> int | None:
