@@ -541,3 +541,23 @@ def test_boxes_and_spheres_are_drawn_as_cubes_and_spheres():
     assert sphere["spheres"][0]["size"] == {"x": 0.5, "y": 0.5, "z": 0.5}
     assert sphere["spheres"][1]["size"]["x"] == pytest.approx(0.9)
     assert len(cyl["cylinders"]) == 2 and not cyl["cubes"] and not cyl["spheres"]
+
+
+def test_plots_draw_boxes_and_spheres_in_top_and_side_views():
+    """A box's patch is the outline of its corners projected (a rectangle when axis-aligned,
+    its grown outline dotted), filled where the path passes beside it and outlined where the
+    path passes under it; a sphere is a circle."""
+    from twdrone_mav.evidence import plots
+    table = {"type": "box", "center": [2.5, 0.0, 0.625], "size": [1.0, 2.0, 0.05]}
+    path = np.array([[x, 0.0, 0.0] for x in np.linspace(0.0, 5.0, 51)])
+    top = plots._obstacle_patches(table, (0, 1), 0.2, 10.0, path)
+    assert len(top) == 2 and not top[0].get_fill()           # driven under: an outline
+    np.testing.assert_allclose(sorted(map(tuple, top[0].get_xy()[:4])),
+                               [(2.0, -1.0), (2.0, 1.0), (3.0, -1.0), (3.0, 1.0)])
+    side = plots._obstacle_patches(table, (0, 2), 0.2, 10.0, path + [0.0, 0.0, 0.62])
+    assert side[0].get_fill()                                 # the path meets it in that view
+    turned = plots._obstacle_patches({**table, "yaw": math.pi / 4}, (0, 1), 0.0, 10.0)
+    assert len(turned) == 1 and len(turned[0].get_xy()) == 5   # 4 corners, closed
+    ball = plots._obstacle_patches({"type": "sphere", "center": [1, 2, 0.5], "radius": 0.3},
+                                   (0, 2), 0.2, 10.0)
+    assert [round(p.get_radius(), 9) for p in ball] == [0.3, 0.5]
