@@ -2,13 +2,14 @@
 optional finite length), spheres and oriented boxes.
 
 The test is on the CoG, against the obstacle inflated by sqrt(d^2 + l^2) / 2 (paper Sec. VI) plus
-planner.obstacle_margin, so an obstacle is packed as an array row of OBSTACLE_COLUMNS = 16:
-[cx, cy, cz, ax, ay, az, radius, half_length, pad, kind, bx, by, bz, hx, hy, hz] where kind is
-KIND_CYLINDER (a unit axis a, half_length = INFINITE_LENGTH for an infinite cylinder: a finite
+planner.obstacle_margin, so an obstacle is packed as an array row of OBSTACLE_COLUMNS = 19:
+[cx, cy, cz, ax, ay, az, radius, half_length, pad, kind, bx, by, bz, hx, hy, hz, ex, ey, ez]
+where kind is KIND_CYLINDER (a unit axis a, half_length = INFINITE_LENGTH for an infinite cylinder: a finite
 stand-in, so kernels compiled with fast-math flags never meet an inf), KIND_SPHERE (center and
 radius) or KIND_BOX (a the box's unit local z axis, b its unit local x axis, h its half sizes);
-pad is the inflation plus the margin. Columns a kind does not use are 0. A cylinder row's first
-9 columns are what they were before the other kinds.
+pad is the inflation plus the margin; e the half extents of the inflated sphere or box along the
+world axes (the kernel's quick test of which shapes a block's lanes can touch). Columns a kind
+does not use are 0. A cylinder row's first 9 columns are what they were before the other kinds.
 """
 from __future__ import annotations
 
@@ -26,7 +27,9 @@ OB_PAD = 8           # inflation + margin: how far outside the CoG must stay
 OB_KIND = 9          # KIND_CYLINDER, KIND_SPHERE or KIND_BOX
 OB_XAXIS = 10        # bx, by, bz: a box's local x (a unit vector, normal to the local z)
 OB_HALF = 13         # hx, hy, hz: a box's half sizes along its local x, y, z
-OBSTACLE_COLUMNS = 16
+OB_REACH = 16       # ex, ey, ez: a sphere's or box's inflated half extents along x, y, z (+ 1 mm)
+OBSTACLE_COLUMNS = 19
+REACH_SLACK = 1e-3   # m: the kernel skips a shape no lane is within its reach of; never a near one
 INFINITE_LENGTH = 1e30
 KIND_CYLINDER, KIND_SPHERE, KIND_BOX = 0.0, 1.0, 2.0
 
@@ -57,12 +60,16 @@ def pack_obstacles(obstacles, d: float, l: float, margin: float = 0.0) -> np.nda
         if kind == "sphere":
             rows[i, OB_KIND] = KIND_SPHERE
             rows[i, OB_RADIUS] = ob.radius
+            rows[i, OB_REACH:OB_REACH + 3] = ob.radius + pad + REACH_SLACK
         elif kind == "box":
             z, x = box_axes(ob.yaw, ob.pitch, ob.roll)
             rows[i, OB_KIND] = KIND_BOX
             rows[i, OB_AXIS:OB_AXIS + 3] = z
             rows[i, OB_XAXIS:OB_XAXIS + 3] = x
-            rows[i, OB_HALF:OB_HALF + 3] = 0.5 * np.asarray(ob.size, dtype=float)
+            rows[i, OB_HALF:OB_HALF + 3] = half = 0.5 * np.asarray(ob.size, dtype=float)
+            y = np.cross(z, x)
+            rows[i, OB_REACH:OB_REACH + 3] = (np.abs(np.column_stack([x, y, z])) @ half + pad
+                                              + REACH_SLACK)
         elif kind == "cylinder":
             axis = np.asarray(ob.axis, dtype=float)
             rows[i, OB_AXIS:OB_AXIS + 3] = axis / np.linalg.norm(axis)
@@ -71,6 +78,13 @@ def pack_obstacles(obstacles, d: float, l: float, margin: float = 0.0) -> np.nda
         else:
             raise ValueError(f"obstacle {i}: cannot pack a {kind!r} (maps become boxes on load)")
     return rows
+
+
+def cylinders_first(rows: np.ndarray) -> np.ndarray:
+    """The rows with the cylinders first, each kind in its order (the kernel tests the leading
+    cylinders as it did before the other kinds, the rest by kind; a cylinder-only array is
+    returned as it is)."""
+    return rows[np.argsort(rows[:, OB_KIND] != KIND_CYLINDER, kind="stable")]
 
 
 @njit(cache=True, inline="always")

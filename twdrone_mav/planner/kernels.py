@@ -23,8 +23,8 @@ import numpy as np
 from numba import njit, prange
 
 from ..model.dynamics import FAST, predict
-from ..model.obstacles import (KIND_BOX, KIND_SPHERE, OB_AXIS, OB_CENTER, OB_HALF,
-                               OB_HALF_LENGTH, OB_KIND, OB_PAD, OB_RADIUS, OB_XAXIS,
+from ..model.obstacles import (KIND_BOX, KIND_CYLINDER, KIND_SPHERE, OB_AXIS, OB_CENTER, OB_HALF,
+                               OB_HALF_LENGTH, OB_KIND, OB_PAD, OB_RADIUS, OB_REACH, OB_XAXIS,
                                OBSTACLE_COLUMNS, box_inside, box_y_axis, cylinder_inside,
                                in_collision, sphere_inside)
 from .packing import (N_REF, N_WEIGHTS, NOISE_A, NOISE_B, NOISE_STD, PHYS_CONTROL, PHYS_DT,
@@ -234,6 +234,11 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
     w_obs = w[W_OBS]
     one, zero = ft(1.0), ft(0.0)
     X = np.zeros(SCRATCH_ROWS * L, dtype=ft)
+    # the leading cylinders are tested as before the other kinds; the rest (the planner puts
+    # spheres and boxes last: obstacles.cylinders_first) by kind, skipped when out of reach
+    n_cylinders = 0
+    while n_cylinders < obstacles.shape[0] and obstacles[n_cylinders, OB_KIND] == KIND_CYLINDER:
+        n_cylinders += 1
     o = offsets[base]   # the block's window: lane b's normal i of step j at o + b + L (4 j + i)
     for b in range(L):
         for t in range(12):
@@ -253,36 +258,61 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
         # the collision test on the state the input is applied to
         for b in range(L):
             X[ROW_HIT * L + b] = zero
-        for q in range(obstacles.shape[0]):
+        for q in range(n_cylinders):
             cx = ft(obstacles[q, OB_CENTER])
             cy, cz = ft(obstacles[q, OB_CENTER + 1]), ft(obstacles[q, OB_CENTER + 2])
             ax = ft(obstacles[q, OB_AXIS])
             ay, az = ft(obstacles[q, OB_AXIS + 1]), ft(obstacles[q, OB_AXIS + 2])
             rad, half = ft(obstacles[q, OB_RADIUS]), ft(obstacles[q, OB_HALF_LENGTH])
             pad = ft(obstacles[q, OB_PAD])
-            kind = obstacles[q, OB_KIND]
-            # the kind is chosen here, once per obstacle: each lane loop stays branch-free
-            if kind == KIND_BOX:
-                bx = ft(obstacles[q, OB_XAXIS])
-                by, bz = ft(obstacles[q, OB_XAXIS + 1]), ft(obstacles[q, OB_XAXIS + 2])
-                yx, yy, yz = box_y_axis(ax, ay, az, bx, by, bz)
-                hx = ft(obstacles[q, OB_HALF])
-                hy, hz = ft(obstacles[q, OB_HALF + 1]), ft(obstacles[q, OB_HALF + 2])
-                pad2 = pad * pad
-                for b in range(L):
-                    inside = box_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, bx, by, bz,
-                                        yx, yy, yz, ax, ay, az, hx, hy, hz, pad2, ft)
-                    X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
-            elif kind == KIND_SPHERE:
-                outer2 = (rad + pad) * (rad + pad)
-                for b in range(L):
-                    inside = sphere_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, outer2)
-                    X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
-            else:
-                for b in range(L):
-                    inside = cylinder_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, ax, ay, az,
-                                             rad, half, pad, ft)
-                    X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
+            for b in range(L):
+                inside = cylinder_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, ax, ay, az, rad,
+                                         half, pad, ft)
+                X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
+        if n_cylinders < obstacles.shape[0]:
+            # spheres and boxes: the lanes' bounding box, so a shape out of every lane's reach
+            # is skipped (min and max are exact: no order or compile changes them)
+            x_lo, x_hi, y_lo, y_hi, z_lo, z_hi = X[0], X[0], X[L], X[L], X[2 * L], X[2 * L]
+            for b in range(1, L):
+                x_lo, x_hi = min(x_lo, X[b]), max(x_hi, X[b])
+                y_lo, y_hi = min(y_lo, X[L + b]), max(y_hi, X[L + b])
+                z_lo, z_hi = min(z_lo, X[2 * L + b]), max(z_hi, X[2 * L + b])
+            for q in range(n_cylinders, obstacles.shape[0]):
+                cx = ft(obstacles[q, OB_CENTER])
+                cy, cz = ft(obstacles[q, OB_CENTER + 1]), ft(obstacles[q, OB_CENTER + 2])
+                ex = ft(obstacles[q, OB_REACH])
+                ey, ez = ft(obstacles[q, OB_REACH + 1]), ft(obstacles[q, OB_REACH + 2])
+                kind = obstacles[q, OB_KIND]
+                if (kind != KIND_CYLINDER) & (
+                        (x_hi < cx - ex) | (x_lo > cx + ex) | (y_hi < cy - ey) | (y_lo > cy + ey)
+                        | (z_hi < cz - ez) | (z_lo > cz + ez)):
+                    continue
+                pad, rad = ft(obstacles[q, OB_PAD]), ft(obstacles[q, OB_RADIUS])
+                ax = ft(obstacles[q, OB_AXIS])
+                ay, az = ft(obstacles[q, OB_AXIS + 1]), ft(obstacles[q, OB_AXIS + 2])
+                # the kind is chosen here, once per obstacle: each lane loop stays branch-free
+                if kind == KIND_BOX:
+                    bx = ft(obstacles[q, OB_XAXIS])
+                    by, bz = ft(obstacles[q, OB_XAXIS + 1]), ft(obstacles[q, OB_XAXIS + 2])
+                    yx, yy, yz = box_y_axis(ax, ay, az, bx, by, bz)
+                    hx = ft(obstacles[q, OB_HALF])
+                    hy, hz = ft(obstacles[q, OB_HALF + 1]), ft(obstacles[q, OB_HALF + 2])
+                    pad2 = pad * pad
+                    for b in range(L):
+                        inside = box_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, bx, by, bz,
+                                            yx, yy, yz, ax, ay, az, hx, hy, hz, pad2, ft)
+                        X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
+                elif kind == KIND_SPHERE:
+                    outer2 = (rad + pad) * (rad + pad)
+                    for b in range(L):
+                        inside = sphere_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, outer2)
+                        X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
+                else:   # a cylinder after a shape (the planner puts them first: cylinders_first)
+                    half = ft(obstacles[q, OB_HALF_LENGTH])
+                    for b in range(L):
+                        inside = cylinder_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, ax, ay,
+                                                 az, rad, half, pad, ft)
+                        X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
         for b in range(L):
             n0 = ca * X[ROW_N * L + b] + cb * ft(nj[b])
             n1 = ca * X[(ROW_N + 1) * L + b] + cb * ft(nj[L + b])

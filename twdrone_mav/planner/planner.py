@@ -18,7 +18,7 @@ from .prior import FLIGHT_SPACE, GROUND_SPACE, aux_rollout
 from .guide import make_reference
 from ..model.dynamics import (ATT_A00, ATT_A11, FLIGHT, INSTANT_ATTITUDE, select_mode,
                               switch_altitude)
-from ..model.obstacles import pack_obstacles
+from ..model.obstacles import cylinders_first, pack_obstacles
 from .smoothing import SequenceSmoother
 from .temperature import TEMPERATURE_RULES, choose_temperature, softmax_weights  # noqa: F401
 from .kernels import (ANYTIME_CHUNK, ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, N_TERMS,
@@ -63,7 +63,8 @@ class Planner:
         self.seed = p.seed if seed is None else seed
         self.z_switch = v.alpha * switch_altitude(v.d, v.l)
         self.m, self.g = v.m, v.g
-        self.obstacles = pack_obstacles(cfg.scenario.obstacles, v.d, v.l, p.obstacle_margin)
+        self.obstacles = cylinders_first(pack_obstacles(cfg.scenario.obstacles, v.d, v.l,
+                                                        p.obstacle_margin))
         self.reference = make_reference(cfg.scenario.start, cfg.scenario.goal, cfg.scenario, p,
                                         self.obstacles)
         sigma = np.asarray(p.sigma, dtype=float)
