@@ -69,6 +69,18 @@ def test_boxes_and_spheres_in_the_kernel_match_the_oracle(cfg, precision, tol):
     assert hits[1] and hits[3]   # the sphere on the drive, the box in flight
 
 
+def test_a_cylinder_after_the_shapes_is_still_tested(cfg):
+    """The planner puts the cylinders first; given them last, the kernel's fallback tests them
+    by kind too (the paper's lying bar, met by the flight state), as the oracle does."""
+    scenario = dataclasses.replace(cfg.scenario, obstacles=BOXES_AND_SPHERES + cfg.scenario.obstacles[:1])
+    p = Planner(cfg.replace(scenario=scenario, planner=dataclasses.replace(cfg.planner, **SMALL)),
+                seed=3)
+    assert p.obstacles[0, 9] == 0.0                      # sorted: the cylinder first
+    p.obstacles = np.ascontiguousarray(p.obstacles[::-1])   # now last
+    seen = plan_against_the_oracle(p, STATES)
+    assert seen[TERM_NAMES.index("collision")]
+
+
 def test_float32_lanes_agree_with_the_float64_oracle(cfg):
     """planner.precision = "float32": the rollouts in float32 (eps 6e-8) over a 20-step horizon;
     the costs within 1e-5 relative of the float64 oracle (seen: 3e-7), lambda within the
