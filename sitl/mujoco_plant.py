@@ -27,6 +27,7 @@ from numba import njit
 
 from twdrone_mav.model import frames
 from twdrone_mav.model.dynamics import GROUND_TOLERANCE, phi_matrix, rotation, wrap_angle
+from twdrone_mav.model.obstacles import box_axes
 from twdrone_mav.settings_loader import ConfigError
 
 from .plant import Plant
@@ -83,9 +84,19 @@ def model_xml(vehicle, obstacles, dt: float) -> str:
     plate = (0.6 * r, max(0.5 * l - 2 * w, 0.01), FRAME_HALF_HEIGHT)
     geoms = []
     for i, ob in enumerate(obstacles):
+        centre = np.asarray(ob.center, dtype=float) + [0.0, 0.0, r]
+        if ob.type == "sphere":
+            geoms.append(f'<geom name="obstacle{i}" type="sphere" size="{_v(ob.radius)}" '
+                         f'pos="{_v(*centre)}" rgba="0.8 0.3 0.3 1"/>')
+            continue
+        if ob.type == "box":   # its local x and y axes (MuJoCo's xyaxes), half sizes
+            z, x = (np.asarray(a) for a in box_axes(ob.yaw, ob.pitch, ob.roll))
+            y = np.cross(z, x)
+            geoms.append(f'<geom name="obstacle{i}" type="box" size="{_v(*(0.5 * np.asarray(ob.size)))}" '
+                         f'pos="{_v(*centre)}" xyaxes="{_v(*x, *y)}" rgba="0.8 0.3 0.3 1"/>')
+            continue
         axis = np.asarray(ob.axis, dtype=float)
         axis = axis / np.linalg.norm(axis)
-        centre = np.asarray(ob.center, dtype=float) + [0.0, 0.0, r]
         half = 0.5 * ob.length if ob.length > 0 else INFINITE_HALF_LENGTH
         kind = "cylinder" if ob.length > 0 else "capsule"
         p0, p1 = centre - half * axis, centre + half * axis

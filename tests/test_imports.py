@@ -111,7 +111,8 @@ SITL_MAY_USE = ("twdrone_mav.model", "twdrone_mav.link.encoding", "twdrone_mav.l
 # the imports of settings above the base.
 SETTINGS_MAY_USE = ("twdrone_mav.planner.temperature", "twdrone_mav.sitl.settings",
                     "twdrone_mav.model.obstacles",   # a scenario's start and goal outside them
-                    "twdrone_mav.model.fence")       # ... and inside the fence (a valid polygon)
+                    "twdrone_mav.model.fence",       # ... and inside the fence (a valid polygon)
+                    "twdrone_mav.model.maps")        # a map obstacle turned into boxes on load
 
 
 def layer_of(name: str) -> int | None:

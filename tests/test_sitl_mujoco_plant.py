@@ -244,6 +244,29 @@ def test_an_obstacle_is_a_contact(cfg):
     assert p.min_clearance[1] < 0.0      # and the paper's measure agrees: inside the inflation
 
 
+@needs_mujoco
+@pytest.mark.parametrize("shape", ["box", "sphere"])
+def test_a_box_or_a_sphere_is_a_contact_too(cfg, shape):
+    """The same roll into a wall (a box turned 90 deg: its local x along the world y) or a ball:
+    stopped at its surface, one collision with its index."""
+    from twdrone_mav.settings import Obstacle
+    if shape == "box":
+        ob = Obstacle(type="box", center=(0.55, 0.0, 0.3), size=(2.0, 0.1, 0.6), yaw=math.pi / 2)
+        surface = 0.5
+    else:
+        ob = Obstacle(type="sphere", center=(0.6, 0.0, 0.0), radius=0.1)
+        surface = 0.5
+    p = make(cfg, obstacles=(ob,), vx=1.0)
+    front = 0.6 * p.radius
+    entered, touched, x_max = 0, set(), 0.0
+    for _ in range(1500):
+        entered += p.step(0.0, Z3)
+        touched.update(i for i, _ in p.touching())
+        x_max = max(x_max, p.x[0])
+    assert x_max < surface - front + 0.01
+    assert entered >= 1 and p.collisions == entered and touched == {0}
+
+
 @pytest.fixture
 def make_peers():
     from helpers.mavlink_peers import PATIENT, peers
