@@ -286,16 +286,7 @@ class MujocoPlant(Plant):
         self.x = x
         self.on_ground = self._ground
         self.touchdowns += int(self.on_ground and not was_ground)
-        self.steps += 1
-        self.t = self.steps * self.dt
-        if was_ground and self.on_ground:
-            self.ground_time += self.dt
-        else:
-            self.flight_time += self.dt
-        self.max_altitude = max(self.max_altitude, float(self.x[2]))
-        if self.effects is not None:
-            self.effects.record(self)
-        return self._check_obstacles()
+        return self._account(was_ground)
 
     def _start_contact(self):
         return self._ground

@@ -179,6 +179,11 @@ class Plant:
             self.x, self.on_ground, f, tau, self.m, self.g, self.J, self.e, self.dt, self.rest_speed,
             f_ext)
         self.touchdowns += int(touched)
+        return self._account(was_ground)
+
+    def _account(self, was_ground: bool) -> int:
+        """After a step: time, ground and flight time, altitude, the effects' record; the
+        collisions entered (what step() returns)."""
         self.steps += 1
         self.t = self.steps * self.dt
         if was_ground and self.on_ground:
