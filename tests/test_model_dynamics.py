@@ -7,7 +7,7 @@ import pytest
 from twdrone_mav.model.dynamics import (FLIGHT, N_GROUND, O_GROUND, coriolis_matrix, mass_matrix,
                                         phi_matrix, psi_matrix, psi_dot_matrix, rotation,
                                         select_mode, switch_altitude, touchdown_velocity)
-from twdrone_mav.model.obstacles import (clearance, cylinder_inside, in_collision, inflation,
+from twdrone_mav.model.obstacles import (OB_PAD, clearance, cylinder_inside, in_collision, inflation,
                                          pack_obstacles)
 from twdrone_mav.settings import Obstacle
 from twdrone_mav.planner.reference import TrapezoidReference
@@ -127,7 +127,7 @@ def test_the_planners_inside_test_is_clearance_below_zero(radius, length):
     ob = obs[0]
     pts = np.array([1, 2, 0.5]) + rng.uniform(-1.5, 1.5, (20000, 3))
     c = np.array([clearance(*p, ob) for p in pts])
-    inside = np.array([cylinder_inside(*p, *ob) for p in pts])
+    inside = np.array([cylinder_inside(*p, *ob[:OB_PAD + 1]) for p in pts])   # the cylinder columns
     far = np.abs(c) > 1e-9
     assert np.array_equal(inside[far], c[far] < 0.0)
     assert 100 < inside.sum() < len(pts) - 100            # both sides were sampled

@@ -320,6 +320,16 @@ def _unexplained(x, f, dt, m, s0, n, scale, j):
     return cmd, x[s0 + THRUST_WINDOW, 6:9] - x[s0, 6:9]
 
 
+def _finite_windows(rows, b):
+    """(A, b) of the windows whose every number is finite (an autopilot's log may lack the
+    thrust command: NaN), as arrays."""
+    if not len(rows):
+        return np.zeros((0, 1)), np.zeros(0)
+    A, b = np.array(rows, dtype=float), np.array(b, dtype=float)
+    ok = np.all(np.isfinite(A), axis=1) & np.isfinite(b)
+    return A[ok], b[ok]
+
+
 def _lstsq(A, b):
     """Least squares with non-negative coefficients (a negative one is dropped and refitted)."""
     coef = np.linalg.lstsq(A, b, rcond=None)[0]
@@ -352,10 +362,11 @@ def identify_ground(t, x, f, dt, m, g, scale, delay):
         normal = np.maximum(m * g - thrust * np.cos(th) * np.cos(ph), 0.0)
         b.append(m * (v[s0 + THRUST_WINDOW] - v[s0]) - np.sum(drive) * dt)
         rows.append([-np.sum(normal * np.sign(v[n])) * dt, -np.sum(v[n]) * dt])
+    rows, b = _finite_windows(rows, b)
     if len(rows) < MIN_FLIGHT_WINDOWS:
         return (f"ground resistance needs at least {MIN_FLIGHT_WINDOWS} windows of "
                 f"{THRUST_WINDOW * dt:.2f} s driving faster than {MIN_SPEED} m/s (found {len(rows)})")
-    coef, r2 = _lstsq(np.array(rows), np.array(b))
+    coef, r2 = _lstsq(rows, b)
     if r2 < MIN_R2:
         return f"the fit explains too little of the motion on the ground (R^2 {r2:.2f} < {MIN_R2})"
     return float(coef[0]), float(coef[1]), r2, len(rows)
@@ -380,7 +391,10 @@ def identify_air_drag(t, x, f, dt, m, scale, delay, rho):
             b.append(m * dv[k] - np.sum(fk) * dt)
             rows.append([-np.sum(speed * x[n, 6 + k]) * dt, THRUST_WINDOW * dt * (k == 0),
                          THRUST_WINDOW * dt * (k == 1)])
-    A, b = np.array(rows), np.array(b)
+    A, b = _finite_windows(rows, b)
+    if len(A) < MIN_FLIGHT_WINDOWS:   # a log without the thrust command (NaN) has none
+        return (f"air drag needs at least {MIN_FLIGHT_WINDOWS} windows of "
+                f"{THRUST_WINDOW * dt:.2f} s in flight with a thrust command (found {len(A)})")
     coef = np.linalg.lstsq(A, b, rcond=None)[0]
     if coef[0] < 0.0:
         coef = np.array([0.0, *np.linalg.lstsq(A[:, 1:], b, rcond=None)[0]])
