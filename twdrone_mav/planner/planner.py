@@ -16,8 +16,8 @@ import numpy as np
 
 from .prior import FLIGHT_SPACE, GROUND_SPACE, aux_rollout
 from .guide import make_reference
-from ..model.dynamics import (ATT_A00, ATT_A11, FLIGHT, INSTANT_ATTITUDE, select_mode,
-                              switch_altitude)
+from ..model.dynamics import (ATT_A00, ATT_A11, FLIGHT, INSTANT_ATTITUDE, predict_step,
+                              select_mode, switch_altitude)
 from ..model.fence import Fence
 from ..model.obstacles import cylinders_first, pack_obstacles
 from .smoothing import SequenceSmoother
@@ -248,6 +248,14 @@ class Planner:
             x[2] = z
             self.plan(x, 0.0, 0)
         self.u_prev, self.u_last, self.past = saved
+        # the companion's one-step predictions (the disturbance estimate's without an external
+        # term, the latency prediction's with one) compile here, not in a run's first cycles: a
+        # compile there outlasts the vehicle's setpoint timeout on a slow machine
+        v, a = self.cfg.vehicle, self.cfg.attitude
+        att = attitude_transition(a.k_eta, a.k_eta_dot, self.cfg.planner.dt)
+        for dist in (None, self._no_disturbance):
+            predict_step(np.zeros(12), np.zeros(4), att, v.m, v.g, v.e, self.cfg.planner.dt,
+                         v.g * self.cfg.planner.dt, np.empty(12), dist)
 
     def reset_warm_start(self):
         """Forget the plans so far (the companion takes the vehicle back from a pilot): the next
