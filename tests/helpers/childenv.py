@@ -10,7 +10,7 @@ tested in real time, test_sitl_server.py and test_control_loop.py).
 """
 import os
 
-LOCKSTEP_ARGS = ("--set", "sitl.setpoint_timeout=10.0")
+LOCKSTEP_ARGS = ("--set", "sitl.setpoint_timeout=600.0")   # not even a cold numba cache under coverage
 _COVERAGE_VARS = ("COVERAGE_PROCESS_CONFIG", "COVERAGE_PROCESS_START")
 
 

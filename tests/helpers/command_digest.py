@@ -23,7 +23,7 @@ from pathlib import Path
 def paper_mavlink_digest(workdir: Path, seed: int = 0) -> str:
     out = workdir / "paper"
     subprocess.run([sys.executable, "-m", "twdrone_mav.cli", "sim", "--out", str(out),
-                    "--seed", str(seed), "--set", "sitl.setpoint_timeout=10"],
+                    "--seed", str(seed), "--set", "sitl.setpoint_timeout=600"],   # no cold compile reaches it
                    check=True, capture_output=True, timeout=900)
     return log_command_digest(out / "log.mcap")
 
