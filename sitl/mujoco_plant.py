@@ -271,12 +271,7 @@ class MujocoPlant(Plant):
 
     def step(self, f, tau):
         """Advance one plant step; returns True when this step came into contact with an obstacle."""
-        f = min(max(float(f), 0.0), self.thrust_max)
-        tau = np.clip(np.asarray(tau, dtype=float), -self.torque_max, self.torque_max)
-        f_ext = _NO_FORCE
-        if self.effects is not None:
-            f, tau, f_ext = self.effects.forces(self, f, tau)
-        self.thrust = f
+        f, tau, f_ext = self._inputs(f, tau)
         _wrench(self.x[3:6], f, tau, f_ext, self._xfrc)
         was_ground = self.on_ground
         self._mj.mj_step2(self.model, self.data)

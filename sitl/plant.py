@@ -166,14 +166,20 @@ class Plant:
         if effects is not None:
             effects.start(self)
 
-    def step(self, f, tau):
-        """Advance one plant step; returns True when this step entered an obstacle."""
+    def _inputs(self, f, tau):
+        """(thrust, torque, external force) of a step: the commands clamped to the vehicle's
+        limits, then the effects (lag, scales, wind); self.thrust the rotors' (the battery's load)."""
         f = min(max(float(f), 0.0), self.thrust_max)
         tau = np.clip(np.asarray(tau, dtype=float), -self.torque_max, self.torque_max)
         f_ext = _NO_FORCE
         if self.effects is not None:
             f, tau, f_ext = self.effects.forces(self, f, tau)
-        self.thrust = f   # what the rotors delivered over this step (the battery's load)
+        self.thrust = f
+        return f, tau, f_ext
+
+    def step(self, f, tau):
+        """Advance one plant step; returns True when this step entered an obstacle."""
+        f, tau, f_ext = self._inputs(f, tau)
         was_ground = self.on_ground
         self.x, self.on_ground, touched, _ = plant_step(
             self.x, self.on_ground, f, tau, self.m, self.g, self.J, self.e, self.dt, self.rest_speed,
