@@ -10,7 +10,7 @@ tested in real time, test_sitl_server.py and test_control_loop.py).
 """
 import os
 
-LOCKSTEP_ARGS = ("--set", "sitl.setpoint_timeout=600.0")   # not even a cold numba cache under coverage
+LOCKSTEP_ARGS = ("--set", "sitl.lockstep_stall_timeout=600.0")   # not even a cold numba cache under coverage (the companion rewrites COM_OF_LOSS_T to 0.5 s, so only the lockstep floor holds)
 _COVERAGE_VARS = ("COVERAGE_PROCESS_CONFIG", "COVERAGE_PROCESS_START")
 
 

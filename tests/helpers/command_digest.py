@@ -23,7 +23,7 @@ from pathlib import Path
 def paper_mavlink_digest(workdir: Path, seed: int = 0) -> str:
     out = workdir / "paper"
     subprocess.run([sys.executable, "-m", "twdrone_mav.cli", "sim", "--out", str(out),
-                    "--seed", str(seed), "--set", "sitl.setpoint_timeout=600"],   # no cold compile reaches it
+                    "--seed", str(seed), "--set", "sitl.lockstep_stall_timeout=600"],   # no cold compile reaches it (COM_OF_LOSS_T is rewritten by the companion)
                    check=True, capture_output=True, timeout=900)
     return log_command_digest(out / "log.mcap")
 
@@ -36,6 +36,8 @@ def log_command_digest(path) -> str:
         for _, channel, message in make_reader(f).iter_messages(topics=["/twdrone/cycle"]):
             rec = json.loads(message.data)
             cmd = rec["command"]
+            if cmd is None:   # a cycle that sent nothing: the vehicle left the companion's mode
+                raise AssertionError(f"cycle {rec['cycle']} sent no command (event {rec.get('event')})")
             h.update(struct.pack("<4d", cmd["f"], *cmd["eta_d"]))
             for p in (rec.get("plan") or {}).get("positions", []):
                 h.update(struct.pack("<3d", *p))
