@@ -94,6 +94,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
             self.vehicle.min_timeout = cfg.sitl.lockstep_stall_timeout
         self.lockstep = lockstep
         self.clock = clock
+        self._armed_at = None   # (process CPU s, plant t) when the vehicle first armed
         self.system_id = cfg.link.system_id
         self.accept_from = cfg.sitl.accept_system_id
         self.signed = key is not None
@@ -162,6 +163,8 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
 
     def tick(self, now: float) -> None:
         """One pass: catch the plant up to `now` (real time), handle input, failsafe, periodic output."""
+        if self._armed_at is None and self.vehicle.armed:
+            self._armed_at = (time.process_time(), self.vehicle.plant.t)
         if self.realtime:
             self._run_realtime(now)
         else:
@@ -283,6 +286,10 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
                                               for port in self.ports for mav in port.parsers())
         return {
             "t": p.t,
+            # the SITL's CPU since the vehicle first armed (its compile and start-up before), and
+            # the simulated time since: what it takes of a machine it shares with the companion
+            "cpu_s": None if self._armed_at is None else time.process_time() - self._armed_at[0],
+            "cpu_sim_s": None if self._armed_at is None else p.t - self._armed_at[1],
             "plant": self.cfg.sitl.plant,   # which physics engine this truth is from
             "state": [float(c) for c in p.x],
             "on_ground": bool(p.on_ground),

@@ -293,6 +293,18 @@ def test_sim_realtime_keeps_the_cycle_rate(tmp_path, output):
     assert sum(r["planner"]["late"] is not None for r in planned) + first_late == s["overruns"]
     assert all((r["planner"]["late"] is not None) == r["planner"]["overrun"] for r in planned[1:])
     assert planned[0]["planner"]["late"] is None
+    # each planned cycle's timing (where its time went) adds up inside the cycle: from waking
+    # to the command sent, the thread's CPU no more than that wall time
+    for r in planned:
+        t = r["timing"]
+        parts = t["pre"] + t["prep"] + t["score"] + t["after"] + t["send"]
+        # (rounded to the microsecond each; the CPU clock is read a moment after the wall clock)
+        assert parts <= t["busy"] + 0.01 and t["cpu"] <= 1.02 * t["busy"] + 0.1, t
+        assert t["reserve"] >= 1e3 * load_config().planner.anytime_reserve - 1e-9
+    rt = s["realtime"]
+    assert rt["calibration"]["K"] == 500 and 0 < rt["calibration"]["samples_fit"] <= 500
+    assert rt["priority"]["switch_interval_ms"] <= 0.5
+    assert rt["overrun_fraction"] == pytest.approx(s["overruns"] / s["planned_cycles"], abs=1e-5)
     print(f"  safe-action cycles {s['safe_action_cycles']}")
     safe = [r for r in records if r["planner"] is None]
     assert len(planned) == s["planned_cycles"] and len(safe) == s["safe_action_cycles"]
@@ -385,7 +397,7 @@ def test_nan_state_is_the_safe_action_without_planning(cfg, monkeypatch):
 
     link = ScriptedLink(first, nan_state)
     loop = CompanionLoop(cfg, link, lockstep=False, logger=(rec := Recorder()), duration=3.0)
-    loop.planner.warmup = lambda: None
+    loop.planner.warmup = lambda *steps: None
     loop.planner.plan = _no_plan
     t0 = clock.t
     res = loop.run()
@@ -634,7 +646,7 @@ def test_stop_before_arming_never_arms(cfg):
     first = StateSample(1.0, state(yaw=0.7), time.monotonic(), True)
     link = ScriptedLink(first, lambda: first)
     loop = CompanionLoop(cfg, link, lockstep=False, logger=(rec := Recorder()))
-    loop.planner.warmup = lambda: None
+    loop.planner.warmup = lambda *steps: None
     loop.stop()  # Ctrl-C while it was still connecting
     res = loop.run()
     assert res.stopped_by == "stopped" and rec.records == []
@@ -699,7 +711,7 @@ def test_refuses_to_arm_without_telemetry_or_heartbeat(heartbeat):
     cfg = load_config(None, [f'link.connection="{url}"', "link.heartbeat_timeout=1.0"])
     link = Link(cfg.link, cfg.vehicle).open()
     loop = CompanionLoop(cfg, link, lockstep=False)
-    loop.planner.warmup = lambda: None
+    loop.planner.warmup = lambda *steps: None
     try:
         t0 = time.monotonic()
         with pytest.raises(LinkError) as info:

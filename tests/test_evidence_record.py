@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from helpers.inprocess import realtime_loop, small_config
 from twdrone_mav.evidence.record import (CommandRecord, CycleRecord, GoalDecision, PlannerStats,
@@ -148,6 +149,12 @@ def test_the_loop_hands_the_logger_the_records_dict(monkeypatch):
     for d, r in zip(rec.records, typed):
         assert isinstance(r, CycleRecord) and _bytes(r.to_dict()) == _bytes(d)
         assert _bytes(CycleRecord.from_dict(json.loads(_bytes(d))).to_dict()) == _bytes(d)
-        # disturbance.enabled (the default) adds its key last (absent when off)
-        assert list(d) == [*PLANNED, "disturbance"]
+        # disturbance.enabled (the default) adds its key (absent when off), real time the
+        # cycle's timing last (absent in lockstep)
+        assert list(d) == [*PLANNED, "disturbance", "timing"]
         assert set(d["disturbance"]) == {"ground", "air", "residual", "frozen"}
+        t = d["timing"]
+        assert set(t) == {"wake_late", "pre", "prep", "score", "after", "send", "busy", "cpu",
+                          "reserve", "prev_log"}
+        assert all(v >= 0 for v in t.values()), t
+        assert t["prep"] + t["score"] + t["after"] == pytest.approx(d["planner"]["plan_ms"], abs=0.01)

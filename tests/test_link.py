@@ -511,8 +511,21 @@ def test_request_rates(fake, link):
     assert out["ODOMETRY"] == "MAV_RESULT_ACCEPTED" and out["LOCAL_POSITION_NED"] == "MAV_RESULT_UNSUPPORTED"
     cmds = [c for c in fake.of_type("COMMAND_LONG") if c.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
     got = {int(c.param1): c.param2 for c in cmds}
-    assert got[mavlink.MAVLINK_MSG_ID_ATTITUDE] == 20000
+    # ODOMETRY accepted: it carries the whole state; the others back it up at 10 Hz
+    assert got[mavlink.MAVLINK_MSG_ID_ODOMETRY] == 20000
+    assert got[mavlink.MAVLINK_MSG_ID_ATTITUDE] == 100000
     assert got[mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE] == 100000
+
+
+def test_request_rates_without_odometry_asks_the_rest_at_the_full_rate(fake, link):
+    fake.results[mavlink.MAV_CMD_SET_MESSAGE_INTERVAL] = [mavlink.MAV_RESULT_UNSUPPORTED] + \
+        [mavlink.MAV_RESULT_ACCEPTED] * 10
+    out = link.request_rates(50.0)
+    assert out["ODOMETRY"] == "MAV_RESULT_UNSUPPORTED"
+    cmds = [c for c in fake.of_type("COMMAND_LONG") if c.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
+    got = {int(c.param1): c.param2 for c in cmds}
+    for msg in ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION"):
+        assert got[getattr(mavlink, f"MAVLINK_MSG_ID_{msg}")] == 20000, msg
 
 
 # ------------------------------------------------------------------ setpoints

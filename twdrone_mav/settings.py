@@ -90,7 +90,8 @@ class PlannerConfig:
     guide_range: float = 15.0
     guide_ceiling: float = 2.0
     anytime: bool = True
-    anytime_reserve: float = 0.003
+    anytime_reserve: float = 0.002      # s, the least reserve after scoring (control/budget.py)
+    realtime_nice: int = -10            # the control thread's nice value in real time (priority.py)
     max_consecutive_overruns: int = 25   # this many overruns in a row end the run (land, disarm)
 
     def check(self):
@@ -149,6 +150,7 @@ class PlannerConfig:
         all_nonneg("planner.w_du", self.w_du)
         if self.w_energy < 0:
             raise ConfigError(f"planner.w_energy must be >= 0 (got {self.w_energy})")
+        in_range("planner.realtime_nice", self.realtime_nice, -20, 19)
         if not 0.0 <= self.anytime_reserve < self.dt:
             raise ConfigError(f"planner.anytime_reserve must be in [0, planner.dt) s "
                               f"(got {self.anytime_reserve})")

@@ -27,6 +27,11 @@ class FakeClock:
     def time(self):
         return self._epoch + self.t
 
+    @staticmethod
+    def thread_time():
+        """Real: the cycle's CPU time (TimingRecord.cpu) is the thread's own."""
+        return _time.thread_time()
+
     def sleep(self, seconds):
         self.sleeps.append(seconds)
         self.t += max(float(seconds), 0.0)

@@ -67,7 +67,7 @@ import numpy as np
 from ..errors import GuideRefused, LinkError, LinkTimeout
 from ..evidence.record import (BatteryRecord, CycleRecord, EventRecord, FenceRecord, PlannerStats,
                                PlanRecord,
-                               ReferenceChange, ReferenceRecord, ReplayKey, StateRecord, vec)
+                               ReferenceChange, TimingRecord, ReferenceRecord, ReplayKey, StateRecord, vec)
 from ..link.dialect import dialect_for
 from ..model.dynamics import MODE_NAMES
 from ..planner.kernels import SPACE_NAMES
@@ -81,7 +81,9 @@ from . import goals as run_goals
 from .decisions import HISTORY, predict_through
 from .escalation import Escalation
 from .runtime_goals import RunTimeGoals
+from .budget import CALIBRATION_STEPS, CycleBudget, calibration, calibration_text
 from .output import LOCKSTEP_STEP_TIMEOUT_S, Output, sleep_until
+from .priority import realtime_priority
 
 FIRST_STATE_TIMEOUT_S = 60.0  # the SITL compiles its kernels on its first step
 
@@ -102,6 +104,7 @@ class LoopResult:
     yielded: bool = False           # the run ended with the vehicle in someone else's hands
     battery: dict | None = None     # summary `battery` (control/battery.py); None: none reported
     fence: dict | None = None       # summary `fence`: the fence in force (control/fence.py); None: none
+    realtime: dict | None = None    # summary `realtime` (real time only): calibration, priority, reserve
 
 
 class CompanionLoop:
@@ -137,6 +140,11 @@ class CompanionLoop:
         self._t_last = None                           # vehicle stamp of the last state used
         self._t0 = math.nan                           # the vehicle stamp the run's time counts from
         self._last_yaw = 0.0                          # of the last finite state (safe action)
+        self.budget = CycleBudget(cfg.planner)        # real time: the reserve after scoring
+        self._wake = (0.0, 0.0, 0.0)                  # real time: (monotonic, thread cpu, late s)
+        self._prev_log_ms = 0.0                       # the last record's building and hand-off
+        # real time: tell the log's writer (McapLogger.pace) when this thread sleeps
+        self._pace = None if lockstep else getattr(logger, "pace", None)
         self.goals = RunTimeGoals(cfg, link, lockstep)
         self.mode_name = dialect_for(cfg.link.autopilot).mode_name
         self._engaged = None       # the heartbeat count when the vehicle became the companion's
@@ -168,7 +176,28 @@ class CompanionLoop:
         res = LoopResult(guide=self.guide)
         if self.refusal():   # never a straight line into the wall: nothing is sent, nothing armed
             raise GuideRefused(f"the scenario's goal is refused: {self.refusal()}")
-        self.planner.warmup()  # compile before arming: the vehicle's setpoint timeout is wall time
+        if self.lockstep:
+            return self._run(res)
+        # the control thread first, then anything it starts (numba's workers) at the priority
+        with realtime_priority(self.cfg.planner.realtime_nice) as granted:
+            if granted["refused"]:
+                print(f"twdrone: {granted['refused']}", file=sys.stderr, flush=True)
+            res.realtime = {"priority": granted}
+            try:
+                return self._run(res)
+            finally:
+                res.realtime.update(self.budget.summary())
+
+    def _run(self, res: LoopResult) -> LoopResult:
+        # compile before arming (the vehicle's setpoint timeout is wall time); in real time also
+        # time a few steps: how many samples this machine scores in a cycle, said up front
+        if self.lockstep:
+            self.planner.warmup()
+        else:
+            self.planner.warmup(CALIBRATION_STEPS)
+            res.realtime["calibration"] = measured = calibration(self.planner)
+            if measured is not None:
+                print(f"twdrone: {calibration_text(measured, self.dt)}", file=sys.stderr, flush=True)
         self.link.set_reported_goal(self.goals.goal)
         self.link.wait_heartbeat()
         first = self._first_state()
@@ -288,6 +317,7 @@ class CompanionLoop:
                 now = step * self.dt   # the escalation's clock: a lockstep cycle is dt of vehicle time
             else:
                 now = sleep_until(deadline)
+                self._wake = (now, time.thread_time(), now - deadline)
                 res.jitter_ms.append(1e3 * (now - deadline))
                 sample = self.link.latest_state()
             t_wall = time.time()
@@ -328,7 +358,9 @@ class CompanionLoop:
                 else:
                     lost = self._battery_action(sample, reading, record, res, t_wall)
             record.battery = BatteryRecord.of(reading)
+            t_log = time.perf_counter()
             self._log(record)
+            self._prev_log_ms = 1e3 * (time.perf_counter() - t_log)
             if lost:
                 break
             step += 1
@@ -336,6 +368,10 @@ class CompanionLoop:
             if not self.lockstep and time.monotonic() > deadline + self.dt:
                 missed = int((time.monotonic() - deadline) // self.dt)
                 deadline += missed * self.dt  # skip the deadlines already gone; stay on the grid
+            if self._pace is not None:   # the log's writer encodes while this thread sleeps
+                self._pace(deadline - time.monotonic())
+        if self._pace is not None:
+            self._pace(math.inf)   # the cycles are over: the writer need not wait any more
         res.bad_fraction_max = self.escalation.bad_fraction_max
         res.overruns_in_a_row_max = self.escalation.overruns_in_a_row_max
         if self._stop.is_set() and res.stopped_by == "duration":
@@ -469,20 +505,24 @@ class CompanionLoop:
         goals, reference_change = self.goals.take(x, t_plan, self.planner)
         reference_change = reference_change or resumed
         crc = self.planner.warm_start_crc()
-        plan_deadline = None
+        plan_deadline, reserve = None, 0.0
+        t_pre = time.monotonic()
         if not self.lockstep and self.cfg.planner.anytime:
             # anytime planning: stop scoring so the command still goes out before the next cycle
-            left = deadline + self.dt - self.cfg.planner.anytime_reserve - time.monotonic()
-            plan_deadline = time.perf_counter() + left
+            reserve = self.budget.reserve()
+            plan_deadline = time.perf_counter() + (deadline + self.dt - reserve - t_pre)
         plan = self.planner.plan(x, t_plan, step, deadline=plan_deadline, disturbance=dist)
         self._plan_s.append(plan.stats["plan_ms"] * 1e-3)
         # an overrun counts also on the first plan, which has no previous plan to send instead
-        overrun, late = decisions.overrun_shift(self.lockstep, time.monotonic(), deadline, self.dt,
+        t_planned = time.monotonic()
+        overrun, late = decisions.overrun_shift(self.lockstep, t_planned, deadline, self.dt,
                                                 self._prev_seq)
         u = decisions.sent_input(plan.u, self._prev_seq, late)
         self._prev_seq = plan.u_seq
         f, eta_d = float(u[0]), u[1:4].copy()
         tau, self._t_last = self.output.fly(f, eta_d, sample.x, sample.t_vehicle)
+        timing = None if self.lockstep else self._timing(plan.stats, t_pre, t_planned, reserve,
+                                                         overrun)
         self._last_cmd = np.array([f, *eta_d])
         self._history.append(self._last_cmd)
         if self.disturbance is not None:
@@ -503,7 +543,24 @@ class CompanionLoop:
             plan=PlanRecord(positions=plan.trajectory.round(4).tolist()),
             replay=ReplayKey(seed=self.planner.seed, step=step, u_prev_crc=crc),
             goals=goals, reference_change=reference_change, fence=self._take_fence_record(),
-            disturbance=estimate)
+            disturbance=estimate, timing=timing)
+
+    def _timing(self, stats, t_pre, t_planned, reserve, overrun) -> TimingRecord:
+        """A real-time planned cycle's TimingRecord; feeds the budget what the work after scoring
+        took, and warns when overruns persist."""
+        t_sent = time.monotonic()
+        send = t_sent - t_planned
+        self.budget.after_scoring(1e-3 * stats["after_ms"] + send)
+        woke, cpu0, late = self._wake
+        if warning := self.budget.overrun_warning(overrun, t_sent):
+            print(f"twdrone: {warning}", file=sys.stderr, flush=True)
+            self.link.send_statustext("twdrone: planner overruns persist", warning=True)
+        r = lambda v: round(v, 3)   # noqa: E731 - ms to the microsecond
+        return TimingRecord(wake_late=r(1e3 * late), pre=r(1e3 * (t_pre - woke)),
+                            prep=r(stats["prep_ms"]), score=r(stats["score_ms"]),
+                            after=r(stats["after_ms"]), send=r(1e3 * send),
+                            busy=r(1e3 * (t_sent - woke)), cpu=r(1e3 * (time.thread_time() - cpu0)),
+                            reserve=r(1e3 * reserve), prev_log=r(self._prev_log_ms))
 
     def _take_fence_record(self):
         record, self._fence_to_log = self._fence_to_log, None

@@ -166,6 +166,7 @@ def print_summary(summary: dict, out: Path, file=sys.stdout):
          if summary["flight_time_s"] is not None else "-"),
         ("cycles (overruns)", f"{summary['cycles']} ({summary['overruns']})"),
         ("plan ms p50/p99/max", "{p50:.2f} / {p99:.2f} / {max:.2f}".format(**summary["plan_ms"])),
+        *([("real time", _realtime_line(summary))] if summary.get("realtime") else []),
         ("ESS p50 / min", "{p50:.0f} / {min:.0f}".format(**summary["ess"])
          if summary["ess"]["p50"] is not None else "-"),
         ("roughness df / dtheta", "{rms_df_N:.2f} N / {rms_dtheta_rad:.3f} rad per cycle".format(
@@ -182,6 +183,20 @@ def print_summary(summary: dict, out: Path, file=sys.stdout):
         print(f"  {k:<{width}}  {v}", file=file)
 
 
+def _realtime_line(summary: dict) -> str:
+    """Samples scored against K and the calibration's fit, overruns, wake-up lateness, priority."""
+    rt, used = summary["realtime"], summary.get("samples_used") or {}
+    cal, pri = rt.get("calibration") or {}, rt.get("priority") or {}
+    jitter = summary.get("loop_jitter_ms") or {}
+    parts = [f"samples p50 {used.get('p50', 0):.0f} of K {used.get('K', '-')}"
+             + (f" (calibration: {cal['samples_fit']} fit)" if cal else ""),
+             f"overruns {100 * (rt.get('overrun_fraction') or 0):.1f} %"]
+    if jitter:
+        parts.append(f"woke late p99 {jitter['p99']:.2f} ms")
+    parts.append(f"nice {pri.get('nice')}" + (" (refused)" if pri.get("refused") else ""))
+    return ", ".join(parts)
+
+
 class StatusLine:
     """A live status on stderr (sim time, mode, position, planning ms): one line redrawn ~4 Hz on a
     terminal, a line every 2 s otherwise."""
@@ -190,8 +205,10 @@ class StatusLine:
         self.tty = sys.stderr.isatty()
         self.period = period if self.tty else 2.0  # a log file gets a line every 2 s
         self.next = 0.0
+        self.overruns = 0
 
     def __call__(self, record: CycleRecord):
+        self.overruns += record.planner is not None and record.planner.overrun
         now = time.monotonic()
         if now < self.next:
             return
@@ -199,8 +216,11 @@ class StatusLine:
         pos = "(" + ", ".join("-" if v is None else f"{v:+.2f}" for v in record.state.xi) + ")"
         ms = record.planner.plan_ms if record.planner is not None else float("nan")
         t = record.t_sim if record.t_sim is not None else float("nan")
+        # real time: how many samples it scored and how many cycles overran so far
+        scored = (f"  {record.planner.samples_used} samples  overruns {self.overruns}"
+                  if record.timing is not None else "")
         line = (f"t={t:6.2f}s  {record.mode or record.safety:<9} xi={pos}  "
-                f"plan {ms:5.2f} ms  cycle {record.cycle}")
+                f"plan {ms:5.2f} ms  cycle {record.cycle}{scored}")
         if self.tty:
             print("\r" + line, end="", file=sys.stderr, flush=True)
         else:

@@ -33,6 +33,7 @@ class RunTally:
         self.ess, self.samples_used, self.latency_ms = [], [], []
         self.disturbance = None         # the last cycle's estimate (DisturbanceRecord), if any
         self.disturbance_frozen = 0     # planned cycles whose estimate was frozen
+        self.timing = []                # real time: the planned cycles' TimingRecord dicts
         self.last_state = None          # the last valid telemetry state (12,)
         self.t_vehicle_end = math.nan   # and its stamp
 
@@ -73,6 +74,8 @@ class RunTally:
         self.samples_used.append(p.samples_used)
         if rec.latency_s:
             self.latency_ms.append(1e3 * rec.latency_s)
+        if rec.timing is not None:
+            self.timing.append(rec.timing.to_dict())
 
 
 def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
@@ -135,12 +138,27 @@ def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
                                              "p99": float(np.percentile(lat, 99))}
     if result.jitter_ms:
         summary["loop_jitter_ms"] = _p50_p99_max(np.asarray(result.jitter_ms))
+    if result.realtime is not None:   # real time: calibration, priority, reserve, where time went
+        summary["realtime"] = {**result.realtime, **_timing_summary(tally.timing, tally.planned,
+                                                                   tally.overruns)}
+    if truth and truth.get("cpu_s") is not None and truth.get("cpu_sim_s"):
+        summary["sitl_cpu_per_sim_s"] = round(truth["cpu_s"] / truth["cpu_sim_s"], 4)
     if tally.disturbance is not None:   # disturbance.enabled (control/disturbance.py)
         summary["disturbance"] = {"ground": tally.disturbance.ground, "air": tally.disturbance.air,
                                   "frozen_cycles": tally.disturbance_frozen}
     if live_stats is not None:
         summary["live"] = live_stats
     return summary
+
+
+def _timing_summary(timing: list[dict], planned: int, overruns: int) -> dict:
+    """p50 / p99 of each part of a planned cycle's time (TimingRecord), ms."""
+    out = {"overrun_fraction": round(overruns / planned, 5) if planned else None}
+    if timing:
+        out["timing_ms"] = {k: {"p50": round(float(np.percentile(v, 50)), 3),
+                                "p99": round(float(np.percentile(v, 99)), 3)}
+                            for k in timing[0] for v in [[t[k] for t in timing]]}
+    return out
 
 
 def _p50_p99_max(a) -> dict:

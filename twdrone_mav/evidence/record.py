@@ -201,6 +201,26 @@ class DisturbanceRecord(Record):
 
 
 @dataclass(kw_only=True)
+class TimingRecord(Record):
+    """Where a real-time cycle's wall time went, ms (control/loop.py; benchmarks/loop_profile.py):
+    woken late after its deadline; from waking to the plan (telemetry, checks, estimate,
+    latency prediction, goals); the planning step's parts (before scoring, scoring, after);
+    from the plan to the command sent; the control thread's CPU time over the cycle (busy wall
+    minus cpu: waiting for the GIL or a core); the reserve after scoring; the previous cycle's
+    record building and hand-off to the log."""
+    wake_late: float
+    pre: float
+    prep: float
+    score: float
+    after: float
+    send: float
+    busy: float
+    cpu: float
+    reserve: float
+    prev_log: float
+
+
+@dataclass(kw_only=True)
 class CycleRecord(Record):
     """One control cycle (one record per cycle, none skipped). A safe-action cycle (``safety``:
     "stale telemetry", "nan state", "estimator bad") has no t_plan, reference, mode, planner, plan or replay, and
@@ -231,9 +251,11 @@ class CycleRecord(Record):
     fence: FenceRecord | None = spec(in_schema=False, default=None)   # likewise (the first planned)
     # with disturbance.enabled only (no key otherwise)
     disturbance: DisturbanceRecord | None = spec(in_schema=False, default=None)
+    timing: TimingRecord | None = spec(in_schema=False, default=None)   # real-time planned cycles
 
     def _omitted(self):
         omit = () if self.planner is not None else ("measured", "latency_s")
+        omit = omit if self.timing is not None else (*omit, "timing")
         omit = omit if self.fence is not None else (*omit, "fence")
         omit = omit if self.disturbance is not None else (*omit, "disturbance")
         omit = omit if self.event is not None else (*omit, "event")

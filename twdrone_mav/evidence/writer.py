@@ -33,6 +33,8 @@ _LOG = logging.getLogger(__name__)
 
 _STOP = object()
 POLL_INTERVAL = 0.01  # s the writer sleeps when the queue is empty
+PACE_POLL = 0.0005    # s the writer sleeps while the control thread needs the interpreter (pace)
+PACE_MARGIN = 0.0005  # s before the control thread's wake-up the writer stops, beyond an item's cost
 
 
 def versions() -> dict:
@@ -111,6 +113,8 @@ class McapLogger:
         self._names: dict = {}
         self._stats: dict | None = None
         self._t_start = 0.0
+        self._quiet_until = math.inf   # monotonic: the writer may encode until then (pace)
+        self._item_s = 0.0             # what encoding an item has taken lately (s)
 
     @classmethod
     def from_config(cls, path, cfg, metadata: dict | None = None) -> "McapLogger":
@@ -136,6 +140,13 @@ class McapLogger:
         self._thread = threading.Thread(target=self._run, name="twdrone-mcap-writer", daemon=True)
         self._thread.start()
         return self
+
+    def pace(self, quiet_for: float) -> None:
+        """The real-time control thread sleeps for the next quiet_for s (math.inf: no longer
+        paced). The writer encodes while it sleeps and waits while it runs: an encoding is a C
+        call that holds the GIL (json.dumps of a record: 0.2 ms here, 1 ms on a slow machine),
+        and the control thread, woken or back from a nogil kernel, would wait for it."""
+        self._quiet_until = time.monotonic() + quiet_for
 
     def log_cycle(self, record: dict) -> bool:
         """Queue one cycle record; False (counted as dropped) if the queue is full."""
@@ -195,6 +206,7 @@ class McapLogger:
         if self._stats is not None:
             return dict(self._stats)
         self._closed = True
+        self._quiet_until = math.inf   # drain now, paced or not
         if self._thread is not None:
             self._queue.append(_STOP)
             self._thread.join(timeout)
@@ -251,13 +263,20 @@ class McapLogger:
             self._names = _mavlink_names()
             last_flush = time.monotonic()
             while True:
+                if self._queue and time.monotonic() + self._item_s + PACE_MARGIN > self._quiet_until:
+                    time.sleep(PACE_POLL)   # the control thread is about to run (pace)
+                    continue
                 item = self._queue.popleft() if self._queue else None
                 if item is _STOP:
                     break
                 if item is not None:
                     self._queue_max = max(self._queue_max, len(self._queue) + 1)
+                    t0 = time.monotonic()
                     self._handle(item)
-                if time.monotonic() - last_flush >= self._flush_interval:
+                    took = time.monotonic() - t0   # a slow item counts at once, then decays
+                    self._item_s = max(took, 0.9 * self._item_s)
+                if time.monotonic() - last_flush >= self._flush_interval and \
+                        time.monotonic() + self._item_s + PACE_MARGIN <= self._quiet_until:
                     self._writer.flush()
                     last_flush = time.monotonic()
                 time.sleep(0.0 if item is not None else min(POLL_INTERVAL, self._flush_interval / 4))

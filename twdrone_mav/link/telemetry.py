@@ -28,6 +28,10 @@ STATE_MESSAGES = ("ODOMETRY", "LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATER
 # 1 Hz unless asked; an autopilot that refuses leaves the loop to notice within its own period)
 STATUS_MESSAGES = ("EXTENDED_SYS_STATE", "SYS_STATUS", "HEARTBEAT", "BATTERY_STATUS")
 STATUS_RATE_MAX_HZ = 10.0
+# With ODOMETRY accepted, the other state messages only back it up: parsing them at the full rate
+# (three more messages per state, 20-40 us each here, 4x that on a slow companion computer) is
+# work the control thread waits for through the GIL.
+BACKUP_RATE_HZ = STATUS_RATE_MAX_HZ
 
 
 class StateSample(NamedTuple):
@@ -265,15 +269,22 @@ class Telemetry:
                 for name in ("ODOMETRY", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "EXTENDED_SYS_STATE")}
 
     def request_rates(self, hz: float | None = None, **kw) -> dict[str, str]:
-        """MAV_CMD_SET_MESSAGE_INTERVAL for the state messages at hz (default link.telemetry_hz)
-        and EXTENDED_SYS_STATE/SYS_STATUS/HEARTBEAT at min(hz, 10). Returns {message: MAV_RESULT name or
-        "TIMEOUT"}; refusals are reported, not raised (default streams may already suffice)."""
+        """MAV_CMD_SET_MESSAGE_INTERVAL for ODOMETRY at hz (default link.telemetry_hz); the other
+        state messages at hz too where ODOMETRY was not accepted, else at min(hz, BACKUP_RATE_HZ);
+        EXTENDED_SYS_STATE/SYS_STATUS/HEARTBEAT/BATTERY_STATUS at min(hz, 10). Returns {message:
+        MAV_RESULT name or "TIMEOUT"}; refusals are reported, not raised (default streams may
+        already suffice)."""
         hz = self._t.cfg.telemetry_hz if hz is None else float(hz)
         if not hz > 0:
             raise ValueError(f"telemetry rate must be > 0 Hz (got {hz})")
         out = {}
         for name in STATE_MESSAGES + STATUS_MESSAGES:
-            rate = hz if name in STATE_MESSAGES else min(hz, STATUS_RATE_MAX_HZ)
+            if name == "ODOMETRY":
+                rate = hz
+            elif name in STATE_MESSAGES:
+                rate = min(hz, BACKUP_RATE_HZ) if out["ODOMETRY"] == "MAV_RESULT_ACCEPTED" else hz
+            else:
+                rate = min(hz, STATUS_RATE_MAX_HZ)
             msgid = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
             try:
                 result = self._commands.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,

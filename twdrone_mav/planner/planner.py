@@ -28,6 +28,8 @@ from .kernels import (ANYTIME_CHUNK, ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES
 from .packing import (PHYS_E, PHYS_REST_SPEED, pack_disturbance, pack_fence, pack_noise, pack_phys,
                       pack_reference, pack_weights)
 
+BLOCK_COST_GAIN = 0.1   # how fast the measured cost per block follows a faster machine state
+
 
 @dataclass
 class PlanResult:
@@ -98,6 +100,8 @@ class Planner:
         self._terms = np.empty((self.K_pad, N_TERMS))
         self.block_order = interleaved_blocks(self.K_pad, self.k_aux)
         self.min_blocks = max(1, int(math.ceil(ANYTIME_MIN_FRACTION * len(self.block_order))))
+        self.block_s = 0.0   # measured s per scored block (anytime planning's prediction)
+        self.step_timings = []   # warmup(timed_steps): full steps timed on this machine
         self.costs = self._costs[:self.K]
         self.terms = self._terms[:self.K]
         self.weights = np.empty(self.K)
@@ -172,15 +176,12 @@ class Planner:
                 ref, self.w, self.obstacles, self.fence_edges, self.fence_bounds, self.phys, self.att,
                 dist, self._costs, self._terms)
         n_blocks = len(self.block_order) if blocks is None else int(blocks)
+        t_score = time.perf_counter()
         if deadline is None or blocks is not None:
             score_samples(*args, self.block_order[:n_blocks], self.ft)
         else:
-            n_blocks = 0
-            while n_blocks < len(self.block_order) and (
-                    n_blocks < self.min_blocks or time.perf_counter() < deadline):
-                chunk = self.block_order[n_blocks:n_blocks + ANYTIME_CHUNK]
-                score_samples(*args, chunk, self.ft)
-                n_blocks += len(chunk)
+            n_blocks = self._score_until(args, deadline)
+        t_scored = time.perf_counter()
         used = self._used_samples(n_blocks)
         costs = self.costs if used is None else self.costs[used]
         lam = choose_temperature(costs, self.temperature, self.lam, self.ess_target * len(costs)
@@ -216,8 +217,31 @@ class Planner:
             "aux_weight": float(self.weights[:self.k_aux].sum()),
             "cost_terms": {n: float(best_row[i]) for i, n in enumerate(TERM_NAMES)},
             "plan_ms": 1e3 * (time.perf_counter() - t0),
+            # where the step's time went: before scoring, scoring, after it (update, smoothing,
+            # the prediction, these figures): the loop's budget reserves the last
+            "prep_ms": 1e3 * (t_score - t0),
+            "score_ms": 1e3 * (t_scored - t_score),
         }
+        stats["after_ms"] = stats["plan_ms"] - stats["prep_ms"] - stats["score_ms"]
         return PlanResult(u_star[0].copy(), mode, space, u_star, traj, stats)
+
+    def _score_until(self, args, deadline) -> int:
+        """Anytime scoring: ANYTIME_CHUNK blocks at a time in block_order, at least min_blocks,
+        and a chunk only when it is predicted to end before the deadline (from the cost per block
+        measured so far: a chunk started just before the deadline would end after it)."""
+        n_blocks, n_total = 0, len(self.block_order)
+        while n_blocks < n_total:
+            chunk = self.block_order[n_blocks:n_blocks + ANYTIME_CHUNK]
+            t = time.perf_counter()
+            if n_blocks >= self.min_blocks and t + self.block_s * len(chunk) > deadline:
+                break
+            score_samples(*args, chunk, self.ft)
+            per_block = (time.perf_counter() - t) / len(chunk)
+            # a slow chunk (a preemption) counts at once, a fast one slowly: a budget errs late
+            self.block_s = per_block if per_block > self.block_s else \
+                self.block_s + BLOCK_COST_GAIN * (per_block - self.block_s)
+            n_blocks += len(chunk)
+        return n_blocks
 
     def scored_inputs(self) -> np.ndarray:
         """(K, T, 4): every sample's inputs in the last plan(), drawn again (tests, analysis)."""
@@ -239,14 +263,21 @@ class Planner:
     def _memory(self):
         return self.u_prev.copy(), self.u_last.copy(), self.past.copy()
 
-    def warmup(self):
-        """Compile (or load from numba's cache) every kernel with one throwaway step; the warm
-        start is restored, so the first real step is unaffected."""
+    def warmup(self, timed_steps: int = 0):
+        """Compile (or load from numba's cache) every kernel with one throwaway step in each
+        input space, then time `timed_steps` more full steps: self.step_timings, [(s scoring,
+        s the rest)] (control/budget.py's calibration). The warm start is restored, so the first
+        real step is unaffected."""
         saved = self._memory()
-        for z in (0.0, 1.0):  # both input spaces
-            x = np.zeros(12)
-            x[2] = z
-            self.plan(x, 0.0, 0)
+        x = np.zeros(12)
+        timings = []
+        for i in range(2 + timed_steps):
+            x[2] = float(i % 2)   # both input spaces
+            t0 = time.perf_counter()
+            s = self.plan(x, 0.0, i).stats
+            score = 1e-3 * s["score_ms"]
+            timings.append((score, time.perf_counter() - t0 - score))
+        self.step_timings = timings[2:]
         self.u_prev, self.u_last, self.past = saved
         # the companion's one-step predictions (the disturbance estimate's without an external
         # term, the latency prediction's with one) compile here, not in a run's first cycles: a

@@ -1,0 +1,291 @@
+"""Where a real-time cycle's time goes, on this machine and on an emulated slow one (issue 22).
+
+    python benchmarks/loop_profile.py --machine this|slow [--load] [--seeds 0-9]
+                                      [--quota 0.3] [--out benchmarks/results/loop_profile]
+                                      [--set KEY=VALUE ...]
+
+Each seed is one `twdrone sim --realtime` of the paper scenario (defaults), one run at a time.
+--machine slow emulates a companion computer about 4x slower than this one: the whole run (the
+companion, the SITL it starts, and with --load the competing process) in a cgroup whose CPU quota
+is QUOTA of one core in total, over this VM's cores (Linux CFS bandwidth, cgroup v1 `cpu` or v2:
+1 ms of CPU per 1/QUOTA ms, the kernel's least quota being 1 ms). At 0.5 on this 2-core VM the
+run has the total CPU of a 2-core machine 4x slower (2 x 1/4), and a single thread runs 3-5x
+slower (`twdrone bench --threads 1` says by how much, in the same setting: see below). One core
+with `taskset` plus the quota was tried first and rejected: on one throttled run queue a thread
+woke 3 ms late at p50 even alone with a competing process, an artefact no real machine shows.
+--load: one CPU-bound process (`while True: pass`) in the same cgroup, so it takes its share
+of the same emulated machine.
+
+Also measured in the same setting: `twdrone bench --threads 1`'s figure (K = 1500, T = 100, p50),
+so that the emulation is stated as the bench figure it gives; and, from the first run's log,
+the link's parse cost per MAVLink message type (pymavlink, the bytes the run received) and the
+logger's encoding cost per cycle record (the cycle JSON and its Foxglove messages).
+
+Writes OUT/<machine>[_load]/runs.jsonl (one row per seed), costs.json and table.md.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from twdrone_mav.tools.sweep import parse_seeds  # noqa: E402
+
+QUOTA_US = 1000   # the kernel's least CFS quota: the period is QUOTA_US / quota (2 ms at 0.5)
+HOG = [sys.executable, "-c", "while True: pass"]
+BENCH = ("from twdrone_mav.tools.bench import time_grid; "
+         "import json; print(json.dumps(time_grid([(1500, 100)], 30, threads=1)[0]))")
+TIMING_KEYS = ("wake_late", "pre", "prep", "score", "after", "send", "busy", "cpu", "reserve",
+               "prev_log")
+
+
+# ---------------------------------------------------------------------------- the emulation
+class SlowMachine:
+    """A cgroup with a CPU quota; `prefix` runs a command inside it."""
+
+    def __init__(self, quota: float):
+        self.quota = quota
+        self.path = None
+        for root, files in (("/sys/fs/cgroup/cpu", ("cpu.cfs_period_us", "cpu.cfs_quota_us")),
+                            ("/sys/fs/cgroup", ("cpu.max",))):
+            path = Path(root) / f"twdrone_slow_{os.getpid()}"
+            try:
+                path.mkdir(exist_ok=True)
+                period = int(round(QUOTA_US / quota))
+                if files[0] == "cpu.max":
+                    (path / "cpu.max").write_text(f"{QUOTA_US} {period}")
+                else:
+                    (path / files[0]).write_text(str(period))
+                    (path / files[1]).write_text(str(QUOTA_US))
+                self.path = path
+                break
+            except OSError:
+                with contextlib.suppress(OSError):
+                    path.rmdir()
+        if self.path is None:
+            raise SystemExit("no cgroup with a CPU quota can be made here (needs a writable cgroup "
+                             "cpu controller, e.g. root in a VM): the slow machine cannot be emulated")
+
+    def prefix(self) -> list[str]:
+        # the shell joins the cgroup, then becomes the command: its children inherit it
+        return ["sh", "-c", f'echo $$ > {self.path}/cgroup.procs && exec "$@"', "sh"]
+
+    def close(self):
+        with contextlib.suppress(OSError):
+            self.path.rmdir()
+
+
+class ThisMachine:
+    def prefix(self) -> list[str]:
+        return []
+
+    def close(self):
+        pass
+
+
+# ---------------------------------------------------------------------------- one setting
+def bench_figure(machine) -> dict:
+    out = subprocess.run([*machine.prefix(), sys.executable, "-c", BENCH], capture_output=True,
+                         text=True, check=True, cwd=REPO)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def run_seed(machine, seed: int, out: Path, overrides) -> dict:
+    run_dir = out / "runs" / f"seed{seed}"
+    sets = [a for kv in overrides for a in ("--set", kv)]
+    cmd = [*machine.prefix(), sys.executable, "-m", "twdrone_mav.cli", "sim", "--realtime",
+           "--seed", str(seed), "--out", str(run_dir), "--quiet", "--no-plots", *sets]
+    t0 = time.time()
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    rt = summary.get("realtime", {})
+    timing = rt.get("timing_ms", {})
+    return {
+        "seed": seed, "exit": proc.returncode, "wall_s": round(time.time() - t0, 1),
+        "reached_goal": summary["reached_goal"], "collided": summary["collided"],
+        "final_distance_m": summary["final_distance_m"],
+        "cycles": summary["cycles"], "overruns": summary["overruns"],
+        "safe_action_cycles": summary["safe_action_cycles"],
+        "samples_used_p50": summary.get("samples_used", {}).get("p50"),
+        "ess_p50": summary.get("ess", {}).get("p50"),
+        "roughness": summary.get("roughness"), "energy_vs_hover": summary.get("energy_vs_hover"),
+        "loop_jitter_ms": summary.get("loop_jitter_ms"),
+        "plan_ms_p50": summary["plan_ms"]["p50"],
+        "timing_ms": timing, "calibration": rt.get("calibration"), "priority": rt.get("priority"),
+        "sitl_cpu_per_sim_s": summary.get("sitl_cpu_per_sim_s"),
+        "log": str(run_dir / "log.mcap"), "stderr_tail": proc.stderr[-400:],
+    }
+
+
+def parse_costs(log: Path, repeats: int = 20) -> dict:
+    """µs per message of pymavlink parsing the bytes the run received, per message type."""
+    from pymavlink.dialects.v20 import common as mavlink
+    from twdrone_mav.evidence.reader import read_log
+    _, messages = read_log(log)
+    raws = [m["raw"] for topic, _, m in messages if topic == "/mavlink/rx"]
+    per_type: dict[str, list[float]] = {}
+    for _ in range(repeats):
+        mav = mavlink.MAVLink(None)
+        mav.robust_parsing = True
+        for raw in raws:
+            t0 = time.perf_counter()
+            msgs = mav.parse_buffer(raw) or ()
+            dt = time.perf_counter() - t0
+            for m in msgs:
+                per_type.setdefault(m.get_type(), []).append(dt / len(msgs))
+    n_s = max(1e-9, _log_seconds(log))
+    return {t: {"us_p50": round(1e6 * float(np.median(v)), 2),
+                "per_s": round(len(v) / repeats / n_s, 1)} for t, v in sorted(per_type.items())}
+
+
+def encode_costs(log: Path) -> dict:
+    """µs per cycle record of what the log's writer does with it (the cycle JSON and its
+    Foxglove messages), and of the control thread's to_dict (rebuilt from the record)."""
+    from twdrone_mav.evidence import foxglove as fg
+    from twdrone_mav.evidence.encoding import encode_json
+    from twdrone_mav.evidence.reader import read_cycles
+    from twdrone_mav.evidence.record import CycleRecord
+    recs = read_cycles(log)
+    cycle, foxglove, to_dict = [], [], []
+    for rec in recs:
+        t0 = time.perf_counter()
+        encode_json(rec)
+        t1 = time.perf_counter()
+        for _, msg in fg.from_cycle(rec, 0):
+            encode_json(msg)
+        t2 = time.perf_counter()
+        record = CycleRecord.from_dict(rec)
+        t3 = time.perf_counter()
+        record.to_dict()
+        to_dict.append(time.perf_counter() - t3)
+        cycle.append(t1 - t0)
+        foxglove.append(t2 - t1)
+    med = lambda v: round(1e6 * float(np.median(v)), 1)   # noqa: E731
+    return {"cycle_json_us": med(cycle), "foxglove_us": med(foxglove), "to_dict_us": med(to_dict),
+            "records": len(recs)}
+
+
+def _log_seconds(log: Path) -> float:
+    from twdrone_mav.evidence.reader import read_cycles
+    recs = read_cycles(log)
+    return recs[-1]["t_wall"] - recs[0]["t_wall"] if len(recs) > 1 else 0.0
+
+
+# ---------------------------------------------------------------------------- the table
+def aggregate(rows, bench) -> dict:
+    cycles = sum(r["cycles"] for r in rows)
+    over = sum(r["overruns"] for r in rows)
+    timed = [r for r in rows if r["timing_ms"]]   # a run of code before issue 22 logs none
+
+    def med(key):
+        return float(np.median([r["timing_ms"][key]["p50"] for r in timed])) if timed else np.nan
+    wait = float(np.median([r["timing_ms"]["busy"]["p50"] - r["timing_ms"]["cpu"]["p50"]
+                            for r in timed])) if timed else np.nan
+    return {
+        "bench_ms_p50": bench["p50_ms"], "runs": len(rows),
+        "reached": sum(bool(r["reached_goal"]) and not r["collided"] for r in rows),
+        "cycles": cycles, "overruns": over, "overrun_pct": round(100 * over / max(cycles, 1), 2),
+        "worst_run_overruns": max(r["overruns"] for r in rows),
+        "wake_late_ms_p50": round(float(np.median([r["loop_jitter_ms"]["p50"] for r in rows])), 3),
+        "wake_late_ms_p99": round(float(np.median([r["loop_jitter_ms"]["p99"] for r in rows])), 3),
+        "wake_late_ms_p99_worst": round(max(r["loop_jitter_ms"]["p99"] for r in rows), 3),
+        **{f"{k}_ms_p50": round(med(k), 3) for k in TIMING_KEYS},
+        "wait_ms_p50": round(wait, 3),
+        "samples_used_p50": float(np.median([r["samples_used_p50"] for r in rows])),
+        "ess_p50": float(np.median([r["ess_p50"] for r in rows])),
+        "rms_dtheta": float(np.median([r["roughness"]["rms_dtheta_rad"] for r in rows])),
+        "rms_df": float(np.median([r["roughness"]["rms_df_N"] for r in rows])),
+        "sitl_cpu_per_sim_s": float(np.median([r["sitl_cpu_per_sim_s"] for r in rows
+                                               if r["sitl_cpu_per_sim_s"] is not None] or [np.nan])),
+        "samples_fit": rows[0]["calibration"]["samples_fit"] if rows[0]["calibration"] else None,
+        "nice": rows[0]["priority"]["nice"] if rows[0]["priority"] else None,
+        "plan_ms_p50": float(np.median([r["plan_ms_p50"] for r in rows])),
+    }
+
+
+def table(agg: dict, label: str) -> str:
+    a = agg
+    return "\n".join([
+        f"| {label} | value |", "|---|---|",
+        f"| `twdrone bench --threads 1` K 1500 T 100, p50 (same setting) | {a['bench_ms_p50']:.2f} ms |",
+        f"| runs reaching the goal (no collision) | {a['reached']}/{a['runs']} |",
+        f"| overruns | {a['overruns']}/{a['cycles']} ({a['overrun_pct']:.2f} %), worst run {a['worst_run_overruns']} |",
+        f"| wake-up lateness p50 / p99 (median run), worst run's p99 | {a['wake_late_ms_p50']:.3f} / "
+        f"{a['wake_late_ms_p99']:.3f}, {a['wake_late_ms_p99_worst']:.3f} ms |",
+        f"| waking to the plan (telemetry, checks, estimate, latency prediction) | {a['pre_ms_p50']:.3f} ms |",
+        f"| planner: before scoring / scoring / after (update, smoothing, prediction) | "
+        f"{a['prep_ms_p50']:.3f} / {a['score_ms_p50']:.3f} / {a['after_ms_p50']:.3f} ms |",
+        f"| plan to command sent | {a['send_ms_p50']:.3f} ms |",
+        f"| cycle busy / control thread CPU / waiting (GIL, core) | {a['busy_ms_p50']:.3f} / "
+        f"{a['cpu_ms_p50']:.3f} / {a['wait_ms_p50']:.3f} ms |",
+        f"| record building and hand-off to the log | {a['prev_log_ms_p50']:.3f} ms |",
+        f"| reserve after scoring (measured) | {a['reserve_ms_p50']:.3f} ms |",
+        f"| planning step p50 | {a['plan_ms_p50']:.3f} ms |",
+        f"| samples scored p50 (calibration: fit {a['samples_fit']}) | {a['samples_used_p50']:.0f} |",
+        f"| ESS p50 / RMS d theta / RMS d f | {a['ess_p50']:.0f} / {a['rms_dtheta']:.4f} rad / {a['rms_df']:.3f} N |",
+        f"| SITL CPU per simulated second | {a['sitl_cpu_per_sim_s']:.3f} s |",
+        f"| control thread nice | {a['nice']} |",
+    ])
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--machine", choices=("this", "slow"), default="this")
+    p.add_argument("--load", action="store_true", help="one competing CPU-bound process")
+    p.add_argument("--seeds", default="0-9")
+    p.add_argument("--quota", type=float, default=0.5, help="slow: the share of one core")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--label", default=None, help="the folder's name (default: machine[_load])")
+    p.add_argument("--out", default=str(REPO / "benchmarks/results/loop_profile"))
+    args = p.parse_args()
+    label = args.label or (args.machine + ("_load" if args.load else ""))
+    out = Path(args.out) / label
+    out.mkdir(parents=True, exist_ok=True)
+    machine = SlowMachine(args.quota) if args.machine == "slow" else ThisMachine()
+    hog = None
+    try:
+        if args.load:
+            hog = subprocess.Popen([*machine.prefix(), *HOG])
+        bench = bench_figure(machine)
+        print(f"{label}: bench --threads 1 K 1500 T 100 p50 {bench['p50_ms']:.2f} ms", flush=True)
+        rows = []
+        with (out / "runs.jsonl").open("w") as f:
+            for seed in parse_seeds(args.seeds):
+                row = run_seed(machine, seed, out, args.set)
+                rows.append(row)
+                f.write(json.dumps(row) + "\n")
+                f.flush()
+                print(f"  seed {seed}: overruns {row['overruns']}/{row['cycles']}, reached "
+                      f"{row['reached_goal']}, samples p50 {row['samples_used_p50']}, wake p99 "
+                      f"{row['loop_jitter_ms']['p99']:.2f} ms", flush=True)
+    finally:
+        if hog is not None:
+            hog.kill()
+            hog.wait()
+        machine.close()
+    log = Path(rows[0]["log"])
+    costs = {"parse_us_per_message": parse_costs(log), "encode_per_record": encode_costs(log),
+             "measured_on": "this machine, quiet (the costs are per message: scale by the bench ratio)"}
+    (out / "costs.json").write_text(json.dumps(costs, indent=1) + "\n")
+    agg = aggregate(rows, bench)
+    agg.update({"machine": args.machine, "load": args.load, "quota": args.quota if args.machine == "slow" else None,
+                "seeds": args.seeds, "overrides": args.set, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())})
+    (out / "aggregate.json").write_text(json.dumps(agg, indent=1) + "\n")
+    text = table(agg, label) + "\n"
+    (out / "table.md").write_text(text)
+    print(text)
+    print(json.dumps(costs, indent=1))
+
+
+if __name__ == "__main__":
+    main()

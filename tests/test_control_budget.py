@@ -1,0 +1,127 @@
+"""The real-time budget (control/budget.py), the priority (control/priority.py) and anytime
+planning's predicted chunk (planner.Planner._score_until): what issue 22 relies on."""
+from __future__ import annotations
+
+import os
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from helpers.inprocess import small_config
+from twdrone_mav.control import budget as budget_module
+from twdrone_mav.control.budget import (OVERRUN_WINDOW, RESERVE_MARGIN, CycleBudget, calibration,
+                                        calibration_text)
+from twdrone_mav.control.priority import SWITCH_INTERVAL_S, realtime_priority
+from twdrone_mav.planner.kernels import LANES
+from twdrone_mav.planner.planner import Planner
+
+
+def test_the_reserve_follows_the_work_after_scoring_within_its_floor_and_half_a_cycle():
+    cfg = small_config("planner.anytime_reserve=0.002")
+    b = CycleBudget(cfg.planner)
+    assert b.reserve() == 0.002                       # nothing measured yet: the floor
+    for s in [0.001] * 10:
+        b.after_scoring(s)
+    assert b.reserve() == 0.002                       # 1.3 ms measured: still the floor
+    b.after_scoring(0.004)
+    b.after_scoring(0.005)                            # a slow machine: the second longest counts
+    assert b.reserve() == pytest.approx(RESERVE_MARGIN * 0.004)
+    b.after_scoring(0.5)
+    b.after_scoring(0.5)
+    assert b.reserve() == pytest.approx(0.5 * cfg.planner.dt)   # never more than half a cycle
+    for s in [0.001] * budget_module.RESERVE_WINDOW:  # a second of fast cycles forgets them
+        b.after_scoring(s)
+    assert b.reserve() == 0.002
+    assert b.summary()["reserve_ms_max"] == pytest.approx(1e3 * 0.5 * cfg.planner.dt)
+
+
+def test_persistent_overruns_warn_once_per_interval_and_scattered_ones_do_not():
+    b = CycleBudget(small_config().planner)
+    scattered = [i % 25 == 0 for i in range(200)]     # 2 in 50: 4 %
+    assert all(b.overrun_warning(o, 0.02 * i) is None for i, o in enumerate(scattered))
+    b = CycleBudget(small_config().planner)
+    warned = [b.overrun_warning(i % 5 == 0, 0.02 * i) for i in range(1000)]   # 20 %, for 20 s
+    times = [0.02 * i for i, w in enumerate(warned) if w is not None]
+    assert len(times) == 2 and times[0] == pytest.approx(0.02 * (OVERRUN_WINDOW - 1))
+    assert times[1] - times[0] >= budget_module.OVERRUN_WARN_EVERY_S
+    assert "cannot plan at 50 Hz" in next(w for w in warned if w)
+
+
+class TimedPlanner:
+    """What calibration() reads of a Planner: its timed warm-up steps and block layout."""
+
+    def __init__(self, K, score_s, rest_s, dt=0.02):
+        self.K, self.dt = K, dt
+        self.block_order = np.arange(-(-K // LANES))
+        self.step_timings = [(score_s, rest_s)] * 8
+        self.block_s = 0.0
+
+
+def test_calibration_counts_the_samples_that_fit_three_quarters_of_a_cycle():
+    fast = calibration(TimedPlanner(1504, score_s=0.003, rest_s=0.001))
+    assert fast["fits"] and fast["samples_fit"] == 1504
+    assert fast["us_per_sample"] == pytest.approx(1e6 * 0.003 / 1504, rel=1e-3)
+    # 4x slower: 12 ms of scoring for 1504 samples, 4 ms fixed; 15 ms - 4 ms = 11 ms for scoring
+    slow_planner = TimedPlanner(1504, score_s=0.012, rest_s=0.004)
+    slow = calibration(slow_planner)
+    per_block = 0.012 / 94
+    assert not slow["fits"]
+    assert slow["samples_fit"] == int((0.75 * 0.02 - 0.004) / per_block) * LANES < 1504
+    assert slow_planner.block_s == pytest.approx(per_block)   # the anytime prediction's start
+    text = calibration_text(slow, 0.02)
+    assert "cannot be scored at 50 Hz" in text and str(slow["samples_fit"]) in text
+    assert calibration(_untimed()) is None   # nothing timed (a warm-up stubbed out): nothing said
+
+
+def _untimed():
+    p = TimedPlanner(16, 0.0, 0.0)
+    p.step_timings = []
+    return p
+
+
+def test_warmup_times_full_steps_and_restores_the_warm_start():
+    p = Planner(small_config())
+    crc = p.warm_start_crc()
+    p.warmup(3)
+    assert len(p.step_timings) == 3 and all(s > 0 and r > 0 for s, r in p.step_timings)
+    assert p.warm_start_crc() == crc
+    c = calibration(p)
+    assert c["K"] == p.K and 0 < c["samples_fit"] <= p.K
+
+
+def test_anytime_scoring_starts_no_chunk_predicted_to_end_after_the_deadline():
+    cfg = small_config("planner.K=1024", "planner.k_aux=200")
+    x = np.zeros(12)
+    p = Planner(cfg)
+    p.warmup()
+    p.block_s = 10.0        # a chunk is predicted to take 80 s: after the minimum, none starts
+    r = p.plan(x, 0.0, 1, deadline=time.perf_counter() + 5.0)
+    assert r.stats["blocks_used"] == p.min_blocks
+    p.block_s = 0.0          # nothing predicted: all blocks, the deadline being far
+    r = p.plan(x, 0.0, 2, deadline=time.perf_counter() + 5.0)
+    assert r.stats["blocks_used"] == len(p.block_order)
+    assert p.block_s > 0     # measured while scoring: the next cycle's prediction
+
+
+def test_realtime_priority_raises_and_restores_the_thread_and_the_switch_interval():
+    before_switch = sys.getswitchinterval()
+    tid = threading.get_native_id()
+    before_nice = os.getpriority(os.PRIO_PROCESS, tid)
+    with realtime_priority(before_nice + 1) as granted:   # a lower priority: always allowed
+        assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)
+        assert granted["nice"] == before_nice + 1 == os.getpriority(os.PRIO_PROCESS, tid)
+        assert granted["refused"] is None
+    assert sys.getswitchinterval() == before_switch
+    assert os.getpriority(os.PRIO_PROCESS, tid) == before_nice
+
+
+def test_a_refused_priority_is_said_and_the_run_goes_on(monkeypatch):
+    def refuse(*a):
+        raise PermissionError(1, "Operation not permitted")
+    monkeypatch.setattr(os, "setpriority", refuse)
+    with realtime_priority(-10) as granted:
+        assert "refused" in granted["refused"] and "CAP_SYS_NICE" in granted["refused"]
+        assert granted["nice"] == os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
