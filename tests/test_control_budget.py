@@ -71,8 +71,10 @@ def test_calibration_counts_the_samples_that_fit_three_quarters_of_a_cycle():
     assert not slow["fits"]
     assert slow["samples_fit"] == int((0.75 * 0.02 - 0.004) / per_block) * LANES < 1504
     assert slow_planner.block_s == pytest.approx(per_block)   # the anytime prediction's start
-    text = calibration_text(slow, 0.02)
+    text = calibration_text(slow, 0.02, auto_k=False)
     assert "cannot be scored at 50 Hz" in text and str(slow["samples_fit"]) in text
+    assert "auto_k scores at most" in calibration_text(slow, 0.02, auto_k=True)
+    assert slow["fit_blocks"] * LANES == slow["samples_fit"]
     assert calibration(_untimed()) is None   # nothing timed (a warm-up stubbed out): nothing said
 
 
@@ -104,6 +106,9 @@ def test_anytime_scoring_starts_no_chunk_predicted_to_end_after_the_deadline():
     r = p.plan(x, 0.0, 2, deadline=time.perf_counter() + 5.0)
     assert r.stats["blocks_used"] == len(p.block_order)
     assert p.block_s > 0     # measured while scoring: the next cycle's prediction
+    p.max_blocks = p.min_blocks + 10    # planner.auto_k's ceiling: never more, whatever the time
+    r = p.plan(x, 0.0, 3, deadline=time.perf_counter() + 5.0)
+    assert r.stats["blocks_used"] == p.min_blocks + 10
 
 
 def test_realtime_priority_raises_and_restores_the_thread_and_the_switch_interval():

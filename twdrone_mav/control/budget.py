@@ -8,7 +8,10 @@
   planner.anytime_reserve, never more than half a cycle.
 - The calibration: before the run, the full planning steps the warm-up timed say how many samples this
   machine scores in one cycle; the loop says so (status line, summary) and warns when the
-  configured K cannot be scored at the planner's rate.
+  configured K cannot be scored at the planner's rate. With planner.auto_k (the default) K is a
+  ceiling: each cycle scores at most that many samples (anytime planning may stop sooner), so a
+  slow machine plans with what fits and leaves the rest of the cycle to the link, the log and
+  whatever else runs there.
 - Persistent overruns: more than OVERRUN_WARN_FRACTION of the last OVERRUN_WINDOW cycles, a
   warning (stderr, STATUSTEXT) at most every OVERRUN_WARN_EVERY_S.
 """
@@ -80,16 +83,21 @@ def calibration(planner) -> dict | None:
     budget = PLANNING_SHARE * planner.dt - fixed_s
     fit_blocks = max(0, int(budget / per_block)) if per_block > 0 else n_blocks
     return {"K": planner.K, "step_ms_p50": round(1e3 * (score + fixed_s), 3),
+            "fit_blocks": int(min(fit_blocks, n_blocks)),
             "us_per_sample": round(1e6 * per_block / LANES, 3), "fixed_ms": round(1e3 * fixed_s, 3),
             "samples_fit": int(min(planner.K, fit_blocks * LANES)),
             "fits": bool(fit_blocks * LANES >= planner.K)}
 
 
-def calibration_text(c: dict, dt: float) -> str:
+def calibration_text(c: dict, dt: float, auto_k: bool) -> str:
     rate = f"{1 / dt:.0f} Hz"
     if c["fits"]:
         return (f"calibration: a full step (K = {c['K']}) takes {c['step_ms_p50']:.1f} ms here: "
                 f"fits {rate}")
+    if auto_k:
+        return (f"calibration: K = {c['K']} does not fit {rate} here (a full step "
+                f"{c['step_ms_p50']:.1f} ms): planner.auto_k scores at most {c['samples_fit']} "
+                f"samples a cycle")
     return (f"calibration: planner.K = {c['K']} cannot be scored at {rate} here (a full step "
             f"{c['step_ms_p50']:.1f} ms); anytime planning will score about {c['samples_fit']} "
-            f"samples a cycle: lower planner.K or the horizon for the full K")
+            f"samples a cycle: lower planner.K or the horizon, or set planner.auto_k")

@@ -70,7 +70,7 @@ from ..evidence.record import (BatteryRecord, CycleRecord, EventRecord, FenceRec
                                ReferenceChange, TimingRecord, ReferenceRecord, ReplayKey, StateRecord, vec)
 from ..link.dialect import dialect_for
 from ..model.dynamics import MODE_NAMES
-from ..planner.kernels import SPACE_NAMES
+from ..planner.kernels import LANES, SPACE_NAMES
 from ..planner.planner import Planner
 from ..planner.reference import goal_reached
 from . import decisions, fence as run_fence
@@ -197,7 +197,12 @@ class CompanionLoop:
             self.planner.warmup(CALIBRATION_STEPS)
             res.realtime["calibration"] = measured = calibration(self.planner)
             if measured is not None:
-                print(f"twdrone: {calibration_text(measured, self.dt)}", file=sys.stderr, flush=True)
+                auto_k = self.cfg.planner.auto_k
+                print(f"twdrone: {calibration_text(measured, self.dt, auto_k)}", file=sys.stderr,
+                      flush=True)
+                if auto_k:   # K is a ceiling: at most what fits a cycle here
+                    self.planner.max_blocks = measured["fit_blocks"]
+                    measured["auto_k_samples"] = min(self.planner.K, measured["fit_blocks"] * LANES)
         self.link.set_reported_goal(self.goals.goal)
         self.link.wait_heartbeat()
         first = self._first_state()

@@ -101,6 +101,7 @@ class Planner:
         self.block_order = interleaved_blocks(self.K_pad, self.k_aux)
         self.min_blocks = max(1, int(math.ceil(ANYTIME_MIN_FRACTION * len(self.block_order))))
         self.block_s = 0.0   # measured s per scored block (anytime planning's prediction)
+        self.max_blocks = len(self.block_order)   # anytime planning's ceiling (planner.auto_k)
         self.step_timings = []   # warmup(timed_steps): full steps timed on this machine
         self.costs = self._costs[:self.K]
         self.terms = self._terms[:self.K]
@@ -227,11 +228,12 @@ class Planner:
 
     def _score_until(self, args, deadline) -> int:
         """Anytime scoring: ANYTIME_CHUNK blocks at a time in block_order, at least min_blocks,
-        and a chunk only when it is predicted to end before the deadline (from the cost per block
-        measured so far: a chunk started just before the deadline would end after it)."""
-        n_blocks, n_total = 0, len(self.block_order)
+        at most max_blocks, and a chunk only when it is predicted to end before the deadline
+        (from the cost per block measured so far: a chunk started just before the deadline would
+        end after it)."""
+        n_blocks, n_total = 0, max(self.min_blocks, min(self.max_blocks, len(self.block_order)))
         while n_blocks < n_total:
-            chunk = self.block_order[n_blocks:n_blocks + ANYTIME_CHUNK]
+            chunk = self.block_order[n_blocks:min(n_blocks + ANYTIME_CHUNK, n_total)]
             t = time.perf_counter()
             if n_blocks >= self.min_blocks and t + self.block_s * len(chunk) > deadline:
                 break
