@@ -207,6 +207,46 @@ def live_jitter():
         f"{alone['jitter_ms']['p99']:.0f} ms without a view and {client['jitter_ms']['p99']:.0f} ms with a client.")
 
 
+LOOP_PROFILE = (("this", "this VM"), ("this_load", "this VM + 1 competing process"),
+                ("slow", "emulated slow VM"), ("slow_load", "emulated slow VM + 1 competing process"),
+                ("this_load_before_issue22", "this VM + 1 competing, before issue 22"),
+                ("slow_before_issue22", "emulated slow VM, before issue 22"))
+LOOP_ROWS = (
+    ("`twdrone bench --threads 1` K 1500 T 100 p50 (same setting)", lambda a: f"{a['bench_ms_p50']:.2f} ms"),
+    ("runs reaching the goal, no collision", lambda a: f"{a['reached']}/{a['runs']}"),
+    ("overruns (all cycles)", lambda a: f"{a['overruns']}/{a['cycles']} ({a['overrun_pct']:.2f} %)"),
+    ("overruns, worst run", lambda a: f"{a['worst_run_overruns']}"),
+    ("woken late p50 / p99 (median run)", lambda a: f"{a['wake_late_ms_p50']:.2f} / {a['wake_late_ms_p99']:.2f} ms"),
+    ("woken late p99, worst run", lambda a: f"{a['wake_late_ms_p99_worst']:.2f} ms"),
+    ("waking to the plan", lambda a: _ms(a, "pre_ms_p50")),
+    ("planner: before scoring / scoring / after", lambda a: " / ".join(_ms(a, k) for k in
+                                                                        ("prep_ms_p50", "score_ms_p50", "after_ms_p50"))),
+    ("plan to command sent", lambda a: _ms(a, "send_ms_p50")),
+    ("cycle busy / control thread CPU / waiting", lambda a: " / ".join(_ms(a, k) for k in
+                                                                         ("busy_ms_p50", "cpu_ms_p50", "wait_ms_p50"))),
+    ("reserve after scoring", lambda a: _ms(a, "reserve_ms_p50")),
+    ("planning step p50", lambda a: f"{a['plan_ms_p50']:.2f} ms"),
+    ("samples scored p50 (calibration's fit)", lambda a: f"{a['samples_used_p50']:.0f} ({a['samples_fit']})"),
+    ("ESS p50 / RMS d theta (rad) / RMS d f (N)", lambda a: f"{a['ess_p50']:.0f} / {a['rms_dtheta']:.4f} / {a['rms_df']:.3f}"),
+    ("SITL CPU s per simulated s", lambda a: "-" if a["sitl_cpu_per_sim_s"] != a["sitl_cpu_per_sim_s"]
+     else f"{a['sitl_cpu_per_sim_s']:.3f}"),
+    ("companion threads' nice", lambda a: f"{a['nice']}"),
+)
+
+
+def _ms(a, key):
+    v = a.get(key)
+    return "-" if v is None or v != v else f"{v:.2f} ms"
+
+
+def loop_profile():
+    """benchmarks/loop_profile.py's aggregates, one column per setting measured."""
+    cols = [(label, json.loads((RESULTS / "loop_profile" / name / "aggregate.json").read_text()))
+            for name, label in LOOP_PROFILE if (RESULTS / "loop_profile" / name / "aggregate.json").exists()]
+    cells = [(row, *(fmt(a) for _, a in cols)) for row, fmt in LOOP_ROWS]
+    return provenance("loop_profile") + "\n\n" + table(["", *(label for label, _ in cols)], cells)
+
+
 def planners():
     return "\n".join(f"- **{p['label']}**: {p['about']}." for p in PROVENANCE["planners"].values())
 
@@ -221,7 +261,8 @@ def index():
 KINDS = {"sweep": sweep, "robustness": robustness, "bench": bench, "bench_runs": bench_runs,
          "planner_cost": planner_cost, "kernel_parts": kernel_parts, "precision": precision,
          "kernel_asm": kernel_asm, "under_load": under_load, "log_jitter": log_jitter,
-         "log_size": log_size, "live_jitter": live_jitter, "planners": planners, "index": index}
+         "log_size": log_size, "live_jitter": live_jitter, "planners": planners, "index": index,
+         "loop_profile": loop_profile}
 
 
 def render(notes: str) -> str:

@@ -130,3 +130,37 @@ def test_a_refused_priority_is_said_and_the_run_goes_on(monkeypatch):
     with realtime_priority(-10) as granted:
         assert "refused" in granted["refused"] and "CAP_SYS_NICE" in granted["refused"]
         assert granted["nice"] == os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+
+def _dispatchers():
+    """Every numba function of the planner's and the model's modules, by name."""
+    import importlib
+    from numba.core.registry import CPUDispatcher
+    out = {}
+    for name in ("twdrone_mav.model.dynamics", "twdrone_mav.model.attitude", "twdrone_mav.planner.kernels",
+                 "twdrone_mav.planner.prior", "twdrone_mav.planner.temperature"):
+        module = importlib.import_module(name)
+        for attr, value in vars(module).items():
+            if isinstance(value, CPUDispatcher):
+                out[f"{name}.{attr}"] = value
+    return out
+
+
+def test_a_real_time_run_compiles_nothing_after_its_warm_up(monkeypatch):
+    """A cold numba cache compiles a kernel in about a second: one first met in a cycle outlasts
+    the vehicle's setpoint timeout (0.5 s) and the autopilot lands it. The warm-up must compile
+    every signature the cycles call (the disturbance estimate's and the latency prediction's
+    one-step predictions included)."""
+    from helpers.inprocess import realtime_loop
+    cfg = small_config()
+    loop, _, _, _ = realtime_loop(monkeypatch, cfg, duration=0.3)
+    assert loop.disturbance is not None   # on by default: its prediction is called each cycle
+    real_warmup, seen = loop.planner.warmup, {}
+
+    def warmup(*steps):
+        real_warmup(*steps)
+        seen.update({n: len(d.signatures) for n, d in _dispatchers().items()})
+    loop.planner.warmup = warmup
+    loop.run()
+    after = {n: len(d.signatures) for n, d in _dispatchers().items()}
+    assert seen and after == seen, {n: (seen.get(n), after[n]) for n in after if after[n] != seen.get(n)}
