@@ -226,12 +226,19 @@ LOOP_ROWS = (
                                                                          ("busy_ms_p50", "cpu_ms_p50", "wait_ms_p50"))),
     ("reserve after scoring", lambda a: _ms(a, "reserve_ms_p50")),
     ("planning step p50", lambda a: f"{a['plan_ms_p50']:.2f} ms"),
+    ("planning ms per 1000 samples scored: loop / bench (ratio)", lambda a: _per_sample(a)),
     ("samples scored p50 (calibration's fit)", lambda a: f"{a['samples_used_p50']:.0f} ({a['samples_fit']})"),
     ("ESS p50 / RMS d theta (rad) / RMS d f (N)", lambda a: f"{a['ess_p50']:.0f} / {a['rms_dtheta']:.4f} / {a['rms_df']:.3f}"),
     ("SITL CPU s per simulated s", lambda a: "-" if a["sitl_cpu_per_sim_s"] != a["sitl_cpu_per_sim_s"]
      else f"{a['sitl_cpu_per_sim_s']:.3f}"),
     ("companion threads' nice", lambda a: f"{a['nice']}"),
 )
+
+
+def _per_sample(a):
+    loop = 1e3 * a["plan_ms_p50"] / a["samples_used_p50"]
+    bench = 1e3 * a["bench_ms_p50"] / 1500
+    return f"{loop:.2f} / {bench:.2f} ({loop / bench:.2f}x)"
 
 
 def _ms(a, key):

@@ -164,3 +164,19 @@ def test_a_real_time_run_compiles_nothing_after_its_warm_up(monkeypatch):
     loop.run()
     after = {n: len(d.signatures) for n, d in _dispatchers().items()}
     assert seen and after == seen, {n: (seen.get(n), after[n]) for n in after if after[n] != seen.get(n)}
+
+
+def test_the_ceiling_backs_off_on_overruns_and_recovers_a_chunk_after_clean_cycles():
+    b = CycleBudget(small_config().planner)
+    ceiling = 94
+    ceiling = b.adapt_ceiling(True, ceiling, 24, 94, 8)
+    assert ceiling == int(0.75 * 94)
+    for _ in range(10):
+        ceiling = b.adapt_ceiling(True, ceiling, 24, 94, 8)
+    assert ceiling == 24                                  # never below the anytime minimum
+    seen = [b.adapt_ceiling(False, ceiling, 24, 94, 8) for _ in range(budget_module.RECOVER_AFTER)]
+    assert seen[:-1] == [24] * (budget_module.RECOVER_AFTER - 1) and seen[-1] == 32
+    ceiling = 90
+    for _ in range(budget_module.RECOVER_AFTER):
+        ceiling = b.adapt_ceiling(False, ceiling, 24, 94, 8)
+    assert ceiling == 94                                  # never above the calibration's fit

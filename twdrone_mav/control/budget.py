@@ -12,6 +12,11 @@
   ceiling: each cycle scores at most that many samples (anytime planning may stop sooner), so a
   slow machine plans with what fits and leaves the rest of the cycle to the link, the log and
   whatever else runs there.
+- The ceiling adapts to what the machine does now, not only to what it did at start-up (other
+  processes, the SITL, the log): an overrun cuts the blocks a cycle may score by BACK_OFF
+  (never below the anytime minimum), and RECOVER_AFTER clean cycles in a row give one chunk
+  back (up to the calibration's fit): a machine that is saturated plans with fewer samples
+  instead of missing its deadlines.
 - Persistent overruns: more than OVERRUN_WARN_FRACTION of the last OVERRUN_WINDOW cycles, a
   warning (stderr, STATUSTEXT) at most every OVERRUN_WARN_EVERY_S.
 """
@@ -27,6 +32,8 @@ RESERVE_WINDOW = 50          # cycles (1 s at 50 Hz) whose after-scoring work se
 RESERVE_MARGIN = 1.3         # on the longest of them
 CALIBRATION_STEPS = 8        # timed full steps before the run (after the warm-up)
 PLANNING_SHARE = 0.75        # of a cycle the planner may use: the rest reads, sends, logs
+BACK_OFF = 0.75              # of the blocks a cycle may score, kept after an overrun
+RECOVER_AFTER = 25           # clean cycles in a row before one chunk of blocks comes back
 OVERRUN_WINDOW = 50
 OVERRUN_WARN_FRACTION = 0.05
 OVERRUN_WARN_EVERY_S = 10.0
@@ -39,6 +46,7 @@ class CycleBudget:
         self._after = collections.deque(maxlen=RESERVE_WINDOW)
         self._overruns = collections.deque(maxlen=OVERRUN_WINDOW)
         self._warned_at = -float("inf")
+        self._clean = 0                   # clean cycles in a row (adapt_ceiling)
         self.reserves_s: list[float] = []
 
     def reserve(self) -> float:
@@ -51,6 +59,17 @@ class CycleBudget:
     def after_scoring(self, seconds: float) -> None:
         """What this cycle's work from the end of scoring to the command sent took."""
         self._after.append(seconds)
+
+    def adapt_ceiling(self, overrun: bool, ceiling: int, least: int, most: int, chunk: int) -> int:
+        """The blocks the next cycle may score, from this one's ceiling and whether it overran."""
+        if overrun:
+            self._clean = 0
+            return max(least, int(BACK_OFF * ceiling))
+        self._clean += 1
+        if self._clean >= RECOVER_AFTER and ceiling < most:
+            self._clean = 0
+            return min(most, ceiling + chunk)
+        return ceiling
 
     def overrun_warning(self, overrun: bool, now: float) -> str | None:
         """A warning to give now, when overruns persist; else None."""

@@ -70,7 +70,7 @@ from ..evidence.record import (BatteryRecord, CycleRecord, EventRecord, FenceRec
                                ReferenceChange, TimingRecord, ReferenceRecord, ReplayKey, StateRecord, vec)
 from ..link.dialect import dialect_for
 from ..model.dynamics import MODE_NAMES
-from ..planner.kernels import LANES, SPACE_NAMES
+from ..planner.kernels import ANYTIME_CHUNK, LANES, SPACE_NAMES
 from ..planner.planner import Planner
 from ..planner.reference import goal_reached
 from . import decisions, fence as run_fence
@@ -143,6 +143,7 @@ class CompanionLoop:
         self.budget = CycleBudget(cfg.planner)        # real time: the reserve after scoring
         self._wake = (0.0, 0.0, 0.0)                  # real time: (monotonic, thread cpu, late s)
         self._prev_log_ms = 0.0                       # the last record's building and hand-off
+        self._fit_blocks = len(self.planner.block_order)   # planner.auto_k: the calibration's fit
         # real time: tell the log's writer (McapLogger.pace) when this thread sleeps
         self._pace = None if lockstep else getattr(logger, "pace", None)
         self.goals = RunTimeGoals(cfg, link, lockstep)
@@ -201,7 +202,7 @@ class CompanionLoop:
                 print(f"twdrone: {calibration_text(measured, self.dt, auto_k)}", file=sys.stderr,
                       flush=True)
                 if auto_k:   # K is a ceiling: at most what fits a cycle here
-                    self.planner.max_blocks = measured["fit_blocks"]
+                    self.planner.max_blocks = self._fit_blocks = measured["fit_blocks"]
                     measured["auto_k_samples"] = min(self.planner.K, measured["fit_blocks"] * LANES)
         self.link.set_reported_goal(self.goals.goal)
         self.link.wait_heartbeat()
@@ -557,6 +558,10 @@ class CompanionLoop:
         send = t_sent - t_planned
         self.budget.after_scoring(1e-3 * stats["after_ms"] + send)
         woke, cpu0, late = self._wake
+        if self.cfg.planner.auto_k:   # a saturated machine plans with fewer samples
+            p = self.planner
+            p.max_blocks = self.budget.adapt_ceiling(overrun, p.max_blocks, p.min_blocks,
+                                                     self._fit_blocks, ANYTIME_CHUNK)
         if warning := self.budget.overrun_warning(overrun, t_sent):
             print(f"twdrone: {warning}", file=sys.stderr, flush=True)
             self.link.send_statustext("twdrone: planner overruns persist", warning=True)
