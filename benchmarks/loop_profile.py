@@ -278,7 +278,9 @@ def main():
              "measured_on": "this machine, quiet (the costs are per message: scale by the bench ratio)"}
     (out / "costs.json").write_text(json.dumps(costs, indent=1) + "\n")
     agg = aggregate(rows, bench)
-    agg.update({"machine": args.machine, "load": args.load, "quota": args.quota if args.machine == "slow" else None,
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                            cwd=REPO).stdout.strip()
+    agg.update({"commit": commit, "machine": args.machine, "load": args.load, "quota": args.quota if args.machine == "slow" else None,
                 "seeds": args.seeds, "overrides": args.set, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())})
     (out / "aggregate.json").write_text(json.dumps(agg, indent=1) + "\n")
     text = table(agg, label) + "\n"
