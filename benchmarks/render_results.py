@@ -51,6 +51,8 @@ def provenance(name):
     """One line: when, where, commit and planner of a result, and a link to its rows."""
     p = PROVENANCE["results"][name]
     target = name if name.endswith(".json") else f"{name}/results.jsonl"
+    if not (RESULTS / target).exists():   # a result of several folders (loop_profile): the folder
+        target = f"{name}/"
     return (f"*Measured {p['date']} on {p['machine']}; rows committed in {p['commit']}; "
             f"{PROVENANCE['planners'][p['planner']]['label']}; `{p['command']}`; "
             f"rows: [{target}](../benchmarks/results/{target}).*")
@@ -254,6 +256,13 @@ def loop_profile():
     return provenance("loop_profile") + "\n\n" + table(["", *(label for label, _ in cols)], cells)
 
 
+def tables(name, filename):
+    """A result's own markdown tables (a script's OUT/tables.md), headings one level down."""
+    text = (RESULTS / name / filename).read_text().strip()
+    text = "\n".join("#" + line if line.startswith("## ") else line for line in text.splitlines())
+    return provenance(name) + "\n\n" + text
+
+
 def planners():
     return "\n".join(f"- **{p['label']}**: {p['about']}." for p in PROVENANCE["planners"].values())
 
@@ -269,7 +278,7 @@ KINDS = {"sweep": sweep, "robustness": robustness, "bench": bench, "bench_runs":
          "planner_cost": planner_cost, "kernel_parts": kernel_parts, "precision": precision,
          "kernel_asm": kernel_asm, "under_load": under_load, "log_jitter": log_jitter,
          "log_size": log_size, "live_jitter": live_jitter, "planners": planners, "index": index,
-         "loop_profile": loop_profile}
+         "loop_profile": loop_profile, "tables": tables}
 
 
 def render(notes: str) -> str:
