@@ -199,7 +199,7 @@ def aggregate(rows, bench) -> dict:
         "wake_late_ms_p50": round(float(np.median([r["loop_jitter_ms"]["p50"] for r in rows])), 3),
         "wake_late_ms_p99": round(float(np.median([r["loop_jitter_ms"]["p99"] for r in rows])), 3),
         "wake_late_ms_p99_worst": round(max(r["loop_jitter_ms"]["p99"] for r in rows), 3),
-        **{f"{k}_ms_p50": round(med(k), 3) for k in TIMING_KEYS},
+        **{f"{k}_ms_p50": round(med(k), 3) for k in TIMING_KEYS if k != "wake_late"},  # that one: above
         "wait_ms_p50": round(wait, 3),
         "samples_used_p50": float(np.median([r["samples_used_p50"] for r in rows])),
         "ess_p50": float(np.median([r["ess_p50"] for r in rows])),

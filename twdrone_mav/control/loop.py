@@ -45,6 +45,13 @@ read by the link's own thread and logging runs on the logger's thread, so a cycl
   so the vehicle makes the f the planner chose; model.delay_s adds to the latency compensation
   (also in lockstep), predicting through the commands already sent (`predict_through`).
 
+- Real time on the machine at hand (budget.py, priority.py): the warm-up times full steps (the
+  calibration, said on stderr); scoring stops a measured reserve before the next deadline, and
+  with planner.auto_k at most at a ceiling that starts at the calibration's fit and backs off
+  on overruns; the companion's threads run at planner.realtime_nice with a 0.5 ms GIL switch
+  interval; the log's writer encodes while this thread sleeps (McapLogger.pace); each planned
+  cycle logs where its time went (`timing`).
+
 - Disturbance (disturbance.enabled, disturbance.py): before each plan the telemetry updates the
   estimate of the unmodelled acceleration, which the planner's model adds; a safe-action cycle
   invalidates its interval. Logged per cycle (``disturbance``), recomputed by replay.
