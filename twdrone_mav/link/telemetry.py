@@ -29,7 +29,7 @@ STATE_MESSAGES = ("ODOMETRY", "LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATER
 STATUS_MESSAGES = ("EXTENDED_SYS_STATE", "SYS_STATUS", "HEARTBEAT", "BATTERY_STATUS")
 STATUS_RATE_MAX_HZ = 10.0
 # With ODOMETRY accepted, the other state messages only back it up: parsing them at the full rate
-# (three more messages per state, 20-40 us each here, 4x that on a slow companion computer) is
+# (three more messages per state, 10-30 us each here, 4x that on a slow companion computer) is
 # work the control thread waits for through the GIL.
 BACKUP_RATE_HZ = STATUS_RATE_MAX_HZ
 
