@@ -119,5 +119,6 @@ class DisturbanceEstimator:
         u = self.history[0]   # model.delay_s behind the newest: what acted over the interval
         att = self._att_dt if abs(h - self.dt) < 1e-9 else self._attitude(h)
         pred = np.empty(12)
-        predict_step(x0, u, att, self.m, self.g, self.e, h, self.rest_speed, pred)
+        # dist None, not omitted: the signature Planner.warmup compiles
+        predict_step(x0, u, att, self.m, self.g, self.e, h, self.rest_speed, pred, None)
         return np.clip((x[6:9] - pred[6:9]) / h, -self.clamp, self.clamp)

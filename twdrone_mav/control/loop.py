@@ -559,25 +559,30 @@ class CompanionLoop:
             disturbance=estimate, timing=timing)
 
     def _timing(self, stats, t_pre, t_planned, reserve, overrun) -> TimingRecord:
-        """A real-time planned cycle's TimingRecord; feeds the budget what the work after scoring
-        took, and warns when overruns persist."""
+        """A real-time planned cycle's TimingRecord, once its command is sent (the budget is fed
+        first: _budget_after)."""
         t_sent = time.monotonic()
         send = t_sent - t_planned
-        self.budget.after_scoring(1e-3 * stats["after_ms"] + send)
+        self._budget_after(1e-3 * stats["after_ms"] + send, overrun, t_sent)
         woke, cpu0, late = self._wake
-        if self.cfg.planner.auto_k:   # a saturated machine plans with fewer samples
-            p = self.planner
-            p.max_blocks = self.budget.adapt_ceiling(overrun, p.max_blocks, p.min_blocks,
-                                                     self._fit_blocks, ANYTIME_CHUNK)
-        if warning := self.budget.overrun_warning(overrun, t_sent):
-            print(f"twdrone: {warning}", file=sys.stderr, flush=True)
-            self.link.send_statustext("twdrone: planner overruns persist", warning=True)
         r = lambda v: round(v, 3)   # noqa: E731 - ms to the microsecond
         return TimingRecord(wake_late=r(1e3 * late), pre=r(1e3 * (t_pre - woke)),
                             prep=r(stats["prep_ms"]), score=r(stats["score_ms"]),
                             after=r(stats["after_ms"]), send=r(1e3 * send),
                             busy=r(1e3 * (t_sent - woke)), cpu=r(1e3 * (time.thread_time() - cpu0)),
                             reserve=r(1e3 * reserve), prev_log=r(self._prev_log_ms))
+
+    def _budget_after(self, after_s, overrun, now):
+        """The budget learns what the work after scoring took; with planner.auto_k the next
+        cycle's ceiling follows the overrun or not; persistent overruns are said."""
+        self.budget.after_scoring(after_s)
+        if self.cfg.planner.auto_k:   # a saturated machine plans with fewer samples
+            p = self.planner
+            p.max_blocks = self.budget.adapt_ceiling(overrun, p.max_blocks, p.min_blocks,
+                                                     self._fit_blocks, ANYTIME_CHUNK)
+        if warning := self.budget.overrun_warning(overrun, now):
+            print(f"twdrone: {warning}", file=sys.stderr, flush=True)
+            self.link.send_statustext("twdrone: planner overruns persist", warning=True)
 
     def _take_fence_record(self):
         record, self._fence_to_log = self._fence_to_log, None

@@ -263,7 +263,7 @@ class McapLogger:
             self._names = _mavlink_names()
             last_flush = time.monotonic()
             while True:
-                if self._queue and time.monotonic() + self._item_s + PACE_MARGIN > self._quiet_until:
+                if self._queue and not self._quiet():
                     time.sleep(PACE_POLL)   # the control thread is about to run (pace)
                     continue
                 item = self._queue.popleft() if self._queue else None
@@ -275,8 +275,7 @@ class McapLogger:
                     self._handle(item)
                     took = time.monotonic() - t0   # a slow item counts at once, then decays
                     self._item_s = max(took, 0.9 * self._item_s)
-                if time.monotonic() - last_flush >= self._flush_interval and \
-                        time.monotonic() + self._item_s + PACE_MARGIN <= self._quiet_until:
+                if time.monotonic() - last_flush >= self._flush_interval and self._quiet():
                     self._writer.flush()
                     last_flush = time.monotonic()
                 time.sleep(0.0 if item is not None else min(POLL_INTERVAL, self._flush_interval / 4))
@@ -288,6 +287,11 @@ class McapLogger:
                 self._file.close()
             except OSError:
                 pass
+
+    def _quiet(self) -> bool:
+        """Whether one more item (at what items cost lately) ends before the control thread
+        wakes (pace)."""
+        return time.monotonic() + self._item_s + PACE_MARGIN <= self._quiet_until
 
     def _handle(self, item):
         kind = item[0]

@@ -286,11 +286,11 @@ class Planner:
         # compile there outlasts the vehicle's setpoint timeout on a slow machine
         v, a = self.cfg.vehicle, self.cfg.attitude
         att = attitude_transition(a.k_eta, a.k_eta_dot, self.cfg.planner.dt)
-        args = (np.zeros(12), np.zeros(4), att, v.m, v.g, v.e, self.cfg.planner.dt,
-                v.g * self.cfg.planner.dt, np.empty(12))
-        predict_step(*args)   # dist omitted (the estimate's call): to numba another signature than None
+        # (callers pass dist = None, never omit it: to numba an omitted argument is another
+        # signature, which a cold cache would compile mid-run)
         for dist in (None, self._no_disturbance):
-            predict_step(*args, dist)
+            predict_step(np.zeros(12), np.zeros(4), att, v.m, v.g, v.e, self.cfg.planner.dt,
+                         v.g * self.cfg.planner.dt, np.empty(12), dist)
 
     def reset_warm_start(self):
         """Forget the plans so far (the companion takes the vehicle back from a pilot): the next
