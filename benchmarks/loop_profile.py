@@ -13,6 +13,7 @@ run has the total CPU of a 2-core machine 4x slower (2 x 1/4), and a single thre
 slower (`twdrone bench --threads 1` says by how much, in the same setting: see below). One core
 with `taskset` plus the quota was tried first and rejected: on one throttled run queue a thread
 woke 3 ms late at p50 even alone with a competing process, an artefact no real machine shows.
+--machine onecore: the whole run on one core of this VM (`taskset -c 0`), no quota.
 --load: one CPU-bound process (`while True: pass`) in the same cgroup, so it takes its share
 of the same emulated machine.
 
@@ -83,6 +84,16 @@ class SlowMachine:
     def close(self):
         with contextlib.suppress(OSError):
             self.path.rmdir()
+
+
+class OneCore:
+    """The whole run (and the competing process) on one core of this VM: `taskset -c 0`."""
+
+    def prefix(self) -> list[str]:
+        return ["taskset", "-c", "0"]
+
+    def close(self):
+        pass
 
 
 class ThisMachine:
@@ -240,7 +251,7 @@ def table(agg: dict, label: str) -> str:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--machine", choices=("this", "slow"), default="this")
+    p.add_argument("--machine", choices=("this", "onecore", "slow"), default="this")
     p.add_argument("--load", action="store_true", help="one competing CPU-bound process")
     p.add_argument("--seeds", default="0-9")
     p.add_argument("--quota", type=float, default=0.5, help="slow: the share of one core")
@@ -251,7 +262,8 @@ def main():
     label = args.label or (args.machine + ("_load" if args.load else ""))
     out = Path(args.out) / label
     out.mkdir(parents=True, exist_ok=True)
-    machine = SlowMachine(args.quota) if args.machine == "slow" else ThisMachine()
+    machine = {"slow": lambda: SlowMachine(args.quota), "onecore": OneCore,
+               "this": ThisMachine}[args.machine]()
     hog = None
     try:
         if args.load:
