@@ -91,3 +91,23 @@ def test_a_profile_that_would_need_to_be_steeper_than_allowed_is_none():
     free[5:, 100] = True
     q = cheapest_profile(free, np.full(n - 1, 0.02), dz, 0, 100, 3.0, 1.0, MAX_SLOPE)
     assert q.size == 0
+
+
+def box(center, size, yaw):
+    return Obstacle(type="box", center=list(center), size=list(size), yaw=yaw)
+
+
+def test_a_table_whose_leg_the_shortest_path_grazes_is_driven_under():
+    # a course of `twdrone courses --seed 0` (course 20): the grid's path passes a leg at the
+    # clearance itself; the smoothing once cut that corner, and the cut point's lift (over the
+    # table top, 1.11 m) made the guide fly over a table it can drive under
+    # (its table top and four legs as the course file writes them, to the mm)
+    obs = [box((2.412, -0.217, 0.745), (1.358, 1.745, 0.04), 2.22)] + [
+        box((x, y, 0.363), (0.05, 0.05, 0.725), 2.22)
+        for x, y in ((1.341, -0.21), (2.69, 0.817), (2.134, -1.251), (3.482, -0.224))]
+    ref, worst = guide_of((6.112, -0.703, 0.0), obs)
+    assert ref.found and worst > 0.0
+    assert ref.path[:, 2].max() == 0.0                 # driven, never lifted
+    under = [p for p in ref.path if min(clearance(p[0], p[1], 0.9, r) for r in
+             pack_obstacles(obs[:1], CFG.vehicle.d, CFG.vehicle.l, 0.0)) < 0.0]
+    assert under, "the path goes under the table top, not round the table"

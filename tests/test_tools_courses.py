@@ -55,6 +55,10 @@ def test_every_kind_is_written_certified_and_loads_from_anywhere(tmp_path):
     assert kinds["air_goal"]["goal"][2] >= 0.3 and kinds["air_goal"]["expect"] == "fly"
     assert kinds["bars_over"]["expect"] == "fly" and kinds["bars_under"]["expect"] == "drive"
     assert kinds["wall"]["expect"] == "drive" and kinds["wall"]["obstacles"] >= 40
+    assert kinds["box_wall"]["expect"] == "drive"   # higher than guide_ceiling: round it
+    types = {c["kind"]: {ob.type for ob in load_config(out / f"{c['name']}.toml").scenario.obstacles}
+             for c in meta["courses"]}
+    assert types["boxes"] == types["box_wall"] == {"box"} and "box" in types["table"]
     args = build_parser().parse_args(["sweep", "--scenarios", str(out), "--seeds", "0", "--out",
                                       str(tmp_path / "sweep")])
     jobs = jobs_for(args)   # the sweep reads them, with their expectations
@@ -70,6 +74,25 @@ def test_a_walls_only_opening_lies_within_4_m_of_the_line():
         assert (gaps > 1.0).sum() == 1 and gaps.max() == pytest.approx(1.2, abs=1e-6)
         opening = offsets[np.argmax(gaps)] + 0.6
         assert abs(opening) <= 4.0 and offsets[0] < -7.5 and offsets[-1] > 7.5
+
+
+def test_a_box_walls_only_opening_lies_within_4_m_of_the_line_and_a_table_stands_on_it():
+    for seed in range(30):
+        goal, obs = draw("box_wall", np.random.default_rng([seed]), 1.5)
+        g = np.asarray(goal[:2]) / np.linalg.norm(goal[:2])
+        # each box's extent across the line: its centre's offset +- half its size along y
+        spans = sorted((g[0] * o["center"][1] - g[1] * o["center"][0] - o["size"][1] / 2,
+                        g[0] * o["center"][1] - g[1] * o["center"][0] + o["size"][1] / 2)
+                       for o in obs)
+        assert len(spans) == 2 and spans[0][0] == pytest.approx(-8.0) and spans[1][1] == \
+            pytest.approx(8.0)
+        opening = (spans[0][1] + spans[1][0]) / 2
+        assert 0.9 <= spans[1][0] - spans[0][1] <= 1.4 and abs(opening) <= 4.0
+        assert all(o["size"][2] > 2.0 for o in obs)
+        goal, obs = draw("table", np.random.default_rng([seed]), 1.5)
+        top, legs = obs[0], obs[1:5]
+        assert all(abs(leg["size"][2] - (top["center"][2] - 0.02)) < 1e-9 for leg in legs)
+        assert 0.6 <= top["center"][2] - 0.02 <= 0.9
 
 
 def test_bad_arguments_are_errors(tmp_path, capsys):

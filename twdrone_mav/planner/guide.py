@@ -47,6 +47,7 @@ GRID_STEP_M = 0.05        # ground-grid cell
 HEIGHT_STEP_M = 0.01      # resolution of the lift search
 RESAMPLE_M = 0.02         # spacing of the smoothed path's points
 SMOOTH_WINDOW_M = 0.3     # moving-average window over the path (straightens the grid's zig-zag)
+SMOOTH_LIFT_JUMP_M = 0.1  # smoothing that lifts a point more than this is undone there
 GRID_MARGIN_M = 1.5       # the first grid reaches this far beyond start and goal (then it grows)
 GUIDE_RANGE_M = 15.0      # planner.guide_range's default: the grid grows at most this far
 BLOCKED = -1.0
@@ -286,6 +287,27 @@ def smooth(points, window: int, passes: int = 2):
     return p
 
 
+def smooth_keeping_lift(points, lift_at, window: int):
+    """(points, lift): the path smoothed (smooth), except where smoothing takes a point the grid
+    drove to off the ground or into a wall (a corner cut into a table's leg: the drone would fly
+    over the table it could drive under: a jump of more than SMOOTH_LIFT_JUMP_M); those points, and `window` either side, stay where
+    the grid put them. lift: lift_at of the points kept."""
+    smoothed = smooth(points, window)
+    ground = lambda p: np.column_stack([p[:, 0], p[:, 1], np.zeros(len(p))])
+    lift_raw, lift_smooth = lift_at(ground(points)), lift_at(ground(smoothed))
+    # higher than the grid's path needs anywhere near (crossing a bar's edge a point earlier
+    # is not a cut corner), or blocked where the grid's was not
+    near = np.lib.stride_tricks.sliding_window_view(
+        np.pad(np.where(lift_raw == BLOCKED, np.inf, lift_raw), window // 2, mode="edge"), window)
+    worse = (lift_smooth > near.max(axis=1) + SMOOTH_LIFT_JUMP_M) | \
+        ((lift_smooth == BLOCKED) & (lift_raw != BLOCKED))
+    if not worse.any():
+        return smoothed, lift_smooth
+    keep = np.convolve(worse, np.ones(2 * window + 1), mode="same") > 0
+    out = np.where(keep[:, None], points, smoothed)
+    return out, np.where(keep, lift_raw, lift_smooth)
+
+
 def ramp(lift: np.ndarray, s: np.ndarray, slope: float) -> np.ndarray:
     """max over s' of lift(s') - slope |s - s'|: each lift approached and left along the slope."""
     return np.max(lift[None, :] - slope * np.abs(s[:, None] - s[None, :]), axis=1)
@@ -324,11 +346,11 @@ class GuideReference(TrapezoidReference):
         # not found: the line is kept only so the object is whole; the loop refuses such a goal
         # (found False, reason) and never flies it
         xy = search.path if search.found else np.stack([self.start[:2], self.goal[:2]])
-        xy = smooth(resample(xy, RESAMPLE_M), int(round(SMOOTH_WINDOW_M / RESAMPLE_M)) | 1)
+        xy, lift = smooth_keeping_lift(resample(xy, RESAMPLE_M), lift_at,
+                                       int(round(SMOOTH_WINDOW_M / RESAMPLE_M)) | 1)
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
         # the line's own height (start to goal), lifted where the path crosses an obstacle
         base = self.start[2] + (self.goal[2] - self.start[2]) * s / max(s[-1], 1e-12)
-        lift = lift_at(np.stack([xy[:, 0], xy[:, 1], np.zeros(len(xy))], axis=1))
         lift = np.where(lift == BLOCKED, 0.0, lift)  # smoothing cut a corner: the planner copes
         if lift.any():
             # the guide starts and ends on the line (a goal just past a bar is landed on), so

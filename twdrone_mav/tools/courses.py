@@ -16,7 +16,16 @@ duration, the obstacles and `[expect]`; `twdrone sim --config FILE` flies one, `
 - oblique:    1-2 bars at 25-65 degrees to the line in plan, tilted up to 0.4 in z, some finite,
               and 1-3 posts;
 - air_goal:   a goal 0.3 m up to goals.max_altitude, 1-4 posts and maybe a bar to fly over;
-- forest:     20-200 posts over a square of about 1.5 m^2 per post around the course.
+- forest:     20-200 posts over a square of about 1.5 m^2 per post around the course;
+- boxes:      2-8 boxes standing on the ground at any yaw (0.2-1.2 m a side, 0.3-2 m high) about
+              the line: crates and cupboards to go round (or over, where they are low);
+- box_wall:   a wall of two boxes (2.2-3 m high, above planner.guide_ceiling, 0.1-0.3 m thick) across the line, 16 m long
+              about it, its only opening (0.9-1.4 m) anywhere within +-4 m of the line;
+- table:      a table on the line (its top 0.6-0.9 m up, 1.2-2 m a side, four legs) to drive
+              under, and 0-3 boxes;
+- step:       a step across the line (a box 0.1-0.4 m high, 0.3-1.5 m deep, 3-16 m wide, maybe
+              turned up to 30 degrees) to fly over, and 0-3 posts. The plant's ground is z = 0
+              only, so a course never ends on top of a step.
 
 Every course is certified before it is written: planner/guide.py's search (the run's own
 reference, from the file as written) found a path; its length, highest point and the least
@@ -40,7 +49,8 @@ from ..model.obstacles import clearance, pack_obstacles
 from ..planner.guide import make_reference
 from ..settings import ConfigError, Obstacle, load_config
 
-KINDS = ("posts", "wall", "bars_over", "bars_under", "oblique", "air_goal", "forest")
+KINDS = ("posts", "wall", "bars_over", "bars_under", "oblique", "air_goal", "forest", "boxes",
+         "box_wall", "table", "step")
 BASE = "paper"              # the bundled config every course extends
 MAX_ATTEMPTS = 20           # draws per course before giving up (an error, never a silent gap)
 SETTLE_S = 5.0              # s of the run after the reference's end (to stop, or hover, at the goal)
@@ -51,11 +61,19 @@ OPENING_RANGE_M = 4.0       # the opening's centre within this of the start-goal
 
 
 def _post(x, y, r):
-    return {"center": [x, y, 0.0], "axis": [0.0, 0.0, 1.0], "radius": r, "length": 0.0}
+    return {"type": "cylinder", "center": [x, y, 0.0], "axis": [0.0, 0.0, 1.0], "radius": r,
+            "length": 0.0}
 
 
 def _bar(x, y, z, axis, r, length=0.0):
-    return {"center": [x, y, z], "axis": list(axis), "radius": r, "length": length}
+    return {"type": "cylinder", "center": [x, y, z], "axis": list(axis), "radius": r,
+            "length": length}
+
+
+def _box(x, y, size, yaw, z=None):
+    """A box at yaw; standing on the ground unless its centre height z is given."""
+    return {"type": "box", "center": [x, y, size[2] / 2 if z is None else z], "size": list(size),
+            "yaw": yaw}
 
 
 class _Line:
@@ -126,6 +144,38 @@ def draw(kind: str, rng, max_altitude: float):
         for _ in range(n):
             obs.append(_post(mid[0] + rng.uniform(-side / 2, side / 2),
                              mid[1] + rng.uniform(-side / 2, side / 2), rng.uniform(0.03, 0.1)))
+    elif kind == "boxes":
+        for _ in range(int(rng.integers(2, 9))):
+            x, y = line.at(rng.uniform(0.2, 0.8), rng.normal(0.0, 0.8))
+            obs.append(_box(x, y, (rng.uniform(0.2, 1.2), rng.uniform(0.2, 1.2),
+                                   rng.uniform(0.3, 2.0)), rng.uniform(-math.pi, math.pi)))
+    elif kind == "box_wall":
+        frac = rng.uniform(1.5, length - 1.5) / length
+        opening, width = rng.uniform(-OPENING_RANGE_M, OPENING_RANGE_M), rng.uniform(0.9, 1.4)
+        height, thick = rng.uniform(2.2, 3.0), rng.uniform(0.1, 0.3)
+        for lo, hi in ((-WALL_HALF_LENGTH_M, opening - width / 2),
+                       (opening + width / 2, WALL_HALF_LENGTH_M)):
+            if hi - lo > 0.05:
+                x, y = line.at(frac, (lo + hi) / 2)
+                obs.append(_box(x, y, (thick, hi - lo, height), line.heading))
+    elif kind == "table":
+        x, y = line.at(rng.uniform(0.35, 0.65), rng.uniform(-0.2, 0.2))
+        top, yaw = rng.uniform(0.6, 0.9), rng.uniform(-math.pi, math.pi)
+        a, b, leg = rng.uniform(1.2, 2.0), rng.uniform(1.2, 2.0), 0.05
+        obs.append(_box(x, y, (a, b, 0.04), yaw, z=top + 0.02))
+        c, s_ = math.cos(yaw), math.sin(yaw)
+        for u, v in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+            du, dv = u * (a / 2 - leg / 2), v * (b / 2 - leg / 2)
+            obs.append(_box(x + c * du - s_ * dv, y + s_ * du + c * dv, (leg, leg, top), yaw))
+        for _ in range(int(rng.integers(0, 4))):
+            bx, by = line.at(rng.uniform(0.2, 0.8), rng.normal(0.0, 1.0))
+            obs.append(_box(bx, by, (rng.uniform(0.2, 0.8), rng.uniform(0.2, 0.8),
+                                     rng.uniform(0.3, 1.5)), rng.uniform(-math.pi, math.pi)))
+    elif kind == "step":
+        x, y = line.at(rng.uniform(0.35, 0.65))
+        size = (rng.uniform(0.3, 1.5), rng.uniform(3.0, 16.0), rng.uniform(0.1, 0.4))
+        obs.append(_box(x, y, size, line.heading + math.radians(rng.uniform(-30, 30))))
+        obs += _posts_about(rng, line, int(rng.integers(0, 4)))
     else:
         raise ConfigError(f"unknown course kind {kind!r} (kinds: {', '.join(KINDS)})")
     return goal, obs
@@ -145,10 +195,11 @@ def course_toml(header: list[str], goal, duration, obs, behaviour, description) 
         f'description = "{description}"', "", "[scenario]", "start = [0.0, 0.0, 0.0]",
         f"goal = {_vec(goal)}", f"duration = {duration:.1f}"]
     for ob in obs:
-        lines += ["", "[[scenario.obstacles]]", 'type = "cylinder"', f"center = {_vec(ob['center'])}",
-                  f"axis = {_vec(ob['axis'])}", f"radius = {_f(ob['radius'])}"]
-        if ob["length"] > 0:
-            lines.append(f"length = {_f(ob['length'])}")
+        lines += ["", "[[scenario.obstacles]]", f'type = "{ob["type"]}"']
+        for key, value in ob.items():
+            if key == "type" or (key == "length" and value == 0):
+                continue
+            lines.append(f"{key} = {_vec(value) if isinstance(value, list) else _f(value)}")
     return "\n".join(lines) + "\n"
 
 
@@ -164,8 +215,8 @@ def _keep_ends_free(base, goal, obs):
 
 def _as_obstacle(ob):
     r = {k: (tuple(round(float(c), 3) for c in v) if isinstance(v, list) else round(float(v), 3))
-         for k, v in ob.items()}
-    return Obstacle(center=r["center"], axis=r["axis"], radius=r["radius"], length=r["length"])
+         for k, v in ob.items() if k != "type"}
+    return Obstacle(type=ob["type"], **r)
 
 
 def certify(cfg) -> dict:
