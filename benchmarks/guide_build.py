@@ -3,6 +3,10 @@ one process after a warm-up build (numba compiled), on
 
 - `posts`: a 20 x 20 m course with 200 random vertical posts (radius 0.05-0.15 m, none within
   1 m of the start (0, 10) or the goal (20, 10)), one course per seed;
+- `mixed`: the same square with 200 obstacles of every kind: 110 posts, 60 boxes standing on
+  the ground at any yaw (0.3-1.5 m a side, 0.3-2.2 m high: crates to fly over, cupboards to go
+  round), 30 lying bars 1-4 m long at 0.1-0.9 m (over or under): the 3-D profile search runs;
+- `room`: config/maps/room.toml (a mesh, 14 merged boxes);
 - `wall`: tests/data/wall_opening.toml, a wall whose only opening is 3 m to the side (the grid
   grows once, 1.5 -> 3 m);
 - `blocked`: the same wall with no opening, 40 m long: proven blocked only when the grid reaches
@@ -39,6 +43,33 @@ def random_posts(seed: int, n: int = 200):
     return tuple(posts)
 
 
+def mixed_course(seed: int, n_posts: int = 110, n_boxes: int = 60, n_bars: int = 30):
+    rng = np.random.default_rng([seed, 18])
+    out = []
+
+    def place():
+        while True:
+            x, y = rng.uniform(0.0, 20.0, 2)
+            if min(np.hypot(x - 0.0, y - 10.0), np.hypot(x - 20.0, y - 10.0)) >= 1.5:
+                return float(x), float(y)
+    for _ in range(n_posts):
+        x, y = place()
+        out.append(Obstacle(center=(x, y, 0.0), axis=(0.0, 0.0, 1.0),
+                            radius=float(rng.uniform(0.05, 0.15))))
+    for _ in range(n_boxes):
+        x, y = place()
+        size = (float(rng.uniform(0.3, 1.5)), float(rng.uniform(0.3, 1.5)), float(rng.uniform(0.3, 2.2)))
+        out.append(Obstacle(type="box", center=(x, y, size[2] / 2), size=size,
+                            yaw=float(rng.uniform(-np.pi, np.pi))))
+    for _ in range(n_bars):
+        x, y = place()
+        a = rng.uniform(-np.pi, np.pi)
+        out.append(Obstacle(center=(x, y, float(rng.uniform(0.1, 0.9))),
+                            axis=(float(np.cos(a)), float(np.sin(a)), 0.0),
+                            radius=float(rng.uniform(0.03, 0.1)), length=float(rng.uniform(1.0, 4.0))))
+    return tuple(out)
+
+
 def build_ms(cfg, obstacles, start, goal, runs):
     """(median ms, found, reason) of `runs` builds of the reference."""
     p, v = cfg.planner, cfg.vehicle
@@ -64,6 +95,13 @@ def main():
     for seed in range(args.seeds):
         ms, found, why = build_ms(cfg, random_posts(seed), (0.0, 10.0, 0.0), (20.0, 10.0, 0.0), args.runs)
         rows.append({"case": f"posts seed {seed}", "median_ms": ms, "found": found, "reason": why})
+    for seed in range(args.seeds):
+        ms, found, why = build_ms(cfg, mixed_course(seed), (0.0, 10.0, 0.0), (20.0, 10.0, 0.0), args.runs)
+        rows.append({"case": f"mixed seed {seed}", "median_ms": ms, "found": found, "reason": why})
+    room = load_config(str(REPO / "config/maps/room.toml"), [])
+    ms, found, why = build_ms(room, room.scenario.obstacles, room.scenario.start, room.scenario.goal,
+                              args.runs)
+    rows.append({"case": "room (mesh, 14 boxes)", "median_ms": ms, "found": found, "reason": why})
     ms, found, why = build_ms(wall, wall.scenario.obstacles, wall.scenario.start, wall.scenario.goal,
                               args.runs)
     rows.append({"case": "wall, opening 3 m aside", "median_ms": ms, "found": found, "reason": why})

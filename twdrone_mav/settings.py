@@ -55,6 +55,7 @@ class PlannerConfig:
     dt: float = 0.02
     lambda_: float = 10.0
     sigma: Vec4 = (2.25, 0.03, 0.03, 0.03)
+    sigma_flight: Vec4 = (1.0, 0.03, 0.001, 0.001)
     w_xi: Vec3 = (9000.0, 12000.0, 3000.0)
     w_xi_dot: Vec3 = (9000.0, 12000.0, 1500.0)
     w_xi_term: Vec3 = (7500.0, 10000.0, 2750.0)
@@ -101,6 +102,7 @@ class PlannerConfig:
         if not 0 <= self.k_aux <= self.K:
             raise ConfigError(f"planner.k_aux must be in [0, planner.K = {self.K}] (got {self.k_aux})")
         all_positive("planner.sigma", self.sigma)
+        all_positive("planner.sigma_flight", self.sigma_flight)
         for name in ("w_xi", "w_xi_dot", "w_xi_term", "w_xi_dot_term", "w_u"):
             all_nonneg(f"planner.{name}", getattr(self, name))
         if self.w_obs < 0:

@@ -108,16 +108,21 @@ def running_cost(w, phys, e0, e1, e2, d0, d1, d2, uf, up, ut, ur, qf, qp, qt, qr
     and input, its control term (lambda/2) u' Sigma^-1 u, the rotor energy w_energy (f/mg)^1.5
     (momentum theory: power ~ thrust^1.5, so hovering costs w_energy per step and driving,
     with f << m g, almost nothing) where the reference drives, and the rate term
-    sum w_du (u - q)^2. Where the reference flies (the guide's climb over a bar) the flight is
-    needed, and charging its energy there would only argue against the climb.
+    sum w_du (u - q)^2. Where the reference flies (the guide's climb over a bar, a goal in the
+    air) the flight is needed, and charging its energy there would only argue against the
+    climb; so there the thrust's input and control terms are measured from hover, m g (as
+    f itself, i.e. from zero, they cost ~460 per step of hover against 3000 dz^2 for staying
+    dz below the reference: any goal less than ~0.4 m up was cheaper to wait under, on the
+    ground; measured: 0/3 dev air goals reached).
     """
     # >= 0 visibly: LLVM emits sqrt as an instruction
     x = max(uf * phys[PHYS_INV_WEIGHT] * drive, ft(0.0))
+    fe = uf - (ft(1.0) - drive) * phys[PHYS_M] * phys[PHYS_G]   # the thrust's effort
     rf, rp, rt, rr = uf - qf, up - qp, ut - qt, ur - qr
     return (w[W_XI] * e0 * e0 + w[W_XI + 1] * e1 * e1 + w[W_XI + 2] * e2 * e2,
             w[W_XI_DOT] * d0 * d0 + w[W_XI_DOT + 1] * d1 * d1 + w[W_XI_DOT + 2] * d2 * d2,
-            w[W_U] * uf * uf + w[W_U + 1] * up * up + w[W_U + 2] * ut * ut + w[W_U + 3] * ur * ur,
-            phys[PHYS_CONTROL] * uf * uf + phys[PHYS_CONTROL + 1] * up * up
+            w[W_U] * fe * fe + w[W_U + 1] * up * up + w[W_U + 2] * ut * ut + w[W_U + 3] * ur * ur,
+            phys[PHYS_CONTROL] * fe * fe + phys[PHYS_CONTROL + 1] * up * up
             + phys[PHYS_CONTROL + 2] * ut * ut + phys[PHYS_CONTROL + 3] * ur * ur,
             w[W_ENERGY] * x * math.sqrt(x),
             w[W_DU] * rf * rf + w[W_DU + 1] * rp * rp + w[W_DU + 2] * rt * rt + w[W_DU + 3] * rr * rr)

@@ -131,8 +131,10 @@ def reference_costs(p, x0, U, ref, u_last):
         ev = X[:, 6:9] - ref[j, REF_XI_DOT:REF_XI_DOT + 3]
         S[:, 0] += ep ** 2 @ W[W_XI:W_XI + 3]
         S[:, 1] += ev ** 2 @ W[W_XI_DOT:W_XI_DOT + 3]
-        S[:, 2] += u ** 2 @ W[W_U:W_U + 4]
-        S[:, 3] += u ** 2 @ p.phys[PHYS_CONTROL:PHYS_CONTROL + 4]
+        effort = u.copy()   # the thrust from hover where the reference flies
+        effort[:, 0] -= (1.0 - ref[j, REF_DRIVE]) * m * g
+        S[:, 2] += effort ** 2 @ W[W_U:W_U + 4]
+        S[:, 3] += effort ** 2 @ p.phys[PHYS_CONTROL:PHYS_CONTROL + 4]
         S[:, 4] += W[W_ENERGY] * ref[j, REF_DRIVE] * (np.maximum(u[:, 0], 0.0) / (m * g)) ** 1.5
         S[:, 5] += (u - prev) ** 2 @ W[W_DU:W_DU + 4]
         S[:, COLLISION_TERM] += W[W_OBS] * collides(p.obstacles, X[:, 0:3])
