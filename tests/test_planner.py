@@ -447,15 +447,19 @@ def sampled_inputs(p, x, u_prev, step_):
     idx = offs[:, None] + LANES * np.arange(4 * p.T)[None, :]
     n = p.pool[idx].astype(float).reshape(p.K, p.T, 4)
     a = p.cfg.planner.noise_corr
+    # each input space samples with its own noise (planner.sigma, planner.sigma_flight)
+    sigma = p.cfg.planner.sigma_flight if space == FLIGHT_SPACE else p.cfg.planner.sigma
+    std = np.sqrt(np.asarray(sigma, dtype=float))
+    noise = p.noise_flight if space == FLIGHT_SPACE else p.noise_ground
     eps = np.empty_like(n)
     eps[:, 0] = n[:, 0]
     for j in range(1, p.T):
         eps[:, j] = a * eps[:, j - 1] + math.sqrt(1 - a * a) * n[:, j]
     one = np.empty((p.T, 4))
     for k in (0, p.K - 1):   # sample_noise, the readable form, draws the same noise
-        sample_noise(p.pool, offs[k], p.noise, p.T, one)
-        np.testing.assert_allclose(one, eps[k] * p.std, rtol=1e-12, atol=1e-15)
-    return np.clip(prior[None] + eps * p.std, lo, hi)[p.k_aux:]
+        sample_noise(p.pool, offs[k], noise, p.T, one)
+        np.testing.assert_allclose(one, eps[k] * std, rtol=1e-12, atol=1e-15)
+    return np.clip(prior[None] + eps * std, lo, hi)[p.k_aux:]
 
 
 def test_mode_selector_picks_the_input_space(planner):
@@ -477,7 +481,9 @@ def test_input_space_fixes_the_right_component(cfg, z, space):
     fixed, free = (3, 1) if space == GROUND_SPACE else (1, 3)
     assert np.all(U[:, :, fixed] == 0.0) and np.all(res.u_seq[:, fixed] == 0.0)
     assert np.all(p.u_aux[:, fixed] == 0.0)
-    assert np.std(U[:, :, free]) > 0.05 and np.any(res.u_seq[:, free] != 0.0)
+    sigma = cfg.planner.sigma_flight if space == FLIGHT_SPACE else cfg.planner.sigma
+    assert np.std(U[:, :, free]) > 0.5 * math.sqrt(sigma[free])   # sampled, with that noise
+    assert np.any(res.u_seq[:, free] != 0.0)
     if space == GROUND_SPACE:   # yaw limited relative to the current heading
         assert np.all(np.abs(U[:, :, 1] - psi) <= p.yaw_step + 1e-15)
     assert np.all(np.abs(U[:, :, 2:]) <= p.angle_max)

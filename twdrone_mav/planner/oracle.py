@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.dynamics import ATT_A00, ATT_A01, ATT_A10, ATT_A11, ATT_INSTANT, ATT_PSI
+from ..model.dynamics import (ATT_A00, ATT_A01, ATT_A10, ATT_A11, ATT_INSTANT, ATT_PSI,
+                              GROUND_TOLERANCE)
 from ..model.obstacles import (KIND_BOX, KIND_SPHERE, OB_AXIS, OB_CENTER, OB_HALF,
                                OB_HALF_LENGTH, OB_KIND, OB_PAD, OB_RADIUS, OB_XAXIS)
 from .prior import FLIGHT_SPACE, STEER_DEADBAND
 from .kernels import COLLISION_TERM, LANES, N_TERMS, TERMINAL_TERM, noise_offsets
-from .packing import (PHYS_CONTROL, PHYS_DT, PHYS_E, PHYS_G, PHYS_M, PHYS_REST_SPEED, REF_DRIVE,
+from .packing import (NOISE_STD, PHYS_CONTROL, PHYS_DT, PHYS_E, PHYS_G, PHYS_M, PHYS_REST_SPEED, REF_DRIVE,
                       REF_XI, REF_XI_DOT, W_DU, W_ENERGY, W_OBS, W_U, W_XI, W_XI_DOT,
                       W_XI_DOT_TERM, W_XI_TERM)
 from .temperature import LOG_RESOLUTION, MAX_SEARCH_STEPS
@@ -34,14 +35,12 @@ def reference_step(planner, x, t, step):
     u_last = wrap_yaw(p.u_last, x[3])
     u_aux = reference_aux(p, x, ref, space, lo, hi)
     offsets = noise_offsets(p.seed, step, p.K, p.span)
-    noise = coloured_noise(p, offsets)
+    noise = coloured_noise(p, offsets, space)
     prior = np.where((np.arange(p.K) < p.k_aux)[:, None, None], u_aux[None], u_prev[None])
     U = np.clip(prior + noise, lo, hi)
     costs, terms = reference_costs(p, x, U, ref, u_last)
     lam = reference_temperature(p, costs)
-    w = np.exp(-(costs - costs.min()) / lam)
-    w /= w.sum()
-    u_star = np.einsum("k,kji->ji", w, U)
+    u_star, lam = reference_keep_contact(p, x, U, costs, lam)
     if p.smoother is not None:
         u_star = np.clip(reference_smooth(np.concatenate([wrap_yaw(p.past, x[3]), u_star]),
                                           p.cfg.planner.smoothing_window,
@@ -55,8 +54,33 @@ def wrap_yaw(u, psi):
     return u
 
 
-def coloured_noise(p, offsets):
-    """(K, T, 4): std x the AR(1) process e_0 = n_0, e_j = a e_{j-1} + sqrt(1 - a^2) n_j."""
+def reference_contact(p, x, u_seq):
+    """(leaves the ground, touches it) in the horizon under u_seq (T, 4)."""
+    X, z = x[None, :].copy(), []
+    for j in range(p.T):
+        X = reference_predict(p, X, u_seq[j][None, :])
+        z.append(X[0, 2])
+    z = np.array(z)
+    return bool((z > GROUND_TOLERANCE).any()), bool((z <= GROUND_TOLERANCE).any())
+
+
+def reference_keep_contact(p, x, U, costs, lam, cooling=0.25, tries=4):
+    """(u_star, lambda): the softmax mean of U; where its contact differs from the best
+    sample's, lambda x cooling until they agree, the best sample after `tries`."""
+    best = U[int(np.argmin(costs))]
+    want = reference_contact(p, x, best)
+    for _ in range(tries + 1):
+        w = np.exp(-(costs - costs.min()) / lam)
+        u_star = np.einsum("k,kji->ji", w / w.sum(), U)
+        if reference_contact(p, x, u_star) == want:
+            return u_star, lam
+        lam *= cooling
+    return best.copy(), lam / cooling
+
+
+def coloured_noise(p, offsets, space):
+    """(K, T, 4): std x the AR(1) process e_0 = n_0, e_j = a e_{j-1} + sqrt(1 - a^2) n_j, with
+    the std of the input space (planner.sigma, planner.sigma_flight)."""
     idx = offsets[:, None] + LANES * np.arange(4 * p.T)[None, :]   # lanes interleaved
     n = p.pool[idx].astype(float).reshape(len(offsets), p.T, 4)
     a = p.cfg.planner.noise_corr
@@ -64,7 +88,8 @@ def coloured_noise(p, offsets):
     e[:, 0] = n[:, 0]
     for j in range(1, p.T):
         e[:, j] = a * e[:, j - 1] + np.sqrt(1.0 - a * a) * n[:, j]
-    return e * p.std
+    noise = p.noise_flight if space == FLIGHT_SPACE else p.noise_ground
+    return e * noise[NOISE_STD:NOISE_STD + 4]
 
 
 def reference_temperature(p, costs):
