@@ -145,6 +145,22 @@ def test_cost_terms_at_rest_and_with_constant_thrust():
         assert costs[k] == pytest.approx(sum(expect), rel=1e-14)
 
 
+def test_where_the_reference_flies_the_thrust_costs_from_hover():
+    """Reference in the air (drive 0): the input and control terms measure the thrust from m g,
+    so hovering under a flying reference costs no thrust effort, and f costs (f - m g)^2."""
+    T, f = T_SMALL, 4.0     # f < m g: it stays on the ground
+    thrust = np.zeros((T, 4))
+    thrust[:, 0] = f
+    costs, terms = score(state(), np.zeros((T, 4)), thrust, 5, np.zeros((0, 9)), drive=0.0)
+    hover = M * G
+    rest = [T * W_XI[0], 0.0, T * W_U[0] * hover ** 2, T * CTL[0] * hover ** 2, 0.0, 0.0, 0.0,
+            W_TERM[0]]
+    pushed = [T * W_XI[0], 0.0, T * W_U[0] * (f - hover) ** 2, T * CTL[0] * (f - hover) ** 2,
+              0.0, 0.0, 0.0, W_TERM[0]]
+    for k in range(LANES):
+        np.testing.assert_allclose(terms[k], rest if k < 5 else pushed, rtol=1e-12)
+
+
 def test_collision_term_counts_every_running_step():
     T = T_SMALL
     obstacles = pack_obstacles([Obstacle(center=(0.0, 0.0, 0.0), axis=(0, 0, 1), radius=0.05)],

@@ -111,3 +111,32 @@ def test_a_table_whose_leg_the_shortest_path_grazes_is_driven_under():
     under = [p for p in ref.path if min(clearance(p[0], p[1], 0.9, r) for r in
              pack_obstacles(obs[:1], CFG.vehicle.d, CFG.vehicle.l, 0.0)) < 0.0]
     assert under, "the path goes under the table top, not round the table"
+
+
+def test_a_goal_in_the_air_is_climbed_to_and_held():
+    """From rest on the ground below a goal 0.8 m up (a reference that stays there), the planner
+    closed on its own model takes off and hovers within 3 cm of the goal. Before the thrust's
+    effort was measured from hover where the reference flies, and before the flight input space
+    had its own (smaller) pitch and roll noise, it stayed on the ground 0.8 m below."""
+    from twdrone_mav.model.dynamics import predict_step
+    from twdrone_mav.planner.planner import Planner, attitude_transition
+    planner = Planner(CFG)
+
+    class Above:
+        def sample(self, t):
+            out = np.zeros((len(t), 6))
+            out[:, 0], out[:, 2] = 3.0, 0.8
+            return out
+    planner.set_reference(Above())
+    v = CFG.vehicle
+    att = attitude_transition(CFG.attitude.k_eta, CFG.attitude.k_eta_dot, CFG.planner.dt)
+    x, z = np.zeros(12), []
+    x[0] = 3.0
+    for k in range(250):
+        u = planner.plan(x, k * CFG.planner.dt, k).u
+        nxt = np.empty(12)
+        predict_step(x, u, att, v.m, v.g, v.e, CFG.planner.dt, v.g * CFG.planner.dt, nxt, None)
+        x = nxt
+        z.append(x[2])
+    assert np.all(np.abs(np.array(z[-50:]) - 0.8) < 0.03)   # the last second, hovering
+    assert np.hypot(x[0] - 3.0, x[1]) < 0.03 and np.linalg.norm(x[6:9]) < 0.05

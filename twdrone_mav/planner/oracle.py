@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.dynamics import (ATT_A00, ATT_A01, ATT_A10, ATT_A11, ATT_INSTANT, ATT_PSI,
-                              GROUND_TOLERANCE)
+from ..model.dynamics import ATT_A00, ATT_A01, ATT_A10, ATT_A11, ATT_INSTANT, ATT_PSI
 from ..model.obstacles import (KIND_BOX, KIND_SPHERE, OB_AXIS, OB_CENTER, OB_HALF,
                                OB_HALF_LENGTH, OB_KIND, OB_PAD, OB_RADIUS, OB_XAXIS)
 from .prior import FLIGHT_SPACE, STEER_DEADBAND
@@ -40,7 +39,9 @@ def reference_step(planner, x, t, step):
     U = np.clip(prior + noise, lo, hi)
     costs, terms = reference_costs(p, x, U, ref, u_last)
     lam = reference_temperature(p, costs)
-    u_star, lam = reference_keep_contact(p, x, U, costs, lam)
+    w = np.exp(-(costs - costs.min()) / lam)
+    w /= w.sum()
+    u_star = np.einsum("k,kji->ji", w, U)
     if p.smoother is not None:
         u_star = np.clip(reference_smooth(np.concatenate([wrap_yaw(p.past, x[3]), u_star]),
                                           p.cfg.planner.smoothing_window,
@@ -52,30 +53,6 @@ def wrap_yaw(u, psi):
     u = np.array(u, dtype=float)
     u[..., 1] = psi + np.angle(np.exp(1j * (u[..., 1] - psi)))
     return u
-
-
-def reference_contact(p, x, u_seq):
-    """(leaves the ground, touches it) in the horizon under u_seq (T, 4)."""
-    X, z = x[None, :].copy(), []
-    for j in range(p.T):
-        X = reference_predict(p, X, u_seq[j][None, :])
-        z.append(X[0, 2])
-    z = np.array(z)
-    return bool((z > GROUND_TOLERANCE).any()), bool((z <= GROUND_TOLERANCE).any())
-
-
-def reference_keep_contact(p, x, U, costs, lam, cooling=0.25, tries=4):
-    """(u_star, lambda): the softmax mean of U; where its contact differs from the best
-    sample's, lambda x cooling until they agree, the best sample after `tries`."""
-    best = U[int(np.argmin(costs))]
-    want = reference_contact(p, x, best)
-    for _ in range(tries + 1):
-        w = np.exp(-(costs - costs.min()) / lam)
-        u_star = np.einsum("k,kji->ji", w / w.sum(), U)
-        if reference_contact(p, x, u_star) == want:
-            return u_star, lam
-        lam *= cooling
-    return best.copy(), lam / cooling
 
 
 def coloured_noise(p, offsets, space):

@@ -1,8 +1,7 @@
 """The planner: `Planner.plan(x, t, step)` is one MPPI step (paper Sec. V-A) over the kernels.
 
 select mode -> input space -> aux rollout -> sample around the priors -> roll out and score
--> temperature -> softmax weights -> weighted update (cooled where it would not make the best
-sample's contact decision: _keep_contact) -> smooth -> shift (warm start).
+-> temperature -> softmax weights -> weighted update -> smooth -> shift (warm start).
 The numba kernels (sampling, rollouts, the update) are in kernels.py; this module holds the
 planner's memory and its orchestration.
 """
@@ -17,8 +16,8 @@ import numpy as np
 
 from .prior import FLIGHT_SPACE, GROUND_SPACE, aux_rollout
 from .guide import make_reference
-from ..model.dynamics import (ATT_A00, ATT_A11, FLIGHT, GROUND_TOLERANCE, INSTANT_ATTITUDE,
-                              predict_step, select_mode, switch_altitude)
+from ..model.dynamics import (ATT_A00, ATT_A11, FLIGHT, INSTANT_ATTITUDE, predict_step,
+                              select_mode, switch_altitude)
 from ..model.fence import Fence
 from ..model.obstacles import cylinders_first, pack_obstacles
 from .smoothing import SequenceSmoother
@@ -30,8 +29,6 @@ from .packing import (PHYS_E, PHYS_REST_SPEED, pack_disturbance, pack_fence, pac
                       pack_reference, pack_weights)
 
 BLOCK_COST_GAIN = 0.1   # how fast the measured cost per block follows a faster machine state
-CONTACT_COOLING = 0.25  # _keep_contact: the temperature's factor per try
-CONTACT_TRIES = 4       # ... after which the best sample itself is the update
 
 
 @dataclass
@@ -205,7 +202,6 @@ class Planner:
         weighted_update(self.weights, self.u_aux, u_prev, self.k_aux, self.pool, offsets,
                         self.noise, lo, hi, u_star, self.ft)
         self._drawn = (u_prev, offsets, lo, hi)
-        lam, cooled = self._keep_contact(x, costs, used, lam, u_star, dist)
         if self.smoother is not None:
             u_star = np.clip(self.smoother(near_yaw(self.past, x[3]), u_star), lo, hi)
         self.u_prev = shift(u_star)
@@ -220,7 +216,6 @@ class Planner:
             "mean_cost": float(costs.mean()),
             "ess": float(1.0 / np.sum(self.weights ** 2)),
             "lambda": float(lam),
-            "contact_cooled": cooled,
             "blocks_used": n_blocks,
             "samples_used": len(costs),
             "collide_frac": float(np.mean(terms[:, COLLISION_TERM] > 0.0)),
@@ -234,46 +229,6 @@ class Planner:
         }
         stats["after_ms"] = stats["plan_ms"] - stats["prep_ms"] - stats["score_ms"]
         return PlanResult(u_star[0].copy(), mode, space, u_star, traj, stats)
-
-    def _contact(self, x, u_seq, dist):
-        """(leaves the ground, touches it) somewhere in the horizon under u_seq."""
-        z = predict_trajectory(x, u_seq, self.phys, self.att, dist)[1:, 2]
-        return bool((z > GROUND_TOLERANCE).any()), bool((z <= GROUND_TOLERANCE).any())
-
-    def _keep_contact(self, x, costs, used, lam, u_star, dist):
-        """(lam, tries): MPPI's weighted mean of the inputs is a plan where the cost is one
-        valley; across a contact decision (take off or stay, land or hover) the mean of both
-        kinds is neither: a thrust halfway to hover, which neither climbs nor drives. Measured:
-        on the ground below a goal 0.8 m up, the takeoff samples held 11 % of the weight and u*
-        (thrust 1-2 N) never left the ground, in every cycle of a 15 s run. Where u*'s contact
-        (planner._contact) differs from the best sample's, the weights are cooled (lambda x
-        CONTACT_COOLING) and u* recomputed until they agree, the best sample itself after
-        CONTACT_TRIES; elsewhere nothing changes. u_star is updated in place."""
-        best = int(np.argmin(costs))
-        seq = np.empty((self.T, 4))
-        u_prev, offsets, lo, hi = self._drawn
-        k_best = best if used is None else int(used[best])
-        sample_inputs(self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, lo, hi,
-                      k_best, seq, self.ft)
-        want = self._contact(x, seq, dist)
-        if self._contact(x, u_star, dist) == want:
-            return lam, 0
-        w_used = np.empty(len(costs))
-        for tries in range(1, CONTACT_TRIES + 1):
-            lam *= CONTACT_COOLING
-            softmax_weights(costs, lam, w_used)
-            if used is None:
-                self.weights[:] = w_used
-            else:
-                self.weights[used] = w_used
-            weighted_update(self.weights, self.u_aux, u_prev, self.k_aux, self.pool, offsets,
-                            self.noise, lo, hi, u_star, self.ft)
-            if self._contact(x, u_star, dist) == want:
-                return lam, tries
-        u_star[:] = seq
-        self.weights[:] = 0.0
-        self.weights[k_best] = 1.0
-        return lam, CONTACT_TRIES + 1
 
     def _score_until(self, args, deadline) -> int:
         """Anytime scoring: ANYTIME_CHUNK blocks at a time in block_order, at least min_blocks,
