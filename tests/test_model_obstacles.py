@@ -91,3 +91,35 @@ def test_inside_agrees_with_clearance_on_random_points():
             checked[c < 0.0] += 1
     assert min(checked.values()) > 2000   # both sides of every surface were sampled
     assert in_collision(*rows[0, :3], rows) and not in_collision(50.0, 0.0, 0.0, rows)
+
+
+def test_plan_bounds_hold_every_inflated_obstacle_seen_from_above():
+    """Outside an obstacle's plan bounds by more than m, the clearance exceeds m at every height
+    (the guide's searches skip it there); a vertical post's bounds are tight, a lying bar of
+    infinite length is unbounded along its axis."""
+    from twdrone_mav.model.obstacles import near_in_plan, plan_bounds
+    rng = np.random.default_rng(11)
+    obstacles = [Obstacle(type="box", center=tuple(rng.uniform(-1, 1, 3)),
+                          size=tuple(rng.uniform(0.05, 1.5, 3)), yaw=rng.uniform(-3, 3),
+                          pitch=rng.uniform(-1.5, 1.5), roll=rng.uniform(-3, 3)) for _ in range(8)]
+    obstacles += [Obstacle(type="sphere", center=(0.3, -0.2, 0.5), radius=0.4),
+                  Obstacle(center=(0.0, 0.5, 0.0), axis=(1.0, 1.0, 0.3), radius=0.2, length=1.0),
+                  Obstacle(center=(0.5, 0.0, 0.0), axis=(0.0, 0.0, 1.0), radius=0.1),
+                  Obstacle(center=(0.0, 0.0, 0.3), axis=(0.0, 1.0, 0.0), radius=0.05)]
+    rows = pack_obstacles(obstacles, 0.28, 0.35, 0.02)
+    bounds = plan_bounds(rows)
+    margin = 0.1
+    skipped = 0
+    for row, b in zip(rows, bounds):
+        for p in row[:2] + rng.uniform(-3.0, 3.0, (400, 2)):
+            if near_in_plan(p[0], p[1], b, margin):
+                continue
+            skipped += 1
+            heights = np.linspace(-3.0, 3.0, 121)
+            assert min(clearance(p[0], p[1], z, row) for z in heights) > margin
+    assert skipped > 2000
+    post = bounds[-2]
+    reach = 0.1 + 0.5 * math.hypot(0.28, 0.35) + 0.02
+    assert post[0] == pytest.approx(0.5 - reach, abs=2e-3) and post[1] == pytest.approx(0.5 + reach, abs=2e-3)
+    bar = bounds[-1]
+    assert bar[2] == -math.inf and bar[3] == math.inf and bar[1] < 1.0

@@ -80,6 +80,33 @@ def pack_obstacles(obstacles, d: float, l: float, margin: float = 0.0) -> np.nda
     return rows
 
 
+def plan_bounds(rows: np.ndarray) -> np.ndarray:
+    """(N, 4) [x_min, x_max, y_min, y_max] of each inflated obstacle seen from above (infinite
+    where it is: a lying bar of infinite length). A point farther than m outside them in plan
+    keeps a clearance above m at every height: the guide's searches skip it there."""
+    out = np.empty((rows.shape[0], 4))
+    for i, row in enumerate(rows):
+        c = row[OB_CENTER:OB_CENTER + 2]
+        if row[OB_KIND] != KIND_CYLINDER:
+            half = row[OB_REACH:OB_REACH + 2]
+        else:
+            a, reach = row[OB_AXIS:OB_AXIS + 2], row[OB_RADIUS] + row[OB_PAD] + REACH_SLACK
+            length = row[OB_HALF_LENGTH]
+            if length >= INFINITE_LENGTH:
+                half = np.where(np.abs(a) < 1e-12, reach, np.inf)
+            else:
+                half = np.abs(a) * length + reach
+        out[i] = c[0] - half[0], c[0] + half[0], c[1] - half[1], c[1] + half[1]
+    return out
+
+
+@njit(cache=True, inline="always")
+def near_in_plan(x, y, bounds, margin):
+    """Whether (x, y) is within margin of bounds' (4,) box in plan."""
+    return (bounds[0] - margin <= x <= bounds[1] + margin) and \
+        (bounds[2] - margin <= y <= bounds[3] + margin)
+
+
 def cylinders_first(rows: np.ndarray) -> np.ndarray:
     """The rows with the cylinders first, each kind in its order (the kernel tests the leading
     cylinders as it did before the other kinds, the rest by kind; a cylinder-only array is

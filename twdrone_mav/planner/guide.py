@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..model.obstacles import clearance
+from ..model.obstacles import clearance, near_in_plan, plan_bounds
 from .guide_profile import (END_ZONE_M, MAX_SLOPE, band_entries, free_heights, height_levels,
                             vertical_profile)
 from .reference import TrapezoidReference
@@ -57,22 +57,31 @@ GUIDE_CEILING_M = 2.0     # planner.guide_ceiling's default: the guide never pla
 
 
 @njit(cache=True)
-def required_lift(points, obstacles, margin, max_height, dz):
+def required_lift(points, obstacles, margin, max_height, dz, bounds=None):
     """(N,) lowest lift in [0, max_height] above each point at which the CoG keeps margin from
-    every obstacle; BLOCKED where no lift up to max_height does."""
+    every obstacle; BLOCKED where no lift up to max_height does. bounds: plan_bounds of the
+    obstacles, to skip those far from a point in plan (None: try every one)."""
     out = np.full(points.shape[0], BLOCKED)
     n_z = int(max_height / dz + 1e-9) + 1
-    n_ob = obstacles.shape[0]
+    near = np.empty(obstacles.shape[0], dtype=np.int64)
     for i in range(points.shape[0]):
+        n_ob = 0
+        for k in range(obstacles.shape[0]):
+            if bounds is None or near_in_plan(points[i, 0], points[i, 1], bounds[k], margin):
+                near[n_ob] = k
+                n_ob += 1
+        if n_ob == 0:
+            out[i] = 0.0
+            continue
         last = 0   # the obstacle that blocked the height below: it is tried first (a post blocks all)
         for q in range(n_z):
             z = points[i, 2] + q * dz
             free = True
             for k in range(n_ob):
-                o = (last + k) % n_ob
+                o = near[(last + k) % n_ob]
                 if clearance(points[i, 0], points[i, 1], z, obstacles[o]) < margin:
                     free = False
-                    last = o
+                    last = (last + k) % n_ob
                     break
             if free:
                 out[i] = q * dz
@@ -327,8 +336,10 @@ class GuideReference(TrapezoidReference):
             cap = max(0.0, fence.ceiling - fence.margin - clearance_m)
             max_height, top = min(max_height, cap), min(top, cap)
 
+        bounds = plan_bounds(obstacles)
+
         def lift_at(points):
-            lift = required_lift(points, obstacles, clearance_m, top, HEIGHT_STEP_M)
+            lift = required_lift(points, obstacles, clearance_m, top, HEIGHT_STEP_M, bounds)
             if fence is None or not fence.active:
                 return lift
             # outside the fence (less its margin and the guide's clearance) is blocked
@@ -380,7 +391,7 @@ class GuideReference(TrapezoidReference):
             near = np.hypot(xy[:, 0] - end[0], xy[:, 1] - end[1]) < END_ZONE_M
             margins[near] = np.minimum(margins[near], own)
         xy = np.ascontiguousarray(xy)
-        free = free_heights(xy, obstacles, margins, HEIGHT_STEP_M, n_z)
+        free = free_heights(xy, obstacles, plan_bounds(obstacles), margins, HEIGHT_STEP_M, n_z)
         path = np.ascontiguousarray(np.column_stack([xy, z]))
         if not band_entries(path, obstacles, margins, free.any(axis=1)).any():
             return z, s, search

@@ -29,7 +29,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..model.obstacles import clearance
+from ..model.obstacles import clearance, near_in_plan
 
 STEEP_COST = 20.0      # per unit of dz/ds beyond guide_slope, per metre
 MAX_SLOPE = 30.0       # dz/ds the search allows at all (0.6 m per 2 cm step: nearly vertical)
@@ -39,16 +39,24 @@ UNREACHABLE = np.inf
 
 
 @njit(cache=True)
-def free_heights(path_xy, obstacles, margins, dz, n_z):
+def free_heights(path_xy, obstacles, bounds, margins, dz, n_z):
     """(N, n_z) bool: the CoG at path point i and height q dz keeps margins[i] from every
-    obstacle."""
+    obstacle. bounds: obstacles.plan_bounds (an obstacle far from the point in plan is skipped:
+    200 posts over 20 m took 1.5 s without it)."""
     n = path_xy.shape[0]
     out = np.ones((n, n_z), dtype=np.bool_)
+    near = np.empty(obstacles.shape[0], dtype=np.int64)
     for i in range(n):
+        px, py = path_xy[i, 0], path_xy[i, 1]
+        n_near = 0
+        for k in range(obstacles.shape[0]):
+            if near_in_plan(px, py, bounds[k], margins[i]):
+                near[n_near] = k
+                n_near += 1
         for q in range(n_z):
             z = q * dz
-            for k in range(obstacles.shape[0]):
-                if clearance(path_xy[i, 0], path_xy[i, 1], z, obstacles[k]) < margins[i]:
+            for j in range(n_near):
+                if clearance(px, py, z, obstacles[near[j]]) < margins[i]:
                     out[i, q] = False
                     break
     return out
