@@ -137,6 +137,33 @@ def test_a_late_client_gets_the_obstacles_and_the_newest_cycles():
     assert stats["offered"] == 150 and stats["subscriptions"] >= len(TOPICS)
 
 
+def test_a_room_from_a_mesh_is_served_live_as_the_log_draws_it(tmp_path):
+    """config/maps/room.toml (a mesh, merged into 14 boxes when it loads): a late client gets one
+    cube entity per box, each the box's size and place, the same SceneUpdate the log writes."""
+    pytest.importorskip("trimesh")
+    cfg = load_config("maps/room")
+    boxes = [ob for ob in cfg.scenario.obstacles if ob.type == "box"]
+    assert len(boxes) == len(cfg.scenario.obstacles) == 14
+    live = LiveView("127.0.0.1:0", cfg).start()
+    try:
+        with Client(live.port) as client:
+            live.publish(cycle_record(0, time.time()))
+            client.collect(1.0)
+    finally:
+        live.close()
+    scene = client.of("/scene/obstacles")[0]
+    # each entity: the box, then its inflated region (translucent)
+    assert len(scene["entities"]) == 14 and all(len(e["cubes"]) == 2 for e in scene["entities"])
+    cubes = [e["cubes"][0] for e in scene["entities"]]
+    for ob, cube in zip(boxes, cubes):
+        assert [cube["size"][k] for k in ("x", "y", "z")] == pytest.approx(list(ob.size))
+        assert [cube["pose"]["position"][k] for k in ("x", "y", "z")] == pytest.approx(list(ob.center))
+    from twdrone_mav.model.obstacles import inflation
+    # what the log's /scene/obstacles holds (writer.py: the same builder, the same inflation)
+    logged = fg.scene_update(cfg.scenario.obstacles, 0, inflation(cfg.vehicle.d, cfg.vehicle.l))
+    assert [e["cubes"] for e in logged["entities"]] == [e["cubes"] for e in scene["entities"]]
+
+
 def test_a_client_joining_a_realtime_sim_sees_it_fly(tmp_path):
     """`twdrone sim --realtime --live`: a client connects once the vehicle is armed, receives the
     obstacles, poses, planned paths and cycle records, and the run reaches its goal."""
