@@ -130,3 +130,32 @@ def test_clearance_of_a_finite_post_by_hand():
     assert above == pytest.approx(0.5 - pad, abs=1e-12)
     corner = clearance(0.4, 0.0, 1.4, packed[0])     # beyond rim and cap: distance to the rim circle
     assert corner == pytest.approx(math.hypot(0.3, 0.4) - pad, abs=1e-12)
+
+
+class _Above:
+    """A reference resting 0.2 m above (1, 0): a goal in the air over a drone on the ground."""
+
+    def sample(self, t):
+        out = np.zeros((len(t), 6))
+        out[:, 0], out[:, 2] = 1.0, 0.2
+        return out
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_contact_guard_and_the_flight_noise_match_the_oracle(cfg, seed):
+    """At rest on the ground below a goal in the air: the samples carry the flight noise (the
+    reference flies), and the kernel's plan, cooled where its contact differs from the best
+    sample's (Planner._keep_contact; seed 0: down to the best sample itself, seed 1: one
+    cooling), is the oracle's, which cools by its own loop."""
+    p = Planner(cfg.replace(planner=dataclasses.replace(cfg.planner, **SMALL)), seed=seed)
+    p.set_reference(_Above())
+    x, cooled = _x(x=1.0), []
+    for n in range(6):
+        u_ref, costs_ref, _, lam_ref = reference_step(p, x, 0.02 * n, n)
+        res = p.plan(x, 0.02 * n, n)
+        assert p.noise is p.noise_flight
+        np.testing.assert_allclose(p.costs, costs_ref, rtol=1e-9)
+        assert res.stats["lambda"] == pytest.approx(lam_ref, rel=1e-6)
+        np.testing.assert_allclose(res.u_seq, u_ref, rtol=0, atol=1e-8)
+        cooled.append(res.stats["contact_cooled"])
+    assert max(cooled) == (5 if seed == 0 else 1), cooled   # the guard was exercised

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.dynamics import ATT_A00, ATT_A01, ATT_A10, ATT_A11, ATT_INSTANT, ATT_PSI
+from ..model.dynamics import (ATT_A00, ATT_A01, ATT_A10, ATT_A11, ATT_INSTANT, ATT_PSI,
+                              GROUND_TOLERANCE)
 from ..model.obstacles import (KIND_BOX, KIND_SPHERE, OB_AXIS, OB_CENTER, OB_HALF,
                                OB_HALF_LENGTH, OB_KIND, OB_PAD, OB_RADIUS, OB_XAXIS)
 from .prior import FLIGHT_SPACE, STEER_DEADBAND
@@ -34,19 +35,45 @@ def reference_step(planner, x, t, step):
     u_last = wrap_yaw(p.u_last, x[3])
     u_aux = reference_aux(p, x, ref, space, lo, hi)
     offsets = noise_offsets(p.seed, step, p.K, p.span)
-    noise = coloured_noise(p, offsets, space)
+    airborne = space == FLIGHT_SPACE or ref[0, REF_XI + 2] > p.z_switch
+    noise = coloured_noise(p, offsets, airborne)
     prior = np.where((np.arange(p.K) < p.k_aux)[:, None, None], u_aux[None], u_prev[None])
     U = np.clip(prior + noise, lo, hi)
     costs, terms = reference_costs(p, x, U, ref, u_last)
     lam = reference_temperature(p, costs)
-    w = np.exp(-(costs - costs.min()) / lam)
-    w /= w.sum()
-    u_star = np.einsum("k,kji->ji", w, U)
-    if p.smoother is not None:
-        u_star = np.clip(reference_smooth(np.concatenate([wrap_yaw(p.past, x[3]), u_star]),
-                                          p.cfg.planner.smoothing_window,
-                                          p.cfg.planner.smoothing_order)[len(p.past):], lo, hi)
+
+    def finish(u_seq):   # the plan as flown: smoothed after the last commands
+        if p.smoother is None:
+            return u_seq
+        return np.clip(reference_smooth(np.concatenate([wrap_yaw(p.past, x[3]), u_seq]),
+                                        p.cfg.planner.smoothing_window,
+                                        p.cfg.planner.smoothing_order)[len(p.past):], lo, hi)
+    u_star, lam = reference_keep_contact(p, x, U, costs, lam, finish)
     return u_star, costs, terms, lam
+
+
+def reference_contact(p, x, u_seq):
+    """(leaves the ground, touches it) in the horizon under u_seq (T, 4)."""
+    X, z = x[None, :].copy(), []
+    for j in range(p.T):
+        X = reference_predict(p, X, u_seq[j][None, :])
+        z.append(X[0, 2])
+    z = np.array(z)
+    return bool((z > GROUND_TOLERANCE).any()), bool((z <= GROUND_TOLERANCE).any())
+
+
+def reference_keep_contact(p, x, U, costs, lam, finish, cooling=0.25, tries=4):
+    """(plan, lambda): the softmax mean of U, finished; where its contact differs from the best
+    sample's, lambda x cooling until they agree, the best sample after `tries`."""
+    best = U[int(np.argmin(costs))]
+    want = reference_contact(p, x, best)
+    for _ in range(tries + 1):
+        w = np.exp(-(costs - costs.min()) / lam)
+        plan = finish(np.einsum("k,kji->ji", w / w.sum(), U))
+        if reference_contact(p, x, plan) == want:
+            return plan, lam
+        lam *= cooling
+    return best.copy(), lam / cooling
 
 
 def wrap_yaw(u, psi):
@@ -55,9 +82,9 @@ def wrap_yaw(u, psi):
     return u
 
 
-def coloured_noise(p, offsets, space):
+def coloured_noise(p, offsets, airborne):
     """(K, T, 4): std x the AR(1) process e_0 = n_0, e_j = a e_{j-1} + sqrt(1 - a^2) n_j, with
-    the std of the input space (planner.sigma, planner.sigma_flight)."""
+    planner.sigma_flight's std where the vehicle or the reference flies, else planner.sigma's."""
     idx = offsets[:, None] + LANES * np.arange(4 * p.T)[None, :]   # lanes interleaved
     n = p.pool[idx].astype(float).reshape(len(offsets), p.T, 4)
     a = p.cfg.planner.noise_corr
@@ -65,7 +92,7 @@ def coloured_noise(p, offsets, space):
     e[:, 0] = n[:, 0]
     for j in range(1, p.T):
         e[:, j] = a * e[:, j - 1] + np.sqrt(1.0 - a * a) * n[:, j]
-    noise = p.noise_flight if space == FLIGHT_SPACE else p.noise_ground
+    noise = p.noise_flight if airborne else p.noise_ground
     return e * noise[NOISE_STD:NOISE_STD + 4]
 
 

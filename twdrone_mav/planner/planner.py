@@ -16,8 +16,8 @@ import numpy as np
 
 from .prior import FLIGHT_SPACE, GROUND_SPACE, aux_rollout
 from .guide import make_reference
-from ..model.dynamics import (ATT_A00, ATT_A11, FLIGHT, INSTANT_ATTITUDE, predict_step,
-                              select_mode, switch_altitude)
+from ..model.dynamics import (ATT_A00, ATT_A11, FLIGHT, GROUND_TOLERANCE, INSTANT_ATTITUDE,
+                              predict_step, select_mode, switch_altitude)
 from ..model.fence import Fence
 from ..model.obstacles import cylinders_first, pack_obstacles
 from .smoothing import SequenceSmoother
@@ -25,10 +25,12 @@ from .temperature import TEMPERATURE_RULES, choose_temperature, softmax_weights 
 from .kernels import (ANYTIME_CHUNK, ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, N_TERMS,
                       TERM_NAMES, interleaved_blocks, noise_offsets, noise_pool,
                       predict_trajectory, sample_inputs, score_samples, weighted_update)
-from .packing import (PHYS_E, PHYS_REST_SPEED, pack_disturbance, pack_fence, pack_noise, pack_phys,
+from .packing import (PHYS_E, PHYS_REST_SPEED, REF_XI, pack_disturbance, pack_fence, pack_noise, pack_phys,
                       pack_reference, pack_weights)
 
 BLOCK_COST_GAIN = 0.1   # how fast the measured cost per block follows a faster machine state
+CONTACT_COOLING = 0.25  # _keep_contact: the temperature's factor per try
+CONTACT_TRIES = 4       # ... after which the best sample itself is the update
 
 
 @dataclass
@@ -164,12 +166,15 @@ class Planner:
         numba.set_num_threads(self.threads)  # per calling thread; the result does not depend on it
         x = np.asarray(x, dtype=float).copy()
         mode, space = self.input_space(x)
-        self.noise = self.noise_flight if space == FLIGHT_SPACE else self.noise_ground
         if mode == 0:  # O-Ground: the state lies on the constraint manifold
             x[2] = 0.0
             x[8] = max(x[8], 0.0)
         lo, hi = self.limits(x, space)
         ref = self.horizon_reference(t)
+        # the flight noise where the vehicle flies, or the reference already does (the samples
+        # that take off from rest toward a goal in the air are hovering ones)
+        airborne = space == FLIGHT_SPACE or ref[0, REF_XI + 2] > self.z_switch
+        self.noise = self.noise_flight if airborne else self.noise_ground
         dist = self._no_disturbance if disturbance is None else np.asarray(disturbance, dtype=float)
         u_prev = np.clip(near_yaw(self.u_prev, x[3]), lo, hi)
         u_last = near_yaw(self.u_last, x[3])
@@ -202,8 +207,7 @@ class Planner:
         weighted_update(self.weights, self.u_aux, u_prev, self.k_aux, self.pool, offsets,
                         self.noise, lo, hi, u_star, self.ft)
         self._drawn = (u_prev, offsets, lo, hi)
-        if self.smoother is not None:
-            u_star = np.clip(self.smoother(near_yaw(self.past, x[3]), u_star), lo, hi)
+        u_star, lam, cooled = self._keep_contact(x, costs, used, lam, u_star, dist, lo, hi)
         self.u_prev = shift(u_star)
         self.u_last = u_star[0].copy()
         if len(self.past):
@@ -216,6 +220,7 @@ class Planner:
             "mean_cost": float(costs.mean()),
             "ess": float(1.0 / np.sum(self.weights ** 2)),
             "lambda": float(lam),
+            "contact_cooled": cooled,
             "blocks_used": n_blocks,
             "samples_used": len(costs),
             "collide_frac": float(np.mean(terms[:, COLLISION_TERM] > 0.0)),
@@ -229,6 +234,53 @@ class Planner:
         }
         stats["after_ms"] = stats["plan_ms"] - stats["prep_ms"] - stats["score_ms"]
         return PlanResult(u_star[0].copy(), mode, space, u_star, traj, stats)
+
+    def _contact(self, x, u_seq, dist):
+        """(leaves the ground, touches it) somewhere in the horizon under u_seq."""
+        z = predict_trajectory(x, u_seq, self.phys, self.att, dist)[1:, 2]
+        return bool((z > GROUND_TOLERANCE).any()), bool((z <= GROUND_TOLERANCE).any())
+
+    def _finish(self, x, u_seq, lo, hi):
+        """The plan as flown: u_seq smoothed after the last commands (planner.smoothing_*)."""
+        if self.smoother is None:
+            return u_seq
+        return np.clip(self.smoother(near_yaw(self.past, x[3]), u_seq), lo, hi)
+
+    def _keep_contact(self, x, costs, used, lam, u_star, dist, lo, hi):
+        """(plan, lam, tries): MPPI's weighted mean of the inputs is a plan where the cost is one
+        valley; across a contact decision (take off or stay, land or hover) the mean of both
+        kinds is neither: a thrust halfway to hover, which neither climbs nor drives. Measured:
+        on the ground below a goal 0.5 m up the takeoff samples were the best (87 000 against
+        110 000 for the best resting one) but held little of the weight, and u* (thrust 1.3 N)
+        never left the ground. Where the smoothed plan's contact (_contact) differs from the best
+        sample's, the weights are cooled (lambda x CONTACT_COOLING) and u* recomputed until they
+        agree, the best sample itself after CONTACT_TRIES; elsewhere nothing changes."""
+        plan = self._finish(x, u_star, lo, hi)
+        best = int(np.argmin(costs))
+        seq = np.empty((self.T, 4))
+        u_prev, offsets, lo_s, hi_s = self._drawn
+        k_best = best if used is None else int(used[best])
+        sample_inputs(self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, lo_s, hi_s,
+                      k_best, seq, self.ft)
+        want = self._contact(x, seq, dist)
+        if self._contact(x, plan, dist) == want:
+            return plan, lam, 0
+        w_used = np.empty(len(costs))
+        for tries in range(1, CONTACT_TRIES + 1):
+            lam *= CONTACT_COOLING
+            softmax_weights(costs, lam, w_used)
+            if used is None:
+                self.weights[:] = w_used
+            else:
+                self.weights[used] = w_used
+            weighted_update(self.weights, self.u_aux, u_prev, self.k_aux, self.pool, offsets,
+                            self.noise, lo_s, hi_s, u_star, self.ft)
+            plan = self._finish(x, u_star, lo, hi)
+            if self._contact(x, plan, dist) == want:
+                return plan, lam, tries
+        self.weights[:] = 0.0
+        self.weights[k_best] = 1.0
+        return seq, lam, CONTACT_TRIES + 1
 
     def _score_until(self, args, deadline) -> int:
         """Anytime scoring: ANYTIME_CHUNK blocks at a time in block_order, at least min_blocks,
