@@ -1,8 +1,8 @@
 """The planned commands of two runs are the bits they were before issue 20's move, as changed
-deliberately by issue 23 (the disturbance estimate on by default).
+deliberately by issue 23 (the disturbance estimate on by default) and issue 18 (goals in the air).
 
 tests/data/command_digests.json holds the digests recorded on main 759c25f (before the layout
-changed), re-recorded on branch disturb (issue 23), by tests/helpers/command_digest.py, per host CPU: numba compiles for the host, so another
+changed), re-recorded on branch disturb (issue 23) and on main d9d93b2 (issue 18), by tests/helpers/command_digest.py, per host CPU: numba compiles for the host, so another
 CPU may round differently. On a CPU with no recorded digest, the test checks that two runs agree
 bit for bit instead, and says so in a warning.
 """
