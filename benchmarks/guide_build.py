@@ -12,7 +12,7 @@ one process after a warm-up build (numba compiled), on
 - `blocked`: the same wall with no opening, 40 m long: proven blocked only when the grid reaches
   planner.guide_range (15 m), the slowest refusal.
 
-    python benchmarks/guide_build.py [--runs 7] [--seeds 5] [--json FILE]
+    python benchmarks/guide_build.py [--runs 7] [--seeds 5] [--json FILE] [--md FILE]
 """
 import argparse
 import platform
@@ -87,6 +87,7 @@ def main():
     ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--md", default=None, help="the table as markdown (docs/results.md quotes it)")
     args = ap.parse_args()
     cfg = load_config(None, [])
     wall = load_config(str(REPO / "tests/data/wall_opening.toml"), [])
@@ -114,6 +115,14 @@ def main():
         print(f"  {r['case']:<26} {r['median_ms']:8.1f} ms  found={r['found']}  {r['reason'] or ''}")
     if args.json:
         write_json(args.json, {"runs": args.runs, "rows": rows})
+    if args.md:
+        lines = ["| course | build ms (median) | found | reason |", "|---|---|---|---|"]
+        lines += [f"| {r['case']} | {r['median_ms']:.1f} | {r['found']} | {r['reason'] or '-'} |"
+                  for r in rows]
+        lines.append(f"\nThe whole reference (grid search, smoothing, lift, 3-D profile), median of "
+                     f"{args.runs} builds (the 40 m wall: {max(1, args.runs // 2)}), one process, "
+                     "after a compiling build.")
+        Path(args.md).write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

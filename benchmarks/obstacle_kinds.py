@@ -3,11 +3,15 @@ cylinder-only paper scenario, K = 1500, T = 100, round-robin as `twdrone bench` 
 phase of a shared machine falls on both alike); medians over the timed steps.
 
 Run: python benchmarks/obstacle_kinds.py [--repeats N] [--threads N] [--configs paper maps/room]
+         [--out DIR]   (DIR/rows.json and DIR/tables.md, as docs/results.md quotes them)
 The same script on a checkout before the obstacle kinds (--configs paper) times the cylinder-only
 step there, for "no slower".
 """
 import argparse
+import json
+import platform
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -27,6 +31,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=60)
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--configs", nargs="+", default=["paper", "maps/room"])
+    ap.add_argument("--out", default=None, help="folder for rows.json and tables.md")
     args = ap.parse_args()
     over = ["planner.K=1500", "planner.k_aux=300", "planner.horizon=100",
             f"planner.threads={args.threads}"]
@@ -44,13 +49,28 @@ def main():
             t0 = time.perf_counter()
             p.plan(x, t, WARMUP_STEPS + i)
             times.append(time.perf_counter() - t0)
-    base = None
+    base, rows = None, []
     for name, p, _, times in planners:
         med = 1e3 * float(np.median(times))
         base = base or med
+        rows.append({"config": name, "obstacles": len(p.obstacles), "median_ms": med,
+                     "p10_ms": 1e3 * float(np.percentile(times, 10)),
+                     "p90_ms": 1e3 * float(np.percentile(times, 90)), "ratio": med / base,
+                     "threads": p.threads})
         print(f"{name:<12} obstacles {len(p.obstacles):>3}  median {med:8.3f} ms  "
-              f"p10 {1e3 * np.percentile(times, 10):8.3f}  p90 {1e3 * np.percentile(times, 90):8.3f}"
+              f"p10 {rows[-1]['p10_ms']:8.3f}  p90 {rows[-1]['p90_ms']:8.3f}"
               f"  ratio {med / base:.3f}  threads {p.threads}")
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "rows.json").write_text(json.dumps({"repeats": args.repeats, "rows": rows,
+                                                   "python": platform.python_version()}, indent=1) + "\n")
+        lines = ["| config | obstacles | step ms p50 | p10 | p90 | vs the first |", "|---|---|---|---|---|---|"]
+        lines += [f"| {r['config']} | {r['obstacles']} | {r['median_ms']:.3f} | {r['p10_ms']:.3f} | "
+                  f"{r['p90_ms']:.3f} | {r['ratio']:.2f}x |" for r in rows]
+        lines.append(f"\nK = 1500, T = 100, {rows[0]['threads']} thread(s), {args.repeats} timed "
+                     "steps per config, round-robin; medians.")
+        (out / "tables.md").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

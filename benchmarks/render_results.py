@@ -212,6 +212,8 @@ def live_jitter():
 LOOP_PROFILE = (("this", "this VM"), ("this_load", "this VM + 1 competing process"),
                 ("onecore_load", "one core (taskset -c 0) + 1 competing process"),
                 ("slow", "emulated slow VM"), ("slow_load", "emulated slow VM + 1 competing process"),
+                ("slow_q075", "emulated VM, quota 0.75 (d9d93b2)"),
+                ("slow_q075_load", "emulated VM, quota 0.75, + 1 competing (d9d93b2)"),
                 ("this_load_before_issue22", "this VM + 1 competing, before issue 22"),
                 ("slow_before_issue22", "emulated slow VM, before issue 22"))
 LOOP_ROWS = (
