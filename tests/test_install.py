@@ -49,7 +49,8 @@ def test_bundled_configs_resolve_by_name_and_paths_against_the_cwd(tmp_path, mon
     monkeypatch.chdir(tmp_path)
     (tmp_path / "paper_literal.toml").write_text(DEFAULT_CONFIG.read_text())
     assert resolve_config("paper_literal.toml") == tmp_path / "paper_literal.toml"
-    with pytest.raises(ConfigError, match=r"nowhere\.toml.*bundled: maps/room, paper, paper_literal"):
+    with pytest.raises(ConfigError, match=r"nowhere\.toml.*bundled: cases/air_goal_beyond_bar, cases/bar_before_goal, "
+                       r"cases/wall_opening_aside, maps/room, paper, paper_literal"):
         load_config("nowhere.toml")
 
 

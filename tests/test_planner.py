@@ -679,3 +679,13 @@ def test_packing_lays_the_arrays_out_as_documented(cfg):
                                   [*np.sqrt(sigma), a, math.sqrt(1.0 - a * a)])
     ref = np.array([[1.0, 2.0, 0.0, 3.0, 4.0, 5.0], [1.0, 2.0, 0.5, 3.0, 4.0, 5.0]])
     np.testing.assert_array_equal(pack_reference(ref), [[1, 2, 0, 3, 4, 5, 1], [1, 2, 0.5, 3, 4, 5, 0]])
+
+
+def test_attitude_transition_rows_are_each_axis_exponential():
+    """Axes with the same gains share one exponential (computed once): every row is exactly the
+    expm2 of its own axis, with equal gains and with three different ones."""
+    for k_eta, k_eta_dot in (((400.0,) * 3, (40.0,) * 3), ((400.0, 250.0, 90.0), (40.0, 30.0, 12.0))):
+        att = attitude_transition(k_eta, k_eta_dot, 0.013)
+        for i, (k, kd) in enumerate(zip(k_eta, k_eta_dot)):
+            np.testing.assert_array_equal(
+                att[i, :4], expm2(np.array([[0.0, 1.0], [-k, -kd]]) * 0.013).ravel())

@@ -140,3 +140,27 @@ def test_a_goal_in_the_air_is_climbed_to_and_held():
         z.append(x[2])
     assert np.all(np.abs(np.array(z[-50:]) - 0.8) < 0.03)   # the last second, hovering
     assert np.hypot(x[0] - 3.0, x[1]) < 0.03 and np.linalg.norm(x[6:9]) < 0.05
+
+
+def test_smoothing_keeps_the_grids_points_where_it_would_lift_them_also_on_a_short_path():
+    """smooth_keeping_lift on a path shorter than its window (a goal given 0.4 m away: once a
+    ValueError, the goal refused): where smoothing lifts a point above what the grid's path needs
+    nearby, those points and a window either side stay the grid's; elsewhere smoothed."""
+    from twdrone_mav.planner.guide import smooth, smooth_keeping_lift
+    for n in (24, 200):   # 24 points: shorter than the 31-point dilation
+        pts = np.column_stack([np.linspace(0.0, 1.0, n), 0.05 * (np.arange(n) % 2)])   # zig-zag
+        # a "table leg" at y < 0.02 around the path's middle: points there need a 1 m lift
+        # (the grid's points at y = 0 or 0.05 are clear, the smoothed ones at y ~ 0.025 are not)
+        lift_at = lambda q: np.where((q[:, 1] > 0.015) & (q[:, 1] < 0.035) &  # noqa: E731
+                                     (np.abs(q[:, 0] - 0.5) < 0.2), 1.0, 0.0)
+        out, lift = smooth_keeping_lift(pts, lift_at, 15)
+        assert out.shape == pts.shape and lift.shape == (n,)
+        smoothed = smooth(pts, 15)
+        ground = np.column_stack([smoothed, np.zeros(n)])
+        raised = lift_at(ground) > 0
+        assert raised.any()
+        if raised.any():
+            assert np.all(lift == 0.0)   # the cut points were put back where the grid had them
+            assert np.array_equal(out[raised], pts[raised])
+        else:
+            assert np.array_equal(out, smoothed)

@@ -312,7 +312,10 @@ def smooth_keeping_lift(points, lift_at, window: int):
         ((lift_smooth == BLOCKED) & (lift_raw != BLOCKED))
     if not worse.any():
         return smoothed, lift_smooth
-    keep = np.convolve(worse, np.ones(2 * window + 1), mode="same") > 0
+    # those points and `window` either side (a sliding any: np.convolve's "same" would return
+    # the kernel's length on a path shorter than it)
+    keep = np.lib.stride_tricks.sliding_window_view(
+        np.pad(worse, window), 2 * window + 1).any(axis=1)
     out = np.where(keep[:, None], points, smoothed)
     return out, np.where(keep, lift_raw, lift_smooth)
 

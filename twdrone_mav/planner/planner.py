@@ -7,6 +7,7 @@ planner's memory and its orchestration.
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -207,12 +208,11 @@ class Planner:
         weighted_update(self.weights, self.u_aux, u_prev, self.k_aux, self.pool, offsets,
                         self.noise, lo, hi, u_star, self.ft)
         self._drawn = (u_prev, offsets, lo, hi)
-        u_star, lam, cooled = self._keep_contact(x, costs, used, lam, u_star, dist, lo, hi)
+        u_star, traj, lam, cooled = self._keep_contact(x, costs, used, lam, u_star, dist, lo, hi)
         self.u_prev = shift(u_star)
         self.u_last = u_star[0].copy()
         if len(self.past):
             self.past = np.concatenate([self.past[1:], u_star[:1]])
-        traj = predict_trajectory(x, u_star, self.phys, self.att, dist)
         terms = self.terms if used is None else self.terms[used]
         best_row = terms[int(np.argmin(costs))]
         stats = {
@@ -236,9 +236,11 @@ class Planner:
         return PlanResult(u_star[0].copy(), mode, space, u_star, traj, stats)
 
     def _contact(self, x, u_seq, dist):
-        """(leaves the ground, touches it) somewhere in the horizon under u_seq."""
-        z = predict_trajectory(x, u_seq, self.phys, self.att, dist)[1:, 2]
-        return bool((z > GROUND_TOLERANCE).any()), bool((z <= GROUND_TOLERANCE).any())
+        """((leaves the ground, touches it) somewhere in the horizon under u_seq, its predicted
+        positions (T+1, 3))."""
+        traj = predict_trajectory(x, u_seq, self.phys, self.att, dist)
+        z = traj[1:, 2]
+        return (bool((z > GROUND_TOLERANCE).any()), bool((z <= GROUND_TOLERANCE).any())), traj
 
     def _finish(self, x, u_seq, lo, hi):
         """The plan as flown: u_seq smoothed after the last commands (planner.smoothing_*)."""
@@ -247,7 +249,7 @@ class Planner:
         return np.clip(self.smoother(near_yaw(self.past, x[3]), u_seq), lo, hi)
 
     def _keep_contact(self, x, costs, used, lam, u_star, dist, lo, hi):
-        """(plan, lam, tries): MPPI's weighted mean of the inputs is a plan where the cost is one
+        """(plan, its predicted positions, lam, tries): MPPI's weighted mean of the inputs is a plan where the cost is one
         valley; across a contact decision (take off or stay, land or hover) the mean of both
         kinds is neither: a thrust halfway to hover, which neither climbs nor drives. Measured:
         on the ground below a goal 0.5 m up the takeoff samples were the best (87 000 against
@@ -262,9 +264,10 @@ class Planner:
         k_best = best if used is None else int(used[best])
         sample_inputs(self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, lo_s, hi_s,
                       k_best, seq, self.ft)
-        want = self._contact(x, seq, dist)
-        if self._contact(x, plan, dist) == want:
-            return plan, lam, 0
+        want, best_traj = self._contact(x, seq, dist)
+        got, traj = self._contact(x, plan, dist)
+        if got == want:
+            return plan, traj, lam, 0
         w_used = np.empty(len(costs))
         for tries in range(1, CONTACT_TRIES + 1):
             lam *= CONTACT_COOLING
@@ -276,11 +279,12 @@ class Planner:
             weighted_update(self.weights, self.u_aux, u_prev, self.k_aux, self.pool, offsets,
                             self.noise, lo_s, hi_s, u_star, self.ft)
             plan = self._finish(x, u_star, lo, hi)
-            if self._contact(x, plan, dist) == want:
-                return plan, lam, tries
+            got, traj = self._contact(x, plan, dist)
+            if got == want:
+                return plan, traj, lam, tries
         self.weights[:] = 0.0
         self.weights[k_best] = 1.0
-        return seq, lam, CONTACT_TRIES + 1
+        return seq, best_traj, lam, CONTACT_TRIES + 1
 
     def _score_until(self, args, deadline) -> int:
         """Anytime scoring: ANYTIME_CHUNK blocks at a time in block_order, at least min_blocks,
@@ -367,11 +371,23 @@ def attitude_transition(k_eta, k_eta_dot, dt):
     """(3, 5) rows [a00, a01, a10, a11, 0] with [[a00, a01], [a10, a11]] = expm([[0, 1], [-k, -kd]] dt).
 
     For a constant target eta_d, e = eta - eta_d and eta_dot evolve as [e, eta_dot]' = A [e, eta_dot]
-    under the attitude law's closed loop eta_dd = -k e - kd eta_dot.
+    under the attitude law's closed loop eta_dd = -k e - kd eta_dot. The companion asks for it in
+    every real-time cycle (the latency prediction's pieces, the estimate's interval), mostly at
+    the same dt: the last few are kept (a copy each time: a read-only array would be another
+    numba signature).
     """
+    return _attitude_transition(tuple(map(float, k_eta)), tuple(map(float, k_eta_dot)),
+                                float(dt)).copy()
+
+
+@functools.lru_cache(maxsize=16)
+def _attitude_transition(k_eta, k_eta_dot, dt):
     out = np.zeros_like(INSTANT_ATTITUDE)
+    rows = {}   # axes with the same gains share one exponential (the default: all three)
     for i, (k, kd) in enumerate(zip(k_eta, k_eta_dot)):   # the rows: eta's axes
-        out[i, ATT_A00:ATT_A11 + 1] = expm2(np.array([[0.0, 1.0], [-k, -kd]]) * dt).ravel()
+        if (k, kd) not in rows:
+            rows[k, kd] = expm2(np.array([[0.0, 1.0], [-k, -kd]]) * dt).ravel()
+        out[i, ATT_A00:ATT_A11 + 1] = rows[k, kd]
     return out
 
 
