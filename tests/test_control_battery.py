@@ -70,7 +70,11 @@ def test_paper_scenario_reports_the_energy_the_sitl_integrated(tmp_path):
     battery = json.loads((out / "summary.json").read_text())["battery"]
     truth = json.loads((out / "sitl_truth.json").read_text())["battery"]
     assert battery["used_Wh"] == pytest.approx(truth["energy_wh"], rel=0.10)
-    assert battery["min_V"] == pytest.approx(truth["min_voltage"], abs=0.01)
+    # the companion sees the voltage at the telemetry's rate, the SITL's truth at every plant
+    # step: a sample is never below the true minimum (1 mV: the message's resolution), and a
+    # sag shorter than the reporting interval (a takeoff's thrust peak) can fall between
+    # samples (seen: 0.021 V above the truth in one CI run, within 0.01 V in others)
+    assert truth["min_voltage"] - 0.001 <= battery["min_V"] <= truth["min_voltage"] + 0.05
 
 
 def test_a_low_battery_is_refused_before_arming(tmp_path):

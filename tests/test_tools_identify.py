@@ -112,10 +112,11 @@ def records_from_run(run, cfg):
 def test_sitl_flight_with_thrust_scale_0_9(cfg):
     """The done-when case: a SITL flight (ideal profile, the paper's law with the [attitude]
     gains) whose thrust is 0.9 x commanded: identify reports 0.9 +- 0.05 and the gains within
-    20 %."""
+    20 %. The flight samples with the paper's flight noise: with the defaults' smaller one (issue
+    18) the roll command spans under 1 deg and identify rightly refuses roll as not excited."""
     from twdrone_mav.settings import load_config
     from twdrone_mav.tools.harness import run_sitl_closed_loop
-    c = load_config(overrides=["sitl.thrust_scale=0.9"])
+    c = load_config(overrides=["sitl.thrust_scale=0.9", "planner.sigma_flight=[2.25, 0.03, 0.03, 0.03]"])
     run = run_sitl_closed_loop(c, seed=5)
     assert run.flight_time > 1.0
     out = identify_cycles(records_from_run(run, c), c)
