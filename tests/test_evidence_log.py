@@ -285,6 +285,33 @@ def test_nan_and_unencodable_records_do_not_stop_the_writer(tmp_path, cfg):
     assert _topic_counts(path)["/tf"] == 3  # no transform for the NaN state
 
 
+def test_a_control_thread_that_never_sleeps_does_not_starve_the_log(tmp_path, cfg):
+    """Paced (the real-time loop), the writer encodes only while the control thread sleeps; a
+    loop that overruns never sleeps long enough. Within MAX_DEFER_S the writer catches up anyway:
+    the records reach the file while the run goes on (once they waited for the run's end,
+    then the queue filled), and nothing is dropped."""
+    from twdrone_mav.evidence.writer import MAX_DEFER_S
+    path = tmp_path / "busy.mcap"
+    logger = McapLogger(path, cfg.to_dict(), {}, (), flush_interval=0.1).start()
+    try:
+        logger.pace(0.0)            # the control thread is busy from now on, never quiet
+        for rec in _records(40):
+            logger.log_cycle(rec)
+        deadline = time.monotonic() + MAX_DEFER_S + 3.0
+        on_disk = 0
+        while time.monotonic() < deadline and on_disk < 40:
+            time.sleep(0.1)
+            try:
+                on_disk = len(read_cycles(path))
+            except LogError:
+                on_disk = 0
+        assert on_disk == 40, f"{on_disk} of 40 records on disk while the run goes on"
+        assert logger._catch_ups >= 1
+    finally:
+        stats = logger.close()
+    assert stats["cycles_written"] == 40 and stats["dropped"] == 0
+
+
 def test_full_queue_drops_and_counts_instead_of_blocking(tmp_path, cfg, caplog):
     path = tmp_path / "stalled.mcap"
     logger = McapLogger(path, cfg.to_dict(), {}, (), queue_size=8, flush_interval=0.1)

@@ -35,6 +35,7 @@ _STOP = object()
 POLL_INTERVAL = 0.01  # s the writer sleeps when the queue is empty
 PACE_POLL = 0.0005    # s the writer sleeps while the control thread needs the interpreter (pace)
 PACE_MARGIN = 0.0005  # s before the control thread's wake-up the writer stops, beyond an item's cost
+MAX_DEFER_S = 0.5     # s the writer waits for a quiet window at most; then it catches up anyway
 
 
 def versions() -> dict:
@@ -103,6 +104,7 @@ class McapLogger:
         self._unencodable = {"cycle": 0, "rx": 0, "tx": 0}  # written by the writer thread only
         self._messages = 0
         self._queue_max = 0
+        self._catch_ups = 0   # times the writer stopped waiting for a quiet window (MAX_DEFER_S)
         self._failed = False
         self._closed = False
         self._error: str | None = None
@@ -262,10 +264,19 @@ class McapLogger:
         try:
             self._names = _mavlink_names()
             last_flush = time.monotonic()
+            waiting_since, catching_up = None, False
             while True:
-                if self._queue and not self._quiet():
-                    time.sleep(PACE_POLL)   # the control thread is about to run (pace)
-                    continue
+                if self._queue and not catching_up and not self._quiet():
+                    now = time.monotonic()
+                    waiting_since = now if waiting_since is None else waiting_since
+                    if now - waiting_since < MAX_DEFER_S:
+                        time.sleep(PACE_POLL)   # the control thread is about to run (pace)
+                        continue
+                    # a control thread that never sleeps long enough (an overloaded machine)
+                    # would starve the log until the run ends, then fill the queue: catch up
+                    catching_up = True
+                    self._catch_ups += 1
+                waiting_since = None
                 item = self._queue.popleft() if self._queue else None
                 if item is _STOP:
                     break
@@ -275,7 +286,10 @@ class McapLogger:
                     self._handle(item)
                     took = time.monotonic() - t0   # a slow item counts at once, then decays
                     self._item_s = max(took, 0.9 * self._item_s)
-                if time.monotonic() - last_flush >= self._flush_interval and self._quiet():
+                catching_up = catching_up and bool(self._queue)
+                since = time.monotonic() - last_flush
+                if since >= self._flush_interval and (
+                        self._quiet() or catching_up or since >= self._flush_interval + MAX_DEFER_S):
                     self._writer.flush()
                     last_flush = time.monotonic()
                 time.sleep(0.0 if item is not None else min(POLL_INTERVAL, self._flush_interval / 4))
