@@ -299,8 +299,8 @@ def smooth(points, window: int, passes: int = 2):
 def smooth_keeping_lift(points, lift_at, window: int):
     """(points, lift): the path smoothed (smooth), except where smoothing takes a point the grid
     drove to off the ground or into a wall (a corner cut into a table's leg: the drone would fly
-    over the table it could drive under: a jump of more than SMOOTH_LIFT_JUMP_M); those points, and `window` either side, stay where
-    the grid put them. lift: lift_at of the points kept."""
+    over the table it could drive under: a jump of more than SMOOTH_LIFT_JUMP_M); those points,
+    and `window` either side, stay where the grid put them. lift: lift_at of the points kept."""
     smoothed = smooth(points, window)
     ground = lambda p: np.column_stack([p[:, 0], p[:, 1], np.zeros(len(p))])
     lift_raw, lift_smooth = lift_at(ground(points)), lift_at(ground(smoothed))
@@ -374,8 +374,8 @@ class GuideReference(TrapezoidReference):
         else:
             z = base
         if search.found and len(obstacles):
-            z, s, search = self._through_free_space(xy, s, z, search, obstacles, clearance_m,
-                                                    top, fly_cost, slope)
+            z, s, search = self._through_free_space(xy, s, z, search, obstacles, bounds,
+                                                    clearance_m, top, fly_cost, slope)
         self.path = np.column_stack([xy, z])   # (N, 3) points of the guide, every RESAMPLE_M
         self.s_path = s
         self.tangent = np.gradient(self.path, s, axis=0) if len(s) > 2 else \
@@ -384,7 +384,8 @@ class GuideReference(TrapezoidReference):
         search.build_ms = 1e3 * (time.perf_counter() - t_build)   # the whole reference's
         self.search = search
 
-    def _through_free_space(self, xy, s, z, search, obstacles, margin, ceiling, fly_cost, slope):
+    def _through_free_space(self, xy, s, z, search, obstacles, bounds, margin, ceiling, fly_cost,
+                            slope):
         """(z, s, search): the lifted profile where it keeps the clearance; else the cheapest
         profile through free space (guide_profile.py), s then its 3-D length; else not found."""
         n_z = height_levels(ceiling, self.start[2], self.goal[2], HEIGHT_STEP_M)
@@ -394,7 +395,7 @@ class GuideReference(TrapezoidReference):
             near = np.hypot(xy[:, 0] - end[0], xy[:, 1] - end[1]) < END_ZONE_M
             margins[near] = np.minimum(margins[near], own)
         xy = np.ascontiguousarray(xy)
-        free = free_heights(xy, obstacles, plan_bounds(obstacles), margins, HEIGHT_STEP_M, n_z)
+        free = free_heights(xy, obstacles, bounds, margins, HEIGHT_STEP_M, n_z)
         path = np.ascontiguousarray(np.column_stack([xy, z]))
         if not band_entries(path, obstacles, margins, free.any(axis=1)).any():
             return z, s, search

@@ -197,13 +197,7 @@ class Planner:
         costs = self.costs if used is None else self.costs[used]
         lam = choose_temperature(costs, self.temperature, self.lam, self.ess_target * len(costs)
                                  / self.K, self.lam_spread, *self.lam_bounds)
-        if used is None:
-            cmin = softmax_weights(self.costs, lam, self.weights)
-        else:  # the samples not scored get weight 0 exactly (the update skips them)
-            w_used = np.empty(len(costs))
-            cmin = softmax_weights(costs, lam, w_used)
-            self.weights[:] = 0.0
-            self.weights[used] = w_used
+        cmin = self._weigh(costs, used, lam)
         u_star = np.empty((self.T, 4))
         weighted_update(self.weights, self.u_aux, u_prev, self.k_aux, self.pool, offsets,
                         self.noise, lo, hi, u_star, self.ft)
@@ -235,6 +229,18 @@ class Planner:
         stats["after_ms"] = stats["plan_ms"] - stats["prep_ms"] - stats["score_ms"]
         return PlanResult(u_star[0].copy(), mode, space, u_star, traj, stats)
 
+    def _weigh(self, costs, used, lam) -> float:
+        """self.weights: the softmax of the scored samples' costs at lam (used: their indices,
+        None for all); the samples not scored get weight 0 exactly (the update skips them).
+        Returns the least cost."""
+        if used is None:
+            return softmax_weights(self.costs, lam, self.weights)
+        w_used = np.empty(len(costs))
+        cmin = softmax_weights(costs, lam, w_used)
+        self.weights[:] = 0.0
+        self.weights[used] = w_used
+        return cmin
+
     def _contact(self, x, u_seq, dist):
         """((leaves the ground, touches it) somewhere in the horizon under u_seq, its predicted
         positions (T+1, 3))."""
@@ -249,8 +255,8 @@ class Planner:
         return np.clip(self.smoother(near_yaw(self.past, x[3]), u_seq), lo, hi)
 
     def _keep_contact(self, x, costs, used, lam, u_star, dist, lo, hi):
-        """(plan, its predicted positions, lam, tries): MPPI's weighted mean of the inputs is a plan where the cost is one
-        valley; across a contact decision (take off or stay, land or hover) the mean of both
+        """(plan, its predicted positions, lam, tries): MPPI's weighted mean of the inputs is a
+        plan where the cost is one valley; across a contact decision (take off or stay, land or hover) the mean of both
         kinds is neither: a thrust halfway to hover, which neither climbs nor drives. Measured:
         on the ground below a goal 0.5 m up the takeoff samples were the best (87 000 against
         110 000 for the best resting one) but held little of the weight, and u* (thrust 1.3 N)
@@ -268,14 +274,9 @@ class Planner:
         got, traj = self._contact(x, plan, dist)
         if got == want:
             return plan, traj, lam, 0
-        w_used = np.empty(len(costs))
         for tries in range(1, CONTACT_TRIES + 1):
             lam *= CONTACT_COOLING
-            softmax_weights(costs, lam, w_used)
-            if used is None:
-                self.weights[:] = w_used
-            else:
-                self.weights[used] = w_used
+            self._weigh(costs, used, lam)
             weighted_update(self.weights, self.u_aux, u_prev, self.k_aux, self.pool, offsets,
                             self.noise, lo_s, hi_s, u_star, self.ft)
             plan = self._finish(x, u_star, lo, hi)
