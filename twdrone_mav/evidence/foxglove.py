@@ -161,6 +161,21 @@ def poses_in_frame(positions, t_ns: int) -> dict:
     return {"timestamp": time_msg(t_ns), "frame_id": WORLD_FRAME, "poses": poses}
 
 
+def _finite_points(points):
+    """points as an (n, 3) float array when there are some and every coordinate is a finite
+    number (what _finite asks of each, in numpy: the path has T + 1 of them each cycle); else None."""
+    if points is None or not len(points):
+        return None
+    try:
+        arr = np.asarray(points)
+    except (TypeError, ValueError):   # ragged
+        return None
+    if arr.dtype.kind not in "biuf" or arr.ndim != 2 or arr.shape[1] != 3:
+        return None   # None, strings or objects among the numbers (dtype object or str)
+    arr = arr.astype(float)
+    return arr if np.isfinite(arr).all() else None
+
+
 def _finite(v) -> bool:
     """True for a sequence of finite ints and floats; False for None, NaN, inf or anything else."""
     return v is not None and all(isinstance(c, (int, float)) and math.isfinite(c) for c in v)
@@ -180,8 +195,8 @@ def from_cycle(rec: dict, t_ns: int, path_stride: int = 1):
     xi_d = (rec.get("reference") or {}).get("xi_d")
     if _finite(xi_d):
         yield REFERENCE_TOPIC, pose_in_frame(xi_d, None, t_ns)
-    positions = (rec.get("plan") or {}).get("positions")
-    if positions is not None and len(positions) and all(_finite(p) for p in positions):
+    positions = _finite_points((rec.get("plan") or {}).get("positions"))
+    if positions is not None:
         if path_stride > 1:
-            positions = positions[:-1:path_stride] + positions[-1:]
+            positions = np.concatenate([positions[:-1:path_stride], positions[-1:]])
         yield PATH_TOPIC, poses_in_frame(positions, t_ns)

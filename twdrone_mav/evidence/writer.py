@@ -32,8 +32,7 @@ from .schema import (CYCLE_SCHEMA, CYCLE_SCHEMA_NAME, FOXGLOVE_TOPICS, MAVLINK_S
 _LOG = logging.getLogger(__name__)
 
 _STOP = object()
-POLL_INTERVAL = 0.01  # s the writer sleeps when the queue is empty
-PACE_POLL = 0.0005    # s the writer sleeps while the control thread needs the interpreter (pace)
+POLL_INTERVAL = 0.01  # s the writer waits when the queue is empty (unless pace() wakes it)
 PACE_MARGIN = 0.0005  # s before the control thread's wake-up the writer stops, beyond an item's cost
 MAX_DEFER_S = 0.5     # s the writer waits for a quiet window at most; then it catches up anyway
 
@@ -116,6 +115,7 @@ class McapLogger:
         self._stats: dict | None = None
         self._t_start = 0.0
         self._quiet_until = math.inf   # monotonic: the writer may encode until then (pace)
+        self._paced = threading.Event()   # set by pace(): the control thread has gone to sleep
         self._item_s = 0.0             # what encoding an item has taken lately (s)
 
     @classmethod
@@ -149,6 +149,7 @@ class McapLogger:
         call that holds the GIL (json.dumps of a record: 0.2 ms here, 1 ms on a slow machine),
         and the control thread, woken or back from a nogil kernel, would wait for it."""
         self._quiet_until = time.monotonic() + quiet_for
+        self._paced.set()
 
     def log_cycle(self, record: dict) -> bool:
         """Queue one cycle record; False (counted as dropped) if the queue is full."""
@@ -209,6 +210,7 @@ class McapLogger:
             return dict(self._stats)
         self._closed = True
         self._quiet_until = math.inf   # drain now, paced or not
+        self._paced.set()
         if self._thread is not None:
             self._queue.append(_STOP)
             self._thread.join(timeout)
@@ -258,19 +260,20 @@ class McapLogger:
         self._messages += 1
 
     def _run(self):
-        """Poll the queue rather than wait on it: a waiting writer would wake on every append and
-        take the interpreter from the control thread; polling lets it work in batches and give
-        the interpreter back (sleep(0)) after every item."""
+        """Take items off the queue in batches. While the control thread runs (pace) the writer
+        waits for it to sleep again: woken by pace(), not by polling, since every wake-up takes
+        the interpreter (a 0.5 ms poll was 0.05 of a core and 700 takings a second here)."""
         try:
             self._names = _mavlink_names()
             last_flush = time.monotonic()
             waiting_since, catching_up = None, False
             while True:
+                self._paced.clear()   # before the checks: a pace() from here on ends the wait
                 if self._queue and not catching_up and not self._quiet():
                     now = time.monotonic()
                     waiting_since = now if waiting_since is None else waiting_since
                     if now - waiting_since < MAX_DEFER_S:
-                        time.sleep(PACE_POLL)   # the control thread is about to run (pace)
+                        self._paced.wait(MAX_DEFER_S - (now - waiting_since))
                         continue
                     # a control thread that never sleeps long enough (an overloaded machine)
                     # would starve the log until the run ends, then fill the queue: catch up
@@ -292,7 +295,10 @@ class McapLogger:
                         self._quiet() or catching_up or since >= self._flush_interval + MAX_DEFER_S):
                     self._writer.flush()
                     last_flush = time.monotonic()
-                time.sleep(0.0 if item is not None else min(POLL_INTERVAL, self._flush_interval / 4))
+                if item is not None:
+                    time.sleep(0.0)   # give the interpreter back after every item
+                else:
+                    self._paced.wait(min(POLL_INTERVAL, self._flush_interval / 4))
             self._finish()
         except Exception as exc:  # the control loop must go on; the failure is in the stats
             self._failed = True
