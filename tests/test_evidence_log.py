@@ -310,6 +310,33 @@ def test_a_control_thread_that_never_sleeps_does_not_starve_the_log(tmp_path, cf
     finally:
         stats = logger.close()
     assert stats["cycles_written"] == 40 and stats["dropped"] == 0
+    assert stats["catch_ups"] >= 1   # and the summary says so (summary.json log.catch_ups)
+
+
+def test_a_paced_writer_waits_while_the_control_thread_runs_and_wakes_when_it_sleeps(
+        tmp_path, cfg, monkeypatch):
+    """While the control thread runs the writer encodes nothing; pace() (the thread goes to
+    sleep) lets it write (MAX_DEFER_S made long here, so that the writer's catch-up cannot be
+    what writes them)."""
+    from twdrone_mav.evidence import writer as writer_module
+    monkeypatch.setattr(writer_module, "MAX_DEFER_S", 60.0)
+    path = tmp_path / "paced.mcap"
+    logger = McapLogger(path, cfg.to_dict(), {}, (), flush_interval=0.1).start()
+    try:
+        logger.pace(0.0)            # busy from now on
+        for rec in _records(10):
+            logger.log_cycle(rec)
+        time.sleep(0.5)
+        assert logger.stats()["cycles_written"] == 0   # nothing while the control thread runs
+        logger.pace(30.0)           # asleep for 30 s: write now
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and logger.stats()["cycles_written"] < 10:
+            time.sleep(0.05)
+        assert logger.stats()["cycles_written"] == 10
+        assert logger._catch_ups == 0
+    finally:
+        stats = logger.close()
+    assert stats["cycles_written"] == 10 and stats["dropped"] == 0
 
 
 def test_full_queue_drops_and_counts_instead_of_blocking(tmp_path, cfg, caplog):

@@ -61,7 +61,8 @@ PLANNED = {
     "command": {"f": 3.5, "eta_d": [0.3, 0.1, 0.0], "tau": None, "thrust_norm": 0.25},
     "planner": {"min_cost": 1.0, "mean_cost": 2.0, "ess": 30.5, "lambda": 4.0, "collide_frac": 0.1,
                 "plan_ms": 6.5, "aux_weight": 0.2, "blocks_used": 3, "samples_used": 768,
-                "overrun": True, "late": 2, "cost_terms": {"tracking": 1.0, "collision": 0.0}},
+                "overrun": True, "late": 2, "cost_terms": {"tracking": 1.0, "collision": 0.0},
+                "contact_cooled": 1},
     "plan": {"positions": [[1.0, 2.0, 0.5], [1.1, 2.0, 0.5]]},
     "replay": {"seed": 4, "step": 7, "u_prev_crc": 123456},
     "safety": None,
@@ -98,7 +99,7 @@ def test_a_planned_record_built_from_its_parts_is_the_logged_dict():
         planner=PlannerStats(min_cost=1.0, mean_cost=2.0, ess=30.5, lambda_=4.0, collide_frac=0.1,
                              plan_ms=6.5, aux_weight=0.2, blocks_used=3, samples_used=768,
                              overrun=True, late=2,
-                             cost_terms={"tracking": 1.0, "collision": 0.0}),
+                             cost_terms={"tracking": 1.0, "collision": 0.0}, contact_cooled=1),
         plan=PlanRecord(positions=[[1.0, 2.0, 0.5], [1.1, 2.0, 0.5]]),
         replay=ReplayKey(seed=4, step=7, u_prev_crc=123456),
         goals=[GoalDecision(goal=[1.0, 0.0, 0.0], source=[255, 190], t_wall=1.7e9 - 1,
@@ -125,7 +126,9 @@ def test_from_dict_reads_back_what_to_dict_wrote_and_old_logs_without_new_keys()
     assert rec.reference_change.t0 == 0.155 and rec.measured_state is rec.measured
     old = json.loads(json.dumps(PLANNED))
     del old["planner"]["late"], old["measured"]          # a log from before they were recorded
+    del old["planner"]["contact_cooled"]
     rec = CycleRecord.from_dict(old)
+    assert rec.planner.contact_cooled is None
     assert rec.planner.late is None and rec.measured is None and rec.measured_state is rec.state
 
 

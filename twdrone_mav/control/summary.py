@@ -29,6 +29,7 @@ class RunTally:
         self.figures = TelemetryFigures(cfg)
         self.cycles = self.planned = self.safe_cycles = self.overruns = self.yielded_cycles = 0
         self.goal_changes = self.goals_refused = 0
+        self.contact_cooled = 0         # planned cycles whose weights the contact guard cooled
         self.plan_ms, self.commands, self.altitudes = [], [], []   # of the planned cycles
         self.ess, self.samples_used, self.latency_ms = [], [], []
         self.disturbance = None         # the last cycle's estimate (DisturbanceRecord), if any
@@ -67,6 +68,7 @@ class RunTally:
             self.disturbance = rec.disturbance
             self.disturbance_frozen += rec.disturbance.frozen is not None
         self.overruns += p.overrun
+        self.contact_cooled += bool(p.contact_cooled)
         self.plan_ms.append(p.plan_ms)
         self.commands.append([rec.command.f, *rec.command.eta_d])
         self.altitudes.append(measured.xi[2])
@@ -122,7 +124,7 @@ def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
         "stop": _stop_report(result.stop_report),
         "seed": cfg.planner.seed,
         "log": {k: log_stats.get(k) for k in ("path", "cycles_written", "cycles_dropped",
-                                               "mavlink_dropped", "bytes")},
+                                               "mavlink_dropped", "bytes", "catch_ups")},
         "link": link_counters,
         "version": __version__,
         "config": cfg.to_dict(),
@@ -132,6 +134,8 @@ def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
         used = np.asarray(tally.samples_used)
         summary["samples_used"] = {"p50": float(np.percentile(used, 50)), "min": int(used.min()),
                                    "K": cfg.planner.K}
+        # the contact guard (planner.py _keep_contact) changed the weights in these cycles
+        summary["contact_cooled_cycles"] = tally.contact_cooled
     if tally.latency_ms:
         lat = np.asarray(tally.latency_ms)
         summary["latency_compensated_ms"] = {"p50": float(np.percentile(lat, 50)),

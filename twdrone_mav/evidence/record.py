@@ -8,7 +8,7 @@ phi]); a vector is a list of 3 floats, NaN written as null.
 
 The schema is part of every log written, so it stays as logs have carried it so far: the fields
 marked ``in_schema=False`` (``measured``, ``latency_s``, ``planner.aux_weight``,
-``planner.late``, a goal's ``source`` and ``t_wall``, ``event``, ``battery``, ``fence``,
+``planner.late``, ``planner.contact_cooled``, a goal's ``source`` and ``t_wall``, ``event``, ``battery``, ``fence``,
 ``disturbance``) are logged but not described in it.
 """
 from __future__ import annotations
@@ -117,6 +117,9 @@ class PlannerStats(Record):
     overrun: bool
     late: int | None = spec(in_schema=False, default=None)
     cost_terms: dict[str, float]   # tracking, velocity, input, control, collision, terminal
+    # the contact guard's coolings this step (Planner._keep_contact: 0 none, CONTACT_TRIES + 1
+    # the best sample itself); None in logs before it was recorded
+    contact_cooled: int | None = spec(in_schema=False, default=None)
 
 
 @dataclass(kw_only=True)

@@ -196,6 +196,8 @@ class McapLogger:
             "mavlink_dropped": lost["rx"] + lost["tx"],
             "unencodable": sum(self._unencodable.values()),
             "messages": self._messages, "bytes": size, "queue_max": self._queue_max,
+            # times the writer stopped waiting for the control thread to sleep (MAX_DEFER_S)
+            "catch_ups": self._catch_ups,
             "duration_s": (time.time() - self._t_start) if self._t_start else 0.0,
             "error": self._error,
         }
