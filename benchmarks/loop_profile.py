@@ -1,14 +1,15 @@
 """Where a real-time cycle's time goes, on this machine and on an emulated slow one (issue 22).
 
     python benchmarks/loop_profile.py --machine this|slow [--load] [--seeds 0-9]
-                                      [--quota 0.3] [--out benchmarks/results/loop_profile]
+                                      [--quota 0.3] [--slice 100] [--out benchmarks/results/loop_profile]
                                       [--set KEY=VALUE ...]
 
 Each seed is one `twdrone sim --realtime` of the paper scenario (defaults), one run at a time.
 --machine slow emulates a companion computer about 4x slower than this one: the whole run (the
 companion, the SITL it starts, and with --load the competing process) in a cgroup whose CPU quota
 is QUOTA of one core in total, over this VM's cores (Linux CFS bandwidth, cgroup v1 `cpu` or v2:
-1 ms of CPU per 1/QUOTA ms, the kernel's least quota being 1 ms). At 0.5 on this 2-core VM the
+1 ms of CPU per 1/QUOTA ms, the kernel's least quota being 1 ms; the CFS bandwidth slice set to
+100 us while it runs, see SlowMachine). At 0.5 on this 2-core VM the
 run has the total CPU of a 2-core machine 4x slower (2 x 1/4), and a single thread runs 3-5x
 slower (`twdrone bench --threads 1` says by how much, in the same setting: see below). One core
 with `taskset` plus the quota was tried first and rejected: on one throttled run queue a thread
@@ -43,6 +44,8 @@ sys.path.insert(0, str(REPO))
 from twdrone_mav.tools.sweep import parse_seeds  # noqa: E402
 
 QUOTA_US = 1000   # the kernel's least CFS quota: the period is QUOTA_US / quota (2 ms at 0.5)
+SLICE_FILE = Path("/proc/sys/kernel/sched_cfs_bandwidth_slice_us")
+SLICE_US = 100    # --slice: how much of the quota a core draws at a time (the kernel's default: 5000)
 HOG = [sys.executable, "-c", "while True: pass"]
 BENCH = ("from twdrone_mav.tools.bench import time_grid; "
          "import json; print(json.dumps(time_grid([(1500, 100)], 30, threads=1)[0]))")
@@ -52,11 +55,19 @@ TIMING_KEYS = ("wake_late", "pre", "prep", "score", "after", "send", "busy", "cp
 
 # ---------------------------------------------------------------------------- the emulation
 class SlowMachine:
-    """A cgroup with a CPU quota; `prefix` runs a command inside it."""
+    """A cgroup with a CPU quota; `prefix` runs a command inside it.
 
-    def __init__(self, quota: float):
+    slice_us: the CFS bandwidth slice while it runs (restored after; 0 leaves it). A core draws
+    its runtime from the cgroup's quota a slice at a time; at the kernel's 5 ms, more than the
+    1 ms quota of a period, the first core to run takes the whole period's quota, and a thread on
+    the other core is throttled while quota lies unused on the first: two real cores share
+    nothing of the kind. 100 us lets both cores draw in small pieces."""
+
+    def __init__(self, quota: float, slice_us: int = SLICE_US):
         self.quota = quota
         self.path = None
+        self._slice_before = None
+        self.slice_us = None
         for root, files in (("/sys/fs/cgroup/cpu", ("cpu.cfs_period_us", "cpu.cfs_quota_us")),
                             ("/sys/fs/cgroup", ("cpu.max",))):
             path = Path(root) / f"twdrone_slow_{os.getpid()}"
@@ -76,6 +87,15 @@ class SlowMachine:
         if self.path is None:
             raise SystemExit("no cgroup with a CPU quota can be made here (needs a writable cgroup "
                              "cpu controller, e.g. root in a VM): the slow machine cannot be emulated")
+        try:
+            before = int(SLICE_FILE.read_text())
+            if slice_us:
+                SLICE_FILE.write_text(str(int(slice_us)))
+                self._slice_before = before
+            self.slice_us = int(SLICE_FILE.read_text())
+        except OSError as exc:
+            print(f"the CFS bandwidth slice cannot be set here ({exc}): the kernel's is used",
+                  file=sys.stderr)
 
     def prefix(self) -> list[str]:
         # the shell joins the cgroup, then becomes the command: its children inherit it
@@ -84,6 +104,9 @@ class SlowMachine:
     def close(self):
         with contextlib.suppress(OSError):
             self.path.rmdir()
+        if self._slice_before is not None:
+            with contextlib.suppress(OSError):
+                SLICE_FILE.write_text(str(self._slice_before))
 
 
 class OneCore:
@@ -134,6 +157,8 @@ def run_seed(machine, seed: int, out: Path, overrides) -> dict:
         "plan_ms_p50": summary["plan_ms"]["p50"],
         "timing_ms": timing, "calibration": rt.get("calibration"), "priority": rt.get("priority"),
         "sitl_cpu_per_sim_s": summary.get("sitl_cpu_per_sim_s"),
+        "log_catch_ups": summary.get("log", {}).get("catch_ups"),
+        "contact_cooled_cycles": summary.get("contact_cooled_cycles"),
         "log": str(run_dir / "log.mcap"), "stderr_tail": proc.stderr[-400:],
     }
 
@@ -221,6 +246,7 @@ def aggregate(rows, bench) -> dict:
         "samples_fit": rows[0]["calibration"]["samples_fit"] if rows[0]["calibration"] else None,
         "nice": rows[0]["priority"]["nice"] if rows[0]["priority"] else None,
         "plan_ms_p50": float(np.median([r["plan_ms_p50"] for r in rows])),
+        "log_catch_ups": sum(r.get("log_catch_ups") or 0 for r in rows),
     }
 
 
@@ -245,6 +271,7 @@ def table(agg: dict, label: str) -> str:
         f"| samples scored p50 (calibration: fit {a['samples_fit']}) | {a['samples_used_p50']:.0f} |",
         f"| ESS p50 / RMS d theta / RMS d f | {a['ess_p50']:.0f} / {a['rms_dtheta']:.4f} rad / {a['rms_df']:.3f} N |",
         f"| SITL CPU per simulated second | {a['sitl_cpu_per_sim_s']:.3f} s |",
+        f"| log writer catch-ups (all runs: it wrote while the control thread ran) | {a['log_catch_ups']} |",
         f"| control thread nice | {a['nice']} |",
     ])
 
@@ -255,6 +282,8 @@ def main():
     p.add_argument("--load", action="store_true", help="one competing CPU-bound process")
     p.add_argument("--seeds", default="0-9")
     p.add_argument("--quota", type=float, default=0.5, help="slow: the share of one core")
+    p.add_argument("--slice", type=int, default=SLICE_US,
+                   help="slow: the CFS bandwidth slice in us while it runs (0: the kernel's)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--label", default=None, help="the folder's name (default: machine[_load])")
     p.add_argument("--out", default=str(REPO / "benchmarks/results/loop_profile"))
@@ -262,7 +291,7 @@ def main():
     label = args.label or (args.machine + ("_load" if args.load else ""))
     out = Path(args.out) / label
     out.mkdir(parents=True, exist_ok=True)
-    machine = {"slow": lambda: SlowMachine(args.quota), "onecore": OneCore,
+    machine = {"slow": lambda: SlowMachine(args.quota, args.slice), "onecore": OneCore,
                "this": ThisMachine}[args.machine]()
     hog = None
     try:
@@ -293,6 +322,7 @@ def main():
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=REPO).stdout.strip()
     agg.update({"commit": commit, "machine": args.machine, "load": args.load, "quota": args.quota if args.machine == "slow" else None,
+                "cfs_slice_us": getattr(machine, "slice_us", None),
                 "seeds": args.seeds, "overrides": args.set, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())})
     (out / "aggregate.json").write_text(json.dumps(agg, indent=1) + "\n")
     text = table(agg, label) + "\n"

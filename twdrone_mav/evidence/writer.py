@@ -287,9 +287,12 @@ class McapLogger:
                     break
                 if item is not None:
                     self._queue_max = max(self._queue_max, len(self._queue) + 1)
-                    t0 = time.monotonic()
+                    t0 = time.thread_time()
                     self._handle(item)
-                    took = time.monotonic() - t0   # a slow item counts at once, then decays
+                    # the item's own CPU (a preemption is not its cost: counted in wall time, one
+                    # throttled item made every quiet window look too short, and the writer
+                    # waited until it caught up); a slow item counts at once, then decays
+                    took = time.thread_time() - t0
                     self._item_s = max(took, 0.9 * self._item_s)
                 catching_up = catching_up and bool(self._queue)
                 since = time.monotonic() - last_flush
