@@ -163,6 +163,38 @@ def run_seed(machine, seed: int, out: Path, overrides) -> dict:
     }
 
 
+def replan(log: Path, sleep_s: float = 0.0) -> dict:
+    """The run's own planning steps again, back to back in one process (what `twdrone bench`
+    does, on the run's states, times and sample counts): scoring ms per 1000 samples, p50, and
+    the run's own in the loop. sleep_s between steps: the loop's sleep, without the loop."""
+    from twdrone_mav.evidence.reader import read_cycles, read_config
+    from twdrone_mav.planner.planner import Planner
+    from twdrone_mav.settings import config_from_dict
+    recs = [r for r in read_cycles(log) if r.get("timing") and r.get("planner")
+            and not r["planner"]["overrun"]]
+    planner = Planner(config_from_dict(read_config(log)), seed=recs[0]["replay"]["seed"], threads=1)
+    planner.warmup()
+    offline, loop = [], []
+    for r in recs:
+        st = r["state"]
+        x = np.array(st["xi"] + st["eta"] + st["xi_dot"] + st["eta_dot"], dtype=float)
+        if sleep_s:
+            time.sleep(sleep_s)
+        stats = planner.plan(x, r["t_plan"], r["cycle"], blocks=r["planner"]["blocks_used"]).stats
+        offline.append(1e3 * stats["score_ms"] / stats["samples_used"])
+        loop.append(1e3 * r["timing"]["score"] / r["planner"]["samples_used"])
+    off, on = float(np.median(offline)), float(np.median(loop))
+    return {"offline_ms_per_1000": round(off, 3), "loop_ms_per_1000": round(on, 3),
+            "ratio": round(on / off, 3), "steps": len(recs), "sleep_s": sleep_s}
+
+
+def replan_figure(machine, log: Path, sleep_s: float = 0.0) -> dict:
+    out = subprocess.run([*machine.prefix(), sys.executable, __file__, "--replan", str(log),
+                          "--replan-sleep", str(sleep_s)], capture_output=True, text=True,
+                         check=True, cwd=REPO)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def parse_costs(log: Path, repeats: int = 20) -> dict:
     """µs per message of pymavlink parsing the bytes the run received, per message type."""
     from pymavlink.dialects.v20 import common as mavlink
@@ -268,12 +300,23 @@ def table(agg: dict, label: str) -> str:
         f"| record building and hand-off to the log | {a['prev_log_ms_p50']:.3f} ms |",
         f"| reserve after scoring (measured) | {a['reserve_ms_p50']:.3f} ms |",
         f"| planning step p50 | {a['plan_ms_p50']:.3f} ms |",
+        _replan_row(a.get("replanned") or {}),
         f"| samples scored p50 (calibration: fit {a['samples_fit']}) | {a['samples_used_p50']:.0f} |",
         f"| ESS p50 / RMS d theta / RMS d f | {a['ess_p50']:.0f} / {a['rms_dtheta']:.4f} rad / {a['rms_df']:.3f} N |",
         f"| SITL CPU per simulated second | {a['sitl_cpu_per_sim_s']:.3f} s |",
         f"| log writer catch-ups (all runs: it wrote while the control thread ran) | {a['log_catch_ups']} |",
         f"| control thread nice | {a['nice']} |",
     ])
+
+
+def _replan_row(r: dict) -> str:
+    b, z = r.get("back_to_back"), r.get("sleeping_between")
+    if not b or not z:
+        return f"| scoring per 1000 samples, loop vs the same steps re-planned | {r.get('error', '-')} |"
+    return (f"| scoring ms per 1000 samples: in the loop / the run's steps re-planned back to back "
+            f"(ratio) / sleeping 14 ms between (ratio) | {b['loop_ms_per_1000']:.3f} / "
+            f"{b['offline_ms_per_1000']:.3f} ({b['ratio']:.2f}x) / {z['offline_ms_per_1000']:.3f} "
+            f"({z['ratio']:.2f}x) |")
 
 
 def main():
@@ -287,7 +330,12 @@ def main():
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--label", default=None, help="the folder's name (default: machine[_load])")
     p.add_argument("--out", default=str(REPO / "benchmarks/results/loop_profile"))
+    p.add_argument("--replan", default=None, help=argparse.SUPPRESS)   # replan_figure's child
+    p.add_argument("--replan-sleep", type=float, default=0.0, help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.replan:
+        print(json.dumps(replan(Path(args.replan), args.replan_sleep)))
+        return
     label = args.label or (args.machine + ("_load" if args.load else ""))
     out = Path(args.out) / label
     out.mkdir(parents=True, exist_ok=True)
@@ -309,16 +357,26 @@ def main():
                 print(f"  seed {seed}: overruns {row['overruns']}/{row['cycles']}, reached "
                       f"{row['reached_goal']}, samples p50 {row['samples_used_p50']}, wake p99 "
                       f"{row['loop_jitter_ms']['p99']:.2f} ms", flush=True)
+        if hog is not None:   # the re-plan runs on the same machine, otherwise quiet
+            hog.kill()
+            hog.wait()
+            hog = None
+        log = Path(rows[0]["log"])
+        try:   # the first run's planning steps again, in the same setting
+            replanned = {"back_to_back": replan_figure(machine, log),
+                         "sleeping_between": replan_figure(machine, log, 0.014)}
+        except (subprocess.CalledProcessError, ValueError, KeyError) as exc:
+            replanned = {"error": f"{type(exc).__name__}: {exc}"}
     finally:
         if hog is not None:
             hog.kill()
             hog.wait()
         machine.close()
-    log = Path(rows[0]["log"])
     costs = {"parse_us_per_message": parse_costs(log), "encode_per_record": encode_costs(log),
              "measured_on": "this machine, quiet (the costs are per message: scale by the bench ratio)"}
     (out / "costs.json").write_text(json.dumps(costs, indent=1) + "\n")
     agg = aggregate(rows, bench)
+    agg["replanned"] = replanned
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=REPO).stdout.strip()
     agg.update({"commit": commit, "machine": args.machine, "load": args.load, "quota": args.quota if args.machine == "slow" else None,
