@@ -31,6 +31,7 @@ import argparse
 import contextlib
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -339,6 +340,8 @@ def main():
     label = args.label or (args.machine + ("_load" if args.load else ""))
     out = Path(args.out) / label
     out.mkdir(parents=True, exist_ok=True)
+    # killed (SIGTERM), still give the slice back and remove the cgroup (the finally below)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     machine = {"slow": lambda: SlowMachine(args.quota, args.slice), "onecore": OneCore,
                "this": ThisMachine}[args.machine]()
     hog = None

@@ -214,6 +214,9 @@ LOOP_PROFILE = (("this", "this VM"), ("this_load", "this VM + 1 competing proces
                 ("slow", "emulated slow VM"), ("slow_load", "emulated slow VM + 1 competing process"),
                 ("slow_q075", "emulated VM, quota 0.75 (d9d93b2)"),
                 ("slow_q075_load", "emulated VM, quota 0.75, + 1 competing (d9d93b2)"),
+                ("this_i22b", "this VM (358b45e..: writer on pace, orjson)"),
+                ("slow_q045", "emulated, quota 0.45, slice 100 us"),
+                ("slow_q045_load", "emulated, quota 0.45, slice 100 us, + 1 competing"),
                 ("this_load_before_issue22", "this VM + 1 competing, before issue 22"),
                 ("slow_before_issue22", "emulated slow VM, before issue 22"))
 LOOP_ROWS = (
@@ -237,7 +240,19 @@ LOOP_ROWS = (
     ("SITL CPU s per simulated s", lambda a: "-" if a["sitl_cpu_per_sim_s"] != a["sitl_cpu_per_sim_s"]
      else f"{a['sitl_cpu_per_sim_s']:.3f}"),
     ("companion threads' nice", lambda a: f"{a['nice']}"),
+    ("scoring ms per 1000 samples: loop / the run's steps re-planned back to back (ratio) / "
+     "sleeping 14 ms between (ratio)", lambda a: _replanned(a)),
+    ("log writer catch-ups, all runs", lambda a: f"{a['log_catch_ups']}" if "log_catch_ups" in a else "-"),
 )
+
+
+def _replanned(a):
+    r = a.get("replanned") or {}
+    b, z = r.get("back_to_back"), r.get("sleeping_between")
+    if not b or not z:
+        return "-"
+    return (f"{b['loop_ms_per_1000']:.2f} / {b['offline_ms_per_1000']:.2f} ({b['ratio']:.2f}x) / "
+            f"{z['offline_ms_per_1000']:.2f} ({z['ratio']:.2f}x)")
 
 
 def _per_sample(a):
