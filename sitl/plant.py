@@ -23,7 +23,7 @@ from numba import njit
 
 from twdrone_mav.model.dynamics import (coriolis_matrix, ground_forces, mass_matrix, matvec,
                                         psi_matrix, rotation, solve, touchdown_velocity)
-from twdrone_mav.model.obstacles import clearance, pack_obstacles
+from twdrone_mav.model.obstacles import clearances, pack_obstacles
 
 REST_SPEED = 0.01  # m/s: a rebound slower than this stays on the ground (no Zeno bouncing)
 _NO_FORCE = np.zeros(3)
@@ -157,6 +157,7 @@ class Plant:
         self.collisions = 0
         self.in_collision = False
         self.min_clearance = np.full(len(self.obstacles), np.inf)
+        self._clearance = np.full(len(self.obstacles), np.inf)
         self.max_altitude = float(self.x[2])
         self.flight_time = 0.0
         self.ground_time = 0.0
@@ -170,7 +171,8 @@ class Plant:
         """(thrust, torque, external force) of a step: the commands clamped to the vehicle's
         limits, then the effects (lag, scales, wind); self.thrust the rotors' (the battery's load)."""
         f = min(max(float(f), 0.0), self.thrust_max)
-        tau = np.clip(np.asarray(tau, dtype=float), -self.torque_max, self.torque_max)
+        # np.clip's own two ufuncs, without its Python wrapper (this runs 1000 times a second)
+        tau = np.minimum(np.maximum(np.asarray(tau, dtype=float), -self.torque_max), self.torque_max)
         f_ext = _NO_FORCE
         if self.effects is not None:
             f, tau, f_ext = self.effects.forces(self, f, tau)
@@ -217,13 +219,13 @@ class Plant:
 
     def touching(self):
         """[(obstacle index, signed clearance < 0)] of the obstacles the vehicle is in now."""
-        return [(i, c) for i, c in enumerate(self._clearance) if c < 0.0]
+        return [(int(i), float(self._clearance[i])) for i in np.flatnonzero(self._clearance < 0.0)]
 
     def _check_obstacles(self):
         entered = False
-        self._clearance = [clearance(self.x[0], self.x[1], self.x[2], ob) for ob in self.obstacles]
+        clearances(self.x[0], self.x[1], self.x[2], self.obstacles, self._clearance)
         self.min_clearance = np.minimum(self.min_clearance, self._clearance)
-        inside = bool(self.touching())
+        inside = bool(self.touching())   # the plant's own contact rule (MuJoCo: its contacts)
         if inside and not self.in_collision:
             self.collisions += 1
             entered = True

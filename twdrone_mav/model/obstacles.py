@@ -226,6 +226,14 @@ def clearance(p0, p1, p2, ob):
 
 
 @njit(cache=True)
+def clearances(p0, p1, p2, obstacles, out):
+    """out[i] = clearance(p0, p1, p2, obstacles[i]) for every packed row: one call where a
+    loop of calls from Python paid numba's dispatch per obstacle (the SITL checks every step)."""
+    for i in range(obstacles.shape[0]):
+        out[i] = clearance(p0, p1, p2, obstacles[i])
+
+
+@njit(cache=True)
 def inside(p0, p1, p2, ob):
     """The square-root-free inside test of a packed obstacle row, by its kind (what the
     planner's kernel computes lane by lane)."""
