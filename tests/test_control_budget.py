@@ -78,6 +78,19 @@ def test_calibration_counts_the_samples_that_fit_three_quarters_of_a_cycle():
     assert calibration(_untimed()) is None   # nothing timed (a warm-up stubbed out): nothing said
 
 
+def test_calibration_takes_the_machine_at_its_second_fastest_step_not_a_busy_moment():
+    """Steps timed while something else started beside the planner (the SITL loading its
+    kernels) said 15 ms of fixed cost and a fit of 0 samples, which held a run at the minimum:
+    the machine is the second fastest of its timed steps."""
+    quiet = TimedPlanner(1504, score_s=0.003, rest_s=0.001)
+    busy = TimedPlanner(1504, score_s=0.003, rest_s=0.001)
+    busy.step_timings = [(0.012, 0.015)] * 6 + [(0.003, 0.001), (0.0031, 0.0011)]
+    assert calibration(busy)["samples_fit"] == calibration(quiet)["samples_fit"] == 1504
+    one_fast = TimedPlanner(1504, score_s=0.012, rest_s=0.015)
+    one_fast.step_timings = [(0.003, 0.001)] + [(0.012, 0.015)] * 7   # one lucky step is not the machine
+    assert calibration(one_fast)["samples_fit"] == 0
+
+
 def _untimed():
     p = TimedPlanner(16, 0.0, 0.0)
     p.step_timings = []

@@ -6,8 +6,8 @@
   measured: RESERVE_MARGIN times the second longest of the last RESERVE_WINDOW cycles (one
   preemption in a second is one overrun, not a second of fewer samples), never less than
   planner.anytime_reserve, never more than half a cycle.
-- The calibration: before the run, the full planning steps the warm-up timed say how many samples this
-  machine scores in one cycle; the loop says so (status line, summary) and warns when the
+- The calibration: before the run, the full planning steps the warm-up timed (the second
+  fastest of them) say how many samples this machine scores in one cycle; the loop says so (status line, summary) and warns when the
   configured K cannot be scored at the planner's rate. With planner.auto_k (the default) K is a
   ceiling: each cycle scores at most that many samples (anytime planning may stop sooner), so a
   slow machine plans with what fits and leaves the rest of the cycle to the link, the log and
@@ -31,6 +31,7 @@ from ..planner.kernels import LANES
 RESERVE_WINDOW = 50          # cycles (1 s at 50 Hz) whose after-scoring work sets the reserve
 RESERVE_MARGIN = 1.3         # on the longest of them
 CALIBRATION_STEPS = 8        # timed full steps before the run (after the warm-up)
+CALIBRATION_PICK = 1         # ... of which the second fastest is the machine's (calibration)
 PLANNING_SHARE = 0.75        # of a cycle the planner may use: the rest reads, sends, logs
 BACK_OFF = 0.75              # of the blocks a cycle may score, kept after an overrun
 RECOVER_AFTER = 25           # clean cycles in a row before one chunk of blocks comes back
@@ -94,8 +95,12 @@ def calibration(planner) -> dict | None:
     nothing was timed). Sets the anytime prediction's first cost per block."""
     if not planner.step_timings:
         return None
-    score = float(np.median([t[0] for t in planner.step_timings]))
-    fixed_s = float(np.median([t[1] for t in planner.step_timings]))
+    # the second fastest step, not the median: the ceiling that auto_k starts from is also the
+    # most it gives back after backing off, so a calibration taken while the machine was busy
+    # (the SITL loading its kernels beside it: seen at 15 ms of fixed cost, a fit of 0 samples)
+    # held a whole run at the minimum; one too high costs a few overruns, then backs off
+    timings = sorted(planner.step_timings, key=sum)
+    score, fixed_s = (float(v) for v in timings[min(CALIBRATION_PICK, len(timings) - 1)])
     n_blocks = len(planner.block_order)
     per_block = score / n_blocks
     planner.block_s = per_block
