@@ -1,7 +1,8 @@
 """Where a real-time cycle's time goes, on this machine and on an emulated slow one (issue 22).
 
     python benchmarks/loop_profile.py --machine this|slow [--load] [--seeds 0-9]
-                                      [--quota 0.3] [--slice 100] [--out benchmarks/results/loop_profile]
+                                      [--quota 0.3 | --target-bench 10] [--slice 100] [--load-outside]
+                                      [--out benchmarks/results/loop_profile]
                                       [--set KEY=VALUE ...]
 
 Each seed is one `twdrone sim --realtime` of the paper scenario (defaults), one run at a time.
@@ -16,7 +17,12 @@ with `taskset` plus the quota was tried first and rejected: on one throttled run
 woke 3 ms late at p50 even alone with a competing process, an artefact no real machine shows.
 --machine onecore: the whole run on one core of this VM (`taskset -c 0`), no quota.
 --load: one CPU-bound process (`while True: pass`) in the same cgroup, so it takes its share
-of the same emulated machine.
+of the same emulated machine: a quota is shared across cores whatever the nice, so this is the
+worst case, a competitor that priority cannot hold back. --load-outside: the competitor outside
+the quota, the cgroup weighted as one task at the companion's nice (-10), so it takes what the
+companion and the SITL leave, as at nice 0 beside them on a real machine.
+--target-bench MS (slow): the quota is stepped until `twdrone bench --threads 1` gives MS in that
+setting (the emulated machine's speed follows the host's load; find_quota).
 
 Also measured in the same setting: `twdrone bench --threads 1`'s figure (K = 1500, T = 100, p50),
 so that the emulation is stated as the bench figure it gives; and, from the first run's log,
@@ -30,6 +36,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import signal
 import subprocess
@@ -74,17 +81,13 @@ class SlowMachine:
             path = Path(root) / f"twdrone_slow_{os.getpid()}"
             try:
                 path.mkdir(exist_ok=True)
-                period = int(round(QUOTA_US / quota))
-                if files[0] == "cpu.max":
-                    (path / "cpu.max").write_text(f"{QUOTA_US} {period}")
-                else:
-                    (path / files[0]).write_text(str(period))
-                    (path / files[1]).write_text(str(QUOTA_US))
-                self.path = path
+                self.path, self._files = path, files
+                self.set_quota(quota)
                 break
             except OSError:
                 with contextlib.suppress(OSError):
                     path.rmdir()
+                self.path = None
         if self.path is None:
             raise SystemExit("no cgroup with a CPU quota can be made here (needs a writable cgroup "
                              "cpu controller, e.g. root in a VM): the slow machine cannot be emulated")
@@ -97,6 +100,30 @@ class SlowMachine:
         except OSError as exc:
             print(f"the CFS bandwidth slice cannot be set here ({exc}): the kernel's is used",
                   file=sys.stderr)
+
+    def set_quota(self, quota: float) -> None:
+        """QUOTA_US of CPU per QUOTA_US / quota of time (raises OSError where it cannot)."""
+        period = int(round(QUOTA_US / quota))
+        if self._files[0] == "cpu.max":
+            (self.path / "cpu.max").write_text(f"{QUOTA_US} {period}")
+        else:
+            (self.path / self._files[0]).write_text(str(period))
+            (self.path / self._files[1]).write_text(str(QUOTA_US))
+        self.quota = quota
+
+    def weigh_as_nice(self, nice: int) -> int | None:
+        """The cgroup's CPU weight as one task's at `nice` (CFS's table: -10 -> 9548, 0 -> 1024):
+        a competing process outside it then gets what a process at nice 0 gets beside the
+        companion on a real machine, where its threads run at that nice. Returns the weight set."""
+        weight = round(1024 / 1.25 ** nice)   # CFS: 1.25x per nice level (9548 at -10 is 9537 here)
+        try:
+            if self._files[0] == "cpu.max":
+                (self.path / "cpu.weight").write_text(str(max(1, min(10000, round(weight * 100 / 1024)))))
+            else:
+                (self.path / "cpu.shares").write_text(str(weight))
+            return weight
+        except OSError as exc:
+            raise SystemExit(f"cannot weigh the cgroup ({exc})") from None
 
     def prefix(self) -> list[str]:
         # the shell joins the cgroup, then becomes the command: its children inherit it
@@ -133,6 +160,29 @@ def bench_figure(machine) -> dict:
     out = subprocess.run([*machine.prefix(), sys.executable, "-c", BENCH], capture_output=True,
                          text=True, check=True, cwd=REPO)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def find_quota(machine, target_ms: float) -> list:
+    """Step the quota (0.05 at a time, from the one given) until `twdrone bench --threads 1`
+    gives target_ms (-5 % .. +10 %) in that setting: the emulated machine's speed follows the
+    host's load (a throttled vCPU halts, and the host takes its time to run it again: 10 ms at
+    0.45 of a core at one hour, 16-17 ms at the next), so the quota is chosen for the figure,
+    not the figure taken for the quota. Returns the steps [(quota, bench ms)]."""
+    steps = []
+    for _ in range(12):
+        ms = bench_figure(machine)["p50_ms"]
+        steps.append((round(machine.quota, 3), ms))
+        if ms > 1.10 * target_ms and machine.quota < 1.0:
+            machine.set_quota(min(1.0, machine.quota + 0.05))
+        elif ms < 0.95 * target_ms and machine.quota > 0.15:
+            machine.set_quota(machine.quota - 0.05)
+        else:
+            break
+        if any(abs(q - machine.quota) < 1e-9 for q, _ in steps):
+            break   # back to a quota tried: the nearest of those tried is kept (below)
+    best_q, _ = min(steps, key=lambda qm: abs(math.log(qm[1] / target_ms)))
+    machine.set_quota(best_q)
+    return steps
 
 
 def run_seed(machine, seed: int, out: Path, overrides) -> dict:
@@ -324,8 +374,13 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--machine", choices=("this", "onecore", "slow"), default="this")
     p.add_argument("--load", action="store_true", help="one competing CPU-bound process")
+    p.add_argument("--load-outside", action="store_true",
+                   help="slow: the competing process outside the quota, the cgroup weighted as "
+                        "the companion's nice (what priority does on a real machine)")
     p.add_argument("--seeds", default="0-9")
     p.add_argument("--quota", type=float, default=0.5, help="slow: the share of one core")
+    p.add_argument("--target-bench", type=float, default=None, metavar="MS",
+                   help="slow: choose the quota for this `twdrone bench --threads 1` figure")
     p.add_argument("--slice", type=int, default=SLICE_US,
                    help="slow: the CFS bandwidth slice in us while it runs (0: the kernel's)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
@@ -345,8 +400,17 @@ def main():
     machine = {"slow": lambda: SlowMachine(args.quota, args.slice), "onecore": OneCore,
                "this": ThisMachine}[args.machine]()
     hog = None
+    quota_search = None
     try:
-        if args.load:
+        if args.target_bench and args.machine == "slow":
+            quota_search = find_quota(machine, args.target_bench)
+            print(f"{label}: quota {machine.quota:.2f} for bench {args.target_bench} ms "
+                  f"(steps {quota_search})", flush=True)
+        weight = None
+        if args.load and args.load_outside and args.machine == "slow":
+            weight = machine.weigh_as_nice(-10)
+            hog = subprocess.Popen(HOG)
+        elif args.load:
             hog = subprocess.Popen([*machine.prefix(), *HOG])
         bench = bench_figure(machine)
         print(f"{label}: bench --threads 1 K 1500 T 100 p50 {bench['p50_ms']:.2f} ms", flush=True)
@@ -382,7 +446,9 @@ def main():
     agg["replanned"] = replanned
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=REPO).stdout.strip()
-    agg.update({"commit": commit, "machine": args.machine, "load": args.load, "quota": args.quota if args.machine == "slow" else None,
+    agg.update({"commit": commit, "machine": args.machine, "load": args.load, "quota": machine.quota if args.machine == "slow" else None,
+                "quota_search": quota_search, "target_bench_ms": args.target_bench,
+                "load_outside": bool(args.load_outside), "cgroup_weight": weight,
                 "cfs_slice_us": getattr(machine, "slice_us", None),
                 "seeds": args.seeds, "overrides": args.set, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())})
     (out / "aggregate.json").write_text(json.dumps(agg, indent=1) + "\n")
