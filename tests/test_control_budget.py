@@ -179,11 +179,17 @@ def test_a_real_time_run_compiles_nothing_after_its_warm_up(monkeypatch):
     assert seen and after == seen, {n: (seen.get(n), after[n]) for n in after if after[n] != seen.get(n)}
 
 
-def test_the_ceiling_backs_off_on_overruns_and_recovers_a_chunk_after_clean_cycles():
+def test_the_ceiling_backs_off_on_repeated_overruns_and_recovers_a_chunk_after_clean_cycles():
     b = CycleBudget(small_config().planner)
     ceiling = 94
     ceiling = b.adapt_ceiling(True, ceiling, 24, 94, 8)
-    assert ceiling == int(0.75 * 94)
+    assert ceiling == 94                                  # a lone overrun: a preemption
+    for _ in range(budget_module.OVERRUN_RECENT - 1):
+        ceiling = b.adapt_ceiling(False, ceiling, 24, 94, 8)
+    ceiling = b.adapt_ceiling(True, ceiling, 24, 94, 8)
+    assert ceiling == 94                                  # the last one has left the window
+    ceiling = b.adapt_ceiling(True, ceiling, 24, 94, 8)
+    assert ceiling == int(0.75 * 94)                      # two within OVERRUN_RECENT: the machine
     for _ in range(10):
         ceiling = b.adapt_ceiling(True, ceiling, 24, 94, 8)
     assert ceiling == 24                                  # never below the anytime minimum

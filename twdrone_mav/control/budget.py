@@ -13,10 +13,13 @@
   slow machine plans with what fits and leaves the rest of the cycle to the link, the log and
   whatever else runs there.
 - The ceiling adapts to what the machine does now, not only to what it did at start-up (other
-  processes, the SITL, the log): an overrun cuts the blocks a cycle may score by BACK_OFF
-  (never below the anytime minimum), and RECOVER_AFTER clean cycles in a row give one chunk
-  back (up to the calibration's fit): a machine that is saturated plans with fewer samples
-  instead of missing its deadlines.
+  processes, the SITL, the log): an overrun with another among the last OVERRUN_RECENT cycles
+  cuts the blocks a cycle may score by BACK_OFF (never below the anytime minimum), and
+  RECOVER_AFTER clean cycles in a row give one chunk back (up to the calibration's fit): a
+  machine that is saturated plans with fewer samples instead of missing its deadlines. A lone
+  overrun is a preemption, not the machine: measured on an emulated slow machine, cutting on
+  every one held runs at the minimum (1 chunk back per 25 cycles, a quarter off per overrun)
+  while the overruns came at the minimum as often as above it.
 - Persistent overruns: more than OVERRUN_WARN_FRACTION of the last OVERRUN_WINDOW cycles, a
   warning (stderr, STATUSTEXT) at most every OVERRUN_WARN_EVERY_S.
 """
@@ -33,8 +36,9 @@ RESERVE_MARGIN = 1.3         # on the longest of them
 CALIBRATION_STEPS = 8        # timed full steps before the run (after the warm-up)
 CALIBRATION_PICK = 1         # ... of which the second fastest is the machine's (calibration)
 PLANNING_SHARE = 0.75        # of a cycle the planner may use: the rest reads, sends, logs
-BACK_OFF = 0.75              # of the blocks a cycle may score, kept after an overrun
-RECOVER_AFTER = 25           # clean cycles in a row before one chunk of blocks comes back
+BACK_OFF = 0.75              # of the blocks a cycle may score, kept after a repeated overrun
+OVERRUN_RECENT = 10          # cycles in which a second overrun backs the ceiling off
+RECOVER_AFTER = 10           # clean cycles in a row before one chunk of blocks comes back
 OVERRUN_WINDOW = 50
 OVERRUN_WARN_FRACTION = 0.05
 OVERRUN_WARN_EVERY_S = 10.0
@@ -48,6 +52,7 @@ class CycleBudget:
         self._overruns = collections.deque(maxlen=OVERRUN_WINDOW)
         self._warned_at = -float("inf")
         self._clean = 0                   # clean cycles in a row (adapt_ceiling)
+        self._recent = collections.deque(maxlen=OVERRUN_RECENT)   # adapt_ceiling's overruns
         self.reserves_s: list[float] = []
 
     def reserve(self) -> float:
@@ -63,8 +68,11 @@ class CycleBudget:
 
     def adapt_ceiling(self, overrun: bool, ceiling: int, least: int, most: int, chunk: int) -> int:
         """The blocks the next cycle may score, from this one's ceiling and whether it overran."""
+        self._recent.append(bool(overrun))
         if overrun:
             self._clean = 0
+            if sum(self._recent) < 2:   # a lone overrun: a preemption, not the machine
+                return ceiling
             return max(least, int(BACK_OFF * ceiling))
         self._clean += 1
         if self._clean >= RECOVER_AFTER and ceiling < most:
