@@ -214,9 +214,10 @@ LOOP_PROFILE = (("this", "this VM"), ("this_load", "this VM + 1 competing proces
                 ("slow", "emulated slow VM"), ("slow_load", "emulated slow VM + 1 competing process"),
                 ("slow_q075", "emulated VM, quota 0.75 (d9d93b2)"),
                 ("slow_q075_load", "emulated VM, quota 0.75, + 1 competing (d9d93b2)"),
-                ("this_i22b", "this VM (358b45e..: writer on pace, orjson)"),
-                ("slow_q045", "emulated, quota 0.45, slice 100 us"),
-                ("slow_q045_load", "emulated, quota 0.45, slice 100 us, + 1 competing"),
+                ("this_i22b", "this VM, busier host (d8ec142)"),
+                ("slow_b10", "emulated for bench 10 ms: quota 0.60, slice 100 us (d8ec142)"),
+                ("slow_b10_load_outside", "the same + 1 competing outside the quota, weighted as nice -10 (d8ec142)"),
+                ("slow_b10_load", "emulated for bench 10 ms (quota 0.70) + 1 competing inside the quota (d8ec142)"),
                 ("this_load_before_issue22", "this VM + 1 competing, before issue 22"),
                 ("slow_before_issue22", "emulated slow VM, before issue 22"))
 LOOP_ROWS = (
