@@ -7,7 +7,8 @@ import math
 import orjson
 
 # numpy arrays and scalars as lists and numbers, int keys as strings, NaN and inf as null: what
-# plain() makes of them, in C (a cycle record: 15 us against json's 155 us here)
+# plain() makes of them, in C (a cycle record: 15 us against json's 155 us here,
+# benchmarks/encode_cost.py)
 _ORJSON = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
 
 
