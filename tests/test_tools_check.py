@@ -33,6 +33,7 @@ GOOD = Facts(
     autopilot_setting="px4", autopilot=mavlink.MAV_AUTOPILOT_PX4, version=(1, 14, 0),
     rules=PX4_RULES, params={"COM_DISARM_LAND": -1.0, "COM_DISARM_PRFLT": -1.0, "COM_OF_LOSS_T": 0.5},
     configure=False, configure_setting="auto", window_s=1.0,
+    geofence={"GF_MAX_HOR_DIST": 0.0, "GF_MAX_VER_DIST": 0.0},
     rates={"ODOMETRY": 100.0, "LOCAL_POSITION_NED": 100.0, "ATTITUDE": 100.0}, dt=0.02,
     telemetry_timeout=0.2, sys_status=(SENSORS | PREARM, SENSORS | PREARM, SENSORS | PREARM),
     battery=(12.3, 80.0), armed=False, mode="POSCTL", landed_state=1,
@@ -54,7 +55,7 @@ def test_everything_right_is_ready_and_every_check_is_there():
     items = evaluate(GOOD)
     assert {i.level for i in items} == {OK} and verdict(items) == "ready"
     assert [i.what for i in items] == ["heartbeat", "autopilot", "parameter", "parameter", "parameter",
-                                       "telemetry", "estimator", "battery", "vehicle", "signing", "clock"]
+                                       "geofence", "telemetry", "estimator", "battery", "vehicle", "signing", "clock"]
 
 
 def test_no_heartbeat_is_one_fail_and_nothing_else_checked():
@@ -78,6 +79,21 @@ def test_a_wrong_parameter_fails_with_its_fix_or_warns_when_run_sets_it():
         "settings cannot be checked"]
     loss = replace(GOOD, params={**GOOD.params, "COM_OF_LOSS_T": 5.0}, configure=True)
     assert "will be set to 0.5" in [i for i in evaluate(loss) if i.level == WARN][0].text
+
+
+def test_the_autopilots_geofence_is_said_and_an_unknown_one_warns():
+    off = only(GOOD, "geofence")
+    assert off.level == OK and off.text == "GF_MAX_HOR_DIST = 0 (off), GF_MAX_VER_DIST = 0 (off)"
+    on = only(replace(GOOD, geofence={"GF_MAX_HOR_DIST": 50.0, "GF_MAX_VER_DIST": 10.0}), "geofence")
+    assert on.level == OK and "GF_MAX_HOR_DIST = 50 m around home" in on.text
+    assert "GF_MAX_VER_DIST = 10 m above home" in on.text and "plans inside them" in on.text
+    unread = only(replace(GOOD, geofence={"GF_MAX_HOR_DIST": 50.0}), "geofence")
+    assert unread.level == WARN and unread.text.startswith("GF_MAX_VER_DIST could not be read")
+    ardupilot = replace(GOOD, autopilot_setting="ardupilot", autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                        geofence={})
+    item = only(ardupilot, "geofence")
+    assert item.level == WARN and "ardupilot geofence parameters are not read" in item.text
+    assert verdict(evaluate(replace(GOOD, geofence={}))) == "ready"   # a WARN is flown with
 
 
 @pytest.mark.parametrize("rates, level", [
@@ -147,7 +163,7 @@ def test_require_ready_refuses_in_the_words_of_the_check(monkeypatch):
     for item in evaluate(facts):
         assert (f"{item.what}: {item.text}" in msg) == (item.level == FAIL)
     monkeypatch.setattr(preflight, "gather", lambda link, cfg, **kw: replace(GOOD, signing={}))
-    assert len(preflight.require_ready(None, None, report=told.append)) == 11
+    assert len(preflight.require_ready(None, None, report=told.append)) == 12
     assert told == ["WARN  signing: the link is not signed: anyone on it can command the vehicle "
                     "(link.signing_key_file, the same key on both ends)"]
 

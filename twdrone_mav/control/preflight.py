@@ -11,6 +11,9 @@ Only a FAIL makes the vehicle "not ready"; a WARN is said and flown with. What e
 - parameters: the dialect's rules (link/dialect.py), as params.check() judges them. A wrong one is
   a WARN when twdrone run will set it (link.configure_autopilot, "auto" = the dialect's default:
   on for the bundled SITL, off for px4 / ardupilot), else a FAIL with the value to set.
+- geofence: the autopilot's geofence parameters (control/fence.py GEOFENCE_PARAMS: PX4's
+  GF_MAX_HOR_DIST, GF_MAX_VER_DIST), which twdrone run plans inside; unreadable, or an autopilot
+  whose fence is not read (ArduPilot's FENCE_*): WARN, the companion's own fence applies.
 - telemetry: the state's arrivals over window_s after MAV_CMD_SET_MESSAGE_INTERVAL (ODOMETRY, or
   LOCAL_POSITION_NED with ATTITUDE / ATTITUDE_QUATERNION): FAIL below 1 / link.telemetry_timeout
   (the loop would sit in its safe action), WARN below 1 / planner.dt (cycles reuse a state).
@@ -34,6 +37,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkTimeout, VehicleRefused
 from ..link.probe import TimeSync, sensor_names
+from .fence import GEOFENCE_PARAMS
 
 WINDOW_S = 1.0                      # s of telemetry counted
 VERSION_TIMEOUT_S = 0.5
@@ -67,6 +71,7 @@ class Facts:
     params: dict = field(default_factory=dict)  # name -> value, None when unreadable
     configure: bool = False                     # twdrone run sets a wrong parameter itself
     configure_setting: object = "auto"
+    geofence: dict = field(default_factory=dict)  # GEOFENCE_PARAMS name -> value, None when unreadable
     window_s: float = WINDOW_S
     rates: dict = field(default_factory=dict)   # message -> Hz over window_s
     dt: float = 0.02                            # planner.dt
@@ -89,7 +94,7 @@ def evaluate(f: Facts) -> list[Item]:
                      f"is the vehicle running, is the URL right (udpin listens, udpout sends), is "
                      f"link.system_id the vehicle's system id? Nothing else can be checked")]
     return [Item(OK, "heartbeat", f"first HEARTBEAT {f.heartbeat_s:.2f} s after opening {f.who}"),
-            autopilot_item(f), *param_items(f), telemetry_item(f), estimator_item(f),
+            autopilot_item(f), *param_items(f), geofence_item(f), telemetry_item(f), estimator_item(f),
             battery_item(f), vehicle_item(f), signing_item(f), clock_item(f)]
 
 
@@ -124,6 +129,23 @@ def param_items(f: Facts) -> list[Item]:
                               f"{rule.fix(value):g} (needs {rule.need}), or let twdrone run set "
                               f"it: link.configure_autopilot = true"))
     return items
+
+
+def geofence_item(f: Facts) -> Item:
+    names = GEOFENCE_PARAMS.get(f.autopilot_setting)
+    if names is None:
+        return Item(WARN, "geofence", f"the {f.autopilot_setting} geofence parameters are not read "
+                    f"(only PX4's): twdrone run plans inside its own fence only (safety.fence, "
+                    f"safety.ceiling); keep the autopilot's fence wider than it")
+    unread = [n for n in names if f.geofence.get(n) is None]
+    if unread:
+        return Item(WARN, "geofence", f"{', '.join(unread)} could not be read (no PARAM_VALUE): the "
+                    f"autopilot's fence is not known, twdrone run plans inside its own only")
+    horizontal, vertical = (f.geofence[n] for n in names)
+    said = [f"{names[0]} = {horizontal:g} m around home" if horizontal > 0 else f"{names[0]} = {horizontal:g} (off)",
+            f"{names[1]} = {vertical:g} m above home" if vertical > 0 else f"{names[1]} = {vertical:g} (off)"]
+    return Item(OK, "geofence", ", ".join(said) + ("; twdrone run plans inside them"
+                                                  if horizontal > 0 or vertical > 0 else ""))
 
 
 def state_rate(rates: dict) -> float:
@@ -236,6 +258,7 @@ def gather(link, cfg, window_s: float = WINDOW_S, request_rates: bool = True) ->
     av = probe.wait_for_message("AUTOPILOT_VERSION", VERSION_TIMEOUT_S)
     version = None if av is None else tuple((av.flight_sw_version >> s) & 0xFF for s in (24, 16, 8))
     params = {rule.name: link.read_param(rule.name) for rule in link.dialect.rules}
+    geofence = {name: link.read_param(name) for name in GEOFENCE_PARAMS.get(lc.autopilot, ())}
     timesync = probe.timesync()
     remaining = t0 + window_s - time.monotonic()
     if remaining > 0:
@@ -250,7 +273,7 @@ def gather(link, cfg, window_s: float = WINDOW_S, request_rates: bool = True) ->
         who, lc.heartbeat_timeout, heartbeat_s, lc.autopilot,
         autopilot=None if hb is None else hb.autopilot, version=version,
         rules=tuple(link.dialect.rules), params=params, configure=link.params.configures(),
-        configure_setting=lc.configure_autopilot, window_s=t1 - t0, rates=rates,
+        configure_setting=lc.configure_autopilot, geofence=geofence, window_s=t1 - t0, rates=rates,
         dt=cfg.planner.dt, telemetry_timeout=lc.telemetry_timeout,
         sys_status=None if ss is None else (ss.onboard_control_sensors_present,
                                             ss.onboard_control_sensors_enabled,
