@@ -216,22 +216,25 @@ def run_seed(machine, seed: int, out: Path, overrides) -> dict:
 
 def replan(log: Path, sleep_s: float = 0.0) -> dict:
     """The run's own planning steps again, back to back in one process (what `twdrone bench`
-    does, on the run's states, times and sample counts): scoring ms per 1000 samples, p50, and
-    the run's own in the loop. sleep_s between steps: the loop's sleep, without the loop."""
-    from twdrone_mav.evidence.reader import read_cycles, read_config
+    does, on the run's states, times and sample counts), as replay rebuilds the run (config,
+    seed); without the disturbance estimate, which changes no work per sample: scoring ms per
+    1000 samples, p50, and the run's own in the loop. sleep_s between steps: the loop's sleep,
+    without the loop."""
+    from twdrone_mav.evidence.record import state_from_dict
     from twdrone_mav.planner.planner import Planner
-    from twdrone_mav.settings import config_from_dict
-    recs = [r for r in read_cycles(log) if r.get("timing") and r.get("planner")
+    from twdrone_mav.tools.replay import load_log, logged_seed, rebuild_config
+    run = load_log(log)
+    cfg = rebuild_config(run)
+    recs = [r for r in run.cycles if r.get("timing") and r.get("planner")
             and not r["planner"]["overrun"]]
-    planner = Planner(config_from_dict(read_config(log)), seed=recs[0]["replay"]["seed"], threads=1)
+    planner = Planner(cfg, seed=logged_seed(run, cfg), threads=1)
     planner.warmup()
     offline, loop = [], []
     for r in recs:
-        st = r["state"]
-        x = np.array(st["xi"] + st["eta"] + st["xi_dot"] + st["eta_dot"], dtype=float)
         if sleep_s:
             time.sleep(sleep_s)
-        stats = planner.plan(x, r["t_plan"], r["cycle"], blocks=r["planner"]["blocks_used"]).stats
+        stats = planner.plan(state_from_dict(r["state"]), r["t_plan"], r["replay"]["step"],
+                             blocks=r["planner"]["blocks_used"]).stats
         offline.append(1e3 * stats["score_ms"] / stats["samples_used"])
         loop.append(1e3 * r["timing"]["score"] / r["planner"]["samples_used"])
     off, on = float(np.median(offline)), float(np.median(loop))

@@ -22,18 +22,24 @@ GEOFENCE_PARAMS = {"px4": ("GF_MAX_HOR_DIST", "GF_MAX_VER_DIST"),
                    "sitl": ("GF_MAX_HOR_DIST", "GF_MAX_VER_DIST")}
 
 
+def read_geofence(autopilot: str, read_param) -> dict | None:
+    """{name: value, None when unreadable} of the autopilot's geofence parameters
+    (GEOFENCE_PARAMS); None for an autopilot whose are not read."""
+    names = GEOFENCE_PARAMS.get(autopilot)
+    return None if names is None else {name: read_param(name) for name in names}
+
+
 def with_autopilot(fence: Fence, autopilot: str, read_param, home) -> tuple[Fence, list[str]]:
     """(fence tightened by the autopilot's geofence parameters, notes in words: what was read
     and what could not be). read_param(name) -> value or None; home: the vehicle's position
     (world, z up) before arming."""
-    names = GEOFENCE_PARAMS.get(autopilot)
-    if names is None:
+    read = read_geofence(autopilot, read_param)
+    if read is None:
         return fence, [f"the {autopilot} geofence parameters are not read (only PX4's)"]
-    horizontal, vertical = names
+    horizontal, vertical = GEOFENCE_PARAMS[autopilot]
     notes = []
     values = {}
-    for name in names:
-        value = read_param(name)
+    for name, value in read.items():
         if value is None:
             notes.append(f"{name} could not be read: the autopilot's fence is not known")
         elif value > 0:

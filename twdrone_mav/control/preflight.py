@@ -37,7 +37,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkTimeout, VehicleRefused
 from ..link.probe import TimeSync, sensor_names
-from .fence import GEOFENCE_PARAMS
+from .fence import GEOFENCE_PARAMS, read_geofence
 
 WINDOW_S = 1.0                      # s of telemetry counted
 VERSION_TIMEOUT_S = 0.5
@@ -258,7 +258,7 @@ def gather(link, cfg, window_s: float = WINDOW_S, request_rates: bool = True) ->
     av = probe.wait_for_message("AUTOPILOT_VERSION", VERSION_TIMEOUT_S)
     version = None if av is None else tuple((av.flight_sw_version >> s) & 0xFF for s in (24, 16, 8))
     params = {rule.name: link.read_param(rule.name) for rule in link.dialect.rules}
-    geofence = {name: link.read_param(name) for name in GEOFENCE_PARAMS.get(lc.autopilot, ())}
+    geofence = read_geofence(lc.autopilot, link.read_param) or {}
     timesync = probe.timesync()
     remaining = t0 + window_s - time.monotonic()
     if remaining > 0:

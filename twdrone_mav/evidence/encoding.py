@@ -31,9 +31,9 @@ def plain(obj):
 
 
 def encode_json(obj) -> bytes:
-    """Compact JSON of plain() types. orjson encodes off the interpreter's hot path (the log's
-    writer and the live view share the GIL with the control thread); what it refuses (a strided
-    numpy view, an int beyond 64 bits) takes the slow, sanitising path."""
+    """Compact JSON of plain() types. orjson, in C: it holds the GIL, as json does, but a tenth
+    as long (the log's writer and the live view share it with the control thread); what it
+    refuses (a strided numpy view, an int beyond 64 bits) takes the slow, sanitising path."""
     try:
         return orjson.dumps(obj, option=_ORJSON)
     except TypeError:
