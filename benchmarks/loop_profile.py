@@ -180,8 +180,11 @@ def find_quota(machine, target_ms: float) -> list:
             break
         if any(abs(q - machine.quota) < 1e-9 for q, _ in steps):
             break   # back to a quota tried: the nearest of those tried is kept (below)
-    best_q, _ = min(steps, key=lambda qm: abs(math.log(qm[1] / target_ms)))
+    best_q, best_ms = min(steps, key=lambda qm: abs(math.log(qm[1] / target_ms)))
     machine.set_quota(best_q)
+    if not 0.95 * target_ms <= best_ms <= 1.10 * target_ms:   # said, and in the aggregate's steps
+        print(f"warning: no quota gave a bench of {target_ms:g} ms (nearest: {best_ms:.2f} ms at "
+              f"{best_q:.2f}); the machine emulated is that one", file=sys.stderr, flush=True)
     return steps
 
 
