@@ -1,6 +1,6 @@
 """Where a real-time cycle's time goes, on this machine and on an emulated slow one (issue 22).
 
-    python benchmarks/loop_profile.py --machine this|slow [--load] [--seeds 0-9]
+    python benchmarks/loop_profile.py --machine this|onecore|slow|stolen [--load] [--seeds 0-9]
                                       [--quota 0.3 | --target-bench 10] [--slice 100] [--load-outside]
                                       [--out benchmarks/results/loop_profile]
                                       [--set KEY=VALUE ...]
@@ -16,16 +16,24 @@ slower (`twdrone bench --threads 1` says by how much, in the same setting: see b
 with `taskset` plus the quota was tried first and rejected: on one throttled run queue a thread
 woke 3 ms late at p50 even alone with a competing process, an artefact no real machine shows.
 --machine onecore: the whole run on one core of this VM (`taskset -c 0`), no quota.
+--machine stolen: each core of this VM taken 1 - QUOTA of every millisecond by a spinner pinned
+to it at SCHED_FIFO (StolenCores): a VM whose host runs other guests on its vCPUs, which is how
+a VM of the same kind comes to be several times slower; the run keeps two cores, its nice and
+its scheduling, and no vCPU halts in a throttle (a quota's cost of its own: see StolenCores).
 --load: one CPU-bound process (`while True: pass`) in the same cgroup, so it takes its share
 of the same emulated machine: a quota is shared across cores whatever the nice, so this is the
 worst case, a competitor that priority cannot hold back. --load-outside: the competitor outside
 the quota, the cgroup weighted as one task at the companion's nice (-10), so it takes what the
 companion and the SITL leave, as at nice 0 beside them on a real machine.
---target-bench MS (slow): the quota is stepped until `twdrone bench --threads 1` gives MS in that
+With --machine stolen, --load is a nice-0 process on the VM's cores beside the run, as on a real
+machine.
+--target-bench MS (slow, stolen): the quota (stolen: the speed left) is stepped until `twdrone bench --threads 1` gives MS in that
 setting (the emulated machine's speed follows the host's load; find_quota).
 
 Also measured in the same setting: `twdrone bench --threads 1`'s figure (K = 1500, T = 100, p50),
-so that the emulation is stated as the bench figure it gives; and, from the first run's log,
+before and after the runs, so that the emulation is stated as the bench figure it gives; the
+first run's planning steps re-planned (back to back and sleeping as the loop does, interleaved:
+replan); and, from the first run's log,
 the link's parse cost per MAVLink message type (pymavlink, the bytes the run received) and the
 logger's encoding cost per cycle record (the cycle JSON and its Foxglove messages).
 
@@ -137,6 +145,63 @@ class SlowMachine:
                 SLICE_FILE.write_text(str(self._slice_before))
 
 
+class StolenCores:
+    """Every core of this VM taken 1 - SPEED of each millisecond by a spinner pinned to it at
+    SCHED_FIFO: what a host that runs other guests on the VM's vCPUs does to it (steal time),
+    which is how a VM of the same kind comes to be several times slower. The run's threads keep
+    both cores and their scheduling (nice, migration), and no vCPU halts in a throttle: a CPU
+    quota at a whole core (1000 us per 1000 us) already gave 9.0 ms for a bench of 3.8 (21:58
+    UTC), the cost of a throttled vCPU's every wake-up, not of a slower machine. Needs root
+    (SCHED_FIFO); `quota` is the speed left to the run, as for SlowMachine."""
+
+    PERIOD_S = 0.001
+    SPINNER = ("import os, sys, time\n"
+               "cpu, busy, period = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])\n"
+               "os.sched_setaffinity(0, {cpu})\n"
+               "os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))\n"
+               "clk = time.perf_counter\n"
+               "t = clk()\n"
+               "while True:\n"
+               "    end = t + busy * period\n"
+               "    while clk() < end:\n"
+               "        pass\n"
+               "    t += period\n"
+               "    now = clk()\n"
+               "    if t > now:\n"
+               "        time.sleep(t - now)\n"
+               "    else:\n"
+               "        t = now\n")
+
+    def __init__(self, speed: float):
+        self.quota, self._spinners = speed, []
+        self.cpus = sorted(os.sched_getaffinity(0))
+        self.set_quota(speed)
+
+    def set_quota(self, speed: float) -> None:
+        self._stop_spinners()
+        self.quota = speed
+        self._spinners = [subprocess.Popen([sys.executable, "-c", self.SPINNER, str(cpu),
+                                            str(1.0 - speed), str(self.PERIOD_S)])
+                          for cpu in self.cpus]
+        time.sleep(0.3)
+        if any(p.poll() is not None for p in self._spinners):   # no SCHED_FIFO: said, not run
+            self._stop_spinners()
+            raise SystemExit("the spinners cannot run at SCHED_FIFO here (needs root or "
+                             "CAP_SYS_NICE): stolen cores cannot be emulated")
+
+    def _stop_spinners(self) -> None:
+        for p in self._spinners:
+            p.kill()
+            p.wait()
+        self._spinners = []
+
+    def prefix(self) -> list[str]:
+        return []
+
+    def close(self):
+        self._stop_spinners()
+
+
 class OneCore:
     """The whole run (and the competing process) on one core of this VM: `taskset -c 0`."""
 
@@ -217,12 +282,13 @@ def run_seed(machine, seed: int, out: Path, overrides) -> dict:
     }
 
 
-def replan(log: Path, sleep_s: float = 0.0) -> dict:
-    """The run's own planning steps again, back to back in one process (what `twdrone bench`
-    does, on the run's states, times and sample counts), as replay rebuilds the run (config,
-    seed); without the disturbance estimate, which changes no work per sample: scoring ms per
-    1000 samples, p50, and the run's own in the loop. sleep_s between steps: the loop's sleep,
-    without the loop."""
+def replan(log: Path, sleep_s: float = 0.014) -> dict:
+    """The run's own planning steps again in one process, as replay rebuilds the run (config,
+    seed), without the disturbance estimate, which changes no work per sample: every other step
+    right after the last one (back to back, what `twdrone bench` does) and every other one after
+    sleeping sleep_s (the loop's sleep, without the loop), interleaved so that the host's load,
+    which moves by tens of percent within a minute here, weighs on both alike. Scoring ms per
+    1000 samples, p50 of each, and the run's own in the loop."""
     from twdrone_mav.evidence.record import state_from_dict
     from twdrone_mav.planner.planner import Planner
     from twdrone_mav.tools.replay import load_log, logged_seed, rebuild_config
@@ -232,23 +298,27 @@ def replan(log: Path, sleep_s: float = 0.0) -> dict:
             and not r["planner"]["overrun"]]
     planner = Planner(cfg, seed=logged_seed(run, cfg), threads=1)
     planner.warmup()
-    offline, loop = [], []
-    for r in recs:
-        if sleep_s:
-            time.sleep(sleep_s)
+    offline = {0.0: [], sleep_s: []}
+    loop = [1e3 * r["timing"]["score"] / r["planner"]["samples_used"] for r in recs]
+    for i, r in enumerate(recs):
+        pause = sleep_s if i % 2 else 0.0
+        if pause:
+            time.sleep(pause)
         stats = planner.plan(state_from_dict(r["state"]), r["t_plan"], r["replay"]["step"],
                              blocks=r["planner"]["blocks_used"]).stats
-        offline.append(1e3 * stats["score_ms"] / stats["samples_used"])
-        loop.append(1e3 * r["timing"]["score"] / r["planner"]["samples_used"])
-    off, on = float(np.median(offline)), float(np.median(loop))
-    return {"offline_ms_per_1000": round(off, 3), "loop_ms_per_1000": round(on, 3),
-            "ratio": round(on / off, 3), "steps": len(recs), "sleep_s": sleep_s}
+        offline[pause].append(1e3 * stats["score_ms"] / stats["samples_used"])
+    on = float(np.median(loop))
+
+    def figure(pause):
+        off = float(np.median(offline[pause]))
+        return {"offline_ms_per_1000": round(off, 3), "loop_ms_per_1000": round(on, 3),
+                "ratio": round(on / off, 3), "steps": len(offline[pause]), "sleep_s": pause}
+    return {"back_to_back": figure(0.0), "sleeping_between": figure(sleep_s), "interleaved": True}
 
 
-def replan_figure(machine, log: Path, sleep_s: float = 0.0) -> dict:
-    out = subprocess.run([*machine.prefix(), sys.executable, __file__, "--replan", str(log),
-                          "--replan-sleep", str(sleep_s)], capture_output=True, text=True,
-                         check=True, cwd=REPO)
+def replan_figure(machine, log: Path) -> dict:
+    out = subprocess.run([*machine.prefix(), sys.executable, __file__, "--replan", str(log)],
+                         capture_output=True, text=True, check=True, cwd=REPO)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -343,7 +413,8 @@ def table(agg: dict, label: str) -> str:
     a = agg
     return "\n".join([
         f"| {label} | value |", "|---|---|",
-        f"| `twdrone bench --threads 1` K 1500 T 100, p50 (same setting) | {a['bench_ms_p50']:.2f} ms |",
+        f"| `twdrone bench --threads 1` K 1500 T 100, p50 (same setting), before / after the runs | "
+        f"{a['bench_ms_p50']:.2f} / {a.get('bench_after_ms_p50', float('nan')):.2f} ms |",
         f"| runs reaching the goal (no collision) | {a['reached']}/{a['runs']} |",
         f"| overruns | {a['overruns']}/{a['cycles']} ({a['overrun_pct']:.2f} %), worst run {a['worst_run_overruns']} |",
         f"| wake-up lateness p50 / p99 (median run), worst run's p99 | {a['wake_late_ms_p50']:.3f} / "
@@ -378,7 +449,7 @@ def _replan_row(r: dict) -> str:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--machine", choices=("this", "onecore", "slow"), default="this")
+    p.add_argument("--machine", choices=("this", "onecore", "slow", "stolen"), default="this")
     p.add_argument("--load", action="store_true", help="one competing CPU-bound process")
     p.add_argument("--load-outside", action="store_true",
                    help="slow: the competing process outside the quota, the cgroup weighted as "
@@ -393,10 +464,9 @@ def main():
     p.add_argument("--label", default=None, help="the folder's name (default: machine[_load])")
     p.add_argument("--out", default=str(REPO / "benchmarks/results/loop_profile"))
     p.add_argument("--replan", default=None, help=argparse.SUPPRESS)   # replan_figure's child
-    p.add_argument("--replan-sleep", type=float, default=0.0, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.replan:
-        print(json.dumps(replan(Path(args.replan), args.replan_sleep)))
+        print(json.dumps(replan(Path(args.replan))))
         return
     label = args.label or (args.machine + ("_load" if args.load else ""))
     out = Path(args.out) / label
@@ -404,11 +474,12 @@ def main():
     # killed (SIGTERM), still give the slice back and remove the cgroup (the finally below)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     machine = {"slow": lambda: SlowMachine(args.quota, args.slice), "onecore": OneCore,
+               "stolen": lambda: StolenCores(args.quota),
                "this": ThisMachine}[args.machine]()
     hog = None
     quota_search = None
     try:
-        if args.target_bench and args.machine == "slow":
+        if args.target_bench and args.machine in ("slow", "stolen"):
             quota_search = find_quota(machine, args.target_bench)
             print(f"{label}: quota {machine.quota:.2f} for bench {args.target_bench} ms "
                   f"(steps {quota_search})", flush=True)
@@ -430,14 +501,15 @@ def main():
                 print(f"  seed {seed}: overruns {row['overruns']}/{row['cycles']}, reached "
                       f"{row['reached_goal']}, samples p50 {row['samples_used_p50']}, wake p99 "
                       f"{row['loop_jitter_ms']['p99']:.2f} ms", flush=True)
+        bench_after = bench_figure(machine)   # the host's load moves: the figure after, too
+        print(f"{label}: bench after the runs {bench_after['p50_ms']:.2f} ms", flush=True)
         if hog is not None:   # the re-plan runs on the same machine, otherwise quiet
             hog.kill()
             hog.wait()
             hog = None
         log = Path(rows[0]["log"])
         try:   # the first run's planning steps again, in the same setting
-            replanned = {"back_to_back": replan_figure(machine, log),
-                         "sleeping_between": replan_figure(machine, log, 0.014)}
+            replanned = replan_figure(machine, log)
         except (subprocess.CalledProcessError, ValueError, KeyError) as exc:
             replanned = {"error": f"{type(exc).__name__}: {exc}"}
     finally:
@@ -450,9 +522,10 @@ def main():
     (out / "costs.json").write_text(json.dumps(costs, indent=1) + "\n")
     agg = aggregate(rows, bench)
     agg["replanned"] = replanned
+    agg["bench_after_ms_p50"] = bench_after["p50_ms"]
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=REPO).stdout.strip()
-    agg.update({"commit": commit, "machine": args.machine, "load": args.load, "quota": machine.quota if args.machine == "slow" else None,
+    agg.update({"commit": commit, "machine": args.machine, "load": args.load, "quota": machine.quota if args.machine in ("slow", "stolen") else None,
                 "quota_search": quota_search, "target_bench_ms": args.target_bench,
                 "load_outside": bool(args.load_outside), "cgroup_weight": weight,
                 "cfs_slice_us": getattr(machine, "slice_us", None),
