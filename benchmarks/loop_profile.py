@@ -279,7 +279,17 @@ def run_seed(machine, seed: int, out: Path, overrides) -> dict:
         "log_catch_ups": summary.get("log", {}).get("catch_ups"),
         "contact_cooled_cycles": summary.get("contact_cooled_cycles"),
         "log": str(run_dir / "log.mcap"), "stderr_tail": proc.stderr[-400:],
+        "wake_late_ms_cycles": _wake_late(run_dir / "log.mcap"),
     }
+
+
+def _wake_late(log: Path) -> list:
+    """Every timed cycle's wake-up lateness (ms), from the log: the p99 over all runs' cycles."""
+    from twdrone_mav.evidence.reader import read_cycles
+    try:
+        return [round(c["timing"]["wake_late"], 3) for c in read_cycles(log) if c.get("timing")]
+    except (OSError, ValueError, KeyError):
+        return []
 
 
 def replan(log: Path, sleep_s: float = 0.014) -> dict:
@@ -394,6 +404,7 @@ def aggregate(rows, bench) -> dict:
         "wake_late_ms_p50": round(float(np.median([r["loop_jitter_ms"]["p50"] for r in rows])), 3),
         "wake_late_ms_p99": round(float(np.median([r["loop_jitter_ms"]["p99"] for r in rows])), 3),
         "wake_late_ms_p99_worst": round(max(r["loop_jitter_ms"]["p99"] for r in rows), 3),
+        "wake_late_ms_p99_all_cycles": _pooled_p99(rows),
         **{f"{k}_ms_p50": round(med(k), 3) for k in TIMING_KEYS if k != "wake_late"},  # that one: above
         "wait_ms_p50": round(wait, 3),
         "samples_used_p50": float(np.median([r["samples_used_p50"] for r in rows])),
@@ -409,6 +420,11 @@ def aggregate(rows, bench) -> dict:
     }
 
 
+def _pooled_p99(rows) -> float | None:
+    cycles = [w for r in rows for w in r.get("wake_late_ms_cycles") or ()]
+    return round(float(np.percentile(cycles, 99)), 3) if cycles else None
+
+
 def table(agg: dict, label: str) -> str:
     a = agg
     return "\n".join([
@@ -419,6 +435,7 @@ def table(agg: dict, label: str) -> str:
         f"| overruns | {a['overruns']}/{a['cycles']} ({a['overrun_pct']:.2f} %), worst run {a['worst_run_overruns']} |",
         f"| wake-up lateness p50 / p99 (median run), worst run's p99 | {a['wake_late_ms_p50']:.3f} / "
         f"{a['wake_late_ms_p99']:.3f}, {a['wake_late_ms_p99_worst']:.3f} ms |",
+        f"| wake-up lateness p99 over every run's cycles | {a['wake_late_ms_p99_all_cycles']} ms |",
         f"| waking to the plan (telemetry, checks, estimate, latency prediction) | {a['pre_ms_p50']:.3f} ms |",
         f"| planner: before scoring / scoring / after (update, smoothing, prediction) | "
         f"{a['prep_ms_p50']:.3f} / {a['score_ms_p50']:.3f} / {a['after_ms_p50']:.3f} ms |",
