@@ -147,3 +147,26 @@ def test_the_autopilots_geofence_is_read_and_a_goal_beyond_it_refused(tmp_path):
     assert "GF_MAX_HOR_DIST = 1 m around home" in res.stopped_by
     assert res.fence["circle"] == [0.0, 0.0, 1.0] and res.fence["ceiling_m"] == 0.5
     assert truth["counters"]["arms"] == 0
+
+
+def test_the_geofence_the_preflight_read_is_the_one_put_in_force(tmp_path):
+    """`twdrone run`: the preflight has read GF_MAX_HOR_DIST / GF_MAX_VER_DIST; the loop puts
+    what it read in force and does not ask the vehicle again (the SITL's own stay 0, off: asked
+    again, there would be no fence and the goal would not be refused)."""
+    from types import SimpleNamespace
+    overrides = ["planner.K=64", "planner.k_aux=16", "scenario.duration=1"]
+    args = argparse.Namespace(config=None, overrides=overrides)
+    seen = SimpleNamespace(geofence={"GF_MAX_HOR_DIST": 1.0, "GF_MAX_VER_DIST": 0.5})
+    with SitlProcess(args, tmp_path, lockstep=True) as sitl:
+        cfg = load_config(None, [*overrides, f'link.connection="{sitl.url}"'])
+        link = Link(cfg.link, cfg.vehicle)
+        link.open()
+        try:
+            res = CompanionLoop(cfg, link, lockstep=True, preflight=lambda link: seen).run()
+        finally:
+            link.close()
+        sitl.stop()
+        truth = sitl.truth()
+    assert res.fence["circle"] == [0.0, 0.0, 1.0] and res.fence["ceiling_m"] == 0.5
+    assert res.stopped_by.startswith("refused to arm: scenario.goal [3.0, 0.5, 0.0] lies outside")
+    assert truth["counters"]["arms"] == 0

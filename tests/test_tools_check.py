@@ -163,7 +163,7 @@ def test_require_ready_refuses_in_the_words_of_the_check(monkeypatch):
     for item in evaluate(facts):
         assert (f"{item.what}: {item.text}" in msg) == (item.level == FAIL)
     monkeypatch.setattr(preflight, "gather", lambda link, cfg, **kw: replace(GOOD, signing={}))
-    assert len(preflight.require_ready(None, None, report=told.append)) == 12
+    assert preflight.require_ready(None, None, report=told.append) == replace(GOOD, signing={})
     assert told == ["WARN  signing: the link is not signed: anyone on it can command the vehicle "
                     "(link.signing_key_file, the same key on both ends)"]
 

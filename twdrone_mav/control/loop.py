@@ -132,7 +132,8 @@ class CompanionLoop:
         self.status = status
         self.duration = cfg.scenario.duration if duration is None else duration
         self.land_at_end = land_at_end
-        self.preflight = preflight   # preflight(link) before arming; raises VehicleRefused
+        self.preflight = preflight   # preflight(link) -> its facts, before arming; raises VehicleRefused
+        self._preflight_facts = None
         # real time on planner.realtime_threads: a parallel step waits for its slowest thread, on
         # a shared machine for a core that another process holds (docs/results.md, "Real time under load")
         realtime_threads = None if lockstep else (cfg.planner.realtime_threads or None)
@@ -220,7 +221,7 @@ class CompanionLoop:
             res.stopped_by = "stopped"
             return res
         if self.preflight is not None:   # `twdrone run`: the checks of `twdrone check`
-            self.preflight(self.link)
+            self._preflight_facts = self.preflight(self.link)
         battery = self.link.refresh_battery()
         if battery is not None and self.lockstep:   # a reading per cycle, not per wall second
             self.link.request_battery_rate(1.0 / self.dt)
@@ -277,8 +278,10 @@ class CompanionLoop:
     def _fence_in_force(self, first, res) -> str | None:
         """The fence in force (control/fence.py: the autopilot's geofence read, home where the
         vehicle stands now), set on the planner; why the scenario cannot be flown in it, or None."""
-        fence, refused = run_fence.put_in_force(self.planner, self.cfg, self.link.read_param,
-                                                first.x[0:3])
+        read = getattr(self._preflight_facts, "geofence", None) or {}
+        fence, refused = run_fence.put_in_force(   # what the preflight read is not asked again
+            self.planner, self.cfg, lambda name: read[name] if name in read else self.link.read_param(name),
+            first.x[0:3])
         search = getattr(self.planner.reference, "search", None)
         self.guide = res.guide = search.summary() if search is not None else None
         if fence.active:

@@ -291,9 +291,10 @@ def _battery(ss) -> tuple:
     return volts, (float(pct) if pct >= 0 else None)
 
 
-def require_ready(link, cfg, report=None) -> list[Item]:
+def require_ready(link, cfg, report=None) -> Facts:
     """`twdrone run` before arming: the check; VehicleRefused naming every FAIL, in the words
-    `twdrone check` prints. report(line) gets each WARN line (None: not told)."""
+    `twdrone check` prints. report(line) gets each WARN line (None: not told). Returns the facts
+    gathered, so that the loop need not ask the vehicle again (its geofence parameters)."""
     facts = gather(link, cfg, request_rates=False)   # the loop has asked for them
     items = evaluate(facts)
     if report is not None:
@@ -304,4 +305,4 @@ def require_ready(link, cfg, report=None) -> list[Item]:
     if bad:
         raise VehicleRefused(f"refusing to arm {facts.who}: {verdict(items)}: "
                              + "; ".join(f"{i.what}: {i.text}" for i in bad))
-    return items
+    return facts
