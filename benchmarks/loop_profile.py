@@ -27,13 +27,15 @@ the quota, the cgroup weighted as one task at the companion's nice (-10), so it 
 companion and the SITL leave, as at nice 0 beside them on a real machine.
 With --machine stolen, --load is a nice-0 process on the VM's cores beside the run, as on a real
 machine.
---target-bench MS (slow, stolen): the quota (stolen: the speed left) is stepped until `twdrone bench --threads 1` gives MS in that
-setting (the emulated machine's speed follows the host's load; find_quota).
+--target-bench MS (slow, stolen): the quota (stolen: the speed left) is stepped until `twdrone
+bench --threads 1` gives MS in that setting (the emulated machine's speed follows the host's
+load; find_quota), and again before every seed (--no-retune: once): the host's speed moved 2x
+within ten minutes (2026-12-17 22:10-22:19 UTC).
 
 Also measured in the same setting: `twdrone bench --threads 1`'s figure (K = 1500, T = 100, p50),
 before and after the runs, so that the emulation is stated as the bench figure it gives; the
-first run's planning steps re-planned (back to back and sleeping as the loop does, interleaved:
-replan); and, from the first run's log,
+planning steps of every run re-planned right after it, beside the same neighbours (back to back
+and sleeping as the loop does, interleaved: replan); and, from the first run's log,
 the link's parse cost per MAVLink message type (pymavlink, the bytes the run received) and the
 logger's encoding cost per cycle record (the cycle JSON and its Foxglove messages).
 
@@ -332,6 +334,28 @@ def replan_figure(machine, log: Path) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _replanned_or_error(machine, log: Path) -> dict:
+    try:
+        return replan_figure(machine, log)
+    except (subprocess.CalledProcessError, ValueError, KeyError) as exc:
+        return {"error": f"{type(exc).__name__}: {exc}"}
+
+
+def merge_replanned(figures: list) -> dict:
+    """The runs' re-plans in one: per condition the medians of the runs' figures and of their
+    ratios (each run against its own re-plan)."""
+    ok = [f for f in figures if "error" not in f]
+    if not ok:
+        return figures[0] if figures else {"error": "no run"}
+    merged = {"runs": len(ok), "interleaved": True}
+    for cond in ("back_to_back", "sleeping_between"):
+        merged[cond] = {k: round(float(np.median([f[cond][k] for f in ok])), 3)
+                        for k in ("offline_ms_per_1000", "loop_ms_per_1000", "ratio")}
+        merged[cond]["ratio_range"] = [min(f[cond]["ratio"] for f in ok), max(f[cond]["ratio"] for f in ok)]
+        merged[cond]["sleep_s"] = ok[0][cond]["sleep_s"]
+    return merged
+
+
 def parse_costs(log: Path, repeats: int = 20) -> dict:
     """µs per message of pymavlink parsing the bytes the run received, per message type."""
     from pymavlink.dialects.v20 import common as mavlink
@@ -398,6 +422,8 @@ def aggregate(rows, bench) -> dict:
                             for r in timed])) if timed else np.nan
     return {
         "bench_ms_p50": bench["p50_ms"], "runs": len(rows),
+        "bench_ms_per_seed": [r["bench_ms_p50"] for r in rows if "bench_ms_p50" in r] or None,
+        "quota_per_seed": [r["quota"] for r in rows if "quota" in r] or None,
         "reached": sum(bool(r["reached_goal"]) and not r["collided"] for r in rows),
         "cycles": cycles, "overruns": over, "overrun_pct": round(100 * over / max(cycles, 1), 2),
         "worst_run_overruns": max(r["overruns"] for r in rows),
@@ -431,6 +457,7 @@ def table(agg: dict, label: str) -> str:
         f"| {label} | value |", "|---|---|",
         f"| `twdrone bench --threads 1` K 1500 T 100, p50 (same setting), before / after the runs | "
         f"{a['bench_ms_p50']:.2f} / {a.get('bench_after_ms_p50', float('nan')):.2f} ms |",
+        f"| the same before each seed (retuned: quota per seed) | {_per_seed(a)} |",
         f"| runs reaching the goal (no collision) | {a['reached']}/{a['runs']} |",
         f"| overruns | {a['overruns']}/{a['cycles']} ({a['overrun_pct']:.2f} %), worst run {a['worst_run_overruns']} |",
         f"| wake-up lateness p50 / p99 (median run), worst run's p99 | {a['wake_late_ms_p50']:.3f} / "
@@ -459,9 +486,21 @@ def _replan_row(r: dict) -> str:
     if not b or not z:
         return f"| scoring per 1000 samples, loop vs the same steps re-planned | {r.get('error', '-')} |"
     return (f"| scoring ms per 1000 samples: in the loop / the run's steps re-planned back to back "
-            f"(ratio) / sleeping 14 ms between (ratio) | {b['loop_ms_per_1000']:.3f} / "
+            f"(ratio) / sleeping 14 ms between (ratio){_runs(r)} | {b['loop_ms_per_1000']:.3f} / "
             f"{b['offline_ms_per_1000']:.3f} ({b['ratio']:.2f}x) / {z['offline_ms_per_1000']:.3f} "
             f"({z['ratio']:.2f}x) |")
+
+
+def _per_seed(a: dict) -> str:
+    b, q = a.get("bench_ms_per_seed"), a.get("quota_per_seed")
+    if not b:
+        return "-"
+    return (f"{min(b):.2f}-{max(b):.2f} ms, median {float(np.median(b)):.2f} (quota "
+            f"{min(q):.2f}-{max(q):.2f})")
+
+
+def _runs(r: dict) -> str:
+    return f", medians of {r['runs']} runs, each re-planned right after it" if "runs" in r else ""
 
 
 def main():
@@ -475,6 +514,8 @@ def main():
     p.add_argument("--quota", type=float, default=0.5, help="slow: the share of one core")
     p.add_argument("--target-bench", type=float, default=None, metavar="MS",
                    help="slow: choose the quota for this `twdrone bench --threads 1` figure")
+    p.add_argument("--retune", action=argparse.BooleanOptionalAction, default=True,
+                   help="with --target-bench: choose the quota again before every seed")
     p.add_argument("--slice", type=int, default=SLICE_US,
                    help="slow: the CFS bandwidth slice in us while it runs (0: the kernel's)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
@@ -508,10 +549,22 @@ def main():
             hog = subprocess.Popen([*machine.prefix(), *HOG])
         bench = bench_figure(machine)
         print(f"{label}: bench --threads 1 K 1500 T 100 p50 {bench['p50_ms']:.2f} ms", flush=True)
+        retune = bool(args.target_bench and args.machine in ("slow", "stolen") and args.retune)
         rows = []
         with (out / "runs.jsonl").open("w") as f:
             for seed in parse_seeds(args.seeds):
+                tuned = None
+                if retune:   # the host's speed moves (2x within ten minutes): hold the bench
+                    tuned = find_quota(machine, args.target_bench)
+                    print(f"  seed {seed}: quota {machine.quota:.2f} (steps {tuned})", flush=True)
                 row = run_seed(machine, seed, out, args.set)
+                if tuned is not None:
+                    row["quota"] = machine.quota
+                    row["bench_ms_p50"] = next(ms for q, ms in reversed(tuned)
+                                               if abs(q - machine.quota) < 1e-9)
+                # its planning steps again at once, beside the same neighbours: the host's
+                # load moves within minutes, so the loop is compared with what came right after
+                row["replanned"] = _replanned_or_error(machine, Path(row["log"]))
                 rows.append(row)
                 f.write(json.dumps(row) + "\n")
                 f.flush()
@@ -520,15 +573,8 @@ def main():
                       f"{row['loop_jitter_ms']['p99']:.2f} ms", flush=True)
         bench_after = bench_figure(machine)   # the host's load moves: the figure after, too
         print(f"{label}: bench after the runs {bench_after['p50_ms']:.2f} ms", flush=True)
-        if hog is not None:   # the re-plan runs on the same machine, otherwise quiet
-            hog.kill()
-            hog.wait()
-            hog = None
         log = Path(rows[0]["log"])
-        try:   # the first run's planning steps again, in the same setting
-            replanned = replan_figure(machine, log)
-        except (subprocess.CalledProcessError, ValueError, KeyError) as exc:
-            replanned = {"error": f"{type(exc).__name__}: {exc}"}
+        replanned = merge_replanned([r["replanned"] for r in rows])
     finally:
         if hog is not None:
             hog.kill()
