@@ -3,7 +3,7 @@
     python benchmarks/loop_profile.py --machine this|onecore|slow|stolen [--load] [--seeds 0-9]
                                       [--quota 0.3 | --target-bench 10] [--slice 100] [--load-outside]
                                       [--out benchmarks/results/loop_profile]
-                                      [--set KEY=VALUE ...]
+                                      [--set KEY=VALUE ...] [--ab KEY=VALUE]
 
 Each seed is one `twdrone sim --realtime` of the paper scenario (defaults), one run at a time.
 --machine slow emulates a companion computer about 4x slower than this one: the whole run (the
@@ -38,6 +38,10 @@ planning steps of every run re-planned right after it, beside the same neighbour
 and sleeping as the loop does, interleaved: replan); and, from the first run's log,
 the link's parse cost per MAVLink message type (pymavlink, the bytes the run received) and the
 logger's encoding cost per cycle record (the cycle JSON and its Foxglove messages).
+
+--ab KEY=VALUE: every seed run twice, back to back on the same retuned machine, without and
+with the override (its rows and aggregate in OUT/<label>_ab): a change measured against the
+host's drift, which a series after a series does not escape.
 
 Writes OUT/<machine>[_load]/runs.jsonl (one row per seed), costs.json and table.md.
 """
@@ -519,6 +523,11 @@ def main():
     p.add_argument("--slice", type=int, default=SLICE_US,
                    help="slow: the CFS bandwidth slice in us while it runs (0: the kernel's)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--ab", default=None, metavar="KEY=VALUE",
+                   help="every seed run twice, back to back, without and with this override "
+                        "(the second's rows in OUT/LABEL_ab): a change against the host's drift")
+    p.add_argument("--replan-runs", action=argparse.BooleanOptionalAction, default=True,
+                   help="re-plan every run's steps right after it (the in-loop ratio)")
     p.add_argument("--label", default=None, help="the folder's name (default: machine[_load])")
     p.add_argument("--out", default=str(REPO / "benchmarks/results/loop_profile"))
     p.add_argument("--replan", default=None, help=argparse.SUPPRESS)   # replan_figure's child
@@ -529,6 +538,9 @@ def main():
     label = args.label or (args.machine + ("_load" if args.load else ""))
     out = Path(args.out) / label
     out.mkdir(parents=True, exist_ok=True)
+    ab_out = Path(args.out) / f"{label}_ab" if args.ab else None
+    if ab_out is not None:
+        ab_out.mkdir(parents=True, exist_ok=True)
     # killed (SIGTERM), still give the slice back and remove the cgroup (the finally below)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     machine = {"slow": lambda: SlowMachine(args.quota, args.slice), "onecore": OneCore,
@@ -550,31 +562,36 @@ def main():
         bench = bench_figure(machine)
         print(f"{label}: bench --threads 1 K 1500 T 100 p50 {bench['p50_ms']:.2f} ms", flush=True)
         retune = bool(args.target_bench and args.machine in ("slow", "stolen") and args.retune)
-        rows = []
-        with (out / "runs.jsonl").open("w") as f:
-            for seed in parse_seeds(args.seeds):
-                tuned = None
-                if retune:   # the host's speed moves (2x within ten minutes): hold the bench
-                    tuned = find_quota(machine, args.target_bench)
-                    print(f"  seed {seed}: quota {machine.quota:.2f} (steps {tuned})", flush=True)
-                row = run_seed(machine, seed, out, args.set)
+        variants = [(out, args.set)] + ([(ab_out, [*args.set, args.ab])] if args.ab else [])
+        rows = {v: [] for v, _ in variants}
+        files = {v: (v / "runs.jsonl").open("w") for v, _ in variants}
+        for seed in parse_seeds(args.seeds):
+            tuned = None
+            if retune:   # the host's speed moves (2x within ten minutes): hold the bench
+                tuned = find_quota(machine, args.target_bench)
+                print(f"  seed {seed}: quota {machine.quota:.2f} (steps {tuned})", flush=True)
+            for v, sets in variants:   # with --ab: each seed with and without, back to back
+                row = run_seed(machine, seed, v, sets)
                 if tuned is not None:
                     row["quota"] = machine.quota
                     row["bench_ms_p50"] = next(ms for q, ms in reversed(tuned)
                                                if abs(q - machine.quota) < 1e-9)
                 # its planning steps again at once, beside the same neighbours: the host's
                 # load moves within minutes, so the loop is compared with what came right after
-                row["replanned"] = _replanned_or_error(machine, Path(row["log"]))
-                rows.append(row)
-                f.write(json.dumps(row) + "\n")
-                f.flush()
-                print(f"  seed {seed}: overruns {row['overruns']}/{row['cycles']}, reached "
-                      f"{row['reached_goal']}, samples p50 {row['samples_used_p50']}, wake p99 "
-                      f"{row['loop_jitter_ms']['p99']:.2f} ms", flush=True)
+                if args.replan_runs:
+                    row["replanned"] = _replanned_or_error(machine, Path(row["log"]))
+                rows[v].append(row)
+                files[v].write(json.dumps(row) + "\n")
+                files[v].flush()
+                print(f"  seed {seed}{' ' + ' '.join(sets) if sets else ''}: overruns "
+                      f"{row['overruns']}/{row['cycles']}, reached {row['reached_goal']}, samples "
+                      f"p50 {row['samples_used_p50']}, wake p99 {row['loop_jitter_ms']['p99']:.2f} ms",
+                      flush=True)
+        for fh in files.values():
+            fh.close()
         bench_after = bench_figure(machine)   # the host's load moves: the figure after, too
         print(f"{label}: bench after the runs {bench_after['p50_ms']:.2f} ms", flush=True)
-        log = Path(rows[0]["log"])
-        replanned = merge_replanned([r["replanned"] for r in rows])
+        log = Path(rows[out][0]["log"])
     finally:
         if hog is not None:
             hog.kill()
@@ -583,20 +600,24 @@ def main():
     costs = {"parse_us_per_message": parse_costs(log), "encode_per_record": encode_costs(log),
              "measured_on": "this machine, quiet (the costs are per message: scale by the bench ratio)"}
     (out / "costs.json").write_text(json.dumps(costs, indent=1) + "\n")
-    agg = aggregate(rows, bench)
-    agg["replanned"] = replanned
-    agg["bench_after_ms_p50"] = bench_after["p50_ms"]
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=REPO).stdout.strip()
-    agg.update({"commit": commit, "machine": args.machine, "load": args.load, "quota": machine.quota if args.machine in ("slow", "stolen") else None,
-                "quota_search": quota_search, "target_bench_ms": args.target_bench,
-                "load_outside": bool(args.load_outside), "cgroup_weight": weight,
-                "cfs_slice_us": getattr(machine, "slice_us", None),
-                "seeds": args.seeds, "overrides": args.set, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())})
-    (out / "aggregate.json").write_text(json.dumps(agg, indent=1) + "\n")
-    text = table(agg, label) + "\n"
-    (out / "table.md").write_text(text)
-    print(text)
+    for v, sets in variants:
+        agg = aggregate(rows[v], bench)
+        agg["replanned"] = (merge_replanned([r["replanned"] for r in rows[v]])
+                            if args.replan_runs else {"error": "not re-planned (--no-replan-runs)"})
+        agg["bench_after_ms_p50"] = bench_after["p50_ms"]
+        agg.update({"commit": commit, "machine": args.machine, "load": args.load,
+                    "quota": machine.quota if args.machine in ("slow", "stolen") else None,
+                    "quota_search": quota_search, "target_bench_ms": args.target_bench,
+                    "load_outside": bool(args.load_outside), "cgroup_weight": weight,
+                    "cfs_slice_us": getattr(machine, "slice_us", None), "seeds": args.seeds,
+                    "overrides": sets, "ab_of": str(out.name) if v != out else None,
+                    "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())})
+        (v / "aggregate.json").write_text(json.dumps(agg, indent=1) + "\n")
+        text = table(agg, v.name) + "\n"
+        (v / "table.md").write_text(text)
+        print(text)
     print(json.dumps(costs, indent=1))
 
 

@@ -145,6 +145,36 @@ def test_a_refused_priority_is_said_and_the_run_goes_on(monkeypatch):
         assert granted["nice"] == os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
 
 
+def test_the_control_thread_alone_runs_at_sched_fifo_and_is_put_back():
+    """planner.realtime_fifo: the calling thread at SCHED_FIFO, a thread it starts at the
+    ordinary policy (SCHED_RESET_ON_FORK), the ordinary policy back after; where the OS refuses
+    (no CAP_SYS_NICE), the refusal is said and the thread keeps its policy."""
+    tid = threading.get_native_id()
+    seen = {}
+    child = threading.Thread(target=lambda: seen.update(policy=os.sched_getscheduler(0)))
+    with realtime_priority(0, fifo=5) as granted:
+        policy = os.sched_getscheduler(0)
+        child.start()
+        child.join()
+        if granted["fifo"] is None:   # refused here: said, nothing changed
+            assert "SCHED_FIFO 5 refused" in granted["refused"] and policy == os.SCHED_OTHER
+        else:
+            assert granted["fifo"] == 5 and granted["refused"] is None
+            assert policy & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO
+            assert os.sched_getparam(tid).sched_priority == 5
+        assert seen["policy"] == os.SCHED_OTHER   # its children never run at real-time priority
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
+def test_a_refused_sched_fifo_is_said_beside_the_nice(monkeypatch):
+    def refuse(*a):
+        raise PermissionError(1, "Operation not permitted")
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    with realtime_priority(0, fifo=10) as granted:
+        assert granted["fifo"] is None
+        assert "SCHED_FIFO 10 refused" in granted["refused"] and "CAP_SYS_NICE" in granted["refused"]
+
+
 def _dispatchers():
     """Every numba function of the planner's and the model's modules, by name."""
     import importlib

@@ -93,6 +93,7 @@ class PlannerConfig:
     anytime: bool = True
     anytime_reserve: float = 0.002      # s, the least reserve after scoring (control/budget.py)
     realtime_nice: int = -10            # the control thread's nice value in real time (priority.py)
+    realtime_fifo: int = 0              # the control thread's SCHED_FIFO priority in real time (0: none)
     auto_k: bool = True                 # real time: K is a ceiling; score at most what fits (budget.py)
     max_consecutive_overruns: int = 25   # this many overruns in a row end the run (land, disarm)
 
@@ -154,6 +155,7 @@ class PlannerConfig:
         if self.w_energy < 0:
             raise ConfigError(f"planner.w_energy must be >= 0 (got {self.w_energy})")
         in_range("planner.realtime_nice", self.realtime_nice, -20, 19)
+        in_range("planner.realtime_fifo", self.realtime_fifo, 0, 99)
         if not 0.0 <= self.anytime_reserve < self.dt:
             raise ConfigError(f"planner.anytime_reserve must be in [0, planner.dt) s "
                               f"(got {self.anytime_reserve})")

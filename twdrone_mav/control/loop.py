@@ -188,7 +188,7 @@ class CompanionLoop:
         if self.lockstep:
             return self._run(res)
         # the control thread first, then anything it starts (numba's workers) at the priority
-        with realtime_priority(self.cfg.planner.realtime_nice) as granted:
+        with realtime_priority(self.cfg.planner.realtime_nice, self.cfg.planner.realtime_fifo) as granted:
             if granted["refused"]:
                 print(f"twdrone: {granted['refused']}", file=sys.stderr, flush=True)
             res.realtime = {"priority": granted}

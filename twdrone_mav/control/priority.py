@@ -7,6 +7,13 @@
   started later (numba's workers, a goal's reference builder) inherit their creator's. Lowering
   the nice value needs CAP_SYS_NICE (root, `setcap cap_sys_nice+ep` on the Python binary, or
   LimitNICE= in the service unit); refused, the loop says so and runs at its own.
+- The control thread alone at SCHED_FIFO (planner.realtime_fifo, a low real-time priority; 0:
+  not asked): no process at an ordinary priority (the SITL, a competing job, the companion's own
+  reader and writer) preempts it while it scores, and it runs the moment its timer fires. With
+  SCHED_RESET_ON_FORK: a thread it starts runs at the ordinary policy and nice 0, never at
+  real-time priority. The kernel's real-time throttling (sched_rt_runtime_us, 95 % by default)
+  still leaves the rest of the machine a share should it never sleep. Needs CAP_SYS_NICE too;
+  refused, the loop says so and runs at planner.realtime_nice.
 - A short GIL switch interval: a thread that wants the GIL (the control thread back from a nogil
   kernel, or woken from its sleep) gets it after at most this long, not after Python's default
   5 ms, while the link's reader runs Python.
@@ -30,13 +37,14 @@ def _threads() -> list[int]:
 
 
 @contextlib.contextmanager
-def realtime_priority(nice: int):
-    """Within: the process's threads at `nice` (where allowed) and the short GIL switch interval;
-    yields what was granted ({switch_interval_ms, nice, threads, refused}); restores both after."""
+def realtime_priority(nice: int, fifo: int = 0):
+    """Within: the process's threads at `nice` (where allowed), the calling (control) thread at
+    SCHED_FIFO priority `fifo` (> 0, where allowed) and the short GIL switch interval; yields
+    what was granted ({switch_interval_ms, nice, fifo, threads, refused}); restores all after."""
     previous = sys.getswitchinterval()
     sys.setswitchinterval(min(previous, SWITCH_INTERVAL_S))
     granted = {"switch_interval_ms": round(1e3 * sys.getswitchinterval(), 3), "nice": None,
-               "threads": 0, "refused": None}
+               "fifo": None, "threads": 0, "refused": None}
     before = {}
     if hasattr(os, "setpriority"):
         me = threading.get_native_id()
@@ -57,11 +65,31 @@ def realtime_priority(nice: int):
                                           f"higher priority")
                     break
         granted["nice"] = os.getpriority(os.PRIO_PROCESS, me)
+    fifo_set = fifo > 0 and _fifo(fifo, granted)
     try:
         yield granted
     finally:
         sys.setswitchinterval(previous)
+        if fifo_set:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         for tid, value in before.items():
             with contextlib.suppress(OSError):   # back up to a lower priority: always allowed
                 if os.getpriority(os.PRIO_PROCESS, tid) != value:
                     os.setpriority(os.PRIO_PROCESS, tid, value)
+
+
+def _fifo(priority: int, granted: dict) -> bool:
+    """The calling thread at SCHED_FIFO `priority`, its children reset (said in granted)."""
+    if not hasattr(os, "sched_setscheduler"):
+        granted["refused"] = "SCHED_FIFO is not offered by this OS: the companion runs at its nice"
+        return False
+    try:   # pid 0: the calling thread (Linux schedules threads, not processes)
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
+    except OSError as exc:
+        granted["refused"] = "; ".join(filter(None, (
+            granted["refused"], f"SCHED_FIFO {priority} refused ({exc.strerror}): the control "
+            f"thread runs at nice {granted['nice']}; grant CAP_SYS_NICE for real-time priority")))
+        return False
+    granted["fifo"] = priority
+    return True

@@ -193,7 +193,8 @@ def _realtime_line(summary: dict) -> str:
              f"overruns {100 * (rt.get('overrun_fraction') or 0):.1f} %"]
     if jitter:
         parts.append(f"woke late p99 {jitter['p99']:.2f} ms")
-    parts.append(f"nice {pri.get('nice')}" + (" (refused)" if pri.get("refused") else ""))
+    parts.append(f"nice {pri.get('nice')}" + (f", SCHED_FIFO {pri['fifo']}" if pri.get("fifo") else "")
+                 + (" (refused)" if pri.get("refused") else ""))
     return ", ".join(parts)
 
 
