@@ -435,6 +435,7 @@ def aggregate(rows, bench) -> dict:
         "wake_late_ms_p99": round(float(np.median([r["loop_jitter_ms"]["p99"] for r in rows])), 3),
         "wake_late_ms_p99_worst": round(max(r["loop_jitter_ms"]["p99"] for r in rows), 3),
         "wake_late_ms_p99_all_cycles": _pooled_p99(rows),
+        "calibration_step_ms": _calibration_steps(rows),
         **{f"{k}_ms_p50": round(med(k), 3) for k in TIMING_KEYS if k != "wake_late"},  # that one: above
         "wait_ms_p50": round(wait, 3),
         "samples_used_p50": float(np.median([r["samples_used_p50"] for r in rows])),
@@ -448,6 +449,13 @@ def aggregate(rows, bench) -> dict:
         "plan_ms_p50": float(np.median([r["plan_ms_p50"] for r in rows])),
         "log_catch_ups": sum(r.get("log_catch_ups") or 0 for r in rows),
     }
+
+
+def _calibration_steps(rows) -> list | None:
+    """[least, median, most] of the runs' own calibrations (a full K = 1500 step, timed by the
+    companion at its start): the machine each run met, where the bench came a minute before."""
+    steps = [r["calibration"]["step_ms_p50"] for r in rows if r.get("calibration")]
+    return [min(steps), round(float(np.median(steps)), 3), max(steps)] if steps else None
 
 
 def _pooled_p99(rows) -> float | None:

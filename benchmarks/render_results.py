@@ -220,13 +220,22 @@ LOOP_PROFILE = (("this", "this VM"), ("this_load", "this VM + 1 competing proces
                 ("slow_b10_load", "emulated for bench 10 ms (quota 0.70) + 1 competing inside the quota (d8ec142)"),
                 ("this_load_before_issue22", "this VM + 1 competing, before issue 22"),
                 ("slow_before_issue22", "emulated slow VM, before issue 22"))
+LOOP_PROFILE_STOLEN = (("stolen_b10_once", "stolen cores for bench 10 ms, chosen once, alone (df97d3f)"),
+                       ("stolen_b10_once_load", "the same + 1 competing at nice 0 (df97d3f)"),
+                       ("stolen_b10", "stolen cores for bench 10 ms, chosen again each seed, alone (59a5401)"),
+                       ("stolen_b10_load", "the same + 1 competing at nice 0 (59a5401)"))
 LOOP_ROWS = (
     ("`twdrone bench --threads 1` K 1500 T 100 p50 (same setting)", lambda a: f"{a['bench_ms_p50']:.2f} ms"),
+    ("bench before each seed (the quota chosen again for it)", lambda a: _bench_per_seed(a)),
+    ("the runs' own calibration, a full step: least / median / most", lambda a: " / ".join(
+        f"{v:.1f}" for v in a["calibration_step_ms"]) + " ms" if a.get("calibration_step_ms") else "-"),
     ("runs reaching the goal, no collision", lambda a: f"{a['reached']}/{a['runs']}"),
     ("overruns (all cycles)", lambda a: f"{a['overruns']}/{a['cycles']} ({a['overrun_pct']:.2f} %)"),
     ("overruns, worst run", lambda a: f"{a['worst_run_overruns']}"),
     ("woken late p50 / p99 (median run)", lambda a: f"{a['wake_late_ms_p50']:.2f} / {a['wake_late_ms_p99']:.2f} ms"),
     ("woken late p99, worst run", lambda a: f"{a['wake_late_ms_p99_worst']:.2f} ms"),
+    ("woken late p99 over every run's cycles", lambda a: f"{a['wake_late_ms_p99_all_cycles']:.2f} ms"
+     if a.get("wake_late_ms_p99_all_cycles") is not None else "-"),
     ("waking to the plan", lambda a: _ms(a, "pre_ms_p50")),
     ("planner: before scoring / scoring / after", lambda a: " / ".join(_ms(a, k) for k in
                                                                         ("prep_ms_p50", "score_ms_p50", "after_ms_p50"))),
@@ -247,13 +256,19 @@ LOOP_ROWS = (
 )
 
 
+def _bench_per_seed(a):
+    b = a.get("bench_ms_per_seed")
+    return f"{min(b):.1f}-{max(b):.1f} ms (median {statistics.median(b):.1f})" if b else "-"
+
+
 def _replanned(a):
     r = a.get("replanned") or {}
     b, z = r.get("back_to_back"), r.get("sleeping_between")
     if not b or not z:
         return "-"
+    runs = f"; medians of {r['runs']} runs, each re-planned right after it" if "runs" in r else ""
     return (f"{b['loop_ms_per_1000']:.2f} / {b['offline_ms_per_1000']:.2f} ({b['ratio']:.2f}x) / "
-            f"{z['offline_ms_per_1000']:.2f} ({z['ratio']:.2f}x)")
+            f"{z['offline_ms_per_1000']:.2f} ({z['ratio']:.2f}x){runs}")
 
 
 def _per_sample(a):
@@ -267,10 +282,12 @@ def _ms(a, key):
     return "-" if v is None or v != v else f"{v:.2f} ms"
 
 
-def loop_profile():
-    """benchmarks/loop_profile.py's aggregates, one column per setting measured."""
+def loop_profile(group="quota"):
+    """benchmarks/loop_profile.py's aggregates, one column per setting measured: the quota
+    emulation's and this VM's columns, or (group "stolen") the stolen cores' of the last stop."""
+    settings = {"quota": LOOP_PROFILE, "stolen": LOOP_PROFILE_STOLEN}[group]
     cols = [(label, json.loads((RESULTS / "loop_profile" / name / "aggregate.json").read_text()))
-            for name, label in LOOP_PROFILE if (RESULTS / "loop_profile" / name / "aggregate.json").exists()]
+            for name, label in settings if (RESULTS / "loop_profile" / name / "aggregate.json").exists()]
     cells = [(row, *(fmt(a) for _, a in cols)) for row, fmt in LOOP_ROWS]
     return provenance("loop_profile") + "\n\n" + table(["", *(label for label, _ in cols)], cells)
 

@@ -14,7 +14,7 @@ from helpers.inprocess import small_config
 from twdrone_mav.control import budget as budget_module
 from twdrone_mav.control.budget import (OVERRUN_WINDOW, RESERVE_MARGIN, CycleBudget, calibration,
                                         calibration_text)
-from twdrone_mav.control.priority import SWITCH_INTERVAL_S, realtime_priority
+from twdrone_mav.control.priority import SWITCH_INTERVAL_S, fifo_priority, realtime_priority
 from twdrone_mav.planner.kernels import LANES
 from twdrone_mav.planner.planner import Planner
 
@@ -152,27 +152,29 @@ def test_the_control_thread_alone_runs_at_sched_fifo_and_is_put_back():
     tid = threading.get_native_id()
     seen = {}
     child = threading.Thread(target=lambda: seen.update(policy=os.sched_getscheduler(0)))
-    with realtime_priority(0, fifo=5) as granted:
+    with fifo_priority(5) as granted:
         policy = os.sched_getscheduler(0)
         child.start()
         child.join()
         if granted["fifo"] is None:   # refused here: said, nothing changed
-            assert "SCHED_FIFO 5 refused" in granted["refused"] and policy == os.SCHED_OTHER
+            assert "SCHED_FIFO 5 refused" in granted["fifo_refused"] and policy == os.SCHED_OTHER
         else:
-            assert granted["fifo"] == 5 and granted["refused"] is None
+            assert granted["fifo"] == 5 and granted["fifo_refused"] is None
             assert policy & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO
             assert os.sched_getparam(tid).sched_priority == 5
         assert seen["policy"] == os.SCHED_OTHER   # its children never run at real-time priority
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    with fifo_priority(0) as granted:   # not asked: nothing changes, nothing refused
+        assert granted == {"fifo": None, "fifo_refused": None} and os.sched_getscheduler(0) == os.SCHED_OTHER
 
 
-def test_a_refused_sched_fifo_is_said_beside_the_nice(monkeypatch):
+def test_a_refused_sched_fifo_is_said(monkeypatch):
     def refuse(*a):
         raise PermissionError(1, "Operation not permitted")
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
-    with realtime_priority(0, fifo=10) as granted:
+    with fifo_priority(10) as granted:
         assert granted["fifo"] is None
-        assert "SCHED_FIFO 10 refused" in granted["refused"] and "CAP_SYS_NICE" in granted["refused"]
+        assert "SCHED_FIFO 10 refused" in granted["fifo_refused"] and "CAP_SYS_NICE" in granted["fifo_refused"]
 
 
 def _dispatchers():

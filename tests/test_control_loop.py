@@ -304,6 +304,8 @@ def test_sim_realtime_keeps_the_cycle_rate(tmp_path, output):
     rt = s["realtime"]
     assert rt["calibration"]["K"] == 500 and 0 < rt["calibration"]["samples_fit"] <= 500
     assert rt["priority"]["switch_interval_ms"] <= 0.5
+    fifo = load_config().planner.realtime_fifo   # granted, or its refusal said (CAP_SYS_NICE)
+    assert rt["priority"]["fifo"] == (fifo or None) or "refused" in rt["priority"]["fifo_refused"]
     assert rt["overrun_fraction"] == pytest.approx(s["overruns"] / s["planned_cycles"], abs=1e-5)
     print(f"  safe-action cycles {s['safe_action_cycles']}")
     safe = [r for r in records if r["planner"] is None]

@@ -33,6 +33,9 @@ def test_the_unit_runs_the_controller_once_per_boot_waiting_for_the_vehicle(tmp_
                                         "--connect", "/dev/ttyAMA0:921600", "--wait-vehicle", "0"]
     assert svc["Restart"] == "on-failure" and svc["User"] == "pilot"
     assert svc["KillSignal"] == "SIGINT"          # the session lands, disarms and closes the log
+    # the control thread's SCHED_FIFO (planner.realtime_fifo) is allowed a non-root service user
+    assert int(svc["Nice"]) <= load_config().planner.realtime_nice
+    assert int(svc["LimitRTPRIO"]) >= load_config().planner.realtime_fifo
     assert "dialout" in svc["SupplementaryGroups"]
     assert unit["Install"]["WantedBy"] == "multi-user.target"
     if shutil.which("systemd-analyze"):           # systemd's own parser, where the machine has it

@@ -93,7 +93,7 @@ class PlannerConfig:
     anytime: bool = True
     anytime_reserve: float = 0.002      # s, the least reserve after scoring (control/budget.py)
     realtime_nice: int = -10            # the control thread's nice value in real time (priority.py)
-    realtime_fifo: int = 0              # the control thread's SCHED_FIFO priority in real time (0: none)
+    realtime_fifo: int = 0              # the control thread's SCHED_FIFO priority while it cycles (0: none; priority.py)
     auto_k: bool = True                 # real time: K is a ceiling; score at most what fits (budget.py)
     max_consecutive_overruns: int = 25   # this many overruns in a row end the run (land, disarm)
 

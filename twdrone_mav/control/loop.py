@@ -90,7 +90,7 @@ from .escalation import Escalation
 from .runtime_goals import RunTimeGoals
 from .budget import CALIBRATION_STEPS, CycleBudget, calibration, calibration_text
 from .output import LOCKSTEP_STEP_TIMEOUT_S, Output, sleep_until
-from .priority import realtime_priority
+from .priority import fifo_priority, realtime_priority
 
 FIRST_STATE_TIMEOUT_S = 60.0  # the SITL compiles its kernels on its first step
 
@@ -188,7 +188,7 @@ class CompanionLoop:
         if self.lockstep:
             return self._run(res)
         # the control thread first, then anything it starts (numba's workers) at the priority
-        with realtime_priority(self.cfg.planner.realtime_nice, self.cfg.planner.realtime_fifo) as granted:
+        with realtime_priority(self.cfg.planner.realtime_nice) as granted:
             if granted["refused"]:
                 print(f"twdrone: {granted['refused']}", file=sys.stderr, flush=True)
             res.realtime = {"priority": granted}
@@ -246,7 +246,13 @@ class CompanionLoop:
         try:
             self._enter_offboard(first)
             self._engaged = self._heartbeats()
-            self._cycles(res)
+            # the control thread alone, once the threads the run needs are started (priority.py)
+            with fifo_priority(0 if self.lockstep else self.cfg.planner.realtime_fifo) as fifo:
+                if fifo["fifo_refused"]:
+                    print(f"twdrone: {fifo['fifo_refused']}", file=sys.stderr, flush=True)
+                if res.realtime is not None:
+                    res.realtime["priority"].update(fifo)
+                self._cycles(res)
         finally:
             self._stop.set()
             self.goals.close()

@@ -194,7 +194,7 @@ def _realtime_line(summary: dict) -> str:
     if jitter:
         parts.append(f"woke late p99 {jitter['p99']:.2f} ms")
     parts.append(f"nice {pri.get('nice')}" + (f", SCHED_FIFO {pri['fifo']}" if pri.get("fifo") else "")
-                 + (" (refused)" if pri.get("refused") else ""))
+                 + (" (refused)" if pri.get("refused") or pri.get("fifo_refused") else ""))
     return ", ".join(parts)
 
 

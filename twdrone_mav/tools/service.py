@@ -73,6 +73,8 @@ KillSignal=SIGINT
 TimeoutStopSec=30
 # ahead of ordinary processes for the CPU (a negative Nice needs no capability under systemd)
 Nice=-10
+# planner.realtime_fifo: the control thread may take SCHED_FIFO up to this priority while it cycles
+LimitRTPRIO=10
 
 [Install]
 WantedBy=multi-user.target
