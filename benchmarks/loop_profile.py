@@ -157,7 +157,10 @@ class StolenCores:
     which is how a VM of the same kind comes to be several times slower. The run's threads keep
     both cores and their scheduling (nice, migration), and no vCPU halts in a throttle: a CPU
     quota at a whole core (1000 us per 1000 us) already gave 9.0 ms for a bench of 3.8 (21:58
-    UTC), the cost of a throttled vCPU's every wake-up, not of a slower machine. Needs root
+    UTC), the cost of a throttled vCPU's every wake-up, not of a slower machine (a cgroup per
+    thread, each with one core's quota under one of two cores', gave 7.1 ms at a whole core:
+    the same cost, so it was dropped). The spinners' priority (50) is above any the companion
+    takes (planner.realtime_fifo), so its control thread is stolen from as the rest. Needs root
     (SCHED_FIFO); `quota` is the speed left to the run, as for SlowMachine."""
 
     PERIOD_S = 0.001
