@@ -223,7 +223,9 @@ LOOP_PROFILE = (("this", "this VM"), ("this_load", "this VM + 1 competing proces
 LOOP_PROFILE_STOLEN = (("stolen_b10_once", "stolen cores for bench 10 ms, chosen once, alone (df97d3f)"),
                        ("stolen_b10_once_load", "the same + 1 competing at nice 0 (df97d3f)"),
                        ("stolen_b10", "stolen cores for bench 10 ms, chosen again each seed, alone (59a5401)"),
-                       ("stolen_b10_load", "the same + 1 competing at nice 0 (59a5401)"))
+                       ("stolen_b10_load", "the same + 1 competing at nice 0 (59a5401)"),
+                       ("stolen_b10_held", "held-out seeds 100-109, chosen each seed, alone (94b5aa9)"),
+                       ("stolen_b10_held_load", "the same + 1 competing at nice 0 (94b5aa9)"))
 LOOP_ROWS = (
     ("`twdrone bench --threads 1` K 1500 T 100 p50 (same setting)", lambda a: f"{a['bench_ms_p50']:.2f} ms"),
     ("bench before each seed (the quota chosen again for it)", lambda a: _bench_per_seed(a)),
