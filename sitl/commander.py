@@ -22,6 +22,8 @@ class Commander:
         """Why arming would be refused now (PX4's pre-arm checks as emulated); None if it can."""
         if self.faults.killed:
             return "Arming denied: kill-switch engaged"
+        if self.crashed:
+            return "Arming denied: vehicle crashed"
         if not self.plant.on_ground:
             return "Arming denied: vehicle not landed"
         if not self.mode.armable:

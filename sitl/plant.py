@@ -189,6 +189,18 @@ class Plant:
         self.touchdowns += int(touched)
         return self._account(was_ground)
 
+    def come_to_rest(self, x) -> None:
+        """The vehicle crashed at state x: it lies on the ground below it, still, from now on
+        (rest() steps it)."""
+        x = np.array(x, dtype=float)
+        x[2] = min(x[2], 0.0)
+        x[6:12] = 0.0
+        self.x, self.on_ground, self.thrust = x, True, 0.0
+
+    def rest(self) -> None:
+        """A step of a vehicle that lies still (crashed): only time goes on."""
+        self._account(True)
+
     def _account(self, was_ground: bool) -> int:
         """After a step: time, ground and flight time, altitude, the effects' record; the
         collisions entered (what step() returns)."""

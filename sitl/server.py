@@ -300,6 +300,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
             "ground_time": float(p.ground_time),
             "touchdowns": int(p.touchdowns),
             "armed": bool(v.armed),
+            "crashed": v.crashed or None,   # why (tipped over, diverged), None if it did not
             "mode": v.mode.name,
             "lockstep": self.lockstep,
             "params": dict(v.params.values),

@@ -95,6 +95,8 @@ class TelemetryService:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         if v.faults.killed:   # PX4's HEARTBEAT.hpp: manual_lockdown overrides, armed or not
             status = mavlink.MAV_STATE_FLIGHT_TERMINATION
+        elif v.crashed:
+            status = mavlink.MAV_STATE_EMERGENCY
         elif v.failsafe:
             status = mavlink.MAV_STATE_CRITICAL
         else:
@@ -225,7 +227,7 @@ class TelemetryService:
                                         mavlink.MAV_COLLISION_THREAT_LEVEL_HIGH,
                                         0.0, 0.0, ev.clearance)
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, ev.text)
-            elif ev.kind in ("failsafe", "kill", "refusal"):
+            elif ev.kind in ("failsafe", "kill", "refusal", "crash"):
                 self.statustext(mavlink.MAV_SEVERITY_CRITICAL, ev.text)
             elif ev.kind == "status":   # a fault changed the vehicle's status: say so at once
                 self.send_heartbeat()

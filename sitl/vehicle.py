@@ -19,6 +19,10 @@ Faults ([[sitl.faults]]): sitl/faults.py, checked at every plant step on sim tim
 cuts the motors (command() gives no thrust) and disarms after COM_KILL_DISARM s.
 
 Failsafe: armed in OFFBOARD with no setpoint for COM_OF_LOSS_T (wall clock): Land.
+Crash: roll or pitch beyond TIPPED_OVER_RAD, or a plant state that is no longer finite (a
+simulation that diverged): motors off (disarmed), the plant frozen at its last finite state (the
+vehicle lies where it fell; time goes on), arming refused from then on, and a CRITICAL
+STATUSTEXT that says which - never a NaN state served or written as truth.
 Auto-disarm (PX4 Commander::checkForAutoDisarm): armed and never airborne for COM_DISARM_PRFLT s,
 or on the ground for COM_DISARM_LAND s after having been airborne; <= 0 turns each off. "On the
 ground" is the plant's contact state (PX4's land detector adds its own ~1 s of hysteresis).
@@ -40,8 +44,8 @@ from .flight_control import FlightControl
 from .modes import Mode
 from .param_table import Params
 from .plant import Plant
-from .vehicle_io import (FORCE_DISARM_MAGIC, HOME_LAT_LON_ALT, POSITION_PERIOD, AttitudeSetpoint, Event,
-                         PositionSetpoint, Result, TorqueSetpoint)
+from .vehicle_io import (FORCE_DISARM_MAGIC, HOME_LAT_LON_ALT, POSITION_PERIOD, TIPPED_OVER_RAD,
+                         AttitudeSetpoint, Event, PositionSetpoint, Result, TorqueSetpoint)
 
 __all__ = ["Mode", "Result", "Vehicle", "Event", "AttitudeSetpoint", "TorqueSetpoint",
            "PositionSetpoint", "FORCE_DISARM_MAGIC", "HOME_LAT_LON_ALT", "steps_per", "make_plant"]
@@ -87,8 +91,9 @@ class Vehicle(Commander, FlightControl):
         self._stale = True                # recompute the held controller outputs at the next step
         self.min_timeout = 0.0            # the lockstep server raises it (timeout)
         self._events: list[Event] = []
+        self.crashed = ""                 # why the vehicle crashed (tipped over, diverged), or ""
         self.counters = {"setpoints": 0, "failsafes": 0, "arms": 0, "disarms": 0, "mode_changes": 0,
-                         "auto_disarms": 0}
+                         "auto_disarms": 0, "crashes": 0}
         self.wall_clock = time.monotonic  # the server's clock: a fault's switch to Offboard asks it
         self.faults = Faults(cfg.sitl.faults)   # [[sitl.faults]]; those at 0 s apply before any step
         self._events += self.faults.update(self, 0.0)
@@ -150,15 +155,45 @@ class Vehicle(Commander, FlightControl):
         """Run `steps` plant steps under the current command; returns what happened."""
         events, self._events = self._events, []
         for _ in range(steps):
+            if self.crashed:
+                self.plant.rest()
+                continue
+            before = self.plant.x
             f, tau = self.command()
             if self.plant.step(f, tau):
                 events.extend(self._collision_events())
+            if not self._upright(self.plant.x):
+                events.extend(self._crash(before))
+                continue
             if self.battery is not None:
                 self.battery.step(self.plant.thrust, self.plant.dt)
             if self.faults.busy:
                 events.extend(self.faults.update(self, self.plant.t))
             if self.armed:
                 events.extend(self._after_step())
+        return events
+
+    @staticmethod
+    def _upright(x) -> bool:
+        # a NaN fails every comparison: a diverged state is never "upright"
+        return (abs(x[4]) <= TIPPED_OVER_RAD and abs(x[5]) <= TIPPED_OVER_RAD
+                and math.isfinite(x.sum()))
+
+    def _crash(self, before):
+        """The vehicle tipped over or its simulation diverged: motors off, the plant frozen."""
+        x = self.plant.x
+        if math.isfinite(x.sum()):
+            self.crashed = (f"Crash: vehicle tipped over (roll {math.degrees(x[5]):.0f}, "
+                            f"pitch {math.degrees(x[4]):.0f} deg)")
+        else:
+            self.crashed = "Crash: simulation diverged (non-finite state)"
+            x = before
+        self.plant.come_to_rest(x)
+        self.counters["crashes"] += 1
+        events = [Event("crash", self.crashed)]
+        if self.armed:
+            self._disarm()
+            events.append(Event("disarmed", "Disarmed: motors off after a crash"))
         return events
 
     def _after_step(self):

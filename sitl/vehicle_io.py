@@ -15,6 +15,9 @@ POSITION_PERIOD = 0.01       # s: the position controller's rate (PX4 runs it at
 TAKEOFF_DONE_M = 0.1         # m from the takeoff altitude: Takeoff hands over to Hold
 RETURN_REACHED_M = 0.2       # m: Return's climb / flight home is done within this
 HOME_LAT_LON_ALT = (47.397742, 8.545594, 488.0)   # PX4 SITL's default home (deg, deg, m AMSL)
+# |roll| or |pitch| beyond this the vehicle lies on its side or its back: crashed. (Also where
+# the plant's ZYX Euler angles stop describing it: their rates diverge at a pitch of 90 deg.)
+TIPPED_OVER_RAD = math.radians(85.0)
 
 _ZERO3 = np.zeros(3)
 _NAN3 = np.full(3, math.nan)
@@ -51,8 +54,8 @@ class PositionSetpoint:
 
 @dataclass(frozen=True)
 class Event:
-    """Something the server announces: kind "collision" (with obstacle), "failsafe", "disarmed"
-    or "info" (a STATUSTEXT PX4 would send)."""
+    """Something the server announces: kind "collision" (with obstacle), "failsafe", "crash",
+    "disarmed" or "info" (a STATUSTEXT PX4 would send)."""
     kind: str
     text: str
     obstacle: int = -1

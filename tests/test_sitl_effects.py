@@ -13,6 +13,7 @@ from helpers.ideal_reference import fly
 from twdrone_mav.sitl.cascade import Px4Cascade, attitude_rate_setpoint
 from twdrone_mav.sitl.effects import Actuators, Estimator, Wind, make_effects, true_vehicle
 from twdrone_mav.sitl.plant import Plant
+from twdrone_mav.sitl.vehicle_io import TIPPED_OVER_RAD
 from twdrone_mav.settings import ConfigError, REALISTIC, load_config
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -35,8 +36,16 @@ def flying(z=1.0):
 
 # -- the profile --------------------------------------------------------------------------------
 def test_ideal_profile_is_bit_identical_to_main():
+    """Bit for bit until the reference's torque setpoints tip the vehicle over (recorded before
+    the SITL knew a crash: there it rolled on through pitch 90 deg); from then on it lies still."""
     ref = np.load(DATA / "ideal_reference.npz")["states"]
-    assert np.array_equal(fly(load_config()), ref)
+    got = fly(load_config())
+    upright = np.all(np.abs(ref[:, 4:6]) <= TIPPED_OVER_RAD, axis=1)
+    tipped = int(np.argmin(upright))
+    assert 150 < tipped < len(ref) - 1   # the torque part (from 3 s) tips it over
+    assert np.array_equal(got[:tipped], ref[:tipped])
+    assert np.all(got[tipped:, 6:15] == 0.0) and np.all(got[tipped:, 16] == 1.0)   # still, on the ground
+    assert np.all(got[tipped:, :6] == got[tipped, :6]) and abs(got[tipped, 4]) > TIPPED_OVER_RAD
 
 
 def test_ideal_has_no_effects(cfg):
