@@ -60,6 +60,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="exit when process PID (the one that started the SITL) is gone")
     p.add_argument("--truth", default=None, metavar="FILE",
                    help="write the ground truth as JSON to FILE every second and on exit")
+    p.add_argument("--nice", type=int, default=0, metavar="N",
+                   help="run at nice N (negative: a higher priority, needs CAP_SYS_NICE; "
+                        "refused, said on stderr): what `twdrone sim --realtime` gives it")
+
+
+def apply_nice(nice: int) -> int:
+    """The SITL at nice `nice` before it starts a thread (threads inherit their creator's);
+    returns the nice it runs at. A refusal is said on stderr, never silent."""
+    if nice == 0 or not hasattr(os, "setpriority"):
+        return os.getpriority(os.PRIO_PROCESS, 0) if hasattr(os, "getpriority") else 0
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except OSError as exc:
+        print(f"twdrone-sitl: nice {nice} refused ({exc.strerror}): running at nice "
+              f"{os.getpriority(os.PRIO_PROCESS, 0)}", file=sys.stderr, flush=True)
+    return os.getpriority(os.PRIO_PROCESS, 0)
 
 
 def make_server(args, cfg=None):
@@ -104,6 +120,7 @@ def warm_up_kernels(cfg) -> None:
 
 
 def main_sitl(args) -> int:
+    apply_nice(getattr(args, "nice", 0))
     server = make_server(args)
     warm_up_kernels(server.cfg if hasattr(server, "cfg") else load_config(args.config, args.overrides))
     stop = threading.Event()

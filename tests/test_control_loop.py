@@ -306,6 +306,8 @@ def test_sim_realtime_keeps_the_cycle_rate(tmp_path, output):
     assert rt["priority"]["switch_interval_ms"] <= 0.5
     fifo = load_config().planner.realtime_fifo   # granted, or its refusal said (CAP_SYS_NICE)
     assert rt["priority"]["fifo"] == (fifo or None) or "refused" in rt["priority"]["fifo_refused"]
+    # the SITL (the autopilot's stand-in) at the companion's nice, or both refused it
+    assert truth["nice"] == rt["priority"]["nice"], (truth["nice"], rt["priority"])
     assert rt["overrun_fraction"] == pytest.approx(s["overruns"] / s["planned_cycles"], abs=1e-5)
     print(f"  safe-action cycles {s['safe_action_cycles']}")
     safe = [r for r in records if r["planner"] is None]
@@ -314,6 +316,11 @@ def test_sim_realtime_keeps_the_cycle_rate(tmp_path, output):
     if output == "torque":
         assert all(r["command"]["tau"] is None for r in records)  # the attitude thread sends it
         assert truth["counters"]["setpoints"] > 0
+        age = rt["torque_state_age_ms"]   # how old the states the torque acted on were
+        print(f"  torque thread's state age ms {age}")
+        assert age["predicted"] is True and 0 <= age["p50"] <= age["p99"] <= age["max"]
+    else:
+        assert "torque_state_age_ms" not in rt
     assert s["stop"] == {"landed": True, "disarmed": True, "problems": []}, s["stop"]
     assert truth["on_ground"] and not truth["armed"], truth
     assert truth["counters"]["failsafes"] == 0, truth["counters"]
@@ -583,7 +590,8 @@ class _StopAfter:
 
 def test_torque_thread_sends_zero_torque_on_stale_or_invalid_telemetry(monkeypatch):
     from twdrone_mav.model.attitude import attitude_torque
-    cfg = small_config('link.output="torque"')
+    # the law on the state as received (its carrying forward: test_model_attitude's sparse stream)
+    cfg = small_config('link.output="torque"', "link.latency_compensation=false")
     clock = FakeClock()
     run_loop_on(monkeypatch, clock)
     x = state(yaw=0.2)

@@ -597,3 +597,19 @@ def test_lockstep_stream_timeout_waits_for_a_stalled_planner(cfg, make):
     assert s.server.vehicle.timeout == cfg.sitl.lockstep_stall_timeout == 5.0
     r, _ = make(cfg, lockstep=False)
     assert r.server.vehicle.timeout == r.server.vehicle.params["COM_OF_LOSS_T"] < 5.0
+
+
+def test_sitl_nice_is_applied_or_its_refusal_said(monkeypatch, capsys):
+    import os
+    from twdrone_mav.sitl.__main__ import apply_nice
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    assert apply_nice(0) == before
+    calls = []
+
+    def refuse(which, who, value):
+        calls.append((which, who, value))
+        raise PermissionError(1, "Operation not permitted")
+    monkeypatch.setattr(os, "setpriority", refuse)
+    assert apply_nice(-10) == before
+    assert calls == [(os.PRIO_PROCESS, 0, -10)]
+    assert "nice -10 refused (Operation not permitted)" in capsys.readouterr().err

@@ -259,6 +259,8 @@ class CompanionLoop:
             res.references_failed = self.goals.references_failed
             if att_thread is not None:
                 att_thread.join(timeout=1.0)
+                if res.realtime is not None:   # how late the states the torque acted on were
+                    res.realtime["torque_state_age_ms"] = self.output.age_summary()
             res.yielded = self._yielded_at is not None
             self.battery.add(self.link.refresh_battery(), self._t_last)   # the run's end reading
             res.battery = self.battery.summary()

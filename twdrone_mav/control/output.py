@@ -3,11 +3,14 @@
 `Output.fly(f, eta_d, x, t_vehicle)` sends one cycle's command: an attitude setpoint, or with
 `link.output = "torque"` the attitude law's torque — in lockstep one per vehicle step until the
 next cycle (each on that step's state), in real time handed to the torque thread
-(`torque_loop`, at link.torque_rate_hz on the latest state). Thrust goes out as
-f / model.thrust_scale, so the vehicle makes the f the planner chose.
+(`torque_loop`, at link.torque_rate_hz on the latest state, carried forward to the moment the
+torque acts through the accelerations the law asked for since it was received:
+model.attitude.predict_attitude; off with link.latency_compensation = false). Thrust goes out
+as f / model.thrust_scale, so the vehicle makes the f the planner chose.
 """
 from __future__ import annotations
 
+import collections
 import math
 import threading
 import time
@@ -16,10 +19,11 @@ import numpy as np
 
 from ..errors import LinkError
 from ..evidence.record import CommandRecord, vec
-from ..model.attitude import attitude_torque
+from ..model.attitude import attitude_torque, closed_loop_accel, predict_attitude
 from . import decisions
 
 LOCKSTEP_STEP_TIMEOUT_S = 5.0
+STATE_AGES_KEPT = 30000     # the torque thread's last ages kept for the summary (2 min at 250 Hz)
 
 
 class Output:
@@ -36,6 +40,13 @@ class Output:
         self._stop, self._silent = stop, silent
         self.setpoint = (0.0, np.zeros(3))          # (f, eta_d) for the real-time torque thread
         self.setpoint_lock = threading.Lock()
+        # the torque thread's last accelerations asked for (oldest first), as far back as a
+        # state it still flies on can be (link.telemetry_timeout), for predict_attitude
+        n = int(cfg.link.telemetry_timeout * cfg.link.torque_rate_hz) + 2 if self.torque else 1
+        self._sent_t = np.full(n, -np.inf)
+        self._sent_a = np.zeros((n, 3))
+        self.predict = cfg.link.latency_compensation
+        self.state_age_ms = collections.deque(maxlen=STATE_AGES_KEPT)   # of the states flown on
 
     def command_record(self, f, eta_d, tau) -> CommandRecord:
         """What the record says was sent; thrust_norm: the normalised thrust on the wire."""
@@ -74,6 +85,32 @@ class Output:
         return attitude_torque(x[3:6].copy(), x[9:12].copy(), eta_d, np.zeros(3), self.J,
                                self.k_eta, self.k_eta_dot)
 
+    def torque_now(self, x, eta_d, t_received: float, now: float):
+        """Real time: the law's torque on x carried forward from its receipt to now (no torque on
+        an invalid x: None); the acceleration it asks for is remembered for the next ones."""
+        a = np.zeros(3)
+        tau = np.zeros(3)
+        if x is not None and np.all(np.isfinite(x)):
+            eta, eta_dot = x[3:6].copy(), x[9:12].copy()
+            if self.predict:
+                eta, eta_dot = predict_attitude(eta, eta_dot, t_received, now, self._sent_t, self._sent_a)
+            zero = np.zeros(3)
+            a = closed_loop_accel(eta, eta_dot, eta_d, zero, self.k_eta, self.k_eta_dot)
+            tau = attitude_torque(eta, eta_dot, eta_d, zero, self.J, self.k_eta, self.k_eta_dot)
+            self.state_age_ms.append(1e3 * (now - t_received))
+        self._sent_t[:-1], self._sent_a[:-1] = self._sent_t[1:], self._sent_a[1:]
+        self._sent_t[-1], self._sent_a[-1] = now, a
+        return tau
+
+    def age_summary(self) -> dict | None:
+        """{p50, p99, max} of the flown states' ages at the torque (ms; the last STATE_AGES_KEPT)."""
+        if not self.state_age_ms:
+            return None
+        ages = np.asarray(self.state_age_ms)
+        return {"p50": round(float(np.percentile(ages, 50)), 3),
+                "p99": round(float(np.percentile(ages, 99)), 3), "max": round(float(ages.max()), 3),
+                "predicted": self.predict}
+
     def torque_loop(self):
         """Real time, output = torque: the attitude law at link.torque_rate_hz on the latest state."""
         period = 1.0 / self.cfg.link.torque_rate_hz
@@ -90,7 +127,7 @@ class Output:
             x = None if problem else sample.x   # no torque on a stale or invalid state
             if self._silent.is_set():
                 return   # the pilot took the vehicle: nothing more goes out
-            tau = self.torque_on(x, f, eta_d)
+            tau = self.torque_now(x, eta_d, sample.t_received, time.monotonic())
             try:
                 self.link.send_torque(tau, f / self.cfg.model.thrust_scale, t_ms(sample.t_vehicle))
             except (LinkError, ValueError):

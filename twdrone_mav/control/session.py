@@ -159,6 +159,7 @@ def print_summary(summary: dict, out: Path, file=sys.stdout):
         ("reached goal", summary["reached_goal"]),
         ("final distance", f"{summary['final_distance_m']:.3f} m" if summary["final_distance_m"] is not None else "-"),
         ("collisions", summary["collisions"]),
+        *([("CRASHED", summary["crashed"])] if summary.get("crashed") else []),
         ("min clearance", ", ".join(f"{c:+.3f}" for c in summary["min_clearance_m"])
          if summary["min_clearance_m"] else "-"),
         ("max altitude", f"{summary['max_altitude_m']:.3f} m" if summary["max_altitude_m"] is not None else "-"),

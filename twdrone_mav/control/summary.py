@@ -89,7 +89,8 @@ def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
         outcome = {"source": "sitl ground truth", "sitl_plant": truth.get("plant", "paper"),
                    "collisions": int(truth["collisions"]), "collided": truth["collisions"] > 0,
                    "min_clearance_m": truth["min_clearance"], "max_altitude_m": truth["max_altitude"],
-                   "flight_time_s": truth["flight_time"], "ground_time_s": truth["ground_time"]}
+                   "flight_time_s": truth["flight_time"], "ground_time_s": truth["ground_time"],
+                   "crashed": truth.get("crashed")}   # tipped over / diverged (sitl/vehicle.py)
     else:
         x = np.full(12, np.nan) if tally.last_state is None else tally.last_state
         estimates = tally.figures.summary()

@@ -43,7 +43,10 @@ def stop_process(proc, timeout: float = 10.0) -> None:
 class SitlProcess:
     """The bundled SITL as a child process; a context manager that always stops it."""
 
-    def __init__(self, args, out: Path, lockstep: bool):
+    def __init__(self, args, out: Path, lockstep: bool, nice: int = 0):
+        """nice: the SITL's nice value (`--nice`); in real time `twdrone sim` gives it the
+        companion's planner.realtime_nice: it plays the autopilot, whose own processor never
+        waits for the companion, so the companion's raised priority must not starve it."""
         out = Path(out).resolve()
         self.truth_path = out / "sitl_truth.json"
         self.log_path = out / "sitl.log"
@@ -55,6 +58,8 @@ class SitlProcess:
             cmd += ["--set", item]
         if lockstep:
             cmd.append("--lockstep")
+        if nice:
+            cmd += ["--nice", str(nice)]
         self.cmd = cmd
         self.proc = None
         self.url = None
@@ -141,7 +146,7 @@ def main_sim(args) -> int:
     cfg = load_run_config(args)
     out = new_run_folder(args.out, cfg).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    with SitlProcess(args, out, lockstep) as sitl:
+    with SitlProcess(args, out, lockstep, nice=0 if lockstep else cfg.planner.realtime_nice) as sitl:
         cfg = load_run_config(args, connect=sitl.url)
         died = []
 
