@@ -153,6 +153,27 @@ def test_overruns_in_a_row_end_the_run_and_alternating_ones_do_not(monkeypatch):
     assert res.stopped_by == "duration" and res.overruns_in_a_row_max == 1
 
 
+@pytest.mark.parametrize("on_grid", [True, False])
+def test_a_late_cycle_is_followed_at_the_next_deadline_ahead(monkeypatch, on_grid):
+    """One 30 ms step, then 17 ms ones (each fits a 20 ms period). Begun at once after the late
+    one, each next step starts late and overruns in turn until the lateness is worked off (10,
+    7, 4 ms late: four overruns in a row); resumed on the grid, only the long one overruns."""
+    cfg = small_config("planner.anytime=false", f"planner.resume_on_grid={str(on_grid).lower()}")
+    loop, link, clock, rec = realtime_loop(monkeypatch, cfg, duration=0.4,
+                                           plan_time=lambda s: 0.030 if s == 0 else 0.017)
+    res = loop.run()
+    overran = [r["planner"]["overrun"] for r in rec.records]
+    assert res.stopped_by == "duration" and len(rec.records) == 20
+    starts = np.array([r["t_wall"] for r in rec.records])
+    if on_grid:
+        assert overran == [True] + [False] * 19 and res.deadlines_skipped == 1
+        # the second cycle waits for the deadline at 40 ms; from there every 20 ms, on time
+        np.testing.assert_allclose(np.diff(starts), [0.04] + [0.02] * 18, atol=1e-6)
+    else:
+        assert overran == [True] * 4 + [False] * 16 and res.deadlines_skipped == 0
+    assert res.realtime["deadlines_skipped"] == res.deadlines_skipped
+
+
 # -- end to end: `twdrone sitl` with two links, the companion on one, a GCS on the other ---------
 CLI = [sys.executable, "-m", "twdrone_mav.cli"]
 QUICK = ["planner.K=256", "planner.k_aux=64", "planner.threads=1", "scenario.goal=[1.0, 0.0, 0.0]",

@@ -96,6 +96,7 @@ class PlannerConfig:
     realtime_fifo: int = 0              # the control thread's SCHED_FIFO priority while it cycles (0: none; priority.py)
     auto_k: bool = True                 # real time: K is a ceiling; score at most what fits (budget.py)
     max_consecutive_overruns: int = 25   # this many overruns in a row end the run (land, disarm)
+    resume_on_grid: bool = True         # real time: after a late cycle wait for the next deadline ahead (loop.py)
 
     def check(self):
         positive(self, "planner", "K", "horizon", "dt", "lambda_", "angle_max", "yaw_step_max",

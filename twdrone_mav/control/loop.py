@@ -103,6 +103,7 @@ class LoopResult:
     stop_report: object = None
     t_vehicle_start: float = math.nan   # the vehicle stamp the run's time (t_plan) counts from
     jitter_ms: list = field(default_factory=list)   # real time: each cycle's start after its deadline
+    deadlines_skipped: int = 0   # real time: deadlines gone by while a late cycle ran (_next_deadline)
     references_failed: int = 0   # accepted goals whose reference could not be built (then refused)
     guide: dict | None = None    # the scenario's guide search (found, reason, build_ms); None: guide off
     events: list = field(default_factory=list)   # the EventRecords logged (takeover, resume, ...)
@@ -195,7 +196,7 @@ class CompanionLoop:
             try:
                 return self._run(res)
             finally:
-                res.realtime.update(self.budget.summary())
+                res.realtime.update(self.budget.summary(), deadlines_skipped=res.deadlines_skipped)
 
     def _run(self, res: LoopResult) -> LoopResult:
         # compile before arming (the vehicle's setpoint timeout is wall time); in real time also
@@ -389,9 +390,8 @@ class CompanionLoop:
                 break
             step += 1
             deadline += self.dt
-            if not self.lockstep and time.monotonic() > deadline + self.dt:
-                missed = int((time.monotonic() - deadline) // self.dt)
-                deadline += missed * self.dt  # skip the deadlines already gone; stay on the grid
+            if not self.lockstep:
+                deadline = self._next_deadline(deadline, time.monotonic(), res)
             if self._pace is not None:   # the log's writer encodes while this thread sleeps
                 self._pace(deadline - time.monotonic())
         if self._pace is not None:
@@ -583,6 +583,20 @@ class CompanionLoop:
                             after=r(stats["after_ms"]), send=r(1e3 * send),
                             busy=r(1e3 * (t_sent - woke)), cpu=r(1e3 * (time.thread_time() - cpu0)),
                             reserve=r(1e3 * reserve), prev_log=r(self._prev_log_ms))
+
+    def _next_deadline(self, deadline: float, now: float, res: LoopResult) -> float:
+        """The next cycle's deadline, on the grid: `deadline` unless it has gone by. With
+        planner.resume_on_grid a cycle that ended after it is followed at the next one ahead: a
+        cycle begun late has less of its period and overruns in turn (measured on an emulated
+        slow machine: streaks of 25 such cycles, each woken 5-17 ms "late" by the one before,
+        ended runs); the vehicle flies the late cycle's shifted plan meanwhile. Without it, the
+        next cycle starts at once unless a whole period has gone by too."""
+        behind = now - deadline
+        if behind <= 0.0 or (not self.cfg.planner.resume_on_grid and behind <= self.dt):
+            return deadline
+        missed = int(behind // self.dt) + (1 if self.cfg.planner.resume_on_grid else 0)
+        res.deadlines_skipped += missed
+        return deadline + missed * self.dt
 
     def _budget_after(self, after_s, overrun, now):
         """The budget learns what the work after scoring took; with planner.auto_k the next

@@ -191,7 +191,8 @@ def _realtime_line(summary: dict) -> str:
     jitter = summary.get("loop_jitter_ms") or {}
     parts = [f"samples p50 {used.get('p50', 0):.0f} of K {used.get('K', '-')}"
              + (f" (calibration: {cal['samples_fit']} fit)" if cal else ""),
-             f"overruns {100 * (rt.get('overrun_fraction') or 0):.1f} %"]
+             f"overruns {100 * (rt.get('overrun_fraction') or 0):.1f} %"
+             + (f" ({rt['deadlines_skipped']} deadlines skipped)" if rt.get("deadlines_skipped") else "")]
     if jitter:
         parts.append(f"woke late p99 {jitter['p99']:.2f} ms")
     parts.append(f"nice {pri.get('nice')}" + (f", SCHED_FIFO {pri['fifo']}" if pri.get("fifo") else "")
