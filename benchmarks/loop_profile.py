@@ -277,6 +277,8 @@ def run_seed(machine, seed: int, out: Path, overrides) -> dict:
         "reached_goal": summary["reached_goal"], "collided": summary["collided"],
         "final_distance_m": summary["final_distance_m"],
         "cycles": summary["cycles"], "overruns": summary["overruns"],
+        "deadlines_skipped": rt.get("deadlines_skipped"), "stopped_by": summary.get("stopped_by"),
+        "crashed": summary.get("crashed"),
         "safe_action_cycles": summary["safe_action_cycles"],
         "samples_used_p50": summary.get("samples_used", {}).get("p50"),
         "ess_p50": summary.get("ess", {}).get("p50"),
@@ -434,6 +436,9 @@ def aggregate(rows, bench) -> dict:
         "reached": sum(bool(r["reached_goal"]) and not r["collided"] for r in rows),
         "cycles": cycles, "overruns": over, "overrun_pct": round(100 * over / max(cycles, 1), 2),
         "worst_run_overruns": max(r["overruns"] for r in rows),
+        # deadlines gone by while a late cycle ran (planner.resume_on_grid); None: not counted then
+        "deadlines_skipped": sum(r.get("deadlines_skipped") or 0 for r in rows)
+        if any(r.get("deadlines_skipped") is not None for r in rows) else None,
         "wake_late_ms_p50": round(float(np.median([r["loop_jitter_ms"]["p50"] for r in rows])), 3),
         "wake_late_ms_p99": round(float(np.median([r["loop_jitter_ms"]["p99"] for r in rows])), 3),
         "wake_late_ms_p99_worst": round(max(r["loop_jitter_ms"]["p99"] for r in rows), 3),
@@ -475,6 +480,7 @@ def table(agg: dict, label: str) -> str:
         f"| the same before each seed (retuned: quota per seed) | {_per_seed(a)} |",
         f"| runs reaching the goal (no collision) | {a['reached']}/{a['runs']} |",
         f"| overruns | {a['overruns']}/{a['cycles']} ({a['overrun_pct']:.2f} %), worst run {a['worst_run_overruns']} |",
+        f"| deadlines skipped after late cycles | {a.get('deadlines_skipped', '-')} |",
         f"| wake-up lateness p50 / p99 (median run), worst run's p99 | {a['wake_late_ms_p50']:.3f} / "
         f"{a['wake_late_ms_p99']:.3f}, {a['wake_late_ms_p99_worst']:.3f} ms |",
         f"| wake-up lateness p99 over every run's cycles | {a['wake_late_ms_p99_all_cycles']} ms |",
@@ -506,12 +512,16 @@ def _replan_row(r: dict) -> str:
             f"({z['ratio']:.2f}x) |")
 
 
+def bench_span(b, digits: int = 2) -> str:
+    """The per-seed bench figures (ms) as min-max and median (also docs/results.md's tables)."""
+    return f"{min(b):.{digits}f}-{max(b):.{digits}f} ms (median {float(np.median(b)):.{digits}f})"
+
+
 def _per_seed(a: dict) -> str:
     b, q = a.get("bench_ms_per_seed"), a.get("quota_per_seed")
     if not b:
         return "-"
-    return (f"{min(b):.2f}-{max(b):.2f} ms, median {float(np.median(b)):.2f} (quota "
-            f"{min(q):.2f}-{max(q):.2f})")
+    return f"{bench_span(b)}, quota {min(q):.2f}-{max(q):.2f}"
 
 
 def _runs(r: dict) -> str:
@@ -595,7 +605,8 @@ def main():
                 files[v].write(json.dumps(row) + "\n")
                 files[v].flush()
                 print(f"  seed {seed}{' ' + ' '.join(sets) if sets else ''}: overruns "
-                      f"{row['overruns']}/{row['cycles']}, reached {row['reached_goal']}, samples "
+                      f"{row['overruns']}/{row['cycles']} (skipped {row['deadlines_skipped']}), "
+                      f"reached {row['reached_goal']}, samples "
                       f"p50 {row['samples_used_p50']}, wake p99 {row['loop_jitter_ms']['p99']:.2f} ms",
                       flush=True)
         for fh in files.values():
