@@ -47,6 +47,11 @@ class Output:
         self._sent_a = np.zeros((n, 3))
         self.predict = cfg.link.latency_compensation
         self.state_age_ms = collections.deque(maxlen=STATE_AGES_KEPT)   # of the states flown on
+        if self.torque:   # compile (or load) the law's kernels now, not in the first ticks
+            z = np.zeros(3)
+            predict_attitude(z, z, 0.0, 0.0, self._sent_t, self._sent_a)
+            closed_loop_accel(z, z, z, z, self.k_eta, self.k_eta_dot)
+            attitude_torque(z.copy(), z.copy(), z, z, self.J, self.k_eta, self.k_eta_dot)
 
     def command_record(self, f, eta_d, tau) -> CommandRecord:
         """What the record says was sent; thrust_norm: the normalised thrust on the wire."""
