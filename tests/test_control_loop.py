@@ -140,8 +140,11 @@ class SitlProcess:
     def __init__(self, tmp: Path, *args):
         self.truth_path = tmp / "truth.json"
         self.err = open(tmp / "sitl.stderr", "w")
+        # at the companion's nice, as `twdrone sim --realtime` starts it: an in-process companion
+        # at -10 must not starve the vehicle it flies (docs/sitl.md, Priority)
+        nice = str(load_config().planner.realtime_nice)
         self.proc = subprocess.Popen([*CLI, "sitl", "--listen", "udpin:127.0.0.1:0", "--truth",
-                                      str(self.truth_path), *args],
+                                      str(self.truth_path), "--nice", nice, *args],
                                      cwd=REPO, stdout=subprocess.PIPE, stderr=self.err, text=True,
                                      env=untraced_env())
         line = []
