@@ -227,6 +227,10 @@ LOOP_PROFILE_STOLEN = (("stolen_b10_once", "stolen cores for bench 10 ms, chosen
                        ("stolen_b10_load", "the same + 1 competing at nice 0 (59a5401)"),
                        ("stolen_b10_held", "held-out seeds 100-109, chosen each seed, alone (94b5aa9)"),
                        ("stolen_b10_held_load", "the same + 1 competing at nice 0 (94b5aa9)"))
+LOOP_PROFILE_GRID = (("stolen_b10_grid", "held-out seeds 110-119, resume_on_grid = false (the loop before)"),
+                     ("stolen_b10_grid_ab", "the same seeds, resume_on_grid = true (the default)"),
+                     ("stolen_b10_grid_load", "+ 1 competing at nice 0, resume_on_grid = false"),
+                     ("stolen_b10_grid_load_ab", "+ 1 competing at nice 0, resume_on_grid = true"))
 LOOP_ROWS = (
     ("`twdrone bench --threads 1` K 1500 T 100 p50 (same setting)", lambda a: f"{a['bench_ms_p50']:.2f} ms"),
     ("bench before each seed (the quota chosen again for it)", lambda a: _bench_per_seed(a)),
@@ -235,6 +239,8 @@ LOOP_ROWS = (
     ("runs reaching the goal, no collision", lambda a: f"{a['reached']}/{a['runs']}"),
     ("overruns (all cycles)", lambda a: f"{a['overruns']}/{a['cycles']} ({a['overrun_pct']:.2f} %)"),
     ("overruns, worst run", lambda a: f"{a['worst_run_overruns']}"),
+    ("deadlines skipped after late cycles", lambda a: "-" if a.get("deadlines_skipped") is None
+     else f"{a['deadlines_skipped']}"),
     ("woken late p50 / p99 (median run)", lambda a: f"{a['wake_late_ms_p50']:.2f} / {a['wake_late_ms_p99']:.2f} ms"),
     ("woken late p99, worst run", lambda a: f"{a['wake_late_ms_p99_worst']:.2f} ms"),
     ("woken late p99 over every run's cycles", lambda a: f"{a['wake_late_ms_p99_all_cycles']:.2f} ms"
@@ -287,8 +293,9 @@ def _ms(a, key):
 
 def loop_profile(group="quota"):
     """benchmarks/loop_profile.py's aggregates, one column per setting measured: the quota
-    emulation's and this VM's columns, or (group "stolen") the stolen cores' of the last stop."""
-    settings = {"quota": LOOP_PROFILE, "stolen": LOOP_PROFILE_STOLEN}[group]
+    emulation's and this VM's columns, (group "stolen") the stolen cores' of the sixth stop, or
+    (group "grid") the stolen cores' A/B of planner.resume_on_grid."""
+    settings = {"quota": LOOP_PROFILE, "stolen": LOOP_PROFILE_STOLEN, "grid": LOOP_PROFILE_GRID}[group]
     cols = [(label, json.loads((RESULTS / "loop_profile" / name / "aggregate.json").read_text()))
             for name, label in settings if (RESULTS / "loop_profile" / name / "aggregate.json").exists()]
     cells = [(row, *(fmt(a) for _, a in cols)) for row, fmt in LOOP_ROWS]
