@@ -92,7 +92,7 @@ class Output:
 
     def torque_now(self, x, eta_d, t_received: float, now: float):
         """Real time: the law's torque on x carried forward from its receipt to now (no torque on
-        an invalid x: None); the acceleration it asks for is remembered for the next ones."""
+        an invalid or missing x: zero); the acceleration it asks for is remembered for the next ones."""
         a = np.zeros(3)
         tau = np.zeros(3)
         if x is not None and np.all(np.isfinite(x)):
