@@ -141,12 +141,18 @@ class SitlProcess:
         self._log.close()
 
 
+def sitl_nice(cfg, lockstep: bool) -> int:
+    """The bundled SITL's nice: in real time the companion's planner.realtime_nice (it plays the
+    autopilot, which never waits for the companion; sitl.sim_nice = false: 0); in lockstep 0."""
+    return cfg.planner.realtime_nice if not lockstep and cfg.sitl.sim_nice else 0
+
+
 def main_sim(args) -> int:
     lockstep = not args.realtime
     cfg = load_run_config(args)
     out = new_run_folder(args.out, cfg).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    with SitlProcess(args, out, lockstep, nice=0 if lockstep else cfg.planner.realtime_nice) as sitl:
+    with SitlProcess(args, out, lockstep, nice=sitl_nice(cfg, lockstep)) as sitl:
         cfg = load_run_config(args, connect=sitl.url)
         died = []
 
