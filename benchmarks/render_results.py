@@ -231,6 +231,8 @@ LOOP_PROFILE_GRID = (("stolen_b10_grid", "held-out seeds 110-119, resume_on_grid
                      ("stolen_b10_grid_ab", "the same seeds, resume_on_grid = true (the default)"),
                      ("stolen_b10_grid_load", "+ 1 competing at nice 0, resume_on_grid = false"),
                      ("stolen_b10_grid_load_ab", "+ 1 competing at nice 0, resume_on_grid = true"))
+LOOP_PROFILE_SITL_NICE = (("stolen_b10_sitlnice_load", "held-out seeds 120-129 + 1 competing, the SITL at nice 0 (sitl.sim_nice = false, the default)"),
+                          ("stolen_b10_sitlnice_load_ab", "the same seeds, the SITL at the companion's -10 (sitl.sim_nice = true)"))
 LOOP_ROWS = (
     ("`twdrone bench --threads 1` K 1500 T 100 p50 (same setting)", lambda a: f"{a['bench_ms_p50']:.2f} ms"),
     ("bench before each seed (the quota chosen again for it)", lambda a: _bench_per_seed(a)),
@@ -294,8 +296,10 @@ def _ms(a, key):
 def loop_profile(group="quota"):
     """benchmarks/loop_profile.py's aggregates, one column per setting measured: the quota
     emulation's and this VM's columns, (group "stolen") the stolen cores' of the sixth stop, or
-    (group "grid") the stolen cores' A/B of planner.resume_on_grid."""
-    settings = {"quota": LOOP_PROFILE, "stolen": LOOP_PROFILE_STOLEN, "grid": LOOP_PROFILE_GRID}[group]
+    (group "grid") the stolen cores' A/B of planner.resume_on_grid, or (group "sitl_nice") of
+    sitl.sim_nice."""
+    settings = {"quota": LOOP_PROFILE, "stolen": LOOP_PROFILE_STOLEN, "grid": LOOP_PROFILE_GRID,
+                "sitl_nice": LOOP_PROFILE_SITL_NICE}[group]
     cols = [(label, json.loads((RESULTS / "loop_profile" / name / "aggregate.json").read_text()))
             for name, label in settings if (RESULTS / "loop_profile" / name / "aggregate.json").exists()]
     cells = [(row, *(fmt(a) for _, a in cols)) for row, fmt in LOOP_ROWS]

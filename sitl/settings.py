@@ -152,7 +152,7 @@ class Sitl:
     setpoint_timeout: float = 0.5
     accept_system_id: int = 0  # 0: commands and setpoints from any system id; else only this one
     lockstep_stall_timeout: float = 5.0  # s of wall time without a setpoint before a lockstep failsafe
-    sim_nice: bool = True      # `twdrone sim --realtime`: the SITL at planner.realtime_nice (false: at 0)
+    sim_nice: bool = False     # `twdrone sim --realtime`: the SITL at planner.realtime_nice (false: at 0)
     # The vehicle's realism (docs/sitl.md). "ideal": the paper's plant and attitude law, exact
     # telemetry. "realistic": every effect below at REALISTIC's value unless set explicitly.
     profile: str = "ideal"

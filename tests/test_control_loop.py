@@ -140,8 +140,8 @@ class SitlProcess:
     def __init__(self, tmp: Path, *args):
         self.truth_path = tmp / "truth.json"
         self.err = open(tmp / "sitl.stderr", "w")
-        # at the companion's nice, as `twdrone sim --realtime` starts it: an in-process companion
-        # at -10 must not starve the vehicle it flies (docs/sitl.md, Priority)
+        # at the companion's nice (as `twdrone sim --realtime` with sitl.sim_nice): the in-process
+        # companion at -10 must not starve the vehicle it flies (docs/sitl.md, Priority)
         nice = str(load_config().planner.realtime_nice)
         self.proc = subprocess.Popen([*CLI, "sitl", "--listen", "udpin:127.0.0.1:0", "--truth",
                                       str(self.truth_path), "--nice", nice, *args],
@@ -265,8 +265,9 @@ def test_sim_realtime_keeps_the_cycle_rate(tmp_path, output):
     """Real time, both outputs (with "torque" the companion's attitude thread must already stream
     when offboard is asked for, or the vehicle refuses it)."""
     duration, dt = 4.0, 0.02
+    # the SITL at the companion's nice (sitl.sim_nice): it must keep up, the loop is under test
     _, s = sim(tmp_path, "--realtime", "--set", f"scenario.duration={duration}", *REALTIME_PLANNER,
-               "--set", f'link.output="{output}"')
+               "--set", f'link.output="{output}"', "--set", "sitl.sim_nice=true")
     n = round(duration / dt)
     overrun_pct = 100.0 * s["overruns"] / max(s["cycles"], 1)
     print(f"real time: {s['cycles']} cycles, {s['overruns']} overruns ({overrun_pct:.1f} %), "

@@ -615,14 +615,14 @@ def test_sitl_nice_is_applied_or_its_refusal_said(monkeypatch, capsys):
     assert "nice -10 refused (Operation not permitted)" in capsys.readouterr().err
 
 
-def test_twdrone_sim_gives_the_sitl_the_companions_nice_in_real_time_only(tmp_path):
+def test_twdrone_sim_gives_the_sitl_the_companions_nice_when_asked_in_real_time_only(tmp_path):
     from argparse import Namespace
     from twdrone_mav.settings import load_config
     from twdrone_mav.tools.sim import SitlProcess, sitl_nice
-    cfg = load_config()
+    assert sitl_nice(load_config(), lockstep=False) == 0   # by default it yields to the companion
+    cfg = load_config(overrides=["sitl.sim_nice=true"])
     assert sitl_nice(cfg, lockstep=False) == cfg.planner.realtime_nice != 0
     assert sitl_nice(cfg, lockstep=True) == 0
-    assert sitl_nice(load_config(overrides=["sitl.sim_nice=false"]), lockstep=False) == 0
     args = Namespace(config=None, overrides=[])
     assert "--nice" not in SitlProcess(args, tmp_path, False, nice=0).cmd
     cmd = SitlProcess(args, tmp_path, False, nice=-10).cmd

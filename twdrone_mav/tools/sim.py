@@ -44,9 +44,7 @@ class SitlProcess:
     """The bundled SITL as a child process; a context manager that always stops it."""
 
     def __init__(self, args, out: Path, lockstep: bool, nice: int = 0):
-        """nice: the SITL's nice value (`--nice`); in real time `twdrone sim` gives it the
-        companion's planner.realtime_nice: it plays the autopilot, whose own processor never
-        waits for the companion, so the companion's raised priority must not starve it."""
+        """nice: the SITL's nice value (`--nice`; sitl_nice() chooses it for `twdrone sim`)."""
         out = Path(out).resolve()
         self.truth_path = out / "sitl_truth.json"
         self.log_path = out / "sitl.log"
@@ -142,8 +140,9 @@ class SitlProcess:
 
 
 def sitl_nice(cfg, lockstep: bool) -> int:
-    """The bundled SITL's nice: in real time the companion's planner.realtime_nice (it plays the
-    autopilot, which never waits for the companion; sitl.sim_nice = false: 0); in lockstep 0."""
+    """The bundled SITL's nice: 0, or in real time with sitl.sim_nice the companion's
+    planner.realtime_nice (the autopilot's stand-in then never starves behind the companion,
+    but on a slow machine it takes the companion's share: measured, docs/results.md)."""
     return cfg.planner.realtime_nice if not lockstep and cfg.sitl.sim_nice else 0
 
 
