@@ -232,7 +232,8 @@ LOOP_PROFILE_GRID = (("stolen_b10_grid", "held-out seeds 110-119, resume_on_grid
                      ("stolen_b10_grid_load", "+ 1 competing at nice 0, resume_on_grid = false"),
                      ("stolen_b10_grid_load_ab", "+ 1 competing at nice 0, resume_on_grid = true"))
 LOOP_PROFILE_SITL_NICE = (("stolen_b10_sitlnice_load", "held-out seeds 120-129 + 1 competing, the SITL at nice 0 (sitl.sim_nice = false, the default)"),
-                          ("stolen_b10_sitlnice_load_ab", "the same seeds, the SITL at the companion's -10 (sitl.sim_nice = true)"))
+                          ("stolen_b10_sitlnice_load_ab", "the same seeds, the SITL at the companion's -10 (sitl.sim_nice = true)"),
+                          ("stolen_b10_landed", "held-out seeds 130-139 alone, the landed defaults (6753965)"))
 LOOP_ROWS = (
     ("`twdrone bench --threads 1` K 1500 T 100 p50 (same setting)", lambda a: f"{a['bench_ms_p50']:.2f} ms"),
     ("bench before each seed (the quota chosen again for it)", lambda a: _bench_per_seed(a)),
