@@ -62,7 +62,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write the ground truth as JSON to FILE every second and on exit")
     p.add_argument("--nice", type=int, default=0, metavar="N",
                    help="run at nice N (negative: a higher priority, needs CAP_SYS_NICE; "
-                        "refused, said on stderr): what `twdrone sim --realtime` gives it")
+                        "refused, said on stderr); `twdrone sim --realtime` passes the "
+                        "companion's planner.realtime_nice with sitl.sim_nice")
 
 
 def apply_nice(nice: int) -> int:

@@ -292,7 +292,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
             "cpu_s": None if self._armed_at is None else time.process_time() - self._armed_at[0],
             "cpu_sim_s": None if self._armed_at is None else p.t - self._armed_at[1],
             "plant": self.cfg.sitl.plant,   # which physics engine this truth is from
-            # the serving thread's nice (`--nice`: twdrone sim --realtime gives it the companion's)
+            # the serving thread's nice (`--nice`; twdrone sim with sitl.sim_nice: the companion's)
             "nice": os.getpriority(os.PRIO_PROCESS, 0) if hasattr(os, "getpriority") else None,
             "state": [float(c) for c in p.x],
             "on_ground": bool(p.on_ground),

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import LinkError
 from ..evidence.record import CommandRecord, vec
-from ..model.attitude import attitude_torque, closed_loop_accel, predict_attitude
+from ..model.attitude import attitude_torque, closed_loop_accel, predict_attitude, torque_for_accel
 from . import decisions
 
 LOCKSTEP_STEP_TIMEOUT_S = 5.0
@@ -50,8 +50,7 @@ class Output:
         if self.torque:   # compile (or load) the law's kernels now, not in the first ticks
             z = np.zeros(3)
             predict_attitude(z, z, 0.0, 0.0, self._sent_t, self._sent_a)
-            closed_loop_accel(z, z, z, z, self.k_eta, self.k_eta_dot)
-            attitude_torque(z.copy(), z.copy(), z, z, self.J, self.k_eta, self.k_eta_dot)
+            torque_for_accel(z, z, closed_loop_accel(z, z, z, z, self.k_eta, self.k_eta_dot), self.J)
 
     def command_record(self, f, eta_d, tau) -> CommandRecord:
         """What the record says was sent; thrust_norm: the normalised thrust on the wire."""
@@ -99,9 +98,8 @@ class Output:
             eta, eta_dot = x[3:6].copy(), x[9:12].copy()
             if self.predict:
                 eta, eta_dot = predict_attitude(eta, eta_dot, t_received, now, self._sent_t, self._sent_a)
-            zero = np.zeros(3)
-            a = closed_loop_accel(eta, eta_dot, eta_d, zero, self.k_eta, self.k_eta_dot)
-            tau = attitude_torque(eta, eta_dot, eta_d, zero, self.J, self.k_eta, self.k_eta_dot)
+            a = closed_loop_accel(eta, eta_dot, eta_d, np.zeros(3), self.k_eta, self.k_eta_dot)
+            tau = torque_for_accel(eta, eta_dot, a, self.J)   # the law's torque for that a
             self.state_age_ms.append(1e3 * (now - t_received))
         self._sent_t[:-1], self._sent_a[:-1] = self._sent_t[1:], self._sent_a[1:]
         self._sent_t[-1], self._sent_a[-1] = now, a

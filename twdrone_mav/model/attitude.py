@@ -53,7 +53,12 @@ def predict_attitude(eta, eta_dot, t_meas, now, sent_t, sent_a):
 @njit(cache=True)
 def attitude_torque(eta, eta_dot, eta_d, eta_dot_d, J, k_eta, k_eta_dot):
     """Body torque (3,) that drives eta to eta_d. J, k_eta, k_eta_dot are diagonals (3,)."""
-    v = closed_loop_accel(eta, eta_dot, eta_d, eta_dot_d, k_eta, k_eta_dot)
+    return torque_for_accel(eta, eta_dot, closed_loop_accel(eta, eta_dot, eta_d, eta_dot_d, k_eta, k_eta_dot), J)
+
+
+@njit(cache=True)
+def torque_for_accel(eta, eta_dot, v, J):
+    """Body torque (3,) that makes eta_ddot = v: J Psi v + Psi^-T C eta_dot."""
     P = psi_matrix(eta)
     C = coriolis_matrix(eta, eta_dot, J)
     return J * matvec(P, v) + solve(P.T.copy(), matvec(C, eta_dot))
