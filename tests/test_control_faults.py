@@ -36,7 +36,9 @@ def sim(out: Path, faults: str, duration: float, *extra, realtime=False, expect_
     args = [*CLI, "sim", "--out", str(out), "--quiet", "--no-plots"]
     for item in (*QUICK, f"scenario.duration={duration}", f"sitl.faults=[{faults}]", *extra):
         args += ["--set", item]
-    args += ["--realtime"] if realtime else list(LOCKSTEP_ARGS)
+    # in real time the SITL runs at the companion's priority (sitl.sim_nice), as the real-time
+    # tests' SITL does: at 0 under a companion at -10, a busy host starves its telemetry
+    args += ["--realtime", "--set", "sitl.sim_nice=true"] if realtime else list(LOCKSTEP_ARGS)
     t0 = time.monotonic()
     proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=240,
                           env=untraced_env() if realtime else {**os.environ})
@@ -154,8 +156,17 @@ def test_a_telemetry_freeze_is_the_safe_action_then_lost_telemetry(tmp_path):
         tmp_path, '{at=1.5, kind="telemetry_freeze", duration=2.0, since="arming"}', 10.0, realtime=True)
     ended = event_cycle(records, "telemetry_lost")
     assert ended is records[-1] and summary["stopped_by"] == "telemetry lost (stale telemetry)"
-    first = next(i for i, r in enumerate(records) if r["safety"] is not None)
-    stale = records[first:]
+    # the spell that ended the run: from the last planned cycle on. It began at the freeze: the
+    # last state planned on is the last one sent before it (t_sim, the state's own time). A busy
+    # host can make telemetry late for a moment before it too (> link.telemetry_timeout): such a
+    # spell ends by itself, and is shown, not counted here.
+    last_good = max(i for i, r in enumerate(records) if r["safety"] is None)
+    stale = records[last_good + 1:]
+    earlier = [r["t_sim"] for r in records[:last_good] if r["safety"] is not None]
+    print(f"stale before the freeze (busy host) at t_sim {sorted(set(earlier))}" if earlier else
+          "no stale cycle before the freeze")
+    t_freeze = truth["faults"][0]["t"]
+    assert t_freeze - 0.2 < records[last_good]["t_sim"] <= t_freeze, (records[last_good]["t_sim"], t_freeze)
     assert all(r["safety"] == "stale telemetry" and r["planner"] is None for r in stale)
     span = stale[-1]["t_wall"] - stale[0]["t_wall"]
     assert TELEMETRY_LOST_S - 0.05 < span < TELEMETRY_LOST_S + 0.5, span

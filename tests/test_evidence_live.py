@@ -170,7 +170,7 @@ def test_a_client_joining_a_realtime_sim_sees_it_fly(tmp_path):
     out = tmp_path / "run"
     cmd = [*CLI, "sim", "--realtime", "--live", "127.0.0.1:0", "--out", str(out), "--quiet",
            "--no-plots", "--set", "scenario.duration=6", "--set", "scenario.goal=[0.3, -0.3, 0.0]",
-           *REALTIME_PLANNER]
+           "--set", "sitl.sim_nice=true", *REALTIME_PLANNER]   # the SITL at the companion's priority
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     lines, port = [], []

@@ -463,6 +463,31 @@ def test_start_offboard_streams_setpoints_before_switching(fake, link):
     assert kinds.index(mavlink.MAV_CMD_COMPONENT_ARM_DISARM) > first_mode
 
 
+def test_start_offboard_sends_each_command_right_after_a_setpoint_of_its_own():
+    """A process that stalls wakes with the ACK it waited for; the arm must not go out before
+    the helper's next setpoint (PX4 refuses it: no offboard signal). Here the helper streams
+    only every 10 s and the mode switch's ACK takes 0.3 s: the arm still follows a setpoint
+    by far less than PX4's COM_OF_LOSS_T (0.5 s here: 0.05 s asked)."""
+    from twdrone_mav.link.offboard import Offboard
+    sent, ages = [], {}
+
+    class SlowAction:
+        def _age(self, what):
+            ages[what] = time.monotonic() - sent[-1]
+
+        def set_offboard(self):
+            self._age("mode")
+            time.sleep(0.3)
+
+        def arm(self):
+            self._age("arm")
+
+    Offboard(None, SlowAction(), VEHICLE).start_offboard(lambda: sent.append(time.monotonic()),
+                                                         count=1, period=10.0)
+    assert ages["mode"] < 0.05 and ages["arm"] < 0.05, ages
+    assert len(sent) == 3           # the stream's one, then one before each command
+
+
 def test_land_and_disarm_on_the_ground_just_disarms(fake, link):
     link.arm()
     assert wait_until(lambda: link.vehicle_status().armed and link.vehicle_status().on_ground)

@@ -33,9 +33,12 @@ class Offboard:
 
         Calls send_setpoint() count times, period s apart (default 10 in 0.5 s), then
         set_offboard() and arm(). With keepalive, a helper thread keeps calling send_setpoint()
-        every period s until both are acknowledged, so a slow ACK cannot starve the stream;
-        pass keepalive=False in lockstep (each setpoint advances the vehicle; the stream stays
-        live in sim time while nothing is sent). Raises what set_offboard()/arm() raise.
+        every period s until both are acknowledged, so a slow ACK cannot starve the stream, and
+        each command goes out right after a setpoint of its own: a process that stalls (a busy
+        host) wakes with the ACK it waited for and would otherwise send the arm before the helper
+        had its turn, to a vehicle whose stream lapsed ("no offboard signal"). Pass
+        keepalive=False in lockstep (each setpoint advances the vehicle; the stream stays live in
+        sim time while nothing is sent). Raises what set_offboard()/arm() raise.
         """
         for i in range(count):
             send_setpoint()
@@ -47,11 +50,16 @@ class Offboard:
             return
         done = threading.Event()
         failure: list[BaseException] = []
+        one_at_a_time = threading.Lock()    # the caller's setpoints and the helper's
+
+        def fresh_setpoint():
+            with one_at_a_time:
+                send_setpoint()
 
         def stream():
             while not done.wait(period):
                 try:
-                    send_setpoint()
+                    fresh_setpoint()
                 except BaseException as exc:  # noqa: BLE001 - handed to the caller below
                     failure.append(exc)
                     return
@@ -59,7 +67,9 @@ class Offboard:
         helper = threading.Thread(target=stream, name="offboard-keepalive", daemon=True)
         helper.start()
         try:
+            fresh_setpoint()
             self._action.set_offboard()
+            fresh_setpoint()
             self._action.arm()
         finally:
             done.set()
