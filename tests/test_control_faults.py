@@ -46,6 +46,9 @@ def sim(out: Path, faults: str, duration: float, *extra, realtime=False, expect_
           f"{time.monotonic() - t0:.1f} s wall, rc {proc.returncode}")
     assert proc.returncode == expect_rc, proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
+    if expect_rc != 0:
+        assert summary["stopped_by"].startswith("refused to arm: ")
+        assert summary["stopped_by"][len("refused to arm: "):] in proc.stderr, proc.stderr[-3000:]
     truth = json.loads((out / "sitl_truth.json").read_text())
     if expect_rc != 0:   # refused: nothing flown
         return summary, None, truth, []
@@ -141,6 +144,15 @@ def test_a_battery_that_dropped_before_the_start_is_refused(tmp_path):
                                      "safety.min_battery_start = 20 %"), summary["stopped_by"]
     assert not truth["armed"] and truth["counters"]["arms"] == 0
 
+
+
+def test_a_vehicle_that_refuses_to_arm_leaves_a_summary_in_its_words(tmp_path):
+    """The vehicle's own pre-arm check says no (PX4's kill switch engaged before the start):
+    exit 1 with the vehicle's words, and summary.json says the same; nothing was flown."""
+    summary, records, truth, messages = sim(tmp_path, '{at=0.0, kind="rc_kill"}', 4.0, expect_rc=1)
+    assert summary["stopped_by"].startswith("refused to arm: vehicle 1 on "), summary["stopped_by"]
+    assert summary["stopped_by"].endswith("it said: Arming denied: kill-switch engaged"), summary["stopped_by"]
+    assert summary["cycles"] == 0 and not truth["armed"] and truth["counters"]["arms"] == 0
 
 # -- real time -----------------------------------------------------------------------------
 def test_an_rc_kill_is_a_takeover_and_nothing_lands_or_disarms_afterwards(tmp_path):

@@ -3,6 +3,7 @@ the command end to end against the bundled SITL (a thread here, the CLI a child 
 `twdrone run` refusing in the same words."""
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from dataclasses import replace
@@ -215,6 +216,10 @@ def test_com_disarm_land_2_is_named_with_its_fix_by_check_and_run(sitl, tmp_path
     assert refusal.startswith("VehicleRefused: refusing to arm vehicle 1 on ") and "not ready: 1 problem" in refusal
     assert fail[len("FAIL  "):] in refusal            # the same words
     assert sitl.server.vehicle.counters["arms"] == 0
+    # nothing lost: summary.json says why, in the same words; nothing was flown
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["stopped_by"] == "refused to arm: " + refusal[len("VehicleRefused: "):], summary["stopped_by"]
+    assert summary["cycles"] == 0 and summary["stop"] is None
 
 
 def test_an_armed_vehicle_is_not_ready(sitl):

@@ -116,6 +116,8 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     truth = truth_reader() if truth_reader else None
     summary = make_summary(cfg, tally, result, truth, log_stats, link_counters, live_stats)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    if result.refusal is not None:   # in the refusal's own words (exit 1), summary.json written
+        raise result.refusal
     if write_figures and summary.get("cycles"):
         from ..evidence.reader import read_cycles
         from ..evidence.plots import write_plots
