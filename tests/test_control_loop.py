@@ -752,6 +752,25 @@ def test_refuses_to_arm_without_telemetry_or_heartbeat(heartbeat):
     assert not vehicle.of_type("SET_ATTITUDE_TARGET") and not vehicle.of_type("SET_ACTUATOR_CONTROL_TARGET")
 
 
+
+def test_twdrone_run_that_cannot_see_the_vehicle_says_so_and_leaves_a_summary(tmp_path):
+    """`twdrone run` ended by an error (here no telemetry, before arming): the CLI's one line,
+    exit 1, and summary.json says the same; the log is closed and readable."""
+    vehicle = HeartbeatOnlyVehicle(heartbeat=True)
+    url = f"udpout:127.0.0.1:{vehicle.port}"
+    try:
+        proc = twdrone_run(url, tmp_path, "--set", "link.heartbeat_timeout=1.0")
+        _, err = proc.communicate(timeout=240)
+    finally:
+        vehicle.close()
+    assert proc.returncode == 1, err[-3000:]
+    line = err.strip().splitlines()[-1]
+    assert line.startswith("LinkError: no telemetry") and "refusing to arm" in line, err[-3000:]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["stopped_by"] == line and summary["cycles"] == 0, summary["stopped_by"]
+    with pytest.raises(LogError, match="no /twdrone/cycle records"):   # a complete log, no cycle
+        read_cycles(tmp_path / "log.mcap")
+
 # -- 7: setpoint loss, end to end --------------------------------------------------------------
 def test_controller_killed_in_flight_the_sitl_failsafe_lands(tmp_path, start_sitl, procs):
     sitl = start_sitl()

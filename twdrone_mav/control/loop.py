@@ -173,6 +173,7 @@ class CompanionLoop:
         self.guide = search.summary() if search is not None else None
         self._fence_to_log = None   # the fence in force, for the first planned cycle's record
         self._breached = False      # a fence breach was acted on (once)
+        self.result: LoopResult | None = None   # the run's, from run() on
 
     def refusal(self) -> str | None:
         """Why the scenario's own goal must not be flown (its guide found no path), or None."""
@@ -184,7 +185,8 @@ class CompanionLoop:
     # ---------------------------------------------------------------- the run
 
     def run(self) -> LoopResult:
-        res = LoopResult(guide=self.guide)
+        # kept where the session finds it when the run ends in an error (its summary says so)
+        res = self.result = LoopResult(guide=self.guide)
         if self.refusal():   # never a straight line into the wall: nothing is sent, nothing armed
             raise GuideRefused(f"the scenario's goal is refused: {self.refusal()}")
         if self.lockstep:

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from .. import __version__
-from ..errors import GuideRefused
+from ..errors import GuideRefused, TwdroneError
 from ..evidence.live import LiveView
 from ..evidence.run_folders import new_run_folder
 from ..evidence.writer import McapLogger
@@ -90,6 +90,7 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
         stopping.set()
         loop.stop()
     previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    failure = None
     try:
         if live is not None:
             live.start()
@@ -104,6 +105,10 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
             result = loop.run()
         else:   # stopped before any vehicle came: nothing was sent
             result = LoopResult(guide=loop.guide, stopped_by="stopped while waiting for the vehicle")
+    except TwdroneError as exc:   # raised after the summary is written: it says how the run ended
+        failure = exc
+        result = loop.result or LoopResult(guide=loop.guide)
+        result.stopped_by = f"{type(exc).__name__}: {exc}"
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
@@ -116,8 +121,8 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     truth = truth_reader() if truth_reader else None
     summary = make_summary(cfg, tally, result, truth, log_stats, link_counters, live_stats)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    if result.refusal is not None:   # in the refusal's own words (exit 1), summary.json written
-        raise result.refusal
+    if failure is not None or result.refusal is not None:   # the CLI's line (exit 1), summary.json written
+        raise failure or result.refusal
     if write_figures and summary.get("cycles"):
         from ..evidence.reader import read_cycles
         from ..evidence.plots import write_plots

@@ -108,7 +108,7 @@ def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
         "final_distance_m": dist if math.isfinite(dist) else None,
         "final_speed_m_s": speed if math.isfinite(speed) else None,
         "duration_s": (tally.t_vehicle_end - result.t_vehicle_start)
-        if math.isfinite(tally.t_vehicle_end) else 0.0,
+        if math.isfinite(tally.t_vehicle_end) and math.isfinite(result.t_vehicle_start) else 0.0,
         "cycles": tally.cycles,
         "planned_cycles": tally.planned,
         "safe_action_cycles": tally.safe_cycles,
