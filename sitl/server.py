@@ -33,6 +33,7 @@ from .vehicle import Vehicle, steps_per
 MAX_LAG = 0.25                   # s: real time further behind than this resynchronises (counted)
 MAX_WAIT = 0.05                  # s: longest sleep, so a stop request is seen promptly
 MAX_MESSAGES_PER_TICK = 500
+HOST_STALL_S = 0.15              # s of a loop pass the SITL was neither working nor waiting: not run
 MAX_HANDLER_TRACEBACKS = 5
 
 
@@ -128,6 +129,8 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         self._next_heartbeat = 0.0
         self.heartbeat_period = HEARTBEAT_PERIOD   # PX4: 1 Hz unless SET_MESSAGE_INTERVAL says
         self._pacer = None  # (wall t0, plant steps at t0) while real time runs
+        self._stall_mark = None   # (wall, thread CPU) at the last stall check; None: not served
+        self._asked_wait = 0.0    # s of waiting asked for since then
         self._tracebacks = 0
         self._status_id = 0
 
@@ -156,11 +159,32 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         return not self.lockstep or (v.armed and v.mode.is_auto)
 
     def serve(self, should_stop, on_tick=None) -> None:
+        self._stall_mark = (self.clock(), time.thread_time())   # watched while it serves
         while not should_stop():
             self.tick(self.clock())
             if on_tick is not None:
                 on_tick(self)
-            self._wait()
+            self._asked_wait += self._wait()
+
+    def _watch_stalls(self, now: float) -> None:
+        """Before the failsafe's check (serve() only: a test's clock may jump): the wall time
+        since the last check that this thread neither ran nor waited as it asked to is time
+        it was not run: its host stalled it (as a VM's host does to a guest) or other work had
+        its cores. A real autopilot runs on its own hardware and would have seen the companion's
+        setpoints meanwhile (those that come now were sent then), so a stall does not count
+        towards the setpoint timeout: on a host the companion shares, stalled with it, the SITL
+        would land a vehicle whose companion is alive. Counted (truth counters host_stalls,
+        host_stall_ms) and said on stderr."""
+        cpu = time.thread_time()
+        wall0, cpu0 = self._stall_mark
+        lost = (now - wall0) - (cpu - cpu0) - self._asked_wait
+        self._stall_mark, self._asked_wait = (now, cpu), 0.0
+        if lost > HOST_STALL_S:
+            self.counters["host_stalls"] += 1
+            self.counters["host_stall_ms"] += round(1e3 * lost)
+            self.vehicle.last_setpoint_wall += lost
+            print(f"sitl: not run for {lost:.2f} s (a host stall): the setpoint timeout does not "
+                  f"count it", file=sys.stderr, flush=True)
 
     def tick(self, now: float) -> None:
         """One pass: catch the plant up to `now` (real time), handle input, failsafe, periodic output."""
@@ -174,6 +198,8 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
             self._pacer = None
         self._receive()
         now = self.clock()
+        if self._stall_mark is not None:
+            self._watch_stalls(now)
         self._announce(self.vehicle.update(now))
         self._send_periodic(now)
 
@@ -199,6 +225,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         if self.realtime:
             timeout = min(timeout, self.sim_streams.time_to_next(self.vehicle.plant.t))
         self.router.wait(timeout)
+        return timeout
 
     def close(self) -> None:
         for p in self.router.ports:

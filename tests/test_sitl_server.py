@@ -195,6 +195,34 @@ def test_failsafe_lands_and_disarms(cfg, make):
     assert abs(truth["state"][5]) < 1e-9  # level on the ground
 
 
+
+def test_a_stall_of_the_host_does_not_count_towards_the_setpoint_timeout(cfg, make):
+    """The whole host stalls 0.8 s (a VM's host descheduled it): the SITL is not run, nor is the
+    companion, which streams again a moment after it. A real autopilot, on its own hardware, saw the
+    stream all along: the SITL must not fail safe. (A silent companion on a running host still
+    lands: test_failsafe_lands_and_disarms.)"""
+    s, c = make(cfg)
+    _arm_and_offboard(c)
+    c.stream(0.0, 0.3)
+    stall, tick = threading.Event(), s.server.tick
+
+    def stalled_tick(now):
+        if stall.is_set():
+            stall.clear()
+            time.sleep(0.8)            # wall time in which this thread neither ran nor waited
+        tick(now)
+
+    s.server.tick = stalled_tick
+    seen = len(c.seen)
+    stall.set()
+    time.sleep(0.95)                   # the companion is stalled alike, and runs a moment after it
+    c.stream(0.0, 0.5)
+    assert c.wait_text("failsafe", 0.0, since=seen) is None, "a host stall was taken for a lost stream"
+    truth = s.server.truth()
+    assert truth["counters"]["failsafes"] == 0 and truth["armed"] and truth["mode"] == "OFFBOARD"
+    assert truth["counters"]["host_stalls"] == 1
+    assert 700 <= truth["counters"]["host_stall_ms"] <= 900, truth["counters"]["host_stall_ms"]
+
 def test_lockstep_failsafe_falls_back_to_real_time(make):
     # a long setpoint timeout: the climb's lockstep round trips, however slow this machine is
     # today, must not be taken for a lost stream (in lockstep the timeout is at least
