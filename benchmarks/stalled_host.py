@@ -1,10 +1,12 @@
 """A command run on a host that stalls now and then (how CI's machine behaved in two of its runs).
 
-    python benchmarks/stalled_host.py [--stall-ms 300] [--every-s 4] [--seed 0] -- COMMAND ...
+    python benchmarks/stalled_host.py [--stall-ms 300] [--every-s 4] [--seed 0] [--cores 0,1]
+                                      -- COMMAND ...
 
 Every core of this VM is taken whole for STALL ms at random times, EVERY s apart on average
 (exponential gaps, at least twice the stall), by one spinner per core pinned to it at SCHED_FIFO:
-nothing else on the machine runs meanwhile, as when a VM's host deschedules its vCPUs. The
+nothing else on the machine runs meanwhile, as when a VM's host deschedules its vCPUs
+(--cores: only those stall; the rest of the machine runs on, as when one vCPU is stolen). The
 fresh-clone CI runs of 3da99e8 and 736ef0e (2026-12-18) failed real-time tests in such moments:
 telemetry late by more than link.telemetry_timeout (0.2 s), the SITL's offboard signal lapsed
 (0.5 s) between two setpoints. Used to find the tests that fail on such a host (docs/testing.md,
@@ -43,16 +45,19 @@ def main() -> int:
     ap.add_argument("--stall-ms", type=float, default=300.0)
     ap.add_argument("--every-s", type=float, default=4.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--cores", default=None, help="comma-separated cores that stall (default: all)")
     ap.add_argument("command", nargs=argparse.REMAINDER)
     args = ap.parse_args()
     command = args.command[1:] if args.command[:1] == ["--"] else args.command
     if not command:
         ap.error("no command given (after --)")
     stall = args.stall_ms * 1e-3
+    cores = ([int(c) for c in args.cores.split(",")] if args.cores
+             else sorted(os.sched_getaffinity(0)))
     spinners = [subprocess.Popen([sys.executable, "-c", SPINNER, str(cpu), str(stall),
                                   str(args.every_s), str(args.seed)],
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                for cpu in sorted(os.sched_getaffinity(0))]
+                for cpu in cores]
     t0 = time.monotonic()
     try:
         rc = subprocess.call(command)

@@ -126,7 +126,9 @@ def commands(records):
 
 
 def logged_cycles(path) -> int:
-    """Cycle records already flushed to a log that is still being written (0 before any)."""
+    """Cycle records already flushed to a log that is still being written (0 before any). It
+    parses the whole log: poll it slowly (wait_until(..., period=0.25)), or the test itself takes
+    a core from the real-time run it watches."""
     try:
         return len(read_cycles(path))
     except LogError:
@@ -824,8 +826,8 @@ def test_sigint_stops_lands_disarms_and_exits_0(tmp_path, start_sitl, procs):
     out = tmp_path / "run"
     ctl = twdrone_run(sitl.url, out, "--set", "scenario.duration=30")
     procs.append(ctl)
-    assert wait_until(lambda: (t := sitl.truth()) and t["armed"], 60.0), "never armed"
-    assert wait_until(lambda: logged_cycles(out / "log.mcap") > 50, 60.0), "no cycles logged"
+    assert wait_until(lambda: (t := sitl.truth()) and t["armed"], 60.0, period=0.05), "never armed"
+    assert wait_until(lambda: logged_cycles(out / "log.mcap") > 50, 60.0, period=0.25), "no cycles logged"
     ctl.send_signal(signal.SIGINT)
     stdout, stderr = ctl.communicate(timeout=30)
     assert ctl.returncode == 0, stderr[-2000:]
@@ -847,7 +849,9 @@ def test_ctrl_c_in_a_terminal_lands_twdrone_sim_against_a_live_sitl(tmp_path):
     die with the controller, or the landing waits 10 s for a vehicle that is gone."""
     out = tmp_path / "sim"
     proc = subprocess.Popen([*CLI, "sim", "--out", str(out), "--quiet", "--no-plots", "--realtime",
-                             "--set", "scenario.duration=30"], cwd=REPO, stdout=subprocess.PIPE,
+                             "--set", "scenario.duration=30",
+                             "--set", "sitl.sim_nice=true"],   # the SITL at the companion's priority
+                            cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True,
                             env=untraced_env())
     try:
@@ -859,8 +863,8 @@ def test_ctrl_c_in_a_terminal_lands_twdrone_sim_against_a_live_sitl(tmp_path):
             except (OSError, ValueError, KeyError):
                 return False
 
-        assert wait_until(armed, 60.0), "never armed"
-        assert wait_until(lambda: logged_cycles(out / "log.mcap") > 25, 60.0), "no cycles logged"
+        assert wait_until(armed, 60.0, period=0.05), "never armed"
+        assert wait_until(lambda: logged_cycles(out / "log.mcap") > 25, 60.0, period=0.25), "no cycles logged"
         t0 = time.monotonic()
         os.killpg(proc.pid, signal.SIGINT)  # what the terminal does
         stdout, stderr = proc.communicate(timeout=30)
