@@ -306,7 +306,8 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         v, p = self.vehicle, self.vehicle.plant
         counters = {**{k: 0 for k in ("garbage", "wrong_target", "nan", "invalid", "unsigned",
                                       "bad_signature", "rejected_source", "ignored",
-                                      "handler_errors", "lag_resyncs", "commands")},
+                                      "handler_errors", "lag_resyncs", "host_stalls",
+                                      "host_stall_ms", "commands")},
                     **self.counters, **v.counters, **self.router.counters}
         counters["garbage"] += sum(port.counters["garbage"] for port in self.ports)
         if self.signed:
