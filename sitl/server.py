@@ -196,6 +196,8 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
             if self._pacer is not None:   # back in lockstep (e.g. Offboard again): the set a
                 self._send_set()          # lockstep client waits for, at the time reached
             self._pacer = None
+        if self._stall_mark is not None:   # before the commands too: an arm after a stall
+            self._watch_stalls(self.clock())
         self._receive()
         now = self.clock()
         if self._stall_mark is not None:

@@ -196,23 +196,32 @@ def test_failsafe_lands_and_disarms(cfg, make):
 
 
 
-def test_a_stall_of_the_host_does_not_count_towards_the_setpoint_timeout(cfg, make):
-    """The whole host stalls 0.8 s (a VM's host descheduled it): the SITL is not run, nor is the
-    companion, which streams again a moment after it. A real autopilot, on its own hardware, saw the
-    stream all along: the SITL must not fail safe. (A silent companion on a running host still
-    lands: test_failsafe_lands_and_disarms.)"""
-    s, c = make(cfg)
-    _arm_and_offboard(c)
-    c.stream(0.0, 0.3)
-    stall, tick = threading.Event(), s.server.tick
+def _stall_once(server, seconds):
+    """Make the server's next pass stall `seconds` before it handles anything (wall time in which
+    its thread neither runs nor waits). Returns (stall: set it to stall, stalling: set once the
+    stall has begun)."""
+    stall, stalling, tick = threading.Event(), threading.Event(), server.tick
 
     def stalled_tick(now):
         if stall.is_set():
             stall.clear()
-            time.sleep(0.8)            # wall time in which this thread neither ran nor waited
+            stalling.set()
+            time.sleep(seconds)
         tick(now)
 
-    s.server.tick = stalled_tick
+    server.tick = stalled_tick
+    return stall, stalling
+
+
+def test_a_stall_of_the_host_does_not_count_towards_the_setpoint_timeout(cfg, make):
+    """The whole host stalls 0.8 s (a VM's host descheduled it): the SITL is not run, nor is the
+    companion, which streams again a moment after it. A real autopilot, on its own hardware, saw
+    the stream all along: the SITL must not fail safe. (A silent companion on a running host still
+    lands: test_failsafe_lands_and_disarms.)"""
+    s, c = make(cfg)
+    _arm_and_offboard(c)
+    c.stream(0.0, 0.3)
+    stall, _ = _stall_once(s.server, 0.8)
     seen = len(c.seen)
     stall.set()
     time.sleep(0.95)                   # the companion is stalled alike, and runs a moment after it
@@ -222,6 +231,20 @@ def test_a_stall_of_the_host_does_not_count_towards_the_setpoint_timeout(cfg, ma
     assert truth["counters"]["failsafes"] == 0 and truth["armed"] and truth["mode"] == "OFFBOARD"
     assert truth["counters"]["host_stalls"] == 1
     assert 700 <= truth["counters"]["host_stall_ms"] <= 900, truth["counters"]["host_stall_ms"]
+
+
+def test_a_command_that_waited_out_a_host_stall_sees_the_stream_live(cfg, make):
+    """The companion streams, sends the switch to Offboard, and the host stalls before the SITL
+    read it: the switch is judged on the stream as it was when it was sent (PX4 would have seen
+    it at once), not refused as "not available"."""
+    s, c = make(cfg)
+    assert c.heartbeat() is not None
+    c.stream(0.0, 0.3)
+    stall, stalling = _stall_once(s.server, 0.8)
+    stall.set()
+    assert stalling.wait(2.0)
+    assert c.set_mode(Mode.OFFBOARD) == Result.ACCEPTED, "refused after a host stall"
+    assert s.server.truth()["counters"]["host_stalls"] == 1
 
 def test_lockstep_failsafe_falls_back_to_real_time(make):
     # a long setpoint timeout: the climb's lockstep round trips, however slow this machine is

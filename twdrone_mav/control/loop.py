@@ -341,6 +341,11 @@ class CompanionLoop:
 
         def idle():
             _, self._t_last = self.output.fly(0.0, level, first.x, first.t_vehicle)
+            if self.output.torque and not self.lockstep:
+                # the torque thread streams, but start_offboard wants a setpoint sent by its
+                # caller right before each command (a stalled torque thread may not have had
+                # its turn yet): no torque at no thrust, the vehicle not yet armed
+                self.link.send_torque(np.zeros(3), 0.0, int(first.t_vehicle * 1e3))
 
         self.link.start_offboard(idle, keepalive=not self.lockstep)
 
