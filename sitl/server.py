@@ -33,7 +33,7 @@ from .vehicle import Vehicle, steps_per
 MAX_LAG = 0.25                   # s: real time further behind than this resynchronises (counted)
 MAX_WAIT = 0.05                  # s: longest sleep, so a stop request is seen promptly
 MAX_MESSAGES_PER_TICK = 500
-HOST_STALL_S = 0.15              # s of a loop pass the SITL was neither working nor waiting: not run
+HOST_STALL_S = 0.15              # s between two reads beyond the waits asked: the SITL was not run
 MAX_HANDLER_TRACEBACKS = 5
 
 
@@ -129,7 +129,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         self._next_heartbeat = 0.0
         self.heartbeat_period = HEARTBEAT_PERIOD   # PX4: 1 Hz unless SET_MESSAGE_INTERVAL says
         self._pacer = None  # (wall t0, plant steps at t0) while real time runs
-        self._stall_mark = None   # (wall, thread CPU) at the last stall check; None: not served
+        self._stall_mark = None   # wall time of the last stall check; None: not served
         self._asked_wait = 0.0    # s of waiting asked for since then
         self._tracebacks = 0
         self._status_id = 0
@@ -159,7 +159,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         return not self.lockstep or (v.armed and v.mode.is_auto)
 
     def serve(self, should_stop, on_tick=None) -> None:
-        self._stall_mark = (self.clock(), time.thread_time())   # watched while it serves
+        self._stall_mark = self.clock()   # stalls are watched while it serves
         while not should_stop():
             self.tick(self.clock())
             if on_tick is not None:
@@ -167,24 +167,23 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
             self._asked_wait += self._wait()
 
     def _watch_stalls(self, now: float) -> None:
-        """Before the failsafe's check (serve() only: a test's clock may jump): the wall time
-        since the last check that this thread neither ran nor waited as it asked to is time
-        it was not run: its host stalled it (as a VM's host does to a guest) or other work had
-        its cores. A real autopilot runs on its own hardware and would have seen the companion's
-        setpoints meanwhile (those that come now were sent then), so a stall does not count
-        towards the setpoint timeout: on a host the companion shares, stalled with it, the SITL
-        would land a vehicle whose companion is alive. Counted (truth counters host_stalls,
-        host_stall_ms) and said on stderr."""
-        cpu = time.thread_time()
-        wall0, cpu0 = self._stall_mark
-        lost = (now - wall0) - (cpu - cpu0) - self._asked_wait
-        self._stall_mark, self._asked_wait = (now, cpu), 0.0
+        """Before the commands and the failsafe's check (serve() only: a test's clock may jump):
+        wall time since the last check beyond the waits the SITL asked for is time in which it
+        did not read its links: its host stalled it (as a VM's host does to a guest), other work
+        had its cores, or its own catch-up took that long. A real autopilot runs on its own
+        hardware and reads all the time: it saw the companion's setpoints meanwhile (those that
+        come now were sent then). So such time does not count towards the setpoint timeout: on a
+        host the companion shares, stalled with it, the SITL would land a vehicle whose
+        companion is alive. Counted (truth counters host_stalls, host_stall_ms) and said on
+        stderr. (Thread CPU time is not subtracted: a host's steal may be charged as CPU.)"""
+        lost = now - self._stall_mark - self._asked_wait
+        self._stall_mark, self._asked_wait = now, 0.0
         if lost > HOST_STALL_S:
             self.counters["host_stalls"] += 1
             self.counters["host_stall_ms"] += round(1e3 * lost)
             self.vehicle.last_setpoint_wall += lost
-            print(f"sitl: not run for {lost:.2f} s (a host stall): the setpoint timeout does not "
-                  f"count it", file=sys.stderr, flush=True)
+            print(f"sitl: did not read its links for {lost:.2f} s (a host stall): the setpoint "
+                  f"timeout does not count it", file=sys.stderr, flush=True)
 
     def tick(self, now: float) -> None:
         """One pass: catch the plant up to `now` (real time), handle input, failsafe, periodic output."""

@@ -198,7 +198,7 @@ def test_failsafe_lands_and_disarms(cfg, make):
 
 def _stall_once(server, seconds):
     """Make the server's next pass stall `seconds` before it handles anything (wall time in which
-    its thread neither runs nor waits). Returns (stall: set it to stall, stalling: set once the
+    it reads nothing and did not ask to wait). Returns (stall: set it to stall, stalling: set once the
     stall has begun)."""
     stall, stalling, tick = threading.Event(), threading.Event(), server.tick
 
@@ -230,7 +230,7 @@ def test_a_stall_of_the_host_does_not_count_towards_the_setpoint_timeout(cfg, ma
     truth = s.server.truth()
     assert truth["counters"]["failsafes"] == 0 and truth["armed"] and truth["mode"] == "OFFBOARD"
     assert truth["counters"]["host_stalls"] == 1
-    assert 700 <= truth["counters"]["host_stall_ms"] <= 900, truth["counters"]["host_stall_ms"]
+    assert 780 <= truth["counters"]["host_stall_ms"] <= 1000, truth["counters"]["host_stall_ms"]
 
 
 def test_a_command_that_waited_out_a_host_stall_sees_the_stream_live(cfg, make):
