@@ -71,7 +71,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import GuideRefused, LinkError, LinkTimeout, VehicleRefused
+from ..errors import GuideRefused, LinkError, LinkTimeout
 from ..evidence.record import (BatteryRecord, CycleRecord, EventRecord, FenceRecord, PlannerStats,
                                PlanRecord,
                                ReferenceChange, TimingRecord, ReferenceRecord, ReplayKey, StateRecord, vec)
@@ -113,7 +113,6 @@ class LoopResult:
     battery: dict | None = None     # summary `battery` (control/battery.py); None: none reported
     fence: dict | None = None       # summary `fence`: the fence in force (control/fence.py); None: none
     realtime: dict | None = None    # summary `realtime` (real time only): calibration, priority, reserve
-    refusal: VehicleRefused | None = None   # the preflight or the vehicle refused to arm (stopped_by says so)
 
 
 class CompanionLoop:
@@ -225,10 +224,7 @@ class CompanionLoop:
             res.stopped_by = "stopped"
             return res
         if self.preflight is not None:   # `twdrone run`: the checks of `twdrone check`
-            try:
-                self._preflight_facts = self.preflight(self.link)
-            except VehicleRefused as exc:
-                return self._refused(res, exc)
+            self._preflight_facts = self.preflight(self.link)
         battery = self.link.refresh_battery()
         if battery is not None and self.lockstep:   # a reading per cycle, not per wall second
             self.link.request_battery_rate(1.0 / self.dt)
@@ -241,11 +237,7 @@ class CompanionLoop:
             print(f"twdrone: {refused}: refusing to arm", file=sys.stderr)
             res.stopped_by = f"refused to arm: {refused}"
             return res
-        try:
-            changes = self.link.prepare_autopilot()   # auto-disarm would stop a driving vehicle
-        except VehicleRefused as exc:
-            return self._refused(res, exc)
-        for change in changes:
+        for change in self.link.prepare_autopilot():  # auto-disarm would stop a driving vehicle
             print(f"twdrone: autopilot parameter {change}", file=sys.stderr)
         att_thread = None
         if self.output.torque and not self.lockstep:
@@ -255,10 +247,7 @@ class CompanionLoop:
             att_thread = threading.Thread(target=self.output.torque_loop, name="attitude", daemon=True)
             att_thread.start()
         try:
-            try:
-                self._enter_offboard(first)
-            except VehicleRefused as exc:   # the vehicle's pre-arm checks: nothing was flown
-                return self._refused(res, exc)
+            self._enter_offboard(first)
             self._engaged = self._heartbeats()
             # the control thread alone, once the threads the run needs are started (priority.py)
             with fifo_priority(0 if self.lockstep else self.cfg.planner.realtime_fifo) as fifo:
@@ -282,13 +271,6 @@ class CompanionLoop:
                 res.battery.update(self.levels.summary())
             if self.land_at_end and not res.yielded:   # never land a vehicle the pilot holds
                 res.stop_report = self.link.land_and_disarm()
-        return res
-
-    def _refused(self, res: LoopResult, exc: VehicleRefused) -> LoopResult:
-        """The run ends before it flew: the preflight, a parameter or the vehicle said no. The
-        session writes the summary (stopped_by "refused to arm: ...") and raises exc after it."""
-        self.link.send_statustext("twdrone: refused to arm (see the companion's log)", warning=True)
-        res.stopped_by, res.refusal = f"refused to arm: {exc}", exc
         return res
 
     def _battery_refusal(self, sample) -> str | None:

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from .. import __version__
-from ..errors import GuideRefused, TwdroneError
+from ..errors import GuideRefused, TwdroneError, VehicleRefused
 from ..evidence.live import LiveView
 from ..evidence.run_folders import new_run_folder
 from ..evidence.writer import McapLogger
@@ -108,7 +108,12 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     except TwdroneError as exc:   # raised after the summary is written: it says how the run ended
         failure = exc
         result = loop.result or LoopResult(guide=loop.guide)
-        result.stopped_by = f"{type(exc).__name__}: {exc}"
+        if isinstance(exc, VehicleRefused) and not tally.cycles:
+            # the preflight, a parameter or the vehicle's own pre-arm check said no: nothing flown
+            link.send_statustext("twdrone: refused to arm (see the companion's log)", warning=True)
+            result.stopped_by = f"refused to arm: {exc}"
+        else:
+            result.stopped_by = f"{type(exc).__name__}: {exc}"
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
@@ -121,8 +126,8 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     truth = truth_reader() if truth_reader else None
     summary = make_summary(cfg, tally, result, truth, log_stats, link_counters, live_stats)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    if failure is not None or result.refusal is not None:   # the CLI's line (exit 1), summary.json written
-        raise failure or result.refusal
+    if failure is not None:   # the CLI's line (exit 1), summary.json written
+        raise failure
     if write_figures and summary.get("cycles"):
         from ..evidence.reader import read_cycles
         from ..evidence.plots import write_plots
