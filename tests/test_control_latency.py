@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from twdrone_mav.control.loop import predict_through
+from twdrone_mav.control.decisions import predict_through
 from twdrone_mav.model.dynamics import predict_step
 from twdrone_mav.planner.planner import attitude_transition
 

@@ -520,8 +520,8 @@ def test_latency_compensation_predicts_the_state_with_F_and_clamps_to_one_period
     x[3] = 0.3                     # heading; level
     x[6:9] = [0.5, -0.2, 0.1]
     psi_d = 0.4
-    loop._last_cmd = np.array([v.m * v.g, psi_d, 0.0, 0.0])   # hover thrust, turning to psi_d
-    loop._history.append(loop._last_cmd)                       # ... the command last sent
+    loop.cycle.history.append(np.array([v.m * v.g, psi_d, 0.0, 0.0]))   # the command last sent:
+    #                                                                     hover, turning to psi_d
     loop._plan_s.extend([0.003, 0.002, 0.004])                 # median 3 ms
     age = 0.005
     out, delay = loop._compensate_latency(StateSample(5.0, x, clock.t - age, True))
@@ -538,8 +538,8 @@ def test_latency_compensation_predicts_the_state_with_F_and_clamps_to_one_period
     assert out[9] == pytest.approx(-w * w * e0 * delay * math.exp(-w * delay), abs=1e-7)
     assert out[4] == 0.0 and out[5] == 0.0
     # thrust above hover accelerates upwards by (f - m g) / m over the delay
-    loop._last_cmd = np.array([1.2 * v.m * v.g, x[3], 0.0, 0.0])
-    loop._history.append(loop._last_cmd)   # the prediction flies the commands sent (predict_through)
+    # the prediction flies the commands sent (predict_through)
+    loop.cycle.history.append(np.array([1.2 * v.m * v.g, x[3], 0.0, 0.0]))
     out, delay = loop._compensate_latency(StateSample(5.0, x, clock.t - age, True))
     assert out[8] == pytest.approx(x[8] + 0.2 * v.g * delay, abs=1e-12)
     # old telemetry: the prediction reaches at most one period ahead

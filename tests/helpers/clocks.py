@@ -40,7 +40,8 @@ class FakeClock:
         self.t += seconds
 
 
-LOOP_MODULES = ("twdrone_mav.control.loop", "twdrone_mav.control.output")   # what reads `time`
+LOOP_MODULES = ("twdrone_mav.control.loop", "twdrone_mav.control.output",   # what reads `time`
+                "twdrone_mav.control.pacing")
 
 
 def run_loop_on(monkeypatch, clock: FakeClock) -> FakeClock:

@@ -44,3 +44,24 @@ class BatteryLevels:
     def summary(self) -> dict:
         """summary.json battery's return_at / land_at: the charge each acted at (None: never)."""
         return {"return_at": self.acted.get(RETURN), "land_at": self.acted.get(LAND)}
+
+
+HOME, ENDED_HOME = "home", "battery return: back at the start"
+
+
+def battery_decision(level: str | None, home_refused: str | None, back_home: bool,
+                     reading) -> tuple[str | None, str | None, str | None]:
+    """(what the loop does, in words, the charge in words) on a planned cycle: (HOME, ...) the return reached the
+    start: the run ends; (RETURN, text) turn back to the start; (LAND, stopped_by) end the run
+    where the vehicle is (at safety.battery_land, or a return with no way back); (None, None).
+    level: BatteryLevels.update's; home_refused: why the way back could not be built, or None."""
+    if back_home:
+        return HOME, ENDED_HOME, None
+    if level is None and home_refused is None:
+        return None, None, None
+    charge = ("battery" if reading is None or reading.remaining is None
+              else f"battery {100 * reading.remaining:.0f} %")
+    if level is not None and level != LAND:
+        return RETURN, f"{charge}: returning to the start", charge
+    why = "" if level == LAND else f" (no way back: {home_refused})"
+    return LAND, f"{charge}: landing where it is{why}", charge

@@ -26,6 +26,12 @@ LOCKSTEP_STEP_TIMEOUT_S = 5.0
 STATE_AGES_KEPT = 30000     # the torque thread's last ages kept for the summary (2 min at 250 Hz)
 
 
+def wire_thrust(f: float, thrust_scale: float, thrust_max: float) -> float:
+    """The thrust (N) the vehicle is asked for when the planner chose f: f / model.thrust_scale,
+    so that the vehicle makes f, within what the wire carries (0..vehicle.thrust_max)."""
+    return min(max(f / thrust_scale, 0.0), thrust_max)
+
+
 class Output:
     """The loop's sending side. stop, silent: events the loop sets (the run ended; the pilot has
     the vehicle, so nothing more goes out)."""
@@ -54,7 +60,8 @@ class Output:
 
     def command_record(self, f, eta_d, tau) -> CommandRecord:
         """What the record says was sent; thrust_norm: the normalised thrust on the wire."""
-        norm = min(max(f / self.cfg.model.thrust_scale / self.cfg.vehicle.thrust_max, 0.0), 1.0)
+        thrust_max = self.cfg.vehicle.thrust_max
+        norm = wire_thrust(f, self.cfg.model.thrust_scale, thrust_max) / thrust_max
         return CommandRecord(f=f, eta_d=vec(eta_d), tau=None if tau is None else vec(tau),
                              thrust_norm=norm)
 

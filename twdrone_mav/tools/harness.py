@@ -2,8 +2,8 @@
 
 Used by tests, benchmarks and sweeps to verify the method before (and independently of) the
 link. The loop is the companion's in lockstep: every planner.dt the planner sees the vehicle's
-telemetry, predicted through the commands sent by the latency delay (control/decisions.py, the
-loop's own rule), and the command (f / model.thrust_scale) is flown until the next cycle, the
+telemetry, and the cycle is the loop's own (control/cycle.py: disturbance estimate, latency
+prediction, plan, the command sent), and the command (output.wire_thrust) is flown until the next cycle, the
 torque held between updates of the attitude control (plant steps 0, att_div, 2 att_div, ...).
 
 - `run_sitl_closed_loop`: the vehicle the SITL simulates, with its [sitl] profile: the true
@@ -21,9 +21,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..control.decisions import HISTORY, latency_delay, predict_through
+from ..control.cycle import ControlCycle
+from ..control.decisions import latency_delay
 from ..control.disturbance import DisturbanceEstimator
 from ..control.goals import unplannable
+from ..control.output import wire_thrust
 from ..errors import GuideRefused
 from ..evidence.quality import control_quality
 from ..model.attitude import attitude_torque
@@ -92,30 +94,26 @@ def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> R
     steps_per_cycle = max(1, int(round(cfg.planner.dt / dt)))
     att_div = max(1, int(round(1.0 / (cfg.attitude.rate_hz * dt))))
     n_cycles = int(round((cfg.scenario.duration if duration is None else duration) / cfg.planner.dt))
-    history = [np.zeros(4)]
     states, commands, modes, plan_ms, ess = [], [], [], [], []
     zero = np.zeros(3)
     tau = np.zeros(3)
-    estimator = DisturbanceEstimator(cfg) if cfg.disturbance.enabled else None
+    # the companion's own cycle (control/cycle.py), in lockstep: the cycle's clock is c * dt
+    cycle = ControlCycle(planner, cfg,
+                         DisturbanceEstimator(cfg) if cfg.disturbance.enabled else None)
     estimates = []
     for c in range(n_cycles):
         x_meas = plant.telemetry()[0]
-        dist = None
-        if estimator is not None:   # as the companion does (control/loop.py)
-            estimator.update(x_meas, c * cfg.planner.dt)
-            dist = estimator.vector()
+        t = c * cfg.planner.dt
+        _, dist = cycle.estimate(x_meas, t)
+        if dist is not None:
             estimates.append(dist)
-        x = predict_through(x_meas, history, delay, cfg, dist) if delay > 0.0 else x_meas
-        res = planner.plan(x, c * cfg.planner.dt + delay, c, disturbance=dist)
+        res = cycle.plan(cycle.predicted(x_meas, delay, dist), t + delay, c, dist=dist).plan
         states.append(x_meas)
         commands.append(res.u)
         modes.append(res.mode)
         plan_ms.append(res.stats["plan_ms"])
         ess.append(res.stats["ess"])
-        history = (history + [res.u.copy()])[-HISTORY:]
-        if estimator is not None:
-            estimator.sent(res.u)
-        f_wire = min(max(res.f / thrust_scale, 0.0), cfg.vehicle.thrust_max)
+        f_wire = wire_thrust(res.f, thrust_scale, cfg.vehicle.thrust_max)
         for _ in range(steps_per_cycle):
             if cascade is not None:
                 tau = cascade.torque(plant, res.eta_d)
@@ -124,7 +122,7 @@ def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> R
                                       J, k_eta, k_eta_dot)
             plant.step(f_wire, tau)
     out = run_result(cfg, plant, n_cycles, states, commands, modes, plan_ms, ess)
-    out.disturbance = np.array(estimates) if estimator is not None else None
+    out.disturbance = np.array(estimates) if cycle.disturbance is not None else None
     return out
 
 

@@ -1,0 +1,105 @@
+"""One control cycle, written once: the companion's loop, the in-process harness and replay all
+run it, so an in-process result or a replayed log comes from the loop's own sequence.
+
+The order is the method's and lives only here:
+
+1. `estimate(x, t)`: the disturbance estimate learns from the interval the telemetry just closed
+   (disturbance.enabled; control/disturbance.py);
+2. `predicted(x, delay, dist)`: the state the command will act on, `delay` after the measured
+   one, flown through the commands already sent with the planner's own model
+   (decisions.predict_through);
+3. `plan(x, t_plan, step, ...)`: the planner's step, then the command the vehicle gets
+   (decisions.sent_input: the plan's u, or on a real-time overrun the previous plan shifted);
+   it is handed to `send` at once, then joins the history the next prediction flies through and
+   the estimator is told it was sent.
+
+A cycle that does not plan (the safe action, a standby) still sends: `held(u)` keeps the history
+and the estimator (invalidated: there is no interval to judge) in step with what was flown.
+Pure apart from the planner and the estimator it is given: no clock, no I/O.
+"""
+from __future__ import annotations
+
+import collections
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from .decisions import HISTORY, predict_through, sent_input
+
+
+class Planned(NamedTuple):
+    plan: object          # planner.PlanResult
+    u: np.ndarray         # (4,) [f, eta_d] sent
+    overrun: bool
+    late: int | None      # the row of the previous plan sent instead (overrun), else None
+
+
+def no_overrun(prev_seq) -> tuple[bool, None]:
+    """Lockstep and in process: a step never misses its deadline."""
+    return False, None
+
+
+class ControlCycle:
+    """The cycle's state between cycles: the commands sent (for the latency prediction), the
+    previous plan (for an overrun's shifted command) and the disturbance estimator.
+
+    cfg: the resolved config (the prediction reads vehicle, attitude, planner and link).
+    disturbance: a DisturbanceEstimator or None (disturbance.enabled = false)."""
+
+    def __init__(self, planner, cfg, disturbance=None):
+        self.planner = planner
+        self.cfg = cfg
+        self.disturbance = disturbance
+        self.history = collections.deque([np.zeros(4)], maxlen=HISTORY)   # sent, newest last
+        self.prev_seq = None   # the previous plan's inputs (T, 4)
+
+    def estimate(self, x, t):
+        """(DisturbanceRecord, the planner's vector) from the telemetry (x, t); (None, None)
+        without an estimator."""
+        if self.disturbance is None:
+            return None, None
+        record = self.disturbance.update(x, t)
+        return record, self.disturbance.vector()
+
+    def predicted(self, x, delay: float, dist=None):
+        """The state `delay` s after the measured x under the commands sent (x itself at 0)."""
+        if delay == 0.0:
+            return x
+        return predict_through(x, self.history, delay, self.cfg, dist)
+
+    def plan(self, x, t_plan, step, *, dist=None, deadline=None, blocks=None,
+             late_of: Callable = no_overrun, send: Callable | None = None) -> Planned:
+        """Plan from x at t_plan, choose the command sent, send it, remember it.
+        late_of(prev_seq) -> (overrun, late), called right after the step (real time: the clock
+        says whether it ended after the next deadline; replay: the log says). send(u) flies it."""
+        plan = self.planner.plan(x, t_plan, step, deadline=deadline, blocks=blocks,
+                                 disturbance=dist)
+        overrun, late = late_of(self.prev_seq)
+        u = sent_input(plan.u, self.prev_seq, late)
+        self.prev_seq = plan.u_seq
+        u = np.array(u, dtype=float)   # a copy: the planner's arrays are its own
+        if send is not None:
+            send(u)
+        self._sent(u)
+        return Planned(plan, u, bool(overrun), late)
+
+    def held(self, u):
+        """A cycle that sent u without planning (the safe action, a standby)."""
+        if self.disturbance is not None:   # kept, not updated: no interval to judge
+            self.disturbance.invalidate()
+        self._sent(np.array(u, dtype=float))
+
+    def flown(self, u):
+        """A command flown before the cycles begin (the idle setpoint of the mode switch): the
+        prediction flies through it; the estimator has nothing to learn yet."""
+        self.history.append(np.array(u, dtype=float))
+
+    def restart(self):
+        """A fresh plan (the pilot handed the vehicle back): nothing of the plan before."""
+        self.planner.reset_warm_start()
+        self.prev_seq = None
+
+    def _sent(self, u):
+        self.history.append(u)
+        if self.disturbance is not None:
+            self.disturbance.sent(u)
