@@ -36,7 +36,8 @@ def rotor_power(thrust: float, rho: float, area: float, fm: float) -> float:
 
 
 class Battery:
-    """One pack; `step(thrust, dt)` draws the load for one plant step."""
+    """One pack, made from the [sitl.battery] section (sitl/settings.py's BatteryConfig);
+    `step(thrust, dt)` draws the load for one plant step."""
 
     def __init__(self, cfg_battery, rho: float):
         b = cfg_battery

@@ -1,13 +1,17 @@
-"""The SITL's config sections: [sitl] (the bundled vehicle's realism, docs/sitl.md) and
-[sitl.px4] (PX4's attitude cascade), with the "realistic" profile's values.
+"""The SITL's config sections: [sitl] (the bundled vehicle's realism, docs/sitl.md), [sitl.px4]
+(PX4's attitude cascade), [sitl.battery] and [[sitl.faults]], with the "realistic" profile's values.
 
-Part of the config the companion loads (settings.Config.sitl); read by the SITL only.
+Part of the config the companion loads (settings.Config.sitl); read by the SITL only. The core
+config does not import this module: this module registers SitlConfig as the [sitl] section (at
+its end, settings.register_section), and settings imports it by name the first time a Config
+needs it (settings.SECTION_PROVIDERS; the reason is in settings.py's docstring).
 """
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
 
+from twdrone_mav.settings import register_section
 from twdrone_mav.settings_loader import (ConfigError, Vec3, all_nonneg, all_positive, in_range,
                                          nonneg, positive)
 
@@ -50,9 +54,9 @@ class Px4Attitude:
 
 
 @dataclass(frozen=True)
-class Battery:
-    """The SITL's battery (sitl/battery.py): it reports over MAVLink, it never changes the plant.
-    Defaults: a 3S 2200 mAh LiPo and four 5-inch rotors."""
+class BatteryConfig:
+    """The [sitl.battery] section: the SITL's battery (sitl/battery.py's Battery); it reports over
+    MAVLink, it never changes the plant. Defaults: a 3S 2200 mAh LiPo and four 5-inch rotors."""
     enabled: bool = True
     capacity_ah: float = 2.2
     cells: int = 3
@@ -146,7 +150,8 @@ class Fault:
 
 
 @dataclass(frozen=True)
-class Sitl:
+class SitlConfig:
+    """The [sitl] section: the bundled SITL's loop rates, link, realism (profile) and faults."""
     plant_dt: float = 0.001
     telemetry_hz: float = 100.0
     setpoint_timeout: float = 0.5
@@ -160,7 +165,7 @@ class Sitl:
     plant: str = "paper"                       # "paper" (sitl/plant.py) or "mujoco" (the [mujoco] extra)
     attitude_control: str = "paper"            # "paper" (attitude.* gains) or "px4" (sitl.px4)
     px4: Px4Attitude = field(default_factory=Px4Attitude)
-    battery: Battery = field(default_factory=Battery)
+    battery: BatteryConfig = field(default_factory=BatteryConfig)
     motor_tau: float = 0.0                     # s, first-order lag of thrust and torque
     mass_scale: float = 1.0                    # true mass / vehicle.m
     inertia_scale: float = 1.0                 # true inertia / vehicle.J
@@ -209,7 +214,7 @@ class Sitl:
             if fault.kind == "battery_sag" and not self.battery.enabled:
                 raise ConfigError(f"sitl.faults[{i}]: battery_sag needs sitl.battery.enabled = true")
 
-    def resolved(self, given) -> "Sitl":
+    def resolved(self, given) -> "SitlConfig":
         """The profile's values for every effect key not in `given` (the keys set explicitly)."""
         values = PROFILES.get(self.profile)
         if not values:
@@ -250,3 +255,5 @@ REALISTIC = {
 PLANTS = ("paper", "mujoco")
 SECTIONS = ("battery",)   # sub-sections a profile sets key by key
 PROFILES = {"ideal": {}, "realistic": REALISTIC}
+
+register_section("sitl", SitlConfig)

@@ -103,13 +103,16 @@ def test_every_module_imports_alone_in_a_fresh_interpreter(tmp_path):
 # the package's __init__ are below every layer). The SITL may use the model, the shared MAVLink
 # encodings, the signing key file and the settings, never the planner or the companion's loop.
 LAYERS = ("model", "planner", "link", "evidence", "control", "tools", "cli")
-BASE = {"twdrone_mav", "twdrone_mav.errors", "twdrone_mav.settings", "twdrone_mav.settings_loader"}
+# the core config: settings.py and the modules its sections and loader live in
+SETTINGS = {"twdrone_mav.settings", "twdrone_mav.settings_loader", "twdrone_mav.settings_planner",
+            "twdrone_mav.settings_scenario"}
+BASE = {"twdrone_mav", "twdrone_mav.errors"} | SETTINGS
 SITL_MAY_USE = ("twdrone_mav.model", "twdrone_mav.link.encoding", "twdrone_mav.link.signing", "twdrone_mav.errors",
                 "twdrone_mav.settings", "twdrone_mav.settings_loader", "twdrone_mav.sitl")
-# settings validates planner.temperature_rule against the rules the planner implements, checks
-# the scenario's start and goal against the inflated obstacles, and holds the SITL's sections:
-# the imports of settings above the base.
-SETTINGS_MAY_USE = ("twdrone_mav.planner.temperature", "twdrone_mav.sitl.settings",
+# settings validates planner.temperature_rule against the rules the planner implements and
+# checks the scenario's start and goal against the inflated obstacles: the imports of the core
+# config above the base. Not the SITL: its sections register themselves (settings.py's docstring).
+SETTINGS_MAY_USE = ("twdrone_mav.planner.temperature",
                     "twdrone_mav.model.obstacles",   # a scenario's start and goal outside them
                     "twdrone_mav.model.fence",       # ... and inside the fence (a valid polygon)
                     "twdrone_mav.model.maps")        # a map obstacle turned into boxes on load
@@ -127,7 +130,7 @@ def layering_violations(graph) -> list[str]:
             if name.startswith("twdrone_mav.sitl"):
                 ok = t.startswith(SITL_MAY_USE)
             elif name in BASE:
-                ok = t in BASE or (name == "twdrone_mav.settings" and t.startswith(SETTINGS_MAY_USE))
+                ok = t in BASE or (name in SETTINGS and t.startswith(SETTINGS_MAY_USE))
             elif t in BASE:
                 ok = True
             elif t.startswith("twdrone_mav.sitl"):
@@ -150,3 +153,41 @@ def test_layering_check_finds_an_upward_import():
         "twdrone_mav.link.gcs -> twdrone_mav.control.goals"]
     assert layering_violations({"twdrone_mav.sitl.vehicle": {"twdrone_mav.planner.kernels"}})
     assert layering_violations({"twdrone_mav.control.loop": {"twdrone_mav.evidence.record"}}) == []
+    assert layering_violations({"twdrone_mav.settings": {"twdrone_mav.sitl.settings"}}) == [
+        "twdrone_mav.settings -> twdrone_mav.sitl.settings"]
+
+
+def sitl_imports(path: Path) -> list[str]:
+    """The import statements in path (anywhere in it, `if TYPE_CHECKING:` included) that name the
+    SITL: `sitl`, `twdrone_mav.sitl` or, relative to the package, `.sitl`."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = "." * node.level + (node.module or "")
+            names = [base] + [f"{base.rstrip('.')}.{a.name}" if base.rstrip(".") else a.name
+                              for a in node.names]
+        else:
+            continue
+        if any(n.lstrip(".").split(".")[0] == "sitl" or n.startswith("twdrone_mav.sitl")
+               for n in names):
+            found.append(f"{path.name}:{node.lineno}")
+    return found
+
+
+def test_the_core_config_imports_nothing_from_the_sitl():
+    """settings.py (and the modules it is made of) import no sitl module, also not lazily: the
+    SITL's sections register themselves into settings (settings.register_section)."""
+    modules = project_modules()
+    assert sorted(s for name in sorted(SETTINGS) for s in sitl_imports(modules[name])) == []
+
+
+def test_the_sitl_import_check_sees_every_spelling(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("import os\nfrom .sitl.settings import X\nfrom . import sitl\n"
+                   "import twdrone_mav.sitl.server\nfrom twdrone_mav.sitl import settings\n"
+                   "def f():\n    from sitl.faults import Faults\n")
+    assert sitl_imports(bad) == ["bad.py:2", "bad.py:3", "bad.py:4", "bad.py:5", "bad.py:7"]
+    (tmp_path / "good.py").write_text("from .settings_loader import build\nimport sitlike\n")
+    assert sitl_imports(tmp_path / "good.py") == []

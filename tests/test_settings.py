@@ -162,3 +162,52 @@ def test_a_start_or_goal_just_outside_the_inflated_obstacle_is_allowed():
     load_config(None, [f"scenario.goal=[0.6, {edge - 1e-6}, 0.0]"])
     with pytest.raises(ConfigError, match=r"scenario.goal .* inside scenario.obstacles\[1\]"):
         load_config(None, [f"scenario.goal=[0.6, {edge + 1e-6}, 0.0]"])
+
+
+# -- the SITL's sections register themselves; ConfigError in the error tree ----------------------
+
+def test_load_config_needs_no_sitl_import_first_and_gets_the_sitls_sections():
+    """In a fresh interpreter: importing settings imports no sitl module; the first config
+    loaded (or defaulted) imports the provider, which registers [sitl] (settings.SECTION_PROVIDERS)."""
+    import subprocess
+    import sys
+    code = ("import sys\n"
+            "from twdrone_mav.settings import Config, VehicleConfig, load_config\n"
+            "assert not [m for m in sys.modules if m.startswith('twdrone_mav.sitl')], 'imported early'\n"
+            "c = Config(vehicle=VehicleConfig(m=1.0, J=(1.0, 1.0, 1.0), d=0.1, l=0.1, e=0.5))\n"
+            "assert type(c.sitl).__name__ == 'SitlConfig'\n"
+            "cfg = load_config(None, ['sitl.battery.cells=4'])\n"
+            "print(type(cfg.sitl).__module__, type(cfg.sitl.battery).__name__, cfg.sitl.battery.cells)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["twdrone_mav.sitl.settings", "BatteryConfig", "4"]
+
+
+def test_every_section_provider_registers_its_section():
+    import importlib
+    from twdrone_mav import settings
+    for name, module in settings.SECTION_PROVIDERS.items():
+        mod = importlib.import_module(module)
+        cls = settings.registered_section(name)
+        assert cls.__module__ == mod.__name__
+        assert isinstance(getattr(load_config(), name), cls)
+    with pytest.raises(LookupError, match=r"\[bogus\] is not a section"):
+        settings.register_section("bogus", object)
+
+
+def test_sitl_profile_fills_only_what_the_file_did_not_give():
+    """The registered section's resolved(given) hook, as config_from_dict calls it."""
+    from twdrone_mav.sitl.settings import REALISTIC
+    cfg = load_config(None, ['sitl.profile="realistic"', "sitl.motor_tau=0.5",
+                             "sitl.battery.initial_soc=0.5"])
+    assert cfg.sitl.motor_tau == 0.5 and cfg.sitl.mass_scale == REALISTIC["mass_scale"]
+    assert cfg.sitl.battery.initial_soc == 0.5
+    assert cfg.sitl.battery.r_internal_ohm == REALISTIC["battery"]["r_internal_ohm"]
+
+
+def test_config_error_is_a_twdrone_error_and_still_a_value_error():
+    from twdrone_mav import errors, settings_loader
+    assert ConfigError is errors.ConfigError is settings_loader.ConfigError
+    assert issubclass(ConfigError, errors.TwdroneError) and issubclass(ConfigError, ValueError)
+    with pytest.raises(ValueError, match="vehicle.m must be > 0"):
+        load_config(None, ["vehicle.m=-1"])

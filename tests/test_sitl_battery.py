@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from twdrone_mav.settings import Battery as BatteryCfg
+from twdrone_mav.sitl.settings import BatteryConfig as BatteryCfg
 from twdrone_mav.settings import ConfigError, load_config
 from twdrone_mav.sitl.battery import Battery, OCV_CELL, rotor_power
 from twdrone_mav.sitl.modes import Mode

@@ -14,7 +14,8 @@ from twdrone_mav.sitl.cascade import Px4Cascade, attitude_rate_setpoint
 from twdrone_mav.sitl.effects import Actuators, Estimator, Wind, make_effects, true_vehicle
 from twdrone_mav.sitl.plant import Plant
 from twdrone_mav.sitl.vehicle_io import TIPPED_OVER_RAD
-from twdrone_mav.settings import ConfigError, REALISTIC, load_config
+from twdrone_mav.settings import ConfigError, load_config
+from twdrone_mav.sitl.settings import REALISTIC
 
 DATA = Path(__file__).resolve().parent / "data"
 Z3 = np.zeros(3)

@@ -1,6 +1,9 @@
 """The project's exception tree (the CLI prints these as `Type: message`, exit 1).
 
     TwdroneError
+    ├── ConfigError        a config value is missing, unknown, of the wrong type or out of range
+    │                      (settings_loader.py reads, the sections' check() validate); also a
+    │                      ValueError, as it always was, so `except ValueError` still catches it
     ├── LinkError          a MAVLink connection failed or says too little (no heartbeat, no telemetry)
     │   ├── LinkTimeout    nothing came within the named timeout
     │   └── SigningKeyError  the signing key file is missing, unreadable or not 64 hex characters
@@ -15,13 +18,20 @@
     └── GuideRefused       the scenario's goal has no path (planner/guide.py: none within
                            planner.guide_range, start or goal enclosed, the goal inside an
                            obstacle): the run refuses to arm
-ConfigError (settings_loader.py, imported from settings.py) is a ValueError and is reported the
-same way.
+ConfigError is importable from settings.py and settings_loader.py as well (where it was defined).
 """
 
 
 class TwdroneError(Exception):
     """Base of every error the CLI reports without a traceback."""
+
+
+class ConfigError(TwdroneError, ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range.
+
+    Under TwdroneError with every other error the CLI reports; still a ValueError, which it has
+    been since the first config: callers' `except ValueError` (and `pytest.raises(ValueError)`)
+    keep catching it."""
 
 
 class LinkError(TwdroneError):

@@ -2,28 +2,72 @@
 
 Every section is a frozen dataclass; loading walks the fields (settings_loader), so an unknown
 key, a wrong type or an impossible value is a ``ConfigError`` that names the dotted key and what
-is allowed. The companion's sections are here, the SITL's ([sitl], [sitl.px4]) in
-sitl/settings.py; both are re-exported here, as is the loader's API.
+is allowed. The companion's sections are here, in settings_planner.py ([planner], [aux]) and in
+settings_scenario.py ([scenario], [expect]); all re-exported here, as is the loader's API.
+
+The SITL's sections ([sitl] and its sub-tables [sitl.px4], [sitl.battery], [[sitl.faults]]) are
+the SITL's: sitl/settings.py defines them and registers its [sitl] class here
+(`register_section`). Why a registry: the core config sits below every layer and the simulator
+beside the tools (tests/test_imports.py), so this module imports nothing from sitl/; yet a config
+file holds a [sitl] table that every `load_config` caller (the companion's run included) must
+validate, and `cfg.sitl` is part of every Config. So Config keeps a `sitl` field whose class is
+looked up in the registry, and the registry imports the module that provides it, named in
+SECTION_PROVIDERS, the first time a Config needs it (built from a file, or defaulted): no caller
+has to import the SITL first, and the dependency reads the way the layers go (sitl -> settings).
 """
 from __future__ import annotations
 
 import dataclasses
-import math
+import importlib
 import os
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .planner.temperature import TEMPERATURE_RULES
 from .settings_loader import (CONFIG_DIR, DEFAULT_CONFIG, MAX_EXTENDS_DEPTH,  # noqa: F401
                               ConfigError, Vec3, Vec4, all_nonneg, all_positive, apply_override,
-                              build, bundled_configs, in_range, nonneg, positive, read_config_data,
-                              resolve_config, to_plain)
-from .sitl.settings import PROFILES, REALISTIC, Battery, Px4Attitude, Sitl  # noqa: F401
+                              build, bundled_configs, in_range, nonneg, positive,
+                              read_config_data, resolve_config, to_plain)
+from .settings_planner import PRECISIONS, TEMPERATURE_RULES, Aux, PlannerConfig  # noqa: F401
+from .settings_scenario import (EXPECTED_BEHAVIOURS, OBSTACLE_KEYS, Expect,  # noqa: F401
+                                Obstacle, Scenario, expand_maps)
+
+# -- sections another package owns ---------------------------------------------------------------
+# [section] -> the module that defines its class and registers it (register_section) as it is
+# imported; imported by name on first need (registered_section), never when this module loads.
+SECTION_PROVIDERS = {"sitl": "twdrone_mav.sitl.settings"}
+_REGISTERED: dict[str, type] = {}
+
+
+def register_section(name: str, cls: type) -> type:
+    """Make cls the [name] section's class: a frozen dataclass with check(), and optionally
+    resolved(given) -> the section with what the file did not give filled in (config_from_dict;
+    given: the table as the file and overrides wrote it). Called by SECTION_PROVIDERS[name]."""
+    if name not in SECTION_PROVIDERS:
+        raise LookupError(f"[{name}] is not a section a Config holds for another package "
+                          f"(SECTION_PROVIDERS: {', '.join(SECTION_PROVIDERS)})")
+    _REGISTERED[name] = cls
+    return cls
+
+
+def registered_section(name: str) -> type:
+    """The [name] section's class; its provider module is imported if it has not registered yet."""
+    if name not in _REGISTERED:
+        importlib.import_module(SECTION_PROVIDERS[name])
+    if name not in _REGISTERED:
+        raise LookupError(f"{SECTION_PROVIDERS[name]} registered no [{name}] section")
+    return _REGISTERED[name]
+
+
+def _provided(name: str):
+    """A Config field holding a registered section: its class (for the loader: the "schema") and
+    its default both come from the registry."""
+    return field(default_factory=lambda: registered_section(name)(),
+                 metadata={"schema": lambda: registered_section(name)})
+
 
 ON_TAKEOVER = ("exit", "wait")       # link.on_takeover (control/loop.py: the companion yields)
 FENCE_BREACH = ("hold", "land")      # safety.fence_breach (control/fence.py)
-PRECISIONS = ("float64", "float32")   # the rollout lanes' float type (planner.kernels.score_block)
 
 
 @dataclass(frozen=True)
@@ -48,140 +92,6 @@ class VehicleConfig:
 
 
 @dataclass(frozen=True)
-class PlannerConfig:
-    K: int = 1500
-    k_aux: int = 300
-    horizon: int = 100
-    dt: float = 0.02
-    lambda_: float = 10.0
-    sigma: Vec4 = (2.25, 0.03, 0.03, 0.03)
-    sigma_flight: Vec4 = (1.0, 0.03, 0.001, 0.001)
-    w_xi: Vec3 = (9000.0, 12000.0, 3000.0)
-    w_xi_dot: Vec3 = (9000.0, 12000.0, 1500.0)
-    w_xi_term: Vec3 = (7500.0, 10000.0, 2750.0)
-    w_xi_dot_term: Vec3 = (2500.0, 2500.0, 1250.0)
-    w_u: Vec4 = (3.2, 1.6, 1.6, 1.6)
-    w_obs: float = 1.0e6
-    thrust_min: float = 0.0
-    thrust_max: float = 18.4
-    angle_max: float = 0.6
-    yaw_step_max: float = 0.6
-    seed: int = 0
-    noise_pool: int = 1 << 22
-    attitude_model: str = "second_order"
-    obstacle_margin: float = 0.02
-    threads: int = 0
-    realtime_threads: int = 1
-    precision: str = "float64"
-    temperature: str = "ess"
-    ess_target: float = 0.05
-    lambda_min: float = 1.0
-    lambda_max: float = 2.0e4
-    lambda_spread: float = 0.1
-    noise_corr: float = 0.95
-    smoothing_window: int = 15
-    smoothing_order: int = 2
-    w_du: Vec4 = (0.0, 0.0, 0.0, 0.0)
-    w_energy: float = 1000.0
-    guide: bool = True
-    guide_clearance: float = 0.1
-    guide_slope: float = 1.0
-    guide_max_height: float = 1.0
-    guide_fly_cost: float = 2.0
-    guide_range: float = 15.0
-    guide_ceiling: float = 2.0
-    anytime: bool = True
-    anytime_reserve: float = 0.002      # s, the least reserve after scoring (control/budget.py)
-    realtime_nice: int = -10            # the control thread's nice value in real time (priority.py)
-    realtime_fifo: int = 0              # the control thread's SCHED_FIFO priority while it cycles (0: none; priority.py)
-    auto_k: bool = True                 # real time: K is a ceiling; score at most what fits (budget.py)
-    max_consecutive_overruns: int = 25   # this many overruns in a row end the run (land, disarm)
-    resume_on_grid: bool = True         # real time: after a late cycle wait for the next deadline ahead (loop.py)
-
-    def check(self):
-        positive(self, "planner", "K", "horizon", "dt", "lambda_", "angle_max", "yaw_step_max",
-                  "thrust_max", "max_consecutive_overruns")
-        if not 0 <= self.k_aux <= self.K:
-            raise ConfigError(f"planner.k_aux must be in [0, planner.K = {self.K}] (got {self.k_aux})")
-        all_positive("planner.sigma", self.sigma)
-        all_positive("planner.sigma_flight", self.sigma_flight)
-        for name in ("w_xi", "w_xi_dot", "w_xi_term", "w_xi_dot_term", "w_u"):
-            all_nonneg(f"planner.{name}", getattr(self, name))
-        if self.w_obs < 0:
-            raise ConfigError(f"planner.w_obs must be >= 0 (got {self.w_obs})")
-        if not 0 <= self.thrust_min < self.thrust_max:
-            raise ConfigError("planner.thrust_min must be in [0, planner.thrust_max)")
-        for name in ("angle_max", "yaw_step_max"):
-            if getattr(self, name) >= math.pi / 2:
-                raise ConfigError(f"planner.{name} must be < pi/2 (got {getattr(self, name)})")
-        if self.seed < 0:
-            raise ConfigError(f"planner.seed must be >= 0 (got {self.seed})")
-        if self.threads < 0:
-            raise ConfigError(f"planner.threads must be >= 0, 0 meaning every core (got {self.threads})")
-        if self.realtime_threads < 0:
-            raise ConfigError("planner.realtime_threads must be >= 0, 0 meaning planner.threads "
-                              f"(got {self.realtime_threads})")
-        if not 0.0 <= self.obstacle_margin < 1.0:
-            raise ConfigError(f"planner.obstacle_margin must be in [0, 1) m (got {self.obstacle_margin})")
-        if self.precision not in PRECISIONS:
-            raise ConfigError(f"planner.precision must be one of {', '.join(PRECISIONS)} "
-                              f"(got {self.precision!r})")
-        if self.attitude_model not in ("second_order", "instant"):
-            raise ConfigError("planner.attitude_model must be \"second_order\" or \"instant\" "
-                              f"(got {self.attitude_model!r})")
-        if self.noise_pool < 4 * self.horizon * 16 + 16:  # a block of 16 lanes' window (planner.kernels)
-            raise ConfigError("planner.noise_pool must hold at least 64 * planner.horizon + 16 "
-                              "numbers")
-        if self.temperature not in TEMPERATURE_RULES:
-            raise ConfigError(f"planner.temperature must be one of {', '.join(TEMPERATURE_RULES)} "
-                              f"(got {self.temperature!r})")
-        if not 0.0 < self.ess_target <= 1.0:
-            raise ConfigError(f"planner.ess_target must be in (0, 1], a fraction of planner.K "
-                              f"(got {self.ess_target})")
-        if not 0.0 < self.lambda_min < self.lambda_max:
-            raise ConfigError("planner.lambda_min and lambda_max must satisfy 0 < lambda_min < "
-                              f"lambda_max (got {self.lambda_min}, {self.lambda_max})")
-        positive(self, "planner", "lambda_spread", "guide_slope", "guide_max_height")
-        if not 0.0 <= self.noise_corr < 1.0:
-            raise ConfigError(f"planner.noise_corr must be in [0, 1) (got {self.noise_corr})")
-        if self.smoothing_window != 0:
-            if self.smoothing_window < 3 or self.smoothing_window % 2 == 0 \
-                    or self.smoothing_window > self.horizon:
-                raise ConfigError("planner.smoothing_window must be 0 (off) or an odd number in "
-                                  f"[3, planner.horizon] (got {self.smoothing_window})")
-            if not 0 <= self.smoothing_order < self.smoothing_window:
-                raise ConfigError("planner.smoothing_order must be in [0, smoothing_window) "
-                                  f"(got {self.smoothing_order})")
-        all_nonneg("planner.w_du", self.w_du)
-        if self.w_energy < 0:
-            raise ConfigError(f"planner.w_energy must be >= 0 (got {self.w_energy})")
-        in_range("planner.realtime_nice", self.realtime_nice, -20, 19)
-        in_range("planner.realtime_fifo", self.realtime_fifo, 0, 99)
-        if not 0.0 <= self.anytime_reserve < self.dt:
-            raise ConfigError(f"planner.anytime_reserve must be in [0, planner.dt) s "
-                              f"(got {self.anytime_reserve})")
-        if self.guide_fly_cost < 0:
-            raise ConfigError(f"planner.guide_fly_cost must be >= 0 (got {self.guide_fly_cost})")
-        if self.guide_clearance < 0:
-            raise ConfigError(f"planner.guide_clearance must be >= 0 (got {self.guide_clearance})")
-        if not self.guide_ceiling >= self.guide_max_height:
-            raise ConfigError(f"planner.guide_ceiling must be >= planner.guide_max_height "
-                              f"({self.guide_max_height:g}; got {self.guide_ceiling})")
-        if not 1.5 <= self.guide_range <= 100.0:  # 1.5: the guide's first grid (guide.GRID_MARGIN_M)
-            raise ConfigError(f"planner.guide_range must be in [1.5, 100] m (got {self.guide_range})")
-
-
-@dataclass(frozen=True)
-class Aux:
-    k_xi: Vec3 = (1.0, 1.0, 1.0)
-    k_xi_dot: Vec3 = (1.0, 1.0, 1.0)
-
-    def check(self):
-        all_nonneg("aux.k_xi", self.k_xi)
-        all_nonneg("aux.k_xi_dot", self.k_xi_dot)
-
-
-@dataclass(frozen=True)
 class Attitude:
     k_eta: Vec3 = (400.0, 400.0, 400.0)
     k_eta_dot: Vec3 = (40.0, 40.0, 40.0)
@@ -193,83 +103,9 @@ class Attitude:
         positive(self, "attitude", "rate_hz")
 
 
-# the keys of each obstacle type: (required, optional), besides type
-OBSTACLE_KEYS = {
-    "cylinder": (("center", "axis", "radius"), ("length", "name")),
-    "sphere": (("center", "radius"), ("name",)),
-    "box": (("center", "size"), ("yaw", "pitch", "roll", "name")),
-    "map": (("file",), ("voxel", "origin", "name")),
-}
-
-
 @dataclass(frozen=True)
-class Obstacle:
-    """One [[scenario.obstacles]] entry; which keys it takes depends on its type (OBSTACLE_KEYS).
-    A map is turned into boxes when the config loads (model.maps), so a loaded config's
-    obstacles are cylinders, spheres and boxes only."""
-    center: Vec3 = None          # cylinder, sphere, box (required)
-    axis: Vec3 = None            # cylinder (required)
-    radius: float = None         # cylinder, sphere (required)
-    type: str = "cylinder"
-    length: float = 0.0          # cylinder: 0 = infinite
-    size: Vec3 = None            # box: the full sizes along its local x, y, z (required)
-    yaw: float = 0.0             # box: rad about z, after pitch about y, after roll about x
-    pitch: float = 0.0
-    roll: float = 0.0
-    file: str = ""               # map: a mesh (.stl .obj .ply) or an occupancy/height grid (.npy)
-    voxel: float = 0.05          # map: m, the voxel size it is turned into boxes at
-    origin: Vec3 = (0.0, 0.0, 0.0)   # map: where its (0, 0, 0) (a grid's corner) lies
-    name: str = ""               # shown in messages and views (a map's boxes: "room.stl box 3")
-
-    def plain_keys(self) -> tuple[str, ...]:
-        """The keys written out for this type (to_plain): its own, the unset ones left out."""
-        required, optional = OBSTACLE_KEYS.get(self.type, ((), ()))
-        return ("type",) + tuple(k for k in required + optional
-                                 if getattr(self, k) is not None and (k != "name" or self.name))
-
-    def check(self, key="scenario.obstacles[]"):
-        if self.type not in OBSTACLE_KEYS:
-            raise ConfigError(f"{key}.type must be one of {', '.join(map(repr, OBSTACLE_KEYS))} "
-                              f"(got {self.type!r})")
-        required, optional = OBSTACLE_KEYS[self.type]
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if f.name in required and value in (None, ""):
-                raise ConfigError(f"missing key '{key}.{f.name}' (a {self.type} needs "
-                                  f"{', '.join(required)})")
-            if f.name != "type" and f.name not in required + optional and value != f.default:
-                raise ConfigError(f"{key}.{f.name} is not a key of a {self.type} (its keys: "
-                                  f"{', '.join(required + optional)})")
-        if self.radius is not None and not self.radius > 0:
-            raise ConfigError(f"{key}.radius must be > 0 (got {self.radius})")
-        if self.length < 0:
-            raise ConfigError(f"{key}.length must be >= 0, 0 meaning infinite (got {self.length})")
-        if self.axis is not None and math.hypot(*self.axis) < 1e-9:
-            raise ConfigError(f"{key}.axis must be a non-zero vector")
-        if self.size is not None:
-            all_positive(f"{key}.size", self.size)
-        if not self.voxel > 0:
-            raise ConfigError(f"{key}.voxel must be > 0 (got {self.voxel})")
-
-
-@dataclass(frozen=True)
-class Scenario:
-    start: Vec3 = (0.0, 0.0, 0.0)
-    goal: Vec3 = (3.0, 0.5, 0.0)
-    accel: float = 0.5
-    vmax: float = 0.5
-    duration: float = 10.0
-    obstacles: tuple[Obstacle, ...] = ()
-
-    def check(self):
-        positive(self, "scenario", "accel", "vmax", "duration")
-        for i, ob in enumerate(self.obstacles):
-            ob.check(f"scenario.obstacles[{i}]")
-
-
-@dataclass(frozen=True)
-class Model:
-    """What the companion assumes about the vehicle beyond [vehicle] and [attitude], as
+class IdentifiedModel:
+    """The [model] section: what the companion assumes about the vehicle beyond [vehicle] and [attitude], as
     `twdrone identify` reports it."""
     thrust_scale: float = 1.0   # thrust the vehicle makes per unit commanded: it is sent f / thrust_scale
     delay_s: float = 0.0        # s from command to response beyond the measured telemetry age
@@ -332,26 +168,6 @@ class Log:
                               f"part (one folder per run, e.g. \"/var/lib/twdrone/runs/{{time}}\"); got {self.dir!r}")
         if "{time}" in self.dir and "{time}" in os.path.dirname(self.dir):
             raise ConfigError(f"log.dir: {{time}} may only be in the last part of the path (got {self.dir!r})")
-
-
-EXPECTED_BEHAVIOURS = ("", "drive", "fly")
-
-
-@dataclass(frozen=True)
-class Expect:
-    """What a scenario is for (config/scenarios/*.toml, `twdrone courses`): the run ignores it;
-    every sweep row is judged against it (evidence/expectations.py: expect_met, expect_why).
-
-    behaviour: "drive" (the ground path is open), "fly" (something must be flown over), or ""
-    (no expectation).
-    """
-    behaviour: str = ""
-    description: str = ""
-
-    def check(self):
-        if self.behaviour not in EXPECTED_BEHAVIOURS:
-            raise ConfigError(f"expect.behaviour must be \"drive\", \"fly\" or \"\" "
-                              f"(got {self.behaviour!r})")
 
 
 @dataclass(frozen=True)
@@ -436,9 +252,9 @@ class Config:
     aux: Aux = field(default_factory=Aux)
     attitude: Attitude = field(default_factory=Attitude)
     scenario: Scenario = field(default_factory=Scenario)
-    sitl: Sitl = field(default_factory=Sitl)
+    sitl: typing.Any = _provided("sitl")   # sitl/settings.py's SitlConfig
     link: LinkConfig = field(default_factory=LinkConfig)
-    model: Model = field(default_factory=Model)
+    model: IdentifiedModel = field(default_factory=IdentifiedModel)
     log: Log = field(default_factory=Log)
     expect: Expect = field(default_factory=Expect)
     goals: Goals = field(default_factory=Goals)
@@ -505,29 +321,13 @@ def load_config(path: str | Path | None = None, overrides: typing.Iterable[str] 
 def config_from_dict(data: dict) -> Config:
     cfg = build(Config, data, "")
     cfg = cfg.replace(scenario=expand_maps(cfg.scenario))
-    sitl_given = data.get("sitl", {})
-    cfg = cfg.replace(sitl=cfg.sitl.resolved(sitl_given if isinstance(sitl_given, dict) else {}))
+    for f in dataclasses.fields(Config):   # a registered section fills in what was not given
+        section = getattr(cfg, f.name)
+        if "schema" in f.metadata and hasattr(section, "resolved"):   # (sitl.profile's values)
+            given = data.get(f.name, {})
+            cfg = cfg.replace(**{f.name: section.resolved(given if isinstance(given, dict) else {})})
     cfg.check()
     return cfg
-
-
-def expand_maps(scenario: Scenario) -> Scenario:
-    """The scenario with each type = "map" obstacle replaced by the boxes its voxels merge into
-    (model.maps), named after the map; the other obstacles as they are."""
-    if not any(ob.type == "map" for ob in scenario.obstacles):
-        return scenario
-    from .model.maps import map_boxes   # numpy (and trimesh for a mesh): only for a map
-    out = []
-    for i, ob in enumerate(scenario.obstacles):
-        if ob.type != "map":
-            out.append(ob)
-            continue
-        key = f"scenario.obstacles[{i}]"
-        ob.check(key)
-        label = ob.name or Path(ob.file).name
-        for n, (center, size) in enumerate(map_boxes(ob.file, ob.voxel, ob.origin, key)):
-            out.append(Obstacle(type="box", center=center, size=size, name=f"{label} box {n}"))
-    return dataclasses.replace(scenario, obstacles=tuple(out))
 
 
 def add_config_arguments(parser) -> None:

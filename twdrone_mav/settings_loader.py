@@ -2,8 +2,10 @@
 walk that builds the dataclasses with their types checked, and the range checks the sections'
 ``check()`` methods share.
 
-Generic over the sections: the dataclasses themselves are in settings.py (the companion's) and
-sitl/settings.py (the SITL's).
+Generic over the sections: the dataclasses themselves are in settings.py, settings_planner.py
+and settings_scenario.py (the companion's) and sitl/settings.py (the SITL's, registered into
+settings.py). A field whose section class is only known at load time (a registered section)
+names it in its metadata: ``field(metadata={"schema": callable returning the dataclass})``.
 """
 from __future__ import annotations
 
@@ -13,9 +15,7 @@ import tomllib
 import typing
 from pathlib import Path
 
-
-class ConfigError(ValueError):
-    """A configuration value is missing, unknown, of the wrong type or out of range."""
+from .errors import ConfigError   # in the error tree; importable from here as before
 
 
 Vec3 = tuple[float, float, float]
@@ -146,6 +146,8 @@ def build(cls, data, prefix):
     if not isinstance(data, dict):
         raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a table (got {data!r})")
     hints = typing.get_type_hints(cls)
+    hints.update({f.name: f.metadata["schema"]() for f in dataclasses.fields(cls)
+                  if "schema" in f.metadata})   # a registered section's class (settings.py)
     names = {f.name for f in dataclasses.fields(cls)}
     kwargs = {}
     for key, value in data.items():

@@ -68,10 +68,13 @@ class ControlCycle:
         return predict_through(x, self.history, delay, self.cfg, dist)
 
     def plan(self, x, t_plan, step, *, dist=None, deadline=None, blocks=None,
-             late_of: Callable = no_overrun, send: Callable | None = None) -> Planned:
+             late_of: Callable = no_overrun, send: Callable | None = None,
+             flown=None) -> Planned:
         """Plan from x at t_plan, choose the command sent, send it, remember it.
         late_of(prev_seq) -> (overrun, late), called right after the step (real time: the clock
-        says whether it ended after the next deadline; replay: the log says). send(u) flies it."""
+        says whether it ended after the next deadline; replay: the log says). send(u) flies it.
+        flown: what the vehicle was sent when something else knows it better than this rule
+        (replay: the logged command), remembered instead of u."""
         plan = self.planner.plan(x, t_plan, step, deadline=deadline, blocks=blocks,
                                  disturbance=dist)
         overrun, late = late_of(self.prev_seq)
@@ -80,14 +83,16 @@ class ControlCycle:
         u = np.array(u, dtype=float)   # a copy: the planner's arrays are its own
         if send is not None:
             send(u)
-        self._sent(u)
+        self._sent(u if flown is None else np.array(flown, dtype=float))
         return Planned(plan, u, bool(overrun), late)
 
     def held(self, u):
-        """A cycle that sent u without planning (the safe action, a standby)."""
+        """A cycle that sent u without planning (the safe action, a standby; None: nothing, or
+        nothing known, was sent)."""
         if self.disturbance is not None:   # kept, not updated: no interval to judge
             self.disturbance.invalidate()
-        self._sent(np.array(u, dtype=float))
+        if u is not None:
+            self._sent(np.array(u, dtype=float))
 
     def flown(self, u):
         """A command flown before the cycles begin (the idle setpoint of the mode switch): the
@@ -100,6 +105,8 @@ class ControlCycle:
         self.prev_seq = None
 
     def _sent(self, u):
+        if not np.all(np.isfinite(u)):   # a log's null command: not flown, as far as it shows
+            return
         self.history.append(u)
         if self.disturbance is not None:
             self.disturbance.sent(u)

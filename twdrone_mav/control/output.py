@@ -19,6 +19,7 @@ import numpy as np
 
 from ..errors import LinkError
 from ..evidence.record import CommandRecord, vec
+from ..evidence.stats import p50_p99_max, rounded
 from ..model.attitude import attitude_torque, closed_loop_accel, predict_attitude, torque_for_accel
 from . import decisions
 
@@ -117,9 +118,7 @@ class Output:
         if not self.state_age_ms:
             return None
         ages = np.asarray(self.state_age_ms)
-        return {"p50": round(float(np.percentile(ages, 50)), 3),
-                "p99": round(float(np.percentile(ages, 99)), 3), "max": round(float(ages.max()), 3),
-                "predicted": self.predict}
+        return {**rounded(p50_p99_max(ages)), "predicted": self.predict}
 
     def torque_loop(self):
         """Real time, output = torque: the attitude law at link.torque_rate_hz on the latest state."""

@@ -15,6 +15,7 @@ import numpy as np
 
 from .. import __version__
 from ..evidence.quality import control_quality
+from ..evidence.stats import p50_p99_max, percentiles, rounded
 from ..evidence.record import CycleRecord
 from ..evidence.telemetry_figures import ESTIMATED_KEYS, TelemetryFigures
 from ..planner.reference import goal_reached
@@ -112,7 +113,7 @@ def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
         "cycles": tally.cycles,
         "planned_cycles": tally.planned,
         "safe_action_cycles": tally.safe_cycles,
-        "plan_ms": _p50_p99_max(plan),
+        "plan_ms": p50_p99_max(plan),
         "overruns": tally.overruns,
         "overruns_in_a_row_max": result.overruns_in_a_row_max,
         "bad_telemetry_fraction_max": result.bad_fraction_max,
@@ -133,16 +134,15 @@ def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
     }
     if tally.samples_used:
         used = np.asarray(tally.samples_used)
-        summary["samples_used"] = {"p50": float(np.percentile(used, 50)), "min": int(used.min()),
+        summary["samples_used"] = {"p50": percentiles(used, (50,))["p50"], "min": int(used.min()),
                                    "K": cfg.planner.K}
         # the contact guard (planner.py _keep_contact) changed the weights in these cycles
         summary["contact_cooled_cycles"] = tally.contact_cooled
     if tally.latency_ms:
         lat = np.asarray(tally.latency_ms)
-        summary["latency_compensated_ms"] = {"p50": float(np.percentile(lat, 50)),
-                                             "p99": float(np.percentile(lat, 99))}
+        summary["latency_compensated_ms"] = percentiles(lat)
     if result.jitter_ms:
-        summary["loop_jitter_ms"] = _p50_p99_max(np.asarray(result.jitter_ms))
+        summary["loop_jitter_ms"] = p50_p99_max(np.asarray(result.jitter_ms))
     if result.realtime is not None:   # real time: calibration, priority, reserve, where time went
         summary["realtime"] = {**result.realtime, **_timing_summary(tally.timing, tally.planned,
                                                                    tally.overruns)}
@@ -160,15 +160,8 @@ def _timing_summary(timing: list[dict], planned: int, overruns: int) -> dict:
     """p50 / p99 of each part of a planned cycle's time (TimingRecord), ms."""
     out = {"overrun_fraction": round(overruns / planned, 5) if planned else None}
     if timing:
-        out["timing_ms"] = {k: {"p50": round(float(np.percentile(v, 50)), 3),
-                                "p99": round(float(np.percentile(v, 99)), 3)}
-                            for k in timing[0] for v in [[t[k] for t in timing]]}
+        out["timing_ms"] = {k: rounded(percentiles([t[k] for t in timing])) for k in timing[0]}
     return out
-
-
-def _p50_p99_max(a) -> dict:
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-            "max": float(a.max())}
 
 
 def _stop_report(report):

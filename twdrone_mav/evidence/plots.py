@@ -22,6 +22,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
 from ..model.obstacles import box_axes, inflation as obstacle_inflation
+from .record import CycleRecord
 
 MODES = ("O-Ground", "N-Ground", "Flight")
 MODE_COLORS = {"O-Ground": "tab:blue", "N-Ground": "tab:orange", "Flight": "tab:red"}
@@ -32,10 +33,10 @@ def main_plot(args) -> int:
     """``twdrone plot LOG [--out DIR]``: writes the figures beside the log (or in DIR). LOG: a
     twdrone MCAP log, or an autopilot's (ULog, DataFlash, tlog), read against --config."""
     from .autopilot_logs import read_autopilot_log, records as autopilot_records, sniff
-    from .reader import read_config, read_cycles
+    from .reader import read_config, read_cycle_records
 
     if sniff(args.log) == "mcap":
-        records = read_cycles(args.log)
+        records = read_cycle_records(args.log)
         config = read_config(args.log)
     else:
         from ..settings import load_config, to_plain
@@ -49,7 +50,8 @@ def main_plot(args) -> int:
 
 
 def write_plots(records, obstacles_or_config, out_dir) -> list[str]:
-    """Write the figures of ``records`` (cycle record dicts) to ``out_dir``; returns the paths.
+    """Write the figures of ``records`` (CycleRecords, or their logged dicts) to ``out_dir``;
+    returns the paths.
 
     ``obstacles_or_config``: a config dict (as in the log's metadata), a params.Config, or a list
     of obstacles (config Obstacle dataclasses or dicts with center, axis, radius, length).
@@ -57,6 +59,7 @@ def write_plots(records, obstacles_or_config, out_dir) -> list[str]:
     if not records:
         raise ValueError("no cycle records to plot")
     obstacles, scenario, inflation = _scene(obstacles_or_config)
+    records = [CycleRecord.coerce(r) for r in records]
     d = _arrays(records)
     os.makedirs(out_dir, exist_ok=True)
     figures = {
@@ -69,7 +72,7 @@ def write_plots(records, obstacles_or_config, out_dir) -> list[str]:
     }
     if np.any(np.isfinite(d["battery"])):
         figures["battery.png"] = _battery(d, _levels(obstacles_or_config))
-    if any(r.get("disturbance") for r in records):
+    if any(r.disturbance is not None for r in records):
         figures["disturbance.png"] = _disturbance(d, records)
     paths = []
     for name, fig in figures.items():
@@ -103,35 +106,34 @@ def _levels(src) -> dict:
             (("battery_return", "return"), ("battery_land", "land")) if _get(safety, key)}
 
 
-def _vec(rec, *keys, n=3):
-    node = rec
-    for k in keys:
-        node = node.get(k) if isinstance(node, dict) else None
-        if node is None:
-            return [math.nan] * n
-    return [math.nan if v is None else float(v) for v in node]
+def _num(v) -> float:
+    """A logged number; None (null, or not in the log) reads as NaN."""
+    return math.nan if v is None else float(v)
 
 
-def _scalar(rec, *keys):
-    node = rec
-    for k in keys:
-        node = node.get(k) if isinstance(node, dict) else None
-    return math.nan if node is None else float(node)
+def _vec(v, n=3) -> list[float]:
+    """A logged vector; None (not in the log) reads as n NaNs, a null entry as NaN."""
+    return [math.nan] * n if v is None else [_num(e) for e in v]
 
 
 def _arrays(records) -> dict:
-    t_sim = np.array([_scalar(r, "t_sim") for r in records])
+    """The records' figures as arrays (records: CycleRecords, or their logged dicts)."""
+    records = [CycleRecord.coerce(r) for r in records]
+    state = [r.state for r in records]
+    command = [r.command for r in records]
+    battery = [r.battery for r in records]
+    t_sim = np.array([_num(r.t_sim) for r in records])
     return {
         "t": t_sim - t_sim[0],
-        "xi": np.array([_vec(r, "state", "xi") for r in records]),
-        "eta": np.array([_vec(r, "state", "eta") for r in records]),
-        "xi_d": np.array([_vec(r, "reference", "xi_d") for r in records]),
-        "eta_d": np.array([_vec(r, "command", "eta_d") for r in records]),
-        "f": np.array([_scalar(r, "command", "f") for r in records]),
-        "mode": [r.get("mode", "O-Ground") for r in records],
+        "xi": np.array([_vec(None if s is None else s.xi) for s in state]),
+        "eta": np.array([_vec(None if s is None else s.eta) for s in state]),
+        "xi_d": np.array([_vec(None if r.reference is None else r.reference.xi_d) for r in records]),
+        "eta_d": np.array([_vec(None if c is None else c.eta_d) for c in command]),
+        "f": np.array([math.nan if c is None else _num(c.f) for c in command]),
+        "mode": [r.mode for r in records],   # None: a safe-action cycle (no mode)
         # [V, remaining fraction] (NaN: not reported, or a log from before the field)
-        "battery": np.array([[_scalar(r, "battery", "voltage"), _scalar(r, "battery", "remaining")]
-                             for r in records]),
+        "battery": np.array([[math.nan, math.nan] if b is None else [_num(b.voltage), _num(b.remaining)]
+                             for b in battery]),
     }
 
 
@@ -202,9 +204,10 @@ def _thrust(d):
 def _disturbance(d, records):
     """The estimate the planner used (control/disturbance.py): ground (x, y), air (x, y, z);
     frozen cycles marked."""
-    ground = np.array([_vec(r, "disturbance", "ground", n=2) for r in records])
-    air = np.array([_vec(r, "disturbance", "air") for r in records])
-    frozen = np.array([bool((r.get("disturbance") or {}).get("frozen")) for r in records])
+    est = [r.disturbance for r in records]
+    ground = np.array([_vec(None if e is None else e.ground, n=2) for e in est])
+    air = np.array([_vec(None if e is None else e.air) for e in est])
+    frozen = np.array([e is not None and bool(e.frozen) for e in est])
     fig = Figure(figsize=(8, 5))
     axes = fig.subplots(2, 1, sharex=True)
     for ax, values, name in ((axes[0], ground, "ground"), (axes[1], air, "air")):

@@ -2,6 +2,12 @@
 
 A log whose writer was killed has no footer and may end inside a record; everything up to the
 last complete record is read, and ``log_is_complete`` tells the two apart.
+
+The cycle records come typed (record.py `CycleRecord`: ``rec.state.vector()``, ``rec.command.f``)
+from ``iter_cycle_records`` / ``read_cycle_records``, or with the log's metadata, config and
+completeness from ``read_run``; an older log's missing keys read as None, and
+``LoggedRun.logged_fields`` tells such a key from a logged null. ``read_cycles`` gives the
+records as the logged dicts.
 """
 from __future__ import annotations
 
@@ -9,13 +15,15 @@ import base64
 import json
 import os
 import struct
+from dataclasses import dataclass
+from typing import Iterator
 
 from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 
 from ..errors import LogError
-from .record import CYCLE_TOPIC
+from .record import CYCLE_TOPIC, CycleRecord
 from .schema import MAVLINK_TOPICS
 
 _TRUNCATION_ERRORS = (EndOfFile, McapError, struct.error, ValueError, EOFError)
@@ -128,3 +136,82 @@ def read_cycles(path) -> list[dict]:
     if not cycles:
         raise LogError(f"{os.fspath(path)}: no {CYCLE_TOPIC} records in the log")
     return cycles
+
+
+# ---------------------------------------------------------------------------------- typed
+def iter_cycle_records(path) -> Iterator[CycleRecord]:
+    """The cycle records of a log as CycleRecords, lazily, in file order (= cycle order), up to
+    the last complete chunk of a log cut short. LogError (at once) if it is not a twdrone log."""
+    _, messages = read_log(path)
+    return (CycleRecord.from_dict(m) for topic, _, m in messages
+            if topic == CYCLE_TOPIC and isinstance(m, dict))
+
+
+def read_cycle_records(path) -> list[CycleRecord]:
+    """The cycle records of a log as CycleRecords, in order; LogError if there are none."""
+    records = list(iter_cycle_records(path))
+    if not records:
+        raise LogError(f"{os.fspath(path)}: no {CYCLE_TOPIC} records in the log")
+    return records
+
+
+@dataclass
+class LoggedRun:
+    """A twdrone log read whole (read_run): what a replay, identify or the plots need of it."""
+    path: str
+    metadata: dict               # {name: {key: value}}, as read_metadata gives it
+    config: dict                 # the resolved config the run used (twdrone.config), as logged
+    records: list[CycleRecord]   # the cycle records, in order
+    complete: bool               # the file has its footer (closed cleanly)
+    stats: dict | None           # the logger's twdrone.stats metadata (written at close), if any
+    # the keys the cycle records hold, top level and one below ("planner.late"), in any record:
+    # an older log's missing key reads as None in `records`; this tells it from a logged null
+    logged_fields: frozenset[str] = frozenset()
+
+    def build_config(self):
+        """The run's config as a settings.Config; LogError if the logged one does not rebuild."""
+        from ..settings import ConfigError, config_from_dict
+        try:
+            return config_from_dict(self.config)
+        except ConfigError as exc:
+            raise LogError(f"{self.path}: the logged config does not rebuild: {exc}") from None
+
+    def seed(self, default: int) -> int:
+        """The planner seed of the run: the first record's replay key that says one, else the run
+        metadata's (twdrone.run seed), else ``default`` (the config's planner.seed)."""
+        for rec in self.records:
+            if rec.replay is not None and isinstance(rec.replay.seed, int):
+                return rec.replay.seed
+        try:
+            return int((self.metadata.get("twdrone.run") or {}).get("seed"))
+        except (TypeError, ValueError):
+            return default
+
+
+def read_run(path) -> LoggedRun:
+    """Read a complete or truncated twdrone log; LogError if it is missing, not a twdrone log, has
+    no cycle records or no readable config."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise LogError(f"{path}: no such log")
+    meta, messages = read_log(path)
+    records, fields = [], set()
+    for topic, _, m in messages:
+        if topic == CYCLE_TOPIC and isinstance(m, dict):
+            records.append(CycleRecord.from_dict(m))
+            fields.update(_keys(m))
+    if not records:
+        raise LogError(f"{path}: no {CYCLE_TOPIC} records in the log")
+    try:
+        config = json.loads(meta["twdrone.config"]["json"])
+    except (KeyError, ValueError):
+        raise LogError(f"{path}: the twdrone.config metadata is missing or not JSON") from None
+    return LoggedRun(path, meta, config, records, log_is_complete(path), meta.get("twdrone.stats"),
+                     frozenset(fields))
+
+
+def _keys(d: dict):
+    for k, v in d.items():
+        yield k
+        if isinstance(v, dict):
+            yield from (f"{k}.{kk}" for kk in v)

@@ -264,6 +264,12 @@ class CycleRecord(Record):
         omit = omit if self.event is not None else (*omit, "event")
         return omit if self.battery is not None else (*omit, "battery")
 
+    @classmethod
+    def coerce(cls, rec) -> "CycleRecord":
+        """`rec` itself when it is a CycleRecord, else the record of its logged dict (from_dict:
+        an older log's missing keys read as None; keys the record has no field for are ignored)."""
+        return rec if isinstance(rec, cls) else cls.from_dict(rec)
+
     @property
     def measured_state(self) -> StateRecord:
         """The telemetry's state: `measured` where the planner's state was predicted from it."""
