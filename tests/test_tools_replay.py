@@ -23,7 +23,7 @@ from twdrone_mav.errors import LogError
 from twdrone_mav.evidence.reader import read_cycles
 from twdrone_mav.evidence.repair import repair_log
 from twdrone_mav.evidence.writer import McapLogger
-from twdrone_mav.evidence.record import CYCLE_TOPIC
+from twdrone_mav.evidence.record import CYCLE_TOPIC, CycleRecord
 from twdrone_mav.tools.replay import (load_log, log_summary, logged_seed, missing_cycles,
                                          print_log_summary, print_report, rebuild_config,
                                          replay_cycles, replay_log)
@@ -113,7 +113,7 @@ def test_lockstep_run_replays_bit_for_bit(lockstep_run, capsys):
     run, summary, report = replay_log(log)
     _check_against_summary(summary, run_summary, report)
     assert summary["overruns"] == report.overruns == 0
-    assert summary["max_altitude_m"] == max(c["state"]["xi"][2] for c in run.cycles)
+    assert summary["max_altitude_m"] == max(c.state.xi[2] for c in run.records)
 
 
 def test_realtime_run_replays_bit_for_bit_with_overruns(realtime_run, capsys):
@@ -130,7 +130,7 @@ def test_realtime_run_replays_bit_for_bit_with_overruns(realtime_run, capsys):
     assert report.replayed == report.planned == result.planned == report.matched
     assert report.crc_mismatches == 0 and report.differing == 0 and report.ok
     # the overrun cycles sent the previous plan shifted by the deadlines the step overran
-    lates = [c["planner"]["late"] for c in run.cycles if c["planner"] and c["planner"]["overrun"]]
+    lates = [c.planner.late for c in run.records if c.planner and c.planner.overrun]
     assert len(set(lates)) >= 2 and min(lates) >= 1 and len(lates) == result.overruns
     with capsys.disabled():
         print(f"\nreal-time run: {summary['cycles']} cycles, {summary['overruns']} overruns "
@@ -166,7 +166,7 @@ def test_a_command_one_ulp_off_fails_the_check(lockstep_run, tmp_path, capsys):
     assert "check: FAILED" in out and f"cycle {target}" in out
     run = load_log(tampered)
     cfg = rebuild_config(run)
-    report = replay_cycles(run.cycles[:target + 10], cfg, logged_seed(run, cfg))
+    report = replay_cycles(run.records[:target + 10], cfg, logged_seed(run, cfg))
     assert not report.ok
     assert report.first_diff == target and report.differing == 1 and report.replayed == target + 10
     assert report.max_df == float(np.spacing(logged["f"])) and report.max_deta == 0.0
@@ -182,9 +182,9 @@ def test_a_truncated_log_replays_its_cycles_and_repairs(lockstep_run, tmp_path, 
     cut.write_bytes(data[:int(0.6 * len(data))])
     run = load_log(cut)
     assert not run.complete
-    n = len(run.cycles)
+    n = len(run.records)
     assert 0 < n < len(full)
-    assert run.cycles == full[:n]
+    assert [r.to_dict() for r in run.records] == full[:n]
     rc, out, _ = _replay(capsys, cut, "--check", "--repair", tmp_path / "fixed.mcap")
     assert rc == 0, out
     assert "no footer" in out and f"{n} of {n} planned" in out
@@ -195,7 +195,7 @@ def test_a_truncated_log_replays_its_cycles_and_repairs(lockstep_run, tmp_path, 
               for cid, ch in summ.channels.items()}
     assert counts[CYCLE_TOPIC] == n
     fixed = load_log(tmp_path / "fixed.mcap")
-    assert fixed.complete and fixed.cycles == run.cycles
+    assert fixed.complete and fixed.records == run.records
     rc, out, _ = _replay(capsys, tmp_path / "fixed.mcap", "--check")
     assert rc == 0 and "no footer" not in out
 
@@ -283,8 +283,8 @@ def test_kill_9_of_a_realtime_run_is_recovered_and_replays(tmp_path, capsys):
             os.kill(pid, signal.SIGKILL)
     run = load_log(log)
     assert not run.complete
-    cycles = run.cycles
-    assert [c["cycle"] for c in cycles] == list(range(len(cycles)))
+    cycles = run.records
+    assert [c.cycle for c in cycles] == list(range(len(cycles)))
     with capsys.disabled():
         print(f"\nkill -9: {len(cycles)} cycles recovered ({seen_before_kill} on disk before the kill)")
     rc, text, _ = _replay(capsys, log, "--check")
@@ -328,7 +328,7 @@ def test_errors_and_logs_without_planned_cycles(tmp_path, cfg, capsys):
 def _first_cycles(log, n=40):
     run = load_log(log)
     cfg = rebuild_config(run)
-    return run, cfg, run.cycles[:n]
+    return run, cfg, [r.to_dict() for r in run.records[:n]]
 
 
 def test_a_changed_config_or_seed_is_diagnosed_at_the_first_cycle(lockstep_run):
@@ -372,7 +372,7 @@ def test_missing_cycles_are_reported_and_diagnosed(lockstep_run, capsys):
     assert not rep.ok and rep.first_crc_mismatch == 23 and rep.first_diff == 23
     assert "the warm start already differs at cycle 23 (a missing record" in rep.diagnosis()
     assert missing_cycles(gap) == [20, 21, 22] and missing_cycles([]) == []
-    summary = log_summary(dataclasses_replace(run, cycles=gap), cfg)
+    summary = log_summary(dataclasses_replace(run, records=[CycleRecord.from_dict(c) for c in gap]), cfg)
     assert summary["missing_cycles"] == [20, 21, 22] and summary["cycles"] == len(gap)
     capsys.readouterr()
     print_log_summary(summary)
@@ -396,7 +396,7 @@ def test_null_states_are_not_replayed_and_fail_the_check(lockstep_run, capsys):
 def test_the_seed_comes_from_the_records_then_the_metadata_then_the_config(lockstep_run):
     run, cfg, cycles = _first_cycles(lockstep_run[0], 3)
     assert logged_seed(run, cfg) == cycles[0]["replay"]["seed"]
-    no_replay = dataclasses_replace(run, cycles=[{**c, "replay": None} for c in cycles])
+    no_replay = dataclasses_replace(run, records=[CycleRecord.from_dict({**c, "replay": None}) for c in cycles])
     assert logged_seed(dataclasses_replace(no_replay, metadata={"twdrone.run": {"seed": "17"}}), cfg) == 17
     assert logged_seed(dataclasses_replace(no_replay, metadata={}), cfg) == cfg.planner.seed
 
@@ -418,9 +418,9 @@ def test_a_run_with_the_disturbance_estimate_replays_and_a_changed_estimate_is_c
     assert len(summary["disturbance"]["ground"]) == 2 and summary["disturbance"]["frozen_cycles"] >= 1
     run = load_log(log)
     cfg = rebuild_config(run)
-    report = replay_cycles(run.cycles, cfg, logged_seed(run, cfg))
+    report = replay_cycles(run.records, cfg, logged_seed(run, cfg))
     assert report.ok and report.disturbance_checked == report.replayed > 0
-    assert any(r["disturbance"]["ground"] != [0.0, 0.0] for r in run.cycles)
+    assert any(r.disturbance.ground != [0.0, 0.0] for r in run.records)
     target = 80
     tampered = tmp_path / "tampered.mcap"
 
@@ -432,5 +432,5 @@ def test_a_run_with_the_disturbance_estimate_replays_and_a_changed_estimate_is_c
     rc, out, _ = _replay(capsys, tampered, "--check")
     assert rc == 1 and "disturbance estimate recomputed from the log differs" in out
     run = load_log(tampered)
-    report = replay_cycles(run.cycles, cfg, logged_seed(run, cfg))
+    report = replay_cycles(run.records, cfg, logged_seed(run, cfg))
     assert report.first_disturbance_diff == target and report.disturbance_differing == 1

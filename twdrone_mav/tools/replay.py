@@ -31,22 +31,17 @@ on the thread count, so a replay on any machine reproduces a run made with any t
 """
 from __future__ import annotations
 
-import json
 import math
-import os
 from collections import Counter
-from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import LogError
 from ..control.cycle import ControlCycle
 from ..control.disturbance import DisturbanceEstimator
 from ..control.goals import reference_to
-from ..evidence.reader import log_is_complete, read_log
+from ..evidence.reader import LoggedRun, read_run
 from ..evidence.repair import repair_log
-from ..settings import ConfigError, config_from_dict
-from ..evidence.record import CYCLE_TOPIC, CycleRecord
+from ..evidence.record import CycleRecord
 from ..model.fence import Fence
 from ..planner.packing import pack_disturbance
 from ..planner.reference import goal_reached
@@ -58,59 +53,19 @@ from ..evidence.stats import p50_p99_max
 
 
 # ---------------------------------------------------------------------------------- reading
-@dataclass
-class LoggedRun:
-    path: str
-    metadata: dict
-    config: dict
-    cycles: list
-    complete: bool          # the file has its footer (closed cleanly)
-    stats: dict | None      # the logger's twdrone.stats metadata (written at close), if any
-
-
 def load_log(path) -> LoggedRun:
-    """Read a complete or truncated twdrone log; LogError if it is not one or has no cycles."""
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise LogError(f"{path}: no such log")
-    meta, messages = read_log(path)
-    cycles = [m for topic, _, m in messages if topic == CYCLE_TOPIC]
-    if not cycles:
-        raise LogError(f"{path}: no {CYCLE_TOPIC} records in the log")
-    try:
-        config = json.loads(meta["twdrone.config"]["json"])
-    except (KeyError, ValueError):
-        raise LogError(f"{path}: the twdrone.config metadata is missing or not JSON") from None
-    return LoggedRun(path, meta, config, cycles, log_is_complete(path), meta.get("twdrone.stats"))
+    """Read a complete or truncated twdrone log (evidence.reader.read_run): LogError if it is
+    not one, has no cycles or no config."""
+    return read_run(path)
 
 
 def rebuild_config(run: LoggedRun):
-    try:
-        return config_from_dict(run.config)
-    except ConfigError as exc:
-        raise LogError(f"{run.path}: the logged config does not rebuild: {exc}") from None
+    return run.build_config()
 
 
 def logged_seed(run: LoggedRun, cfg) -> int:
-    for rec in run.cycles:
-        seed = _record_seed(rec)
-        if seed is not None:
-            return seed
-    return _metadata_seed(run, cfg)
-
-
-def _record_seed(rec) -> int | None:
-    rp = rec.get("replay")
-    return rp["seed"] if rp and isinstance(rp.get("seed"), int) else None
-
-
-def _metadata_seed(run: LoggedRun, cfg) -> int:
-    """The seed of a log whose records say none: the run's metadata, else the config's."""
-    seed = (run.metadata.get("twdrone.run") or {}).get("seed")
-    try:
-        return int(seed)
-    except (TypeError, ValueError):
-        return cfg.planner.seed
+    """The records' seed, else the run's metadata's, else the config's."""
+    return run.seed(cfg.planner.seed)
 
 
 # ---------------------------------------------------------------------------------- summary
@@ -118,15 +73,14 @@ def log_summary(run: LoggedRun, cfg) -> dict:
     """The run's summary from the log alone (telemetry the planner saw, not ground truth), in
     one pass over the cycle records; the figures a live run's summary also has come from the
     same tally (control/summary.RunTally)."""
-    records = [CycleRecord.coerce(r) for r in run.cycles]
+    records = [CycleRecord.coerce(r) for r in run.records]
     tally = RunTally.of(cfg, records)
     shifted = null_states = 0
     modes, safety, seen = Counter(), Counter(), set()
-    last_state, max_alt, seed = None, None, None
+    last_state, max_alt = None, None
     stamps = [r.t_sim for r in records if isinstance(r.t_sim, (int, float))]
     for rec in records:
         if rec.replay is not None:
-            seed = rec.replay.seed if seed is None and isinstance(rec.replay.seed, int) else seed
             shifted += rec.planner is not None and rec.planner.late is not None
         x = None if rec.state is None else rec.state.vector()
         if x is None or not np.all(np.isfinite(x)):
@@ -169,7 +123,7 @@ def log_summary(run: LoggedRun, cfg) -> dict:
         "plan_ms": p50_p99_max(tally.plan_ms) if tally.plan_ms else None,
         "duration_s": (stamps[-1] - stamps[0]) if len(stamps) > 1 else 0.0,
         "t_wall_last": records[-1].t_wall,
-        "seed": seed if seed is not None else _metadata_seed(run, cfg),
+        "seed": logged_seed(run, cfg),
     }
 
 
@@ -316,7 +270,7 @@ def replay_log(path):
     run = load_log(path)
     cfg = rebuild_config(run)
     summary = log_summary(run, cfg)
-    report = replay_cycles(run.cycles, cfg, summary["seed"])
+    report = replay_cycles(run.records, cfg, summary["seed"])
     return run, summary, report
 
 
@@ -326,7 +280,7 @@ def main_replay(args) -> int:
     cfg = rebuild_config(run)
     print(f"{run.path}:")
     if not run.complete:
-        print(f"  note: the log has no footer (cut short); {len(run.cycles)} cycle records "
+        print(f"  note: the log has no footer (cut short); {len(run.records)} cycle records "
               "recovered up to its last complete chunk")
     if getattr(args, "repair", None):
         res = repair_log(run.path, args.repair)
@@ -336,7 +290,7 @@ def main_replay(args) -> int:
     summary = log_summary(run, cfg)
     print_log_summary(summary)
     print("replay:")
-    report = replay_cycles(run.cycles, cfg, summary["seed"])
+    report = replay_cycles(run.records, cfg, summary["seed"])
     print_report(report)
     if getattr(args, "check", False):
         print(f"check: {'OK' if report.ok else 'FAILED'}")
