@@ -8,6 +8,7 @@ run asks for it and the log is always closed.
 from __future__ import annotations
 
 import json
+import logging
 import signal
 import sys
 import threading
@@ -27,12 +28,26 @@ from . import preflight
 from .loop import CompanionLoop, LoopResult
 from .summary import RunTally, make_summary
 
+log = logging.getLogger(__name__)
+
 
 def main_run(args) -> int:
-    """`twdrone run --connect URL`: the loop against any vehicle (real time)."""
-    summary, out = run_session(args, connect=args.connect, lockstep=False, preflight=True)
+    """`twdrone run --connect URL`: the loop against any vehicle (real time). The summary is
+    printed as soon as the run has ended; the figures are drawn from the log after it."""
+    summary, out = run_session(args, connect=args.connect, lockstep=False, preflight=True,
+                               write_figures=False)
     print_summary(summary, out)
+    if not getattr(args, "no_plots", False) and summary.get("cycles"):
+        figures = draw_figures(out, load_run_config(args, args.connect))
+        log.info("twdrone: %d figures in %s", len(figures), out)
     return exit_code(summary)
+
+
+def draw_figures(out: Path, cfg) -> list:
+    """The run's figures, drawn from its log (the run and its link are closed by then)."""
+    from ..evidence.plots import write_plots
+    from ..evidence.reader import read_cycles
+    return write_plots(read_cycles(out / "log.mcap"), cfg, out)
 
 
 def exit_code(summary: dict) -> int:
@@ -94,14 +109,12 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     try:
         if live is not None:
             live.start()
-            print(f"live view: {live.url} (in Foxglove: Open connection, Foxglove WebSocket)",
-                  file=sys.stderr, flush=True)
+            log.info("live view: %s (in Foxglove: Open connection, Foxglove WebSocket)", live.url)
         wait = getattr(args, "wait_vehicle", None)
         if wait is None:
             link.open()
             result = loop.run()
-        elif open_when_present(link, wait, stopping.is_set,
-                               lambda text: print(text, file=sys.stderr, flush=True)):
+        elif open_when_present(link, wait, stopping.is_set, log.info):
             result = loop.run()
         else:   # stopped before any vehicle came: nothing was sent
             result = LoopResult(guide=loop.guide, stopped_by="stopped while waiting for the vehicle")
@@ -129,16 +142,14 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     if failure is not None:   # the CLI's line (exit 1), summary.json written
         raise failure
     if write_figures and summary.get("cycles"):
-        from ..evidence.reader import read_cycles
-        from ..evidence.plots import write_plots
-        summary["plots"] = write_plots(read_cycles(log_path), cfg, out)
+        summary["plots"] = draw_figures(out, cfg)
     return summary, out
 
 
 def _preflight(cfg):
     """The loop's check before arming: `twdrone check`'s, its WARN lines on stderr."""
     return lambda link: preflight.require_ready(
-        link, cfg, report=lambda line: print(f"twdrone: preflight {line}", file=sys.stderr))
+        link, cfg, report=lambda line: log.info("twdrone: preflight %s", line))
 
 
 def refused_summary(cfg, guide: dict, log_stats) -> dict:
@@ -189,7 +200,7 @@ def print_summary(summary: dict, out: Path, file=sys.stdout):
         ("stopped by", summary["stopped_by"]),
         *([("stop problems", " | ".join(summary["stop"]["problems"]))]
           if summary.get("stop") and summary["stop"]["problems"] else []),
-        ("output", str(out)),
+        ("output", str(Path(out).resolve())),
     ]
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
