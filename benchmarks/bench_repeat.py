@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from provenance import provenance
 from report import print_table, write_json
 
 REPO = Path(__file__).resolve().parent.parent
@@ -34,7 +35,9 @@ def main():
                                       "--threads", str(threads), "--precision", precision],
                                      cwd=REPO, capture_output=True, text=True, check=True).stdout
                 runs.append({"run": n, "threads": threads, "precision": precision,
-                             "rows": json.loads(out)})
+                             "rows": json.loads(out),
+                             "provenance": provenance(None, [f"planner.threads={threads}",
+                                                             f'planner.precision="{precision}"'])})
                 print(f"run {n + 1}/{args.runs}: threads {threads}, {precision}", file=sys.stderr)
     table = []
     for threads in args.threads:

@@ -11,7 +11,8 @@
     python benchmarks/disturbance.py [--seeds 0-9] [--workers 2] [--only rr,wind,payload]
                                      [--library] [--out benchmarks/results/disturbance]
 
-Writes OUT/paper/results.jsonl (the sweep's rows), OUT/library.jsonl and OUT/tables.md: per
+Writes OUT/paper/results.jsonl (the sweep's rows; each run's provenance in OUT/paper/provenance.json),
+OUT/library.jsonl (each row with its provenance) and OUT/tables.md: per
 variant success (within 0.1 m of the goal, below 0.05 m/s, no collision), final distance
 (median and max), energy vs hover, roughness (RMS d theta, RMS d f). Resumable (the sweep's rows).
 """
@@ -28,6 +29,8 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+
+from provenance import append_run, stamp  # noqa: E402
 
 from twdrone_mav.settings import load_config  # noqa: E402
 from twdrone_mav.tools.harness import run_closed_loop, run_sitl_closed_loop  # noqa: E402
@@ -56,7 +59,9 @@ def run_paper(args, out: Path):
            "--config", str(REPO / "config/scenarios/paper.toml"), "--seeds", args.seeds,
            "--set", REALISTIC, "--workers", str(args.workers), "--out", str(out / "paper"),
            *variant_args(args.only.split(","))]
-    if not args.table_only:
+    if not args.table_only:   # the sweep writes the rows: its provenance beside them
+        append_run(out / "paper" / "provenance.json", " ".join(cmd[1:]), out / "paper" / "results.jsonl",
+                   REPO / "config/scenarios/paper.toml", [REALISTIC])
         subprocess.run(cmd, check=True)
     rows = [json.loads(line) for line in (out / "paper" / "results.jsonl").read_text().splitlines()
             if line.strip()]
@@ -89,7 +94,7 @@ def run_library(args, out: Path) -> list[dict]:
                                "energy_vs_hover": r.quality["energy_vs_hover"],
                                "roughness": r.quality["roughness"],
                                "wall_s": round(time.perf_counter() - t0, 1)}
-                        f.write(json.dumps(row) + "\n")
+                        f.write(json.dumps(stamp(row, cfg)) + "\n")
                         f.flush()
                         print(f"{config.stem} {plant} est {on} seed {seed}: reached "
                               f"{row['reached_goal']}, {row['final_distance_m']:.3f} m", flush=True)

@@ -21,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from twdrone_mav.evidence import foxglove as fg  # noqa: E402
 from twdrone_mav.evidence.encoding import encode_json  # noqa: E402
 from twdrone_mav.evidence.reader import read_cycles  # noqa: E402
+from provenance import stamp  # noqa: E402
 
 
 def per_record_us(fn, records, passes: int = 5) -> float:
@@ -55,7 +56,7 @@ def main():
         "foxglove_build_stdlib_json_us": per_record_us(
             lambda r: [stdlib_json(m) for _, m in fg.from_cycle(r, 0)], records),
     }
-    print(json.dumps(out, indent=1))
+    print(json.dumps(stamp({"log": str(args.log), **out}), indent=1))
 
 
 if __name__ == "__main__":

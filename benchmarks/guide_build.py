@@ -15,6 +15,7 @@ one process after a warm-up build (numba compiled), on
     python benchmarks/guide_build.py [--runs 7] [--seeds 5] [--json FILE] [--md FILE]
 """
 import argparse
+import dataclasses
 import platform
 import statistics
 import time
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from provenance import stamp
 from report import write_json
 
 from twdrone_mav.model.obstacles import pack_obstacles
@@ -95,21 +97,22 @@ def main():
     rows = []
     for seed in range(args.seeds):
         ms, found, why = build_ms(cfg, random_posts(seed), (0.0, 10.0, 0.0), (20.0, 10.0, 0.0), args.runs)
-        rows.append({"case": f"posts seed {seed}", "median_ms": ms, "found": found, "reason": why})
+        rows.append(stamp({"case": f"posts seed {seed}", "median_ms": ms, "found": found, "reason": why}, cfg))
     for seed in range(args.seeds):
         ms, found, why = build_ms(cfg, mixed_course(seed), (0.0, 10.0, 0.0), (20.0, 10.0, 0.0), args.runs)
-        rows.append({"case": f"mixed seed {seed}", "median_ms": ms, "found": found, "reason": why})
+        rows.append(stamp({"case": f"mixed seed {seed}", "median_ms": ms, "found": found, "reason": why}, cfg))
     room = load_config(str(REPO / "config/maps/room.toml"), [])
     ms, found, why = build_ms(room, room.scenario.obstacles, room.scenario.start, room.scenario.goal,
                               args.runs)
-    rows.append({"case": "room (mesh, 14 boxes)", "median_ms": ms, "found": found, "reason": why})
+    rows.append(stamp({"case": "room (mesh, 14 boxes)", "median_ms": ms, "found": found, "reason": why}, room))
     ms, found, why = build_ms(wall, wall.scenario.obstacles, wall.scenario.start, wall.scenario.goal,
                               args.runs)
-    rows.append({"case": "wall, opening 3 m aside", "median_ms": ms, "found": found, "reason": why})
+    rows.append(stamp({"case": "wall, opening 3 m aside", "median_ms": ms, "found": found, "reason": why}, wall))
     closed = tuple(Obstacle(center=(3.0, round(-20 + 0.3 * k, 2), 0.0), axis=(0.0, 0.0, 1.0),
                             radius=0.05) for k in range(134))
     ms, found, why = build_ms(wall, closed, wall.scenario.start, wall.scenario.goal, max(1, args.runs // 2))
-    rows.append({"case": "wall 40 m, no opening", "median_ms": ms, "found": found, "reason": why})
+    rows.append(stamp({"case": "wall 40 m, no opening", "median_ms": ms, "found": found, "reason": why},
+                      wall.replace(scenario=dataclasses.replace(wall.scenario, obstacles=closed))))
     print(f"machine: {platform.processor() or platform.machine()}, {platform.python_version()}")
     for r in rows:
         print(f"  {r['case']:<26} {r['median_ms']:8.1f} ms  found={r['found']}  {r['reason'] or ''}")

@@ -23,6 +23,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from provenance import provenance, stamp
 from report import print_table, write_json
 
 REPO = Path(__file__).resolve().parent.parent
@@ -75,11 +76,17 @@ print(json.dumps(rows))
 
 
 def count(repo: Path, label: str) -> list:
+    """The rows of one checkout, each with its provenance (another checkout's: its own commit)."""
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
         out = subprocess.run([sys.executable, "-c", SNIPPET, str(repo), label], env=env, check=True,
                              capture_output=True, text=True, cwd=repo).stdout
-    return json.loads(out.strip().splitlines()[-1])
+    if Path(repo).resolve() == REPO:
+        from twdrone_mav.tools.bench import grid_config
+        given = provenance(grid_config(256, 20, 1))   # the SNIPPET's planner
+    else:
+        given = provenance(repo=repo)
+    return [stamp(r, given=given) for r in json.loads(out.strip().splitlines()[-1])]
 
 
 def main():

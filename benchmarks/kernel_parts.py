@@ -24,6 +24,7 @@ sys.path.insert(0, str(REPO))
 import twdrone_mav.planner.planner as mppi  # noqa: E402
 from twdrone_mav.tools.harness import run_closed_loop  # noqa: E402
 from twdrone_mav.settings import load_config  # noqa: E402
+from provenance import stamp  # noqa: E402
 from report import print_table, write_json  # noqa: E402
 
 PARTS = ("score_samples", "weighted_update", "choose_temperature")
@@ -57,9 +58,9 @@ def time_parts(states, threads, K=1500, overrides=()):
             spent[name][-1] += time.perf_counter() - t0
             return out
         return wrapper
-    p = mppi.Planner(load_config(None, [f"planner.K={K}", f"planner.k_aux={K // 5}",
-                                        "planner.horizon=100", f"planner.threads={threads}",
-                                        *overrides]))
+    config = [f"planner.K={K}", f"planner.k_aux={K // 5}", "planner.horizon=100",
+              f"planner.threads={threads}", *overrides]
+    p = mppi.Planner(load_config(None, config))
     p.warmup()
     total = []
     try:
@@ -79,7 +80,7 @@ def time_parts(states, threads, K=1500, overrides=()):
         row[f"{name}_ms"] = 1e3 * float(np.median(spent[name]))
     rest = np.asarray(total) - sum(np.asarray(spent[n]) for n in PARTS)
     row["rest_ms"] = 1e3 * float(np.median(rest))
-    return row
+    return stamp(row, None, config)
 
 
 def main():

@@ -29,6 +29,7 @@ import time
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from benchmarks.log_jitter import paced, pct  # noqa: E402
+from benchmarks.provenance import stamp  # noqa: E402
 from twdrone_mav.evidence.live import LiveView  # noqa: E402
 from twdrone_mav.settings import load_config  # noqa: E402
 
@@ -160,6 +161,7 @@ def main(argv=None):
               "synthetic": synthetic(a.seconds, a.blocks),
               "sim": sims(a.seeds, a.sim_set) if a.seeds else []}
     result["load_average_after"] = os.getloadavg()
+    result = stamp(result, None, a.sim_set)
     text = json.dumps(result, indent=1)
     if a.json:
         with open(a.json, "w") as f:

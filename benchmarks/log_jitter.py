@@ -168,7 +168,8 @@ def main(argv=None):
             "log_mb_per_min": acc["bytes"] / 1e6 / args.seconds * 60.0,
         })
     if args.json:
-        print(json.dumps(rows, indent=2))
+        from provenance import stamp_doc   # here: live_jitter.py imports this module as benchmarks.log_jitter
+        print(json.dumps(stamp_doc(rows), indent=2))
         return 0
     print(f"{args.rate} Hz loop, {args.compute_ms} ms busy compute per cycle, {args.seconds:g} s per run in {args.blocks} alternating blocks "
           f"(python {sys.version.split()[0]}, {os.cpu_count()} CPUs)")

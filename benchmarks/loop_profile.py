@@ -43,7 +43,10 @@ logger's encoding cost per cycle record (the cycle JSON and its Foxglove message
 with the override (its rows and aggregate in OUT/<label>_ab): a change measured against the
 host's drift, which a series after a series does not escape.
 
-Writes OUT/<machine>[_load]/runs.jsonl (one row per seed), costs.json and table.md.
+Writes OUT/<machine>[_load]/runs.jsonl (one row per seed), aggregate.json, costs.json and
+table.md; every row, aggregate and costs file with its provenance (benchmarks/provenance.py: the
+machine's own bench figure taken before the emulation starts; the aggregate's older commit,
+machine and date keys name the checkout's short commit, the setting and the time as before).
 """
 from __future__ import annotations
 
@@ -63,14 +66,14 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from provenance import BENCH_SNIPPET, provenance  # noqa: E402
 from twdrone_mav.tools.sweep import parse_seeds  # noqa: E402
 
 QUOTA_US = 1000   # the kernel's least CFS quota: the period is QUOTA_US / quota (2 ms at 0.5)
 SLICE_FILE = Path("/proc/sys/kernel/sched_cfs_bandwidth_slice_us")
 SLICE_US = 100    # --slice: how much of the quota a core draws at a time (the kernel's default: 5000)
 HOG = [sys.executable, "-c", "while True: pass"]
-BENCH = ("from twdrone_mav.tools.bench import time_grid; "
-         "import json; print(json.dumps(time_grid([(1500, 100)], 30, threads=1)[0]))")
+BENCH = BENCH_SNIPPET   # `twdrone bench --threads 1`'s K 1500 T 100 row, alone (provenance.py's too)
 TIMING_KEYS = ("wake_late", "pre", "prep", "score", "after", "send", "busy", "cpu", "reserve",
                "prev_log")
 
@@ -315,8 +318,8 @@ def replan(log: Path, sleep_s: float = 0.014) -> dict:
     from twdrone_mav.tools.replay import load_log, logged_seed, rebuild_config
     run = load_log(log)
     cfg = rebuild_config(run)
-    recs = [r for r in run.cycles if r.get("timing") and r.get("planner")
-            and not r["planner"]["overrun"]]
+    recs = [r.to_dict() for r in run.records if r.timing is not None and r.planner is not None
+            and not r.planner.overrun]
     planner = Planner(cfg, seed=logged_seed(run, cfg), threads=1)
     planner.warmup()
     offline = {0.0: [], sleep_s: []}
@@ -562,6 +565,7 @@ def main():
     ab_out = Path(args.out) / f"{label}_ab" if args.ab else None
     if ab_out is not None:
         ab_out.mkdir(parents=True, exist_ok=True)
+    provenance(None, args.set)   # the machine and its bench figure, before any emulation or load
     # killed (SIGTERM), still give the slice back and remove the cgroup (the finally below)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     machine = {"slow": lambda: SlowMachine(args.quota, args.slice), "onecore": OneCore,
@@ -601,6 +605,7 @@ def main():
                 # load moves within minutes, so the loop is compared with what came right after
                 if args.replan_runs:
                     row["replanned"] = _replanned_or_error(machine, Path(row["log"]))
+                row["provenance"] = provenance(None, sets)
                 rows[v].append(row)
                 files[v].write(json.dumps(row) + "\n")
                 files[v].flush()
@@ -620,7 +625,8 @@ def main():
             hog.wait()
         machine.close()
     costs = {"parse_us_per_message": parse_costs(log), "encode_per_record": encode_costs(log),
-             "measured_on": "this machine, quiet (the costs are per message: scale by the bench ratio)"}
+             "measured_on": "this machine, quiet (the costs are per message: scale by the bench ratio)",
+             "provenance": provenance(None, args.set)}
     (out / "costs.json").write_text(json.dumps(costs, indent=1) + "\n")
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=REPO).stdout.strip()
@@ -635,7 +641,8 @@ def main():
                     "load_outside": bool(args.load_outside), "cgroup_weight": weight,
                     "cfs_slice_us": getattr(machine, "slice_us", None), "seeds": args.seeds,
                     "overrides": sets, "ab_of": str(out.name) if v != out else None,
-                    "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())})
+                    "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+                    "provenance": provenance(None, sets)})
         (v / "aggregate.json").write_text(json.dumps(agg, indent=1) + "\n")
         text = table(agg, v.name) + "\n"
         (v / "table.md").write_text(text)

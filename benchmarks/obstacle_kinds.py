@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from provenance import stamp
 from twdrone_mav.planner.planner import Planner
 from twdrone_mav.settings import load_config
 from twdrone_mav.tools.bench import STATES, WARMUP_STEPS
@@ -53,10 +54,10 @@ def main():
     for name, p, _, times in planners:
         med = 1e3 * float(np.median(times))
         base = base or med
-        rows.append({"config": name, "obstacles": len(p.obstacles), "median_ms": med,
-                     "p10_ms": 1e3 * float(np.percentile(times, 10)),
-                     "p90_ms": 1e3 * float(np.percentile(times, 90)), "ratio": med / base,
-                     "threads": p.threads})
+        rows.append(stamp({"config": name, "obstacles": len(p.obstacles), "median_ms": med,
+                           "p10_ms": 1e3 * float(np.percentile(times, 10)),
+                           "p90_ms": 1e3 * float(np.percentile(times, 90)), "ratio": med / base,
+                           "threads": p.threads}, name, over))
         print(f"{name:<12} obstacles {len(p.obstacles):>3}  median {med:8.3f} ms  "
               f"p10 {rows[-1]['p10_ms']:8.3f}  p90 {rows[-1]['p90_ms']:8.3f}"
               f"  ratio {med / base:.3f}  threads {p.threads}")

@@ -21,6 +21,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+from provenance import provenance, utc_now  # noqa: E402
 VARIANTS = {
     "defaults": [],
     "temperature fixed (no ESS search)": ['planner.temperature="fixed"'],
@@ -69,12 +70,16 @@ def main():
     args = ap.parse_args()
     threads = [f"planner.threads={args.threads}"]
     jobs = {name: (REPO, [*threads, *ov]) for name, ov in VARIANTS.items()}
+    # each variant's provenance as the rounds start (the code they run), dated when written
+    base = ["planner.K=1500", "planner.k_aux=300", "planner.horizon=100"]   # the SNIPPET's
+    given = {name: provenance(None, [*base, *ov]) for name, (_, ov) in jobs.items()}
     tmp = None
     if args.base:
         tmp = tempfile.mkdtemp(prefix="twdrone_base_")
         subprocess.run(["git", "worktree", "add", "--detach", tmp, args.base], cwd=REPO, check=True,
                        capture_output=True)
         jobs[f"commit {args.base}"] = (Path(tmp), threads)
+        given[f"commit {args.base}"] = provenance(repo=tmp)   # that checkout's commit
     times = {name: [] for name in jobs}
     try:
         for r in range(args.rounds):
@@ -88,7 +93,8 @@ def main():
     ref = float(np.median(times["defaults"]))
     rows = [{"variant": n, "p50_ms": round(1e3 * float(np.median(t)), 3),
              "p99_ms": round(1e3 * float(np.percentile(t, 99)), 3),
-             "ratio_to_defaults": round(float(np.median(t)) / ref, 3), "steps": len(t)}
+             "ratio_to_defaults": round(float(np.median(t)) / ref, 3), "steps": len(t),
+             "provenance": {**given[n], "date": utc_now()}}
             for n, t in times.items()]
     print("| variant | p50 ms | p99 ms | vs defaults |\n|---|---|---|---|")
     for r in rows:

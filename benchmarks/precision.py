@@ -73,7 +73,7 @@ def main():
     print(f"collision indicator differs: {row['collision_flips']['total']} samples in "
           f"{row['collision_flips']['cycles_with_any']} of {row['cycles']} cycles; plan p50 "
           f"{row['plan_ms_p50_float64']:.2f} ms (float64) vs {row['plan_ms_p50_float32']:.2f} ms (float32)")
-    write_json(args.json, row)
+    write_json(args.json, row, None, [f"planner.K={args.K}", f"planner.k_aux={args.K // 5}"])
 
 
 if __name__ == "__main__":

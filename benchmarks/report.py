@@ -1,6 +1,9 @@
-"""The benchmark scripts' output: a markdown table on stdout, their rows as JSON to a file."""
+"""The benchmark scripts' output: a markdown table on stdout, their rows as JSON to a file, each
+row with its provenance (benchmarks/provenance.py)."""
 import json
 from pathlib import Path
+
+from provenance import stamp_doc
 
 
 def print_table(head, rows):
@@ -11,7 +14,10 @@ def print_table(head, rows):
         print("| " + " | ".join(str(c) for c in cells) + " |")
 
 
-def write_json(path, data):
-    """data as indented JSON to path (nothing when path is None: no --json given)."""
+def write_json(path, data, config=None, overrides=()):
+    """data as indented JSON to path (nothing when path is None: no --json given). Its rows
+    (provenance.records) that carry no provenance yet get one, taken now, of config with
+    overrides (benchmarks/provenance.py's convention); a script whose rows differ in config
+    stamps each row itself."""
     if path:
-        Path(path).write_text(json.dumps(data, indent=1))
+        Path(path).write_text(json.dumps(stamp_doc(data, config, overrides), indent=1))

@@ -15,7 +15,8 @@ For each config file given (default: the scenario library config/scenarios/*.tom
     python benchmarks/robustness.py [--configs F ...] [--seeds 10] [--mavlink] [--no-sweeps]
                                     [--out benchmarks/results/robustness]
 
-Writes OUT/results.jsonl (one row per run), OUT/identified.json and OUT/tables.md (docs/results.md's
+Writes OUT/results.jsonl (one row per run, each with its provenance: benchmarks/provenance.py),
+OUT/identified.json (with the provenance of its writing) and OUT/tables.md (docs/results.md's
 tables). A run succeeds when it reaches the goal (within 0.1 m, below 0.05 m/s) without entering
 an inflated obstacle.
 """
@@ -33,6 +34,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from provenance import describe, provenance, stamp  # noqa: E402
 from twdrone_mav.tools.identify import identify_log  # noqa: E402
 from twdrone_mav.settings import load_config  # noqa: E402
 from twdrone_mav.tools.harness import run_sitl_closed_loop  # noqa: E402
@@ -110,6 +112,7 @@ def run_table(rows, f, table, config, variant, value, sets, seeds, mavlink, out)
         for attempt in range(2):
             row = {"table": table, "config": str(config), "variant": variant, "value": value,
                    "seed": seed, "mavlink": mavlink, **fly(config, seed, sets, mavlink, out)}
+            row = stamp(row, config, [*sets, f"sitl.seed={seed}"])
             # a lockstep run the SITL's wall-clock failsafe ended (the machine stalled for
             # sitl.setpoint_timeout) is kept in results.jsonl, marked, and flown once more
             retry = bool(row.get("failsafes")) and attempt == 0
@@ -178,7 +181,7 @@ def main(argv=None):
             if not args.no_nominal:
                 run_table(rows, f, "scenarios (realistic)", config, "nominal", "-", [REALISTIC] + extra,
                           seeds, args.mavlink, runs)
-        (out / "identified.json").write_text(json.dumps(identified, indent=1))
+        (out / "identified.json").write_text(json.dumps(stamp(identified, configs, extra), indent=1))
         if not args.no_sweeps:
             config = configs[0]
             sets = identified[str(config)]["overrides"]
@@ -189,7 +192,8 @@ def main(argv=None):
                               range(args.sweep_seeds or args.seeds), False, runs)
     md = summarise(rows)
     header = (f"<!-- benchmarks/robustness.py {' '.join(argv if argv is not None else sys.argv[1:])}; "
-              f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} cores -->\n")
+              f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} cores; "
+              f"{describe(provenance(configs, extra))} -->\n")
     (out / "tables.md").write_text(header + md)
     print(md)
 
