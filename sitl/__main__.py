@@ -24,6 +24,7 @@ from pathlib import Path
 
 from twdrone_mav.settings import add_config_arguments, load_config
 from twdrone_mav.link.signing import load_signing_key
+from twdrone_mav.messages import log_to_stderr
 
 TRUTH_PERIOD = 1.0  # s of wall time between ground-truth writes
 
@@ -161,6 +162,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m twdrone_mav.sitl", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(parser)
+    log_to_stderr()   # this process's own entry: the SITL's messages (faults, stalls) on stderr
     args = parser.parse_args(argv)
     try:
         return main_sitl(args)

@@ -23,10 +23,12 @@ and its end are recorded (`record`, in the truth file's "faults").
 """
 from __future__ import annotations
 
-import sys
+import logging
 
 from .modes import Mode
 from .vehicle_io import Event, Result
+
+log = logging.getLogger(__name__)
 
 STATE_STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY")
 _BY_NAME = {m.px4_name: m for m in Mode}
@@ -88,7 +90,7 @@ class Faults:
             self._active.append((fault, t + fault.duration))
         events = getattr(self, f"_start_{fault.kind}")(vehicle, fault)
         entry["text"] = "; ".join(e.text for e in events if e.text) or fault.kind
-        print(f"sitl: fault {fault.kind} at {t:.3f} s: {entry['text']}", file=sys.stderr, flush=True)
+        log.info("sitl: fault %s at %.3f s: %s", fault.kind, t, entry["text"])
         return events
 
     def _end(self, vehicle, fault, t):

@@ -12,9 +12,9 @@ once when a fault changes what they say.
 """
 from __future__ import annotations
 
+import logging
 import math
 import os
-import sys
 import time
 import traceback
 from collections import Counter
@@ -29,6 +29,8 @@ from .telemetry import (BATTERY_STATUS_HZ, EXTENDED_SYS_STATE_HZ, HEARTBEAT_PERI
                         WALL_DEFAULTS, WALL_STREAMS, TelemetryService)   # (the streams: also the server's API)
 from .settings import REALTIME_FAULTS
 from .vehicle import Vehicle, steps_per
+
+log = logging.getLogger(__name__)
 
 MAX_LAG = 0.25                   # s: real time further behind than this resynchronises (counted)
 MAX_WAIT = 0.05                  # s: longest sleep, so a stop request is seen promptly
@@ -174,16 +176,16 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         hardware and reads all the time: it saw the companion's setpoints meanwhile (those that
         come now were sent then). So such time does not count towards the setpoint timeout: on a
         host the companion shares, stalled with it, the SITL would land a vehicle whose
-        companion is alive. Counted (truth counters host_stalls, host_stall_ms) and said on
-        stderr. (Thread CPU time is not subtracted: a host's steal may be charged as CPU.)"""
+        companion is alive. Counted (truth counters host_stalls, host_stall_ms) and logged as a
+        warning (stderr). (Thread CPU time is not subtracted: a host's steal may be charged as CPU.)"""
         lost = now - self._stall_mark - self._asked_wait
         self._stall_mark, self._asked_wait = now, 0.0
         if lost > HOST_STALL_S:
             self.counters["host_stalls"] += 1
             self.counters["host_stall_ms"] += round(1e3 * lost)
             self.vehicle.last_setpoint_wall += lost
-            print(f"sitl: did not read its links for {lost:.2f} s (a host stall): the setpoint "
-                  f"timeout does not count it", file=sys.stderr, flush=True)
+            log.warning("sitl: did not read its links for %.2f s (a host stall): the setpoint "
+                        "timeout does not count it", lost)
 
     def tick(self, now: float) -> None:
         """One pass: catch the plant up to `now` (real time), handle input, failsafe, periodic output."""
@@ -261,7 +263,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
             self.counters["handler_errors"] += 1
             if self._tracebacks < MAX_HANDLER_TRACEBACKS:
                 self._tracebacks += 1
-                print(f"sitl: error handling {kind}:\n{traceback.format_exc()}", file=sys.stderr)
+                log.warning("sitl: error handling %s:\n%s", kind, traceback.format_exc())
 
     def _on_bad_data(self, msg):
         if getattr(msg, "reason", "") == "Invalid signature":

@@ -106,8 +106,8 @@ LAYERS = ("model", "planner", "link", "evidence", "control", "tools", "cli")
 # the core config: settings.py and the modules its sections and loader live in
 SETTINGS = {"twdrone_mav.settings", "twdrone_mav.settings_loader", "twdrone_mav.settings_planner",
             "twdrone_mav.settings_scenario"}
-BASE = {"twdrone_mav", "twdrone_mav.errors"} | SETTINGS
-SITL_MAY_USE = ("twdrone_mav.model", "twdrone_mav.link.encoding", "twdrone_mav.link.signing", "twdrone_mav.errors",
+BASE = {"twdrone_mav", "twdrone_mav.errors", "twdrone_mav.messages"} | SETTINGS
+SITL_MAY_USE = ("twdrone_mav.model", "twdrone_mav.link.encoding", "twdrone_mav.link.signing", "twdrone_mav.errors", "twdrone_mav.messages",
                 "twdrone_mav.settings", "twdrone_mav.settings_loader", "twdrone_mav.sitl")
 # settings validates planner.temperature_rule against the rules the planner implements and
 # checks the scenario's start and goal against the inflated obstacles: the imports of the core

@@ -1,17 +1,49 @@
 """The `twdrone` command line (docs/design.md section 4). Each subcommand lives in its own module;
-this file only parses arguments and turns the project's errors into `Type: message`, exit 1."""
+this file only parses arguments, sets up what the library's log messages print (log_to_stderr)
+and turns the project's errors into `Type: message`, exit 1. What `twdrone --help` says to a
+user is DESCRIPTION and EPILOG below, not this docstring."""
 from __future__ import annotations
 
 import argparse
 import os
 import sys
 
+from . import __version__
+from .messages import LIBRARY_LOGGER, _CurrentStderr, log_to_stderr  # noqa: F401 - importable from the CLI
 from .settings import ConfigError, add_config_arguments, resolve_config
 from .sitl.__main__ import add_arguments as add_sitl_arguments
 
 # Arguments that name files or folders: made absolute against the user's working directory before
 # any command runs, so a child process (the SITL of `twdrone sim`) or a later chdir sees the same.
 PATH_ARGUMENTS = ("out", "truth", "log", "repair", "scenarios")
+
+DESCRIPTION = """\
+twdrone flies a two-wheeled drone, one that drives on the ground and flies over
+what it cannot drive around, with an MPPI controller. It runs on a companion
+computer and talks MAVLink to the autopilot. A simulated vehicle (SITL) comes
+with it, so every command can be tried without hardware."""
+
+EPILOG = """\
+start here:
+  twdrone sim                         fly the paper's scenario in the simulator
+  twdrone sim --config scenarios/gap  another scenario (or a TOML file)
+  twdrone check --connect URL         is a real vehicle ready to fly?
+  twdrone run --connect URL           fly it (URL: udpin:0.0.0.0:14540,
+                                      /dev/ttyACM0:921600, ...)
+
+Each command has its own help: twdrone COMMAND --help. Any config value can be
+set with --set KEY=VALUE (e.g. --set planner.k_aux=0). More in the README and
+docs/commands.md."""
+
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """The description and epilog as written; the commands listed one per line, without
+    argparse's `{sim,sitl,...}` line above them."""
+
+    def _format_action(self, action):
+        text = super()._format_action(action)
+        if isinstance(action, argparse._SubParsersAction):
+            text = text.split("\n", 1)[1]
+        return text
 
 
 def _add_live_argument(p):
@@ -20,27 +52,36 @@ def _add_live_argument(p):
                         "(needs the extra: pip install 'twdrone-mav[live]')")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="twdrone", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    p = sub.add_parser("sim", help="run the paper scenario against the bundled SITL over MAVLink")
-    add_config_arguments(p)
+def _add_run_output_arguments(p):
+    """sim's and run's shared flags: where the run goes, its seed, its status line and plots."""
     p.add_argument("--out", default=None, help="output directory (default: log.dir of the config)")
     p.add_argument("--seed", type=int, default=None, help="planner seed (default: planner.seed)")
-    p.add_argument("--realtime", action="store_true", help="wall-clock SITL instead of lockstep")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--no-plots", action="store_true", help="skip writing the PNG figures")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="twdrone", description=DESCRIPTION, epilog=EPILOG,
+                                     formatter_class=_HelpFormatter)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, title="commands", metavar="COMMAND")
+
+    def command(name, help):
+        return sub.add_parser(name, help=help, description=help[0].upper() + help[1:] + ".")
+
+    p = command("sim", "fly a scenario against the bundled simulator (SITL) over MAVLink")
+    add_config_arguments(p)
+    _add_run_output_arguments(p)
+    p.add_argument("--realtime", action="store_true", help="wall-clock SITL instead of lockstep")
     _add_live_argument(p)
 
-    p = sub.add_parser("sitl", help="run the SITL vehicle alone, as a MAVLink autopilot")
+    p = command("sitl", "run the simulated vehicle alone, as a MAVLink autopilot")
     add_sitl_arguments(p)
 
-    p = sub.add_parser("run", help="run the controller against any MAVLink vehicle")
+    p = command("run", "fly a vehicle: the controller against any MAVLink autopilot")
     add_config_arguments(p)
     p.add_argument("--connect", required=True, help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or /dev/tty*:BAUD")
-    p.add_argument("--out", default=None, help="output directory (default: log.dir of the config)")
-    p.add_argument("--quiet", action="store_true", help="no live status line")
+    _add_run_output_arguments(p)
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="seconds of control cycles (default: scenario.duration of the config)")
     p.add_argument("--wait-vehicle", type=float, default=None, metavar="S",
@@ -48,13 +89,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "HEARTBEAT, saying what is missing every 30 s (a companion that boots first)")
     _add_live_argument(p)
 
-    p = sub.add_parser("check", help="preflight report of a vehicle: exit 0 and \"ready\" only when it is")
+    p = command("check", "preflight report of a vehicle: \"ready\" (exit 0) or what is not")
     add_config_arguments(p)
     p.add_argument("--connect", required=True, help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or /dev/tty*:BAUD")
     p.add_argument("--window", type=float, default=1.0, metavar="S",
                    help="seconds of telemetry counted for the rates (default 1)")
 
-    p = sub.add_parser("goal", help="send a running companion a goal (world frame, z up)")
+    p = command("goal", "send a running companion a goal (world frame, z up)")
     p.add_argument("x", type=float)
     p.add_argument("y", type=float)
     p.add_argument("z", type=float)
@@ -67,17 +108,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=5.0,
                    help="seconds to wait for the companion to report the goal")
 
-    p = sub.add_parser("replay", help="re-run the planner on a logged run; recover truncated logs")
+    p = command("replay", "re-run the planner on a logged run; repair a truncated log")
     p.add_argument("log", help="an MCAP log written by twdrone sim/run")
     p.add_argument("--check", action="store_true", help="exit non-zero unless every command matches bit for bit")
     p.add_argument("--repair", default=None, metavar="OUT.mcap", help="write a repaired copy of a truncated log")
 
-    p = sub.add_parser("plot", help="the paper's figures from a log, as PNG")
+    p = command("plot", "the paper's figures from a log, as PNG")
     p.add_argument("log", help="a twdrone MCAP log, or a PX4 ULog, ArduPilot DataFlash .bin or MAVLink .tlog")
     add_config_arguments(p)   # for an autopilot's log only (an MCAP log carries its config)
     p.add_argument("--out", default=None, help="output directory (default: beside the log)")
 
-    p = sub.add_parser("bench", help="planner timing over a grid of K and T")
+    p = command("bench", "time the planner over a grid of K and T")
     p.add_argument("--json", action="store_true", help="print a JSON list of rows")
     p.add_argument("--repeats", type=int, default=30, help="timed planning steps per grid point")
     p.add_argument("--quick", action="store_true", help="a small grid (for smoke tests)")
@@ -85,19 +126,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--precision", choices=("float64", "float32"), default="float64",
                    help="the rollout lanes' float type (planner.precision)")
 
-    p = sub.add_parser("sweep", help="scenarios x variants x seeds, one JSON row per run")
+    p = command("sweep", "scenarios x variants x seeds, one JSON row per run")
     from .tools.sweep import add_arguments
     add_arguments(p)
 
-    p = sub.add_parser("courses", help="write N certified, procedurally generated courses (TOML)")
+    p = command("courses", "write N certified, generated courses (TOML scenarios)")
     from .tools.courses import add_arguments as add_courses_arguments
     add_courses_arguments(p)
 
-    p = sub.add_parser("service", help="a companion computer that boots into the controller (systemd)")
+    p = command("service", "a companion computer that boots into the controller")
     from .tools.service import add_arguments as add_service_arguments
     add_service_arguments(p)
 
-    p = sub.add_parser("identify", help="estimate k_eta, k_eta_dot, thrust_scale, delay_s from a log")
+    p = command("identify", "fit k_eta, k_eta_dot, thrust_scale, delay_s to a log")
     p.add_argument("log", help="a twdrone MCAP log, or a PX4 ULog, ArduPilot DataFlash .bin or MAVLink .tlog "
                                 "(chosen by content)")
     add_config_arguments(p)   # for an autopilot's log only (an MCAP log carries its config)
@@ -119,6 +160,7 @@ def resolve_paths(args) -> None:
 
 
 def main(argv=None) -> int:
+    log_to_stderr()   # before anything runs: what the library says prints as it always did
     args = build_parser().parse_args(argv)
     try:
         resolve_paths(args)

@@ -11,11 +11,13 @@ ground: it stops; in the air: straight down), the fence's cost drawing the plan 
 """
 from __future__ import annotations
 
+import logging
 import math
-import sys
 
 from ..model.fence import Fence
 from . import goals as run_goals
+
+log = logging.getLogger(__name__)
 
 # the geofence parameters read per autopilot (link.autopilot); ArduPilot's FENCE_* are not read
 GEOFENCE_PARAMS = {"px4": ("GF_MAX_HOR_DIST", "GF_MAX_VER_DIST"),
@@ -59,15 +61,15 @@ def with_autopilot(fence: Fence, autopilot: str, read_param, home) -> tuple[Fenc
 
 def put_in_force(planner, cfg, read_param, home) -> tuple[Fence, str | None]:
     """Before arming: the planner's fence tightened by the autopilot's (its scenario reference
-    rebuilt inside it where that changed it), said on stderr; returns (the fence in force, why
-    the scenario cannot be flown in it or None)."""
+    rebuilt inside it where that changed it), logged (the CLI prints it on stderr); returns (the
+    fence in force, why the scenario cannot be flown in it or None)."""
     fence, notes = with_autopilot(planner.fence, cfg.link.autopilot, read_param, home)
     for note in notes:
-        print(f"twdrone: fence: {note}", file=sys.stderr)
+        log.info("twdrone: fence: %s", note)
     if fence != planner.fence:   # the autopilot's limits: the guide searches inside them
         planner.set_fence(fence)
     if fence.active:
-        print(f"twdrone: fence in force: {describe(fence)}", file=sys.stderr)
+        log.info("twdrone: fence in force: %s", describe(fence))
     sc = cfg.scenario
     if why := outside_problem(fence, sc.start, sc.goal):
         return fence, why

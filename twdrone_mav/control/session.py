@@ -75,7 +75,7 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     cfg = cfg or load_run_config(args, connect)
     # the live view's address is checked before anything starts; it is served from link.open() on
     live = LiveView(args.live, cfg) if getattr(args, "live", None) else None
-    out = new_run_folder(out or getattr(args, "out", None), cfg)
+    out = new_run_folder(out or getattr(args, "out", None), cfg).resolve()
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "log.mcap"
     logger = McapLogger.from_config(log_path, cfg, {

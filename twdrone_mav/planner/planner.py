@@ -3,57 +3,38 @@
 select mode -> input space -> aux rollout -> sample around the priors -> roll out and score
 -> temperature -> softmax weights -> weighted update -> smooth -> shift (warm start).
 The numba kernels (sampling, rollouts, the update) are in kernels.py; this module holds the
-planner's memory and its orchestration.
+planner's memory and its orchestration. Its parts: anytime.py (scoring until a deadline),
+contact.py (the contact guard), result.py (PlanResult), transition.py (the attitude law's
+transition), warm_start.py (shift, near_yaw); their names stay importable from here.
 """
 from __future__ import annotations
 
-import functools
 import math
 import time
-from dataclasses import dataclass
 
 import numba
 import numpy as np
 
+from .anytime import BLOCK_COST_GAIN, AnytimeScoring  # noqa: F401
+from .contact import CONTACT_COOLING, CONTACT_TRIES, ContactGuard  # noqa: F401
 from .prior import FLIGHT_SPACE, GROUND_SPACE, aux_rollout
 from .guide import make_reference
-from ..model.dynamics import (ATT_A00, ATT_A11, FLIGHT, GROUND_TOLERANCE, INSTANT_ATTITUDE,
-                              predict_step, select_mode, switch_altitude)
+from ..model.dynamics import FLIGHT, INSTANT_ATTITUDE, predict_step, select_mode, switch_altitude
 from ..model.fence import Fence
 from ..model.obstacles import cylinders_first, pack_obstacles
+from .result import PlanResult
 from .smoothing import SequenceSmoother
 from .temperature import TEMPERATURE_RULES, choose_temperature, softmax_weights  # noqa: F401
-from .kernels import (ANYTIME_CHUNK, ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, N_TERMS,
-                      TERM_NAMES, interleaved_blocks, noise_offsets, noise_pool,
-                      predict_trajectory, sample_inputs, score_samples, weighted_update)
+from .kernels import (ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, N_TERMS, TERM_NAMES,
+                      interleaved_blocks, noise_offsets, noise_pool, sample_inputs, score_samples,
+                      weighted_update)
 from .packing import (PHYS_E, PHYS_REST_SPEED, REF_XI, pack_disturbance, pack_fence, pack_noise, pack_phys,
                       pack_reference, pack_weights)
-
-BLOCK_COST_GAIN = 0.1   # how fast the measured cost per block follows a faster machine state
-CONTACT_COOLING = 0.25  # _keep_contact: the temperature's factor per try
-CONTACT_TRIES = 4       # ... after which the best sample itself is the update
+from .transition import attitude_transition, expm2  # noqa: F401
+from .warm_start import near_yaw, shift
 
 
-@dataclass
-class PlanResult:
-    """One planning step's output (all in the paper frame)."""
-    u: np.ndarray            # (4,) [f, psi_d, theta_d, phi_d] to apply now
-    mode: int                # eq. (4)
-    space: int               # GROUND_SPACE or FLIGHT_SPACE (eq. 11)
-    u_seq: np.ndarray        # (T, 4) the optimal sequence u*
-    trajectory: np.ndarray   # (T+1, 3) predicted positions of u*
-    stats: dict
-
-    @property
-    def f(self) -> float:
-        return float(self.u[0])
-
-    @property
-    def eta_d(self) -> np.ndarray:
-        return self.u[1:4].copy()
-
-
-class Planner:
+class Planner(AnytimeScoring, ContactGuard):
     """MPPI planner built once from the config; `plan()` then only computes.
 
     State x (12,) = [xi, eta, xi_dot, eta_dot], t = the reference time (s since the run's start),
@@ -241,71 +222,6 @@ class Planner:
         self.weights[used] = w_used
         return cmin
 
-    def _contact(self, x, u_seq, dist):
-        """((leaves the ground, touches it) somewhere in the horizon under u_seq, its predicted
-        positions (T+1, 3))."""
-        traj = predict_trajectory(x, u_seq, self.phys, self.att, dist)
-        z = traj[1:, 2]
-        return (bool((z > GROUND_TOLERANCE).any()), bool((z <= GROUND_TOLERANCE).any())), traj
-
-    def _finish(self, x, u_seq, lo, hi):
-        """The plan as flown: u_seq smoothed after the last commands (planner.smoothing_*)."""
-        if self.smoother is None:
-            return u_seq
-        return np.clip(self.smoother(near_yaw(self.past, x[3]), u_seq), lo, hi)
-
-    def _keep_contact(self, x, costs, used, lam, u_star, dist, lo, hi):
-        """(plan, its predicted positions, lam, tries): MPPI's weighted mean of the inputs is a
-        plan where the cost is one valley; across a contact decision (take off or stay, land or hover) the mean of both
-        kinds is neither: a thrust halfway to hover, which neither climbs nor drives. Measured:
-        on the ground below a goal 0.5 m up the takeoff samples were the best (87 000 against
-        110 000 for the best resting one) but held little of the weight, and u* (thrust 1.3 N)
-        never left the ground. Where the smoothed plan's contact (_contact) differs from the best
-        sample's, the weights are cooled (lambda x CONTACT_COOLING) and u* recomputed until they
-        agree, the best sample itself after CONTACT_TRIES; elsewhere nothing changes."""
-        plan = self._finish(x, u_star, lo, hi)
-        best = int(np.argmin(costs))
-        seq = np.empty((self.T, 4))
-        u_prev, offsets, lo_s, hi_s = self._drawn
-        k_best = best if used is None else int(used[best])
-        sample_inputs(self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, lo_s, hi_s,
-                      k_best, seq, self.ft)
-        want, best_traj = self._contact(x, seq, dist)
-        got, traj = self._contact(x, plan, dist)
-        if got == want:
-            return plan, traj, lam, 0
-        for tries in range(1, CONTACT_TRIES + 1):
-            lam *= CONTACT_COOLING
-            self._weigh(costs, used, lam)
-            weighted_update(self.weights, self.u_aux, u_prev, self.k_aux, self.pool, offsets,
-                            self.noise, lo_s, hi_s, u_star, self.ft)
-            plan = self._finish(x, u_star, lo, hi)
-            got, traj = self._contact(x, plan, dist)
-            if got == want:
-                return plan, traj, lam, tries
-        self.weights[:] = 0.0
-        self.weights[k_best] = 1.0
-        return seq, best_traj, lam, CONTACT_TRIES + 1
-
-    def _score_until(self, args, deadline) -> int:
-        """Anytime scoring: ANYTIME_CHUNK blocks at a time in block_order, at least min_blocks,
-        at most max_blocks, and a chunk only when it is predicted to end before the deadline
-        (from the cost per block measured so far: a chunk started just before the deadline would
-        end after it)."""
-        n_blocks, n_total = 0, max(self.min_blocks, min(self.max_blocks, len(self.block_order)))
-        while n_blocks < n_total:
-            chunk = self.block_order[n_blocks:min(n_blocks + ANYTIME_CHUNK, n_total)]
-            t = time.perf_counter()
-            if n_blocks >= self.min_blocks and t + self.block_s * len(chunk) > deadline:
-                break
-            score_samples(*args, chunk, self.ft)
-            per_block = (time.perf_counter() - t) / len(chunk)
-            # a slow chunk (a preemption) counts at once, a fast one slowly: a budget errs late
-            self.block_s = per_block if per_block > self.block_s else \
-                self.block_s + BLOCK_COST_GAIN * (per_block - self.block_s)
-            n_blocks += len(chunk)
-        return n_blocks
-
     def scored_inputs(self) -> np.ndarray:
         """(K, T, 4): every sample's inputs in the last plan(), drawn again (tests, analysis)."""
         u_prev, offsets, lo, hi = self._drawn
@@ -314,14 +230,6 @@ class Planner:
             sample_inputs(self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, lo, hi,
                           k, out[k], self.ft)
         return out
-
-    def _used_samples(self, n_blocks):
-        """Indices (ascending) of the samples of the first n_blocks blocks, or None for all."""
-        if n_blocks >= len(self.block_order):
-            return None
-        blocks = np.sort(self.block_order[:n_blocks])
-        idx = (blocks[:, None] * LANES + np.arange(LANES)[None, :]).ravel()
-        return idx[idx < self.K]
 
     def _memory(self):
         return self.u_prev.copy(), self.u_last.copy(), self.past.copy()
@@ -366,58 +274,3 @@ class Planner:
         import zlib
         memory = np.concatenate([self.u_prev.ravel(), self.u_last, self.past.ravel()])
         return zlib.crc32(np.ascontiguousarray(memory).tobytes())
-
-
-def attitude_transition(k_eta, k_eta_dot, dt):
-    """(3, 5) rows [a00, a01, a10, a11, 0] with [[a00, a01], [a10, a11]] = expm([[0, 1], [-k, -kd]] dt).
-
-    For a constant target eta_d, e = eta - eta_d and eta_dot evolve as [e, eta_dot]' = A [e, eta_dot]
-    under the attitude law's closed loop eta_dd = -k e - kd eta_dot. The companion asks for it in
-    every real-time cycle (the latency prediction's pieces, the estimate's interval), mostly at
-    the same dt: the last few are kept (a copy each time: a read-only array would be another
-    numba signature).
-    """
-    return _attitude_transition(tuple(map(float, k_eta)), tuple(map(float, k_eta_dot)),
-                                float(dt)).copy()
-
-
-@functools.lru_cache(maxsize=16)
-def _attitude_transition(k_eta, k_eta_dot, dt):
-    out = np.zeros_like(INSTANT_ATTITUDE)
-    rows = {}   # axes with the same gains share one exponential (the default: all three)
-    for i, (k, kd) in enumerate(zip(k_eta, k_eta_dot)):   # the rows: eta's axes
-        if (k, kd) not in rows:
-            rows[k, kd] = expm2(np.array([[0.0, 1.0], [-k, -kd]]) * dt).ravel()
-        out[i, ATT_A00:ATT_A11 + 1] = rows[k, kd]
-    return out
-
-
-def expm2(A):
-    """Matrix exponential of a small matrix: scaling and squaring with a Taylor series."""
-    s = max(0, int(np.ceil(np.log2(max(np.abs(A).sum(), 1e-300)))) + 1)
-    B = A / 2.0 ** s
-    E = np.eye(len(A))
-    term = np.eye(len(A))
-    for n in range(1, 20):
-        term = term @ B / n
-        E = E + term
-    for _ in range(s):
-        E = E @ E
-    return E
-
-
-def near_yaw(u, psi):
-    """u (..., 4) with its yaw column moved by whole turns to within pi of psi: the planner's
-    remembered commands and the measured yaw may lie on either side of the +-pi wrap."""
-    u = np.array(u, dtype=float)
-    u[..., 1] = psi + (u[..., 1] - psi + math.pi) % (2.0 * math.pi) - math.pi
-    return u
-
-
-def shift(u):
-    """Warm start: drop the applied input, repeat the last one."""
-    out = np.empty_like(u)
-    out[:-1] = u[1:]
-    out[-1] = u[-1]
-    return out
-
