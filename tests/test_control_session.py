@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import io
 import json
+from pathlib import Path
 import re
 
 import numpy as np
@@ -96,7 +97,7 @@ def test_summary_from_vehicle_telemetry(cfg, capsys):
     rows = dict(re.split(r"\s{2,}", line.strip(), maxsplit=1) for line in buf.getvalue().splitlines())
     assert rows["reached goal"] == "True" and rows["cycles (overruns)"] == "10 (1)"
     assert rows["min clearance"] == ", ".join(f"{c:+.3f}" for c in s["min_clearance_m"])
-    assert rows["stopped by"] == "duration" and rows["output"] == "out"
+    assert rows["stopped by"] == "duration" and rows["output"] == str(Path("out").resolve())
 
 
 def test_summary_without_any_state(cfg):

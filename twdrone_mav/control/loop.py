@@ -168,6 +168,7 @@ class CompanionLoop:
                 self.output.setpoint = (0.0, np.array([first.x[3], 0.0, 0.0]))
             att_thread = threading.Thread(target=self.output.torque_loop, name="attitude", daemon=True)
             att_thread.start()
+        self.t_last = first.t_vehicle   # the end's battery reading, should arming fail
         try:
             self.t_last = arming.enter_offboard(self.link, self.output, self.cycle, first,
                                                 self.lockstep)
