@@ -236,7 +236,8 @@ def check_goal_flown(result, counted, records, truth, new_goal, tmp_path):
     assert len(accepted) == 1, accepted  # the same goal again is not a new goal
     assert np.allclose(accepted[0]["goal"], new_goal, atol=1e-6)  # float32 on the wire
     decided = next(r for r in records if r.get("goals") and r["goals"][-1]["accepted"])
-    changes = [r for r in records if r.get("reference_change")]
+    changes = [r for r in records if r.get("reference_change")
+               and not r["reference_change"].get("purpose")]   # the set-down is its own
     assert len(changes) == 1 and changes[0]["cycle"] >= decided["cycle"]
     ref = changes[0]["reference_change"]
     assert ref["start"] == decided["state"]["xi"] and ref["t0"] == changes[0]["t_plan"]

@@ -283,6 +283,9 @@ def test_sim_realtime_keeps_the_cycle_rate(tmp_path, output):
     # How fast this machine plans (overruns, jitter, safe-action cycles from a stalled SITL) is
     # measured in benchmarks/, never asserted here; what the loop must do whatever the speed:
     assert s["stopped_by"] == "duration", s["stopped_by"]
+    # then the companion sets it down itself (control/set_down.py): those cycles follow, same rate
+    assert s["set_down"]["settled"], s["set_down"]
+    n += s["set_down"]["cycles"]
     assert s["cycles"] == n and len(records) == n
     assert [r["cycle"] for r in records] == list(range(n))
     # drift-free deadlines k dt after the first: a cycle never starts before its deadline, and
@@ -316,7 +319,7 @@ def test_sim_realtime_keeps_the_cycle_rate(tmp_path, output):
     assert truth["nice"] == rt["priority"]["nice"], (truth["nice"], rt["priority"])
     assert rt["overrun_fraction"] == pytest.approx(s["overruns"] / s["planned_cycles"], abs=1e-5)
     print(f"  safe-action cycles {s['safe_action_cycles']}")
-    safe = [r for r in records if r["planner"] is None]
+    safe = [r for r in records if r["planner"] is None and r["safety"] != "set down: at rest"]
     assert len(planned) == s["planned_cycles"] and len(safe) == s["safe_action_cycles"]
     assert all(r["safety"] == "stale telemetry" for r in safe)   # a stall, never a NaN state
     if output == "torque":

@@ -199,8 +199,15 @@ class Safety:
     ceiling: float = 0.0
     fence_margin: float = 0.1
     fence_breach: str = "hold"
+    # at the end of a run in the companion's hands, with its link and planner alive: set the
+    # vehicle down itself on a clear spot and wait until it is still before disarming
+    # (control/ending.py); false: the autopilot lands it where it is (MAV_CMD_NAV_LAND). Given
+    # up after set_down_timeout s (the autopilot lands it then, and the summary says so)
+    set_down: bool = True
+    set_down_timeout: float = 15.0
 
     def check(self):
+        in_range("safety.set_down_timeout", self.set_down_timeout, 1.0, 120.0)
         for key in ("min_battery_start", "battery_return", "battery_land"):
             in_range(f"safety.{key}", getattr(self, key), 0.0, 1.0)
         on = [(k, getattr(self, k)) for k in ("min_battery_start", "battery_return", "battery_land")

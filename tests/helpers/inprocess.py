@@ -23,8 +23,14 @@ SMALL_PLANNER = ("planner.K=64", "planner.k_aux=16", "planner.horizon=25", "plan
 TELEMETRY_AGE = 0.004   # s: how old each scripted telemetry sample is when the loop reads it
 
 
+# a scripted vehicle does not fly what it is sent, so the companion's own set-down at the end of
+# a run (control/set_down.py) would never see it still: off here, on (the default) against the
+# SITL (tests/test_control_set_down.py)
+SCRIPTED_END = ("safety.set_down=false",)
+
+
 def small_config(*overrides):
-    return load_config(None, [*SMALL_PLANNER, *overrides])
+    return load_config(None, [*SMALL_PLANNER, *SCRIPTED_END, *overrides])
 
 
 def state(x=0.0, yaw=0.3, vx=0.0, z=0.0):
@@ -79,6 +85,10 @@ class ScriptedLink:
         return self.params.get(name, 0.0)
 
     def prepare_autopilot(self):
+        return []
+
+    def restore_autopilot(self):
+        self.restored = getattr(self, "restored", 0) + 1
         return []
 
     def set_reported_goal(self, goal):   # goals at run time: none here

@@ -28,6 +28,7 @@ from . import goals as run_goals
 NAN_STATE, STALE_TELEMETRY = "nan state", "stale telemetry"
 ESTIMATOR_BAD = "estimator bad"   # the autopilot says its estimate is unhealthy (SYS_STATUS AHRS)
 YIELDED = "pilot in control"
+AT_REST = "set down: at rest"   # a cycle's `safety` once the set-down has arrived (set_down.py)
 KILLED = "RC kill switch engaged: motors off (HEARTBEAT: flight termination)"  # a cycle's `safety` while the companion has yielded the vehicle
 SAFE_THRUST_FRACTION = 0.85   # of m g: level and descend slowly while telemetry is bad
 TELEMETRY_LOST_S = 1.0        # bad telemetry this long ends the run (land, disarm)

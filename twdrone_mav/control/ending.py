@@ -7,6 +7,14 @@ thread are stopped, the battery's end reading is taken, and the vehicle is lande
 """
 from __future__ import annotations
 
+import logging
+
+import numpy as np
+
+from ..model.obstacles import clearances
+
+log = logging.getLogger(__name__)
+
 STOPPED = "stopped"
 RETURNING = "duration (on the way back to the start: low battery)"
 
@@ -39,3 +47,67 @@ def finish(loop, res, att_thread) -> None:
         res.battery.update(loop.levels.summary())
     if loop.land_at_end and not res.yielded:   # never land a vehicle the pilot holds
         res.stop_report = loop.link.land_and_disarm()
+    restore_parameters(loop.link, res)
+
+
+def restore_parameters(link, res) -> None:
+    """Every autopilot parameter the companion changed, put back and read back (once: a
+    takeover restores at once, the end finds nothing left), said where a pilot reads it."""
+    rows = link.restore_autopilot()
+    res.params_restored = (res.params_restored or []) + rows
+    for row in rows:
+        if row["restored"]:
+            text = f"twdrone: restored {row['name']} = {row['value']:g}"
+        else:
+            why = row.get("error") or f"it reads {row['read_back']}"
+            text = f"twdrone: {row['name']} NOT restored to {row['value']:g}: {why}"
+        log.info("%s", text)
+        link.send_statustext(text, warning=not row["restored"])
+
+
+# ---------------------------------------------------------------------------------- set-down
+# A run that ends with the vehicle in the companion's hands and its planner and link alive
+# ends on the ground, still, on a spot it chose: it flies (or drives) there with its own
+# planner and waits until the vehicle is still before anyone disarms it (PX4's land detector and
+# COM_DISARM_LAND wait likewise); only a dead link or planner leaves the landing to the autopilot.
+SET_DOWN_TIMEOUT_S = 15.0   # then the autopilot lands it (and says the set-down did not settle)
+SPOT_CLEARANCE = 0.15   # m of clearance from every inflated obstacle at the chosen spot
+SPOT_RING_STEP = 0.1    # m between the rings searched around the vehicle
+SPOT_RING_MAX = 3.0     # m: the farthest ring
+
+
+def sets_down(land_at_end: bool, yielded: bool, dead: bool) -> bool:
+    """Whether the companion itself sets the vehicle down: it is to be landed, nobody else
+    holds it, and what ended the run (dead: lost or bad telemetry, persistent overruns) left
+    its link and planner working."""
+    return land_at_end and not yielded and not dead
+
+
+def spot_is_clear(p, obstacles, fence=None) -> bool:
+    """The CoG on the ground at p (x, y) clears every inflated obstacle by SPOT_CLEARANCE and
+    lies inside the fence."""
+    out = np.empty(obstacles.shape[0])
+    clearances(float(p[0]), float(p[1]), 0.0, obstacles, out)
+    if out.size and float(out.min()) < SPOT_CLEARANCE:
+        return False
+    return fence is None or not fence.active or fence.problem(np.array([p[0], p[1], 0.0]), 0.0) is None
+
+
+def set_down_spot(x, obstacles, path=(), fence=None):
+    """Where to set down from state x: below the vehicle if clear, else the nearest clear point
+    of `path` (the reference's positions, the way it came and goes), else of rings around it;
+    (x, y, 0), or None when nothing within SPOT_RING_MAX is clear."""
+    here = np.asarray(x[0:2], dtype=float)
+    if spot_is_clear(here, obstacles, fence):
+        return np.array([here[0], here[1], 0.0])
+    candidates = [np.asarray(p[0:2], dtype=float) for p in path]
+    candidates = [p for p in candidates if np.linalg.norm(p - here) <= SPOT_RING_MAX]
+    for radius in np.arange(SPOT_RING_STEP, SPOT_RING_MAX + 1e-9, SPOT_RING_STEP):
+        n = max(8, int(2 * np.pi * radius / SPOT_RING_STEP))
+        a = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+        candidates.extend(here + radius * np.stack([np.cos(a), np.sin(a)], axis=1))
+    candidates.sort(key=lambda p: float(np.linalg.norm(p - here)))
+    for p in candidates:
+        if spot_is_clear(p, obstacles, fence):
+            return np.array([p[0], p[1], 0.0])
+    return None

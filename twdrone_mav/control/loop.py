@@ -40,11 +40,12 @@ import time
 
 import numpy as np
 
-from ..errors import GuideRefused
+from ..errors import GuideRefused, TwdroneError
 from ..evidence.record import BatteryRecord, CycleRecord, EventRecord, ReferenceChange, vec
 from ..link.dialect import dialect_for
 from ..planner.planner import Planner
-from . import arming, cycle_records, decisions, ending, goals as run_goals, phases, safety_actions
+from . import (arming, cycle_records, decisions, ending, goals as run_goals, phases, safety_actions,
+               set_down)
 from .battery import BatteryMeter
 from .battery_levels import BatteryLevels
 from .cycle import ControlCycle
@@ -87,6 +88,9 @@ class CompanionLoop:
         self.dt = cfg.planner.dt
         self.hover = cfg.vehicle.m * cfg.vehicle.g
         self._stop = threading.Event()
+        self._abort = threading.Event()   # a stop during the set-down: the autopilot lands it
+        self._escalated = False           # bad telemetry or overruns ended the run (escalation.py)
+        self._step, self._deadline, self._first = 0, 0.0, None   # the cycles' schedule
         # disturbance.enabled: the unmodelled acceleration the planner's model adds
         self.cycle = ControlCycle(self.planner, cfg,
                                   DisturbanceEstimator(cfg) if cfg.disturbance.enabled else None)
@@ -100,6 +104,7 @@ class CompanionLoop:
         self.goals = RunTimeGoals(cfg, link, lockstep)
         self.mode_name = dialect_for(cfg.link.autopilot).mode_name
         self.phase = phases.RunPhase()
+        self.next_reference = None   # (start, reference, purpose) for the next planned cycle
         self.handback = HandBack(self.goals, self.planner, link, lockstep)
         self._silent = threading.Event()   # nothing more may be sent (the pilot has the vehicle)
         self.output = Output(cfg, link, lockstep, self._stop, self._silent)
@@ -121,10 +126,18 @@ class CompanionLoop:
         return run_goals.unplannable(self.planner.reference)
 
     def stop(self):
+        if self.phase.phase is Phase.ENDING:   # a second stop: give the landing to the autopilot
+            self._abort.set()
         self._stop.set()
 
     def stopping(self) -> bool:
         return self._stop.is_set()
+
+    def aborted(self) -> bool:
+        return self._abort.is_set()
+
+    def run_cycles(self, res, n_cycles, until=None) -> bool:
+        return self._cycles(res, n_cycles, until)
 
     def left_yielded(self) -> bool:
         return phases.left_yielded(self.phase)
@@ -179,7 +192,7 @@ class CompanionLoop:
                     log.info("twdrone: %s", fifo["fifo_refused"])
                 if res.realtime is not None:
                     res.realtime["priority"].update(fifo)
-                self._cycles(res)
+                self._mission(res)
         finally:
             self.phase = phases.ending(self.phase)
             ending.finish(self, res, att_thread)
@@ -190,51 +203,67 @@ class CompanionLoop:
         status = self.link.vehicle_status()
         return 0 if status is None else status.heartbeats
 
-    def _cycles(self, res: LoopResult):
-        n_cycles = int(round(self.duration / self.dt))
-        deadline = time.monotonic()
-        sample = self.link.latest_state()
-        self.t_last = sample.t_vehicle
-        self._t0 = res.t_vehicle_start = sample.t_vehicle
-        step = 0
-        while step < n_cycles and not self._stop.is_set():
+    def _cycles(self, res: LoopResult, n_cycles: int, until=None) -> bool:
+        """Run cycles on the drift-free schedule until n_cycles more are done, the run is
+        stopped (during the set-down: aborted), a cycle ends it (returns True) or until(sample,
+        status) says the cycles are over."""
+        ending_now = self.phase.phase is Phase.ENDING
+        stop = self._abort if ending_now else self._stop
+        for _ in range(n_cycles):
+            if stop.is_set():
+                return False
             if self.lockstep:
-                if step > 0:
-                    sample = self.link.wait_state_after(self.t_last, timeout=LOCKSTEP_STEP_TIMEOUT_S)
-                now = step * self.dt   # the escalation's clock: a lockstep cycle is dt of vehicle time
+                sample = self.link.wait_state_after(self.t_last, timeout=LOCKSTEP_STEP_TIMEOUT_S) \
+                    if self._step > 0 else self._first
+                now = self._step * self.dt   # the escalation's clock: a lockstep cycle is dt of vehicle time
             else:
-                now = sleep_until(deadline)
-                res.jitter_ms.append(self.pacing.woke(now, deadline))
+                now = sleep_until(self._deadline)
+                res.jitter_ms.append(self.pacing.woke(now, self._deadline))
                 sample = self.link.latest_state()
             t_wall = time.time()
             status = self.link.vehicle_status()
             problem = self._check(sample, now, status)
             reading = self.link.battery()
             self.battery.add(reading, sample.t_vehicle)
-            record, lost = self._one_cycle(step, sample, status, problem, reading, now, t_wall,
-                                           deadline, res)
+            record, lost = self._one_cycle(self._step, sample, status, problem, reading, now,
+                                           t_wall, self._deadline, res)
             if record is None:   # taken over, link.on_takeover = "exit": its cycle is logged
-                break
+                return True
             record.battery = BatteryRecord.of(reading)
             t_log = time.perf_counter()
             self._log(record)
             self.pacing.prev_log_ms = 1e3 * (time.perf_counter() - t_log)
             if lost:
-                break
-            step += 1
-            deadline += self.dt
+                return True
+            self._step += 1
+            self._deadline += self.dt
             if not self.lockstep:
-                deadline, missed = next_deadline(deadline, time.monotonic(), self.dt,
-                                                 self.cfg.planner.resume_on_grid)
+                self._deadline, missed = next_deadline(self._deadline, time.monotonic(), self.dt,
+                                                       self.cfg.planner.resume_on_grid)
                 res.deadlines_skipped += missed
+            if until is not None and until(sample, status):
+                return False
             if self._pace is not None:   # the log's writer encodes while this thread sleeps
-                self._pace(deadline - time.monotonic())
+                self._pace(self._deadline - time.monotonic())
+        return False
+
+    def _mission(self, res: LoopResult):
+        """The run's cycles, from its first telemetry for the duration (or until it ends)."""
+        self._deadline = time.monotonic()
+        sample = self._first = self.link.latest_state()
+        self.t_last = sample.t_vehicle
+        self._t0 = res.t_vehicle_start = sample.t_vehicle
+        self._step = 0
+        self._dead = self._cycles(res, int(round(self.duration / self.dt))) and self._escalated
+        res.stopped_by = ending.stop_reason(res.stopped_by, self._stop.is_set(),
+                                            self.goals.home is not None)
+        if ending.sets_down(self.land_at_end and self.cfg.safety.set_down,
+                            phases.left_yielded(self.phase), self._dead):
+            set_down.fly(self, res)
         if self._pace is not None:
             self._pace(math.inf)   # the cycles are over: the writer need not wait any more
         res.bad_fraction_max = self.escalation.bad_fraction_max
         res.overruns_in_a_row_max = self.escalation.overruns_in_a_row_max
-        res.stopped_by = ending.stop_reason(res.stopped_by, self._stop.is_set(),
-                                            self.goals.home is not None)
 
     def _one_cycle(self, step, sample, status, problem, reading, now, t_wall, deadline, res):
         """(this cycle's record, whether it ends the run) by the phase's rule (phases.py); the
@@ -249,7 +278,10 @@ class CompanionLoop:
         if action is Action.TAKEOVER:
             event = self.event(res, "takeover", why, t_wall, status)
             res.stopped_by = why
-            self.phase = phases.taken_over(self.phase, status.heartbeats, self.cfg.link.on_takeover)
+            ending_now = self.phase.phase is Phase.ENDING   # a takeover then ends the run at once
+            self.phase = phases.taken_over(self.phase, status.heartbeats,
+                                           "exit" if ending_now else self.cfg.link.on_takeover)
+            ending.restore_parameters(self.link, res)   # the pilot's autopilot, as it was
             if self.phase.phase is Phase.ENDING:   # "exit": nothing more is sent
                 self._silent.set()   # the torque thread stops too
                 self._log(cycle_records.unplanned(step, sample, t_wall, None, decisions.YIELDED,
@@ -258,6 +290,8 @@ class CompanionLoop:
             return self.safe_cycle(step, sample, decisions.YIELDED, t_wall, event), False
         if action is Action.BREACH:
             return safety_actions.fence_breach(self, step, sample, why, t_wall, deadline, res)
+        if action is Action.REST:   # set down: no thrust, level at its heading
+            return self.safe_cycle(step, sample, decisions.AT_REST, t_wall, thrust=0.0), False
         if action is Action.SAFE:
             record = self.safe_cycle(step, sample, problem, t_wall)
             ended = self.escalation.bad(now, problem)
@@ -265,13 +299,17 @@ class CompanionLoop:
                 return record, False
             kind, res.stopped_by = ended   # this cycle still counts: it was sent and logged
             record.event = self.event(res, kind, res.stopped_by, t_wall)
+            self._escalated = True
             return record, True
         self.escalation.good()
         record = self.plan_cycle(step, sample, t_wall, deadline)
         if why := self.escalation.planned(record.planner.overrun):
             res.stopped_by = why
             record.event = self.event(res, "overruns", why, t_wall)
+            self._escalated = True
             return record, True
+        if self.phase.phase is Phase.ENDING:   # being set down: the battery has had its say
+            return record, False
         return record, safety_actions.battery_action(self, sample, reading, record, res, t_wall)
 
     # ---------------------------------------------------------------- events, yield
@@ -290,6 +328,14 @@ class CompanionLoop:
         in any other mode) until handed back and the way to the goal is ready (handback.py);
         then the planner starts afresh on it."""
         self.phase, ready = self.handback.poll(self.phase, status, problem, sample.x)
+        if ready is not None:   # the parameters were put back at the takeover: set them again
+            try:
+                arming.prepare_autopilot(self.link)
+            except TwdroneError as exc:
+                self.phase = phases.resume_failed(self.phase)
+                self.link.send_statustext(f"resume refused: {exc}"[:50], warning=True)
+                log.info("twdrone: resume refused: %s", exc)
+                ready = None
         if ready is None:
             return self.safe_cycle(step, sample, decisions.YIELDED, t_wall)
         event = self.event(res, "resume", f"handed back: mode {self.mode_name(status.custom_mode)}",
@@ -317,11 +363,15 @@ class CompanionLoop:
         estimate, dist = self.cycle.estimate(sample.x, sample.t_vehicle)
         x, delay = self._compensate_latency(sample, dist)
         t_plan = sample.t_vehicle - self._t0 + delay
-        resumed = None
+        resumed, purpose = None, None
+        if resume is None and self.next_reference is not None:   # the set-down's spot
+            *resume, purpose = self.next_reference
+            self.next_reference = None
         if resume is not None:
             start, reference = resume
             self.planner.set_reference(reference.start_at(t_plan))
-            resumed = ReferenceChange(start=start, goal=vec(self.goals.goal), t0=t_plan)
+            resumed = ReferenceChange(start=start, goal=vec(self.goals.goal), t0=t_plan,
+                                      purpose=purpose)
         goals, reference_change = self.goals.take(x, t_plan, self.planner)
         crc = self.planner.warm_start_crc()
         plan_deadline, reserve = None, 0.0
@@ -364,13 +414,15 @@ class CompanionLoop:
                                         self._plan_s)
         return self.cycle.predicted(sample.x, delay, dist), delay
 
-    def safe_cycle(self, step, sample, problem, t_wall, event=None) -> CycleRecord:
+    def safe_cycle(self, step, sample, problem, t_wall, event=None, thrust=None) -> CycleRecord:
         """The safe action (level at the last known heading, a gentle descent), or while the
-        pilot has the vehicle (problem YIELDED) the standby setpoint, which is the same."""
+        pilot has the vehicle (problem YIELDED) the standby setpoint, which is the same; thrust:
+        another (at rest: none)."""
         x = sample.x if np.all(np.isfinite(sample.x)) else None
         if math.isfinite(sample.x[3]):
             self._last_yaw = float(sample.x[3])
         f, eta_d = decisions.safe_command(self._last_yaw, self.hover)
+        f = f if thrust is None else thrust
         tau, self.t_last = self.output.fly(f, eta_d, x, sample.t_vehicle)
         self.cycle.held(np.array([f, *eta_d]))
         return cycle_records.unplanned(step, sample, t_wall,

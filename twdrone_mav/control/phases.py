@@ -40,6 +40,7 @@ class Action(enum.Enum):
     BREACH = "breach"       # outside the fence: act on it (once)
     SAFE = "safe"           # telemetry unfit to plan on: the safe action
     PLAN = "plan"           # plan and send
+    REST = "rest"           # set down and arrived: no thrust, level, until it is still
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,7 @@ class RunPhase:
     engaged_heartbeats: int | None = None   # HEARTBEAT count when the vehicle became ours
     yielded_heartbeats: int | None = None   # HEARTBEAT count at the takeover, while yielded
     breached: bool = False                  # a fence breach was acted on (it is acted on once)
+    resting: bool = False                   # ending, arrived at the spot: at rest until still
 
     @property
     def yielded(self) -> bool:
@@ -95,6 +97,12 @@ def ending(state: RunPhase) -> RunPhase:
     return replace(state, phase=Phase.ENDING) if state.phase is not Phase.ENDED else state
 
 
+def at_rest(state: RunPhase) -> RunPhase:
+    """Set down at its spot: nothing more is planned; the vehicle rests until it is still."""
+    assert state.phase is Phase.ENDING, state
+    return replace(state, resting=True)
+
+
 def ended(state: RunPhase) -> RunPhase:
     return replace(state, phase=Phase.ENDED)
 
@@ -109,13 +117,16 @@ def cycle_action(state: RunPhase, takeover: Callable[[], str | None], problem: s
     """(what this cycle does, why). takeover() -> why the vehicle is no longer the companion's
     (decisions.takeover); problem: why the telemetry cannot be planned on (decisions.
     safety_problem); breach() -> why the vehicle is outside the fence (decisions.fence_breach).
-    The pilot first, then the fence (on good telemetry only, acted on once), then the telemetry."""
+    The pilot first, then the fence (on good telemetry only, acted on once, and not while the
+    run is ending: the vehicle is being set down), then the telemetry."""
     if state.yielded:
         return Action.STANDBY, None
     if why := takeover():
         return Action.TAKEOVER, why
-    if not (problem or state.breached) and (why := breach()):
+    if not (problem or state.breached or state.phase is Phase.ENDING) and (why := breach()):
         return Action.BREACH, why
     if problem:
         return Action.SAFE, problem
+    if state.resting:
+        return Action.REST, None
     return Action.PLAN, None

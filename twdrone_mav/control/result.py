@@ -23,3 +23,5 @@ class LoopResult:
     battery: dict | None = None     # summary `battery` (control/battery.py); None: none reported
     fence: dict | None = None       # summary `fence`: the fence in force (control/fence.py); None: none
     realtime: dict | None = None    # summary `realtime` (real time only): calibration, priority, reserve
+    params_restored: list | None = None   # summary `params_restored`: Parameters.restore's rows
+    set_down: dict | None = None    # summary `set_down` (control/set_down.py); None: not set down

@@ -25,6 +25,7 @@ class RunTimeGoals:
         self.references_failed = 0   # accepted goals whose reference could not be built (then refused)
         self.home = None             # the start, once safety.battery_return sent the vehicle back
         self.home_refused = None     # why the reference back to the start could not be built
+        self.closed = None           # why every goal is refused now (the run is ending), or None
 
     def build_to_goal(self, start, obstacles, fence=None):
         """The future reference from start to the goal flown (a hand-back from the pilot)."""
@@ -39,6 +40,11 @@ class RunTimeGoals:
         start = vec(x[0:3])
         self._building = (start, vec(home), self.builder.submit(
             run_goals.reference_to, vec(home), start, 0.0, self.cfg, obstacles), None)
+
+    def end_of_run(self, why: str):
+        """From now on every goal is refused (the run is ending); a build under way is dropped."""
+        self.closed = why
+        self._building = None
 
     def close(self):
         self.builder.shutdown(wait=False, cancel_futures=True)
@@ -57,6 +63,8 @@ class RunTimeGoals:
                 continue
             if verdict.accepted and self.home is not None:
                 verdict = decisions.GoalVerdict(False, "returning: low battery")
+            if verdict.accepted and self.closed is not None:
+                verdict = decisions.GoalVerdict(False, self.closed)
             handled.append(GoalDecision(goal=list(req.goal), source=list(req.source),
                                         t_wall=req.t_wall, accepted=verdict.accepted,
                                         reason=verdict.reason))

@@ -19,7 +19,7 @@ from ..evidence.stats import p50_p99_max, percentiles, rounded
 from ..evidence.record import CycleRecord
 from ..evidence.telemetry_figures import ESTIMATED_KEYS, TelemetryFigures
 from ..planner.reference import goal_reached
-from .decisions import NAN_STATE, YIELDED
+from .decisions import AT_REST, NAN_STATE, YIELDED
 
 
 class RunTally:
@@ -29,6 +29,7 @@ class RunTally:
         self.goal = np.asarray(cfg.scenario.goal, dtype=float)   # the goal flown at the end
         self.figures = TelemetryFigures(cfg)
         self.cycles = self.planned = self.safe_cycles = self.overruns = self.yielded_cycles = 0
+        self.rest_cycles = 0
         self.goal_changes = self.goals_refused = 0
         self.contact_cooled = 0         # planned cycles whose weights the contact guard cooled
         self.plan_ms, self.commands, self.altitudes = [], [], []   # of the planned cycles
@@ -50,7 +51,7 @@ class RunTally:
         self.cycles += 1
         self.figures.add(rec)
         self.goals_refused += sum(not g.accepted for g in rec.goals or ())
-        if rec.reference_change is not None:
+        if rec.reference_change is not None and rec.reference_change.purpose is None:
             self.goal = np.asarray(rec.reference_change.goal, dtype=float)
             self.goal_changes += 1
         measured = rec.measured_state
@@ -60,6 +61,9 @@ class RunTally:
         p = rec.planner
         if rec.safety == YIELDED:   # the pilot had the vehicle: not a safe action of ours
             self.yielded_cycles += 1
+            return
+        if rec.safety == AT_REST:   # set down, at rest before the disarm: not a safe action
+            self.rest_cycles += 1
             return
         if p is None:
             self.safe_cycles += 1
@@ -124,6 +128,8 @@ def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
         "guide": result.guide,
         "fence": result.fence,
         "stop": _stop_report(result.stop_report),
+        "params_restored": result.params_restored,
+        "set_down": result.set_down,
         "seed": cfg.planner.seed,
         "log": {k: log_stats.get(k) for k in ("path", "cycles_written", "cycles_dropped",
                                                "mavlink_dropped", "bytes", "catch_ups")},

@@ -147,10 +147,16 @@ class GoalDecision(Record):
 
 @dataclass(kw_only=True)
 class ReferenceChange(Record):
-    """From this cycle on the planner flies goals.reference_to(goal, start, t0)."""
+    """From this cycle on the planner flies goals.reference_to(goal, start, t0). purpose:
+    "set down" where the run is ending and the goal is the spot the companion chose (the run's
+    goal stays what it was); no key otherwise."""
     start: Vec3
     goal: Vec3
     t0: float = spec(finite=True)
+    purpose: str | None = spec(in_schema=False, default=None)
+
+    def _omitted(self):
+        return () if self.purpose is not None else ("purpose",)
 
 
 @dataclass(kw_only=True)

@@ -13,6 +13,7 @@ from typing import NamedTuple
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkError, VehicleRefused
+from ..model.settle import Settle, still
 from .commands import Commands
 from .dialect import ModeSwitch
 from .telemetry import Telemetry
@@ -60,8 +61,10 @@ class Action:
 
         Unless the vehicle already reports ON_GROUND: land (PX4/SITL MAV_CMD_NAV_LAND,
         ArduPilot LAND mode) and wait up to timeout s for ON_GROUND or for the vehicle to
-        disarm itself. Then disarm if still armed, asking again while it refuses (a vehicle just
-        down may still bounce) for up to timeout s. Problems are returned, in words.
+        disarm itself. Then wait, up to timeout s, until its telemetry says it is still
+        (model.settle: speed and rates below thresholds for a dwell): a vehicle disarmed while
+        it rolls or pitches coasts or tips. Then disarm if still armed, asking again while it
+        refuses for up to timeout s. Problems are returned, in words.
         """
         t, telemetry = self._t, self._telemetry
         problems: list[str] = []
@@ -83,6 +86,9 @@ class Action:
                 problems.append(f"vehicle {t.sysid} did not report ON_GROUND within {timeout:.1f} s")
             landed = telemetry.vehicle_status().on_ground
         disarmed = st.heartbeats > 0 and not telemetry.vehicle_status().armed
+        if not disarmed and st.heartbeats > 0 and not self._wait_still(timeout):
+            problems.append(f"vehicle {t.sysid} was not still within {timeout:.1f} s: disarmed "
+                            f"moving")
         deadline = time.monotonic() + timeout
         while not disarmed:
             try:
@@ -99,6 +105,21 @@ class Action:
                 problems.append(str(exc))
                 break
         return StopReport(landed, disarmed, tuple(problems))
+
+    def _wait_still(self, timeout: float) -> bool:
+        """Wait until the telemetry has said still (model.settle) for its dwell; True if so, and
+        at once for a vehicle that has sent no state at all (nothing to judge it by)."""
+        settle, telemetry = Settle(), self._telemetry
+        if not math.isfinite(telemetry.latest_state().t_received):
+            return True
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            sample, status = telemetry.latest_state(), telemetry.vehicle_status()
+            on_ground = status.on_ground if status.landed_state else None
+            if not status.armed or settle.update(still(sample.x, on_ground), time.monotonic()):
+                return True
+            time.sleep(0.02)
+        return False
 
     def _land(self) -> None:
         if self._dialect.land_mode is not None:     # ArduPilot: a mode

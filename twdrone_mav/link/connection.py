@@ -153,6 +153,10 @@ class Link:
     def prepare_autopilot(self) -> list[str]:
         return self.params.prepare_autopilot()
 
+    def restore_autopilot(self) -> list[dict]:
+        """Put back the parameters prepare_autopilot() changed (Parameters.restore)."""
+        return self.params.restore()
+
     # ---------------------------------------------------------------- ground station
 
     def take_goal_requests(self):

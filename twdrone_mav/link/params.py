@@ -12,7 +12,7 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from ..errors import LinkTimeout, VehicleRefused
+from ..errors import LinkTimeout, TwdroneError, VehicleRefused
 from .encoding import param_name
 from .transport import AUTOPILOT_COMPONENT, Transport
 
@@ -25,6 +25,7 @@ class Parameters:
         self._t = transport
         self._dialect = dialect
         self._params: dict[str, tuple[float, int, int]] = {}   # name -> (raw value, type, arrivals)
+        self.changed: list[tuple[str, float, float]] = []   # (name, before, set) by prepare_autopilot
         transport.handlers["PARAM_VALUE"] = self._on_param_value
 
     def read_param(self, name: str, *, timeout: float = PARAM_TIMEOUT,
@@ -57,7 +58,26 @@ class Parameters:
         Returns what was changed, in words."""
         t = self._t
         return check(self._dialect.rules, self.read_param, self.set_param, self.configures(),
-                     f"vehicle {t.sysid} on {t.url}")
+                     f"vehicle {t.sysid} on {t.url}", record=self.changed)
+
+    def restore(self) -> list[dict]:
+        """Put back every parameter prepare_autopilot() changed (newest first), read each back:
+        [{name, value (before the run), set (by the companion), read_back, restored}]. Never
+        raises: a parameter that could not be set or read back says so (restored false, error).
+        Once restored a parameter is not restored again."""
+        out = []
+        while self.changed:
+            name, before, was_set = self.changed.pop()
+            row = {"name": name, "value": before, "set": was_set, "read_back": None,
+                   "restored": False}
+            try:
+                self.set_param(name, before)
+                row["read_back"] = self.read_param(name)
+                row["restored"] = row["read_back"] is not None and row["read_back"] == before
+            except TwdroneError as exc:   # a dead link: say so, go on with the others
+                row["error"] = str(exc)
+            out.append(row)
+        return out
 
     def configures(self) -> bool:
         """Whether prepare_autopilot() sets a wrong parameter (link.configure_autopilot, "auto":
@@ -85,9 +105,10 @@ class Parameters:
 
 
 def check(rules, read: Callable[[str], float | None], write: Callable[[str, float], float],
-          configure: bool, who: str) -> list[str]:
+          configure: bool, who: str, record: list | None = None) -> list[str]:
     """Read each rule's parameter; set the wrong ones when `configure`, else raise VehicleRefused
-    naming every wrong parameter and the value it needs. Returns what was changed, in words.
+    naming every wrong parameter and the value it needs. Returns what was changed, in words;
+    record (a list) gets (name, value before, value set) of each change, as it is made.
     A parameter the autopilot does not answer for is a refusal too: it cannot be checked."""
     changed, problems = [], []
     for rule in rules:
@@ -103,6 +124,8 @@ def check(rules, read: Callable[[str], float | None], write: Callable[[str, floa
                             f"(needs {rule.need})")
             continue
         new = write(rule.name, rule.fix(value))
+        if record is not None:
+            record.append((rule.name, value, new))
         if not rule.ok(new):
             problems.append(f"{rule.name} stayed {new:g} after setting {rule.fix(value):g} (needs {rule.need})")
             continue

@@ -1,0 +1,117 @@
+"""The end of a run in the companion's hands: set the vehicle down, still, on a clear spot.
+
+When the cycles end (the duration, a stop, a battery land, a fence breach "land", back at the
+start) with the vehicle the companion's and its link and planner working, the companion does
+not hand the landing to the autopilot (MAV_CMD_NAV_LAND where the vehicle is: onto the obstacle
+below, with nothing to brake a rolling vehicle). It chooses a spot (ending.set_down_spot: below
+the vehicle if clear, else the nearest clear point of the way it flies, else of rings around
+it), plans to it on the ground with its own planner (a reference change of purpose "set down",
+logged and replayed; the run's goal stays what it was), and keeps cycling until the vehicle is
+still: planned to the spot until it has arrived (wheels down and slow, for a dwell), then at
+rest (no thrust, level at its heading: the planner's small attitude corrections would keep it
+rocking) until model.settle.still says its attitude rates have settled too. Then the run ends,
+and ending.finish disarms it (the vehicle reports ON_GROUND by then). Given up after
+safety.set_down_timeout, on a second stop, or when bad telemetry ends it: the autopilot lands
+it, and the summary's `set_down` says why.
+"""
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from ..evidence.record import vec
+from ..model.settle import Settle, still
+from . import ending, goals as run_goals, phases
+
+log = logging.getLogger(__name__)
+
+PATH_SAMPLES = 80    # points of the reference's path searched for a clear spot ...
+PATH_SPAN_S = 20.0   # ... over its first seconds (a reference holds its goal after its end)
+
+
+def fly(loop, res) -> None:
+    """Set the vehicle down (module docstring); res.set_down says how it went."""
+    sample = loop.link.latest_state()
+    x = sample.x
+    if not np.all(np.isfinite(x)):
+        res.set_down = {"settled": False, "why": "no finite state to set down from"}
+        return
+    planner = loop.planner
+    path = _path(planner.reference)
+    spot = ending.set_down_spot(x, planner.obstacles, path, planner.fence)
+    if spot is None:
+        why = f"no clear spot within {ending.SPOT_RING_MAX:g} m"
+        res.set_down = {"settled": False, "why": why}
+        loop.link.send_statustext(f"twdrone: {why}: autopilot lands", warning=True)
+        log.info("twdrone: %s: the autopilot lands it", why)
+        return
+    start = vec(x[0:3])
+    reference = run_goals.reference_to(list(spot), start, 0.0, loop.cfg, planner.obstacles,
+                                       planner.fence)
+    loop.goals.end_of_run("the run is ending")
+    loop.goals.goal = loop.goals.wanted = spot
+    loop.link.set_reported_goal(spot)
+    loop.next_reference = (start, reference, "set down")
+    loop.phase = phases.ending(loop.phase)
+    text = f"setting down at {spot[0]:.2f}, {spot[1]:.2f}"
+    loop.link.send_statustext(f"twdrone: {text}")
+    log.info("twdrone: %s (%s)", text, res.stopped_by)
+    reason = res.stopped_by
+    t0 = time.monotonic()
+    limit = int(round(loop.cfg.safety.set_down_timeout / loop.dt))
+    box = {"x": x, "cycles": 0}
+
+    def watch(settle, rule):
+        def until(sample, status):
+            on_ground = None if status is None or not status.landed_state else status.on_ground
+            box["x"], box["cycles"] = sample.x, box["cycles"] + 1
+            box["done"] = settle.update(rule(sample.x, on_ground), sample.t_vehicle)
+            return box["done"]
+        return until
+
+    # 1. planned to the spot until it has arrived (wheels down, slow, for a dwell)
+    box["done"] = False
+    cut = loop.run_cycles(res, limit, watch(Settle(), arrived))
+    arrived_ok = box["done"] and not cut
+    # 2. at rest (no thrust, level) until it is still: its attitude rates settle too
+    done = False
+    if arrived_ok and not phases.left_yielded(loop.phase):
+        loop.phase = phases.at_rest(loop.phase)
+        box["done"] = False
+        cut = loop.run_cycles(res, max(1, limit - box["cycles"]), watch(Settle(), still))
+        done = box["done"] and not cut
+    last = box["x"]
+    res.set_down = {
+        "spot": [float(c) for c in spot], "from": start, "settled": bool(done),
+        "time_s": round(time.monotonic() - t0, 3), "cycles": box["cycles"],
+        "distance_m": float(np.linalg.norm(last[0:2] - spot[0:2])) if np.all(np.isfinite(last))
+        else None}
+    if not done:
+        why = (res.stopped_by if cut and res.stopped_by != reason else
+               "stopped again" if loop.aborted() else
+               f"not still within safety.set_down_timeout = {loop.cfg.safety.set_down_timeout:g} s")
+        res.set_down["why"] = why
+        loop.link.send_statustext("twdrone: set-down failed: autopilot lands", warning=True)
+        log.info("twdrone: set-down failed (%s): the autopilot lands it", why)
+    if not phases.left_yielded(loop.phase):
+        res.stopped_by = reason   # what ended the run; the set-down's outcome is its own
+
+
+def arrived(x, on_ground) -> bool:
+    """At the spot and slow on its wheels: what still() asks but the attitude rates (the planner
+    still nudges the attitude; at rest they settle)."""
+    if not np.all(np.isfinite(x)):
+        return False
+    rateless = np.array(x, dtype=float)
+    rateless[9:12] = 0.0
+    return still(rateless, on_ground)
+
+
+def _path(reference):
+    """Positions of the reference flown, for the spot search (the way it came and goes)."""
+    try:
+        return [row[0:3] for row in reference.sample(np.linspace(0.0, PATH_SPAN_S, PATH_SAMPLES))]
+    except Exception:  # noqa: BLE001 - the rings are searched anyway
+        return []
