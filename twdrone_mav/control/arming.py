@@ -12,6 +12,7 @@ never flown around.
 from __future__ import annotations
 
 import logging
+import threading
 
 import numpy as np
 
@@ -97,6 +98,18 @@ def refuse(link, why: str) -> str:
 def prepare_autopilot(link):
     for change in link.prepare_autopilot():  # auto-disarm would stop a driving vehicle
         log.info("twdrone: autopilot parameter %s", change)
+
+
+def torque_thread(output, first, lockstep: bool):
+    """output = "torque" in real time: the attitude thread, started (the torque stream must
+    already run when offboard is asked for: the PX4 rule); None otherwise."""
+    if not output.torque or lockstep:
+        return None
+    with output.setpoint_lock:
+        output.setpoint = (0.0, np.array([first.x[3], 0.0, 0.0]))
+    thread = threading.Thread(target=output.torque_loop, name="attitude", daemon=True)
+    thread.start()
+    return thread
 
 
 def enter_offboard(link, output, cycle, first, lockstep: bool) -> float:

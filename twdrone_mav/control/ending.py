@@ -12,6 +12,7 @@ import logging
 import numpy as np
 
 from ..model.obstacles import clearances
+from . import phases
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +41,7 @@ def finish(loop, res, att_thread) -> None:
         att_thread.join(timeout=1.0)
         if res.realtime is not None:   # how late the states the torque acted on were
             res.realtime["torque_state_age_ms"] = loop.output.age_summary()
-    res.yielded = loop.left_yielded()
+    res.yielded = phases.left_yielded(loop.phase)
     loop.battery.add(loop.link.refresh_battery(), loop.t_last)   # the run's end reading
     res.battery = loop.battery.summary()
     if res.battery is not None:

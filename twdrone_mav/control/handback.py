@@ -8,9 +8,14 @@ says so (STATUSTEXT); the next cycle looks again.
 """
 from __future__ import annotations
 
+import logging
+
 from ..evidence.record import vec
-from . import decisions, phases
+from ..errors import TwdroneError
+from . import arming, decisions, phases
 from .phases import Phase
+
+log = logging.getLogger(__name__)
 
 
 class HandBack:
@@ -37,3 +42,29 @@ class HandBack:
             self.link.send_statustext(f"resume failed: {type(exc).__name__}", warning=True)
             return phases.resume_failed(phase), None
         return phase, (start, reference)
+
+    def cycle(self, loop, step, sample, problem, status, t_wall, deadline, res):
+        """A cycle while yielded ("wait"): the standby setpoint (the safe action's: it keeps the
+        offboard signal live, which PX4 wants before a switch back, and the autopilot ignores it
+        in any other mode) until handed back and the way to the goal is ready (handback.py);
+        then the planner starts afresh on it."""
+        loop.phase, ready = self.poll(loop.phase, status, problem, sample.x)
+        if ready is not None:   # the parameters were put back at the takeover: set them again
+            try:
+                arming.prepare_autopilot(loop.link)
+            except TwdroneError as exc:
+                loop.phase = phases.resume_failed(loop.phase)
+                loop.link.send_statustext(f"resume refused: {exc}"[:50], warning=True)
+                log.info("twdrone: resume refused: %s", exc)
+                ready = None
+        if ready is None:
+            return loop.safe_cycle(step, sample, decisions.YIELDED, t_wall)
+        event = loop.event(res, "resume", f"handed back: mode {loop.mode_name(status.custom_mode)}",
+                            t_wall, status)
+        loop.cycle.restart()   # a fresh plan: nothing of the plan before the takeover
+        loop.escalation.reset()
+        loop.phase = phases.resumed(loop.phase, status.heartbeats)
+        res.stopped_by = "duration"
+        record = loop.plan_cycle(step, sample, t_wall, deadline, resume=ready)
+        record.event = event
+        return record

@@ -40,7 +40,7 @@ import time
 
 import numpy as np
 
-from ..errors import GuideRefused, TwdroneError
+from ..errors import GuideRefused
 from ..evidence.record import BatteryRecord, CycleRecord, EventRecord, ReferenceChange, vec
 from ..link.dialect import dialect_for
 from ..planner.planner import Planner
@@ -136,12 +136,6 @@ class CompanionLoop:
     def aborted(self) -> bool:
         return self._abort.is_set()
 
-    def run_cycles(self, res, n_cycles, until=None) -> bool:
-        return self._cycles(res, n_cycles, until)
-
-    def left_yielded(self) -> bool:
-        return phases.left_yielded(self.phase)
-
     def first_seen(self, first):
         """The first telemetry: the safe action's heading and the battery return's home."""
         self._last_yaw = float(first.x[3])
@@ -174,13 +168,7 @@ class CompanionLoop:
         first = arming.prepare(self, res)
         if first is None:   # stopped while connecting, or refused: nothing was armed
             return res
-        att_thread = None
-        if self.output.torque and not self.lockstep:
-            # the torque stream must already run when offboard is asked for (the PX4 rule)
-            with self.output.setpoint_lock:
-                self.output.setpoint = (0.0, np.array([first.x[3], 0.0, 0.0]))
-            att_thread = threading.Thread(target=self.output.torque_loop, name="attitude", daemon=True)
-            att_thread.start()
+        att_thread = arming.torque_thread(self.output, first, self.lockstep)
         self.t_last = first.t_vehicle   # the end's battery reading, should arming fail
         try:
             self.t_last = arming.enter_offboard(self.link, self.output, self.cycle, first,
@@ -203,7 +191,7 @@ class CompanionLoop:
         status = self.link.vehicle_status()
         return 0 if status is None else status.heartbeats
 
-    def _cycles(self, res: LoopResult, n_cycles: int, until=None) -> bool:
+    def run_cycles(self, res: LoopResult, n_cycles: int, until=None) -> bool:
         """Run cycles on the drift-free schedule until n_cycles more are done, the run is
         stopped (during the set-down: aborted), a cycle ends it (returns True) or until(sample,
         status) says the cycles are over."""
@@ -254,7 +242,7 @@ class CompanionLoop:
         self.t_last = sample.t_vehicle
         self._t0 = res.t_vehicle_start = sample.t_vehicle
         self._step = 0
-        self._dead = self._cycles(res, int(round(self.duration / self.dt))) and self._escalated
+        self._dead = self.run_cycles(res, int(round(self.duration / self.dt))) and self._escalated
         res.stopped_by = ending.stop_reason(res.stopped_by, self._stop.is_set(),
                                             self.goals.home is not None)
         if ending.sets_down(self.land_at_end and self.cfg.safety.set_down,
@@ -274,7 +262,7 @@ class CompanionLoop:
             problem, lambda: decisions.fence_breach(sample.x, self.planner.fence))
         if action is Action.STANDBY:    # link.on_takeover = "wait": the pilot has it
             self.escalation.good()
-            return self._yielded_cycle(step, sample, problem, status, t_wall, deadline, res), False
+            return self.handback.cycle(self, step, sample, problem, status, t_wall, deadline, res), False
         if action is Action.TAKEOVER:
             event = self.event(res, "takeover", why, t_wall, status)
             res.stopped_by = why
@@ -321,32 +309,6 @@ class CompanionLoop:
         if kind in ("takeover", "resume", "battery_return", "battery_land"):
             log.info("twdrone: resumed (%s)" if kind == "resume" else "twdrone: %s", text)
         return event
-
-    def _yielded_cycle(self, step, sample, problem, status, t_wall, deadline, res) -> CycleRecord:
-        """A cycle while yielded ("wait"): the standby setpoint (the safe action's: it keeps the
-        offboard signal live, which PX4 wants before a switch back, and the autopilot ignores it
-        in any other mode) until handed back and the way to the goal is ready (handback.py);
-        then the planner starts afresh on it."""
-        self.phase, ready = self.handback.poll(self.phase, status, problem, sample.x)
-        if ready is not None:   # the parameters were put back at the takeover: set them again
-            try:
-                arming.prepare_autopilot(self.link)
-            except TwdroneError as exc:
-                self.phase = phases.resume_failed(self.phase)
-                self.link.send_statustext(f"resume refused: {exc}"[:50], warning=True)
-                log.info("twdrone: resume refused: %s", exc)
-                ready = None
-        if ready is None:
-            return self.safe_cycle(step, sample, decisions.YIELDED, t_wall)
-        event = self.event(res, "resume", f"handed back: mode {self.mode_name(status.custom_mode)}",
-                            t_wall, status)
-        self.cycle.restart()   # a fresh plan: nothing of the plan before the takeover
-        self.escalation.reset()
-        self.phase = phases.resumed(self.phase, status.heartbeats)
-        res.stopped_by = "duration"
-        record = self.plan_cycle(step, sample, t_wall, deadline, resume=ready)
-        record.event = event
-        return record
 
     # ---------------------------------------------------------------- the cycles themselves
 
