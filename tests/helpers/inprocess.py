@@ -87,6 +87,9 @@ class ScriptedLink:
     def prepare_autopilot(self):
         return []
 
+    def crash_report(self):
+        return None
+
     def restore_autopilot(self):
         self.restored = getattr(self, "restored", 0) + 1
         return []

@@ -49,6 +49,26 @@ def finish(loop, res, att_thread) -> None:
     if loop.land_at_end and not res.yielded:   # never land a vehicle the pilot holds
         res.stop_report = loop.link.land_and_disarm()
     restore_parameters(loop.link, res)
+    res.crashed = crash_seen(loop.link.crash_report(), loop.link.latest_state())
+    if res.crashed:
+        log.info("twdrone: the vehicle crashed: %s", res.crashed)
+        loop.link.send_statustext(f"twdrone: crashed: {res.crashed}"[:50], warning=True)
+
+
+TIPPED_DEG = 60.0   # |roll| or |pitch| beyond this in the last telemetry: it lies on its side
+
+
+def crash_seen(report: str | None, last) -> str | None:
+    """Whether the vehicle crashed, from what the companion sees (it has no ground truth): the
+    autopilot's own word (link.crash_report), else its last telemetry's attitude."""
+    if report:
+        return report
+    x = None if last is None else np.asarray(last.x, dtype=float)
+    if x is not None and np.all(np.isfinite(x[3:6])):
+        worst = float(np.degrees(np.max(np.abs(x[4:6]))))
+        if worst > TIPPED_DEG:
+            return f"telemetry: tipped over (roll/pitch {worst:.0f} deg)"
+    return None
 
 
 def restore_parameters(link, res) -> None:

@@ -89,7 +89,7 @@ class CompanionLoop:
         self.hover = cfg.vehicle.m * cfg.vehicle.g
         self._stop = threading.Event()
         self._abort = threading.Event()   # a stop during the set-down: the autopilot lands it
-        self._escalated = False           # bad telemetry or overruns ended the run (escalation.py)
+        self._escalated = None            # the event kind of bad telemetry or overruns that ended it
         self._step, self._deadline, self._first = 0, 0.0, None   # the cycles' schedule
         # disturbance.enabled: the unmodelled acceleration the planner's model adds
         self.cycle = ControlCycle(self.planner, cfg,
@@ -133,7 +133,7 @@ class CompanionLoop:
     def stopping(self) -> bool:
         return self._stop.is_set()
 
-    def aborted(self) -> bool:
+    def aborted(self) -> bool:   # a second stop, during the set-down
         return self._abort.is_set()
 
     def first_seen(self, first):
@@ -144,6 +144,10 @@ class CompanionLoop:
     def fence_set(self, record):
         """The fence in force (a FenceRecord or None), logged with the first planned cycle."""
         self._fence_to_log = record
+
+    def _fence_record(self):
+        record, self._fence_to_log = self._fence_to_log, None
+        return record
 
     # ---------------------------------------------------------------- the run
 
@@ -173,7 +177,8 @@ class CompanionLoop:
         try:
             self.t_last = arming.enter_offboard(self.link, self.output, self.cycle, first,
                                                 self.lockstep)
-            self.phase = phases.engaged(self.phase, self._heartbeats())
+            status = self.link.vehicle_status()
+            self.phase = phases.engaged(self.phase, 0 if status is None else status.heartbeats)
             # the control thread alone, once the threads the run needs are started (priority.py)
             with fifo_priority(0 if self.lockstep else self.cfg.planner.realtime_fifo) as fifo:
                 if fifo["fifo_refused"]:
@@ -186,10 +191,6 @@ class CompanionLoop:
             ending.finish(self, res, att_thread)
             self.phase = phases.ended(self.phase)
         return res
-
-    def _heartbeats(self) -> int:
-        status = self.link.vehicle_status()
-        return 0 if status is None else status.heartbeats
 
     def run_cycles(self, res: LoopResult, n_cycles: int, until=None) -> bool:
         """Run cycles on the drift-free schedule until n_cycles more are done, the run is
@@ -242,11 +243,13 @@ class CompanionLoop:
         self.t_last = sample.t_vehicle
         self._t0 = res.t_vehicle_start = sample.t_vehicle
         self._step = 0
-        self._dead = self.run_cycles(res, int(round(self.duration / self.dt))) and self._escalated
+        ended = self.run_cycles(res, int(round(self.duration / self.dt)))
+        dead = self._escalated if ended else None
         res.stopped_by = ending.stop_reason(res.stopped_by, self._stop.is_set(),
                                             self.goals.home is not None)
         if ending.sets_down(self.land_at_end and self.cfg.safety.set_down,
-                            phases.left_yielded(self.phase), self._dead):
+                            phases.left_yielded(self.phase), dead is not None) \
+                or (dead in set_down.RECOVERABLE and set_down.recovered(self, res)):
             set_down.fly(self, res)
         if self._pace is not None:
             self._pace(math.inf)   # the cycles are over: the writer need not wait any more
@@ -282,25 +285,25 @@ class CompanionLoop:
             return self.safe_cycle(step, sample, decisions.AT_REST, t_wall, thrust=0.0), False
         if action is Action.SAFE:
             record = self.safe_cycle(step, sample, problem, t_wall)
+            if self.phase.phase is Phase.ENDING:   # the end has its own time limit
+                return record, False
             ended = self.escalation.bad(now, problem)
             if ended is None:
                 return record, False
             kind, res.stopped_by = ended   # this cycle still counts: it was sent and logged
             record.event = self.event(res, kind, res.stopped_by, t_wall)
-            self._escalated = True
+            self._escalated = kind
             return record, True
         self.escalation.good()
         record = self.plan_cycle(step, sample, t_wall, deadline)
         if why := self.escalation.planned(record.planner.overrun):
             res.stopped_by = why
             record.event = self.event(res, "overruns", why, t_wall)
-            self._escalated = True
+            self._escalated = "overruns"
             return record, True
         if self.phase.phase is Phase.ENDING:   # being set down: the battery has had its say
             return record, False
         return record, safety_actions.battery_action(self, sample, reading, record, res, t_wall)
-
-    # ---------------------------------------------------------------- events, yield
 
     def event(self, res, kind, text, t_wall, status=None) -> EventRecord:
         mode = None if status is None else self.mode_name(status.custom_mode)
@@ -311,6 +314,10 @@ class CompanionLoop:
         return event
 
     # ---------------------------------------------------------------- the cycles themselves
+
+    def fit_to_plan(self, sample, status) -> bool:
+        """Whether this telemetry could be planned on now (no safety problem)."""
+        return self._check(sample, time.monotonic(), status) is None
 
     def _check(self, sample, now, status=None) -> str | None:
         age = None if self.lockstep else now - sample.t_received
@@ -363,11 +370,7 @@ class CompanionLoop:
             reference_at=self.planner.reference.sample([t_plan])[0],
             command=self.output.command_record(f, eta_d, sent["tau"]), seed=self.planner.seed,
             crc=crc, goals=goals, reference_change=reference_change or resumed,
-            fence=self._take_fence_record(), estimate=estimate, timing=timing)
-
-    def _take_fence_record(self):
-        record, self._fence_to_log = self._fence_to_log, None
-        return record
+            fence=self._fence_record(), estimate=estimate, timing=timing)
 
     def _compensate_latency(self, sample, dist=None):
         """Plan from the state the command acts on (decisions.latency_delay after the measured

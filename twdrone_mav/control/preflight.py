@@ -21,7 +21,8 @@ Only a FAIL makes the vehicle "not ready"; a WARN is said and flown with. What e
   bit clear (WARN: the autopilot may refuse to arm); no SYS_STATUS: WARN.
 - battery: SYS_STATUS voltage / remaining; not reported: WARN; remaining below
   safety.min_battery_start: FAIL.
-- vehicle: its mode (HEARTBEAT), armed already (FAIL: a preflight is for a disarmed vehicle),
+- vehicle: its mode (HEARTBEAT), armed already (FAIL: a preflight is for a disarmed vehicle), a
+  crash it reports (HEARTBEAT system_status CRITICAL / EMERGENCY, or its STATUSTEXT: FAIL),
   landed state (EXTENDED_SYS_STATE).
 - signing: whether this end signs (link.signing_key_file; unsigned: WARN) and rejected messages.
 - clock: a TIMESYNC round trip; the offset is told, not judged (the loop times by the vehicle's
@@ -82,6 +83,7 @@ class Facts:
     armed: bool = False
     mode: str = ""
     landed_state: int = 0
+    crash: str | None = None                    # link.crash_report(): the vehicle says it crashed
     signing: dict = field(default_factory=dict)  # Probe.signing()
     timesync: TimeSync | None = None
 
@@ -201,6 +203,9 @@ def battery_item(f: Facts) -> Item:
 
 def vehicle_item(f: Facts) -> Item:
     landed = LANDED_NAMES.get(f.landed_state, f"landed state {f.landed_state}")
+    if f.crash:   # CRITICAL / EMERGENCY, or its STATUSTEXT: it will not arm, and must not
+        return Item(FAIL, "vehicle", f"reports a crash ({f.crash}); inspect it, then restart "
+                    f"or reset the autopilot")
     if f.armed:
         return Item(FAIL, "vehicle", f"already armed (mode {f.mode}, {landed}): a preflight is for "
                     f"a disarmed vehicle; disarm it first")
@@ -281,7 +286,7 @@ def gather(link, cfg, window_s: float = WINDOW_S, request_rates: bool = True) ->
         battery=None if ss is None else _battery(ss),
         battery_min_pct=100.0 * cfg.safety.min_battery_start,
         armed=st.armed, mode=link.dialect.mode_name(st.custom_mode), landed_state=st.landed_state,
-        signing=probe.signing(), timesync=timesync)
+        crash=link.crash_report(), signing=probe.signing(), timesync=timesync)
 
 
 def _battery(ss) -> tuple:

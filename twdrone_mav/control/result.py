@@ -25,3 +25,4 @@ class LoopResult:
     realtime: dict | None = None    # summary `realtime` (real time only): calibration, priority, reserve
     params_restored: list | None = None   # summary `params_restored`: Parameters.restore's rows
     set_down: dict | None = None    # summary `set_down` (control/set_down.py); None: not set down
+    crashed: str | None = None      # the crash the companion saw (ending.crash_seen), or None

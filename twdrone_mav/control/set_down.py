@@ -99,14 +99,43 @@ def fly(loop, res) -> None:
         res.stopped_by = reason   # what ended the run; the set-down's outcome is its own
 
 
+ARRIVED_SPEED = 0.01   # m/s: at rest nothing brakes it, so the planner brakes it this far first
+
+
+RECOVERABLE = ("telemetry_lost", "bad_telemetry")   # ends whose link may come back (not overruns)
+RECOVER_S = 3.0        # s the companion waits, streaming the safe action, for telemetry again
+RECOVER_DWELL_S = 0.2  # fit to plan on this long, at a stretch
+
+
+def recovered(loop, res) -> bool:
+    """After bad telemetry ended the run: whether it came back within RECOVER_S (the safe action
+    streaming meanwhile: level, a gentle descent), so that the companion can set the vehicle
+    down after all; else the autopilot lands it (said in `set_down`)."""
+    if not loop.land_at_end or not loop.cfg.safety.set_down or phases.left_yielded(loop.phase):
+        return False
+    loop.phase = phases.ending(loop.phase)
+    settle, box = Settle(RECOVER_DWELL_S), {"done": False}
+
+    def fresh(sample, status):
+        box["done"] = settle.update(loop.fit_to_plan(sample, status), time.monotonic())
+        return box["done"]
+
+    cut = loop.run_cycles(res, int(round(RECOVER_S / loop.dt)), fresh)
+    if box["done"] and not cut and not phases.left_yielded(loop.phase):
+        log.info("twdrone: telemetry is back: setting the vehicle down")
+        return True
+    res.set_down = {"settled": False, "why": f"{res.stopped_by}: not back within {RECOVER_S:g} s"}
+    return False
+
+
 def arrived(x, on_ground) -> bool:
-    """At the spot and slow on its wheels: what still() asks but the attitude rates (the planner
-    still nudges the attitude; at rest they settle)."""
+    """On its wheels and all but stopped: what still() asks, slower, but the attitude rates (the
+    planner still nudges the attitude; at rest they settle)."""
     if not np.all(np.isfinite(x)):
         return False
     rateless = np.array(x, dtype=float)
     rateless[9:12] = 0.0
-    return still(rateless, on_ground)
+    return still(rateless, on_ground) and float(np.linalg.norm(rateless[6:9])) < ARRIVED_SPEED
 
 
 def _path(reference):

@@ -95,12 +95,14 @@ def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
                    "collisions": int(truth["collisions"]), "collided": truth["collisions"] > 0,
                    "min_clearance_m": truth["min_clearance"], "max_altitude_m": truth["max_altitude"],
                    "flight_time_s": truth["flight_time"], "ground_time_s": truth["ground_time"],
-                   "crashed": truth.get("crashed")}   # tipped over / diverged (sitl/vehicle.py)
+                   "crashed": truth.get("crashed"),   # tipped over / diverged (sitl/vehicle.py)
+                   "crash_seen": result.crashed}      # what the companion saw of it (ending.py)
     else:
         x = np.full(12, np.nan) if tally.last_state is None else tally.last_state
         estimates = tally.figures.summary()
         outcome = {"source": "vehicle telemetry", **{k: estimates[k] for k in ESTIMATED_KEYS},
-                   "estimated": [k for k in ESTIMATED_KEYS if estimates[k] is not None]}
+                   "estimated": [k for k in ESTIMATED_KEYS if estimates[k] is not None],
+                   "crashed": result.crashed}   # the vehicle's word or its attitude (ending.py)
     reached, dist, speed = goal_reached(x, tally.goal)
     plan = np.asarray(tally.plan_ms) if tally.plan_ms else np.zeros(1)
     v = cfg.vehicle

@@ -5,6 +5,7 @@ The vehicle's STATUSTEXTs are kept here too: a refusal quotes what the vehicle s
 from __future__ import annotations
 
 import collections
+import re
 import threading
 import time
 
@@ -22,6 +23,10 @@ def enum_name(enum: str, value: int) -> str:
     return entry.name if entry is not None else f"{enum}({value})"
 
 
+# what an autopilot says when its vehicle crashed (the SITL, PX4's "Crash detected" / "Free fall
+# detected", ArduPilot's "Crash: Disarming")
+CRASH_WORDS = re.compile(r"\bcrash|tipped over|free.?fall|flip", re.IGNORECASE)
+
 class Commands:
     """COMMAND_LONG with ack and retries, one command in flight at a time."""
 
@@ -30,6 +35,7 @@ class Commands:
         self._cmd_lock = threading.Lock()
         self._acks: dict[int, int] = {}                         # under transport.lock
         self._texts: collections.deque = collections.deque(maxlen=16)
+        self.crash_text: str | None = None   # the vehicle's first STATUSTEXT that says it crashed
         self._text_count = 0
         transport.handlers.update(COMMAND_ACK=self._on_command_ack, STATUSTEXT=self._on_statustext)
 
@@ -99,3 +105,5 @@ class Commands:
         text = m.text.decode("utf-8", "replace") if isinstance(m.text, bytes) else str(m.text)
         self._texts.append(text)
         self._text_count += 1
+        if CRASH_WORDS.search(text) and self.crash_text is None:   # kept: 16 more may follow
+            self.crash_text = text.strip("\x00 ")

@@ -19,11 +19,13 @@ vehicle.torque_max (-1..1, FRD).
 """
 from __future__ import annotations
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
 from ..settings import LinkConfig
 from ..settings import VehicleConfig
 from .action import Action
 from .action import StopReport
-from .commands import Commands
+from .commands import Commands, enum_name
 from .dialect import dialect_for
 from .gcs import POSITION_ONLY, GroundStation  # noqa: F401 - POSITION_ONLY: tools/goal.py imports it here
 from .offboard import Offboard
@@ -31,6 +33,8 @@ from .params import Parameters
 from .probe import Probe
 from .telemetry import StateSample, Telemetry, VehicleStatus
 from .transport import DEFAULT_SERIAL_BAUD, RawTap, Transport, parse_connection  # noqa: F401
+
+CRASH_STATES = (mavlink.MAV_STATE_CRITICAL, mavlink.MAV_STATE_EMERGENCY)
 
 __all__ = ["Link", "StateSample", "StopReport", "VehicleStatus", "parse_connection",
            "DEFAULT_SERIAL_BAUD", "POSITION_ONLY"]
@@ -152,6 +156,16 @@ class Link:
 
     def prepare_autopilot(self) -> list[str]:
         return self.params.prepare_autopilot()
+
+    def crash_report(self) -> str | None:
+        """The vehicle's own word that it crashed: its STATUSTEXT, or its HEARTBEAT's system
+        status (MAV_STATE_CRITICAL / EMERGENCY); None when it said neither."""
+        if self.commands.crash_text is not None:
+            return self.commands.crash_text
+        status = self.vehicle_status()
+        if status is not None and status.system_status in CRASH_STATES:
+            return f"HEARTBEAT system_status {enum_name('MAV_STATE', status.system_status)}"
+        return None
 
     def restore_autopilot(self) -> list[dict]:
         """Put back the parameters prepare_autopilot() changed (Parameters.restore)."""

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-SETTLE_SPEED = 0.05     # m/s: still (summary.json's reached_goal uses the same)
+SETTLE_SPEED = 0.02     # m/s: still. Below reached_goal's 0.05: a vehicle disarmed rolling
+#                         keeps rolling where nothing brakes it (the SITL's wheels: no resistance)
 SETTLE_RATE = 0.1       # rad/s: no attitude rate above this (nothing pitching or rocking)
 SETTLE_ALT = 0.03       # m: wheels down (z = 0 with both wheels on the ground)
 SETTLE_DWELL_S = 0.5    # still this long, at a stretch

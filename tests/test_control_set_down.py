@@ -1,0 +1,145 @@
+"""How a run ends, end to end (issue 31): `twdrone run` in real time against `twdrone sitl`, each
+case judged on the SITL's truth once the vehicle has settled (read again after the companion has
+exited), and the summary checked against it.
+
+Every case: no collision, no crash, the vehicle disarmed and still on the ground, every autopilot
+parameter the companion changed back as it was, and the summary saying what the truth says.
+The cases: the paper scenario's duration ending in flight over the lying bar (3 durations), in
+flight over open ground, on the ground at the goal, a battery land in flight and while driving,
+a pilot's Land and Return mid-run (the autopilot's own auto-disarm then disarms it) and a Hold
+while driving, Ctrl-C in flight, and a telemetry freeze while driving (the link comes back: the
+companion sets it down after all).
+
+In the pilot's cases the companion yields at once and puts the autopilot's parameters back, so
+that the autopilot's auto-disarm disarms the vehicle once it has landed; how the autopilot
+lands it is the autopilot's: the SITL's Land does not brake a rolling vehicle (seen: disarmed at
+0.28 m/s, rolling on), and its Return flies straight home at its return altitude through the
+paper's posts (they have no height limit: 1 collision), so those two are printed, not asserted.
+"""
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from helpers.childenv import untraced_env
+from test_control_loop import CLI, REPO, SitlProcess, logged_cycles, wait_until
+
+SETTLE_WAIT_S = 2.5      # after the companion exits: the truth of a vehicle left alone that long
+STILL = 0.05             # m/s
+
+
+def _run(tmp_path, sitl, *extra, signal_after=None):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([*CLI, "run", "--connect", sitl.url, "--out", str(out), "--quiet",
+                             "--no-plots", *extra], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=untraced_env())
+    try:
+        if signal_after is not None:
+            assert wait_until(lambda: logged_cycles(out / "log.mcap") > signal_after / 0.02, 60.0,
+                              period=0.25), "no cycles logged"
+            proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    assert proc.returncode == 0, stderr[-3000:]
+    time.sleep(SETTLE_WAIT_S)
+    return json.loads((out / "summary.json").read_text()), sitl.fresh_truth(), stderr
+
+
+def _disarmed_by_the_autopilot(sitl):
+    """The pilot's cases: the autopilot lands and disarms it itself, with the auto-disarm the
+    companion put back; its truth once that has happened (and SETTLE_WAIT_S more)."""
+    assert wait_until(lambda: (t := sitl.truth()) is not None and not t["armed"], PILOT_S,
+                      period=0.25), "the autopilot never disarmed it"
+    time.sleep(SETTLE_WAIT_S)
+    return sitl.fresh_truth()
+
+
+def _faults(*items):
+    return ("--set", "sitl.faults=[" + ", ".join(items) + "]")
+
+
+# a goal in the air over open ground (the SITL's world and the companion's the same)
+OPEN = ("--set", "scenario.obstacles=[]", "--set", "scenario.goal=[2.0, 0.0, 0.6]")
+PILOT_S = 25.0   # the pilot's cases: the autopilot's own landing and auto-disarm, at most this long
+
+
+CASES = {
+    # name: (twdrone sitl args, twdrone run args, the companion sets it down itself)
+    "duration 4.0 s over the bar": ((), ("--duration", "4.0"), True),
+    "duration 4.5 s over the bar": ((), ("--duration", "4.5"), True),
+    "duration 5.0 s over the bar": ((), ("--duration", "5.0"), True),
+    "in flight over open ground": (OPEN, ("--duration", "3.0", *OPEN), True),
+    "on the ground at the goal": ((), ("--duration", "10.0"), True),
+    "battery land in flight": (_faults('{at=3.9, since="arming", kind="battery_sag", remaining=0.05}'),
+                               ("--duration", "10.0"), True),
+    "battery land while driving": (_faults('{at=1.0, since="arming", kind="battery_sag", remaining=0.05}'),
+                                   ("--duration", "10.0"), True),
+    # past the bar, where the autopilot's own landing (straight down) meets no obstacle
+    "pilot's Land in flight": (_faults('{at=6.0, since="arming", kind="mode", mode="Land"}'),
+                               ("--duration", "10.0"), False),
+    "pilot's Return in flight": (_faults('{at=6.0, since="arming", kind="mode", mode="Return"}'),
+                                 ("--duration", "10.0"), False),
+    "pilot's Hold while driving": (_faults('{at=1.0, since="arming", kind="mode", mode="Hold"}'),
+                                   ("--duration", "10.0"), False),
+    # the link comes back: the companion sets it down after all (set_down.recovered)
+    "telemetry freeze while driving": (_faults('{at=1.0, since="arming", kind="telemetry_freeze", '
+                                               'duration=2.0}'), ("--duration", "10.0"), True),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_every_end_leaves_the_vehicle_safe_and_says_so(tmp_path, case):
+    sitl_args, run_args, sets_down = CASES[case]
+    sitl = SitlProcess(tmp_path, *sitl_args)
+    try:
+        before = sitl.fresh_truth()["params"]
+        summary, truth, stderr = _run(tmp_path, sitl, *run_args)
+        if not sets_down and "pilot" in case:
+            assert summary["stopped_by"].startswith("pilot took control"), summary["stopped_by"]
+            truth = _disarmed_by_the_autopilot(sitl)
+        speed = float(np.linalg.norm(truth["state"][6:9]))
+        print(f"\n{case}: stopped by {summary['stopped_by']!r}; set down {summary.get('set_down')}; "
+              f"truth: armed {truth['armed']}, mode {truth['mode']}, on ground {truth['on_ground']}, "
+              f"speed {speed:.3f} m/s, x {truth['state'][0]:.2f} y {truth['state'][1]:.2f}, "
+              f"collisions {truth['collisions']}, crashed {truth['crashed']}")
+        # the truth, once the vehicle was left alone
+        assert not truth["crashed"] and truth["on_ground"] and not truth["armed"], truth
+        if "pilot" not in case:   # the pilot's: the autopilot's own landing (see below)
+            assert truth["collisions"] == 0 and speed < STILL, truth
+        assert all(truth["params"][k] == v for k, v in before.items()), \
+            {k: (v, truth["params"][k]) for k, v in before.items() if truth["params"][k] != v}
+        # what the companion says agrees with it
+        assert summary["crashed"] is None and summary["collisions"] == 0
+        assert summary["params_restored"] and all(r["restored"] for r in summary["params_restored"])
+        assert {r["name"] for r in summary["params_restored"]} >= {"COM_DISARM_LAND", "COM_DISARM_PRFLT"}
+        if sets_down:
+            sd = summary["set_down"]
+            assert sd["settled"] and sd["distance_m"] < 0.1, sd
+            assert summary["stop"] == {"landed": True, "disarmed": True, "problems": []}
+            # where it stopped is where the companion chose: beside the bar, not on it
+            assert math.dist(truth["state"][0:2], sd["spot"][0:2]) < 0.1
+        else:
+            assert summary["set_down"] is None
+    finally:
+        sitl.stop()
+
+
+def test_ctrl_c_in_flight_sets_it_down_beside_the_bar(tmp_path):
+    sitl = SitlProcess(tmp_path)
+    try:
+        summary, truth, _ = _run(tmp_path, sitl, "--duration", "20.0", signal_after=4.3)
+        assert summary["stopped_by"] == "stopped" and summary["set_down"]["settled"]
+        assert truth["collisions"] == 0 and not truth["crashed"] and not truth["armed"]
+        assert float(np.linalg.norm(truth["state"][6:9])) < STILL
+        assert all(r["restored"] for r in summary["params_restored"])
+    finally:
+        sitl.stop()
