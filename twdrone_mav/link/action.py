@@ -59,12 +59,13 @@ class Action:
     def land_and_disarm(self, timeout: float = 10.0) -> StopReport:
         """Best-effort stop for Ctrl-C/stop paths; never raises VehicleRefused or LinkError.
 
-        Unless the vehicle already reports ON_GROUND: land (PX4/SITL MAV_CMD_NAV_LAND,
-        ArduPilot LAND mode) and wait up to timeout s for ON_GROUND or for the vehicle to
-        disarm itself. Then wait, up to timeout s, until its telemetry says it is still
-        (model.settle: speed and rates below thresholds for a dwell): a vehicle disarmed while
-        it rolls or pitches coasts or tips. Then disarm if still armed, asking again while it
-        refuses for up to timeout s. Problems are returned, in words.
+        Unless the vehicle already reports ON_GROUND and is still (the companion's own set-down):
+        land (PX4/SITL MAV_CMD_NAV_LAND, ArduPilot LAND mode: the autopilot flies it from then on,
+        no setpoint stream needed) and wait up to timeout s for ON_GROUND or for the vehicle to
+        disarm itself, then up to timeout s until its telemetry says it is still (model.settle:
+        speed and rates below thresholds for a dwell): a vehicle disarmed while it rolls or
+        pitches coasts or tips. Then disarm if still armed, asking again while it refuses for up
+        to timeout s. Problems are returned, in words.
         """
         t, telemetry = self._t, self._telemetry
         problems: list[str] = []
@@ -72,9 +73,11 @@ class Action:
         if st.heartbeats == 0:
             problems.append(f"no HEARTBEAT from system {t.sysid} on {t.url}; its state is unknown")
         landed = st.on_ground
-        if st.armed and not landed:
+        asked = False   # the autopilot was asked to land: it flies (and stops) the vehicle now
+        if st.armed and not (landed and self._still_now()):
             try:
                 self._land()
+                asked = True
             except (VehicleRefused, LinkError) as exc:
                 problems.append(str(exc))
 
@@ -86,7 +89,7 @@ class Action:
                 problems.append(f"vehicle {t.sysid} did not report ON_GROUND within {timeout:.1f} s")
             landed = telemetry.vehicle_status().on_ground
         disarmed = st.heartbeats > 0 and not telemetry.vehicle_status().armed
-        if not disarmed and st.heartbeats > 0 and not self._wait_still(timeout):
+        if not disarmed and asked and not self._wait_still(timeout):
             problems.append(f"vehicle {t.sysid} was not still within {timeout:.1f} s: disarmed "
                             f"moving")
         deadline = time.monotonic() + timeout
@@ -105,6 +108,13 @@ class Action:
                 problems.append(str(exc))
                 break
         return StopReport(landed, disarmed, tuple(problems))
+
+    def _still_now(self) -> bool:
+        """The last telemetry says still (no dwell), or there is none to judge by."""
+        sample, status = self._telemetry.latest_state(), self._telemetry.vehicle_status()
+        if not math.isfinite(sample.t_received):
+            return True
+        return still(sample.x, status.on_ground if status.landed_state else None)
 
     def _wait_still(self, timeout: float) -> bool:
         """Wait until the telemetry has said still (model.settle) for its dwell; True if so, and
