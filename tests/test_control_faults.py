@@ -167,7 +167,11 @@ def test_a_telemetry_freeze_is_the_safe_action_then_lost_telemetry(tmp_path):
     summary, records, truth, messages = sim(
         tmp_path, '{at=1.5, kind="telemetry_freeze", duration=2.0, since="arming"}', 10.0, realtime=True)
     ended = event_cycle(records, "telemetry_lost")
-    assert ended is records[-1] and summary["stopped_by"] == "telemetry lost (stale telemetry)"
+    assert summary["stopped_by"] == "telemetry lost (stale telemetry)"
+    # the freeze ends: the companion, streaming the safe action, sees its telemetry again and
+    # sets the vehicle down itself (control/set_down.py); those cycles follow the mission's
+    assert summary["set_down"]["settled"], summary["set_down"]
+    records = records[:records.index(ended) + 1]
     # the spell that ended the run: from the last planned cycle on. It began at the freeze: the
     # last state planned on is the last one sent before it (t_sim, the state's own time). A busy
     # host can make telemetry late for a moment before it too (> link.telemetry_timeout): such a
@@ -191,7 +195,8 @@ def test_a_flapping_link_ends_the_run_on_the_window(tmp_path):
         tmp_path, '{at=1.5, kind="telemetry_flap", duration=10.0, period=1.0, duty=0.2, since="arming"}',
         14.0, realtime=True)
     ended = event_cycle(records, "bad_telemetry")
-    assert ended is records[-1]
+    assert ended is records[-1]   # a flapping link: the autopilot lands it, no set-down
+    assert summary["set_down"] is None
     assert summary["stopped_by"] == ("telemetry bad over more than 0.34 of the last 3 s "
                                      "(stale telemetry)"), summary["stopped_by"]
     assert summary["bad_telemetry_fraction_max"] > 0.34

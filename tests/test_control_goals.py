@@ -229,6 +229,14 @@ def fly_with_goals(tmp_path, lockstep, overrides, schedule, config=None):
     return box["result"], counted, records, sent, truth
 
 
+def mission(records):
+    """The records before the companion's own set-down at the end (control/set_down.py)."""
+    for i, r in enumerate(records):
+        if (r.get("reference_change") or {}).get("purpose") == "set down":
+            return records[:i]
+    return records
+
+
 def check_goal_flown(result, counted, records, truth, new_goal, tmp_path):
     """One accepted goal, flown to within 0.15 m (ground truth); the log replays bit for bit."""
     assert result.stopped_by == "duration"
@@ -242,7 +250,7 @@ def check_goal_flown(result, counted, records, truth, new_goal, tmp_path):
     ref = changes[0]["reference_change"]
     assert ref["start"] == decided["state"]["xi"] and ref["t0"] == changes[0]["t_plan"]
     assert ref["goal"] == accepted[0]["goal"]
-    assert np.allclose(records[-1]["reference"]["xi_d"], new_goal, atol=1e-6)  # it ends there
+    assert np.allclose(mission(records)[-1]["reference"]["xi_d"], new_goal, atol=1e-6)  # it ends there
     assert np.allclose(counted.goal, new_goal, atol=1e-6) and counted.goal_changes == 1
     x = np.asarray(truth["state"])
     assert np.linalg.norm(x[0:3] - new_goal) <= 0.15, x[0:3]
@@ -283,7 +291,7 @@ def test_a_goal_with_no_path_is_refused_and_the_current_reference_flies_on(tmp_p
     assert counted.goal_changes == 0 and counted.goals_refused == 1
     texts = [m.text for m in sent if m.get_type() == "STATUSTEXT"]
     assert "goal refused: goal enclosed" in texts
-    assert np.allclose(records[-1]["reference"]["xi_d"], [0.3, 0.0, 0.0])   # the old goal's
+    assert np.allclose(mission(records)[-1]["reference"]["xi_d"], [0.3, 0.0, 0.0])   # the old goal's
     assert goal_reached(np.asarray(truth["state"]), (0.3, 0.0, 0.0))[0]
 
 

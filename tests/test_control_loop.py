@@ -28,7 +28,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from helpers.childenv import LOCKSTEP_ARGS, untraced_env
 from helpers.clocks import FakeClock, run_loop_on
-from helpers.inprocess import (TELEMETRY_AGE, DrivingVehicle, Recorder, ScriptedLink,
+from helpers.inprocess import (SCRIPTED_END, TELEMETRY_AGE, DrivingVehicle, Recorder, ScriptedLink,
                                realtime_loop, small_config, state, tally)
 from helpers.polling import wait_until
 from twdrone_mav.control import loop as loop_module
@@ -402,7 +402,8 @@ def _no_plan(*a, **k):
     raise AssertionError("planned on a bad state")
 
 
-def test_nan_state_is_the_safe_action_without_planning(cfg, monkeypatch):
+def test_nan_state_is_the_safe_action_without_planning(monkeypatch):
+    cfg = load_config(None, list(SCRIPTED_END))   # a scripted vehicle: no set-down at the end
     clock = FakeClock()
     run_loop_on(monkeypatch, clock)
     first = StateSample(1.0, state(yaw=0.7), clock.t, True)

@@ -102,7 +102,7 @@ def fly(loop, res) -> None:
 ARRIVED_SPEED = 0.01   # m/s: at rest nothing brakes it, so the planner brakes it this far first
 
 
-RECOVERABLE = ("telemetry_lost", "bad_telemetry")   # ends whose link may come back (not overruns)
+RECOVERABLE = ("telemetry_lost",)   # an end whose link may come back (a freeze; not a flapping link)
 RECOVER_S = 3.0        # s the companion waits, streaming the safe action, for telemetry again
 RECOVER_DWELL_S = 0.2  # fit to plan on this long, at a stretch
 
