@@ -382,7 +382,25 @@ def index():
     return table(["result", "measured", "rows committed in", "planner", "provenance taken from"], cells)
 
 
-KINDS = {"sweep": sweep, "robustness": robustness, "bench": bench, "bench_runs": bench_runs,
+def set_down(name):
+    """benchmarks/set_down_matrix.py's rows: how each end of a run left the vehicle (its rows
+    carry their own provenance, so no PROVENANCE.json entry)."""
+    rows = load(name)["rows"]
+
+    def fig(v, spec):
+        return "-" if v is None else format(v, spec)
+    cells = [(r["case"], r["stopped_by"], "companion" if r["companion_sets_down"] else "autopilot",
+              {True: "yes", False: "no", None: "-"}[r["set_down_settled"]], fig(r["set_down_s"], ".1f"),
+              fig(r["from_spot_m"], ".3f"), fig(r["truth_speed_m_s"], ".3f"), r["truth_collisions"],
+              r["truth_crashed"] or "no", "yes" if r["truth_armed"] else "no",
+              "yes" if r["params_as_before"] else "NO") for r in rows]
+    line = f"*Rows: [{name}](../benchmarks/results/{name}), `python benchmarks/set_down_matrix.py`.*"
+    return line + "\n\n" + written_with(own_provenance(name)) + "\n\n" + table(
+        ["end", "stopped by", "landed by", "settled", "set-down s", "from spot m", "speed m/s (truth)",
+         "collisions (truth)", "crashed (truth)", "armed (truth)", "parameters as before"], cells)
+
+
+KINDS = {"set_down": set_down, "sweep": sweep, "robustness": robustness, "bench": bench, "bench_runs": bench_runs,
          "planner_cost": planner_cost, "kernel_parts": kernel_parts, "precision": precision,
          "kernel_asm": kernel_asm, "under_load": under_load, "log_jitter": log_jitter,
          "log_size": log_size, "live_jitter": live_jitter, "planners": planners, "index": index,

@@ -168,3 +168,41 @@ def test_a_cli_process_prints_the_messages_on_its_stderr():
                       "bench.main_bench = fake\n"
                       "sys.exit(main(['bench']))\n")
     assert proc.returncode == 0 and proc.stderr == "sitl: fault x\n", proc.stderr
+
+
+# -- bad output paths: one line naming the path and the fix, exit 1, before any work (issue 31) --
+@pytest.mark.parametrize("command", [
+    ["sim", "--no-plots"], ["run", "--connect", "udpin:127.0.0.1:0"], ["plot", "LOG"],
+    ["courses", "--seed", "1", "--n", "1"], ["sweep", "--seeds", "0"]])
+def test_an_output_folder_that_is_a_file_is_one_line(tmp_path, capsys, command):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    argv = [str(tmp_path / "missing.mcap") if c == "LOG" else c for c in command]
+    assert main([*argv, "--out", str(a_file)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == f"PathError: --out {a_file} is a file, not a folder: name a folder (it is made if missing)"
+    assert "Traceback" not in err and a_file.read_text() == "x"
+
+
+def test_an_output_folder_that_cannot_be_made_is_one_line(tmp_path, capsys):
+    (tmp_path / "f").write_text("x")
+    bad = tmp_path / "f" / "sub" / "out"     # below a file: no folder can be made there
+    assert main(["sim", "--out", str(bad)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"PathError: --out {bad}: cannot make ") and "name another path" in err
+    assert main(["sim", "--out", "/proc/twdrone/out"]) == 1   # a file system that takes none
+    assert "cannot make /proc/twdrone" in capsys.readouterr().err
+
+
+def test_repair_and_truth_must_name_files(tmp_path, capsys):
+    assert main(["replay", str(tmp_path / "log.mcap"), "--repair", str(tmp_path)]) == 1
+    assert capsys.readouterr().err.strip() == f"PathError: --repair {tmp_path} is a folder: name a file in it"
+    assert main(["sitl", "--truth", str(tmp_path)]) == 1
+    assert "PathError: --truth" in capsys.readouterr().err
+
+
+def test_a_negative_courses_seed_is_an_argparse_error(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["courses", "--seed", "-5", "--out", "/tmp/unused"])
+    assert exit_.value.code == 2
+    assert "argument --seed: -5 is negative: the seed must be 0 or more" in capsys.readouterr().err

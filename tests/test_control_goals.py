@@ -154,6 +154,8 @@ def test_the_link_queues_goals_addressed_to_the_companion_from_anyone(cfg):
         # the goal flown is reported to the vehicle's side at >= 1 Hz, in NED; STATUSTEXT too
         link.set_reported_goal([1.0, -2.0, 0.5])
         link.send_statustext("goal refused: not finite", warning=True)
+        long = "twdrone: refused to arm: " + "the vehicle said why, at length; " * 6   # > 2 x 50
+        link.send_statustext(long)
         msgs = vehicle.receive(2.6)
         reports = [m for m in msgs if m.get_type() == "POSITION_TARGET_LOCAL_NED"]
         assert len(reports) >= 3, [m.get_type() for m in msgs]
@@ -163,7 +165,12 @@ def test_the_link_queues_goals_addressed_to_the_companion_from_anyone(cfg):
         assert np.allclose([r.x, r.y, r.z], frames.vec_nwu_to_ned([1.0, -2.0, 0.5]))
         texts = [m for m in msgs if m.get_type() == "STATUSTEXT"]
         assert texts and texts[0].text == "goal refused: not finite"
-        assert texts[0].severity == mavlink.MAV_SEVERITY_WARNING
+        assert texts[0].severity == mavlink.MAV_SEVERITY_WARNING and texts[0].id == 0
+        # a long one in chunks of 50 (MAVLink 2's id, chunk_seq: what a GCS joins), none lost
+        chunks = texts[1:]
+        assert [c.chunk_seq for c in chunks] == list(range(len(chunks))) and len(chunks) == 4
+        assert len({c.id for c in chunks}) == 1 and chunks[0].id != 0
+        assert "".join(c.text for c in chunks) == long[:200]
     finally:
         link.close()
         vehicle.close()

@@ -7,8 +7,10 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
 from . import __version__
+from .errors import PathError
 from .messages import LIBRARY_LOGGER, _CurrentStderr, log_to_stderr  # noqa: F401 - importable from the CLI
 from .settings import ConfigError, add_config_arguments, resolve_config
 from .sitl.__main__ import add_arguments as add_sitl_arguments
@@ -157,6 +159,31 @@ def resolve_paths(args) -> None:
         value = getattr(args, name, None)
         if value:
             setattr(args, name, os.path.abspath(os.path.expanduser(value)))
+    if getattr(args, "out", None):
+        check_output(args.out, folder=True, flag="--out")
+    if getattr(args, "repair", None):
+        check_output(args.repair, folder=False, flag="--repair")
+    if getattr(args, "truth", None):
+        check_output(args.truth, folder=False, flag="--truth")
+
+
+def check_output(path: str, *, folder: bool, flag: str) -> None:
+    """Before any work starts: an output folder (folder: made here if missing) or file this
+    command can write; PathError naming the path and the fix otherwise."""
+    p = Path(path)
+    if folder and p.exists() and not p.is_dir():
+        raise PathError(f"{flag} {p} is a file, not a folder: name a folder (it is made if missing)")
+    if not folder and p.is_dir():
+        raise PathError(f"{flag} {p} is a folder: name a file in it")
+    where = p if folder else p.parent
+    try:
+        where.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PathError(f"{flag} {p}: cannot make {exc.filename or where} ({exc.strerror}): "
+                        f"name another path") from None
+    if not os.access(where, os.W_OK | os.X_OK):
+        raise PathError(f"{flag} {p}: {where} is not writable by this user: name a path you may "
+                        f"write, or fix its permissions")
 
 
 def main(argv=None) -> int:

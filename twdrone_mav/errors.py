@@ -56,3 +56,8 @@ class SitlError(TwdroneError):
 
 class GuideRefused(TwdroneError):
     """The guide found no path to the scenario's goal: the run does not start (nothing is sent)."""
+
+
+class PathError(TwdroneError):
+    """A path on the command line cannot be used for what it is for (an output folder that is a
+    file or cannot be created, an output file in a folder that cannot be written)."""

@@ -25,11 +25,10 @@ This module only wires; each rule lives beside its tests:
 - real time (budget, anytime scoring, auto_k, where each cycle's time went): pacing.py,
   budget.py, priority.py; output (attitude or torque, thrust as f / model.thrust_scale):
   output.py;
-- after the last cycle (stop reason, land and disarm unless the pilot has it): ending.py.
+- after the last cycle: the companion's own set-down (set_down.py), then land and disarm unless
+  the pilot has it, the autopilot's parameters put back, a crash seen (ending.py).
 
-Every cycle makes one CycleRecord (cycle_records.py): the logger gets its dict, the per-cycle
-hook the record (summary.RunTally builds the run's summary from them).
-"""
+Each cycle makes one CycleRecord (cycle_records.py), for the logger and the per-cycle hook."""
 from __future__ import annotations
 
 import collections
@@ -292,6 +291,7 @@ class CompanionLoop:
                 return record, False
             kind, res.stopped_by = ended   # this cycle still counts: it was sent and logged
             record.event = self.event(res, kind, res.stopped_by, t_wall)
+            self.link.send_statustext(f"twdrone: {res.stopped_by}", warning=True)
             self._escalated = kind
             return record, True
         self.escalation.good()

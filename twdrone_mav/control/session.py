@@ -123,7 +123,7 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
         result = loop.result or LoopResult(guide=loop.guide)
         if isinstance(exc, VehicleRefused) and not tally.cycles:
             # the preflight, a parameter or the vehicle's own pre-arm check said no: nothing flown
-            link.send_statustext("twdrone: refused to arm (see the companion's log)", warning=True)
+            link.send_statustext(f"twdrone: refused to arm: {exc}", warning=True)
             result.stopped_by = f"refused to arm: {exc}"
         else:
             result.stopped_by = f"{type(exc).__name__}: {exc}"

@@ -22,6 +22,7 @@ GOAL_REPORT_PERIOD = 0.5                # s between POSITION_TARGET_LOCAL_NED re
 POSITION_IGNORE = 0b0000_0000_0111      # SET_POSITION_TARGET type_mask bits 0-2: x, y, z ignored
 POSITION_ONLY = 0b1101_1111_1000        # ... velocity, acceleration, yaw and yaw rate ignored
 GOAL_INBOX = 16                         # goal requests kept until the loop takes them
+STATUSTEXT_CHUNKS = 4                   # a long text in at most this many STATUSTEXTs (200 characters)
 
 
 
@@ -38,6 +39,7 @@ class GroundStation:
         self._t = transport
         self._inbox: collections.deque = collections.deque(maxlen=GOAL_INBOX)   # under lock
         self._reported_goal = None      # NWU (3,) or None: what POSITION_TARGET_LOCAL_NED reports
+        self._text_id = 0               # the id of the last multi-chunk STATUSTEXT (0: single)
         transport.from_anyone["SET_POSITION_TARGET_LOCAL_NED"] = self._on_goal
         transport.every(GOAL_REPORT_PERIOD, self._send_goal_report)
 
@@ -54,12 +56,17 @@ class GroundStation:
             self._reported_goal = np.asarray(goal_nwu, dtype=float).copy()
 
     def send_statustext(self, text: str, warning: bool = False) -> None:
-        """STATUSTEXT, severity INFO or WARNING (broadcast; 50 characters at most, longer is
-        cut); never raises."""
+        """STATUSTEXT, severity INFO or WARNING (broadcast); a text longer than one message's 50
+        characters goes in up to STATUSTEXT_CHUNKS chunks (MAVLink 2's id and chunk_seq, which
+        QGroundControl and MAVProxy join), the rest cut; never raises."""
         t = self._t
         severity = mavlink.MAV_SEVERITY_WARNING if warning else mavlink.MAV_SEVERITY_INFO
+        data = text.encode("ascii", "replace")
+        chunks = [data[i:i + 50] for i in range(0, len(data), 50)][:STATUSTEXT_CHUNKS] or [b""]
+        self._text_id = self._text_id % 0xFFFF + 1 if len(chunks) > 1 else 0
         try:
-            t.send(t.mav.statustext_encode(severity, text[:50].encode("ascii", "replace")))
+            for seq, chunk in enumerate(chunks):
+                t.send(t.mav.statustext_encode(severity, chunk, self._text_id, seq))
         except Exception as exc:  # noqa: BLE001 - best effort: a status text must not stop the loop
             t.note_io_error(exc)
 

@@ -293,6 +293,18 @@ def main_courses(args) -> int:
 
 
 def add_arguments(p):
-    p.add_argument("--seed", type=int, required=True, help="the courses' seed")
+    p.add_argument("--seed", type=_seed, required=True, help="the courses' seed (0 or more)")
     p.add_argument("--n", type=int, required=True, help="how many courses")
     p.add_argument("--out", required=True, help="folder for the TOML files and courses.json")
+
+
+def _seed(text: str) -> int:
+    """argparse's type for --seed: numpy's generators take no negative seed."""
+    import argparse
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is negative: the seed must be 0 or more")
+    return value
