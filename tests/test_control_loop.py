@@ -158,6 +158,7 @@ class SitlProcess:
             self.stop()
             raise AssertionError(f"the SITL did not start: {line} {(tmp / 'sitl.stderr').read_text()[-800:]}")
         self.port = int(m.group(1))
+        self.first_line = line[0]   # every link it listens on (--listen twice: two ports)
         self.url = f"udpout:127.0.0.1:{self.port}"
 
     def truth(self):

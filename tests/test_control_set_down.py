@@ -143,3 +143,41 @@ def test_ctrl_c_in_flight_sets_it_down_beside_the_bar(tmp_path):
         assert all(r["restored"] for r in summary["params_restored"])
     finally:
         sitl.stop()
+
+
+def test_two_companions_on_one_vehicle_never_both_fly_it(tmp_path):
+    """One companion per vehicle: the SITL forwards each link's traffic to the others, as an
+    autopilot with forwarding (or a router) does. Two `twdrone run` started 0.4 s apart, both
+    before either has armed: each hears the other's HEARTBEAT (an onboard controller) while it
+    listens before arming, and refuses; the vehicle is never armed by two."""
+    sitl = SitlProcess(tmp_path, "--listen", "udpin:127.0.0.1:0")
+    try:
+        import re
+        ports = sorted(set(map(int, re.findall(r"udpin:127\.0\.0\.1:(\d+)", sitl.first_line))))
+        assert len(ports) == 2, sitl.first_line
+        procs = []
+        for i, port in enumerate(ports):
+            procs.append(subprocess.Popen(
+                [*CLI, "run", "--connect", f"udpout:127.0.0.1:{port}", "--out", str(tmp_path / f"c{i}"),
+                 "--quiet", "--no-plots", "--duration", "6.0"], cwd=REPO, stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE, text=True, env=untraced_env()))
+            time.sleep(0.4)
+        errs = []
+        try:
+            for p in procs:
+                errs.append(p.communicate(timeout=120)[1])
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+        summaries = [json.loads((tmp_path / f"c{i}" / "summary.json").read_text()) for i in range(2)]
+        refused = [s["stopped_by"] for s in summaries if s["stopped_by"].startswith("refused")]
+        print(f"\ntwo companions: {[s['stopped_by'] for s in summaries]}")
+        assert any("another onboard controller is on this vehicle" in r for r in refused), errs
+        assert [p.returncode for p in procs].count(1) == len(refused)
+        time.sleep(SETTLE_WAIT_S)
+        truth = sitl.fresh_truth()
+        assert truth["counters"]["arms"] <= 1 and not truth["armed"], truth["counters"]
+        assert truth["collisions"] == 0 and not truth["crashed"]
+    finally:
+        sitl.stop()

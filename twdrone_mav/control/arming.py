@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 
 import numpy as np
 
@@ -132,6 +133,30 @@ def enter_offboard(link, output, cycle, first, lockstep: bool) -> float:
     return t_last
 
 
+LISTEN_S = 1.5   # s the link has listened before arming: another companion's 1 Hz HEARTBEAT
+
+
+def other_companions(link, lockstep: bool) -> list[str]:
+    """Another onboard controller heard on this vehicle's network (its HEARTBEAT forwarded by
+    the autopilot or a router, or setpoints it sends): one companion per vehicle, so the run is
+    refused. Real time: after LISTEN_S of listening (lockstep: the bundled SITL is this run's own)."""
+    opened = getattr(link, "opened_at", None)
+    if opened is None:
+        return []
+    if not lockstep:
+        time.sleep(max(0.0, opened + LISTEN_S - time.monotonic()))
+    return link.other_controllers(opened)
+
+
+def intruder(link, since: float | None) -> str | None:
+    """Why the run must yield: another controller sends this vehicle setpoints (since: when the
+    vehicle became the companion's), or None."""
+    if since is None or getattr(link, "opened_at", None) is None:
+        return None
+    others = link.other_controllers(since, "setpoints")
+    return f"another controller sends setpoints ({', '.join(others)})" if others else None
+
+
 def prepare(loop, res):
     """Everything before the mode switch, in order; the first telemetry sample, or None when
     the run ends here (stopped while connecting, or refused: res.stopped_by says which)."""
@@ -152,6 +177,10 @@ def prepare(loop, res):
         link.request_battery_rate(1.0 / loop.dt)
     if refused := battery_refusal(battery, loop.cfg.safety.min_battery_start):
         res.stopped_by = refuse(link, refused)
+        return None
+    if others := other_companions(link, loop.lockstep):
+        res.stopped_by = refuse(link, f"another onboard controller is on this vehicle "
+                                      f"({', '.join(others)})")
         return None
     fence, fence_record, refused = fence_in_force(loop.planner, loop.cfg, link, facts, first.x[0:3])
     loop.fence_set(fence_record)

@@ -86,10 +86,10 @@ class CompanionLoop:
         self.planner = Planner(cfg, seed=seed, threads=realtime_threads)
         self.dt = cfg.planner.dt
         self.hover = cfg.vehicle.m * cfg.vehicle.g
-        self._stop = threading.Event()
-        self._abort = threading.Event()   # a stop during the set-down: the autopilot lands it
+        self._stop, self._abort = threading.Event(), threading.Event()   # abort: a second stop
         self._escalated = None            # the event kind of bad telemetry or overruns that ended it
         self._step, self._deadline, self._first = 0, 0.0, None   # the cycles' schedule
+        self._engaged_at = None   # time.monotonic() when the vehicle became the companion's
         # disturbance.enabled: the unmodelled acceleration the planner's model adds
         self.cycle = ControlCycle(self.planner, cfg,
                                   DisturbanceEstimator(cfg) if cfg.disturbance.enabled else None)
@@ -176,7 +176,7 @@ class CompanionLoop:
         try:
             self.t_last = arming.enter_offboard(self.link, self.output, self.cycle, first,
                                                 self.lockstep)
-            status = self.link.vehicle_status()
+            status, self._engaged_at = self.link.vehicle_status(), time.monotonic()
             self.phase = phases.engaged(self.phase, 0 if status is None else status.heartbeats)
             # the control thread alone, once the threads the run needs are started (priority.py)
             with fifo_priority(0 if self.lockstep else self.cfg.planner.realtime_fifo) as fifo:
@@ -258,10 +258,10 @@ class CompanionLoop:
     def _one_cycle(self, step, sample, status, problem, reading, now, t_wall, deadline, res):
         """(this cycle's record, whether it ends the run) by the phase's rule (phases.py); the
         record is None when the run ended silently on a takeover (logged here)."""
-        action, why = phases.cycle_action(
-            self.phase, lambda: decisions.takeover(status, self.phase.engaged_heartbeats,
-                                                   self.mode_name),
-            problem, lambda: decisions.fence_breach(sample.x, self.planner.fence))
+        action, why = phases.cycle_action(self.phase, lambda: decisions.takeover(
+            status, self.phase.engaged_heartbeats, self.mode_name) or arming.intruder(
+            self.link, self._engaged_at), problem, lambda: decisions.fence_breach(
+            sample.x, self.planner.fence))
         if action is Action.STANDBY:    # link.on_takeover = "wait": the pilot has it
             self.escalation.good()
             return self.handback.cycle(self, step, sample, problem, status, t_wall, deadline, res), False

@@ -26,6 +26,7 @@ class RunTimeGoals:
         self.home = None             # the start, once safety.battery_return sent the vehicle back
         self.home_refused = None     # why the reference back to the start could not be built
         self.closed = None           # why every goal is refused now (the run is ending), or None
+        self.superseded = 0          # accepted goals dropped before they took effect
 
     def build_to_goal(self, start, obstacles, fence=None):
         """The future reference from start to the goal flown (a hand-back from the pilot)."""
@@ -38,13 +39,28 @@ class RunTimeGoals:
         goals from a GCS are refused."""
         self.home = self.wanted = np.asarray(home, dtype=float)
         start = vec(x[0:3])
+        self._supersede("the battery return goes first")
         self._building = (start, vec(home), self.builder.submit(
             run_goals.reference_to, vec(home), start, 0.0, self.cfg, obstacles), None)
 
     def end_of_run(self, why: str):
         """From now on every goal is refused (the run is ending); a build under way is dropped."""
         self.closed = why
+        self._supersede(why)
+
+    def _supersede(self, why: str):
+        """Drop the reference being built, if any: its build is cancelled where it has not begun
+        (only the newest goal is built: a flood of goals cannot queue ahead of the way home),
+        and the GCS is told the goal it was for will never be flown."""
+        if self._building is None:
+            return
+        _, goal, future, req = self._building
         self._building = None
+        future.cancel()
+        if req is not None:
+            self.superseded += 1
+            self.link.send_statustext(f"goal {','.join(f'{c:.2f}' for c in goal)} superseded: "
+                                      f"{why}", warning=True)
 
     def close(self):
         self.builder.shutdown(wait=False, cancel_futures=True)
@@ -71,6 +87,7 @@ class RunTimeGoals:
             if verdict.accepted:
                 self.wanted = np.asarray(req.goal, dtype=float)
                 start = vec(x[0:3])
+                self._supersede("a newer goal")
                 self._building = (start, list(req.goal), self.builder.submit(
                     run_goals.reference_to, req.goal, start, 0.0, self.cfg, planner.obstacles,
                     planner.fence),

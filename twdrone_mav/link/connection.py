@@ -19,6 +19,8 @@ vehicle.torque_max (-1..1, FRD).
 """
 from __future__ import annotations
 
+import time
+
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..settings import LinkConfig
@@ -49,6 +51,7 @@ class Link:
         self.url = link_cfg.connection
         self.dialect = dialect_for(link_cfg.autopilot)
         self.transport = Transport(link_cfg, on_raw)
+        self.opened_at = None   # time.monotonic() of open()
         self.commands = Commands(self.transport)
         self.telemetry = Telemetry(self.transport, self.commands, self.dialect)
         self.action = Action(self.transport, self.commands, self.telemetry, self.dialect)
@@ -62,6 +65,7 @@ class Link:
     def open(self) -> "Link":
         """Open the transport, start the I/O thread (reader + 1 Hz HEARTBEAT). Returns self."""
         self.transport.open()
+        self.opened_at = time.monotonic()
         return self
 
     def close(self) -> None:
@@ -156,6 +160,13 @@ class Link:
 
     def prepare_autopilot(self) -> list[str]:
         return self.params.prepare_autopilot()
+
+    def other_controllers(self, since: float, kind: str | None = None) -> list[str]:
+        """Other onboard controllers heard since `since` (time.monotonic()): their HEARTBEATs,
+        or setpoints they sent this vehicle (kind), in words ("system 1 component 191")."""
+        with self.transport.lock:
+            heard = [key for key, t in self.transport.controllers.items() if t >= since]
+        return sorted({f"system {s} component {c}" for s, c, k in heard if kind in (None, k)})
 
     def crash_report(self) -> str | None:
         """The vehicle's own word that it crashed: its STATUSTEXT, or its HEARTBEAT's system

@@ -39,6 +39,9 @@ ACCEPTED_URLS = ("udpin:HOST:PORT (listen), udpout:HOST:PORT (send to the vehicl
                  "/dev/ttyACM0:921600 or COM3:115200 (serial; the baud defaults to 57600)")
 
 
+ONBOARD_CONTROLLER = 18   # MAV_TYPE_ONBOARD_CONTROLLER: what a companion says it is
+SETPOINTS = ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET")   # what flies a vehicle
+
 class ConnectionArgs(NamedTuple):
     """What ``mavutil.mavlink_connection`` gets: device string and baud (serial only)."""
     kind: str            # "udpin" | "udpout" | "tcp" | "tcpin" | "serial"
@@ -96,6 +99,9 @@ class Transport:
         self.counts: collections.Counter = collections.Counter()      # under lock
         self.handlers: dict[str, Callable] = {}      # type -> handler(msg, t_monotonic), cond held
         self.from_anyone: dict[str, Callable] = {}   # type -> handler(msg, t_wall), any source
+        # other onboard controllers heard: (system, component, "HEARTBEAT" | "setpoints") -> the
+        # monotonic time last heard (_note_controller)
+        self.controllers: dict[tuple, float] = {}
         self.t_open = time.monotonic()
         self.mav = None                               # the encoder/parser while open
         self._on_raw = on_raw
@@ -305,6 +311,7 @@ class Transport:
                 return
             if msg.get_srcSystem() != self.sysid or msg.get_srcComponent() != AUTOPILOT_COMPONENT:
                 self.counts["foreign"] += 1
+                self._note_controller(msg, mtype, now)
                 return
             seq = msg.get_seq()
             if self._last_seq is not None:
@@ -320,6 +327,18 @@ class Transport:
                 self.counts["bad_data"] += 1
                 return
             self.cond.notify_all()
+
+    def _note_controller(self, msg, mtype: str, now: float) -> None:
+        """Another onboard controller on this vehicle's network (a router, or the autopilot,
+        forwards it here): its HEARTBEAT, or setpoints it sends our vehicle. Never our own: a
+        link does not hear what it sends."""
+        if mtype == "HEARTBEAT" and msg.type == ONBOARD_CONTROLLER:
+            kind = "HEARTBEAT"
+        elif mtype in SETPOINTS and getattr(msg, "target_system", None) in (0, self.sysid):
+            kind = "setpoints"
+        else:
+            return
+        self.controllers[(msg.get_srcSystem(), msg.get_srcComponent(), kind)] = now
 
     def _write(self, conn, buf) -> None:
         conn.write(buf)
