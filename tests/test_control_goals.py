@@ -8,6 +8,7 @@ to end test uses the SITL's router (links: one for the companion, two for GCSs).
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import json
 import math
 import re
@@ -413,3 +414,72 @@ def test_a_gcs_sends_a_goal_through_the_autopilot_and_the_drone_flies_there(tmp_
     check = subprocess.run([*CLI, "replay", str(out / "log.mcap"), "--check"], capture_output=True,
                            text=True, timeout=600)
     assert check.returncode == 0 and "check: OK" in check.stdout, check.stdout[-3000:]
+
+
+class HeldBuilder:
+    """A reference builder whose builds wait until released (a slow guide search), counting what
+    it was asked to build and what actually ran."""
+
+    def __init__(self):
+        self.submitted, self.ran = [], []
+
+    def submit(self, fn, *args):
+        future = concurrent.futures.Future()
+        self.submitted.append((future, fn, args))
+        return future
+
+    def release(self):
+        pending, self.submitted = self.submitted, []
+        for future, fn, args in pending:
+            if future.set_running_or_notify_cancel():   # False: cancelled before it began
+                self.ran.append(list(args[0]))
+                future.set_result(fn(*args))
+
+    def shutdown(self, **kw):
+        pass
+
+
+def test_a_goal_flood_builds_only_the_newest_and_the_way_home_goes_first():
+    """Issue 31: 200 goals a second once kept a single-thread builder busy for seconds while the
+    vehicle flew on to the old goal. Now each accepted goal supersedes the one still building
+    (cancelled before it begins, and said), and a battery return supersedes any goal."""
+    from twdrone_mav.control.runtime_goals import RunTimeGoals
+    from twdrone_mav.link.gcs import GoalRequest
+    from helpers.inprocess import small_config
+    from twdrone_mav.planner.planner import Planner
+    cfg = small_config()
+    planner = Planner(cfg, seed=0)
+
+    class Link:
+        texts, requests = [], []
+
+        def take_goal_requests(self):
+            out, self.requests = self.requests, []
+            return out
+
+        def send_statustext(self, text, warning=False):
+            self.texts.append(text)
+
+        def set_reported_goal(self, goal):
+            pass
+
+    link = Link()
+    goals = RunTimeGoals(cfg, link, lockstep=False)
+    goals.builder = held = HeldBuilder()
+    flood = [(0.3 + 0.005 * k, -0.4, 0.0) for k in range(50)]   # clear of the posts
+    link.requests = [GoalRequest(g, (255, 190), 0.0) for g in flood]
+    decided, change = goals.take(np.zeros(12), 0.0, planner)
+    assert len(decided) == 50 and all(d.accepted for d in decided) and change is None
+    assert goals.superseded == 49
+    assert sum("superseded: a newer goal" in t for t in link.texts) == 49
+    held.release()
+    assert held.ran == [list(flood[-1])]          # only the newest was built
+    _, change = goals.take(np.zeros(12), 0.1, planner)
+    assert change is not None and change.goal == list(flood[-1])
+    # a goal still building when the battery sends the vehicle home is dropped: home goes first
+    link.requests = [GoalRequest((0.9, -0.3, 0.0), (255, 190), 0.0)]
+    goals.take(np.zeros(12), 0.2, planner)
+    goals.go_home([0.0, 0.0, 0.0], np.zeros(12), planner.obstacles)
+    assert "superseded: the battery return goes first" in link.texts[-1]
+    held.release()
+    assert held.ran[-1] == [0.0, 0.0, 0.0] and [0.9, -0.3, 0.0] not in held.ran

@@ -18,6 +18,7 @@ has to import the SITL first, and the dependency reads the way the layers go (si
 from __future__ import annotations
 
 import dataclasses
+import math
 import importlib
 import os
 import typing
@@ -273,6 +274,16 @@ class Config:
             getattr(self, f.name).check()
         self._check_scenario_clear()
         self._check_scenario_fenced()
+        self._check_scenario_reach()
+
+    def _check_scenario_reach(self):
+        """The scenario's goal within goals.max_distance of its start, as a run-time goal must be
+        (a goal 500 m away searched for 30 s, then flew and ended 495 m short)."""
+        (x0, y0, _), (x1, y1, _) = self.scenario.start, self.scenario.goal
+        far = math.hypot(x1 - x0, y1 - y0)
+        if far > self.goals.max_distance:
+            raise ConfigError(f"scenario.goal is {far:g} m from scenario.start, over goals.max_distance "
+                              f"= {self.goals.max_distance:g} m; move it, or raise goals.max_distance")
 
     def _check_scenario_fenced(self):
         """The scenario's start lies inside the fence, its goal at least safety.fence_margin
