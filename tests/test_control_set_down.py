@@ -91,6 +91,8 @@ CASES = {
     "pilot's Hold while driving": (_faults('{at=1.0, since="arming", kind="mode", mode="Hold"}'),
                                    ("--duration", "10.0"), False),
     # the link comes back: the companion sets it down after all (set_down.recovered)
+    "telemetry freeze in flight": (_faults('{at=3.9, since="arming", kind="telemetry_freeze", '
+                                           'duration=2.0}'), ("--duration", "10.0"), True),
     "telemetry freeze while driving": (_faults('{at=1.0, since="arming", kind="telemetry_freeze", '
                                                'duration=2.0}'), ("--duration", "10.0"), True),
 }

@@ -211,3 +211,12 @@ def test_config_error_is_a_twdrone_error_and_still_a_value_error():
     assert issubclass(ConfigError, errors.TwdroneError) and issubclass(ConfigError, ValueError)
     with pytest.raises(ValueError, match="vehicle.m must be > 0"):
         load_config(None, ["vehicle.m=-1"])
+
+
+def test_a_scenario_goal_beyond_goals_max_distance_is_refused_with_the_way_to_raise_it():
+    """Issue 31: a goal 500 m away searched for 30 s, then flew and ended 495 m short."""
+    with pytest.raises(ConfigError, match=r"scenario.goal is 500 m from scenario.start, over "
+                                          r"goals.max_distance = 20 m; move it, or raise goals.max_distance"):
+        load_config(None, ["scenario.goal=[500.0, 0.0, 0.0]"])
+    assert load_config(None, ["scenario.goal=[500.0, 0.0, 0.0]", "goals.max_distance=600",
+                              "planner.guide=false"]).scenario.goal[0] == 500.0

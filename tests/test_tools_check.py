@@ -250,3 +250,13 @@ def test_no_heartbeat_fails_within_the_heartbeat_timeout():
 def test_a_bad_url_or_config_is_exit_2_naming_it(args, named):
     proc = twdrone("check", *args, timeout=60)
     assert proc.returncode == 2 and proc.stderr.strip().splitlines()[-1].startswith(named), proc.stderr
+
+
+def test_a_vehicle_that_reports_a_crash_is_not_ready_and_says_why():
+    """Issue 31: after a tip-over `twdrone check` said "OK vehicle: disarmed ... on the ground"
+    and ready while the vehicle refused to arm ("Arming denied: vehicle crashed")."""
+    crashed = replace(GOOD, crash="Crash: vehicle tipped over (roll 3, pitch 85 deg)")
+    items = {i.what: i for i in evaluate(crashed)}
+    assert items["vehicle"].level == FAIL and "tipped over" in items["vehicle"].text
+    assert verdict(evaluate(crashed)) != verdict(evaluate(GOOD))
+    assert {i.what: i for i in evaluate(GOOD)}["vehicle"].level == OK
