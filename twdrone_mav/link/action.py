@@ -20,6 +20,7 @@ from .telemetry import Telemetry
 from .transport import Transport
 
 FORCE_MAGIC = 21196                     # param2 of MAV_CMD_COMPONENT_ARM_DISARM: force
+LINK_LOST_S = 3.0                       # no HEARTBEAT this long: the link is gone, nothing is tried
 
 
 class StopReport(NamedTuple):
@@ -72,6 +73,11 @@ class Action:
         st = telemetry.vehicle_status()
         if st.heartbeats == 0:
             problems.append(f"no HEARTBEAT from system {t.sysid} on {t.url}; its state is unknown")
+        elif time.monotonic() - st.t_heartbeat > LINK_LOST_S:   # nobody to land: say so at once
+            problems.append(f"no HEARTBEAT from system {t.sysid} on {t.url} for "
+                            f"{time.monotonic() - st.t_heartbeat:.0f} s: the link is lost; the "
+                            f"autopilot's own failsafe lands it")
+            return StopReport(st.on_ground, not st.armed, tuple(problems))
         landed = st.on_ground
         asked = False   # the autopilot was asked to land: it flies (and stops) the vehicle now
         if st.armed and not (landed and self._still_now()):

@@ -57,8 +57,24 @@ class Parameters:
         link.configure_autopilot allows, else VehicleRefused naming each one and its value.
         Returns what was changed, in words."""
         t = self._t
-        return check(self._dialect.rules, self.read_param, self.set_param, self.configures(),
-                     f"vehicle {t.sysid} on {t.url}", record=self.changed)
+        try:
+            return check(self._dialect.rules, self.read_param, self.set_param, self.configures(),
+                         f"vehicle {t.sysid} on {t.url}", record=self.changed)
+        except VehicleRefused as exc:
+            with t.lock:
+                rejected = t.counts.get("signature_rejected", 0)
+            if not rejected:
+                raise
+            # what the vehicle sent was signed, and this end cannot check it: that is the cause
+            raise VehicleRefused(f"{exc}. The vehicle signs its messages and this link has no "
+                                 f"key for them ({rejected} rejected): set link.signing_key_file "
+                                 f"to the vehicle's key") from None
+
+    def unrestored(self, why: str) -> list[dict]:
+        """The parameters still changed, none tried (a lost link): restore()'s rows, restored
+        false, error why. They stay for a later restore()."""
+        return [{"name": n, "value": before, "set": was_set, "read_back": None, "restored": False,
+                 "error": why} for n, before, was_set in reversed(self.changed)]
 
     def restore(self) -> list[dict]:
         """Put back every parameter prepare_autopilot() changed (newest first), read each back:
