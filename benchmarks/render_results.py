@@ -383,8 +383,7 @@ def index():
 
 
 def set_down(name):
-    """benchmarks/set_down_matrix.py's rows: how each end of a run left the vehicle (its rows
-    carry their own provenance, so no PROVENANCE.json entry)."""
+    """benchmarks/set_down_matrix.py's rows: how each end of a run left the vehicle."""
     rows = load(name)["rows"]
 
     def fig(v, spec):
@@ -394,8 +393,7 @@ def set_down(name):
               fig(r["from_spot_m"], ".3f"), fig(r["truth_speed_m_s"], ".3f"), r["truth_collisions"],
               r["truth_crashed"] or "no", "yes" if r["truth_armed"] else "no",
               "yes" if r["params_as_before"] else "NO") for r in rows]
-    line = f"*Rows: [{name}](../benchmarks/results/{name}), `python benchmarks/set_down_matrix.py`.*"
-    return line + "\n\n" + written_with(own_provenance(name)) + "\n\n" + table(
+    return provenance(name) + "\n\n" + table(
         ["end", "stopped by", "landed by", "settled", "set-down s", "from spot m", "speed m/s (truth)",
          "collisions (truth)", "crashed (truth)", "armed (truth)", "parameters as before"], cells)
 
