@@ -466,7 +466,10 @@ def test_twdrone_sitl_and_run_over_serial_ptys(cfg, tmp_path):
         assert "autopilot parameter COM_DISARM_LAND 2 -> -1" in run.stderr
         import json
         summary = json.loads((tmp_path / "run" / "summary.json").read_text())
-        assert summary["cycles"] == 100 and summary["stop"]["disarmed"], summary["stop"]
+        # the mission's 100 cycles, then the companion's own set-down (control/set_down.py)
+        assert summary["set_down"]["settled"], summary["set_down"]
+        assert summary["cycles"] == 100 + summary["set_down"]["cycles"] and summary["stop"]["disarmed"], \
+            summary["stop"]
         assert summary["link"].get("rx", 0) > 100
     finally:
         stop.set()
@@ -486,7 +489,12 @@ def test_twdrone_sim_configures_the_autopilot_and_refuses_without(tmp_path):
     assert "autopilot parameter COM_DISARM_PRFLT 10 -> -1" in ok.stderr
     import json
     truth = json.loads((tmp_path / "on" / "sitl_truth.json").read_text())
-    assert truth["params"]["COM_DISARM_LAND"] == -1.0 and truth["params"]["COM_DISARM_PRFLT"] == -1.0
+    # set for the run, put back at its end (issue 31), and the vehicle never auto-disarmed mid-run
+    restored = {r["name"]: r for r in json.loads((tmp_path / "on" / "summary.json").read_text())[
+        "params_restored"]}
+    assert restored["COM_DISARM_LAND"]["set"] == -1.0 and restored["COM_DISARM_PRFLT"]["set"] == -1.0
+    assert all(r["restored"] for r in restored.values())
+    assert truth["params"]["COM_DISARM_LAND"] == 2.0 and truth["params"]["COM_DISARM_PRFLT"] == 10.0
     assert truth["armed"] and truth["counters"]["auto_disarms"] == 0
     off = subprocess.run([*CLI, "sim", "--out", str(tmp_path / "off"), "--quiet", "--no-plots",
                           "--set", "scenario.duration=1", "--set", "link.configure_autopilot=false"],

@@ -29,6 +29,7 @@ log = logging.getLogger(__name__)
 
 PATH_SAMPLES = 80    # points of the reference's path searched for a clear spot ...
 PATH_SPAN_S = 20.0   # ... over its first seconds (a reference holds its goal after its end)
+BUILD_WAIT_S = 2.0   # the spot's reference (the guide's search) ready within this, or no set-down
 
 
 def fly(loop, res) -> None:
@@ -48,20 +49,39 @@ def fly(loop, res) -> None:
         log.info("twdrone: %s: the autopilot lands it", why)
         return
     start = vec(x[0:3])
-    reference = run_goals.reference_to(list(spot), start, 0.0, loop.cfg, planner.obstacles,
-                                       planner.fence)
-    loop.goals.end_of_run("the run is ending")
+    loop.goals.end_of_run("the run is ending")   # first: no goal's build queues ahead of it
+    build = loop.goals.builder.submit(run_goals.reference_to, list(spot), start, 0.0, loop.cfg,
+                                      planner.obstacles, planner.fence)
+    loop.phase = phases.ending(loop.phase)
+    t0 = time.monotonic()
+    box = {"x": x, "cycles": 0}   # what the cycles of the set-down saw, and how many they were
+
+    def built(sample, status):
+        box["cycles"] += 1
+        return build.done()
+
+    if not loop.lockstep:   # the guide searches off this thread; the mission's plan flies on
+        loop.run_cycles(res, int(round(BUILD_WAIT_S / loop.dt)), built)
+    if phases.left_yielded(loop.phase):   # the pilot took it meanwhile
+        build.cancel()
+        return
+    try:
+        reference = build.result(timeout=0.0 if not loop.lockstep else None)
+    except Exception as exc:  # noqa: BLE001 - no way there: the autopilot lands it, and says so
+        why = f"no reference to the spot ({type(exc).__name__}: {exc})"
+        res.set_down = {"spot": [float(c) for c in spot], "settled": False, "why": why,
+                        "cycles": box["cycles"]}
+        loop.link.send_statustext("twdrone: set-down failed: autopilot lands", warning=True)
+        log.info("twdrone: set-down failed (%s): the autopilot lands it", why)
+        return
     loop.goals.goal = loop.goals.wanted = spot
     loop.link.set_reported_goal(spot)
     loop.next_reference = (start, reference, "set down")
-    loop.phase = phases.ending(loop.phase)
     text = f"setting down at {spot[0]:.2f}, {spot[1]:.2f}"
     loop.link.send_statustext(f"twdrone: {text}")
     log.info("twdrone: %s (%s)", text, res.stopped_by)
     reason = res.stopped_by
-    t0 = time.monotonic()
     limit = int(round(loop.cfg.safety.set_down_timeout / loop.dt))
-    box = {"x": x, "cycles": 0}
 
     def watch(settle, rule):
         def until(sample, status):
@@ -73,7 +93,7 @@ def fly(loop, res) -> None:
 
     # 1. planned to the spot until it has arrived (wheels down, slow, for a dwell)
     box["done"] = False
-    cut = loop.run_cycles(res, limit, watch(Settle(), arrived))
+    cut = loop.run_cycles(res, max(1, limit - box["cycles"]), watch(Settle(), arrived))
     arrived_ok = box["done"] and not cut
     # 2. at rest (no thrust, level) until it is still: its attitude rates settle too
     done = False

@@ -128,6 +128,10 @@ def _run_mavlink(job, overrides) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "twdrone_mav.cli", "sim", "--out", str(out), "--quiet",
            "--no-plots", "--config", job["config"], *(["--realtime"] if job.get("realtime") else [])]
+    # a sweep row is the mission's outcome at the end of its duration, as lockstep's and the
+    # in-process rows are: a real-time run's own set-down after it (control/set_down.py, tested
+    # by tests/test_control_set_down.py) would move the vehicle before the truth is read
+    cmd += ["--set", "safety.set_down=false"]
     for o in overrides:
         cmd += ["--set", o]
     (out / "summary.json").unlink(missing_ok=True)   # never report an earlier run's result
