@@ -1,9 +1,11 @@
 """After the last cycle: how the run ended, in words, and what is done with the vehicle.
 
 Whatever ended the cycles (the duration, a stop, a lost link, a battery land, a takeover), the
-loop comes here once (loop.py `CompanionLoop._run`'s finally): the goal builder and the torque
-thread are stopped, the battery's end reading is taken, and the vehicle is landed and disarmed
-(link.land_and_disarm) unless the pilot has it: a vehicle someone else took is never landed.
+loop comes here once (loop.py `CompanionLoop._run`'s finally), after the companion's own set-down
+where there was one (set_down.py, whose spot rule is here): the goal builder and the torque thread
+are stopped, the battery's end reading is taken, the vehicle is landed and disarmed
+(link.land_and_disarm) unless the pilot has it (a vehicle someone else took is never landed), the
+autopilot's parameters are put back, and a crash the companion can see is said.
 """
 from __future__ import annotations
 
@@ -52,7 +54,7 @@ def finish(loop, res, att_thread) -> None:
     res.crashed = crash_seen(loop.link.crash_report(), loop.link.latest_state())
     if res.crashed:
         log.info("twdrone: the vehicle crashed: %s", res.crashed)
-        loop.link.send_statustext(f"twdrone: crashed: {res.crashed}"[:50], warning=True)
+        loop.link.send_statustext(f"twdrone: crashed: {res.crashed}", warning=True)
 
 
 TIPPED_DEG = 60.0   # |roll| or |pitch| beyond this in the last telemetry: it lies on its side
@@ -91,7 +93,6 @@ def restore_parameters(link, res) -> None:
 # ends on the ground, still, on a spot it chose: it flies (or drives) there with its own
 # planner and waits until the vehicle is still before anyone disarms it (PX4's land detector and
 # COM_DISARM_LAND wait likewise); only a dead link or planner leaves the landing to the autopilot.
-SET_DOWN_TIMEOUT_S = 15.0   # then the autopilot lands it (and says the set-down did not settle)
 SPOT_CLEARANCE = 0.15   # m of clearance from every inflated obstacle at the chosen spot
 SPOT_RING_STEP = 0.1    # m between the rings searched around the vehicle
 SPOT_RING_MAX = 3.0     # m: the farthest ring

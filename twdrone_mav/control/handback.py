@@ -54,7 +54,7 @@ class HandBack:
                 arming.prepare_autopilot(loop.link)
             except TwdroneError as exc:
                 loop.phase = phases.resume_failed(loop.phase)
-                loop.link.send_statustext(f"resume refused: {exc}"[:50], warning=True)
+                loop.link.send_statustext(f"resume refused: {exc}", warning=True)
                 log.info("twdrone: resume refused: %s", exc)
                 ready = None
         if ready is None:

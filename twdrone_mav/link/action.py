@@ -23,6 +23,11 @@ FORCE_MAGIC = 21196                     # param2 of MAV_CMD_COMPONENT_ARM_DISARM
 LINK_LOST_S = 3.0                       # no HEARTBEAT this long: the link is gone, nothing is tried
 
 
+def link_lost(status) -> bool:
+    """HEARTBEATs came, and none for LINK_LOST_S: the link is gone (nothing is worth trying)."""
+    return status.heartbeats > 0 and time.monotonic() - status.t_heartbeat > LINK_LOST_S
+
+
 class StopReport(NamedTuple):
     """What land_and_disarm() achieved; problems lists what went wrong, in words."""
     landed: bool
@@ -73,7 +78,7 @@ class Action:
         st = telemetry.vehicle_status()
         if st.heartbeats == 0:
             problems.append(f"no HEARTBEAT from system {t.sysid} on {t.url}; its state is unknown")
-        elif time.monotonic() - st.t_heartbeat > LINK_LOST_S:   # nobody to land: say so at once
+        elif link_lost(st):   # nobody to land: say so at once
             problems.append(f"no HEARTBEAT from system {t.sysid} on {t.url} for "
                             f"{time.monotonic() - st.t_heartbeat:.0f} s: the link is lost; the "
                             f"autopilot's own failsafe lands it")

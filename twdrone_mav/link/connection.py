@@ -25,7 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..settings import LinkConfig
 from ..settings import VehicleConfig
-from .action import LINK_LOST_S, Action
+from .action import Action, link_lost
 from .action import StopReport
 from .commands import Commands, enum_name
 from .dialect import dialect_for
@@ -181,8 +181,7 @@ class Link:
     def restore_autopilot(self) -> list[dict]:
         """Put back the parameters prepare_autopilot() changed (Parameters.restore); on a lost
         link (no HEARTBEAT for action.LINK_LOST_S) none is tried, and each is named."""
-        st = self.vehicle_status()
-        if st.heartbeats and time.monotonic() - st.t_heartbeat > LINK_LOST_S:
+        if link_lost(self.vehicle_status()):
             return self.params.unrestored("the link is lost")
         return self.params.restore()
 
