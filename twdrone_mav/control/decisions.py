@@ -8,8 +8,8 @@ harness use the same ones, so a rule is written once and tested beside itself).
 - latency: how far ahead of the measured state the command acts (`latency_delay`) and the state
   there under the commands already sent (`predict_through`);
 - goals at run time: ignore, accept or refuse a requested goal (`judge_goal`);
-- yield: the pilot (or anyone else) took the vehicle (`takeover`: another mode, disarmed, or
-  PX4's RC kill switch) or handed it back (`handed_back`);
+- yield: the pilot (or anyone else) took the vehicle (`takeover`: another mode, the autopilot's
+  own failsafe, disarmed, or PX4's RC kill switch) or handed it back (`handed_back`);
 - fence: the vehicle outside the fence in force (`fence_breach`);
 - escalation: bad telemetry over a sliding window (`bad_window_exceeded`) and overruns in a row
   (`overruns_exceeded`) end the run as lost telemetry does.
@@ -20,6 +20,7 @@ from collections import deque
 from typing import NamedTuple
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..model.dynamics import INSTANT_ATTITUDE, predict_step
 from ..planner.planner import attitude_transition
@@ -102,7 +103,12 @@ def takeover(status, engaged_heartbeats: int, mode_name) -> str | None:
         return (KILLED if status.offboard
                 else f"flight terminated: mode {mode_name(status.custom_mode)}")
     if not status.offboard:
-        return f"pilot took control: mode {mode_name(status.custom_mode)}"
+        mode = mode_name(status.custom_mode)
+        # PX4 says MAV_STATE_CRITICAL while its own failsafe flies (e.g. the setpoint-loss
+        # Land): the autopilot took the vehicle, not the pilot
+        if status.system_status == mavlink.MAV_STATE_CRITICAL:
+            return f"autopilot failsafe: mode {mode} (HEARTBEAT system_status CRITICAL)"
+        return f"pilot took control: mode {mode}"
     return None
 
 

@@ -170,13 +170,18 @@ class Link:
 
     def crash_report(self) -> str | None:
         """The vehicle's own word that it crashed: its STATUSTEXT, or its HEARTBEAT's system
-        status (MAV_STATE_CRITICAL / EMERGENCY); None when it said neither."""
+        status (MAV_STATE_EMERGENCY, or MAV_STATE_CRITICAL while disarmed); None when it said
+        neither."""
         if self.commands.crash_text is not None:
             return self.commands.crash_text
         status = self.vehicle_status()
-        if status is not None and status.system_status in CRASH_STATES:
-            return f"HEARTBEAT system_status {enum_name('MAV_STATE', status.system_status)}"
-        return None
+        if status is None or status.system_status not in CRASH_STATES:
+            return None
+        # CRITICAL while armed is PX4's failsafe flying the vehicle (e.g. its setpoint-loss
+        # Land; decisions.takeover names it), not a crash; disarmed it is no failsafe
+        if status.system_status == mavlink.MAV_STATE_CRITICAL and status.armed:
+            return None
+        return f"HEARTBEAT system_status {enum_name('MAV_STATE', status.system_status)}"
 
     def restore_autopilot(self) -> list[dict]:
         """Put back the parameters prepare_autopilot() changed (Parameters.restore); on a lost
