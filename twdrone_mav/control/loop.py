@@ -45,7 +45,7 @@ from ..link.dialect import dialect_for
 from ..planner.planner import Planner
 from . import (arming, cycle_records, decisions, ending, goals as run_goals, phases, safety_actions,
                set_down)
-from .battery import BatteryMeter
+from .battery import BatteryMeter, pack_capacity
 from .battery_levels import BatteryLevels
 from .cycle import ControlCycle
 from .disturbance import DisturbanceEstimator
@@ -136,9 +136,9 @@ class CompanionLoop:
         return self._abort.is_set()
 
     def first_seen(self, first):
-        """The first telemetry: the safe action's heading and the battery return's home."""
-        self._last_yaw = float(first.x[3])
-        self.home = vec(first.x[0:3])
+        """Before arming: the safe action's heading, the battery return's home, the pack's capacity."""
+        self._last_yaw, self.home = float(first.x[3]), vec(first.x[0:3])
+        self.battery.capacity = pack_capacity(self.link, self.cfg.link.autopilot)
 
     def fence_set(self, record):
         """The fence in force (a FenceRecord or None), logged with the first planned cycle."""
