@@ -29,7 +29,8 @@ its estimate or, refused, a reason string naming what it lacked:
   drag_area at sitl.air_density.
 
 An axis whose command hardly moves (range below MIN_RANGE) or whose fit explains too little
-(R^2 below MIN_R2) is refused, by name; so is the thrust scale without enough flight.
+(R^2 below MIN_R2) is refused, by name; so is the thrust scale without enough flight, and the
+air drag without MIN_DRAG_WINDOWS separate windows in flight whose velocity spans MIN_DRAG_SPAN.
 """
 from __future__ import annotations
 
@@ -329,14 +330,35 @@ def identify_ground(t, x, f, dt, m, g, scale, delay):
     return float(coef[0]), float(coef[1]), r2, len(rows)
 
 
+# Windows overlap (a start every cycle): a 0.4 s hop gives 9 windows of 0.2 s that share their
+# samples, and a fit of three unknowns through them reads noise as drag. The drag is told from a
+# steady force (a wind) only by how the unexplained force changes with the speed, so the fit
+# needs windows that share no sample and a speed that changes: 2 s of flight, and the velocity
+# along one axis spanning 1 m/s (over which a CdA of 0.05 m^2 changes its drag by 0.03 N, the
+# horizontal force of a 0.2 deg tilt error at the paper vehicle's 9.2 N hover thrust).
+MIN_DRAG_WINDOWS = 10     # separate flight windows of THRUST_WINDOW cycles
+MIN_DRAG_SPAN = 1.0       # m/s: span (5..95 %) of the velocity along x or y in those windows
+
+
+def separate_starts(starts, length):
+    """The starts (ascending) of windows [s, s + length] that share no sample interval."""
+    out, free = [], -1
+    for s in starts:
+        if s >= free:
+            out.append(int(s))
+            free = s + length
+    return out
+
+
 def identify_air_drag(t, x, f, dt, m, scale, delay, rho):
-    """(drag_area, r2, windows) or a reason string: the body's quadratic drag in flight."""
+    """(drag_area, r2, separate windows) or a reason string: the body's quadratic drag in flight."""
     j = int(round(delay / dt))
     starts = contiguous_starts(t, dt, THRUST_WINDOW + 1, x[:, 2] > AIRBORNE_Z)
-    if len(starts) < MIN_FLIGHT_WINDOWS:
-        return (f"air drag needs at least {MIN_FLIGHT_WINDOWS} windows of "
-                f"{THRUST_WINDOW * dt:.2f} s in flight (found {len(starts)})")
-    rows, b = [], []
+    found = len(separate_starts(starts, THRUST_WINDOW))
+    if found < MIN_DRAG_WINDOWS:
+        return (f"air drag needs at least {MIN_DRAG_WINDOWS} separate windows of "
+                f"{THRUST_WINDOW * dt:.2f} s in flight (found {found})")
+    rows, b, used = [], [], []
     for s0 in starts:
         n = np.arange(s0, s0 + THRUST_WINDOW)
         thrust, dv = _unexplained(x, f, dt, m, s0, n, scale, j)
@@ -344,14 +366,24 @@ def identify_air_drag(t, x, f, dt, m, scale, delay, rho):
         fx = thrust * (np.cos(ph) * np.sin(th) * np.cos(ps) + np.sin(ph) * np.sin(ps))
         fy = thrust * (np.cos(ph) * np.sin(th) * np.sin(ps) - np.sin(ph) * np.cos(ps))
         speed = np.hypot(x[n, 6], x[n, 7])
-        for k, fk in ((0, fx), (1, fy)):
-            b.append(m * dv[k] - np.sum(fk) * dt)
-            rows.append([-np.sum(speed * x[n, 6 + k]) * dt, THRUST_WINDOW * dt * (k == 0),
-                         THRUST_WINDOW * dt * (k == 1)])
-    A, b = _finite_windows(rows, b)
-    if len(A) < MIN_FLIGHT_WINDOWS:   # a log without the thrust command (NaN) has none
-        return (f"air drag needs at least {MIN_FLIGHT_WINDOWS} windows of "
-                f"{THRUST_WINDOW * dt:.2f} s in flight with a thrust command (found {len(A)})")
+        pair = [[-np.sum(speed * x[n, 6 + k]) * dt, THRUST_WINDOW * dt * (k == 0),
+                 THRUST_WINDOW * dt * (k == 1)] for k in (0, 1)]
+        pb = [m * dv[k] - np.sum(fk) * dt for k, fk in ((0, fx), (1, fy))]
+        if np.all(np.isfinite(pair)) and np.all(np.isfinite(pb)):   # a log may lack the thrust (NaN)
+            rows += pair
+            b += pb
+            used.append(s0)
+    found = len(separate_starts(used, THRUST_WINDOW))
+    if found < MIN_DRAG_WINDOWS:
+        return (f"air drag needs at least {MIN_DRAG_WINDOWS} separate windows of "
+                f"{THRUST_WINDOW * dt:.2f} s in flight with a thrust command (found {found})")
+    samples = np.unique(np.concatenate([np.arange(s, s + THRUST_WINDOW + 1) for s in used]))
+    span = max(float(np.diff(np.percentile(x[samples, k], [5, 95]))[0]) for k in (6, 7))
+    if span < MIN_DRAG_SPAN:
+        return (f"air drag needs the velocity in flight to span at least {MIN_DRAG_SPAN:g} m/s "
+                f"along x or y (found {span:.2f} m/s): a steady wind takes up the drag of a "
+                f"speed that hardly changes")
+    A, b = np.array(rows, dtype=float), np.array(b, dtype=float)
     coef = np.linalg.lstsq(A, b, rcond=None)[0]
     if coef[0] < 0.0:
         coef = np.array([0.0, *np.linalg.lstsq(A[:, 1:], b, rcond=None)[0]])
@@ -359,4 +391,4 @@ def identify_air_drag(t, x, f, dt, m, scale, delay, rho):
     r2 = 1.0 - float(np.sum((b - A @ coef) ** 2)) / tot if tot > 0 else -math.inf
     if r2 < MIN_R2:
         return f"the fit explains too little of the horizontal motion in flight (R^2 {r2:.2f} < {MIN_R2})"
-    return float(2.0 * coef[0] / rho), r2, len(starts)
+    return float(2.0 * coef[0] / rho), r2, found

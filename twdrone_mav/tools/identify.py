@@ -197,7 +197,7 @@ def toml_fragment(result: dict, cfg, source: str = "") -> str:
         lines.append(f"# rolling_resistance, wheel_drag: not identified: {unknown['rolling_resistance']}")
     if "drag_area" in res:
         lines.append(f"drag_area = {res['drag_area']:.4f}            # m^2; fit R^2 {res['air_r2']:.3f} "
-                     f"({res['air_windows']} windows in flight, a steady wind fitted too)")
+                     f"({res['air_windows']} separate windows in flight, a steady wind fitted too)")
     else:
         lines.append(f"# drag_area: not identified: {unknown['drag_area']}")
     return "\n".join(lines) + "\n"
