@@ -20,16 +20,22 @@ class Commander:
 
     def arming_refusal(self, now: float) -> str | None:
         """Why arming would be refused now (PX4's pre-arm checks as emulated); None if it can."""
+        if reason := self.vehicle_refusal():
+            return reason
+        if not self.mode.armable:
+            return f"Arming denied: not possible in {self.mode.px4_name} mode"
+        if self.mode is Mode.OFFBOARD and not self.stream_live(now):
+            return "Arming denied: no offboard signal"
+        return None
+
+    def vehicle_refusal(self) -> str | None:
+        """The part of arming_refusal about the vehicle itself, whatever its mode."""
         if self.faults.killed:
             return "Arming denied: kill-switch engaged"
         if self.crashed:
             return "Arming denied: vehicle crashed"
         if not self.plant.on_ground:
             return "Arming denied: vehicle not landed"
-        if not self.mode.armable:
-            return f"Arming denied: not possible in {self.mode.px4_name} mode"
-        if self.mode is Mode.OFFBOARD and not self.stream_live(now):
-            return "Arming denied: no offboard signal"
         return None
 
     def can_arm(self, now: float) -> bool:

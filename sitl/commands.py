@@ -51,6 +51,15 @@ class CommandService:
         self.vehicle.last_refusal = f"Unsupported ARM_DISARM param: {p[0]:.3f}"
         return Result.DENIED, None
 
+    def _cmd_run_prearm_checks(self, p):
+        """PX4 runs its health and arming checks and says each failure as "Preflight Fail: ...";
+        the checks of the vehicle itself, not those its mode or offboard stream would pass."""
+        reason = self.vehicle.vehicle_refusal()
+        if reason is None:
+            return Result.ACCEPTED, None
+        text = "Preflight Fail: " + reason.removeprefix("Arming denied: ")
+        return Result.ACCEPTED, lambda: self.statustext(mavlink.MAV_SEVERITY_CRITICAL, text)
+
     def _cmd_set_mode(self, p):
         return self._set_mode(p[0], p[1], p[2]), None
 
@@ -153,6 +162,7 @@ class CommandService:
 _COMMANDS = {
     mavlink.MAV_CMD_COMPONENT_ARM_DISARM: CommandService._cmd_arm_disarm,
     mavlink.MAV_CMD_DO_SET_MODE: CommandService._cmd_set_mode,
+    mavlink.MAV_CMD_RUN_PREARM_CHECKS: CommandService._cmd_run_prearm_checks,
     mavlink.MAV_CMD_NAV_LAND: CommandService._cmd_land,
     mavlink.MAV_CMD_NAV_TAKEOFF: CommandService._cmd_takeoff,
     mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: CommandService._cmd_return,

@@ -4,6 +4,9 @@ meets each at the same plant step every time.
 
     mode              a pilot's mode switch (PX4's name): the commander's own rules apply, a
                       refusal is PX4's STATUSTEXT
+    disarm            a pilot's disarm (RC switch or GCS), as PX4 takes it: refused in the air
+                      ("Disarming denied: not landed"), on the ground the motors stop at once,
+                      rolling or not
     rc_kill           the RC kill switch, as PX4 1.14 does it (Commander: manual_lockdown): motors
                       off at once, still armed and in its mode, HEARTBEAT system_status
                       MAV_STATE_FLIGHT_TERMINATION, "Kill-switch engaged"; disarmed after
@@ -13,6 +16,9 @@ meets each at the same plant step every time.
     telemetry_freeze  the state messages (ODOMETRY, LOCAL_POSITION_NED, ATTITUDE[_QUATERNION])
                       stop for `duration` s; real time only (in lockstep the companion waits for them)
     telemetry_flap    they flow for `duty` of every `period` s, for `duration` s; real time only
+    link_cut          every link goes dead both ways for `duration` s (a radio out of range, a
+                      cable pulled): nothing sent, everything received dropped; the autopilot's
+                      setpoint-loss failsafe acts on its own; real time only
     estimator_bad     SYS_STATUS reports the estimate unhealthy (MAV_SYS_STATUS_AHRS and
                       XY_POSITION_CONTROL present and enabled, not healthy: the bits PX4 fills from
                       its estimator's health) for `duration` s (0: for good)
@@ -82,6 +88,9 @@ class Faults:
                 return True
         return False
 
+    def link_cut(self) -> bool:
+        return any(fault.kind == "link_cut" for fault, _ in self._active)
+
     # -- one fault -------------------------------------------------------------------------
     def _start(self, vehicle, fault, t):
         entry = {"kind": fault.kind, "at": fault.at, "since": fault.since, "t": t}
@@ -115,6 +124,11 @@ class Faults:
             return [Event("refusal", vehicle.last_refusal)]
         return [Event("status", f"mode {mode.px4_name} (a pilot's switch)")]
 
+    def _start_disarm(self, vehicle, fault):
+        if vehicle.disarm() is not Result.ACCEPTED:
+            return [Event("refusal", vehicle.last_refusal)]
+        return [Event("status", "disarmed (a pilot's switch)")]
+
     def _start_rc_kill(self, vehicle, fault):
         if not self.killed:
             self.killed, self.killed_at = True, vehicle.plant.t
@@ -132,6 +146,7 @@ class Faults:
         return []
 
     _start_telemetry_flap = _start_telemetry_freeze
+    _start_link_cut = _start_telemetry_freeze
 
     def _start_estimator_bad(self, vehicle, fault):
         self.estimator_ok = False

@@ -13,6 +13,9 @@ from . import position
 from .modes import Mode
 from .vehicle_io import _ZERO3, AttitudeSetpoint, Event, TorqueSetpoint
 
+LANDED_XY_SPEED = 0.005  # m/s: Land on the ground brakes until below this (model.settle: still), then idles
+_BRAKE = position.Target(np.full(3, math.nan), np.array([0.0, 0.0, math.nan]))   # stop, stay down
+
 
 class FlightControl:
     """Vehicle's controllers (a mixin: Vehicle holds the state it reads and writes)."""
@@ -42,6 +45,10 @@ class FlightControl:
         if self.mode.is_auto and self._nav is not None:
             if self.plant.on_ground and (self.landing() or self._rtl_phase == "landed"
                                          and self.mode is Mode.AUTO_RTL):
+                if math.hypot(*self.plant.x[6:8]) > LANDED_XY_SPEED:
+                    # down but rolling: PX4's land detector does not call it landed while it
+                    # moves, so its velocity loop still acts: on wheels, that brakes it
+                    return self._position_demand(_BRAKE, math.nan)
                 # landed: no thrust until disarmed; the attitude loop keeps it level
                 return 0.0, np.array([self.plant.x[3], 0.0, 0.0]), _ZERO3
             return self._position_demand(self._nav, math.nan)

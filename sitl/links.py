@@ -348,7 +348,8 @@ class Router:
         self.ports = ports
         self.own = own
         self.routes: dict[tuple[int, int], Port] = {}
-        self.counters = {"forwarded": 0, "unroutable": 0}
+        self.counters = {"forwarded": 0, "unroutable": 0, "cut": 0}
+        self.cut = lambda: False   # a link_cut fault (faults.py): nothing in or out while it holds
 
     def fds(self):
         return [fd for p in self.ports for fd in p.fds()]
@@ -360,12 +361,16 @@ class Router:
             time.sleep(timeout)
 
     def receive(self):
-        """[(port, msg)] of everything that arrived on any link."""
-        return [(p, m) for p in self.ports for m in p.read()]
+        """[(port, msg)] of everything that arrived on any link (read and dropped while cut)."""
+        got = [(p, m) for p in self.ports for m in p.read()]
+        if got and self.cut():
+            self.counters["cut"] += len(got)
+            return []
+        return got
 
     def write(self, buf) -> None:
         """The SITL's own messages: every link (the file object of the SITL's encoder)."""
-        for p in self.ports:
+        for p in (() if self.cut() else self.ports):   # a link_cut fault: nothing goes out
             p.write(buf)
 
     def route(self, port: Port, msg) -> None:

@@ -8,7 +8,7 @@ encoding and the mode numbers are twdrone_mav/link/encoding.py's, shared with th
     OFFBOARD      6    0    Offboard   yes      follows the live setpoint stream
     AUTO_LOITER   4    3    Hold       yes      on the ground brake and stay; in the air hold position
     AUTO_TAKEOFF  4    2    Takeoff    yes      climb to the takeoff altitude, then Hold
-    AUTO_LAND     4    6    Land       no       hold x, y and descend at MPC_LAND_SPEED; idle once down
+    AUTO_LAND     4    6    Land       no       hold x, y and descend at MPC_LAND_SPEED; once down brake, then idle
     AUTO_RTL      4    5    Return     no       climb to RTL_RETURN_ALT, fly home, land
 
 "armable: no" is PX4's mode_req_prevent_arming (Land and Return). Every other PX4 mode (Position,

@@ -114,6 +114,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
                 p.close()
             raise
         self.router = links.Router(ports, (self.system_id, AUTOPILOT_COMPONENT))
+        self.router.cut = lambda: self.vehicle.faults.link_cut()
         self.mav = mavlink.MAVLink(self.router, srcSystem=self.system_id, srcComponent=AUTOPILOT_COMPONENT)
         if key is not None:
             _signing_state(self.mav, key)

@@ -84,9 +84,11 @@ FAULT_KEYS = {
     "telemetry_freeze": ("duration",),              # the state messages stop for duration s
     "telemetry_flap": ("duration", "period", "duty"),
     "estimator_bad": ("duration",),                 # SYS_STATUS: AHRS / position estimate unhealthy
+    "disarm": (),                                   # a pilot's disarm (refused in the air)
+    "link_cut": ("duration",),                      # every link dead both ways for duration s
 }
 FAULT_MODES = ("Manual", "Offboard", "Hold", "Takeoff", "Land", "Return")   # sitl/modes.py's names
-REALTIME_FAULTS = ("telemetry_freeze", "telemetry_flap")
+REALTIME_FAULTS = ("telemetry_freeze", "telemetry_flap", "link_cut")
 
 
 @dataclass(frozen=True)
@@ -139,6 +141,9 @@ class Fault:
     def _check_telemetry_freeze(self, key):
         if not self.duration > 0:
             raise ConfigError(f"{key}.duration must be > 0 s for {self.kind} (got {self.duration})")
+
+    def _check_link_cut(self, key):
+        self._check_telemetry_freeze(key)
 
     def _check_telemetry_flap(self, key):
         self._check_telemetry_freeze(key)

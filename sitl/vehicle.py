@@ -24,7 +24,8 @@ simulation that diverged): motors off (disarmed), the plant frozen at its last f
 vehicle lies where it fell; time goes on), arming refused from then on, and a CRITICAL
 STATUSTEXT that says which - never a NaN state served or written as truth.
 Auto-disarm (PX4 Commander::checkForAutoDisarm): armed and never airborne for COM_DISARM_PRFLT s,
-or on the ground for COM_DISARM_LAND s after having been airborne; <= 0 turns each off. "On the
+or on the ground and not rolling (below LANDED_XY_SPEED: PX4's land detector wants little
+horizontal motion) for COM_DISARM_LAND s after having been airborne; <= 0 turns each off. "On the
 ground" is the plant's contact state (PX4's land detector adds its own ~1 s of hysteresis).
 """
 from __future__ import annotations
@@ -40,7 +41,7 @@ from .cascade import Px4Cascade
 from .commander import Commander
 from .effects import make_effects, true_vehicle
 from .faults import Faults
-from .flight_control import FlightControl
+from .flight_control import LANDED_XY_SPEED, FlightControl
 from .modes import Mode
 from .param_table import Params
 from .plant import Plant
@@ -206,7 +207,7 @@ class Vehicle(Commander, FlightControl):
             self._navigate()
         land_t, pre_t = self.params["COM_DISARM_LAND"], self.params["COM_DISARM_PRFLT"]
         if land_t > 0 and self.taken_off:
-            if not p.on_ground:
+            if not p.on_ground or math.hypot(*p.x[6:8]) > LANDED_XY_SPEED:   # PX4: not yet landed
                 self._landed_since = None
                 return []
             if self._landed_since is None:

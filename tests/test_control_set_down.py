@@ -29,6 +29,7 @@ import pytest
 
 from helpers.childenv import untraced_env
 from test_control_loop import CLI, REPO, SitlProcess, logged_cycles, wait_until
+from test_model_fence import L_ROOM_TOML
 
 SETTLE_WAIT_S = 2.5      # after the companion exits: the truth of a vehicle left alone that long
 STILL = 0.05             # m/s
@@ -69,6 +70,20 @@ def _faults(*items):
 
 # a goal in the air over open ground (the SITL's world and the companion's the same)
 OPEN = ("--set", "scenario.obstacles=[]", "--set", "scenario.goal=[2.0, 0.0, 0.6]")
+FENCED = tuple(x for kv in (f"safety.fence={L_ROOM_TOML}", "scenario.goal=[3.0, 2.5, 0.0]",
+                            "scenario.obstacles=[]", "planner.w_obs=0", "planner.guide=false")
+               for x in ("--set", kv))
+# not the companion's to end: the pilot's (or the autopilot's failsafe), then the autopilot's
+# own auto-disarm with the parameters the companion put back; what stopped_by says then
+NOT_THE_COMPANIONS = {"pilot's Land in flight": "pilot took control",
+                      "pilot's Return in flight": "pilot took control",
+                      "pilot's Hold while driving": "pilot took control",
+                      "pilot's disarm while driving": "vehicle disarmed by the pilot",
+                      "link cut while driving": "telemetry lost"}
+# the pilot's disarm while it drives: PX4 takes a disarm on the ground at once, and a two-wheeled
+# drone balanced on its thrust, pitched to drive, falls over (seen on 2026-12-24: pitch -85 deg
+# 1 s later); nothing the companion can do, but it must say so: its summary's `crashed` agrees
+TIPS_OVER = {"pilot's disarm while driving"}
 PILOT_S = 25.0   # the pilot's cases: the autopilot's own landing and auto-disarm, at most this long
 # Flown blind before the run ends: a freeze over the bar, the safe action (level, a gentle
 # descent) carries the vehicle on by its momentum into the bar (1 collision, seen on
@@ -95,6 +110,16 @@ CASES = {
                                  ("--duration", "10.0"), False),
     "pilot's Hold while driving": (_faults('{at=1.0, since="arming", kind="mode", mode="Hold"}'),
                                    ("--duration", "10.0"), False),
+    "pilot's disarm while driving": (_faults('{at=1.0, since="arming", kind="disarm"}'),
+                                     ("--duration", "10.0"), False),
+    # the link dead both ways for 8 s: the autopilot's setpoint-loss failsafe lands it; the
+    # companion ends its run and waits (link.restore_wait) for the link to put auto-disarm back
+    "link cut while driving": (_faults('{at=1.0, since="arming", kind="link_cut", duration=8.0}'),
+                               ("--duration", "10.0"), False),
+    # a planner that ignores the fence drives out of the L (test_control_fence.py); "land": the
+    # companion brakes and disarms where it is
+    "fence breach while driving": (FENCED, ("--duration", "10.0", *FENCED,
+                                            "--set", 'safety.fence_breach="land"'), True),
     # the link comes back: the companion sets it down after all (set_down.recovered)
     "telemetry freeze in flight": (_faults('{at=3.9, since="arming", kind="telemetry_freeze", '
                                            'duration=2.0}'), ("--duration", "10.0"), True),
@@ -110,8 +135,8 @@ def test_every_end_leaves_the_vehicle_safe_and_says_so(tmp_path, case):
     try:
         before = sitl.fresh_truth()["params"]
         summary, truth, stderr = _run(tmp_path, sitl, *run_args)
-        if not sets_down and "pilot" in case:
-            assert summary["stopped_by"].startswith("pilot took control"), summary["stopped_by"]
+        if case in NOT_THE_COMPANIONS:
+            assert summary["stopped_by"].startswith(NOT_THE_COMPANIONS[case]), summary["stopped_by"]
             truth = _disarmed_by_the_autopilot(sitl)
         speed = float(np.linalg.norm(truth["state"][6:9]))
         print(f"\n{case}: stopped by {summary['stopped_by']!r}; set down {summary.get('set_down')}; "
@@ -119,7 +144,13 @@ def test_every_end_leaves_the_vehicle_safe_and_says_so(tmp_path, case):
               f"speed {speed:.3f} m/s, x {truth['state'][0]:.2f} y {truth['state'][1]:.2f}, "
               f"collisions {truth['collisions']}, crashed {truth['crashed']}")
         # the truth, once the vehicle was left alone
-        assert not truth["crashed"] and truth["on_ground"] and not truth["armed"], truth
+        assert truth["on_ground"] and not truth["armed"], truth
+        assert summary["at_rest"]["at_rest"], summary["at_rest"]   # the companion watched it end
+        if case in TIPS_OVER:   # what the companion says must agree with it
+            assert truth["crashed"] and summary["crashed"], (truth["crashed"], summary["crashed"])
+            assert all(r["restored"] for r in summary["params_restored"])
+            return
+        assert not truth["crashed"], truth
         if "pilot" not in case:   # the pilot's: the autopilot's own landing (see below)
             assert speed < STILL, truth
         if "pilot" not in case and case not in BLIND:
@@ -136,8 +167,8 @@ def test_every_end_leaves_the_vehicle_safe_and_says_so(tmp_path, case):
             assert summary["stop"] == {"landed": True, "disarmed": True, "problems": []}
             # where it stopped is where the companion chose: beside the bar, not on it
             assert math.dist(truth["state"][0:2], sd["spot"][0:2]) < 0.1
-        else:
-            assert summary["set_down"] is None
+        else:   # none tried, or (a lost link) tried and given up, said so
+            assert summary["set_down"] is None or not summary["set_down"]["settled"], summary["set_down"]
     finally:
         sitl.stop()
 
@@ -188,5 +219,59 @@ def test_two_companions_on_one_vehicle_never_both_fly_it(tmp_path):
         truth = sitl.fresh_truth()
         assert truth["counters"]["arms"] <= 1 and not truth["armed"], truth["counters"]
         assert truth["collisions"] == 0 and not truth["crashed"]
+    finally:
+        sitl.stop()
+
+
+def test_a_companion_killed_mid_run_leaves_a_record_that_check_names_and_the_next_run_restores(tmp_path):
+    """kill -9 while driving: nothing of the companion's own ending runs. What it changed on the
+    autopilot (auto-disarm off) is on disk beside its log before it was changed; `twdrone check`
+    names it; the next `twdrone run` puts it back before anything else, and the autopilot's own
+    auto-disarm then disarms the vehicle its failsafe landed."""
+    sitl = SitlProcess(tmp_path)
+    try:
+        before = sitl.fresh_truth()["params"]
+        out = tmp_path / "killed"
+        proc = subprocess.Popen([*CLI, "run", "--connect", sitl.url, "--out", str(out), "--quiet",
+                                 "--no-plots", "--duration", "20.0"], cwd=REPO,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=untraced_env())
+        try:
+            assert wait_until(lambda: logged_cycles(out / "log.mcap") > 50, 90.0, period=0.25)
+        finally:
+            proc.kill()
+            proc.wait(10)
+        record = json.loads((out / "autopilot_changes.json").read_text())
+        assert record["pid"] == proc.pid
+        changed = {c["name"]: c for c in record["changes"]}
+        assert set(changed) >= {"COM_DISARM_LAND", "COM_DISARM_PRFLT"}
+        assert all(changed[n]["before"] == before[n] for n in changed)
+        truth = sitl.fresh_truth()
+        assert truth["params"]["COM_DISARM_LAND"] == -1.0 and truth["armed"]   # left so
+
+        check = subprocess.run([*CLI, "check", "--connect", sitl.url], cwd=REPO, capture_output=True,
+                               text=True, timeout=120, env=untraced_env())
+        named = [line for line in check.stdout.splitlines() if "left changed" in line]
+        print(f"\n{check.stdout}")
+        assert named and f"pid {proc.pid}" in named[0] and "COM_DISARM_LAND = -1 (was 2)" in named[0]
+
+        again = tmp_path / "again"
+        run = subprocess.run([*CLI, "run", "--connect", sitl.url, "--out", str(again), "--quiet",
+                              "--no-plots", "--duration", "3.0"], cwd=REPO, capture_output=True,
+                             text=True, timeout=180, env=untraced_env())
+        summary = json.loads((again / "summary.json").read_text())
+        print(f"the next run: exit {run.returncode}, {summary['stopped_by']!r}; "
+              f"{summary['params_left_behind']}")
+        rows = summary["params_left_behind"]
+        assert rows and all(r["restored"] and r["left_by"] == proc.pid for r in rows), rows
+        assert f"left by pid {proc.pid}" in run.stderr
+        assert not (out / "autopilot_changes.json").exists()   # nothing left to restore
+        # the truth, once the autopilot's own auto-disarm had its parameters back
+        assert wait_until(lambda: (t := sitl.truth()) is not None and not t["armed"], PILOT_S,
+                          period=0.25), "never disarmed"
+        time.sleep(SETTLE_WAIT_S)
+        truth = sitl.fresh_truth()
+        assert all(truth["params"][k] == v for k, v in before.items())
+        assert not truth["crashed"] and truth["collisions"] == 0
+        assert float(np.linalg.norm(truth["state"][6:9])) < STILL
     finally:
         sitl.stop()

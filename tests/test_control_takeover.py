@@ -240,7 +240,7 @@ def wait_for_cycles(records, flying, n, timeout=90.0):
 
 def check_yielded(result, records, sent, t_ack, ended, why):
     """Nothing sent after the takeover's cycle, no Land/Disarm/mode switch after engaging, the
-    run over within 1 s of the GCS's command."""
+    parameters put back within 1 s of the GCS's command (then the vehicle is only watched)."""
     taken = [r for r in records if (r.get("event") or {}).get("kind") == "takeover"]
     assert len(taken) == 1 and result.stopped_by == why and taken[0]["event"]["text"] == why
     t_taken = taken[0]["t_wall"]
@@ -251,9 +251,13 @@ def check_yielded(result, records, sent, t_ack, ended, why):
     assert commands.count(mavlink.MAV_CMD_COMPONENT_ARM_DISARM) == 1        # the arm, only
     assert commands.count(mavlink.MAV_CMD_DO_SET_MODE) == 1                 # into Offboard, only
     assert result.stop_report is None and result.yielded
-    print(f"takeover seen {1e3 * (t_taken - t_ack):.0f} ms after the GCS's ACK, the run over "
-          f"{1e3 * (ended - t_ack):.0f} ms after it")
-    assert ended - t_ack < 1.0
+    restores = [t for t, m in sent if m.get_type() == "PARAM_SET" and t > t_taken]
+    print(f"takeover seen {1e3 * (t_taken - t_ack):.0f} ms after the GCS's ACK, the parameters "
+          f"put back {1e3 * (max(restores) - t_ack):.0f} ms after it, the run over "
+          f"{1e3 * (ended - t_ack):.0f} ms after it (watched {result.at_rest})")
+    assert max(restores) - t_ack < 1.0   # handed over as the pilot knows it, at once
+    # then only watched until at rest (safety.end_watch), sending nothing
+    assert ended - t_ack < 1.0 + result.at_rest["waited_s"]
 
 
 def test_a_gcs_switching_to_hold_takes_the_vehicle_and_the_companion_yields(tmp_path):

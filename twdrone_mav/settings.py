@@ -133,6 +133,9 @@ class LinkConfig:
     on_takeover: str = "exit"      # the pilot took the vehicle: "exit" the run, or "wait" for it back
     bad_window_s: float = 3.0      # bad telemetry over more than bad_fraction of the last
     bad_fraction: float = 0.34     # bad_window_s ends the run (a flapping link)
+    # a run that ends with the link lost waits this long (s) for it to come back, to put the
+    # autopilot's parameters back (auto-disarm); 0: not (the next twdrone run restores them)
+    restore_wait: float = 20.0
 
     def check(self):
         if self.configure_autopilot not in (True, False, "auto"):
@@ -149,6 +152,7 @@ class LinkConfig:
         if self.on_takeover not in ON_TAKEOVER:
             raise ConfigError(f"link.on_takeover must be \"exit\" or \"wait\" (got {self.on_takeover!r})")
         in_range("link.bad_fraction", self.bad_fraction, 0.01, 1.0)
+        in_range("link.restore_wait", self.restore_wait, 0.0, 600.0)
 
 
 @dataclass(frozen=True)
@@ -206,9 +210,14 @@ class Safety:
     # up after set_down_timeout s (the autopilot lands it then, and the summary says so)
     set_down: bool = True
     set_down_timeout: float = 15.0
+    # after the run (real time), whoever holds the vehicle: watch it up to this long (s) until
+    # it is at rest, so that the summary says how it ended (a vehicle disarmed rolling coasts
+    # or tips over); 0: not
+    end_watch: float = 10.0
 
     def check(self):
         in_range("safety.set_down_timeout", self.set_down_timeout, 1.0, 120.0)
+        in_range("safety.end_watch", self.end_watch, 0.0, 120.0)
         for key in ("min_battery_start", "battery_return", "battery_land"):
             in_range(f"safety.{key}", getattr(self, key), 0.0, 1.0)
         on = [(k, getattr(self, k)) for k in ("min_battery_start", "battery_return", "battery_land")

@@ -14,6 +14,7 @@ from twdrone_mav.control.summary import RunTally
 from twdrone_mav.evidence.record import (CommandRecord, CycleRecord, PlannerStats, ReplayKey,
                                          StateRecord)
 from twdrone_mav.link.connection import StateSample, StopReport
+from twdrone_mav.model.settle import at_rest
 from twdrone_mav.settings import load_config
 
 from helpers.clocks import FakeClock, run_loop_on
@@ -26,7 +27,7 @@ TELEMETRY_AGE = 0.004   # s: how old each scripted telemetry sample is when the 
 # a scripted vehicle does not fly what it is sent, so the companion's own set-down at the end of
 # a run (control/set_down.py) would never see it still: off here, on (the default) against the
 # SITL (tests/test_control_set_down.py)
-SCRIPTED_END = ("safety.set_down=false",)
+SCRIPTED_END = ("safety.set_down=false", "safety.end_watch=0")
 
 
 def small_config(*overrides):
@@ -109,6 +110,10 @@ class ScriptedLink:
 
     def send_torque(self, tau, f, t_ms):
         self.torque.append((np.array(tau, dtype=float), float(f), t_ms))
+
+    def watch_until_at_rest(self, timeout):   # judged at once on the last state: no clock here
+        x = np.asarray(self.latest().x, dtype=float)
+        return {"at_rest": bool(at_rest(x)), "waited_s": 0.0, "speed": float(np.linalg.norm(x[6:9]))}
 
     def land_and_disarm(self, timeout=10.0):
         self.landed += 1

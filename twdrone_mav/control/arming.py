@@ -21,6 +21,7 @@ from ..errors import LinkError, LinkTimeout
 from ..evidence.record import FenceRecord
 from ..planner.kernels import LANES
 from . import fence as run_fence
+from . import param_journal
 from .budget import CALIBRATION_STEPS, calibration, calibration_text
 
 log = logging.getLogger(__name__)
@@ -101,6 +102,20 @@ def prepare_autopilot(link):
         log.info("twdrone: autopilot parameter %s", change)
 
 
+def restore_left_behind(link, sysid: int) -> list[dict] | None:
+    """What a killed companion left changed on this vehicle, put back before this run reads its
+    "before" values (param_journal.py); None when nothing was left (or the link has no
+    parameter protocol: an in-process fake)."""
+    params = getattr(link, "params", None)
+    if not hasattr(params, "set_param"):
+        return None
+
+    def say(text, warning):
+        (log.warning if warning else log.info)("%s", text)
+        link.send_statustext(text, warning=warning)
+    return param_journal.restore_left_behind(params, sysid, say) or None
+
+
 def torque_thread(output, first, lockstep: bool):
     """output = "torque" in real time: the attitude thread, started (the torque stream must
     already run when offboard is asked for: the PX4 rule); None otherwise."""
@@ -171,6 +186,8 @@ def prepare(loop, res):
     if loop.stopping():  # stopped (Ctrl-C) while connecting: never arm
         res.stopped_by = "stopped"
         return None
+    # first: the checks then see the vehicle as it is without any companion's changes
+    res.params_left_behind = restore_left_behind(link, loop.cfg.link.system_id)
     facts = loop.preflight(link) if loop.preflight is not None else None
     battery = link.refresh_battery()
     if battery is not None and loop.lockstep:   # a reading per cycle, not per wall second

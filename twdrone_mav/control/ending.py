@@ -51,6 +51,14 @@ def finish(loop, res, att_thread) -> None:
     if loop.land_at_end and not res.yielded:   # never land a vehicle the pilot holds
         res.stop_report = loop.link.land_and_disarm()
     restore_parameters(loop.link, res)
+    watch = loop.cfg.safety.end_watch
+    if not loop.lockstep and watch > 0:   # lockstep: nothing moves once the cycles stop
+        res.at_rest = loop.link.watch_until_at_rest(watch)
+        if not res.at_rest["at_rest"]:
+            text = (f"twdrone: the vehicle was not at rest {res.at_rest['waited_s']:g} s after "
+                    f"the run (safety.end_watch): how it ends is not known here")
+            log.warning("%s", text)
+            loop.link.send_statustext(text, warning=True)
     res.crashed = crash_seen(loop.link.crash_report(), loop.link.latest_state())
     if res.crashed:
         log.info("twdrone: the vehicle crashed: %s", res.crashed)

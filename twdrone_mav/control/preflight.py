@@ -38,6 +38,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkTimeout, VehicleRefused
 from ..link.probe import TimeSync, sensor_names
+from . import param_journal
 from .fence import GEOFENCE_PARAMS, read_geofence
 
 WINDOW_S = 1.0                      # s of telemetry counted
@@ -86,6 +87,8 @@ class Facts:
     crash: str | None = None                    # link.crash_report(): the vehicle says it crashed
     signing: dict = field(default_factory=dict)  # Probe.signing()
     timesync: TimeSync | None = None
+    prearm_fail: tuple = ()                     # the vehicle's "Preflight Fail" texts (RUN_PREARM_CHECKS)
+    left_behind: tuple = ()                     # (param_journal.describe, {name: value now}) per record
 
 
 # ---------------------------------------------------------------- evaluation (pure)
@@ -97,7 +100,22 @@ def evaluate(f: Facts) -> list[Item]:
                      f"link.system_id the vehicle's system id? Nothing else can be checked")]
     return [Item(OK, "heartbeat", f"first HEARTBEAT {f.heartbeat_s:.2f} s after opening {f.who}"),
             autopilot_item(f), *param_items(f), geofence_item(f), telemetry_item(f), estimator_item(f),
-            battery_item(f), vehicle_item(f), signing_item(f), clock_item(f)]
+            battery_item(f), vehicle_item(f), signing_item(f), clock_item(f),
+            *left_behind_items(f)]
+
+
+def left_behind_items(f: Facts) -> list[Item]:
+    """A companion killed mid-run left autopilot parameters changed (param_journal.py): named,
+    a WARN (the vehicle flies with the companion; flown without it, auto-disarm is off)."""
+    items = []
+    for said, now in f.left_behind:
+        unread = [n for n, v in now.items() if v is None]
+        items.append(Item(WARN, "left changed", f"{said}; they read "
+                          + ", ".join(f"{n} = {'?' if v is None else format(v, 'g')}" for n, v in now.items())
+                          + ("" if not unread else " (unreadable)")
+                          + ": the next twdrone run restores them before it changes anything, "
+                          "or set them back by hand"))
+    return items
 
 
 def autopilot_item(f: Facts) -> Item:
@@ -182,6 +200,9 @@ def estimator_item(f: Facts) -> Item:
     if bad:
         return Item(FAIL, "estimator", f"SYS_STATUS reports unhealthy: {', '.join(sensor_names(bad))}; "
                     f"fix or calibrate them on the autopilot before flying")
+    if f.prearm_fail:   # it said which check fails: it will refuse to arm for that
+        return Item(FAIL, "estimator", f"the autopilot's pre-arm checks fail: "
+                    f"{' | '.join(f.prearm_fail)}; fix that on the vehicle before flying")
     if present & enabled & prearm and not health & prearm:
         return Item(WARN, "estimator", "sensors healthy, but the autopilot's pre-arm checks do "
                     "not pass now (SYS_STATUS pre-arm bit): it may refuse to arm; see its messages")
@@ -265,6 +286,10 @@ def gather(link, cfg, window_s: float = WINDOW_S, request_rates: bool = True) ->
     params = {rule.name: link.read_param(rule.name) for rule in link.dialect.rules}
     geofence = read_geofence(lc.autopilot, link.read_param) or {}
     timesync = probe.timesync()
+    _, prearm_fail = link.commands.prearm_report()
+    left_behind = tuple((param_journal.describe(record),
+                         {name: link.read_param(name) for name, _, _ in record["changes"]})
+                        for _, record in param_journal.left_behind(lc.system_id))
     remaining = t0 + window_s - time.monotonic()
     if remaining > 0:
         time.sleep(remaining)
@@ -286,7 +311,8 @@ def gather(link, cfg, window_s: float = WINDOW_S, request_rates: bool = True) ->
         battery=None if ss is None else _battery(ss),
         battery_min_pct=100.0 * cfg.safety.min_battery_start,
         armed=st.armed, mode=link.dialect.mode_name(st.custom_mode), landed_state=st.landed_state,
-        crash=link.crash_report(), signing=probe.signing(), timesync=timesync)
+        crash=link.crash_report(), signing=probe.signing(), timesync=timesync,
+        prearm_fail=tuple(prearm_fail), left_behind=left_behind)
 
 
 def _battery(ss) -> tuple:

@@ -24,5 +24,7 @@ class LoopResult:
     fence: dict | None = None       # summary `fence`: the fence in force (control/fence.py); None: none
     realtime: dict | None = None    # summary `realtime` (real time only): calibration, priority, reserve
     params_restored: list | None = None   # summary `params_restored`: Parameters.restore's rows
+    params_left_behind: list | None = None   # summary `params_left_behind`: a killed run's, restored
     set_down: dict | None = None    # summary `set_down` (control/set_down.py); None: not set down
+    at_rest: dict | None = None     # summary `at_rest`: link.watch_until_at_rest's (real time)
     crashed: str | None = None      # the crash the companion saw (ending.crash_seen), or None

@@ -25,6 +25,7 @@ from ..link.arrival import open_when_present
 from ..link.connection import Link
 from ..settings import load_config
 from . import preflight
+from .param_journal import Journal
 from .loop import CompanionLoop, LoopResult
 from .summary import RunTally, make_summary
 
@@ -83,6 +84,7 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
         "seed": cfg.planner.seed, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}).start()
     on_raw = logger.log_mavlink if cfg.log.raw_mavlink else None
     link = Link(cfg.link, cfg.vehicle, on_raw=on_raw)
+    link.params.journal = Journal(out, cfg.link.connection, cfg.link.system_id).write
     status = None if getattr(args, "quiet", False) else StatusLine()
     tally = RunTally(cfg)
     publish = (lambda record: live.publish(record.to_dict())) if live is not None else None

@@ -5,7 +5,8 @@ gets a new folder named by its start time (local, %Y%m%d-%H%M%S; "-2", "-3" ... 
 start in the same second). With `log.keep_mb` > 0, before a run starts, the oldest of the
 earlier run folders beside it are deleted until those that stay total at most keep_mb. Only
 folders whose name the template produces and that hold a run's files (log.mcap or
-summary.json) are ever deleted; the newest earlier run is always kept. During a run the writer
+summary.json) are ever deleted, never one holding a record of autopilot changes left unrestored
+(control/param_journal.py); the newest earlier run is always kept. During a run the writer
 never stops the loop when the disk fills: it counts what it could not write (evidence/writer.py).
 """
 from __future__ import annotations
@@ -54,7 +55,8 @@ def prune_runs(template: str, keep_mb: float, report=print) -> list[Path]:
     pattern = _pattern(template)
     runs = [p for p in parent.iterdir()
             if p.is_dir() and not p.is_symlink() and pattern.match(p.name)
-            and any((p / f).exists() for f in RUN_FILES)]
+            and any((p / f).exists() for f in RUN_FILES)
+            and not (p / "autopilot_changes.json").exists()]   # its record of what to restore
     runs.sort(key=lambda p: (p.stat().st_mtime, p.name))
     sizes = {p: _size(p) for p in runs}
     total = sum(sizes.values())

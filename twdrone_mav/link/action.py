@@ -13,7 +13,7 @@ from typing import NamedTuple
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkError, VehicleRefused
-from ..model.settle import Settle, still
+from ..model.settle import Settle, at_rest, still
 from .commands import Commands
 from .dialect import ModeSwitch
 from .telemetry import Telemetry
@@ -141,6 +141,27 @@ class Action:
                 return True
             time.sleep(0.02)
         return False
+
+    def watch_until_at_rest(self, timeout: float) -> dict:
+        """After the run, whoever holds the vehicle: wait up to timeout s until its telemetry
+        says it is at rest (model.settle.at_rest for the dwell: speed and rates, upright or
+        not), so that what the companion reports is how the vehicle ended, not how it was when
+        the cycles stopped (a vehicle disarmed rolling coasts, or tips). {at_rest, waited_s,
+        speed (m/s, the last state's)}; at once when there is no state or the link is lost."""
+        settle, telemetry, t0 = Settle(), self._telemetry, time.monotonic()
+        at_rest_now = False
+        while time.monotonic() - t0 < timeout and not link_lost(telemetry.vehicle_status()):
+            sample = telemetry.latest_state()
+            if not math.isfinite(sample.t_received):
+                break
+            if settle.update(at_rest(sample.x), time.monotonic()):
+                at_rest_now = True
+                break
+            time.sleep(0.02)
+        x = telemetry.latest_state().x
+        speed = float(math.hypot(*x[6:9])) if x is not None and len(x) >= 9 else None
+        return {"at_rest": at_rest_now, "waited_s": round(time.monotonic() - t0, 2),
+                "speed": None if speed is None or not math.isfinite(speed) else round(speed, 3)}
 
     def _land(self) -> None:
         if self._dialect.land_mode is not None:     # ArduPilot: a mode

@@ -27,6 +27,9 @@ def enum_name(enum: str, value: int) -> str:
 # detected", ArduPilot's "Crash: Disarming")
 CRASH_WORDS = re.compile(r"\bcrash|tipped over|free.?fall|flip", re.IGNORECASE)
 
+PREFLIGHT_FAIL = re.compile(r"preflight fail|prearm|pre-arm|arming denied", re.IGNORECASE)
+
+
 class Commands:
     """COMMAND_LONG with ack and retries, one command in flight at a time."""
 
@@ -94,6 +97,23 @@ class Commands:
                                  f"{enum_name('MAV_RESULT', result)}{said}")
 
     # Handlers run in the I/O thread with the transport's cond held.
+
+    def prearm_report(self, wait: float = 0.3) -> tuple[int | None, list[str]]:
+        """MAV_CMD_RUN_PREARM_CHECKS: (its MAV_RESULT or None when unanswered, the vehicle's
+        "Preflight Fail" STATUSTEXTs within `wait` s after the ack: PX4 says each failed check
+        so; an autopilot that does not know the command answers UNSUPPORTED)."""
+        t = self._t
+        with t.lock:
+            n_before = self._text_count
+        try:
+            result = self.command(mavlink.MAV_CMD_RUN_PREARM_CHECKS, ack_timeout=0.5, retries=1)
+        except LinkTimeout:
+            return None, []
+        time.sleep(wait)
+        with t.lock:
+            new = min(self._text_count - n_before, len(self._texts))
+            texts = list(self._texts)[len(self._texts) - new:] if new else []
+        return result, [x.strip("\x00 ") for x in texts if PREFLIGHT_FAIL.search(x)]
 
     def _on_command_ack(self, m, now):
         if m.target_system not in (0, self._t.sysid) or m.target_component not in (0, self._t.cfg.component_id):

@@ -19,6 +19,7 @@ vehicle.torque_max (-1..1, FRD).
 """
 from __future__ import annotations
 
+import logging
 import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -37,6 +38,8 @@ from .telemetry import StateSample, Telemetry, VehicleStatus
 from .transport import DEFAULT_SERIAL_BAUD, RawTap, Transport, parse_connection  # noqa: F401
 
 CRASH_STATES = (mavlink.MAV_STATE_CRITICAL, mavlink.MAV_STATE_EMERGENCY)
+
+log = logging.getLogger(__name__)
 
 __all__ = ["Link", "StateSample", "StopReport", "VehicleStatus", "parse_connection",
            "DEFAULT_SERIAL_BAUD", "POSITION_ONLY"]
@@ -168,6 +171,9 @@ class Link:
             heard = [key for key, t in self.transport.controllers.items() if t >= since]
         return sorted({f"system {s} component {c}" for s, c, k in heard if kind in (None, k)})
 
+    def watch_until_at_rest(self, timeout: float) -> dict:
+        return self.action.watch_until_at_rest(timeout)
+
     def crash_report(self) -> str | None:
         """The vehicle's own word that it crashed: its STATUSTEXT, or its HEARTBEAT's system
         status (MAV_STATE_EMERGENCY, or MAV_STATE_CRITICAL while disarmed); None when it said
@@ -186,9 +192,26 @@ class Link:
     def restore_autopilot(self) -> list[dict]:
         """Put back the parameters prepare_autopilot() changed (Parameters.restore); on a lost
         link (no HEARTBEAT for action.LINK_LOST_S) none is tried, and each is named."""
-        if link_lost(self.vehicle_status()):
-            return self.params.unrestored("the link is lost")
+        if link_lost(self.vehicle_status()) and not self._link_back():
+            return self.params.unrestored(
+                f"the link is lost (waited {self.cfg.restore_wait:g} s, link.restore_wait); "
+                f"the record beside the log names them, the next twdrone run restores them")
         return self.params.restore()
+
+    def _link_back(self) -> bool:
+        """A lost link at the end, with parameters left to restore: wait up to
+        link.restore_wait for a HEARTBEAT (a radio back in range), said first."""
+        if not self.params.changed or self.cfg.restore_wait <= 0:
+            return False
+        names = ", ".join(n for n, _, _ in self.params.changed)
+        log.warning("twdrone: the link is lost; waiting up to %g s for it to come back to restore "
+                    "%s (link.restore_wait)", self.cfg.restore_wait, names)
+        seen = self.telemetry.vehicle_status().heartbeats
+        back = self.transport.wait_for(lambda: self.telemetry.status_locked().heartbeats > seen,
+                                       self.cfg.restore_wait)
+        log.warning("twdrone: the link is back: restoring %s" if back else
+                    "twdrone: the link did not come back: %s not restored", names)
+        return back
 
     # ---------------------------------------------------------------- ground station
 

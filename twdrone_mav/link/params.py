@@ -26,6 +26,9 @@ class Parameters:
         self._dialect = dialect
         self._params: dict[str, tuple[float, int, int]] = {}   # name -> (raw value, type, arrivals)
         self.changed: list[tuple[str, float, float]] = []   # (name, before, set) by prepare_autopilot
+        # journal(pending): called with what is changed and not restored each time that
+        # changes, before the PARAM_SET (control/param_journal.py: a kill -9 leaves the record)
+        self.journal: Callable[[list], None] = lambda pending: None
         transport.handlers["PARAM_VALUE"] = self._on_param_value
 
     def read_param(self, name: str, *, timeout: float = PARAM_TIMEOUT,
@@ -59,7 +62,8 @@ class Parameters:
         t = self._t
         try:
             return check(self._dialect.rules, self.read_param, self.set_param, self.configures(),
-                         f"vehicle {t.sysid} on {t.url}", record=self.changed)
+                         f"vehicle {t.sysid} on {t.url}", record=self.changed,
+                         on_record=self.journal)
         except VehicleRefused as exc:
             with t.lock:
                 rejected = t.counts.get("signature_rejected", 0)
@@ -80,10 +84,10 @@ class Parameters:
         """Put back every parameter prepare_autopilot() changed (newest first), read each back:
         [{name, value (before the run), set (by the companion), read_back, restored}]. Never
         raises: a parameter that could not be set or read back says so (restored false, error).
-        Once restored a parameter is not restored again."""
-        out = []
+        Once tried a parameter is not tried again; the journal keeps what failed."""
+        out, failed = [], []
         while self.changed:
-            name, before, was_set = self.changed.pop()
+            name, before, was_set = self.changed[-1]
             row = {"name": name, "value": before, "set": was_set, "read_back": None,
                    "restored": False}
             try:
@@ -92,6 +96,10 @@ class Parameters:
                 row["restored"] = row["read_back"] is not None and row["read_back"] == before
             except TwdroneError as exc:   # a dead link: say so, go on with the others
                 row["error"] = str(exc)
+            self.changed.pop()
+            if not row["restored"]:
+                failed.append((name, before, was_set))
+            self.journal(self.changed + failed)   # after the read-back: a kill before it keeps it
             out.append(row)
         return out
 
@@ -121,10 +129,12 @@ class Parameters:
 
 
 def check(rules, read: Callable[[str], float | None], write: Callable[[str, float], float],
-          configure: bool, who: str, record: list | None = None) -> list[str]:
+          configure: bool, who: str, record: list | None = None,
+          on_record: Callable[[list], None] | None = None) -> list[str]:
     """Read each rule's parameter; set the wrong ones when `configure`, else raise VehicleRefused
     naming every wrong parameter and the value it needs. Returns what was changed, in words;
-    record (a list) gets (name, value before, value set) of each change, as it is made.
+    record (a list) gets (name, value before, value set) of each change before it is made
+    (then on_record(record)), and the value the autopilot echoed after.
     A parameter the autopilot does not answer for is a refusal too: it cannot be checked."""
     changed, problems = [], []
     for rule in rules:
@@ -139,9 +149,15 @@ def check(rules, read: Callable[[str], float | None], write: Callable[[str, floa
             problems.append(f"{rule.name} = {value:g}: {rule.why}; set {rule.name} = {rule.fix(value):g} "
                             f"(needs {rule.need})")
             continue
-        new = write(rule.name, rule.fix(value))
         if record is not None:
-            record.append((rule.name, value, new))
+            record.append((rule.name, value, rule.fix(value)))
+            if on_record is not None:
+                on_record(list(record))
+        new = write(rule.name, rule.fix(value))
+        if record is not None and new != record[-1][2]:   # the autopilot rounded it
+            record[-1] = (rule.name, value, new)
+            if on_record is not None:
+                on_record(list(record))
         if not rule.ok(new):
             problems.append(f"{rule.name} stayed {new:g} after setting {rule.fix(value):g} (needs {rule.need})")
             continue

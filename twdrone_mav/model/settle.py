@@ -22,6 +22,14 @@ def still(x, on_ground: bool | None) -> bool:
             and float(np.max(np.abs(x[9:12]))) < SETTLE_RATE)
 
 
+def at_rest(x) -> bool:
+    """Speed and attitude rates below the thresholds, wherever it is and however it lies (a
+    vehicle that tipped over comes to rest on its side)."""
+    x = np.asarray(x, dtype=float)
+    return (bool(np.all(np.isfinite(x[6:12]))) and float(np.linalg.norm(x[6:9])) < SETTLE_SPEED
+            and float(np.max(np.abs(x[9:12]))) < SETTLE_RATE)
+
+
 class Settle:
     """Still for SETTLE_DWELL_S at a stretch (vehicle time)."""
 

@@ -1,0 +1,158 @@
+"""What a companion changed on the autopilot, on disk before it is changed: a companion killed
+with -9 (or the power cut) leaves the file, and the next `twdrone run` restores it, `twdrone
+check` names it.
+
+The companion sets auto-disarm off (COM_DISARM_LAND, COM_DISARM_PRFLT -1) so that driving is
+not taken for landing; left like that, a vehicle set down by its pilot stays armed for ever.
+Each change is written *before* its PARAM_SET (write-ahead: a kill between the two leaves a
+record of a change that may not have happened, which restoring undoes harmlessly), to two
+places: `autopilot_changes.json` in the run's log folder (for the person reading the log) and
+one file per companion process in the state folder ($TWDRONE_STATE_DIR, else
+$XDG_STATE_HOME/twdrone, else ~/.local/state/twdrone), where the next run finds it whatever
+its --out. Restored in full, both files go; what could not be restored stays written.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import socket
+import time
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+FILE_NAME = "autopilot_changes.json"
+STATE_ENV = "TWDRONE_STATE_DIR"
+
+
+def state_dir() -> Path:
+    if os.environ.get(STATE_ENV):
+        return Path(os.environ[STATE_ENV])
+    base = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local", "state")
+    return Path(base) / "twdrone"
+
+
+class Journal:
+    """The record of one run's autopilot changes. write(pending) with Parameters' pending list
+    [(name, value before, value set)] each time it changes; [] deletes the files."""
+
+    def __init__(self, log_dir: Path, connection: str, sysid: int):
+        self.paths = [Path(log_dir) / FILE_NAME,
+                      state_dir() / "pending" / f"{socket.gethostname()}-{os.getpid()}.json"]
+        self.head = {"pid": os.getpid(), "host": socket.gethostname(), "connection": connection,
+                     "system_id": sysid, "log_dir": str(log_dir),
+                     "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        self.problem: str | None = None   # a write that failed: said once, the run goes on
+
+    def write(self, pending) -> None:
+        changes = [{"name": n, "before": before, "set": was_set} for n, before, was_set in pending]
+        for path in self.paths:
+            try:
+                if not changes:
+                    path.unlink(missing_ok=True)
+                    continue
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_name(path.name + ".tmp")
+                with open(tmp, "w") as f:
+                    json.dump({**self.head, "changes": changes}, f, indent=1)
+                    f.flush()
+                    os.fsync(f.fileno())
+                os.replace(tmp, path)   # never half a file, whenever the kill comes
+            except OSError as exc:
+                if self.problem is None:
+                    self.problem = f"cannot write {path}: {exc}"
+                    log.warning("twdrone: %s (a kill -9 now would leave the autopilot's "
+                                "changes unrecorded)", self.problem)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:   # someone else's process: alive
+        return True
+    return True
+
+
+def left_behind(sysid: int) -> list[tuple[Path, dict]]:
+    """The records of companions of this host no longer running that left changes on system
+    sysid: [(state file, record)]. A record that cannot be read is named in the log, skipped."""
+    folder = state_dir() / "pending"
+    if not folder.is_dir():
+        return []
+    found = []
+    for path in sorted(folder.glob("*.json")):
+        try:
+            record = json.loads(path.read_text())
+            pid, host = int(record["pid"]), record["host"]
+            changes = [(c["name"], float(c["before"]), float(c["set"])) for c in record["changes"]]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            log.warning("twdrone: unreadable record of autopilot changes %s: %s", path, exc)
+            continue
+        if record.get("system_id") != sysid or pid == os.getpid():
+            continue
+        if host == socket.gethostname() and _alive(pid):
+            continue   # still running: its own to restore (two companions: arming.other_companions)
+        record["changes"] = changes
+        found.append((path, record))
+    return found
+
+
+def describe(record: dict) -> str:
+    changes = ", ".join(f"{n} = {s:g} (was {b:g})" for n, b, s in record["changes"])
+    return (f"a companion (pid {record['pid']}, log {record.get('log_dir')}) ended without "
+            f"restoring {changes}")
+
+
+def restore_left_behind(params, sysid: int, say) -> list[dict]:
+    """Before this run changes anything: put back what dead companions left changed on the
+    vehicle (params: link.params), so that this run's "before" is the vehicle's own. A parameter
+    someone set since (it no longer reads what was set) is left as it is, and named. Returns rows
+    like Parameters.restore's, with `left_by` (the record's pid); say(text, warning) tells the
+    pilot. Each record is removed once nothing of it is left to restore."""
+    rows = []
+    for path, record in left_behind(sysid):
+        say(f"twdrone: {describe(record)}", True)
+        left = []
+        for name, before, was_set in reversed(record["changes"]):
+            row = {"name": name, "value": before, "set": was_set, "read_back": None,
+                   "restored": False, "left_by": record["pid"]}
+            now = params.read_param(name)
+            if now is None:
+                row["error"] = "no PARAM_VALUE"
+                left.append((name, before, was_set))
+            elif now != was_set:   # changed by someone since: theirs now
+                row["read_back"], row["restored"] = now, now == before
+                row["error"] = None if now == before else f"it reads {now:g}, changed since"
+            else:
+                try:
+                    params.set_param(name, before)
+                    row["read_back"] = params.read_param(name)
+                    row["restored"] = row["read_back"] == before
+                except Exception as exc:   # a dead link: named, the record stays
+                    row["error"] = str(exc)
+                if not row["restored"]:
+                    left.append((name, before, was_set))
+            rows.append(row)
+            say(f"twdrone: restored {name} = {before:g} (left by pid {record['pid']})"
+                if row["restored"] else f"twdrone: {name} left by pid {record['pid']} NOT "
+                f"restored: {row['error'] or 'read back ' + str(row['read_back'])}", not row["restored"])
+        _settle(path, record, left)
+    return rows
+
+
+def _settle(path: Path, record: dict, left) -> None:
+    """The record after a restore: gone when nothing is left, else rewritten with what is."""
+    try:
+        if not left:
+            path.unlink(missing_ok=True)
+            log_copy = Path(record.get("log_dir") or "") / FILE_NAME
+            if record.get("log_dir") and log_copy.is_file():
+                log_copy.unlink()
+            return
+        record = {**record, "changes": [{"name": n, "before": b, "set": s} for n, b, s in left]}
+        path.write_text(json.dumps(record, indent=1))
+    except OSError as exc:
+        log.warning("twdrone: cannot update %s: %s", path, exc)
