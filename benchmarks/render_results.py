@@ -391,11 +391,14 @@ def set_down(name):
     cells = [(r["case"], r["stopped_by"], "companion" if r["companion_sets_down"] else "autopilot",
               {True: "yes", False: "no", None: "-"}[r["set_down_settled"]], fig(r["set_down_s"], ".1f"),
               fig(r["from_spot_m"], ".3f"), fig(r["truth_speed_m_s"], ".3f"), r["truth_collisions"],
-              r["truth_crashed"] or "no", "yes" if r["truth_armed"] else "no",
+              r["truth_crashed"] or "no", r.get("summary_crashed") or "no",
+              {True: "yes", False: "no", None: "-"}[r.get("summary_at_rest")],
+              "yes" if r["truth_armed"] else "no",
               "yes" if r["params_as_before"] else "NO") for r in rows]
     return provenance(name) + "\n\n" + table(
         ["end", "stopped by", "landed by", "settled", "set-down s", "from spot m", "speed m/s (truth)",
-         "collisions (truth)", "crashed (truth)", "armed (truth)", "parameters as before"], cells)
+         "collisions (truth)", "crashed (truth)", "crashed (summary)", "at rest (summary)",
+         "armed (truth)", "parameters as before"], cells)
 
 
 KINDS = {"set_down": set_down, "sweep": sweep, "robustness": robustness, "bench": bench, "bench_runs": bench_runs,

@@ -24,7 +24,8 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(REPO / "tests"), str(REPO / "benchmarks")]
 from report import write_json  # noqa: E402
 from test_control_loop import SitlProcess  # noqa: E402
-from test_control_set_down import CASES, _disarmed_by_the_autopilot, _run  # noqa: E402
+from test_control_set_down import (CASES, NOT_THE_COMPANIONS, _disarmed_by_the_autopilot,  # noqa: E402
+                                   _run)
 
 OUT = REPO / "benchmarks" / "results" / "set_down_matrix.json"
 
@@ -37,7 +38,7 @@ def fly(case: str) -> dict:
         try:
             before = sitl.fresh_truth()["params"]
             summary, truth, _ = _run(tmp, sitl, *run_args)
-            if "pilot" in case:
+            if case in NOT_THE_COMPANIONS:
                 truth = _disarmed_by_the_autopilot(sitl)
         finally:
             sitl.stop()
@@ -52,6 +53,7 @@ def fly(case: str) -> dict:
         "truth_armed": truth["armed"], "truth_on_ground": truth["on_ground"],
         "params_as_before": all(truth["params"][k] == v for k, v in before.items()),
         "summary_crashed": summary["crashed"], "summary_stop": summary["stop"],
+        "summary_at_rest": (summary.get("at_rest") or {}).get("at_rest"),
         "params_restored": [r["name"] for r in summary["params_restored"] or [] if r["restored"]],
     }
 

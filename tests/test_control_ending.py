@@ -84,10 +84,11 @@ def test_no_spot_when_everything_near_is_an_obstacle():
 
 
 def test_who_sets_down():
-    assert ending.sets_down(land_at_end=True, yielded=False, dead=False)
-    assert not ending.sets_down(land_at_end=True, yielded=True, dead=False)   # the pilot has it
-    assert not ending.sets_down(land_at_end=True, yielded=False, dead=True)   # link or planner dead
-    assert not ending.sets_down(land_at_end=False, yielded=False, dead=False)
+    ours = phases.engaged(phases.RunPhase(), heartbeats=3)
+    theirs = phases.taken_over(ours, heartbeats=5, on_takeover="exit")
+    assert ending.may_set_down(True, ours)
+    assert not ending.may_set_down(True, theirs)    # the pilot has it
+    assert not ending.may_set_down(False, ours)     # not asked: no land at the end, or set_down off
 
 
 def test_stop_reason():

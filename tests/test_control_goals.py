@@ -483,3 +483,20 @@ def test_a_goal_flood_builds_only_the_newest_and_the_way_home_goes_first():
     assert "superseded: the battery return goes first" in link.texts[-1]
     held.release()
     assert held.ran[-1] == [0.0, 0.0, 0.0] and [0.9, -0.3, 0.0] not in held.ran
+
+
+def test_a_long_guide_search_says_so(caplog):
+    """A search still running after its limit is said (then how long it took); a quick one is not."""
+    import logging
+    import time as _time
+
+    from twdrone_mav.control.goals import said_if_slow
+    with caplog.at_level(logging.WARNING):
+        with said_if_slow([1.0, 2.0, 0.5], after_s=0.05):
+            _time.sleep(0.3)
+        assert "still searching for a way to goal 1.00, 2.00, 0.50 after 0.05 s" in caplog.text
+        assert "took 0.3 s" in caplog.text
+        caplog.clear()
+        with said_if_slow([1.0, 2.0, 0.5], after_s=5.0):
+            pass
+        assert caplog.text == ""

@@ -106,11 +106,11 @@ SPOT_RING_STEP = 0.1    # m between the rings searched around the vehicle
 SPOT_RING_MAX = 3.0     # m: the farthest ring
 
 
-def sets_down(land_at_end: bool, yielded: bool, dead: bool) -> bool:
-    """Whether the companion itself sets the vehicle down: it is to be landed, nobody else
-    holds it, and what ended the run (dead: lost or bad telemetry, persistent overruns) left
-    its link and planner working."""
-    return land_at_end and not yielded and not dead
+def may_set_down(sets_down: bool, phase) -> bool:
+    """Whether the companion itself may set the vehicle down (the one gate): the run asks for it
+    (land at the end, safety.set_down) and nobody else holds the vehicle. Whether its link and
+    planner still work for it is the loop's other half of the test (dead, recovered)."""
+    return sets_down and not phases.left_yielded(phase)
 
 
 def spot_is_clear(p, obstacles, fence=None) -> bool:

@@ -11,7 +11,11 @@ decision, accepted false, and the vehicle keeps flying its current reference.
 """
 from __future__ import annotations
 
+import contextlib
+import logging
 import math
+import threading
+import time
 
 import numpy as np
 
@@ -19,6 +23,9 @@ from ..link.gcs import GoalRequest  # noqa: F401  (what the link receives; refus
 from ..planner.guide import make_reference
 from ..model.obstacles import clearance
 
+log = logging.getLogger(__name__)
+
+SLOW_SEARCH_S = 2.0   # s: a guide search running longer than this is said on stderr
 UNCHANGED_M = 1e-3  # a goal this close to the current one is the same goal (a GCS streaming it)
 
 
@@ -60,4 +67,27 @@ def reference_to(goal, start, t0: float, cfg, obstacles, fence=None):
     """The reference an accepted goal makes: from start (the vehicle's position) from time t0 on,
     of the planner's kind (the guide around and over the obstacles, or the paper's line); it
     takes up to a few hundred ms (the guide's grid search), so the loop builds it off its thread."""
-    return make_reference(start, goal, cfg.scenario, cfg.planner, obstacles, t0=t0, fence=fence)
+    with said_if_slow(goal):
+        return make_reference(start, goal, cfg.scenario, cfg.planner, obstacles, t0=t0, fence=fence)
+
+
+@contextlib.contextmanager
+def said_if_slow(goal, after_s: float = SLOW_SEARCH_S):
+    """A guide search still running after after_s says so on stderr (and how long it took once
+    done): a big or blocked world can take many seconds, and silence reads as a hang."""
+    t0, said = time.monotonic(), threading.Event()
+
+    def say():
+        said.set()
+        log.warning("twdrone: still searching for a way to goal %s after %g s",
+                    ", ".join(f"{c:.2f}" for c in goal), after_s)
+    timer = threading.Timer(after_s, say)
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
+        if said.is_set():
+            log.warning("twdrone: the search for a way to goal %s took %.1f s",
+                        ", ".join(f"{c:.2f}" for c in goal), time.monotonic() - t0)

@@ -82,8 +82,8 @@ class CompanionLoop:
         self.preflight = preflight   # preflight(link) -> its facts, before arming; raises VehicleRefused
         # real time on planner.realtime_threads: a parallel step waits for its slowest thread, on
         # a shared machine for a core that another process holds (docs/results.md, "Real time under load")
-        realtime_threads = None if lockstep else (cfg.planner.realtime_threads or None)
-        self.planner = Planner(cfg, seed=seed, threads=realtime_threads)
+        with run_goals.said_if_slow(cfg.scenario.goal):   # the guide's search for the scenario's goal
+            self.planner = Planner(cfg, seed=seed, threads=None if lockstep else (cfg.planner.realtime_threads or None))
         self.dt = cfg.planner.dt
         self.hover = cfg.vehicle.m * cfg.vehicle.g
         self._stop, self._abort = threading.Event(), threading.Event()   # abort: a second stop
@@ -246,9 +246,8 @@ class CompanionLoop:
         dead = self._escalated if ended else None
         res.stopped_by = ending.stop_reason(res.stopped_by, self._stop.is_set(),
                                             self.goals.home is not None)
-        if ending.sets_down(self.land_at_end and self.cfg.safety.set_down,
-                            phases.left_yielded(self.phase), dead is not None) \
-                or (dead in set_down.RECOVERABLE and set_down.recovered(self, res)):
+        if ending.may_set_down(self.land_at_end and self.cfg.safety.set_down, self.phase) and (
+                dead is None or dead in set_down.RECOVERABLE and set_down.recovered(self, res)):
             set_down.fly(self, res)
         if self._pace is not None:
             self._pace(math.inf)   # the cycles are over: the writer need not wait any more

@@ -131,9 +131,7 @@ def recovered(loop, res) -> bool:
     """After bad telemetry ended the run: whether it came back within RECOVER_S (the safe action
     streaming meanwhile: level, a gentle descent), so that the companion can set the vehicle
     down after all; else the autopilot lands it (said in `set_down`)."""
-    if not loop.land_at_end or not loop.cfg.safety.set_down or phases.left_yielded(loop.phase):
-        return False
-    loop.phase = phases.ending(loop.phase)
+    loop.phase = phases.ending(loop.phase)   # ending.may_set_down has said yes
     settle, box = Settle(RECOVER_DWELL_S), {"done": False}
 
     def fresh(sample, status):
@@ -162,5 +160,7 @@ def _path(reference):
     """Positions of the reference flown, for the spot search (the way it came and goes)."""
     try:
         return [row[0:3] for row in reference.sample(np.linspace(0.0, PATH_SPAN_S, PATH_SAMPLES))]
-    except Exception:  # noqa: BLE001 - the rings are searched anyway
+    except Exception as exc:  # noqa: BLE001 - the rings are searched anyway, and that is said
+        log.warning("twdrone: set-down: the path flown could not be sampled (%s: %s): searching "
+                    "rings around the vehicle only", type(exc).__name__, exc)
         return []
