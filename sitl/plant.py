@@ -140,7 +140,7 @@ class Plant:
     """
 
     def __init__(self, vehicle, obstacles=(), dt=0.001, x0=None, rest_speed=REST_SPEED,
-                 effects=None):
+                 effects=None, motion=None):
         self.vehicle = vehicle
         self.m, self.g, self.e = vehicle.m, vehicle.g, vehicle.e
         self.J = np.array(vehicle.J, dtype=float)
@@ -149,6 +149,9 @@ class Plant:
         self.dt = dt
         self.rest_speed = rest_speed
         self.obstacles = pack_obstacles(obstacles, vehicle.d, vehicle.l)
+        # the shapes themselves (no inflation): what a sensor sees (sitl/sensors.py)
+        self.world_rows = pack_obstacles(obstacles, 0.0, 0.0)
+        self.motion = motion   # sitl.world.WorldMotion: the obstacles that move, or None
         self.x = np.zeros(12) if x0 is None else np.array(x0, dtype=float)
         self.on_ground = self._start_contact()
         self.t = 0.0
@@ -213,6 +216,9 @@ class Plant:
         self.max_altitude = max(self.max_altitude, float(self.x[2]))
         if self.effects is not None:
             self.effects.record(self)
+        if self.motion is not None and self.motion.moving:   # where they are after this step
+            self.motion.update(self.obstacles, self.t)
+            self.motion.update(self.world_rows, self.t)
         return self._check_obstacles()
 
     def telemetry(self):

@@ -342,6 +342,8 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
             "counters": counters,
             "battery": None if v.battery is None else v.battery.truth(),
             "faults": v.faults.record,
+            # the world's obstacles that move (sitl/world.py), where they are now
+            "moving": p.motion.where(p.t) if getattr(p, "motion", None) is not None else [],
         }
 
 

@@ -12,6 +12,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from twdrone_mav.settings import register_section
+from .world import WorldObstacle, companion_view
 from twdrone_mav.settings_loader import (ConfigError, Vec3, all_nonneg, all_positive, in_range,
                                          nonneg, positive)
 
@@ -188,6 +189,10 @@ class SitlConfig:
     rate_noise: float = 0.0                    # rad/s
     telemetry_delay: float = 0.0               # s, age of the telemetry when it is sent
     faults: tuple[Fault, ...] = ()             # [[sitl.faults]]: timed faults (sitl/faults.py)
+    # the world (sitl/world.py): obstacles the companion is not told about, which may move; true:
+    # the scenario's obstacles are the world's and the companion is told none
+    world: tuple[WorldObstacle, ...] = ()
+    hide_scenario_obstacles: bool = False
 
     def check(self):
         positive(self, "sitl", "plant_dt", "telemetry_hz", "setpoint_timeout",
@@ -218,6 +223,15 @@ class SitlConfig:
             fault.check(f"sitl.faults[{i}]")
             if fault.kind == "battery_sag" and not self.battery.enabled:
                 raise ConfigError(f"sitl.faults[{i}]: battery_sag needs sitl.battery.enabled = true")
+        for i, ob in enumerate(self.world):
+            ob.check(f"sitl.world[{i}]")
+            if ob.moves and self.plant != "paper":
+                raise ConfigError(f"sitl.world[{i}] moves: moving obstacles need sitl.plant = "
+                                  f"\"paper\" (the MuJoCo model's bodies are fixed)")
+
+    def companion_view(self, cfg):
+        """The config as the companion sees it (settings.config_from_dict): sitl/world.py."""
+        return companion_view(cfg)
 
     def resolved(self, given) -> "SitlConfig":
         """The profile's values for every effect key not in `given` (the keys set explicitly)."""

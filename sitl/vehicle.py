@@ -45,6 +45,7 @@ from .flight_control import LANDED_XY_SPEED, FlightControl
 from .modes import Mode
 from .param_table import Params
 from .plant import Plant
+from .world import WorldMotion, world_obstacles
 from .vehicle_io import (FORCE_DISARM_MAGIC, HOME_LAT_LON_ALT, POSITION_PERIOD, TIPPED_OVER_RAD,
                          AttitudeSetpoint, Event, PositionSetpoint, Result, TorqueSetpoint)
 
@@ -223,11 +224,11 @@ class Vehicle(Commander, FlightControl):
 def make_plant(cfg, x0):
     """The plant sitl.plant names ("paper": sitl/plant.py, "mujoco": sitl/mujoco_plant.py, imported
     only then) for the true vehicle, with the [sitl] effects."""
-    args = (true_vehicle(cfg), cfg.scenario.obstacles, cfg.sitl.plant_dt, x0)
-    if cfg.sitl.plant == "mujoco":
+    args = (true_vehicle(cfg), world_obstacles(cfg), cfg.sitl.plant_dt, x0)
+    if cfg.sitl.plant == "mujoco":   # (no moving obstacles: the config says so)
         from .mujoco_plant import MujocoPlant
         return MujocoPlant(*args, effects=make_effects(cfg))
-    return Plant(*args, effects=make_effects(cfg))
+    return Plant(*args, effects=make_effects(cfg), motion=WorldMotion(cfg))
 
 
 def steps_per(period: float, dt: float) -> int:

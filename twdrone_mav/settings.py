@@ -353,6 +353,9 @@ def config_from_dict(data: dict) -> Config:
         if "schema" in f.metadata and hasattr(section, "resolved"):   # (sitl.profile's values)
             given = data.get(f.name, {})
             cfg = cfg.replace(**{f.name: section.resolved(given if isinstance(given, dict) else {})})
+        # and may take from the companion what it must not know (sitl.hide_scenario_obstacles)
+        if "schema" in f.metadata and hasattr(getattr(cfg, f.name), "companion_view"):
+            cfg = getattr(cfg, f.name).companion_view(cfg)
     cfg.check()
     return cfg
 

@@ -34,6 +34,7 @@ from ..planner.reference import goal_reached
 from ..sitl.cascade import Px4Cascade
 from ..sitl.plant import Plant
 from ..sitl.vehicle import make_plant
+from ..sitl.world import WorldMotion, world_obstacles
 
 
 @dataclass
@@ -86,7 +87,7 @@ def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> R
         delay = latency_delay(cfg, lockstep=True)
         thrust_scale = cfg.model.thrust_scale
     else:
-        plant = Plant(cfg.vehicle, cfg.scenario.obstacles, dt, x0)
+        plant = Plant(cfg.vehicle, world_obstacles(cfg), dt, x0, motion=WorldMotion(cfg))
         cascade, delay, thrust_scale = None, 0.0, 1.0
     J = np.asarray(cfg.vehicle.J, dtype=float)
     k_eta = np.asarray(cfg.attitude.k_eta, dtype=float)
