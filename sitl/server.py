@@ -127,6 +127,10 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         self.sim_streams = Streams({name: 1.0 / EXTENDED_SYS_STATE_HZ if name == "EXTENDED_SYS_STATE"
                                     else tel for name in SIM_STREAMS})
         self.wall_streams = Streams(WALL_DEFAULTS)
+        self.ring = None   # [sitl.range_ring] (sitl/sensors.py), on its own clock of vehicle time
+        if cfg.sitl.range_ring.enabled:
+            from .sensors import RangeRing
+            self.ring = RangeRing(cfg.sitl.range_ring, cfg.vehicle, cfg.sitl.seed)
         if self.vehicle.battery is None:   # sitl.battery.enabled = false: no BATTERY_STATUS
             self.wall_streams.set_interval("BATTERY_STATUS", None)
         self._next_heartbeat = 0.0
@@ -219,6 +223,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
             self._pacer = (now, plant.steps + due)
         if due > 0:
             self._announce(self.vehicle.advance(due))
+            self._send_sensors()
             for name in self.sim_streams.due(plant.t):
                 self._send_stream(name)
 
@@ -299,7 +304,9 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         self._send_set()
 
     def _send_set(self):
-        """One lockstep telemetry set, stamped with the current sim time."""
+        """One lockstep telemetry set, stamped with the current sim time (a sensor frame due
+        first: a lockstep companion has it when its set is complete)."""
+        self._send_sensors()
         for name in SIM_STREAMS:
             if self.sim_streams.enabled(name):
                 self._send_stream(name)

@@ -156,6 +156,30 @@ class Fault:
 
 
 @dataclass(frozen=True)
+class RangeRingConfig:
+    """[sitl.range_ring]: a 360-degree 2-D lidar on the body, in its x-y plane (it tilts with
+    the body), sent as OBSTACLE_DISTANCE (sitl/sensors.py). Off in the ideal profile."""
+    enabled: bool = False
+    sectors: int = 72            # over 360 degrees, clockwise from forward (at most 72)
+    rate_hz: float = 10.0        # frames per second of vehicle time
+    min_range: float = 0.2       # m
+    max_range: float = 12.0      # m: farther is "nothing within range"
+    height: float = 0.1          # m above the CoG along the body z
+    noise: float = 0.0           # range noise std, per m of range
+    dropout: float = 0.0         # fraction of sectors that return nothing in a frame
+
+    def check(self):
+        in_range("sitl.range_ring.sectors", self.sectors, 4, 72)
+        positive(self, "sitl.range_ring", "rate_hz", "min_range", "max_range")
+        if not self.max_range > self.min_range:
+            raise ConfigError(f"sitl.range_ring.max_range ({self.max_range:g}) must be above "
+                              f"min_range ({self.min_range:g})")
+        in_range("sitl.range_ring.max_range", self.max_range, 0.1, 600.0)   # uint16 cm
+        in_range("sitl.range_ring.noise", self.noise, 0.0, 0.5)
+        in_range("sitl.range_ring.dropout", self.dropout, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
 class SitlConfig:
     """The [sitl] section: the bundled SITL's loop rates, link, realism (profile) and faults."""
     plant_dt: float = 0.001
@@ -193,6 +217,7 @@ class SitlConfig:
     # the scenario's obstacles are the world's and the companion is told none
     world: tuple[WorldObstacle, ...] = ()
     hide_scenario_obstacles: bool = False
+    range_ring: RangeRingConfig = field(default_factory=RangeRingConfig)
 
     def check(self):
         positive(self, "sitl", "plant_dt", "telemetry_hz", "setpoint_timeout",
@@ -219,6 +244,7 @@ class SitlConfig:
         in_range("sitl.rolling_resistance", self.rolling_resistance, 0.0, 1.0)
         self.px4.check()
         self.battery.check()
+        self.range_ring.check()
         for i, fault in enumerate(self.faults):
             fault.check(f"sitl.faults[{i}]")
             if fault.kind == "battery_sag" and not self.battery.enabled:
@@ -270,9 +296,11 @@ REALISTIC = {
     "telemetry_delay": 0.02,
     # a pack some cycles old: more internal resistance, not quite full at take-off
     "battery": {"r_internal_ohm": 0.05, "initial_soc": 0.95},
+    # a 2-D lidar (RPLIDAR A2-like: 1 % range noise, a few sectors lost per scan)
+    "range_ring": {"enabled": True, "noise": 0.01, "dropout": 0.02},
 }
 PLANTS = ("paper", "mujoco")
-SECTIONS = ("battery",)   # sub-sections a profile sets key by key
+SECTIONS = ("battery", "range_ring")   # sub-sections a profile sets key by key
 PROFILES = {"ideal": {}, "realistic": REALISTIC}
 
 register_section("sitl", SitlConfig)

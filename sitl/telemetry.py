@@ -118,6 +118,19 @@ class TelemetryService:
             return
         _SENDERS[name](self)
 
+    def _send_sensors(self):
+        """The range ring's frame when one is due (OBSTACLE_DISTANCE; sitl/sensors.py): what
+        the sensor on the true body sees of the true world."""
+        p = self.vehicle.plant
+        if self.ring is None or not self.ring.due(p.t):
+            return
+        f = self.ring.frame(p.x, p.world_rows, p.t)
+        self.mav.obstacle_distance_send(self._times()[0], mavlink.MAV_DISTANCE_SENSOR_LASER,
+                                        f["distances"], f["increment"], f["min_distance"],
+                                        f["max_distance"], f["increment_f"], f["angle_offset"],
+                                        f["frame"])
+        self.counters["sensor_frames"] += 1
+
     def _times(self):
         usec = int(round(self.vehicle.plant.t * 1e6))
         return usec, usec // 1000

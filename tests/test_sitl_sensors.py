@@ -1,0 +1,106 @@
+"""The SITL's range sensors (sitl/sensors.py, issue 32): rays against its world, by hand, and the
+range ring as OBSTACLE_DISTANCE over MAVLink."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from helpers.mavlink_peers import PATIENT, peers
+from helpers.polling import wait_until
+from twdrone_mav.model.obstacles import pack_obstacles
+from twdrone_mav.settings import Obstacle, load_config
+from twdrone_mav.sitl.mav2 import mavlink
+from twdrone_mav.sitl.sensors import RangeRing, cast, ring_directions
+
+SPHERE = Obstacle(type="sphere", center=(3.0, 0.0, 0.0), radius=0.5)
+POST = Obstacle(type="cylinder", center=(2.0, 1.0, 0.0), axis=(0.0, 0.0, 1.0), radius=0.25)
+WALL = Obstacle(type="box", center=(2.0, 0.0, 0.5), size=(0.2, 4.0, 3.0))
+
+
+def _cast(obstacles, origin, dirs, floor_z=-10.0, max_range=10.0):
+    rows = pack_obstacles(obstacles, 0.0, 0.0)
+    dirs = np.asarray(dirs, dtype=float)
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    out = np.empty(len(dirs))
+    cast(np.asarray(origin, dtype=float), dirs, rows, floor_z, max_range, out)
+    return out
+
+
+def test_rays_end_on_the_surfaces_by_hand():
+    r = _cast([SPHERE, POST, WALL], (0.0, 0.0, 0.0),
+              [(1, 0, 0), (0, 1, 0), (2.0, 1.0, 0.0), (-1, 0, 0)])
+    assert r[0] == pytest.approx(1.9, abs=2e-3)                       # the wall's face, before the sphere
+    assert math.isinf(r[1])                                           # nothing to the left within 10 m
+    assert r[2] == pytest.approx(math.hypot(2.0, 1.0) - 0.25, abs=2e-3)   # straight at the post's axis
+    assert math.isinf(r[3])
+    # the sphere alone, and a ray that passes 2 cm beside it
+    r = _cast([SPHERE], (0.0, 0.0, 0.0), [(1, 0, 0), (3.0, 0.52, 0.0)])
+    assert r[0] == pytest.approx(2.5, abs=2e-3) and math.isinf(r[1])
+
+
+def test_the_floor_and_the_range_limit():
+    r = _cast([], (0.0, 0.0, 0.0), [(1, 0, -1), (1, 0, 0), (1, 0, -0.01)], floor_z=-0.1, max_range=5.0)
+    assert r[0] == pytest.approx(0.1 * math.sqrt(2.0), abs=1e-9)
+    assert math.isinf(r[1])
+    assert math.isinf(r[2])   # it meets the floor 10 m out, beyond max_range
+
+
+def test_the_ring_goes_clockwise_from_forward_and_tilts_with_the_body():
+    d = ring_directions(72, (0.0, 0.0, 0.0))
+    assert d[0] == pytest.approx([1, 0, 0]) and d[18] == pytest.approx([0, -1, 0], abs=1e-12)   # right: -y
+    d = ring_directions(72, (math.pi / 2, 0.0, 0.0))    # facing +y (west, NWU)
+    assert d[0] == pytest.approx([0, 1, 0], abs=1e-12) and d[18] == pytest.approx([1, 0, 0], abs=1e-12)
+    d = ring_directions(4, (0.0, 0.3, 0.0))             # pitched nose down (theta > 0 about y)
+    assert d[0][2] == pytest.approx(-math.sin(0.3)) and d[1][2] == pytest.approx(0.0, abs=1e-12)
+
+
+def _ring(**kw):
+    cfg = load_config(None, [f"sitl.range_ring.{k}={v}" for k, v in kw.items()])
+    return RangeRing(cfg.sitl.range_ring, cfg.vehicle, seed=3), cfg
+
+
+def test_a_frame_is_obstacle_distance_in_cm():
+    ring, cfg = _ring(enabled="true", max_range=5.0)
+    x = np.zeros(12)
+    f = ring.frame(x, pack_obstacles([WALL], 0.0, 0.0), 0.0)
+    d = f["distances"]
+    assert len(d) == 72 and f["increment_f"] == 5.0 and f["increment"] == 5
+    assert f["frame"] == mavlink.MAV_FRAME_BODY_FRD and f["max_distance"] == 500
+    assert d[0] == 190                    # the wall's face dead ahead, from 0.1 m above the CoG
+    assert d[36] == 501                   # behind: nothing within range (max_distance + 1)
+    assert d[9] == round(190 / math.cos(math.radians(45)))   # 45 degrees to the right
+    assert not ring.due(0.05) and ring.due(0.1)   # 10 Hz of vehicle time
+
+
+def test_dropouts_are_unknown_sectors_and_noise_grows_with_range():
+    ring, _ = _ring(enabled="true", dropout=0.5, noise=0.05)
+    rows = pack_obstacles([WALL], 0.0, 0.0)
+    frames = [ring.frame(np.zeros(12), rows, 0.1 * k)["distances"] for k in range(200)]
+    unknown = np.mean([[v == 0xFFFF for v in f] for f in frames])
+    assert 0.45 < unknown < 0.55
+    ahead = np.array([f[0] for f in frames if f[0] != 0xFFFF]) / 100.0
+    assert abs(ahead.mean() - 1.9) < 0.03 and 0.06 < ahead.std() < 0.13   # 5 % of 1.9 m
+
+
+def test_the_sitl_sends_the_ring_over_mavlink():
+    """A plain pymavlink client gets OBSTACLE_DISTANCE at 10 Hz of vehicle time: a wall of the
+    SITL's world that the companion is not told about, its face 1.9 m ahead."""
+    cfg = load_config(None, ["sitl.range_ring.enabled=true", "scenario.obstacles=[]",
+                             'sitl.world=[{type="box", center=[2.0, 0.0, 0.5], size=[0.2, 4.0, 3.0]}]'])
+    make = peers(PATIENT)
+    s, c = next(make)(cfg)
+    try:
+        got = c.recv("OBSTACLE_DISTANCE", 10.0)
+        assert got is not None, "no OBSTACLE_DISTANCE"
+        assert got.frame == mavlink.MAV_FRAME_BODY_FRD and got.increment_f == 5.0
+        assert got.sensor_type == mavlink.MAV_DISTANCE_SENSOR_LASER
+        assert got.distances[0] == 190 and got.distances[36] == got.max_distance + 1, got.distances
+        t0 = s.server.vehicle.plant.t
+        n0 = s.server.truth()["counters"]["sensor_frames"]
+        assert wait_until(lambda: s.server.vehicle.plant.t > t0 + 1.0, 10.0)
+        n = s.server.truth()["counters"]["sensor_frames"] - n0
+        assert 9 <= n <= 12, n   # 10 Hz of vehicle time
+    finally:
+        next(make, None)
