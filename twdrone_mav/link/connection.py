@@ -34,6 +34,7 @@ from .gcs import POSITION_ONLY, GroundStation  # noqa: F401 - POSITION_ONLY: too
 from .offboard import Offboard
 from .params import Parameters
 from .probe import Probe
+from .ranges import RangeSensors
 from .telemetry import StateSample, Telemetry, VehicleStatus
 from .transport import DEFAULT_SERIAL_BAUD, RawTap, Transport, parse_connection  # noqa: F401
 
@@ -61,6 +62,7 @@ class Link:
         self.offboard = Offboard(self.transport, self.action, vehicle_cfg)
         self.params = Parameters(self.transport, self.dialect)
         self.gcs = GroundStation(self.transport)
+        self.ranges = RangeSensors(self.transport)   # OBSTACLE_DISTANCE (issue 32)
         self.probe = Probe(self.transport)      # last: it wraps the handlers above (preflight)
 
     # ---------------------------------------------------------------- lifecycle
@@ -214,6 +216,9 @@ class Link:
         return back
 
     # ---------------------------------------------------------------- ground station
+
+    def take_range_frames(self):
+        return self.ranges.take()
 
     def take_goal_requests(self):
         return self.gcs.take_goal_requests()
