@@ -141,3 +141,65 @@ def velocity_nwu_to_body_frd(eta, v_nwu):
 def velocity_body_frd_to_nwu(eta, v_frd):
     """Inverse of velocity_nwu_to_body_frd: R(eta) S v_frd."""
     return rotation(np.asarray(eta, dtype=float)) @ (np.asarray(v_frd, dtype=float) * _S)
+
+
+# -- OBSTACLE_DISTANCE (MAVLink message 330) -> rays for the occupancy map ----------------------
+# MAV_FRAME values its `frame` field takes (common.xml): GLOBAL (the field's default) and
+# LOCAL_NED north aligned, BODY_FRD front aligned, as PX4 reads them (ArduPilot reads every ring
+# as body-relative; link/ranges.py maps an old sender's 0 to BODY_FRD before this is called).
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_BODY_FRD = 12
+OBSTACLE_UNKNOWN = 65535   # UINT16_MAX in a sector: unknown / not used
+
+
+def obstacle_distance_points(distances, increment, increment_f, angle_offset, min_distance,
+                             max_distance, frame, psi, position, mount=(0.0, 0.0, 0.0)):
+    """An OBSTACLE_DISTANCE message's fields -> (origin (3,), ends (N, 3), hit (N,) bool), world
+    NWU, for OccupancyMap.insert; one ray per sector that says something, in sector order.
+
+    distances: the message's uint16 cm per sector (72). Sector j points angle_offset + j inc
+    degrees clockwise from the vehicle's front (frame MAV_FRAME_BODY_FRD) or from North
+    (MAV_FRAME_LOCAL_NED, MAV_FRAME_GLOBAL), inc = increment_f where it is non-zero (negative:
+    counter-clockwise), else increment (uint8 degrees). A sector's value:
+        UINT16_MAX                          unknown: no ray
+        above max_distance (max + 1 by the  nothing within range: a free ray to max_distance
+        message's convention)
+        min_distance .. max_distance, > 0   an obstacle at that distance: a hit
+        below min_distance, or 0            no ray: the sensor cannot measure there (ArduPilot
+                                            drops these too; the spec's "0: practically
+                                            touching" is nowhere a map can put it)
+    min_distance, max_distance in cm as the message carries them. The ring is horizontal at the
+    sensor's height: position (NWU, the vehicle) plus mount (the sensor's offset in body FLU,
+    turned by the yaw psi only: the ring ignores roll and pitch, as PX4 does); psi is the NWU yaw
+    (rad, counter-clockwise from North). ValueError for another frame, no increment, or
+    min_distance above max_distance (link/ranges.py drops such frames before they get here).
+    """
+    inc = float(increment_f) if increment_f else float(increment)
+    if inc == 0.0 or not math.isfinite(inc):
+        raise ValueError(f"OBSTACLE_DISTANCE without an increment (increment {increment}, "
+                         f"increment_f {increment_f})")
+    if min_distance > max_distance:
+        raise ValueError(f"OBSTACLE_DISTANCE min_distance {min_distance} cm is above "
+                         f"max_distance {max_distance} cm")
+    d = np.asarray(distances, dtype=np.int64).reshape(-1)
+    cw = np.radians(float(angle_offset) + inc * np.arange(len(d)))   # clockwise from the reference
+    if frame == MAV_FRAME_BODY_FRD:
+        heading = psi - cw                                            # NWU: counter-clockwise
+    elif frame in (MAV_FRAME_LOCAL_NED, MAV_FRAME_GLOBAL):
+        heading = -cw
+    else:
+        raise ValueError(f"OBSTACLE_DISTANCE in frame {frame}: only MAV_FRAME_BODY_FRD (12), "
+                         f"MAV_FRAME_LOCAL_NED (1) and MAV_FRAME_GLOBAL (0) are known")
+    beyond = (d > max_distance) & (d != OBSTACLE_UNKNOWN)
+    hit = (d >= min_distance) & (d <= max_distance) & (d > 0)
+    keep = beyond | hit
+    r = np.where(beyond, max_distance, d)[keep] * 0.01
+    h = heading[keep]
+    c, s = math.cos(psi), math.sin(psi)
+    mx, my, mz = (float(v) for v in mount)
+    origin = np.asarray(position, dtype=float).reshape(3) + np.array([c * mx - s * my,
+                                                                       s * mx + c * my, mz])
+    ends = origin + np.column_stack([r * np.cos(h), r * np.sin(h), np.zeros(len(r))])
+    return origin, ends, hit[keep]
+
