@@ -44,8 +44,9 @@ extra = (p._samples,) if "samples" in code.co_varnames[:code.co_argcount] else (
 space = (0,) if "space" in code.co_varnames[:code.co_argcount] else ()  # before issue 20
 fence = (p.fence_edges, p.fence_bounds) if "fence" in code.co_varnames[:code.co_argcount] else ()  # issue 19
 dist = (p._no_disturbance,) if "dist" in code.co_varnames[:code.co_argcount] else ()  # issue 23
+grid = (p.map_grid, p.map_geom) if "grid" in code.co_varnames[:code.co_argcount] else ()  # issue 32
 M.score_block(x, *space, p.u_aux, p.u_prev, p.k_aux, p.pool, off, 0, p.noise, p.u_last, lo, hi, ref,
-              p.w, p.obstacles, *fence, p.phys, p.att, *dist, p._costs, p._terms, *extra)
+              p.w, p.obstacles, *grid, *fence, p.phys, p.att, *dist, p._costs, p._terms, *extra)
 names = ["score_block"]
 if hasattr(M, "add_block_inputs"):
     M.add_block_inputs(p.u_aux, p.u_prev, p.k_aux, p.pool, off, p.noise, lo, hi, 0, p.weights,
@@ -53,7 +54,7 @@ if hasattr(M, "add_block_inputs"):
     names.append("add_block_inputs")
 if "ft" in code.co_varnames[:code.co_argcount]:   # float32 lanes (planner.precision)
     M.score_block(x, *space, p.u_aux, p.u_prev, p.k_aux, p.pool, off, 0, p.noise, p.u_last, lo, hi,
-                  ref, p.w, p.obstacles, *fence, p.phys, p.att, *dist, p._costs, p._terms, np.float32)
+                  ref, p.w, p.obstacles, *grid, *fence, p.phys, p.att, *dist, p._costs, p._terms, np.float32)
 rows = []
 for name in names:
     fn = getattr(M, name)

@@ -457,6 +457,9 @@ def test_a_goal_flood_builds_only_the_newest_and_the_way_home_goes_first():
             out, self.requests = self.requests, []
             return out
 
+        def take_range_frames(self):
+            return []
+
         def send_statustext(self, text, warning=False):
             self.texts.append(text)
 

@@ -105,7 +105,7 @@ def test_every_module_imports_alone_in_a_fresh_interpreter(tmp_path):
 LAYERS = ("model", "planner", "link", "evidence", "control", "tools", "cli")
 # the core config: settings.py and the modules its sections and loader live in
 SETTINGS = {"twdrone_mav.settings", "twdrone_mav.settings_loader", "twdrone_mav.settings_planner",
-            "twdrone_mav.settings_scenario"}
+            "twdrone_mav.settings_scenario", "twdrone_mav.settings_sensing"}
 BASE = {"twdrone_mav", "twdrone_mav.errors", "twdrone_mav.messages"} | SETTINGS
 SITL_MAY_USE = ("twdrone_mav.model", "twdrone_mav.link.encoding", "twdrone_mav.link.signing", "twdrone_mav.errors", "twdrone_mav.messages",
                 "twdrone_mav.settings", "twdrone_mav.settings_loader", "twdrone_mav.sitl")
@@ -115,7 +115,8 @@ SITL_MAY_USE = ("twdrone_mav.model", "twdrone_mav.link.encoding", "twdrone_mav.l
 SETTINGS_MAY_USE = ("twdrone_mav.planner.temperature",
                     "twdrone_mav.model.obstacles",   # a scenario's start and goal outside them
                     "twdrone_mav.model.fence",       # ... and inside the fence (a valid polygon)
-                    "twdrone_mav.model.maps")        # a map obstacle turned into boxes on load
+                    "twdrone_mav.model.maps",        # a map obstacle turned into boxes on load
+                    "twdrone_mav.model.occupancy_settings")   # [sensing.map]'s keys
 
 
 def layer_of(name: str) -> int | None:

@@ -15,7 +15,7 @@ from twdrone_mav.planner.prior import FLIGHT_SPACE, GROUND_SPACE, aux_input, aux
 from twdrone_mav.tools.harness import run_closed_loop
 from twdrone_mav.model.dynamics import (FLIGHT, GROUND_TOLERANCE, INSTANT_ATTITUDE, N_GROUND,
                                         O_GROUND, angle_trig, predict_step, sincos_small)
-from twdrone_mav.planner.kernels import (COLLISION_TERM, LANES, N_TERMS, N_WEIGHTS, noise_offsets,
+from twdrone_mav.planner.kernels import (COLLISION_TERM, LANES, N_TERMS, N_WEIGHTS, NO_MAP, NO_MAP_GEOM, noise_offsets,
                                          rollout_cost, sample_noise, sample_inputs, score_samples)
 from twdrone_mav.planner.temperature import softmax_weights
 from twdrone_mav.planner.planner import Planner, attitude_transition, expm2, shift
@@ -94,9 +94,10 @@ CTL = LAM / (2 * SIGMA)
 
 
 def score(x0, u_aux, u_prev, k_aux, obstacles, att=INSTANT_ATTITUDE, w_energy=0.0,
-          w_du=(0.0, 0.0, 0.0, 0.0), u_last=np.zeros(4), drive=1.0, fence=Fence(), dist=np.zeros(5)):
+          w_du=(0.0, 0.0, 0.0, 0.0), u_last=np.zeros(4), drive=1.0, fence=Fence(), dist=np.zeros(5),
+          grid=NO_MAP, grid_geom=NO_MAP_GEOM):
     """score_samples with no noise (std = 0) for one block of LANES samples; ref fixed at (1, 0, 0).
-    fence: a model.fence.Fence (default none)."""
+    fence: a model.fence.Fence (default none); grid, grid_geom: a sensed map (default none)."""
     edges, bounds = pack_fence(fence)
     T = len(u_aux)
     ref = np.zeros((T + 1, 7))
@@ -112,7 +113,8 @@ def score(x0, u_aux, u_prev, k_aux, obstacles, att=INSTANT_ATTITUDE, w_energy=0.
     costs, terms = np.empty(LANES), np.empty((LANES, N_TERMS))
     noise = np.array([0.0, 0.0, 0.0, 0.0, 0.9, math.sqrt(1 - 0.81)])   # std = 0: no noise
     score_samples(x0, u_aux, u_prev, k_aux, pool, offsets, noise, u_last, lo, hi, ref, w, obstacles,
-                  edges, bounds, phys, att, dist, costs, terms, np.zeros(1, dtype=np.int64))
+                  grid, grid_geom, edges, bounds, phys, att, dist, costs, terms,
+                  np.zeros(1, dtype=np.int64))
     drawn = np.empty((LANES, T, 4))
     for k in range(LANES):
         sample_inputs(u_aux, u_prev, k_aux, pool, offsets, noise, lo, hi, k, drawn[k])
@@ -121,8 +123,8 @@ def score(x0, u_aux, u_prev, k_aux, obstacles, att=INSTANT_ATTITUDE, w_energy=0.
     # the scalar rollout (predict_trajectory's model) gives the same terms for each prior
     for k, prior in ((0, u_aux), (LANES - 1, u_prev)):
         t1 = np.empty(N_TERMS)
-        c1 = rollout_cost(x0, prior, np.zeros((T, 4)), u_last, lo, hi, ref, w, obstacles, edges,
-                          bounds, phys, att, dist, t1, np.zeros((0, 3)))
+        c1 = rollout_cost(x0, prior, np.zeros((T, 4)), u_last, lo, hi, ref, w, obstacles, grid,
+                          grid_geom, edges, bounds, phys, att, dist, t1, np.zeros((0, 3)))
         np.testing.assert_allclose(t1, terms[k], rtol=1e-12, atol=1e-12)
         assert c1 == pytest.approx(costs[k], rel=1e-12)
     return costs, terms
@@ -171,6 +173,29 @@ def test_collision_term_counts_every_running_step():
     # just outside the inflated cylinder: no collision
     clear = 0.05 + inflation(0.28, 0.35) + 1e-6
     costs, terms = score(state(y=clear), np.zeros((T, 4)), np.zeros((T, 4)), 16, obstacles)
+    assert np.all(terms[:, COLLISION_TERM] == 0.0)
+
+
+def test_a_blocked_cell_of_the_sensed_map_costs_as_an_obstacle_does():
+    """The sensed map (issue 32): a state in a blocked voxel counts the collision term at every
+    running step, as one inside an obstacle does, in both kernels (score() checks they agree);
+    the next voxel over, and any map without that cell blocked, counts nothing."""
+    T = T_SMALL
+    none = pack_obstacles([], 0.28, 0.35)
+    grid = np.zeros((10, 10, 10), dtype=np.uint8)
+    geom = np.array([-0.5, -0.5, -0.5, 0.1])   # voxel (i, j, k) spans origin + [i, i + 1) * 0.1
+    grid[5, 5, 5] = 1                          # holds (0, 0, 0): [0, 0.1)^3
+    costs, terms = score(state(), np.zeros((T, 4)), np.zeros((T, 4)), 16, none, grid=grid,
+                         grid_geom=geom)
+    np.testing.assert_allclose(terms[:, COLLISION_TERM], T * W_OBS, rtol=0)
+    costs, terms = score(state(x=0.1001), np.zeros((T, 4)), np.zeros((T, 4)), 16, none, grid=grid,
+                         grid_geom=geom)
+    assert np.all(terms[:, COLLISION_TERM] == 0.0)
+    costs, terms = score(state(x=-0.0001), np.zeros((T, 4)), np.zeros((T, 4)), 16, none, grid=grid,
+                         grid_geom=geom)
+    assert np.all(terms[:, COLLISION_TERM] == 0.0)
+    costs, terms = score(state(x=6.0), np.zeros((T, 4)), np.zeros((T, 4)), 16, none, grid=grid,
+                         grid_geom=geom)   # outside the window: not blocked
     assert np.all(terms[:, COLLISION_TERM] == 0.0)
 
 
@@ -581,7 +606,8 @@ def test_a_samples_bits_do_not_depend_on_its_lane_or_block(cfg, precision):
     offsets[3 * LANES:4 * LANES] = offsets[2 * LANES] - 7 + lanes  # lane 7 of block 3 = 0 of 2
     costs, terms = np.empty(p.K_pad), np.empty((p.K_pad, N_TERMS))
     score_samples(x, p.u_aux, p.u_prev, p.k_aux, p.pool, offsets, p.noise, p.u_last, lo, hi, ref,
-                  p.w, p.obstacles, p.fence_edges, p.fence_bounds, p.phys, p.att, p._no_disturbance,
+                  p.w, p.obstacles, p.map_grid, p.map_geom, p.fence_edges, p.fence_bounds, p.phys,
+                  p.att, p._no_disturbance,
                   costs, terms,
                   np.arange(p.K_pad // LANES), p.ft)
     for a, b in ((3, 11 + LANES), (2 * LANES, 3 * LANES + 7)):

@@ -32,6 +32,7 @@ from .settings_loader import (CONFIG_DIR, DEFAULT_CONFIG, MAX_EXTENDS_DEPTH,  # 
 from .settings_planner import PRECISIONS, TEMPERATURE_RULES, Aux, PlannerConfig  # noqa: F401
 from .settings_scenario import (EXPECTED_BEHAVIOURS, OBSTACLE_KEYS, Expect,  # noqa: F401
                                 Obstacle, Scenario, expand_maps)
+from .settings_sensing import SensingConfig  # noqa: F401
 
 # -- sections another package owns ---------------------------------------------------------------
 # [section] -> the module that defines its class and registers it (register_section) as it is
@@ -277,6 +278,7 @@ class Config:
     goals: Goals = field(default_factory=Goals)
     safety: Safety = field(default_factory=Safety)
     disturbance: Disturbance = field(default_factory=Disturbance)
+    sensing: SensingConfig = field(default_factory=SensingConfig)
 
     def check(self):
         for f in dataclasses.fields(self):

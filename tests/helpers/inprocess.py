@@ -101,6 +101,9 @@ class ScriptedLink:
     def take_goal_requests(self):
         return []
 
+    def take_range_frames(self):   # no range sensor
+        return []
+
     def start_offboard(self, send_setpoint, *, count=10, period=0.05, keepalive=True):
         send_setpoint()
         self.offboard += 1

@@ -25,6 +25,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from .decisions import HISTORY, predict_through, sent_input
+from .sensing import Sensing
 
 
 class Planned(NamedTuple):
@@ -32,6 +33,7 @@ class Planned(NamedTuple):
     u: np.ndarray         # (4,) [f, eta_d] sent
     overrun: bool
     late: int | None      # the row of the previous plan sent instead (overrun), else None
+    sensed: object = None  # the SensingRecord of the frames the map took first, else None
 
 
 def no_overrun(prev_seq) -> tuple[bool, None]:
@@ -52,6 +54,7 @@ class ControlCycle:
         self.disturbance = disturbance
         self.history = collections.deque([np.zeros(4)], maxlen=HISTORY)   # sent, newest last
         self.prev_seq = None   # the previous plan's inputs (T, 4)
+        self.sensing = Sensing(cfg, planner)   # the sensed map ([sensing]; off: nothing)
 
     def estimate(self, x, t):
         """(DisturbanceRecord, the planner's vector) from the telemetry (x, t); (None, None)
@@ -69,12 +72,20 @@ class ControlCycle:
 
     def plan(self, x, t_plan, step, *, dist=None, deadline=None, blocks=None,
              late_of: Callable = no_overrun, send: Callable | None = None,
-             flown=None) -> Planned:
+             flown=None, frames=(), measured=None, logged_frames=None) -> Planned:
         """Plan from x at t_plan, choose the command sent, send it, remember it.
         late_of(prev_seq) -> (overrun, late), called right after the step (real time: the clock
         says whether it ended after the next deadline; replay: the log says). send(u) flies it.
         flown: what the vehicle was sent when something else knows it better than this rule
-        (replay: the logged command), remembered instead of u."""
+        (replay: the logged command), remembered instead of u.
+        frames: the range frames that came since the last plan (link RangeFrames), into the map
+        first, placed with the measured state (default x); logged_frames: a log's instead
+        (replay: SensingRecord.frames)."""
+        if logged_frames is not None:
+            self.sensing.insert_rows(logged_frames)
+            sensed = None
+        else:
+            sensed = self.sensing.update(frames, x if measured is None else measured)
         plan = self.planner.plan(x, t_plan, step, deadline=deadline, blocks=blocks,
                                  disturbance=dist)
         overrun, late = late_of(self.prev_seq)
@@ -84,7 +95,7 @@ class ControlCycle:
         if send is not None:
             send(u)
         self._sent(u if flown is None else np.array(flown, dtype=float))
-        return Planned(plan, u, bool(overrun), late)
+        return Planned(plan, u, bool(overrun), late, sensed)
 
     def held(self, u):
         """A cycle that sent u without planning (the safe action, a standby; None: nothing, or

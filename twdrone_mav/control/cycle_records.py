@@ -48,4 +48,4 @@ def planned(step, sample, t_wall, *, x, delay, t_plan, result, reference_at, com
         plan=PlanRecord(positions=plan.trajectory.round(4).tolist()),
         replay=ReplayKey(seed=seed, step=step, u_prev_crc=crc),
         goals=goals, reference_change=reference_change, fence=fence, disturbance=estimate,
-        timing=timing)
+        timing=timing, sensing=result.sensed)

@@ -44,6 +44,7 @@ def finish(loop, res, att_thread) -> None:
         if res.realtime is not None:   # how late the states the torque acted on were
             res.realtime["torque_state_age_ms"] = loop.output.age_summary()
     res.yielded = phases.left_yielded(loop.phase)
+    res.sensing = loop.cycle.sensing.summary()
     loop.battery.add(loop.link.refresh_battery(), loop.t_last)   # the run's end reading
     res.battery = loop.battery.summary()
     if res.battery is not None:

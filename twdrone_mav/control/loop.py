@@ -324,9 +324,8 @@ class CompanionLoop:
                                         None if status is None else status.estimator_ok)
 
     def plan_cycle(self, step, sample, t_wall, deadline, resume=None) -> CycleRecord:
-        """One planned cycle (cycle.py's sequence). resume: (start, reference) of a hand-back or
-        a breach's hold: flown from this cycle's t_plan on (a goal whose reference is ready this
-        cycle still wins: it is set after)."""
+        """One planned cycle (cycle.py's sequence). resume: (start, reference) of a hand-back or a
+        breach's hold: flown from this cycle's t_plan on (a goal ready this cycle still wins)."""
         self._last_yaw = float(sample.x[3])
         estimate, dist = self.cycle.estimate(sample.x, sample.t_vehicle)
         x, delay = self._compensate_latency(sample, dist)
@@ -358,8 +357,8 @@ class CompanionLoop:
             sent["tau"], self.t_last = self.output.fly(float(u[0]), u[1:4].copy(), sample.x,
                                                        sample.t_vehicle)
 
-        result = self.cycle.plan(x, t_plan, step, dist=dist, deadline=plan_deadline,
-                                 late_of=late_of, send=send)
+        result = self.cycle.plan(x, t_plan, step, dist=dist, deadline=plan_deadline, late_of=late_of,
+                                 send=send, frames=self.link.take_range_frames(), measured=sample.x)
         self._plan_s.append(result.plan.stats["plan_ms"] * 1e-3)
         timing = None if self.lockstep else self.pacing.timing(
             result.plan.stats, t_pre, sent["t_planned"], reserve, result.overrun)

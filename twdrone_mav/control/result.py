@@ -26,5 +26,6 @@ class LoopResult:
     params_restored: list | None = None   # summary `params_restored`: Parameters.restore's rows
     params_left_behind: list | None = None   # summary `params_left_behind`: a killed run's, restored
     set_down: dict | None = None    # summary `set_down` (control/set_down.py); None: not set down
+    sensing: dict | None = None     # summary `sensing` (control/sensing.py); None: off
     at_rest: dict | None = None     # summary `at_rest`: link.watch_until_at_rest's (real time)
     crashed: str | None = None      # the crash the companion saw (ending.crash_seen), or None

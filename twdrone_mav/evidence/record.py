@@ -210,6 +210,16 @@ class DisturbanceRecord(Record):
 
 
 @dataclass(kw_only=True)
+class SensingRecord(Record):
+    """The range frames the map took this cycle (control/sensing.py), each as frame_row logs it
+    ([time_usec, increment, angle_offset, min_cm, max_cm, frame, x, y, z, psi, theta, phi, the
+    distances]): a replay inserts them again; update_ms is this machine's, not replayed."""
+    frames: list[list[float]]
+    points: int = 0
+    update_ms: float | None = None
+
+
+@dataclass(kw_only=True)
 class TimingRecord(Record):
     """Where a real-time cycle's wall time went, ms (control/loop.py; benchmarks/loop_profile.py):
     woken late after its deadline; from waking to the plan (telemetry, checks, estimate,
@@ -261,6 +271,7 @@ class CycleRecord(Record):
     # with disturbance.enabled only (no key otherwise)
     disturbance: DisturbanceRecord | None = spec(in_schema=False, default=None)
     timing: TimingRecord | None = spec(in_schema=False, default=None)   # real-time planned cycles
+    sensing: SensingRecord | None = spec(in_schema=False, default=None)   # frames the map took
 
     def _omitted(self):
         omit = () if self.planner is not None else ("measured", "latency_s")
@@ -268,6 +279,7 @@ class CycleRecord(Record):
         omit = omit if self.fence is not None else (*omit, "fence")
         omit = omit if self.disturbance is not None else (*omit, "disturbance")
         omit = omit if self.event is not None else (*omit, "event")
+        omit = omit if self.sensing is not None else (*omit, "sensing")
         return omit if self.battery is not None else (*omit, "battery")
 
     @classmethod

@@ -47,11 +47,13 @@ class RangeSensors:
 
     def _on_obstacle_distance(self, m, now):   # I/O thread, the transport's cond held
         counts = self._t.counts
-        increment = float(m.increment_f) if m.increment_f > 0 else float(m.increment)
+        # increment_f wins where set (negative: counter-clockwise), else the whole degrees
+        increment = float(m.increment_f) if m.increment_f != 0 else float(m.increment)
         frame = getattr(m, "frame", mavlink.MAV_FRAME_GLOBAL)
         # MAVLink: frame 0 (GLOBAL) on an old sender means body FRD
         frame = mavlink.MAV_FRAME_BODY_FRD if frame == mavlink.MAV_FRAME_GLOBAL else frame
-        if not increment > 0 or frame not in RING_FRAMES or m.min_distance > m.max_distance:
+        if not (increment != 0 and abs(increment) < 360) or frame not in RING_FRAMES \
+                or m.min_distance >= m.max_distance:
             counts["range_frames_invalid"] += 1
             return
         if len(self._inbox) == self._inbox.maxlen:

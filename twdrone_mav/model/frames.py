@@ -203,3 +203,18 @@ def obstacle_distance_points(distances, increment, increment_f, angle_offset, mi
     ends = origin + np.column_stack([r * np.cos(h), r * np.sin(h), np.zeros(len(r))])
     return origin, ends, hit[keep]
 
+
+def obstacle_distance_rays(distances, increment_deg, angle_offset, min_distance, max_distance,
+                           frame, eta, position, mount=(0.0, 0.0, 0.0)):
+    """obstacle_distance_points with the body's whole attitude eta = [psi, theta, phi] (NWU):
+    a ring fixed to the body (MAV_FRAME_BODY_FRD) turns with its roll and pitch too, so a ring
+    pitched to drive sees the floor ahead where the floor is, not as a wall at the ring's
+    height; mount (body FLU, m) turns likewise. A north-aligned ring (LOCAL_NED, GLOBAL) stays
+    level. Returns (origin, ends (N, 3), hit (N,)) in world NWU."""
+    _, ends, hit = obstacle_distance_points(distances, increment_deg, increment_deg, angle_offset,
+                                            min_distance, max_distance, frame, 0.0, (0.0, 0.0, 0.0))
+    R = rotation(np.asarray(eta, dtype=float))
+    origin = np.asarray(position, dtype=float).reshape(3) + R @ np.asarray(mount, dtype=float)
+    if frame == MAV_FRAME_BODY_FRD:   # (psi 0 above: the rays as the body sees them, FLU)
+        return origin, origin + ends @ R.T, hit
+    return origin, origin + ends, hit

@@ -27,12 +27,17 @@ from ..model.obstacles import (KIND_BOX, KIND_CYLINDER, KIND_SPHERE, OB_AXIS, OB
                                OB_HALF_LENGTH, OB_KIND, OB_PAD, OB_RADIUS, OB_REACH, OB_XAXIS,
                                OBSTACLE_COLUMNS, box_inside, box_y_axis, cylinder_inside,
                                in_collision, sphere_inside)
+from ..model.occupancy_kernels import blocked_at
 from .packing import (BOUND_CENTER, BOUND_CEILING, BOUND_MARGIN2, BOUND_ON, BOUND_RADIUS2,
                       FE_D, FE_INV_DY, FE_INV_LEN2, FE_X, FENCE_COLUMNS, N_BOUNDS, NO_LIMIT,
                       N_REF, N_WEIGHTS, NOISE_A, NOISE_B, NOISE_STD, PHYS_CONTROL, PHYS_DT,
                       PHYS_E, PHYS_G, PHYS_INV_WEIGHT, PHYS_M, PHYS_REST_SPEED, REF_DRIVE,
                       REF_XI, REF_XI_DOT, W_DU, W_ENERGY, W_OBS, W_U, W_XI, W_XI_DOT,
                       W_XI_DOT_TERM, W_XI_TERM)
+
+# no sensed map (score_samples' grid and grid_geom): nothing is blocked
+NO_MAP = np.zeros((0, 0, 0), dtype=np.uint8)
+NO_MAP_GEOM = np.array([0.0, 0.0, 0.0, 1.0])
 
 N_TERMS = 8
 TERM_NAMES = ("tracking", "velocity", "input", "control", "energy", "rate", "collision",
@@ -178,8 +183,8 @@ def outside_fence(px, py, pz, fence, bounds):
 
 
 @njit(cache=True, fastmath=FAST)
-def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, fence, bounds, phys, att,
-                 dist, terms, positions):
+def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, grid, grid_geom, fence,
+                 bounds, phys, att, dist, terms, positions):
     """Roll one sample out with F and return its cost; the cost terms go into terms (N_TERMS,).
 
     The readable one-sample form (predict_trajectory uses it); score_block computes the same over
@@ -190,7 +195,9 @@ def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, fence, bound
     ref: (T+1, N_REF) [xi_d, xi_dot_d, drive] (packing.pack_reference); w: (N_WEIGHTS,) the
     weights, phys: (N_PHYS,) the model's constants (packing.pack_weights, pack_phys).
     fence, bounds: the fence (packing.pack_fence); a step outside it costs w_obs, as one in an
-    obstacle does (the collision term, once per step).
+    obstacle does (the collision term, once per step), and so does one in a blocked cell of the
+    sensed map: grid (nx, ny, nz) uint8 (model.occupancy's `blocked`; shape (0, 0, 0): no map),
+    grid_geom (4,) [origin x, y, z, resolution].
     att: (3, 5) the attitude part of F (model.dynamics.INSTANT_ATTITUDE, attitude_transition).
     dist: (N_DIST,) the external acceleration (model.dynamics DIST_*; packing.pack_disturbance).
     positions: (T+1, 3) to record the trajectory into, or (0, 3) not to.
@@ -219,7 +226,8 @@ def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, fence, bound
                          uph, qf, qp, qt, qr, ref[j, REF_DRIVE])
         for t in range(RUNNING_TERMS):
             terms[t] += c[t]
-        if in_collision(px, py, pz, obstacles) or outside_fence(px, py, pz, fence, bounds):
+        if in_collision(px, py, pz, obstacles) or outside_fence(px, py, pz, fence, bounds) or (
+                grid.shape[0] > 0 and blocked_at(grid, grid_geom[0:3], grid_geom[3], px, py, pz)):
             terms[COLLISION_TERM] += w[W_OBS]
         qf, qp, qt, qr = f, upsi, uth, uph
         px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r = predict(
@@ -250,7 +258,8 @@ SCRATCH_ROWS = 32
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo, hi, ref, w,
-                obstacles, fence, bounds, phys, att, dist, costs, terms, ft=np.float64):
+                obstacles, grid, grid_geom, fence, bounds, phys, att, dist, costs, terms,
+                ft=np.float64):
     """rollout_cost for the LANES samples base .. base + LANES - 1, as structure-of-arrays.
 
     Each horizon step runs two branch-free loops over the lanes (the collision test; sample,
@@ -292,6 +301,7 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
     fcx, fcy = ft(bounds[BOUND_CENTER]), ft(bounds[BOUND_CENTER + 1])
     margin2, far = ft(bounds[BOUND_MARGIN2]), ft(NO_LIMIT)
     X = np.zeros(SCRATCH_ROWS * L, dtype=ft)
+    has_map, map_origin, map_res = grid.shape[0] > 0, grid_geom[0:3], grid_geom[3]
     # the leading cylinders are tested as before the other kinds; the rest (the planner puts
     # spheres and boxes last: obstacles.cylinders_first) by kind, skipped when out of reach
     n_cylinders = 0
@@ -371,6 +381,11 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
                         inside = cylinder_inside(X[b], X[L + b], X[2 * L + b], cx, cy, cz, ax, ay,
                                                  az, rad, half, pad, ft)
                         X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
+        # the sensed map (rollout_cost's grid): a gather per lane, so this loop stays scalar
+        if has_map:
+            for b in range(L):
+                blocked = blocked_at(grid, map_origin, map_res, X[b], X[L + b], X[2 * L + b])
+                X[ROW_HIT * L + b] = one if blocked else X[ROW_HIT * L + b]
         # the fence: outside it (less its margin) counts as a collision (outside_fence)
         if bounded:
             for b in range(L):
@@ -439,12 +454,14 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
 
 @njit(cache=True, parallel=True, nogil=True)
 def score_samples(x0, u_aux, u_prev, k_aux, pool, offsets, noise, u_last, lo, hi, ref, w, obstacles,
-                  fence, bounds, phys, att, dist, costs, terms, blocks, ft=np.float64):
+                  grid, grid_geom, fence, bounds, phys, att, dist, costs, terms, blocks,
+                  ft=np.float64):
     """Costs and cost terms of the samples of the given blocks (LANES samples each; the arrays
     are padded to a multiple of LANES), on lanes of float type ft."""
     for n in prange(blocks.shape[0]):
         score_block(x0, u_aux, u_prev, k_aux, pool, offsets, blocks[n] * LANES, noise, u_last, lo,
-                    hi, ref, w, obstacles, fence, bounds, phys, att, dist, costs, terms, ft)
+                    hi, ref, w, obstacles, grid, grid_geom, fence, bounds, phys, att, dist, costs,
+                    terms, ft)
 
 
 @functools.lru_cache(maxsize=4)
@@ -555,6 +572,6 @@ def predict_trajectory(x0, u_seq, phys, att, dist):
     terms = np.zeros(N_TERMS)
     rollout_cost(x0, u_seq, np.zeros((T, 4)), np.zeros(4), np.full(4, -1e30),
                  np.full(4, 1e30), np.zeros((T + 1, N_REF)), np.zeros(N_WEIGHTS),
-                 np.zeros((0, OBSTACLE_COLUMNS)), np.zeros((0, FENCE_COLUMNS)), np.zeros(N_BOUNDS),
-                 phys, att, dist, terms, out)
+                 np.zeros((0, OBSTACLE_COLUMNS)), NO_MAP, NO_MAP_GEOM, np.zeros((0, FENCE_COLUMNS)),
+                 np.zeros(N_BOUNDS), phys, att, dist, terms, out)
     return out

@@ -25,7 +25,7 @@ from ..model.obstacles import cylinders_first, pack_obstacles
 from .result import PlanResult
 from .smoothing import SequenceSmoother
 from .temperature import TEMPERATURE_RULES, choose_temperature, softmax_weights  # noqa: F401
-from .kernels import (ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, N_TERMS, TERM_NAMES,
+from .kernels import (ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, N_TERMS, NO_MAP, NO_MAP_GEOM, TERM_NAMES,
                       interleaved_blocks, noise_offsets, noise_pool, sample_inputs, score_samples,
                       weighted_update)
 from .packing import (PHYS_E, PHYS_REST_SPEED, REF_XI, pack_disturbance, pack_fence, pack_noise, pack_phys,
@@ -52,6 +52,7 @@ class Planner(AnytimeScoring, ContactGuard):
         self.m, self.g = v.m, v.g
         self.obstacles = cylinders_first(pack_obstacles(cfg.scenario.obstacles, v.d, v.l,
                                                         p.obstacle_margin))
+        self.map_grid, self.map_geom = NO_MAP, NO_MAP_GEOM   # no sensed map (set_map)
         self.set_fence(Fence.from_config(cfg.safety))
         sigma = np.asarray(p.sigma, dtype=float)
         self.std = np.sqrt(sigma)
@@ -127,6 +128,16 @@ class Planner(AnytimeScoring, ContactGuard):
         self.reference = make_reference(sc.start, sc.goal, sc, self.cfg.planner, self.obstacles,
                                         fence=fence)
 
+    def set_map(self, grid, origin, resolution):
+        """Plan around the sensed map from the next plan() on (model.occupancy's `blocked`,
+        uint8 (nx, ny, nz), its world corner and voxel size; kept by reference: the map updates
+        it in place between plans); set_map(None, ...) plans without one."""
+        if grid is None:
+            self.map_grid, self.map_geom = NO_MAP, NO_MAP_GEOM
+            return
+        self.map_grid = grid
+        self.map_geom = np.array([*np.asarray(origin, dtype=float), float(resolution)])
+
     def set_reference(self, reference):
         """Fly to another reference from the next plan() on (a goal given at run time); it needs
         only sample(t) -> (len(t), 6) [xi_d, xi_dot_d]. The warm start is kept."""
@@ -165,8 +176,8 @@ class Planner(AnytimeScoring, ContactGuard):
                     dist)
         offsets = noise_offsets(self.seed, step, self.K_pad, self.span)
         args = (x, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, u_last, lo, hi,
-                ref, self.w, self.obstacles, self.fence_edges, self.fence_bounds, self.phys, self.att,
-                dist, self._costs, self._terms)
+                ref, self.w, self.obstacles, self.map_grid, self.map_geom, self.fence_edges,
+                self.fence_bounds, self.phys, self.att, dist, self._costs, self._terms)
         n_blocks = len(self.block_order) if blocks is None else int(blocks)
         t_score = time.perf_counter()
         if deadline is None or blocks is not None:

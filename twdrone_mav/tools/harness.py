@@ -17,6 +17,7 @@ torque held between updates of the attitude control (plant steps 0, att_div, 2 a
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -102,13 +103,16 @@ def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> R
     cycle = ControlCycle(planner, cfg,
                          DisturbanceEstimator(cfg) if cfg.disturbance.enabled else None)
     estimates = []
+    ring = ring_in_process(cfg)   # [sensing] on: the SITL's range ring on this plant
     for c in range(n_cycles):
         x_meas = plant.telemetry()[0]
         t = c * cfg.planner.dt
         _, dist = cycle.estimate(x_meas, t)
         if dist is not None:
             estimates.append(dist)
-        res = cycle.plan(cycle.predicted(x_meas, delay, dist), t + delay, c, dist=dist).plan
+        frames = ring(plant) if ring is not None else ()
+        res = cycle.plan(cycle.predicted(x_meas, delay, dist), t + delay, c, dist=dist,
+                         frames=frames, measured=x_meas).plan
         states.append(x_meas)
         commands.append(res.u)
         modes.append(res.mode)
@@ -125,6 +129,25 @@ def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> R
     out = run_result(cfg, plant, n_cycles, states, commands, modes, plan_ms, ess)
     out.disturbance = np.array(estimates) if cycle.disturbance is not None else None
     return out
+
+
+def ring_in_process(cfg):
+    """With [sensing] on: frames(plant) -> the RangeFrames the SITL's ring ([sitl.range_ring],
+    turned on if the config has it off) would have sent since the last call, as the link
+    receives them; None with sensing off."""
+    if not cfg.sensing.enabled:
+        return None
+    from ..link.ranges import RangeFrame
+    from ..sitl.sensors import RangeRing
+    ring = RangeRing(dataclasses.replace(cfg.sitl.range_ring, enabled=True), cfg.vehicle, cfg.sitl.seed)
+
+    def frames(plant):
+        if not ring.due(plant.t):
+            return ()
+        f = ring.frame(plant.x, plant.world_rows, plant.t)
+        return (RangeFrame(0.0, int(round(plant.t * 1e6)), tuple(f["distances"]), f["increment_f"],
+                           f["angle_offset"], f["min_distance"], f["max_distance"], f["frame"]),)
+    return frames
 
 
 def run_result(cfg, plant, n_cycles, states, commands, modes, plan_ms, ess) -> RunResult:

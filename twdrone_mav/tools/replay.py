@@ -211,7 +211,8 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
 
         expected = cycle.plan(x, t_plan, int(rec.replay.step), dist=dist,
                               blocks=int(blocks) if isinstance(blocks, int) else None,
-                              late_of=late_of, flown=logged).u
+                              late_of=late_of, flown=logged,
+                              logged_frames=rec.sensing.frames if rec.sensing is not None else []).u
         rep.replayed += 1
         if np.array_equal(_bits(logged), _bits(expected)):
             rep.matched += 1

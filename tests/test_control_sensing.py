@@ -1,0 +1,112 @@
+"""The companion that sees (issue 32): range frames into its map, the planner around the map,
+and the evidence (control/sensing.py; model/occupancy.py; the kernels' blocked cells)."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from helpers.childenv import LOCKSTEP_ARGS
+from twdrone_mav.control.sensing import Sensing
+from twdrone_mav.link.ranges import RangeFrame
+from twdrone_mav.model.obstacles import pack_obstacles
+from twdrone_mav.planner.planner import Planner
+from twdrone_mav.settings import Obstacle, load_config
+from twdrone_mav.sitl.sensors import RangeRing
+from twdrone_mav.tools.harness import fly
+from twdrone_mav.tools.replay import replay_log
+
+ROOT = Path(__file__).resolve().parents[1]
+WALL = Obstacle(type="box", center=(2.0, 0.0, 0.5), size=(0.2, 4.0, 3.0))
+SENSED = ["sensing.enabled=true", "scenario.obstacles=[]"]
+
+
+def _frame(x, world, t=0.1, **ring):
+    """What the SITL's ring on a vehicle at state x sends of world (a RangeFrame as received)."""
+    cfg = load_config(None, [f"sitl.range_ring.{k}={v}" for k, v in ring.items()])
+    r = RangeRing(cfg.sitl.range_ring, cfg.vehicle, 0)
+    f = r.frame(np.asarray(x, dtype=float), pack_obstacles(world, 0.0, 0.0), t)
+    return RangeFrame(0.0, int(round(t * 1e6)), tuple(f["distances"]), f["increment_f"],
+                      f["angle_offset"], f["min_distance"], f["max_distance"], f["frame"])
+
+
+def test_off_takes_nothing_and_the_planner_has_no_map():
+    cfg = load_config(None)
+    planner = Planner(cfg)
+    s = Sensing(cfg, planner)
+    assert s.update([_frame(np.zeros(12), [WALL])], np.zeros(12)) is None
+    assert planner.map_grid.size == 0 and s.summary() is None
+
+
+def test_a_wall_seen_ahead_blocks_the_cells_there_and_the_planner_reads_them():
+    cfg = load_config(None, SENSED)
+    planner = Planner(cfg)
+    s = Sensing(cfg, planner)
+    rec = s.update([_frame(np.zeros(12), [WALL])], np.zeros(12))
+    assert rec.points > 0 and len(rec.frames) == 1
+    m = s.map
+    assert planner.map_grid is m.blocked
+    assert m.blocked_at(1.95, 0.0, 0.1)        # on the wall's face, at the ring's height
+    assert m.blocked_at(1.7, 0.0, 0.1)         # within the vehicle's inflation of it
+    assert not m.blocked_at(1.0, 0.0, 0.1)     # seen free, between the vehicle and the wall
+    assert not m.blocked_at(-1.0, 0.0, 0.1)    # behind: nothing within range
+    assert s.summary()["frames"] == 1 and s.summary()["points"] == rec.points
+
+
+def test_a_replay_inserting_the_logged_rows_builds_the_same_map():
+    cfg = load_config(None, SENSED)
+    live, again = Sensing(cfg, Planner(cfg)), Sensing(cfg, Planner(cfg))
+    rows = []
+    for k in range(30):   # driving along x past the wall's side at 0.3 m/s, yawing a little
+        x = np.zeros(12)
+        x[0], x[1], x[3] = 0.03 * k, 2.5, 0.02 * k
+        rec = live.update([_frame(x, [WALL], t=0.1 * (k + 1))], x)
+        rows.append(json.loads(json.dumps(rec.to_dict()))["frames"])   # as the log holds them
+    for r in rows:
+        again.insert_rows(r)
+    assert np.array_equal(live.map.blocked, again.map.blocked)
+    assert np.array_equal(live.map.logodds, again.map.logodds)
+    assert np.array_equal(live.map.origin, again.map.origin)
+
+
+def test_a_ring_pitched_to_drive_sees_the_floor_as_floor():
+    """Pitched 0.4 rad nose down, the ring's forward rays meet the floor about 0.6 m ahead; placed
+    with the whole attitude they end on the floor (the map clears it), not in a wall there."""
+    cfg = load_config(None, SENSED)
+    s = Sensing(cfg, Planner(cfg))
+    x = np.zeros(12)
+    x[4] = 0.4
+    f = _frame(x, [])
+    assert f.distances[0] < f.max_cm   # the floor is what it hit
+    s.update([f], x)
+    assert not s.map.occupied.any() and not s.map.blocked.any()
+
+
+def test_the_paper_scenario_told_nothing_is_flown_on_what_the_ring_sees():
+    """In process on the SITL's plant: every obstacle hidden from the companion (the blind run
+    collides: test_sitl_world.py); with the ring and the map the goal is reached untouched."""
+    cfg = load_config(None, ["sitl.hide_scenario_obstacles=true", "sensing.enabled=true"])
+    r = fly(cfg, seed=1, sitl_profile=False)
+    assert r.collisions == 0 and r.reached_goal
+
+
+def test_a_sensed_lockstep_run_replays_bit_for_bit(tmp_path):
+    """Over MAVLink in lockstep: the SITL's ring, the map built from it, every frame logged; the
+    replay rebuilds the map from the log and reproduces every command bit for bit."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "twdrone_mav.cli", "sim", "--out", str(out), "--quiet", "--no-plots",
+           "--set", "scenario.duration=4.0", "--set", "sitl.hide_scenario_obstacles=true",
+           "--set", "sensing.enabled=true", "--set", "sitl.range_ring.enabled=true", *LOCKSTEP_ARGS]
+    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["sensing"]["frames"] >= 35 and summary["sensing"]["points"] > 0
+    run, log_summary, report = replay_log(out / "log.mcap")
+    assert sum(1 for c in run.records if c.sensing is not None) >= 35
+    assert report.replayed == report.matched > 0 and report.ok, report.diagnosis()
+    assert math.isfinite(summary["sensing"]["update_ms_max"])

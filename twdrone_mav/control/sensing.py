@@ -1,0 +1,84 @@
+"""What the vehicle's range sensors saw, in the planner's map (issue 32, [sensing]).
+
+Each planned cycle takes the range frames that arrived since the last one (link/ranges.py),
+places each with the measured pose of the cycle (the ring is body-fixed: its rays turn with the
+whole attitude, so a ring pitched to drive sees the floor, which the map then clears) and
+inserts it into the occupancy map (model/occupancy.py); the planner's kernels read the map's
+blocked cells from then on (Planner.set_map). The frames and poses are logged in the cycle's
+record (`sensing`), so a replay rebuilds the very map each plan saw.
+
+Memory: the map's arrays are fixed when it is built; the figures for the summary are sums and
+maxima. Off ([sensing] enabled = false): nothing is taken, the planner has no map.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..evidence.record import SensingRecord
+from ..model import frames
+from ..model.obstacles import inflation
+from ..model.occupancy import OccupancyMap
+
+
+class Sensing:
+    def __init__(self, cfg, planner):
+        s = cfg.sensing
+        self.cfg, self.planner = s, planner
+        self.map = None
+        if s.enabled:
+            v = cfg.vehicle
+            pad = inflation(v.d, v.l) + cfg.planner.obstacle_margin + s.margin
+            self.map = OccupancyMap(s.map, pad, center=cfg.scenario.start)
+            planner.set_map(self.map.blocked, self.map.origin, self.map.resolution)
+        self.frames = self.points = 0
+        self.update_ms_sum = self.update_ms_max = 0.0
+
+    def update(self, range_frames, x) -> SensingRecord | None:
+        """The cycle's frames (link RangeFrames, oldest first) into the map, each placed with the
+        measured state x (12,); None when sensing is off or nothing came."""
+        if self.map is None or not range_frames or not np.all(np.isfinite(x[0:6])):
+            return None
+        t0 = time.perf_counter()
+        rows = [frame_row(f, x) for f in range_frames]
+        n_points = self.insert_rows(rows)
+        ms = 1e3 * (time.perf_counter() - t0)
+        self.update_ms_sum += ms
+        self.update_ms_max = max(self.update_ms_max, ms)
+        return SensingRecord(frames=rows, points=n_points, update_ms=round(ms, 3))
+
+    def insert_rows(self, rows) -> int:
+        """Logged frames (frame_row) into the map, in order: what update() does with the frames
+        it takes, and what a replay does with the log's (the same map, bit for bit). Returns the
+        points that hit something."""
+        n_points = 0
+        for row in rows:
+            t_usec, inc, offset, min_cm, max_cm, frame = row[0:6]
+            pose, distances = np.asarray(row[6:12], dtype=float), row[12:]
+            if self.map.follow(pose[0:3]):   # whole voxels: the window follows the vehicle
+                self.planner.set_map(self.map.blocked, self.map.origin, self.map.resolution)
+            origin, ends, hit = frames.obstacle_distance_rays(
+                distances, inc, offset, min_cm, max_cm, int(frame), pose[3:6], pose[0:3],
+                (0.0, 0.0, self.cfg.ring_height))
+            self.map.insert(origin, ends, hit, t_usec * 1e-6)
+            n_points += int(hit.sum())
+        self.frames += len(rows)
+        self.points += n_points
+        return n_points
+
+    def summary(self) -> dict | None:
+        """summary.json `sensing`: frames, points, map update ms (mean, max); None when off."""
+        if self.map is None:
+            return None
+        return {"frames": self.frames, "points": self.points,
+                "update_ms_mean": round(self.update_ms_sum / self.frames, 3) if self.frames else None,
+                "update_ms_max": round(self.update_ms_max, 3),
+                "map_cells": int(np.prod(self.map.shape)), "resolution": self.map.resolution}
+
+
+def frame_row(f, x) -> list:
+    """One frame as logged: [time_usec, increment_deg, angle_offset_deg, min_cm, max_cm, frame,
+    the pose it was placed with (x, y, z, psi, theta, phi), then its distances]."""
+    return [f.time_usec, f.increment_deg, f.angle_offset_deg, f.min_cm, f.max_cm, f.frame,
+            *(float(v) for v in x[0:6]), *f.distances]
