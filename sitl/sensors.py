@@ -1,6 +1,8 @@
 """The SITL's range sensors (issue 32): rays cast against its world, as the vehicle's own sensors
 would see it. A 360-degree range ring on the body (a 2-D lidar, [sitl.range_ring]) is sent as
-OBSTACLE_DISTANCE, as an autopilot with a lidar sends it.
+OBSTACLE_DISTANCE, as an autopilot with a lidar sends it; a forward depth camera
+([sitl.depth_camera], D435-like) gives DepthFrames (in process only so far: no camera
+transport to the companion yet).
 
 `cast` is the one kernel: sphere tracing on the signed distance of the world's shapes (the
 plant's uninflated rows, moving ones where they are now) and the floor, which lies at z = -d/2
@@ -13,6 +15,7 @@ import math
 import numpy as np
 from numba import njit
 
+from twdrone_mav.model.depth_camera import DepthFrame, pixel_rays
 from twdrone_mav.model.dynamics import rotation
 from twdrone_mav.model.obstacles import clearance
 
@@ -106,3 +109,41 @@ class RangeRing:
                 "increment": int(step) if step == int(step) else 0, "increment_f": step,
                 "min_distance": min_cm, "max_distance": max_cm, "angle_offset": 0.0,
                 "frame": mavlink.MAV_FRAME_BODY_FRD}
+
+
+class DepthCamera:
+    """[sitl.depth_camera] on the plant: frame(x, rows, t) -> a model.depth_camera.DepthFrame
+    (ranges along each pixel's ray, 0 where nothing returns within max_range or a pixel drops
+    out; range noise growing with the square of the range, as a stereo camera's does), due
+    every 1 / rate_hz s of vehicle time."""
+
+    def __init__(self, cam_cfg, vehicle_cfg, seed: int):
+        self.cfg = c = cam_cfg
+        self.floor_z = -0.5 * vehicle_cfg.d
+        self.rng = np.random.default_rng(seed + 1)
+        self.hfov, self.vfov, self.tilt = (math.radians(v) for v in (c.hfov_deg, c.vfov_deg, c.tilt_deg))
+        self.rays = pixel_rays(c.width, c.height, self.hfov, self.vfov, self.tilt)
+        self.next_t = 0.0
+        self._out = np.empty(len(self.rays))
+        self.frames = 0
+
+    def due(self, t: float) -> bool:
+        return self.cfg.enabled and t >= self.next_t - 1e-9
+
+    def frame(self, x, rows, t: float) -> DepthFrame:
+        c = self.cfg
+        self.next_t = t + 1.0 / c.rate_hz
+        self.frames += 1
+        R = rotation(np.asarray(x[3:6], dtype=float))
+        origin = np.asarray(x[0:3], dtype=float) + R @ np.asarray(c.mount, dtype=float)
+        cast(origin, self.rays @ R.T, rows, self.floor_z, c.max_range, self._out)
+        r = self._out.copy()
+        if c.noise > 0:
+            hit = np.isfinite(r)
+            r[hit] += self.rng.normal(0.0, 1.0, int(hit.sum())) * c.noise * r[hit] ** 2
+        r[~np.isfinite(r) | (r < c.min_range)] = 0.0
+        if c.dropout > 0:
+            r[self.rng.random(r.size) < c.dropout] = 0.0
+        return DepthFrame(int(round(t * 1e6)), c.width, c.height, self.hfov, self.vfov, self.tilt,
+                          tuple(c.mount), np.minimum(r, c.max_range).astype(np.float32),
+                          c.min_range, c.max_range)

@@ -180,6 +180,38 @@ class RangeRingConfig:
 
 
 @dataclass(frozen=True)
+class DepthCameraConfig:
+    """[sitl.depth_camera]: a forward depth camera on the body, RealSense D435-like by default
+    (87 x 58 deg, 0.2-6 m, 15 Hz), ray cast at width x height pixels (sitl/sensors.py). In
+    process only so far (tools/harness.py); off by default."""
+    enabled: bool = False
+    width: int = 32              # pixels (rays) across
+    height: int = 24
+    hfov_deg: float = 87.0
+    vfov_deg: float = 58.0
+    rate_hz: float = 15.0
+    min_range: float = 0.2       # m
+    max_range: float = 6.0       # m: farther gives no return
+    mount: Vec3 = (0.1, 0.0, 0.05)   # m, body FLU
+    tilt_deg: float = 0.0        # down from the body's x
+    noise: float = 0.005         # range std per m^2 of range (a stereo camera's grows as r^2)
+    dropout: float = 0.0         # fraction of pixels without a return
+
+    def check(self):
+        in_range("sitl.depth_camera.width", self.width, 2, 640)
+        in_range("sitl.depth_camera.height", self.height, 2, 480)
+        in_range("sitl.depth_camera.hfov_deg", self.hfov_deg, 1.0, 170.0)
+        in_range("sitl.depth_camera.vfov_deg", self.vfov_deg, 1.0, 170.0)
+        positive(self, "sitl.depth_camera", "rate_hz", "min_range", "max_range")
+        if not self.max_range > self.min_range:
+            raise ConfigError(f"sitl.depth_camera.max_range ({self.max_range:g}) must be above "
+                              f"min_range ({self.min_range:g})")
+        in_range("sitl.depth_camera.tilt_deg", self.tilt_deg, -90.0, 90.0)
+        in_range("sitl.depth_camera.noise", self.noise, 0.0, 0.5)
+        in_range("sitl.depth_camera.dropout", self.dropout, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
 class SitlConfig:
     """The [sitl] section: the bundled SITL's loop rates, link, realism (profile) and faults."""
     plant_dt: float = 0.001
@@ -218,6 +250,7 @@ class SitlConfig:
     world: tuple[WorldObstacle, ...] = ()
     hide_scenario_obstacles: bool = False
     range_ring: RangeRingConfig = field(default_factory=RangeRingConfig)
+    depth_camera: DepthCameraConfig = field(default_factory=DepthCameraConfig)
 
     def check(self):
         positive(self, "sitl", "plant_dt", "telemetry_hz", "setpoint_timeout",
@@ -245,6 +278,7 @@ class SitlConfig:
         self.px4.check()
         self.battery.check()
         self.range_ring.check()
+        self.depth_camera.check()
         for i, fault in enumerate(self.faults):
             fault.check(f"sitl.faults[{i}]")
             if fault.kind == "battery_sag" and not self.battery.enabled:

@@ -799,9 +799,10 @@ def test_controller_killed_in_flight_the_sitl_failsafe_lands(tmp_path, start_sit
     t_kill = time.monotonic()
     ctl.wait(timeout=10)
 
-    def settled():
+    def settled():   # down and stopped: the SITL's Land brakes a rolling vehicle, then idles level
         t = sitl.truth()
-        return t if t and t["on_ground"] and t["mode"] == "AUTO_LAND" else None
+        return t if t and t["on_ground"] and t["mode"] == "AUTO_LAND" and \
+            math.hypot(*t["state"][6:8]) < 0.01 else None
 
     end = wait_until(settled, 60.0, period=0.05)  # a bound against a hang, not a speed requirement
     took = time.monotonic() - t_kill

@@ -123,7 +123,7 @@ def test_round_trip_to_dict(cfg, tmp_path):
     ("link.connection=5", "link.connection must be a string"),
     ("vehicle.J=5", "vehicle.J must be a list"), ("scenario.obstacles=5", "scenario.obstacles must be a list"),
     ("planner=3", "planner must be a table"),
-    ("bogus.x=1", r"unknown key 'bogus' \(allowed here: attitude, aux, .*planner, safety, scenario, sitl, vehicle\)"),
+    ("bogus.x=1", r"unknown key 'bogus' \(allowed here: attitude, aux, .*planner, safety, scenario, sensing, sitl, vehicle\)"),
     ("--set", r"--set expects key=value"), ("=1", r"--set expects key=value"),
     ("vehicle.m.x=1", "--set vehicle.m.x: m is not a section"),
 ])

@@ -104,3 +104,30 @@ def test_the_sitl_sends_the_ring_over_mavlink():
         assert 9 <= n <= 12, n   # 10 Hz of vehicle time
     finally:
         next(make, None)
+
+
+def test_the_depth_camera_by_hand():
+    """A 3 x 3 camera, 60 x 60 deg, 0.1 m forward of the CoG: the centre pixel looks straight
+    ahead at the wall's face 1.9 m out (1.8 m from the lens); the top row looks up 20 deg,
+    the bottom row down 20 deg at the floor 0.14 m below; the companion places the ends back
+    on the surfaces (model.depth_camera.frame_points)."""
+    from twdrone_mav.model.depth_camera import frame_points, pixel_rays
+    from twdrone_mav.sitl.sensors import DepthCamera
+    rays = pixel_rays(3, 3, math.radians(60), math.radians(60), 0.0)
+    assert rays[4] == pytest.approx([1, 0, 0]) and rays[1][2] > 0 and rays[7][2] < 0
+    assert rays[3][1] > 0 and rays[5][1] < 0          # column 0 looks left (+y FLU)
+    cfg = load_config(None, ["sitl.depth_camera.enabled=true", "sitl.depth_camera.width=3",
+                             "sitl.depth_camera.height=3", "sitl.depth_camera.hfov_deg=60",
+                             "sitl.depth_camera.vfov_deg=60", "sitl.depth_camera.noise=0",
+                             "sitl.depth_camera.mount=[0.1, 0.0, 0.0]"])
+    cam = DepthCamera(cfg.sitl.depth_camera, cfg.vehicle, 0)
+    f = cam.frame(np.zeros(12), pack_obstacles([WALL], 0.0, 0.0), 0.0)
+    r = f.ranges.reshape(3, 3)
+    assert r[1, 1] == pytest.approx(1.8, abs=2e-3)
+    assert r[0, 1] == pytest.approx(1.8 / math.cos(math.radians(20)), abs=3e-3)
+    assert r[2, 1] == pytest.approx(0.14 / math.sin(math.radians(20)), abs=2e-3)   # the floor
+    origin, ends, hit = frame_points(f, np.zeros(3), np.zeros(3))
+    assert ends[4] == pytest.approx([1.9, 0.0, 0.0], abs=2e-3) and ends[7][2] == pytest.approx(-0.14, abs=2e-3)
+    # nothing within max_range: no return (0), and so no ray for the map
+    f = cam.frame(np.zeros(12), pack_obstacles([], 0.0, 0.0), 0.1)
+    assert np.count_nonzero(f.ranges) == 3 and len(frame_points(f, np.zeros(3), np.zeros(3))[1]) == 3

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..evidence.record import SensingRecord
 from ..model import frames
+from ..model.depth_camera import DepthFrame, frame_points
 from ..model.obstacles import inflation
 from ..model.occupancy import OccupancyMap
 
@@ -41,12 +42,14 @@ class Sensing:
         if self.map is None or not range_frames or not np.all(np.isfinite(x[0:6])):
             return None
         t0 = time.perf_counter()
-        rows = [frame_row(f, x) for f in range_frames]
-        n_points = self.insert_rows(rows)
+        depth = [f for f in range_frames if isinstance(f, DepthFrame)]
+        rows = [frame_row(f, x) for f in range_frames if not isinstance(f, DepthFrame)]
+        n_points = self.insert_rows(rows) + self.insert_depth(depth, x)
         ms = 1e3 * (time.perf_counter() - t0)
         self.update_ms_sum += ms
         self.update_ms_max = max(self.update_ms_max, ms)
-        return SensingRecord(frames=rows, points=n_points, update_ms=round(ms, 3))
+        return SensingRecord(frames=rows, points=n_points, update_ms=round(ms, 3),
+                             depth_frames=len(depth))
 
     def insert_rows(self, rows) -> int:
         """Logged frames (frame_row) into the map, in order: what update() does with the frames
@@ -64,6 +67,21 @@ class Sensing:
             self.map.insert(origin, ends, hit, t_usec * 1e-6)
             n_points += int(hit.sum())
         self.frames += len(rows)
+        self.points += n_points
+        return n_points
+
+    def insert_depth(self, depth_frames, x) -> int:
+        """Depth images (model.depth_camera.DepthFrame) into the map, placed with the measured
+        state x. In process only so far (tools/harness.py): they are not logged, so a run with
+        them does not replay (SensingRecord.depth_frames counts them)."""
+        n_points = 0
+        for f in depth_frames:
+            if self.map.follow(x[0:3]):
+                self.planner.set_map(self.map.blocked, self.map.origin, self.map.resolution)
+            origin, ends, hit = frame_points(f, x[3:6], x[0:3])
+            self.map.insert(origin, ends, hit, f.time_usec * 1e-6)
+            n_points += len(ends)
+        self.frames += len(depth_frames)
         self.points += n_points
         return n_points
 

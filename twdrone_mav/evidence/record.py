@@ -217,6 +217,7 @@ class SensingRecord(Record):
     frames: list[list[float]]
     points: int = 0
     update_ms: float | None = None
+    depth_frames: int = 0     # depth images the map took too (in process only: not logged)
 
 
 @dataclass(kw_only=True)

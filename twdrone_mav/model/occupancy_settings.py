@@ -30,7 +30,7 @@ class OccupancyConfig:
     clamp_max: float = 3.5
     occupied_threshold: float = 0.5         # L >= this: occupied (and blocks, inflated)
     free_threshold: float = -0.3            # L <= this: free; between the two: unknown
-    half_life: float = 4.0                  # s: every cell's L halves toward 0 in this time
+    half_life: float = 30.0                 # s: every cell's L halves toward 0 in this time
                                             #    (0: no decay)
     min_hit_z: float = -0.09                # m (world z): a hit below is the floor: its ray
                                             #    clears space, its end is not marked (the

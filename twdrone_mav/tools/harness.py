@@ -103,7 +103,7 @@ def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> R
     cycle = ControlCycle(planner, cfg,
                          DisturbanceEstimator(cfg) if cfg.disturbance.enabled else None)
     estimates = []
-    ring = ring_in_process(cfg)   # [sensing] on: the SITL's range ring on this plant
+    ring = sensors_in_process(cfg)   # [sensing] on: the SITL's sensors on this plant
     for c in range(n_cycles):
         x_meas = plant.telemetry()[0]
         t = c * cfg.planner.dt
@@ -131,22 +131,28 @@ def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> R
     return out
 
 
-def ring_in_process(cfg):
-    """With [sensing] on: frames(plant) -> the RangeFrames the SITL's ring ([sitl.range_ring],
-    turned on if the config has it off) would have sent since the last call, as the link
-    receives them; None with sensing off."""
+def sensors_in_process(cfg):
+    """With [sensing] on: frames(plant) -> what the SITL's sensors would have sent since the
+    last call: the ring's RangeFrames ([sitl.range_ring], turned on if the config has it off),
+    as the link receives them, and with [sitl.depth_camera] on its DepthFrames; None with
+    sensing off."""
     if not cfg.sensing.enabled:
         return None
     from ..link.ranges import RangeFrame
-    from ..sitl.sensors import RangeRing
+    from ..sitl.sensors import DepthCamera, RangeRing
     ring = RangeRing(dataclasses.replace(cfg.sitl.range_ring, enabled=True), cfg.vehicle, cfg.sitl.seed)
+    camera = DepthCamera(cfg.sitl.depth_camera, cfg.vehicle, cfg.sitl.seed)
 
     def frames(plant):
-        if not ring.due(plant.t):
-            return ()
-        f = ring.frame(plant.x, plant.world_rows, plant.t)
-        return (RangeFrame(0.0, int(round(plant.t * 1e6)), tuple(f["distances"]), f["increment_f"],
-                           f["angle_offset"], f["min_distance"], f["max_distance"], f["frame"]),)
+        out = []
+        if ring.due(plant.t):
+            f = ring.frame(plant.x, plant.world_rows, plant.t)
+            out.append(RangeFrame(0.0, int(round(plant.t * 1e6)), tuple(f["distances"]),
+                                  f["increment_f"], f["angle_offset"], f["min_distance"],
+                                  f["max_distance"], f["frame"]))
+        if camera.due(plant.t):
+            out.append(camera.frame(plant.x, plant.world_rows, plant.t))
+        return out
     return frames
 
 
