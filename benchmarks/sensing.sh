@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Issue 32's tables of docs/results.md: courses and the scenario library with every obstacle
+# hidden from the companion (sitl.hide_scenario_obstacles), flown in process on what it sees:
+# "sensed" (the SITL's range ring and depth camera into the map), "ring" (the ring alone),
+# "blind" (no sensing: the baseline). Tuned on (the map's half-life, the margin): courses
+# --seed 2000 --n 20; held out: courses --seed 1000 --n 100 and the library's 8 scenarios x
+# seeds 0-9. Rows in benchmarks/results/sensing_*/, each run's provenance beside them.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+. benchmarks/provenance.sh
+WORKERS=${WORKERS:-2}
+N=${N:-100}
+TMP=$(mktemp -d)
+HIDDEN=(--set sitl.hide_scenario_obstacles=true)
+VARIANTS=(--variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true'
+          --variant 'ring:sensing.enabled=true' --variant 'blind:sensing.enabled=false')
+$TW courses --seed 1000 --n "$N" --out "$TMP/1000"
+sweep benchmarks/results/sensing_courses_1000 --scenarios "$TMP/1000" --seeds 0-0 --workers "$WORKERS" \
+    "${HIDDEN[@]}" "${VARIANTS[@]}"
+cp "$TMP/1000/courses.json" benchmarks/results/sensing_courses_1000/
+sweep benchmarks/results/sensing_library --scenarios config/scenarios --seeds 0-9 --workers "$WORKERS" \
+    "${HIDDEN[@]}" "${VARIANTS[@]}"
+rm -rf "$TMP"
