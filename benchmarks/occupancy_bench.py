@@ -28,6 +28,8 @@ from numba import njit
 
 from twdrone_mav.model.occupancy import OccupancyConfig, OccupancyMap, blocked_at, known_at
 
+from provenance import stamp   # benchmarks/provenance.py: the row says where it was measured
+
 W, H, HFOV, VFOV, RMIN, RMAX, HZ = 160, 120, math.radians(87), math.radians(58), 0.2, 6.0, 15.0
 FLOOR = -0.14
 # axis-aligned boxes (lo, hi): the room's walls and what stands in it
@@ -144,7 +146,7 @@ def main():
            "hits_in_a_frame": int(hits.sum()), **passes[-1][1], "machine": platform.node(),
            "cpus": __import__("os").cpu_count()}
     if args.json:
-        print(json.dumps(row, indent=1))
+        print(json.dumps(stamp(row), indent=1))
         return
     for k, v in medians.items():
         print(f"{k:>9}: {v:7.3f} ms")
