@@ -128,3 +128,26 @@ def test_the_fence_acts_once_on_good_telemetry_and_not_while_ending():
     assert phases.cycle_action(phases.breach_acted_on(p), _never, None, breach)[0] is Action.PLAN
     assert phases.cycle_action(phases.ending(p), _never, None, breach)[0] is Action.PLAN
     assert phases.ended(phases.ending(p)).phase is Phase.ENDED
+
+
+def test_telemetry_gone_in_flight_flies_the_last_plan_on_for_a_while():
+    """cycle.blind_input: row k of the last plan k cycles after it was planned (row 0 was sent
+    then), for at most max_rows cycles; then (or without a plan) the level descent given."""
+    from types import SimpleNamespace
+
+    from twdrone_mav.control.cycle import ControlCycle
+    cfg = load_config(None)
+    cycle = ControlCycle(SimpleNamespace(set_map=lambda *a: None), cfg)
+    level = (8.5, np.array([0.3, 0.0, 0.0]))
+    assert cycle.blind_input(*level, 50) == level   # no plan yet
+    cycle.prev_seq = np.column_stack([np.arange(100.0), np.full(100, 0.1), np.full(100, 0.2),
+                                      np.zeros(100)])
+    cycle.unplanned = 0
+    f, eta = cycle.blind_input(*level, 50)
+    assert f == 1.0 and eta.tolist() == [0.1, 0.2, 0.0]   # the first cycle after the plan: row 1
+    for k in range(2, 50):
+        cycle.held(np.array([f, *eta]))
+        f, eta = cycle.blind_input(*level, 50)
+        assert f == float(k)
+    cycle.held(np.array([f, *eta]))
+    assert cycle.blind_input(*level, 50) == level   # 50 cycles on: the level descent

@@ -89,7 +89,7 @@ PILOT_S = 25.0   # the pilot's cases: the autopilot's own landing and auto-disar
 # descent) carries the vehicle on by its momentum into the bar (1 collision, seen on
 # 2026-12-24), before the ending this file tests; an open finding (the safe action could fly
 # the last plan on instead), so its collisions are printed, not asserted
-BLIND = ("telemetry freeze in flight",)
+BLIND = ()
 
 
 CASES = {

@@ -54,6 +54,7 @@ class ControlCycle:
         self.disturbance = disturbance
         self.history = collections.deque([np.zeros(4)], maxlen=HISTORY)   # sent, newest last
         self.prev_seq = None   # the previous plan's inputs (T, 4)
+        self.unplanned = 0     # cycles sent without planning since it (held)
         self.sensing = Sensing(cfg, planner)   # the sensed map ([sensing]; off: nothing)
 
     def estimate(self, x, t):
@@ -90,16 +91,28 @@ class ControlCycle:
                                  disturbance=dist)
         overrun, late = late_of(self.prev_seq)
         u = sent_input(plan.u, self.prev_seq, late)
-        self.prev_seq = plan.u_seq
+        self.prev_seq, self.unplanned = plan.u_seq, 0
         u = np.array(u, dtype=float)   # a copy: the planner's arrays are its own
         if send is not None:
             send(u)
         self._sent(u if flown is None else np.array(flown, dtype=float))
         return Planned(plan, u, bool(overrun), late, sensed)
 
+    def blind_input(self, f, eta_d, max_rows: int):
+        """Telemetry gone in flight: the last plan's input for this cycle (row k of it, k cycles
+        after it was planned), flown open loop for at most max_rows cycles: the plan saw the
+        obstacles ahead, a level descent flies on by its momentum into them. (f, eta_d) as
+        given once that is over, or without a plan."""
+        k = self.unplanned + 1
+        if self.prev_seq is None or k >= min(max_rows, len(self.prev_seq)):
+            return f, eta_d
+        row = self.prev_seq[k]
+        return float(row[0]), np.array(row[1:4], dtype=float)
+
     def held(self, u):
         """A cycle that sent u without planning (the safe action, a standby; None: nothing, or
         nothing known, was sent)."""
+        self.unplanned += 1
         if self.disturbance is not None:   # kept, not updated: no interval to judge
             self.disturbance.invalidate()
         if u is not None:

@@ -27,12 +27,19 @@ from ..planner.planner import attitude_transition
 from . import goals as run_goals
 
 NAN_STATE, STALE_TELEMETRY = "nan state", "stale telemetry"
+BLIND = (NAN_STATE, STALE_TELEMETRY)   # telemetry gone: the state is not known at all
 ESTIMATOR_BAD = "estimator bad"   # the autopilot says its estimate is unhealthy (SYS_STATUS AHRS)
 YIELDED = "pilot in control"
 AT_REST = "set down: at rest"   # a cycle's `safety` once the set-down has arrived (set_down.py)
 KILLED = "RC kill switch engaged: motors off (HEARTBEAT: flight termination)"  # a cycle's `safety` while the companion has yielded the vehicle
 SAFE_THRUST_FRACTION = 0.85   # of m g: level and descend slowly while telemetry is bad
 TELEMETRY_LOST_S = 1.0        # bad telemetry this long ends the run (land, disarm)
+# telemetry gone off the ground: the last plan's inputs flown open loop this many cycles (1 s
+# at 50 Hz: the plan saw the obstacles ahead; a level descent begun 0.05 m up, taking off for
+# the paper's bar, flew on by its momentum into it, 2026-12-24) before the level descent
+# (loop.safe_cycle, cycle.blind_input)
+BLIND_PLAN_CYCLES = 50
+OFF_GROUND_M = 0.03   # m: the last planned state this high is off the ground (model.settle's)
 HISTORY = 16                  # commands kept for the latency prediction (0.32 s at 50 Hz)
 
 

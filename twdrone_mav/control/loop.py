@@ -96,7 +96,7 @@ class CompanionLoop:
         self._plan_s = collections.deque(maxlen=25)   # recent planning times (latency estimate)
         self.t_last = None                            # vehicle stamp of the last state used
         self._t0 = math.nan                           # the vehicle stamp the run's time counts from
-        self._last_yaw = 0.0                          # of the last finite state (safe action)
+        self._last_yaw, self._airborne = 0.0, False   # of the last planned state (safe action)
         self.pacing = Pacing(cfg.planner, self.planner, link)   # real time: budget, timing
         # real time: tell the log's writer (McapLogger.pace) when this thread sleeps
         self._pace = None if lockstep else getattr(logger, "pace", None)
@@ -326,7 +326,7 @@ class CompanionLoop:
     def plan_cycle(self, step, sample, t_wall, deadline, resume=None) -> CycleRecord:
         """One planned cycle (cycle.py's sequence). resume: (start, reference) of a hand-back or a
         breach's hold: flown from this cycle's t_plan on (a goal ready this cycle still wins)."""
-        self._last_yaw = float(sample.x[3])
+        self._last_yaw, self._airborne = float(sample.x[3]), bool(sample.x[2] > decisions.OFF_GROUND_M)
         estimate, dist = self.cycle.estimate(sample.x, sample.t_vehicle)
         x, delay = self._compensate_latency(sample, dist)
         t_plan = sample.t_vehicle - self._t0 + delay
@@ -385,6 +385,8 @@ class CompanionLoop:
         if math.isfinite(sample.x[3]):
             self._last_yaw = float(sample.x[3])
         f, eta_d = decisions.safe_command(self._last_yaw, self.hover)
+        if thrust is None and problem in decisions.BLIND and self._airborne:   # the last plan saw more
+            f, eta_d = self.cycle.blind_input(f, eta_d, decisions.BLIND_PLAN_CYCLES)
         f = f if thrust is None else thrust
         tau, self.t_last = self.output.fly(f, eta_d, x, sample.t_vehicle)
         self.cycle.held(np.array([f, *eta_d]))
