@@ -289,6 +289,23 @@ class SitlConfig:
                 raise ConfigError(f"sitl.world[{i}] moves: moving obstacles need sitl.plant = "
                                   f"\"paper\" (the MuJoCo model's bodies are fixed)")
 
+    def check_with(self, cfg):
+        """The scenario's start and goal outside the world's fixed obstacles, inflated as the
+        planner would (a hidden obstacle is still there: a goal inside it cannot be reached)."""
+        fixed = [(i, ob.shape()) for i, ob in enumerate(self.world) if not ob.moves]
+        if not fixed:
+            return
+        from twdrone_mav.model.obstacles import clearance, pack_obstacles   # numba: only then
+        v = cfg.vehicle
+        rows = pack_obstacles([ob for _, ob in fixed], v.d, v.l, cfg.planner.obstacle_margin)
+        for name in ("start", "goal"):
+            p = [float(c) for c in getattr(cfg.scenario, name)]
+            for (i, _), row in zip(fixed, rows):
+                if (c := clearance(p[0], p[1], p[2], row)) < 0.0:
+                    raise ConfigError(f"scenario.{name} = {p} lies inside sitl.world[{i}] ({-c:.3f} m "
+                                      f"inside it, inflated as the planner would); move the {name} "
+                                      f"or the obstacle")
+
     def companion_view(self, cfg):
         """The config as the companion sees it (settings.config_from_dict): sitl/world.py."""
         return companion_view(cfg)

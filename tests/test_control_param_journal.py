@@ -55,8 +55,7 @@ def _dead_pid() -> int:
 def _leave(tmp_path, pid, changes, sysid=1):
     """A record as a companion killed with pid would have left it."""
     journal = param_journal.Journal(tmp_path / f"run{pid}", "udpin:x", sysid)
-    journal.head["pid"] = pid
-    journal.paths[1] = journal.paths[1].with_name(f"{journal.head['host']}-{pid}.json")
+    journal.head.update(pid=pid, process_start=param_journal.process_start(pid))
     journal.write(changes)
     return journal
 
@@ -126,3 +125,29 @@ def test_an_unreadable_record_is_named_and_skipped(tmp_path, caplog):
     (folder / "x-1.json").write_text("{not json")
     assert param_journal.left_behind(1) == []
     assert "unreadable record of autopilot changes" in caplog.text
+
+
+def test_a_pid_reused_by_another_process_is_not_the_companion(tmp_path):
+    """After a power cut the next run may get the same pid, or another process may hold it: the
+    record's start time (and boot) say it is not the companion that wrote it."""
+    j = _leave(tmp_path, os.getpid(), [("COM_DISARM_LAND", 2.0, -1.0)])
+    assert param_journal.left_behind(1) == []                    # this very process: its own
+    j.head["process_start"] = "1"                                # same pid, another start
+    j.write([("COM_DISARM_LAND", 2.0, -1.0)])
+    assert len(param_journal.left_behind(1)) == 1
+    j.head.update(process_start=param_journal.process_start(os.getpid()), boot="another boot")
+    j.write([("COM_DISARM_LAND", 2.0, -1.0)])
+    assert len(param_journal.left_behind(1)) == 1 or param_journal.boot_id() is None
+
+
+def test_a_record_of_another_link_or_host_is_left_alone(tmp_path, caplog):
+    """The SITL and a real vehicle are both system 1: a record is restored over its own link."""
+    j = _leave(tmp_path, _dead_pid(), [("COM_DISARM_LAND", 2.0, -1.0)])
+    assert param_journal.left_behind(1, "udpin:x") and param_journal.left_behind(1, "udpin:other") == []
+    assert "not this link's udpin:other" in caplog.text
+    vehicle = FakeParams({"COM_DISARM_LAND": 2.0})
+    assert param_journal.restore_left_behind(vehicle, 1, lambda *a: None, "udpin:other") == []
+    assert vehicle.sets == [] and j.paths[1].exists()
+    j.head["host"] = "elsewhere"
+    j.write([("COM_DISARM_LAND", 2.0, -1.0)])
+    assert param_journal.left_behind(1) == [] and "from host elsewhere" in caplog.text

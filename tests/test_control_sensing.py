@@ -110,3 +110,19 @@ def test_a_sensed_lockstep_run_replays_bit_for_bit(tmp_path):
     assert sum(1 for c in run.records if c.sensing is not None) >= 35
     assert report.replayed == report.matched > 0 and report.ok, report.diagnosis()
     assert math.isfinite(summary["sensing"]["update_ms_max"])
+
+
+def test_frames_older_than_their_cycle_are_dropped_and_no_frames_is_said(caplog):
+    """A frame 0.3 s older than the state it would be placed with (the inbox filled while the
+    pilot held the vehicle) is not placed with a pose that is not its own; sensing on with no
+    frame for 2 s of vehicle time says so, once."""
+    cfg = load_config(None, SENSED)
+    s = Sensing(cfg, Planner(cfg))
+    old = _frame(np.zeros(12), [WALL], t=1.0)
+    assert s.update([old], np.zeros(12), t=1.3) is None and s.stale == 1 and not s.map.occupied.any()
+    assert s.update([_frame(np.zeros(12), [WALL], t=1.25)], np.zeros(12), t=1.3).points > 0
+    quiet = Sensing(cfg, Planner(cfg))
+    for k in range(150):
+        quiet.update([], np.zeros(12), t=0.02 * k)
+    assert caplog.text.count("no OBSTACLE_DISTANCE from the vehicle in 2 s") == 1
+    assert quiet.summary()["frames"] == 0 and s.summary()["stale_frames_dropped"] == 1

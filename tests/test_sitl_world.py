@@ -89,3 +89,8 @@ def test_a_companion_told_nothing_drives_into_the_paper_bar():
     blind = fly(load_config(None, ["sitl.hide_scenario_obstacles=true"]), seed=1, sitl_profile=False)
     assert told.collisions == 0 and told.reached_goal
     assert blind.collisions >= 1
+
+
+def test_a_goal_inside_a_hidden_obstacle_is_refused_as_a_told_one_is():
+    with pytest.raises(ConfigError, match=r"scenario.goal = \[2.0, 0.0, 0.14\] lies inside sitl.world\[0\]"):
+        load_config(None, ["sitl.hide_scenario_obstacles=true", "scenario.goal=[2.0, 0.0, 0.14]"])

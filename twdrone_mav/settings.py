@@ -283,6 +283,9 @@ class Config:
     def check(self):
         for f in dataclasses.fields(self):
             getattr(self, f.name).check()
+        for f in dataclasses.fields(self):   # a registered section's checks against the rest
+            if hasattr(getattr(self, f.name), "check_with"):
+                getattr(self, f.name).check_with(self)
         self._check_scenario_clear()
         self._check_scenario_fenced()
         self._check_scenario_reach()

@@ -102,7 +102,7 @@ def prepare_autopilot(link):
         log.info("twdrone: autopilot parameter %s", change)
 
 
-def restore_left_behind(link, sysid: int) -> list[dict] | None:
+def restore_left_behind(link, sysid: int, connection: str) -> list[dict] | None:
     """What a killed companion left changed on this vehicle, put back before this run reads its
     "before" values (param_journal.py); None when nothing was left (or the link has no
     parameter protocol: an in-process fake)."""
@@ -113,7 +113,7 @@ def restore_left_behind(link, sysid: int) -> list[dict] | None:
     def say(text, warning):
         (log.warning if warning else log.info)("%s", text)
         link.send_statustext(text, warning=warning)
-    return param_journal.restore_left_behind(params, sysid, say) or None
+    return param_journal.restore_left_behind(params, sysid, say, connection) or None
 
 
 def torque_thread(output, first, lockstep: bool):
@@ -186,8 +186,6 @@ def prepare(loop, res):
     if loop.stopping():  # stopped (Ctrl-C) while connecting: never arm
         res.stopped_by = "stopped"
         return None
-    # first: the checks then see the vehicle as it is without any companion's changes
-    res.params_left_behind = restore_left_behind(link, loop.cfg.link.system_id)
     facts = loop.preflight(link) if loop.preflight is not None else None
     battery = link.refresh_battery()
     if battery is not None and loop.lockstep:   # a reading per cycle, not per wall second
@@ -199,6 +197,9 @@ def prepare(loop, res):
         res.stopped_by = refuse(link, f"another onboard controller is on this vehicle "
                                       f"({', '.join(others)})")
         return None
+    # alone on the vehicle: put back what a killed companion left before this run reads "before"
+    lc = loop.cfg.link
+    res.params_left_behind = restore_left_behind(link, lc.system_id, lc.connection)
     fence, fence_record, refused = fence_in_force(loop.planner, loop.cfg, link, facts, first.x[0:3])
     loop.fence_set(fence_record)
     search = getattr(loop.planner.reference, "search", None)

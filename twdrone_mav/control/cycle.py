@@ -73,20 +73,22 @@ class ControlCycle:
 
     def plan(self, x, t_plan, step, *, dist=None, deadline=None, blocks=None,
              late_of: Callable = no_overrun, send: Callable | None = None,
-             flown=None, frames=(), measured=None, logged_frames=None) -> Planned:
+             flown=None, frames=(), measured=None, t_measured=None,
+             logged_frames=None) -> Planned:
         """Plan from x at t_plan, choose the command sent, send it, remember it.
         late_of(prev_seq) -> (overrun, late), called right after the step (real time: the clock
         says whether it ended after the next deadline; replay: the log says). send(u) flies it.
         flown: what the vehicle was sent when something else knows it better than this rule
         (replay: the logged command), remembered instead of u.
         frames: the range frames that came since the last plan (link RangeFrames), into the map
-        first, placed with the measured state (default x); logged_frames: a log's instead
+        first, placed with the measured state (default x) of vehicle time t_measured (frames
+        older then are dropped: Sensing.update); logged_frames: a log's instead
         (replay: SensingRecord.frames)."""
         if logged_frames is not None:
             self.sensing.insert_rows(logged_frames)
             sensed = None
         else:
-            sensed = self.sensing.update(frames, x if measured is None else measured)
+            sensed = self.sensing.update(frames, x if measured is None else measured, t_measured)
         plan = self.planner.plan(x, t_plan, step, deadline=deadline, blocks=blocks,
                                  disturbance=dist)
         overrun, late = late_of(self.prev_seq)

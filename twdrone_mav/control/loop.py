@@ -357,8 +357,8 @@ class CompanionLoop:
             sent["tau"], self.t_last = self.output.fly(float(u[0]), u[1:4].copy(), sample.x,
                                                        sample.t_vehicle)
 
-        result = self.cycle.plan(x, t_plan, step, dist=dist, deadline=plan_deadline, late_of=late_of,
-                                 send=send, frames=self.link.take_range_frames(), measured=sample.x)
+        result = self.cycle.plan(x, t_plan, step, dist=dist, deadline=plan_deadline, late_of=late_of, send=send,
+                                 frames=self.link.take_range_frames(), measured=sample.x, t_measured=sample.t_vehicle)
         self._plan_s.append(result.plan.stats["plan_ms"] * 1e-3)
         timing = None if self.lockstep else self.pacing.timing(
             result.plan.stats, t_pre, sent["t_planned"], reserve, result.overrun)

@@ -289,7 +289,7 @@ def gather(link, cfg, window_s: float = WINDOW_S, request_rates: bool = True) ->
     _, prearm_fail = link.commands.prearm_report()
     left_behind = tuple((param_journal.describe(record),
                          {name: link.read_param(name) for name, _, _ in record["changes"]})
-                        for _, record in param_journal.left_behind(lc.system_id))
+                        for _, record in param_journal.left_behind(lc.system_id, lc.connection))
     remaining = t0 + window_s - time.monotonic()
     if remaining > 0:
         time.sleep(remaining)

@@ -12,6 +12,7 @@ maxima. Off ([sensing] enabled = false): nothing is taken, the planner has no ma
 """
 from __future__ import annotations
 
+import logging
 import time
 
 import numpy as np
@@ -22,6 +23,11 @@ from ..model.depth_camera import DepthFrame, frame_points
 from ..model.obstacles import inflation
 from ..model.occupancy import OccupancyMap
 
+log = logging.getLogger(__name__)
+
+STALE_S = 0.25      # s of vehicle time: a frame older than this at its cycle is not placed
+NO_FRAMES_S = 2.0   # s of vehicle time without any frame: said once
+
 
 class Sensing:
     def __init__(self, cfg, planner):
@@ -31,15 +37,28 @@ class Sensing:
         if s.enabled:
             v = cfg.vehicle
             pad = inflation(v.d, v.l) + cfg.planner.obstacle_margin + s.margin
+            warm_up(OccupancyMap(s.map, pad, center=(0.0, 0.0, 0.0)))
             self.map = OccupancyMap(s.map, pad, center=cfg.scenario.start)
             planner.set_map(self.map.blocked, self.map.origin, self.map.resolution)
-        self.frames = self.points = 0
+        self.frames = self.points = self.stale = 0
         self.update_ms_sum = self.update_ms_max = 0.0
+        self._t_first = None        # the first cycle's vehicle time, for the "no frames" warning
+        self._said_none = False
 
-    def update(self, range_frames, x) -> SensingRecord | None:
+    def update(self, range_frames, x, t=None) -> SensingRecord | None:
         """The cycle's frames (link RangeFrames, oldest first) into the map, each placed with the
-        measured state x (12,); None when sensing is off or nothing came."""
-        if self.map is None or not range_frames or not np.all(np.isfinite(x[0:6])):
+        measured state x (12,) of vehicle time t; a frame older than STALE_S then (the inbox
+        filled while the pilot held the vehicle, or during a safe action) is dropped, counted:
+        the pose it would be placed with is not its own. None when sensing is off or nothing
+        came."""
+        if self.map is None:
+            return None
+        if t is not None:
+            fresh = [f for f in range_frames if t - f.time_usec * 1e-6 <= STALE_S]
+            self.stale += len(range_frames) - len(fresh)
+            range_frames = fresh
+            self._say_if_none(t)
+        if not range_frames or not np.all(np.isfinite(x[0:6])):
             return None
         t0 = time.perf_counter()
         depth = [f for f in range_frames if isinstance(f, DepthFrame)]
@@ -85,14 +104,31 @@ class Sensing:
         self.points += n_points
         return n_points
 
+    def _say_if_none(self, t):
+        """Sensing on and no frame in NO_FRAMES_S of vehicle time: said once (the vehicle may
+        not send OBSTACLE_DISTANCE at all, or not from its autopilot's component)."""
+        self._t_first = t if self._t_first is None else self._t_first
+        if not self.frames and not self._said_none and t - self._t_first > NO_FRAMES_S:
+            self._said_none = True
+            log.warning("twdrone: sensing.enabled, but no OBSTACLE_DISTANCE from the vehicle in "
+                        "%g s: planning on the config's obstacles only", NO_FRAMES_S)
+
     def summary(self) -> dict | None:
         """summary.json `sensing`: frames, points, map update ms (mean, max); None when off."""
         if self.map is None:
             return None
-        return {"frames": self.frames, "points": self.points,
+        return {"frames": self.frames, "stale_frames_dropped": self.stale, "points": self.points,
                 "update_ms_mean": round(self.update_ms_sum / self.frames, 3) if self.frames else None,
                 "update_ms_max": round(self.update_ms_max, 3),
                 "map_cells": int(np.prod(self.map.shape)), "resolution": self.map.resolution}
+
+
+def warm_up(m):
+    """Compile the map's kernels (a frame, a move of its window) before the vehicle is armed:
+    on the first frame in flight a compile would outlast the autopilot's setpoint timeout."""
+    ends = np.array([[1.0, 0.0, 0.1], [0.0, 1.0, 0.1]])
+    m.insert(np.array([0.0, 0.0, 0.1]), ends, np.array([True, False]), 0.0)
+    m.follow((5.0, 5.0, 0.0))
 
 
 def frame_row(f, x) -> list:

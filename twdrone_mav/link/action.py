@@ -20,6 +20,7 @@ from .telemetry import Telemetry
 from .transport import Transport
 
 FORCE_MAGIC = 21196                     # param2 of MAV_CMD_COMPONENT_ARM_DISARM: force
+STATE_FRESH_S = 0.5                     # s: a state older than this says nothing of now
 LINK_LOST_S = 3.0                       # no HEARTBEAT this long: the link is gone, nothing is tried
 
 
@@ -154,7 +155,8 @@ class Action:
             sample = telemetry.latest_state()
             if not math.isfinite(sample.t_received):
                 break
-            if settle.update(at_rest(sample.x), time.monotonic()):
+            fresh = time.monotonic() - sample.t_received < STATE_FRESH_S   # not one old sample
+            if settle.update(fresh and at_rest(sample.x), time.monotonic()):
                 at_rest_now = True
                 break
             time.sleep(0.02)

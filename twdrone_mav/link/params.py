@@ -29,6 +29,7 @@ class Parameters:
         # journal(pending): called with what is changed and not restored each time that
         # changes, before the PARAM_SET (control/param_journal.py: a kill -9 leaves the record)
         self.journal: Callable[[list], None] = lambda pending: None
+        self.failed: list[tuple[str, float, float]] = []   # restores tried that failed: on record
         transport.handlers["PARAM_VALUE"] = self._on_param_value
 
     def read_param(self, name: str, *, timeout: float = PARAM_TIMEOUT,
@@ -63,7 +64,7 @@ class Parameters:
         try:
             return check(self._dialect.rules, self.read_param, self.set_param, self.configures(),
                          f"vehicle {t.sysid} on {t.url}", record=self.changed,
-                         on_record=self.journal)
+                         on_record=lambda pending: self.journal(pending + self.failed))
         except VehicleRefused as exc:
             with t.lock:
                 rejected = t.counts.get("signature_rejected", 0)
@@ -84,8 +85,13 @@ class Parameters:
         """Put back every parameter prepare_autopilot() changed (newest first), read each back:
         [{name, value (before the run), set (by the companion), read_back, restored}]. Never
         raises: a parameter that could not be set or read back says so (restored false, error).
-        Once tried a parameter is not tried again; the journal keeps what failed."""
-        out, failed = [], []
+        One that could not be put back stays on record (the journal) and is tried again by the
+        next restore()."""
+        out = []
+        # what an earlier restore could not put back is tried again (its first "before" wins)
+        names = {n for n, _, _ in self.changed}
+        self.changed[:0] = [u for u in self.failed if u[0] not in names]
+        self.failed = []
         while self.changed:
             name, before, was_set = self.changed[-1]
             row = {"name": name, "value": before, "set": was_set, "read_back": None,
@@ -98,8 +104,9 @@ class Parameters:
                 row["error"] = str(exc)
             self.changed.pop()
             if not row["restored"]:
-                failed.append((name, before, was_set))
-            self.journal(self.changed + failed)   # after the read-back: a kill before it keeps it
+                self.failed.append((name, before, was_set))
+            # after the read-back: a kill before it keeps it; a failed one stays on record
+            self.journal(self.changed + self.failed)
             out.append(row)
         return out
 

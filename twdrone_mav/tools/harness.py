@@ -112,7 +112,7 @@ def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> R
             estimates.append(dist)
         frames = ring(plant) if ring is not None else ()
         res = cycle.plan(cycle.predicted(x_meas, delay, dist), t + delay, c, dist=dist,
-                         frames=frames, measured=x_meas).plan
+                         frames=frames, measured=x_meas, t_measured=t).plan
         states.append(x_meas)
         commands.append(res.u)
         modes.append(res.mode)

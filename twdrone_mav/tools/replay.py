@@ -180,6 +180,8 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
         planned_from = _planned_from(rec)
         if planned_from is None:
             rep.skipped_null += 1
+            if rec.sensing is not None:   # its frames went into the map all the same
+                cycle.sensing.insert_rows(rec.sensing.frames)
             continue
         x, t_plan = planned_from
         change = rec.reference_change
