@@ -186,6 +186,12 @@ def prepare(loop, res):
     if loop.stopping():  # stopped (Ctrl-C) while connecting: never arm
         res.stopped_by = "stopped"
         return None
+    # first: what a killed companion left (auto-disarm off) goes back, so that the checks see the
+    # vehicle as it is, and a vehicle its failsafe landed, still armed, is disarmed by its own
+    # auto-disarm (a check that refused it armed would never restore them); only records whose
+    # companion is gone (param_journal: a live one's is its own) and of this connection
+    lc = loop.cfg.link
+    res.params_left_behind = restore_left_behind(link, lc.system_id, lc.connection)
     facts = loop.preflight(link) if loop.preflight is not None else None
     battery = link.refresh_battery()
     if battery is not None and loop.lockstep:   # a reading per cycle, not per wall second
@@ -197,9 +203,6 @@ def prepare(loop, res):
         res.stopped_by = refuse(link, f"another onboard controller is on this vehicle "
                                       f"({', '.join(others)})")
         return None
-    # alone on the vehicle: put back what a killed companion left before this run reads "before"
-    lc = loop.cfg.link
-    res.params_left_behind = restore_left_behind(link, lc.system_id, lc.connection)
     fence, fence_record, refused = fence_in_force(loop.planner, loop.cfg, link, facts, first.x[0:3])
     loop.fence_set(fence_record)
     search = getattr(loop.planner.reference, "search", None)
