@@ -9,7 +9,7 @@ import subprocess
 import sys
 
 from twdrone_mav.control import param_journal
-from twdrone_mav.link.params import check
+from twdrone_mav.link.params import Parameters, check
 
 
 class Rule:
@@ -61,6 +61,9 @@ def _leave(tmp_path, pid, changes, sysid=1):
 
 
 class FakeParams:
+    """A vehicle's parameters; put back as link.params puts them back."""
+    put_back = Parameters.put_back
+
     def __init__(self, values, answers=True):
         self.values, self.answers, self.sets = dict(values), answers, []
 

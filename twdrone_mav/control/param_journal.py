@@ -158,24 +158,17 @@ def restore_left_behind(params, sysid: int, say, connection: str | None = None) 
         say(f"twdrone: {describe(record)}", True)
         left = []
         for name, before, was_set in reversed(record["changes"]):
-            row = {"name": name, "value": before, "set": was_set, "read_back": None,
-                   "restored": False, "left_by": record["pid"]}
             now = params.read_param(name)
-            if now is None:
-                row["error"] = "no PARAM_VALUE"
-                left.append((name, before, was_set))
-            elif now != was_set:   # changed by someone since: theirs now
-                row["read_back"], row["restored"] = now, now == before
-                row["error"] = None if now == before else f"it reads {now:g}, changed since"
+            if now is None or now != was_set:   # unreadable, or changed by someone since
+                row = {"name": name, "value": before, "set": was_set, "read_back": now,
+                       "restored": now == before,
+                       "error": "no PARAM_VALUE" if now is None else
+                       None if now == before else f"it reads {now:g}, changed since"}
             else:
-                try:
-                    params.set_param(name, before)
-                    row["read_back"] = params.read_param(name)
-                    row["restored"] = row["read_back"] == before
-                except Exception as exc:   # a dead link: named, the record stays
-                    row["error"] = str(exc)
-                if not row["restored"]:
-                    left.append((name, before, was_set))
+                row = params.put_back(name, before, was_set)   # what an end-of-run restore does
+            if now is None or (now == was_set and not row["restored"]):
+                left.append((name, before, was_set))   # still to put back: the record stays
+            row["left_by"] = record["pid"]
             rows.append(row)
             say(f"twdrone: restored {name} = {before:g} (left by pid {record['pid']})"
                 if row["restored"] else f"twdrone: {name} left by pid {record['pid']} NOT "

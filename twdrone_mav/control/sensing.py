@@ -12,6 +12,7 @@ maxima. Off ([sensing] enabled = false): nothing is taken, the planner has no ma
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 
@@ -37,7 +38,10 @@ class Sensing:
         if s.enabled:
             v = cfg.vehicle
             pad = inflation(v.d, v.l) + cfg.planner.obstacle_margin + s.margin
-            warm_up(OccupancyMap(s.map, pad, center=(0.0, 0.0, 0.0)))
+            # an 8-voxel window: the kernels compile for the types, not the size
+            r = s.map.resolution
+            warm_up(OccupancyMap(dataclasses.replace(s.map, size=(8 * r, 8 * r, 8 * r), below=r,
+                                                     recentre_distance=r), pad))
             self.map = OccupancyMap(s.map, pad, center=cfg.scenario.start)
             planner.set_map(self.map.blocked, self.map.origin, self.map.resolution)
         self.frames = self.points = self.stale = 0
@@ -78,31 +82,27 @@ class Sensing:
         for row in rows:
             t_usec, inc, offset, min_cm, max_cm, frame = row[0:6]
             pose, distances = np.asarray(row[6:12], dtype=float), row[12:]
-            if self.map.follow(pose[0:3]):   # whole voxels: the window follows the vehicle
-                self.planner.set_map(self.map.blocked, self.map.origin, self.map.resolution)
-            origin, ends, hit = frames.obstacle_distance_rays(
+            n_points += self._insert(pose[0:3], *frames.obstacle_distance_rays(
                 distances, inc, offset, min_cm, max_cm, int(frame), pose[3:6], pose[0:3],
-                (0.0, 0.0, self.cfg.ring_height))
-            self.map.insert(origin, ends, hit, t_usec * 1e-6)
-            n_points += int(hit.sum())
-        self.frames += len(rows)
-        self.points += n_points
+                (0.0, 0.0, self.cfg.ring_height)), t_usec * 1e-6)
         return n_points
 
     def insert_depth(self, depth_frames, x) -> int:
         """Depth images (model.depth_camera.DepthFrame) into the map, placed with the measured
         state x. In process only so far (tools/harness.py): they are not logged, so a run with
         them does not replay (SensingRecord.depth_frames counts them)."""
-        n_points = 0
-        for f in depth_frames:
-            if self.map.follow(x[0:3]):
-                self.planner.set_map(self.map.blocked, self.map.origin, self.map.resolution)
-            origin, ends, hit = frame_points(f, x[3:6], x[0:3])
-            self.map.insert(origin, ends, hit, f.time_usec * 1e-6)
-            n_points += len(ends)
-        self.frames += len(depth_frames)
-        self.points += n_points
-        return n_points
+        return sum(self._insert(x[0:3], *frame_points(f, x[3:6], x[0:3]), f.time_usec * 1e-6)
+                   for f in depth_frames)
+
+    def _insert(self, position, origin, ends, hit, t) -> int:
+        """One frame's rays into the map, its window first moved to follow the vehicle at
+        position (whole voxels; the planner is given the new corner); the points that hit."""
+        if self.map.follow(position):
+            self.planner.set_map(self.map.blocked, self.map.origin, self.map.resolution)
+        self.map.insert(origin, ends, hit, t)
+        self.frames += 1
+        self.points += int(hit.sum())
+        return int(hit.sum())
 
     def _say_if_none(self, t):
         """Sensing on and no frame in NO_FRAMES_S of vehicle time: said once (the vehicle may

@@ -94,14 +94,7 @@ class Parameters:
         self.failed = []
         while self.changed:
             name, before, was_set = self.changed[-1]
-            row = {"name": name, "value": before, "set": was_set, "read_back": None,
-                   "restored": False}
-            try:
-                self.set_param(name, before)
-                row["read_back"] = self.read_param(name)
-                row["restored"] = row["read_back"] is not None and row["read_back"] == before
-            except TwdroneError as exc:   # a dead link: say so, go on with the others
-                row["error"] = str(exc)
+            row = self.put_back(name, before, was_set)
             self.changed.pop()
             if not row["restored"]:
                 self.failed.append((name, before, was_set))
@@ -109,6 +102,18 @@ class Parameters:
             self.journal(self.changed + self.failed)
             out.append(row)
         return out
+
+    def put_back(self, name: str, before: float, was_set: float) -> dict:
+        """Set name back to before and read it back: a restore row {name, value, set,
+        read_back, restored[, error]}; never raises (a dead link is the row's error)."""
+        row = {"name": name, "value": before, "set": was_set, "read_back": None, "restored": False}
+        try:
+            self.set_param(name, before)
+            row["read_back"] = self.read_param(name)
+            row["restored"] = row["read_back"] is not None and row["read_back"] == before
+        except TwdroneError as exc:   # a dead link: say so, go on with the others
+            row["error"] = str(exc)
+        return row
 
     def configures(self) -> bool:
         """Whether prepare_autopilot() sets a wrong parameter (link.configure_autopilot, "auto":
