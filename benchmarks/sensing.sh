@@ -2,9 +2,12 @@
 # Issue 32's tables of docs/results.md: courses and the scenario library with every obstacle
 # hidden from the companion (sitl.hide_scenario_obstacles), flown in process on what it sees:
 # "sensed" (the SITL's range ring and depth camera into the map), "ring" (the ring alone),
-# "blind" (no sensing: the baseline). Tuned on (the map's half-life, the margin): courses
-# --seed 2000 --n 20; held out: courses --seed 1000 --n 100 and the library's 8 scenarios x
-# seeds 0-9. Rows in benchmarks/results/sensing_*/, each run's provenance beside them.
+# "blind" (no sensing: the baseline); and a person crossing the paper scenario's path
+# (benchmarks/crossing.py), "sensed" with and without tracking. Tuned on: courses --seed 2000
+# --n 40 and crossing --seed 100 (the guide's rebuild on the map, the seen-free rule for lifts,
+# the tracker's constants); held out: courses --seed 1000 --n 100, the library's 8 scenarios x
+# seeds 0-9 and crossing --seed 0. Rows in benchmarks/results/sensing_*/, each run's provenance
+# beside them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . benchmarks/provenance.sh
@@ -20,4 +23,8 @@ sweep benchmarks/results/sensing_courses_1000 --scenarios "$TMP/1000" --seeds 0-
 cp "$TMP/1000/courses.json" benchmarks/results/sensing_courses_1000/
 sweep benchmarks/results/sensing_library --scenarios config/scenarios --seeds 0-9 --workers "$WORKERS" \
     "${HIDDEN[@]}" "${VARIANTS[@]}"
+$PY benchmarks/crossing.py --seed 0 --n 20 --out "$TMP/crossing" > /dev/null
+sweep benchmarks/results/sensing_crossing --scenarios "$TMP/crossing" --seeds 0-0 --workers "$WORKERS" \
+    --variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true' \
+    --variant 'untracked:sensing.enabled=true,sitl.depth_camera.enabled=true,sensing.track=false'
 rm -rf "$TMP"

@@ -136,7 +136,9 @@ def main_sitl(args) -> int:
     truth_path = getattr(args, "truth", None)
     mode = "lockstep" if args.lockstep else "real time"
     signed = ", signed" if server.signed else ""
-    print(f"twdrone-sitl: listening on {bound_urls(server)} ({mode}{signed})", flush=True)
+    depth = getattr(server, "depth", None)   # [sitl.depth_camera]'s frames, beside MAVLink
+    camera = f", depth camera to udp {depth.to[0]}:{depth.to[1]}" if depth is not None else ""
+    print(f"twdrone-sitl: listening on {bound_urls(server)} ({mode}{signed}{camera})", flush=True)
     try:
         server.serve(stop.is_set, on_tick=_TruthWriter(truth_path))
     finally:

@@ -1,8 +1,8 @@
 """The SITL's range sensors (issue 32): rays cast against its world, as the vehicle's own sensors
 would see it. A 360-degree range ring on the body (a 2-D lidar, [sitl.range_ring]) is sent as
 OBSTACLE_DISTANCE, as an autopilot with a lidar sends it; a forward depth camera
-([sitl.depth_camera], D435-like) gives DepthFrames (in process only so far: no camera
-transport to the companion yet).
+([sitl.depth_camera], D435-like) gives DepthFrames, sent over UDP beside the MAVLink link
+(sitl/depth_link.py), as a camera on the companion computer would give them.
 
 `cast` is the one kernel: sphere tracing on the signed distance of the world's shapes (the
 plant's uninflated rows, moving ones where they are now) and the floor, which lies at z = -d/2

@@ -22,6 +22,7 @@ from collections import Counter
 from twdrone_mav.settings_loader import ConfigError
 
 from . import links, services
+from .depth_link import depth_sender
 from .commands import CommandService
 from .mav2 import AUTOPILOT_COMPONENT, mavlink
 from .setpoints import SetpointService
@@ -131,6 +132,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         if cfg.sitl.range_ring.enabled:
             from .sensors import RangeRing
             self.ring = RangeRing(cfg.sitl.range_ring, cfg.vehicle, cfg.sitl.seed)
+        self.depth = depth_sender(cfg, self.counters)   # [sitl.depth_camera] over UDP, or None
         if self.vehicle.battery is None:   # sitl.battery.enabled = false: no BATTERY_STATUS
             self.wall_streams.set_interval("BATTERY_STATUS", None)
         self._next_heartbeat = 0.0
@@ -239,6 +241,8 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
     def close(self) -> None:
         for p in self.router.ports:
             p.close()
+        if self.depth is not None:
+            self.depth.close()
 
     # -- input -------------------------------------------------------------------------------
     def _receive(self):

@@ -9,8 +9,10 @@ needs it (settings.SECTION_PROVIDERS; the reason is in settings.py's docstring).
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
 from dataclasses import dataclass, field
 
+from twdrone_mav.model.depth_wire import MAX_PIXELS
 from twdrone_mav.settings import register_section
 from .world import WorldObstacle, companion_view
 from twdrone_mav.settings_loader import (ConfigError, Vec3, all_nonneg, all_positive, in_range,
@@ -182,8 +184,9 @@ class RangeRingConfig:
 @dataclass(frozen=True)
 class DepthCameraConfig:
     """[sitl.depth_camera]: a forward depth camera on the body, RealSense D435-like by default
-    (87 x 58 deg, 0.2-6 m, 15 Hz), ray cast at width x height pixels (sitl/sensors.py). In
-    process only so far (tools/harness.py); off by default."""
+    (87 x 58 deg, 0.2-6 m, 15 Hz), ray cast at width x height pixels (sitl/sensors.py); off by
+    default. Served as a MAVLink vehicle, each frame goes as one UDP datagram to address:port
+    (port 0: not sent; model/depth_wire.py), where the companion's [sensing.depth] listens."""
     enabled: bool = False
     width: int = 32              # pixels (rays) across
     height: int = 24
@@ -196,6 +199,8 @@ class DepthCameraConfig:
     tilt_deg: float = 0.0        # down from the body's x
     noise: float = 0.005         # range std per m^2 of range (a stereo camera's grows as r^2)
     dropout: float = 0.0         # fraction of pixels without a return
+    address: str = "127.0.0.1"   # where its frames go (the companion's sensing.depth.address)
+    port: int = 14600            # UDP; 0: not sent (`twdrone sim` sets its companion's)
 
     def check(self):
         in_range("sitl.depth_camera.width", self.width, 2, 640)
@@ -209,6 +214,16 @@ class DepthCameraConfig:
         in_range("sitl.depth_camera.tilt_deg", self.tilt_deg, -90.0, 90.0)
         in_range("sitl.depth_camera.noise", self.noise, 0.0, 0.5)
         in_range("sitl.depth_camera.dropout", self.dropout, 0.0, 1.0)
+        in_range("sitl.depth_camera.max_range", self.max_range, 0.1, 65.0)   # uint16 mm on the wire
+        in_range("sitl.depth_camera.port", self.port, 0, 65535)
+        try:
+            ipaddress.IPv4Address(self.address)
+        except ValueError:
+            raise ConfigError(f"sitl.depth_camera.address must be an IPv4 address such as "
+                              f"127.0.0.1 (got {self.address!r})") from None
+        if self.port and self.width * self.height > MAX_PIXELS:
+            raise ConfigError(f"sitl.depth_camera: {self.width} x {self.height} pixels do not fit "
+                              f"one UDP datagram (at most {MAX_PIXELS}; or port = 0)")
 
 
 @dataclass(frozen=True)

@@ -119,9 +119,12 @@ class TelemetryService:
         _SENDERS[name](self)
 
     def _send_sensors(self):
-        """The range ring's frame when one is due (OBSTACLE_DISTANCE; sitl/sensors.py): what
-        the sensor on the true body sees of the true world."""
+        """The range ring's frame when one is due (OBSTACLE_DISTANCE; sitl/sensors.py), and the
+        depth camera's (over UDP, sitl/depth_link.py): what the sensors on the true body see of
+        the true world."""
         p = self.vehicle.plant
+        if self.depth is not None:
+            self.depth.send_due(p)
         if self.ring is None or not self.ring.due(p.t):
             return
         f = self.ring.frame(p.x, p.world_rows, p.t)

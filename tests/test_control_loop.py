@@ -35,6 +35,7 @@ from twdrone_mav.control import loop as loop_module
 from twdrone_mav.errors import LinkError, LinkTimeout, LogError
 from twdrone_mav.link.connection import Link, StateSample
 from twdrone_mav.evidence.reader import read_cycles
+from twdrone_mav.evidence.stats import percentiles
 from twdrone_mav.control.decisions import SAFE_THRUST_FRACTION, TELEMETRY_LOST_S
 from twdrone_mav.control.loop import CompanionLoop
 from twdrone_mav.settings import load_config
@@ -584,7 +585,9 @@ def test_the_loop_plans_from_the_predicted_state_and_logs_the_measured_one(monke
         # the reference is sampled at the time the command acts (run time + the delay)
         assert r["t_plan"] == pytest.approx(r["t_sim"] - rec.records[0]["t_sim"] + r["latency_s"])
         assert t_plan == r["t_plan"]
-    assert counted.latency_ms == pytest.approx([1e3 * r["latency_s"] for r in rec.records])
+    latency_ms = [1e3 * r["latency_s"] for r in rec.records]   # the tally keeps their percentiles
+    assert len(counted.latency_ms) == len(latency_ms)
+    assert percentiles(counted.latency_ms) == pytest.approx(percentiles(latency_ms))
 
 
 class _StopAfter:

@@ -4,14 +4,11 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
-from helpers.childenv import LOCKSTEP_ARGS
+from helpers.childenv import lockstep_sim
 from twdrone_mav.control.sensing import Sensing
 from twdrone_mav.link.ranges import RangeFrame
 from twdrone_mav.model.obstacles import pack_obstacles
@@ -89,8 +86,11 @@ def test_a_ring_pitched_to_drive_sees_the_floor_as_floor():
 
 def test_the_paper_scenario_told_nothing_is_flown_on_what_the_ring_sees():
     """In process on the SITL's plant: every obstacle hidden from the companion (the blind run
-    collides: test_sitl_world.py); with the ring and the map the goal is reached untouched."""
-    cfg = load_config(None, ["sitl.hide_scenario_obstacles=true", "sensing.enabled=true"])
+    collides: test_sitl_world.py); with the ring and the map the goal is reached untouched. In
+    15 s, not the paper's 10: told nothing, it goes round what it sees before it can know the
+    shorter way, and climbs over the bar only once it has seen the space above it free."""
+    cfg = load_config(None, ["sitl.hide_scenario_obstacles=true", "sensing.enabled=true",
+                             "scenario.duration=15"])
     r = fly(cfg, seed=1, sitl_profile=False)
     assert r.collisions == 0 and r.reached_goal
 
@@ -99,17 +99,17 @@ def test_a_sensed_lockstep_run_replays_bit_for_bit(tmp_path):
     """Over MAVLink in lockstep: the SITL's ring, the map built from it, every frame logged; the
     replay rebuilds the map from the log and reproduces every command bit for bit."""
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "twdrone_mav.cli", "sim", "--out", str(out), "--quiet", "--no-plots",
-           "--set", "scenario.duration=4.0", "--set", "sitl.hide_scenario_obstacles=true",
-           "--set", "sensing.enabled=true", "--set", "sitl.range_ring.enabled=true", *LOCKSTEP_ARGS]
-    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
-    summary = json.loads((out / "summary.json").read_text())
+    done, summary = lockstep_sim(out, "sitl.hide_scenario_obstacles=true", "sensing.enabled=true",
+                                 "sitl.range_ring.enabled=true", duration=4.0)
     assert summary["sensing"]["frames"] >= 35 and summary["sensing"]["points"] > 0
     run, log_summary, report = replay_log(out / "log.mcap")
     assert sum(1 for c in run.records if c.sensing is not None) >= 35
     assert report.replayed == report.matched > 0 and report.ok, report.diagnosis()
     assert math.isfinite(summary["sensing"]["update_ms_max"])
+    # the posts the ring saw block the straight line: the guide was rebuilt, and replayed so
+    rebuilt = [c for c in run.records if c.sensing is not None and c.sensing.replan is not None]
+    assert summary["sensing"]["replans"] == len(rebuilt) >= 1
+    assert all(c.sensing.replan.purpose == "map" for c in rebuilt)
 
 
 def test_frames_older_than_their_cycle_are_dropped_and_no_frames_is_said(caplog):

@@ -199,6 +199,29 @@ def test_a_blocked_cell_of_the_sensed_map_costs_as_an_obstacle_does():
     assert np.all(terms[:, COLLISION_TERM] == 0.0)
 
 
+def test_a_tracked_mover_costs_where_it_will_be_not_where_it_is():
+    """A tracked mover (issue 32: grid_geom's rows after the map's) is a column moving at
+    constant velocity: the collision term counts exactly the steps j whose time j dt puts it
+    within its radius of the state (here at rest at the origin), in both kernels; one walking
+    away, or the same one with no velocity where it stands now, counts nothing."""
+    T = 40
+    none = pack_obstacles([], 0.28, 0.35)
+    x0, r = -0.35, 0.3
+    toward = np.array([*NO_MAP_GEOM, x0, 0.0, 1.0, 0.0, r])   # at x -0.35 walking +x at 1 m/s
+    costs, terms = score(state(), np.zeros((T, 4)), np.zeros((T, 4)), 16, none, grid_geom=toward)
+    steps = sum(1 for j in range(T) if (x0 + 1.0 * j * DT) ** 2 < r * r)
+    assert 0 < steps < T
+    np.testing.assert_allclose(terms[:, COLLISION_TERM], steps * W_OBS, rtol=0)
+    away = toward.copy()
+    away[6] = -1.0
+    costs, terms = score(state(), np.zeros((T, 4)), np.zeros((T, 4)), 16, none, grid_geom=away)
+    assert np.all(terms[:, COLLISION_TERM] == 0.0)
+    standing = toward.copy()
+    standing[6] = 0.0
+    costs, terms = score(state(), np.zeros((T, 4)), np.zeros((T, 4)), 16, none, grid_geom=standing)
+    assert np.all(terms[:, COLLISION_TERM] == 0.0)
+
+
 def test_cost_terms_driving_forward_by_hand():
     """Pitch theta and thrust f on the ground along heading psi: forward Euler by hand."""
     T, f, th, psi = T_SMALL, 4.0, 0.3, 0.5

@@ -23,3 +23,11 @@ def test_quick_bench_rows():
 def test_quick_bench_on_float32_lanes_says_so():
     rows = run_bench(repeats=2, quick=True, threads=1, precision="float32")
     assert [r["precision"] for r in rows if r["impl"] == "numba"] == ["float32", "float32"]
+
+
+def test_sensing_bench_rows_name_the_map_and_their_ratio():
+    """`twdrone bench --sensing`: the same K and T without a map, with one, with movers too."""
+    from twdrone_mav.tools.bench import time_sensed
+    rows = time_sensed(200, 20, 2, threads=1)
+    assert [r["sensing"] for r in rows] == ["no map", "map", "map + 2 movers"]
+    assert rows[0]["vs_no_map"] == 1.0 and all(r["p50_ms"] > 0 and r["K"] == 200 for r in rows)

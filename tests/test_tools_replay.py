@@ -126,7 +126,7 @@ def test_realtime_run_replays_bit_for_bit_with_overruns(realtime_run, capsys):
     assert summary["cycles"] == result.cycles and summary["planned_cycles"] == result.planned
     assert summary["safe_action_cycles"] == result.safe_cycles == report.skipped_safe
     assert summary["shifted_commands"] == result.overruns == report.shifted
-    assert summary["plan_ms"]["p50"] == pytest.approx(float(np.percentile(result.plan_ms, 50)))
+    assert summary["plan_ms"]["p50"] == pytest.approx(result.plan_ms.percentile(50))
     assert report.replayed == report.planned == result.planned == report.matched
     assert report.crc_mismatches == 0 and report.differing == 0 and report.ok
     # the overrun cycles sent the previous plan shifted by the deadlines the step overran

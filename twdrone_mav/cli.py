@@ -127,6 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=0, help="numba threads (planner.threads; 0 = every core)")
     p.add_argument("--precision", choices=("float64", "float32"), default="float64",
                    help="the rollout lanes' float type (planner.precision)")
+    p.add_argument("--sensing", action="store_true",
+                   help="K=1500 T=100 without a map, with a sensed map, with the map and movers")
 
     p = command("sweep", "scenarios x variants x seeds, one JSON row per run")
     from .tools.sweep import add_arguments

@@ -2,10 +2,54 @@
 Part of settings.Config; re-exported by settings.py."""
 from __future__ import annotations
 
+import ipaddress
+import math
 from dataclasses import dataclass, field
 
+from .errors import ConfigError
 from .model.occupancy_settings import OccupancyConfig
-from .settings_loader import in_range
+from .settings_loader import Vec3, in_range
+
+DEPTH_SOURCES = ("none", "sitl", "realsense")
+
+
+@dataclass(frozen=True)
+class DepthSourceConfig:
+    """[sensing.depth]: where the depth camera's frames come from (link/depth_source.py).
+    "none" (the default): no camera; "sitl": the SITL's [sitl.depth_camera] over UDP, on
+    address:port (`twdrone sim` wires both ends up itself, on a free port); "realsense": an
+    Intel RealSense on this computer (the `realsense` extra), resampled to width x height rays
+    over its field of view, at mount and tilt_deg on the body (the SITL's frames carry their own)."""
+    source: str = "none"
+    address: str = "127.0.0.1"   # sitl: where the companion listens
+    port: int = 14600            # sitl: the UDP port (0: a free one)
+    width: int = 32              # realsense: rays across
+    height: int = 24
+    mount: Vec3 = (0.1, 0.0, 0.05)   # realsense: m, body FLU
+    tilt_deg: float = 0.0        # realsense: down from the body's x
+    min_range: float = 0.2       # realsense: m, nearer is no return
+    max_range: float = 6.0       # realsense: m, farther is no return
+
+    def check(self):
+        if self.source not in DEPTH_SOURCES:
+            raise ConfigError("sensing.depth.source must be one of "
+                              f"{', '.join(map(repr, DEPTH_SOURCES))} (got {self.source!r})")
+        try:
+            ipaddress.IPv4Address(self.address)
+        except ValueError:
+            raise ConfigError(f"sensing.depth.address must be an IPv4 address such as 127.0.0.1 "
+                              f"(got {self.address!r})") from None
+        in_range("sensing.depth.port", self.port, 0, 65535)
+        in_range("sensing.depth.width", self.width, 2, 640)
+        in_range("sensing.depth.height", self.height, 2, 480)
+        if not all(math.isfinite(v) and abs(v) <= 2.0 for v in self.mount):
+            raise ConfigError(f"sensing.depth.mount must be within 2 m of the CoG (got {self.mount})")
+        in_range("sensing.depth.tilt_deg", self.tilt_deg, -90.0, 90.0)
+        in_range("sensing.depth.min_range", self.min_range, 0.0, 10.0)
+        in_range("sensing.depth.max_range", self.max_range, 0.1, 65.0)   # uint16 mm on the wire
+        if not self.max_range > self.min_range:
+            raise ConfigError(f"sensing.depth.max_range ({self.max_range:g}) must be above "
+                              f"min_range ({self.min_range:g})")
 
 
 @dataclass(frozen=True)
@@ -17,9 +61,15 @@ class SensingConfig:
     enabled: bool = False
     ring_height: float = 0.1     # m: the range ring's height above the CoG (body z), where it sits
     margin: float = 0.05         # m added to the vehicle's inflation around a sensed cell
+    replan: bool = True          # rebuild the guide on the map when it blocks the path (map_replan.py)
+    replan_period: float = 0.5   # s of vehicle time between two checks of the path ahead, at least
+    track: bool = True           # track what moves in the ring's returns, predicted (model/tracks.py)
     map: OccupancyConfig = field(default_factory=OccupancyConfig)
+    depth: DepthSourceConfig = field(default_factory=DepthSourceConfig)
 
     def check(self):
         in_range("sensing.ring_height", self.ring_height, -1.0, 1.0)
         in_range("sensing.margin", self.margin, 0.0, 1.0)
+        in_range("sensing.replan_period", self.replan_period, 0.02, 60.0)
         self.map.check()
+        self.depth.check()

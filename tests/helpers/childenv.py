@@ -8,7 +8,13 @@ reaches: the SITL's failsafe counts wall time even in lockstep, and a planning s
 0.5 s by a loaded machine would otherwise end the run's determinism (the failsafe itself is
 tested in real time, test_sitl_server.py and test_control_loop.py).
 """
+import json
 import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
 
 LOCKSTEP_ARGS = ("--set", "sitl.lockstep_stall_timeout=600.0")   # not even a cold numba cache under coverage (the companion rewrites COM_OF_LOSS_T to 0.5 s, so only the lockstep floor holds)
 _COVERAGE_VARS = ("COVERAGE_PROCESS_CONFIG", "COVERAGE_PROCESS_START")
@@ -19,3 +25,14 @@ def untraced_env(**extra) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in _COVERAGE_VARS}
     env.update(extra)
     return env
+
+
+def lockstep_sim(out, *sets, duration: float) -> tuple:
+    """`twdrone sim` in lockstep into out with --set KEY=VALUE for each of sets: (the finished
+    process, its summary.json), after asserting it exited 0."""
+    cmd = [sys.executable, "-m", "twdrone_mav.cli", "sim", "--out", str(out), "--quiet", "--no-plots",
+           "--set", f"scenario.duration={duration}", *(a for kv in sets for a in ("--set", kv)),
+           *LOCKSTEP_ARGS]
+    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return done, json.loads((Path(out) / "summary.json").read_text())

@@ -27,8 +27,7 @@ from __future__ import annotations
 
 import collections
 
-import numpy as np
-
+from ..evidence.streaming import Quantiles
 from ..planner.kernels import LANES
 
 RESERVE_WINDOW = 50          # cycles (1 s at 50 Hz) whose after-scoring work sets the reserve
@@ -53,13 +52,13 @@ class CycleBudget:
         self._warned_at = -float("inf")
         self._clean = 0                   # clean cycles in a row (adapt_ceiling)
         self._recent = collections.deque(maxlen=OVERRUN_RECENT)   # adapt_ceiling's overruns
-        self.reserves_s: list[float] = []
+        self.reserve_ms = Quantiles()   # each cycle's reserve (the summary's p50 and max)
 
     def reserve(self) -> float:
         """s before the next deadline at which scoring stops this cycle."""
         measured = RESERVE_MARGIN * sorted(self._after)[-2] if len(self._after) > 1 else 0.0
         r = min(max(self.floor, measured), 0.5 * self.dt)
-        self.reserves_s.append(r)
+        self.reserve_ms.add(1e3 * r)
         return r
 
     def after_scoring(self, seconds: float) -> None:
@@ -92,9 +91,9 @@ class CycleBudget:
                 f"plan at {1 / self.dt:.0f} Hz with this config (see the summary's realtime)")
 
     def summary(self) -> dict:
-        r = np.asarray(self.reserves_s) * 1e3
-        return {"reserve_ms_p50": round(float(np.median(r)), 3) if len(r) else None,
-                "reserve_ms_max": round(float(r.max()), 3) if len(r) else None}
+        r = self.reserve_ms
+        return {"reserve_ms_p50": round(r.percentile(50), 3) if len(r) else None,
+                "reserve_ms_max": round(r.max, 3) if len(r) else None}
 
 
 def calibration(planner) -> dict | None:

@@ -46,16 +46,18 @@ class ControlCycle:
     previous plan (for an overrun's shifted command) and the disturbance estimator.
 
     cfg: the resolved config (the prediction reads vehicle, attitude, planner and link).
-    disturbance: a DisturbanceEstimator or None (disturbance.enabled = false)."""
+    disturbance: a DisturbanceEstimator or None (disturbance.enabled = false).
+    background: work that may wait (the guide's rebuild on the sensed map) runs off this thread
+    (real time); else at once."""
 
-    def __init__(self, planner, cfg, disturbance=None):
+    def __init__(self, planner, cfg, disturbance=None, background: bool = False):
         self.planner = planner
         self.cfg = cfg
         self.disturbance = disturbance
         self.history = collections.deque([np.zeros(4)], maxlen=HISTORY)   # sent, newest last
         self.prev_seq = None   # the previous plan's inputs (T, 4)
         self.unplanned = 0     # cycles sent without planning since it (held)
-        self.sensing = Sensing(cfg, planner)   # the sensed map ([sensing]; off: nothing)
+        self.sensing = Sensing(cfg, planner, background)   # the sensed map ([sensing]; off: nothing)
 
     def estimate(self, x, t):
         """(DisturbanceRecord, the planner's vector) from the telemetry (x, t); (None, None)
@@ -74,7 +76,7 @@ class ControlCycle:
     def plan(self, x, t_plan, step, *, dist=None, deadline=None, blocks=None,
              late_of: Callable = no_overrun, send: Callable | None = None,
              flown=None, frames=(), measured=None, t_measured=None,
-             logged_frames=None) -> Planned:
+             logged_sensing=None) -> Planned:
         """Plan from x at t_plan, choose the command sent, send it, remember it.
         late_of(prev_seq) -> (overrun, late), called right after the step (real time: the clock
         says whether it ended after the next deadline; replay: the log says). send(u) flies it.
@@ -82,13 +84,20 @@ class ControlCycle:
         (replay: the logged command), remembered instead of u.
         frames: the range frames that came since the last plan (link RangeFrames), into the map
         first, placed with the measured state (default x) of vehicle time t_measured (frames
-        older then are dropped: Sensing.update); logged_frames: a log's instead
-        (replay: SensingRecord.frames)."""
-        if logged_frames is not None:
-            self.sensing.insert_rows(logged_frames)
+        older then are dropped: Sensing.update), then the guide rebuilt where the map blocks it;
+        logged_sensing: a log's cycle instead (replay: its SensingRecord, or False where it has
+        none), its frames inserted, its rebuild repeated."""
+        if logged_sensing is not None:
+            if logged_sensing is not False:
+                self.sensing.insert_rows(logged_sensing.frames)
+                self.sensing.insert_depth_rows(logged_sensing.depth)   # after the ring's, as live
+                self.sensing.replay(logged_sensing)
+            self.sensing.track(None, t_measured)
             sensed = None
         else:
             sensed = self.sensing.update(frames, x if measured is None else measured, t_measured)
+            sensed = self.sensing.replan(sensed, x, t_plan)
+            sensed = self.sensing.track(sensed, t_measured)
         plan = self.planner.plan(x, t_plan, step, deadline=deadline, blocks=blocks,
                                  disturbance=dist)
         overrun, late = late_of(self.prev_seq)

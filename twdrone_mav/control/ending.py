@@ -38,6 +38,7 @@ def finish(loop, res, att_thread) -> None:
     asks for it and nobody else holds it."""
     loop.stop()
     loop.goals.close()
+    loop.cycle.sensing.close()
     res.references_failed = loop.goals.references_failed
     if att_thread is not None:
         att_thread.join(timeout=1.0)

@@ -63,12 +63,15 @@ def is_current(request: GoalRequest, goal) -> bool:
     return bool(np.all(np.isfinite(g)) and np.max(np.abs(g - np.asarray(goal, dtype=float))) < UNCHANGED_M)
 
 
-def reference_to(goal, start, t0: float, cfg, obstacles, fence=None):
+def reference_to(goal, start, t0: float, cfg, obstacles, fence=None, sensed=None, velocity=None):
     """The reference an accepted goal makes: from start (the vehicle's position) from time t0 on,
     of the planner's kind (the guide around and over the obstacles, or the paper's line); it
-    takes up to a few hundred ms (the guide's grid search), so the loop builds it off its thread."""
+    takes up to a few hundred ms (the guide's grid search), so the loop builds it off its thread.
+    sensed: the sensed map's snapshot the guide reads too (planner/guide_map.py); velocity: the
+    vehicle's, where it takes over in motion (reference.TrapezoidReference)."""
     with said_if_slow(goal):
-        return make_reference(start, goal, cfg.scenario, cfg.planner, obstacles, t0=t0, fence=fence)
+        return make_reference(start, goal, cfg.scenario, cfg.planner, obstacles, t0=t0, fence=fence,
+                              sensed=sensed, velocity=velocity)
 
 
 @contextlib.contextmanager

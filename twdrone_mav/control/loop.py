@@ -91,8 +91,8 @@ class CompanionLoop:
         self._step, self._deadline, self._first = 0, 0.0, None   # the cycles' schedule
         self._engaged_at = None   # time.monotonic() when the vehicle became the companion's
         # disturbance.enabled: the unmodelled acceleration the planner's model adds
-        self.cycle = ControlCycle(self.planner, cfg,
-                                  DisturbanceEstimator(cfg) if cfg.disturbance.enabled else None)
+        self.cycle = ControlCycle(self.planner, cfg, DisturbanceEstimator(cfg) if cfg.disturbance.enabled
+                                  else None, background=not lockstep)
         self._plan_s = collections.deque(maxlen=25)   # recent planning times (latency estimate)
         self.t_last = None                            # vehicle stamp of the last state used
         self._t0 = math.nan                           # the vehicle stamp the run's time counts from
@@ -206,7 +206,7 @@ class CompanionLoop:
                 now = self._step * self.dt   # the escalation's clock: a lockstep cycle is dt of vehicle time
             else:
                 now = sleep_until(self._deadline)
-                res.jitter_ms.append(self.pacing.woke(now, self._deadline))
+                res.jitter_ms.add(self.pacing.woke(now, self._deadline))
                 sample = self.link.latest_state()
             t_wall = time.time()
             status = self.link.vehicle_status()

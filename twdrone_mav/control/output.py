@@ -10,7 +10,6 @@ as f / model.thrust_scale, so the vehicle makes the f the planner chose.
 """
 from __future__ import annotations
 
-import collections
 import math
 import threading
 import time
@@ -20,11 +19,11 @@ import numpy as np
 from ..errors import LinkError
 from ..evidence.record import CommandRecord, vec
 from ..evidence.stats import p50_p99_max, rounded
+from ..evidence.streaming import Quantiles
 from ..model.attitude import attitude_torque, closed_loop_accel, predict_attitude, torque_for_accel
 from . import decisions
 
 LOCKSTEP_STEP_TIMEOUT_S = 5.0
-STATE_AGES_KEPT = 30000     # the torque thread's last ages kept for the summary (2 min at 250 Hz)
 
 
 def wire_thrust(f: float, thrust_scale: float, thrust_max: float) -> float:
@@ -53,7 +52,7 @@ class Output:
         self._sent_t = np.full(n, -np.inf)
         self._sent_a = np.zeros((n, 3))
         self.predict = cfg.link.latency_compensation
-        self.state_age_ms = collections.deque(maxlen=STATE_AGES_KEPT)   # of the states flown on
+        self.state_age_ms = Quantiles()   # of the states flown on, the whole run's
         if self.torque:   # compile (or load) the law's kernels now, not in the first ticks
             z = np.zeros(3)
             predict_attitude(z, z, 0.0, 0.0, self._sent_t, self._sent_a)
@@ -108,17 +107,16 @@ class Output:
                 eta, eta_dot = predict_attitude(eta, eta_dot, t_received, now, self._sent_t, self._sent_a)
             a = closed_loop_accel(eta, eta_dot, eta_d, np.zeros(3), self.k_eta, self.k_eta_dot)
             tau = torque_for_accel(eta, eta_dot, a, self.J)   # the law's torque for that a
-            self.state_age_ms.append(1e3 * (now - t_received))
+            self.state_age_ms.add(1e3 * (now - t_received))
         self._sent_t[:-1], self._sent_a[:-1] = self._sent_t[1:], self._sent_a[1:]
         self._sent_t[-1], self._sent_a[-1] = now, a
         return tau
 
     def age_summary(self) -> dict | None:
-        """{p50, p99, max} of the flown states' ages at the torque (ms; the last STATE_AGES_KEPT)."""
+        """{p50, p99, max} of the flown states' ages at the torque (ms)."""
         if not self.state_age_ms:
             return None
-        ages = np.asarray(self.state_age_ms)
-        return {**rounded(p50_p99_max(ages)), "predicted": self.predict}
+        return {**rounded(p50_p99_max(self.state_age_ms)), "predicted": self.predict}
 
     def torque_loop(self):
         """Real time, output = torque: the attitude law at link.torque_rate_hz on the latest state."""

@@ -4,6 +4,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from ..evidence.streaming import Quantiles
+
 
 @dataclass
 class LoopResult:
@@ -12,7 +14,7 @@ class LoopResult:
     stopped_by: str = "duration"
     stop_report: object = None
     t_vehicle_start: float = math.nan   # the vehicle stamp the run's time (t_plan) counts from
-    jitter_ms: list = field(default_factory=list)   # real time: each cycle's start after its deadline
+    jitter_ms: Quantiles = field(default_factory=Quantiles)   # real time: how late each cycle woke
     deadlines_skipped: int = 0   # real time: deadlines gone by while a late cycle ran (pacing.py)
     references_failed: int = 0   # accepted goals whose reference could not be built (then refused)
     guide: dict | None = None    # the scenario's guide search (found, reason, build_ms); None: guide off

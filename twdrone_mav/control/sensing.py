@@ -1,11 +1,13 @@
 """What the vehicle's range sensors saw, in the planner's map (issue 32, [sensing]).
 
-Each planned cycle takes the range frames that arrived since the last one (link/ranges.py),
-places each with the measured pose of the cycle (the ring is body-fixed: its rays turn with the
-whole attitude, so a ring pitched to drive sees the floor, which the map then clears) and
-inserts it into the occupancy map (model/occupancy.py); the planner's kernels read the map's
-blocked cells from then on (Planner.set_map). The frames and poses are logged in the cycle's
-record (`sensing`), so a replay rebuilds the very map each plan saw.
+Each planned cycle takes the range frames that arrived since the last one (link/ranges.py; a
+depth camera's images, link/depth_source.py), places each with the measured pose of the cycle
+(the ring is body-fixed: its rays turn with the whole attitude, so a ring pitched to drive sees
+the floor, which the map then clears) and inserts it into the occupancy map
+(model/occupancy.py); the planner's kernels read the map's blocked cells from then on
+(Planner.set_map). The frames and poses are logged in the cycle's record (`sensing`; a depth
+image as the whole millimetres the map took, model/depth_wire.py), so a replay rebuilds the
+very map each plan saw.
 
 Memory: the map's arrays are fixed when it is built; the figures for the summary are sums and
 maxima. Off ([sensing] enabled = false): nothing is taken, the planner has no map.
@@ -14,37 +16,51 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 
 import numpy as np
 
 from ..evidence.record import SensingRecord
-from ..model import frames
+from ..model import depth_wire, frames
 from ..model.depth_camera import DepthFrame, frame_points
 from ..model.obstacles import inflation
 from ..model.occupancy import OccupancyMap
+from ..model.tracks import Tracker
+from .map_replan import MapReplanner
 
 log = logging.getLogger(__name__)
 
 STALE_S = 0.25      # s of vehicle time: a frame older than this at its cycle is not placed
+MOVER_SIDE = 1.5    # a mover's radius: this times its widest half width seen (the ring sees its
+                    # near side, whose centroid lies in front of its axis) ...
+MOVER_MIN_M = 0.2   # ... and at least this (a far one is one or two returns), plus the inflation
 NO_FRAMES_S = 2.0   # s of vehicle time without any frame: said once
 
 
 class Sensing:
-    def __init__(self, cfg, planner):
+    """background: the guide's rebuilds on the map run off the control thread (real time)."""
+
+    def __init__(self, cfg, planner, background: bool = False):
         s = cfg.sensing
         self.cfg, self.planner = s, planner
-        self.map = None
+        self.map = self.replanner = self.tracker = None
         if s.enabled:
             v = cfg.vehicle
-            pad = inflation(v.d, v.l) + cfg.planner.obstacle_margin + s.margin
+            self.pad = pad = inflation(v.d, v.l) + cfg.planner.obstacle_margin + s.margin
+            self.floor_z = s.map.min_hit_z   # what the map calls the floor, the tracker too
             # an 8-voxel window: the kernels compile for the types, not the size
             r = s.map.resolution
             warm_up(OccupancyMap(dataclasses.replace(s.map, size=(8 * r, 8 * r, 8 * r), below=r,
                                                      recentre_distance=r), pad))
             self.map = OccupancyMap(s.map, pad, center=cfg.scenario.start)
             planner.set_map(self.map.blocked, self.map.origin, self.map.resolution)
-        self.frames = self.points = self.stale = 0
+            if s.replan:
+                self.replanner = MapReplanner(cfg, planner, background)
+            if s.track:
+                self.tracker = Tracker()
+        self.frames = self.points = self.stale = self.movers_max = 0
+        self._t_frame = None        # the last ring frame's vehicle time (movers: where they are then)
         self.update_ms_sum = self.update_ms_max = 0.0
         self._t_first = None        # the first cycle's vehicle time, for the "no frames" warning
         self._said_none = False
@@ -65,14 +81,51 @@ class Sensing:
         if not range_frames or not np.all(np.isfinite(x[0:6])):
             return None
         t0 = time.perf_counter()
-        depth = [f for f in range_frames if isinstance(f, DepthFrame)]
+        # the ring's frames, then the depth images (as mm: the map takes what the log holds)
+        depth = [depth_wire.log_row(f, x) for f in range_frames if isinstance(f, DepthFrame)]
         rows = [frame_row(f, x) for f in range_frames if not isinstance(f, DepthFrame)]
-        n_points = self.insert_rows(rows) + self.insert_depth(depth, x)
+        n_points = self.insert_rows(rows) + self.insert_depth_rows(depth)
         ms = 1e3 * (time.perf_counter() - t0)
         self.update_ms_sum += ms
         self.update_ms_max = max(self.update_ms_max, ms)
         return SensingRecord(frames=rows, points=n_points, update_ms=round(ms, 3),
-                             depth_frames=len(depth))
+                             depth_frames=len(depth), depth=depth or None)
+
+    def replan(self, sensed, x, t_plan):
+        """After the cycle's frames are in: the guide rebuilt where the map blocks its path
+        (map_replan.py), said in the cycle's record (sensed, or a new one when no frame came)."""
+        if self.replanner is None:
+            return sensed
+        change, taken = self.replanner.step(self.map, x, t_plan)
+        if change is None and not taken:
+            return sensed
+        sensed = sensed if sensed is not None else SensingRecord(frames=[])
+        sensed.replan, sensed.map_taken = change, taken
+        return sensed
+
+    def track(self, sensed, t=None):
+        """The tracked movers (model/tracks.py) placed at vehicle time t (default: the last ring
+        frame's) for the planner, and written in the cycle's record (sensed, or a new one)."""
+        if self.tracker is None or self._t_frame is None:
+            return sensed
+        movers = self.tracker.movers(self._t_frame if t is None else t)
+        self.movers_max = max(self.movers_max, len(movers))
+        self.planner.set_movers([(x, y, vx, vy, max(MOVER_SIDE * w, MOVER_MIN_M) + self.pad)
+                                 for _, x, y, vx, vy, w in movers])
+        if not movers:
+            return sensed
+        sensed = sensed if sensed is not None else SensingRecord(frames=[])
+        sensed.tracks = [[float(v) for v in m] for m in movers]
+        return sensed
+
+    def replay(self, logged):
+        """A log's SensingRecord after its frames are in: its map copy and its rebuilt guide."""
+        if self.replanner is not None and logged is not None:
+            self.replanner.replay(self.map, bool(logged.map_taken), logged.replan)
+
+    def close(self):
+        if self.replanner is not None:
+            self.replanner.close()
 
     def insert_rows(self, rows) -> int:
         """Logged frames (frame_row) into the map, in order: what update() does with the frames
@@ -82,17 +135,39 @@ class Sensing:
         for row in rows:
             t_usec, inc, offset, min_cm, max_cm, frame = row[0:6]
             pose, distances = np.asarray(row[6:12], dtype=float), row[12:]
-            n_points += self._insert(pose[0:3], *frames.obstacle_distance_rays(
+            origin, ends, hit = frames.obstacle_distance_rays(
                 distances, inc, offset, min_cm, max_cm, int(frame), pose[3:6], pose[0:3],
-                (0.0, 0.0, self.cfg.ring_height)), t_usec * 1e-6)
+                (0.0, 0.0, self.cfg.ring_height))
+            if self.tracker is not None:   # the ring's tilt from level: acos(cos theta cos phi)
+                tilt = math.acos(min(1.0, math.cos(pose[4]) * math.cos(pose[5])))
+                self.tracker.update(ends, hit, t_usec * 1e-6, origin, math.radians(inc), tilt,
+                                    self.floor_z, self._seen_free(ends))
+            n_points += self._insert(pose[0:3], origin, ends, hit, t_usec * 1e-6)
+            self._t_frame = t_usec * 1e-6
         return n_points
 
-    def insert_depth(self, depth_frames, x) -> int:
-        """Depth images (model.depth_camera.DepthFrame) into the map, placed with the measured
-        state x. In process only so far (tools/harness.py): they are not logged, so a run with
-        them does not replay (SensingRecord.depth_frames counts them)."""
-        return sum(self._insert(x[0:3], *frame_points(f, x[3:6], x[0:3]), f.time_usec * 1e-6)
-                   for f in depth_frames)
+    def insert_depth_rows(self, rows) -> int:
+        """Logged depth images (model.depth_wire.log_row: the frame in mm and the pose that
+        placed it) into the map, in order, after the cycle's ring frames: what update() does
+        with the images it takes and a replay with the log's (SensingRecord.depth). Returns
+        the points that hit something."""
+        n_points = 0
+        for row in rows or ():
+            f, pose = depth_wire.from_log_row(row)
+            n_points += self._insert(pose[0:3], *frame_points(f, pose[3:6], pose[0:3]),
+                                     f.time_usec * 1e-6)
+        return n_points
+
+    def _seen_free(self, points) -> np.ndarray:
+        """(N,) whether each point lies in a cell the map holds as seen free (before the frame
+        that saw it there goes in: the tracker's evidence that something walked into it)."""
+        m = self.map
+        idx = np.floor((np.asarray(points, dtype=float) - m.origin) / m.resolution).astype(np.int64)
+        inside = np.all((idx >= 0) & (idx < np.array(m.shape)), axis=1)
+        out = np.zeros(len(idx), dtype=bool)
+        i = idx[inside]
+        out[inside] = m.logodds[i[:, 0], i[:, 1], i[:, 2]] <= m.cfg.free_threshold
+        return out
 
     def _insert(self, position, origin, ends, hit, t) -> int:
         """One frame's rays into the map, its window first moved to follow the vehicle at
@@ -120,7 +195,9 @@ class Sensing:
         return {"frames": self.frames, "stale_frames_dropped": self.stale, "points": self.points,
                 "update_ms_mean": round(self.update_ms_sum / self.frames, 3) if self.frames else None,
                 "update_ms_max": round(self.update_ms_max, 3),
-                "map_cells": int(np.prod(self.map.shape)), "resolution": self.map.resolution}
+                "map_cells": int(np.prod(self.map.shape)), "resolution": self.map.resolution,
+                **(self.replanner.summary() if self.replanner is not None else {}),
+                **({"movers_max": self.movers_max} if self.tracker is not None else {})}
 
 
 def warm_up(m):

@@ -16,13 +16,14 @@ import time
 from pathlib import Path
 
 from .. import __version__
-from ..errors import GuideRefused, TwdroneError, VehicleRefused
+from ..errors import GuideRefused, LinkError, TwdroneError, VehicleRefused
 from ..evidence.live import LiveView
 from ..evidence.run_folders import new_run_folder
 from ..evidence.writer import McapLogger
 from ..evidence.record import CycleRecord
 from ..link.arrival import open_when_present
 from ..link.connection import Link
+from ..link.depth_source import UdpDepthSource
 from ..settings import load_config
 from . import preflight
 from .param_journal import Journal
@@ -57,8 +58,9 @@ def exit_code(summary: dict) -> int:
     return 1 if str(summary.get("stopped_by") or "").startswith("refused") else 0
 
 
-def load_run_config(args, connect: str | None = None):
-    overrides = list(args.overrides)
+def load_run_config(args, connect: str | None = None, extra=()):
+    """The run's config: the file, --set, --seed, then extra (`twdrone sim`'s wiring)."""
+    overrides = [*args.overrides, *extra]
     if getattr(args, "seed", None) is not None:
         overrides.append(f"planner.seed={args.seed}")
     if connect:
@@ -68,12 +70,15 @@ def load_run_config(args, connect: str | None = None):
 
 def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
                 land_at_end: bool = True, write_figures: bool = True,
-                out: Path | None = None, preflight: bool = False) -> tuple[dict, Path]:
+                out: Path | None = None, preflight: bool = False,
+                depth=None) -> tuple[dict, Path]:
     """Run the loop; returns (summary, out_dir). truth_reader() -> the SITL's truth dict or None.
     out: the output folder (default --out, else the config's log.dir). The summary comes from
     the cycle records as the loop makes them (summary.RunTally), not from the log, which may
-    have dropped some. preflight: run preflight.py's checks before arming (`twdrone run`)."""
+    have dropped some. preflight: run preflight.py's checks before arming (`twdrone run`).
+    depth: an open depth source (`twdrone sim`'s); else the one [sensing.depth] names."""
     cfg = cfg or load_run_config(args, connect)
+    depth = depth if depth is not None else depth_source(cfg)   # first: a missing camera is said
     # the live view's address is checked before anything starts; it is served from link.open() on
     live = LiveView(args.live, cfg) if getattr(args, "live", None) else None
     out = new_run_folder(out or getattr(args, "out", None), cfg).resolve()
@@ -85,6 +90,8 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     on_raw = logger.log_mavlink if cfg.log.raw_mavlink else None
     link = Link(cfg.link, cfg.vehicle, on_raw=on_raw)
     link.params.journal = Journal(out, cfg.link.connection, cfg.link.system_id).write
+    if depth is not None:
+        link.attach_depth(depth)   # its frames come with the ring's; closed with the link
     status = None if getattr(args, "quiet", False) else StatusLine()
     tally = RunTally(cfg)
     publish = (lambda record: live.publish(record.to_dict())) if live is not None else None
@@ -146,6 +153,30 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     if write_figures and summary.get("cycles"):
         summary["plots"] = draw_figures(out, cfg)
     return summary, out
+
+
+def depth_source(cfg):
+    """[sensing.depth]'s source, started (link/depth_source.py); None when it is "none" or
+    sensing is off (then a source set is said: nothing would read it)."""
+    d = cfg.sensing.depth
+    if d.source != "none" and not cfg.sensing.enabled:
+        log.warning("twdrone: sensing.depth.source = %r, but sensing.enabled is false: the "
+                    "depth camera is not read", d.source)
+    if not cfg.sensing.enabled or d.source == "none":
+        return None
+    if d.source == "realsense":
+        from ..link.realsense import RealSenseDepth   # the `realsense` extra: only then
+        return RealSenseDepth(d).start()
+    return udp_depth_source(d.address, d.port)
+
+
+def udp_depth_source(address: str, port: int):
+    """The SITL's camera's frames, listened for on udp address:port (0: a free port), started."""
+    try:
+        return UdpDepthSource(address, port).start()
+    except OSError as exc:
+        raise LinkError(f"sensing.depth: cannot listen on udp {address}:{port} for the depth "
+                        f"frames: {exc}") from None
 
 
 def _preflight(cfg):

@@ -2,10 +2,13 @@
 
 `RunTally.add(record)` takes each CycleRecord as the loop makes it (session.per_cycle, on the
 control thread: counts, a few floats, the telemetry figures' clearances), so the records need
-not be kept. `make_summary` builds summary.json once from the tally, the LoopResult (how the run
-ended, the loop's jitter), the SITL's ground truth where there is one (else the figures
-estimated from telemetry, telemetry_figures.py, listed under `estimated`) and the counters of
-the logger, the link and the live view.
+not be kept; nor does it keep anything per cycle (issue 35: an hour's run takes the memory of
+a minute's): its percentiles are streaming.Quantiles (exact up to EXACT_N cycles, within
+ALPHA = 0.5 % beyond), its control quality quality.StreamingQuality. `make_summary` builds
+summary.json once from the tally, the LoopResult (how the run ended, the loop's jitter), the
+SITL's ground truth where there is one (else the figures estimated from telemetry,
+telemetry_figures.py, listed under `estimated`) and the counters of the logger, the link and
+the live view.
 """
 from __future__ import annotations
 
@@ -14,9 +17,10 @@ import math
 import numpy as np
 
 from .. import __version__
-from ..evidence.quality import control_quality
+from ..evidence.quality import StreamingQuality
 from ..evidence.stats import p50_p99_max, percentiles, rounded
 from ..evidence.record import CycleRecord
+from ..evidence.streaming import Quantiles
 from ..evidence.telemetry_figures import ESTIMATED_KEYS, TelemetryFigures
 from ..planner.reference import goal_reached
 from .decisions import AT_REST, NAN_STATE, YIELDED
@@ -32,11 +36,12 @@ class RunTally:
         self.rest_cycles = 0
         self.goal_changes = self.goals_refused = 0
         self.contact_cooled = 0         # planned cycles whose weights the contact guard cooled
-        self.plan_ms, self.commands, self.altitudes = [], [], []   # of the planned cycles
-        self.ess, self.samples_used, self.latency_ms = [], [], []
+        v = cfg.vehicle   # of the planned cycles: their commands, altitudes and ESS
+        self.quality = StreamingQuality(v.m, v.g, cfg.planner.angle_max)
+        self.plan_ms, self.samples_used, self.latency_ms = Quantiles(), Quantiles(), Quantiles()
         self.disturbance = None         # the last cycle's estimate (DisturbanceRecord), if any
         self.disturbance_frozen = 0     # planned cycles whose estimate was frozen
-        self.timing = []                # real time: the planned cycles' TimingRecord dicts
+        self.timing = {}                # real time: each TimingRecord part's Quantiles
         self.last_state = None          # the last valid telemetry state (12,)
         self.t_vehicle_end = math.nan   # and its stamp
 
@@ -74,15 +79,16 @@ class RunTally:
             self.disturbance_frozen += rec.disturbance.frozen is not None
         self.overruns += p.overrun
         self.contact_cooled += bool(p.contact_cooled)
-        self.plan_ms.append(p.plan_ms)
-        self.commands.append([rec.command.f, *rec.command.eta_d])
-        self.altitudes.append(measured.xi[2])
-        self.ess.append(p.ess)
-        self.samples_used.append(p.samples_used)
+        self.plan_ms.add(p.plan_ms)
+        self.quality.add((rec.command.f, *rec.command.eta_d), measured.xi[2], p.ess)
+        self.samples_used.add(p.samples_used)
         if rec.latency_s:
-            self.latency_ms.append(1e3 * rec.latency_s)
+            self.latency_ms.add(1e3 * rec.latency_s)
         if rec.timing is not None:
-            self.timing.append(rec.timing.to_dict())
+            for part, ms in rec.timing.to_dict().items():
+                if part not in self.timing:
+                    self.timing[part] = Quantiles()
+                self.timing[part].add(ms)
 
 
 def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
@@ -104,8 +110,7 @@ def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
                    "estimated": [k for k in ESTIMATED_KEYS if estimates[k] is not None],
                    "crashed": result.crashed}   # the vehicle's word or its attitude (ending.py)
     reached, dist, speed = goal_reached(x, tally.goal)
-    plan = np.asarray(tally.plan_ms) if tally.plan_ms else np.zeros(1)
-    v = cfg.vehicle
+    plan = tally.plan_ms if tally.plan_ms else np.zeros(1)
     summary = {
         **outcome,
         "goal": [float(c) for c in tally.goal],
@@ -141,19 +146,18 @@ def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
         "link": link_counters,
         "version": __version__,
         "config": cfg.to_dict(),
-        **control_quality(tally.commands, tally.altitudes, tally.ess, v.m, v.g, cfg.planner.angle_max),
+        **tally.quality.figures(),
     }
     if tally.samples_used:
-        used = np.asarray(tally.samples_used)
-        summary["samples_used"] = {"p50": percentiles(used, (50,))["p50"], "min": int(used.min()),
+        used = tally.samples_used
+        summary["samples_used"] = {"p50": used.percentile(50), "min": int(used.min),
                                    "K": cfg.planner.K}
         # the contact guard (planner.py _keep_contact) changed the weights in these cycles
         summary["contact_cooled_cycles"] = tally.contact_cooled
     if tally.latency_ms:
-        lat = np.asarray(tally.latency_ms)
-        summary["latency_compensated_ms"] = percentiles(lat)
+        summary["latency_compensated_ms"] = percentiles(tally.latency_ms)
     if result.jitter_ms:
-        summary["loop_jitter_ms"] = p50_p99_max(np.asarray(result.jitter_ms))
+        summary["loop_jitter_ms"] = p50_p99_max(result.jitter_ms)
     if result.realtime is not None:   # real time: calibration, priority, reserve, where time went
         summary["realtime"] = {**result.realtime, **_timing_summary(tally.timing, tally.planned,
                                                                    tally.overruns)}
@@ -167,11 +171,11 @@ def make_summary(cfg, tally: RunTally, result, truth, log_stats, link_counters,
     return summary
 
 
-def _timing_summary(timing: list[dict], planned: int, overruns: int) -> dict:
+def _timing_summary(timing: dict, planned: int, overruns: int) -> dict:
     """p50 / p99 of each part of a planned cycle's time (TimingRecord), ms."""
     out = {"overrun_fraction": round(overruns / planned, 5) if planned else None}
     if timing:
-        out["timing_ms"] = {k: rounded(percentiles([t[k] for t in timing])) for k in timing[0]}
+        out["timing_ms"] = {k: rounded(percentiles(q)) for k, q in timing.items()}
     return out
 
 

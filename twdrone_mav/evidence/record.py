@@ -149,14 +149,16 @@ class GoalDecision(Record):
 class ReferenceChange(Record):
     """From this cycle on the planner flies goals.reference_to(goal, start, t0). purpose:
     "set down" where the run is ending and the goal is the spot the companion chose (the run's
-    goal stays what it was); no key otherwise."""
+    goal stays what it was); "map" for the guide rebuilt on the sensed map (SensingRecord.replan,
+    control/map_replan.py); no key otherwise."""
     start: Vec3
     goal: Vec3
     t0: float = spec(finite=True)
     purpose: str | None = spec(in_schema=False, default=None)
+    velocity: Vec3 | None = spec(in_schema=False, default=None)   # "map": the vehicle's, taken over in motion
 
     def _omitted(self):
-        return () if self.purpose is not None else ("purpose",)
+        return tuple(k for k in ("purpose", "velocity") if getattr(self, k) is None)
 
 
 @dataclass(kw_only=True)
@@ -213,11 +215,17 @@ class DisturbanceRecord(Record):
 class SensingRecord(Record):
     """The range frames the map took this cycle (control/sensing.py), each as frame_row logs it
     ([time_usec, increment, angle_offset, min_cm, max_cm, frame, x, y, z, psi, theta, phi, the
-    distances]): a replay inserts them again; update_ms is this machine's, not replayed."""
+    distances]), then its depth images as model/depth_wire.log_row logs them (intrinsics, pose,
+    the ranges as base64 uint16 mm; null without one): a replay inserts them again, in that
+    order; update_ms is this machine's, not replayed."""
     frames: list[list[float]]
     points: int = 0
     update_ms: float | None = None
-    depth_frames: int = 0     # depth images the map took too (in process only: not logged)
+    depth_frames: int = 0     # depth images the map took too (the rows in `depth`)
+    depth: list[list] | None = None
+    map_taken: bool = False   # the map was copied for the guide's rebuild (control/map_replan.py)
+    replan: ReferenceChange | None = None   # the guide rebuilt on the map flown from this cycle
+    tracks: list[list[float]] | None = None   # the movers planned around: [id, x, y, vx, vy, half width]
 
 
 @dataclass(kw_only=True)

@@ -20,6 +20,7 @@ vehicle.torque_max (-1..1, FRD).
 from __future__ import annotations
 
 import logging
+import math
 import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -63,6 +64,7 @@ class Link:
         self.params = Parameters(self.transport, self.dialect)
         self.gcs = GroundStation(self.transport)
         self.ranges = RangeSensors(self.transport)   # OBSTACLE_DISTANCE (issue 32)
+        self.depth = None   # a depth camera beside MAVLink (link/depth_source.py): attach_depth
         self.probe = Probe(self.transport)      # last: it wraps the handlers above (preflight)
 
     # ---------------------------------------------------------------- lifecycle
@@ -74,8 +76,16 @@ class Link:
         return self
 
     def close(self) -> None:
-        """Stop the I/O thread and close the transport (idempotent)."""
+        """Stop the I/O thread and close the transport, and the depth source (idempotent)."""
         self.transport.close()
+        if self.depth is not None:
+            self.depth.close()
+
+    def attach_depth(self, source) -> None:
+        """A depth source (link/depth_source.py) whose frames take_range_frames() hands out too,
+        closed with the link; a camera of its own is stamped with the vehicle's time (clock)."""
+        self.depth = source
+        source.clock = self.vehicle_usec_at
 
     def __enter__(self) -> "Link":
         return self.open()
@@ -86,8 +96,10 @@ class Link:
     def counters(self) -> dict[str, int]:
         """Diagnostics: rx/tx counts, foreign (other system/component), bad_data, unknown,
         nonfinite, stale (older than the part already held), lost (sequence gaps),
-        signature_rejected, unsigned_rejected, bad_signature, tap_errors, io_errors."""
-        return self.transport.counters()
+        signature_rejected, unsigned_rejected, bad_signature, tap_errors, io_errors; with a
+        depth source, its depth_frames, _dropped, _invalid, _lost."""
+        depth = self.depth.counters() if self.depth is not None else {}
+        return {**self.transport.counters(), **depth}
 
     def local_address(self) -> tuple[str, int] | None:
         """(host, port) this end of a UDP/TCP link is bound to (a peer that talks to the companion
@@ -105,6 +117,14 @@ class Link:
 
     def latest_state(self) -> StateSample:
         return self.telemetry.latest_state()
+
+    def vehicle_usec_at(self, t_monotonic: float) -> int | None:
+        """The vehicle's time (usec) at time.monotonic() t_monotonic, from the latest state's
+        stamp and arrival; None before any state."""
+        s = self.telemetry.latest_state()
+        if not (math.isfinite(s.t_vehicle) and math.isfinite(s.t_received)):
+            return None
+        return int(round(1e6 * (s.t_vehicle + t_monotonic - s.t_received)))
 
     def vehicle_status(self) -> VehicleStatus:
         return self.telemetry.vehicle_status()
@@ -218,7 +238,10 @@ class Link:
     # ---------------------------------------------------------------- ground station
 
     def take_range_frames(self):
-        return self.ranges.take()
+        """The OBSTACLE_DISTANCE frames since the last call, then the depth source's (each oldest
+        first; control/sensing.py inserts them in this order, and a replay in the same)."""
+        frames = self.ranges.take()
+        return frames + self.depth.take_frames() if self.depth is not None else frames
 
     def take_goal_requests(self):
         return self.gcs.take_goal_requests()

@@ -8,10 +8,10 @@ transport's cond held, like theirs.
 """
 from __future__ import annotations
 
-import collections
 import time
 from typing import NamedTuple
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .transport import Transport
@@ -27,10 +27,29 @@ class TimeSync(NamedTuple):
     offset_s: float
 
 
+class Arrivals:
+    """The last ARRIVALS_KEPT arrival times of one message type, in a ring allocated once: a
+    deque of floats grew by a float object per message up to its bound (1 MB over 9 types)."""
+
+    def __init__(self):
+        self._t = np.full(ARRIVALS_KEPT, np.nan)
+        self._n = 0
+
+    def append(self, now: float) -> None:
+        self._t[self._n % ARRIVALS_KEPT] = now
+        self._n += 1
+
+    def times(self) -> np.ndarray:
+        """The kept arrivals, oldest first."""
+        if self._n <= ARRIVALS_KEPT:
+            return self._t[:self._n]
+        return np.roll(self._t, -(self._n % ARRIVALS_KEPT))
+
+
 class Probe:
     def __init__(self, transport: Transport):
         self._t = transport
-        self._arrivals = {name: collections.deque(maxlen=ARRIVALS_KEPT) for name in WATCHED}
+        self._arrivals = {name: Arrivals() for name in WATCHED}
         self._last: dict[str, object] = {}
         self._sync: dict[int, int] = {}        # our ts1 (ns) -> the vehicle's tc1 (ns)
         for name in WATCHED:
@@ -50,13 +69,14 @@ class Probe:
     def rate_hz(self, name: str, since: float, until: float) -> float:
         """Arrivals of message `name` per second between two time.monotonic() instants."""
         with self._t.lock:
-            n = sum(1 for t in self._arrivals[name] if since <= t < until)
+            t = self._arrivals[name].times()
+            n = int(np.count_nonzero((since <= t) & (t < until)))
         return n / (until - since) if until > since else 0.0
 
     def arrival_times(self, name: str) -> list[float]:
         """time.monotonic() of each kept arrival of message `name`, oldest first."""
         with self._t.lock:
-            return list(self._arrivals[name])
+            return self._arrivals[name].times().tolist()
 
     def last(self, name: str):
         """The last message of that type from the autopilot, or None."""

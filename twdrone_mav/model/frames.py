@@ -218,3 +218,10 @@ def obstacle_distance_rays(distances, increment_deg, angle_offset, min_distance,
     if frame == MAV_FRAME_BODY_FRD:   # (psi 0 above: the rays as the body sees them, FLU)
         return origin, origin + ends @ R.T, hit
     return origin, origin + ends, hit
+
+
+# -- a camera's optical frame (OpenCV, RealSense: x right, y down, z forward) --------------------
+def camera_flu_to_optical(v) -> np.ndarray:
+    """(..., 3) vectors in a camera's FLU (x forward, y left, z up) -> its optical frame."""
+    v = np.asarray(v, dtype=float)
+    return np.stack([-v[..., 1], -v[..., 2], v[..., 0]], axis=-1)

@@ -62,7 +62,7 @@ class GuideReference(TrapezoidReference):
     def __init__(self, start, goal, accel, vmax, obstacles, clearance_m: float, slope: float,
                  max_height: float, fly_cost: float, t0: float = 0.0,
                  guide_range: float = GUIDE_RANGE_M, ceiling: float = GUIDE_CEILING_M,
-                 fence=None):
+                 fence=None, sensed=None, velocity=None):
         t_build = time.perf_counter()
         super().__init__(start, goal, accel, vmax, t0=t0)
         top = max(ceiling, max_height)
@@ -74,6 +74,9 @@ class GuideReference(TrapezoidReference):
 
         def lift_at(points):
             lift = required_lift(points, obstacles, clearance_m, top, HEIGHT_STEP_M, bounds)
+            if sensed is not None:   # the higher of the two lifts (either BLOCKED: blocked)
+                seen = sensed.lift(points, clearance_m, top)
+                lift = np.where((lift == BLOCKED) | (seen == BLOCKED), BLOCKED, np.maximum(lift, seen))
             if fence is None or not fence.active:
                 return lift
             # outside the fence (less its margin and the guide's clearance) is blocked
@@ -111,7 +114,8 @@ class GuideReference(TrapezoidReference):
         self.s_path = s
         self.tangent = np.gradient(self.path, s, axis=0) if len(s) > 2 else \
             np.repeat((self.path[1:] - self.path[:1]) / max(s[-1], 1e-12), len(s), 0)
-        self._set_profile(float(s[-1]))
+        self._set_profile(float(s[-1]), 0.0 if velocity is None else
+                          float(np.dot(velocity, self.tangent[0]) / max(np.linalg.norm(self.tangent[0]), 1e-12)))
         search.build_ms = 1e3 * (time.perf_counter() - t_build)   # the whole reference's
         self.search = search
 
@@ -142,11 +146,11 @@ class GuideReference(TrapezoidReference):
     def found(self) -> bool:
         return self.search.found
 
-    def _set_profile(self, length: float):
-        """The trapezoid (TrapezoidReference.arc) over the path's length instead of the line's."""
-        ref = TrapezoidReference([0.0, 0.0, 0.0], [length, 0.0, 0.0], self.accel, self.vmax)
-        self.length, self.vpeak, self.t_ramp = ref.length, ref.vpeak, ref.t_ramp
-        self.t_cruise, self.t_end = ref.t_cruise, ref.t_end
+    def _set_profile(self, length: float, v0: float = 0.0):
+        """The trapezoid (TrapezoidReference.arc) over the path's length instead of the line's,
+        from speed v0 along it."""
+        self.length = length
+        self._set_speeds(v0)
 
     def sample(self, t):
         s, v = self.arc(np.atleast_1d(t))
@@ -157,16 +161,20 @@ class GuideReference(TrapezoidReference):
         return out
 
 
-def make_reference(start, goal, scenario, planner_cfg, obstacles, t0: float = 0.0, fence=None):
+def make_reference(start, goal, scenario, planner_cfg, obstacles, t0: float = 0.0, fence=None,
+                   sensed=None, velocity=None):
     """The planner's reference from start to goal: the guide (default) or the paper's line;
     t0: when it starts (a goal given at run time, reference.TrapezoidReference); fence: a
     model.fence.Fence the guide keeps inside (the line knows none: the planner's cost does). A
     goal straight above or below the start is the line (the guide's path runs along the ground
-    and cannot hold a vertical move: a hold after a fence breach, control/fence.py)."""
+    and cannot hold a vertical move: a hold after a fence breach, control/fence.py). sensed: a
+    guide_map.MapSnapshot whose blocked cells the guide goes round or over too (the line
+    ignores it); velocity: the vehicle's where the reference takes over in motion."""
     if planner_cfg.guide and math.dist(start[:2], goal[:2]) > 0.0:
         return GuideReference(start, goal, scenario.accel, scenario.vmax, obstacles,
                               planner_cfg.guide_clearance, planner_cfg.guide_slope,
                               planner_cfg.guide_max_height, planner_cfg.guide_fly_cost, t0=t0,
                               guide_range=planner_cfg.guide_range,
-                              ceiling=planner_cfg.guide_ceiling, fence=fence)
-    return TrapezoidReference(start, goal, scenario.accel, scenario.vmax, t0=t0)
+                              ceiling=planner_cfg.guide_ceiling, fence=fence, sensed=sensed,
+                              velocity=velocity)
+    return TrapezoidReference(start, goal, scenario.accel, scenario.vmax, t0=t0, velocity=velocity)

@@ -19,7 +19,7 @@ def _before(d1, i1, j1, d2, i2, j2):
     return j1 < j2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)   # nogil: guides are built off the control thread
 def dijkstra(factor, blocked, s0, s1, g0, g1, step):
     """Dijkstra on the 8-connected grid from (s0, s1), stopping at (g0, g1): (dist, prev); an
     edge costs step * its length * the mean of its cells' factors."""
@@ -78,7 +78,7 @@ def dijkstra(factor, blocked, s0, s1, g0, g1, step):
     return dist, prev
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def flood(blocked, i0, j0):
     """The cells reachable from (i0, j0) over unblocked 8-neighbours (a bool mask)."""
     nx, ny = blocked.shape

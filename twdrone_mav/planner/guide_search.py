@@ -27,7 +27,7 @@ BLOCKED = -1.0
 HIGH_FLIGHT_FACTOR = 3.0  # a metre flown higher than guide_max_height costs this much more again
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)   # nogil: guides are built off the control thread
 def required_lift(points, obstacles, margin, max_height, dz, bounds=None):
     """(N,) lowest lift in [0, max_height] above each point at which the CoG keeps margin from
     every obstacle; BLOCKED where no lift up to max_height does. bounds: plan_bounds of the

@@ -38,6 +38,11 @@ from .packing import (BOUND_CENTER, BOUND_CEILING, BOUND_MARGIN2, BOUND_ON, BOUN
 # no sensed map (score_samples' grid and grid_geom): nothing is blocked
 NO_MAP = np.zeros((0, 0, 0), dtype=np.uint8)
 NO_MAP_GEOM = np.array([0.0, 0.0, 0.0, 1.0])
+# grid_geom past the map's corner and voxel size: MOVER_COLUMNS per tracked mover (x, y at the
+# plan's start, vx, vy, radius with the vehicle's inflation), a vertical column swept at
+# constant velocity over the horizon (model/tracks.py)
+MAP_GEOM = 4
+MOVER_COLUMNS = 5
 
 N_TERMS = 8
 TERM_NAMES = ("tracking", "velocity", "input", "control", "energy", "rate", "collision",
@@ -182,6 +187,18 @@ def outside_fence(px, py, pz, fence, bounds):
     return (not odd) or d2 < bounds[BOUND_MARGIN2]
 
 
+@njit(cache=True, inline="always")
+def near_mover(px, py, t, grid_geom):
+    """Within a tracked mover's radius of where it will be t s after the plan's start."""
+    for q in range((grid_geom.shape[0] - MAP_GEOM) // MOVER_COLUMNS):
+        c = MAP_GEOM + q * MOVER_COLUMNS
+        dx = px - (grid_geom[c] + grid_geom[c + 2] * t)
+        dy = py - (grid_geom[c + 1] + grid_geom[c + 3] * t)
+        if dx * dx + dy * dy < grid_geom[c + 4] * grid_geom[c + 4]:
+            return True
+    return False
+
+
 @njit(cache=True, fastmath=FAST)
 def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, grid, grid_geom, fence,
                  bounds, phys, att, dist, terms, positions):
@@ -197,7 +214,8 @@ def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, grid, grid_g
     fence, bounds: the fence (packing.pack_fence); a step outside it costs w_obs, as one in an
     obstacle does (the collision term, once per step), and so does one in a blocked cell of the
     sensed map: grid (nx, ny, nz) uint8 (model.occupancy's `blocked`; shape (0, 0, 0): no map),
-    grid_geom (4,) [origin x, y, z, resolution].
+    grid_geom (MAP_GEOM + MOVER_COLUMNS M,) [origin x, y, z, resolution, then the M tracked
+    movers]; a step within a mover's radius of where it will be then counts likewise.
     att: (3, 5) the attitude part of F (model.dynamics.INSTANT_ATTITUDE, attitude_transition).
     dist: (N_DIST,) the external acceleration (model.dynamics DIST_*; packing.pack_disturbance).
     positions: (T+1, 3) to record the trajectory into, or (0, 3) not to.
@@ -227,7 +245,8 @@ def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, grid, grid_g
         for t in range(RUNNING_TERMS):
             terms[t] += c[t]
         if in_collision(px, py, pz, obstacles) or outside_fence(px, py, pz, fence, bounds) or (
-                grid.shape[0] > 0 and blocked_at(grid, grid_geom[0:3], grid_geom[3], px, py, pz)):
+                grid.shape[0] > 0 and blocked_at(grid, grid_geom[0:3], grid_geom[3], px, py, pz)) or (
+                near_mover(px, py, j * dt, grid_geom)):
             terms[COLLISION_TERM] += w[W_OBS]
         qf, qp, qt, qr = f, upsi, uth, uph
         px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r = predict(
@@ -302,6 +321,7 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
     margin2, far = ft(bounds[BOUND_MARGIN2]), ft(NO_LIMIT)
     X = np.zeros(SCRATCH_ROWS * L, dtype=ft)
     has_map, map_origin, map_res = grid.shape[0] > 0, grid_geom[0:3], grid_geom[3]
+    n_movers = (grid_geom.shape[0] - MAP_GEOM) // MOVER_COLUMNS
     # the leading cylinders are tested as before the other kinds; the rest (the planner puts
     # spheres and boxes last: obstacles.cylinders_first) by kind, skipped when out of reach
     n_cylinders = 0
@@ -386,6 +406,16 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
             for b in range(L):
                 blocked = blocked_at(grid, map_origin, map_res, X[b], X[L + b], X[2 * L + b])
                 X[ROW_HIT * L + b] = one if blocked else X[ROW_HIT * L + b]
+        # the tracked movers where they will be at this step (near_mover), lane loops on X only
+        tj = ft(j) * dt
+        for q in range(n_movers):
+            c = MAP_GEOM + q * MOVER_COLUMNS
+            mx = ft(grid_geom[c]) + ft(grid_geom[c + 2]) * tj
+            my = ft(grid_geom[c + 1]) + ft(grid_geom[c + 3]) * tj
+            mr2 = ft(grid_geom[c + 4]) * ft(grid_geom[c + 4])
+            for b in range(L):
+                dx, dy = X[b] - mx, X[L + b] - my
+                X[ROW_HIT * L + b] = one if dx * dx + dy * dy < mr2 else X[ROW_HIT * L + b]
         # the fence: outside it (less its margin) counts as a collision (outside_fence)
         if bounded:
             for b in range(L):

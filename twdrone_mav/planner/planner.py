@@ -25,7 +25,7 @@ from ..model.obstacles import cylinders_first, pack_obstacles
 from .result import PlanResult
 from .smoothing import SequenceSmoother
 from .temperature import TEMPERATURE_RULES, choose_temperature, softmax_weights  # noqa: F401
-from .kernels import (ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, N_TERMS, NO_MAP, NO_MAP_GEOM, TERM_NAMES,
+from .kernels import (ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, MOVER_COLUMNS, N_TERMS, NO_MAP, NO_MAP_GEOM, TERM_NAMES,
                       interleaved_blocks, noise_offsets, noise_pool, sample_inputs, score_samples,
                       weighted_update)
 from .packing import (PHYS_E, PHYS_REST_SPEED, REF_XI, pack_disturbance, pack_fence, pack_noise, pack_phys,
@@ -53,6 +53,7 @@ class Planner(AnytimeScoring, ContactGuard):
         self.obstacles = cylinders_first(pack_obstacles(cfg.scenario.obstacles, v.d, v.l,
                                                         p.obstacle_margin))
         self.map_grid, self.map_geom = NO_MAP, NO_MAP_GEOM   # no sensed map (set_map)
+        self.movers = np.zeros((0, MOVER_COLUMNS))            # no tracked movers (set_movers)
         self.set_fence(Fence.from_config(cfg.safety))
         sigma = np.asarray(p.sigma, dtype=float)
         self.std = np.sqrt(sigma)
@@ -128,6 +129,12 @@ class Planner(AnytimeScoring, ContactGuard):
         self.reference = make_reference(sc.start, sc.goal, sc, self.cfg.planner, self.obstacles,
                                         fence=fence)
 
+    def _sensed_geom(self):
+        """The kernels' grid_geom: the map's corner and voxel size, then the movers' rows."""
+        if not len(self.movers):
+            return self.map_geom
+        return np.concatenate([self.map_geom, self.movers.ravel()])
+
     def set_map(self, grid, origin, resolution):
         """Plan around the sensed map from the next plan() on (model.occupancy's `blocked`,
         uint8 (nx, ny, nz), its world corner and voxel size; kept by reference: the map updates
@@ -137,6 +144,12 @@ class Planner(AnytimeScoring, ContactGuard):
             return
         self.map_grid = grid
         self.map_geom = np.array([*np.asarray(origin, dtype=float), float(resolution)])
+
+    def set_movers(self, rows):
+        """Plan around tracked movers from the next plan() on: rows (M, MOVER_COLUMNS) [x, y at
+        the plan's start, vx, vy, radius with the vehicle's inflation] (model/tracks.py); each
+        is a vertical column moving at constant velocity over the horizon."""
+        self.movers = np.asarray(rows, dtype=float).reshape(-1, MOVER_COLUMNS)
 
     def set_reference(self, reference):
         """Fly to another reference from the next plan() on (a goal given at run time); it needs
@@ -176,7 +189,7 @@ class Planner(AnytimeScoring, ContactGuard):
                     dist)
         offsets = noise_offsets(self.seed, step, self.K_pad, self.span)
         args = (x, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, u_last, lo, hi,
-                ref, self.w, self.obstacles, self.map_grid, self.map_geom, self.fence_edges,
+                ref, self.w, self.obstacles, self.map_grid, self._sensed_geom(), self.fence_edges,
                 self.fence_bounds, self.phys, self.att, dist, self._costs, self._terms)
         n_blocks = len(self.block_order) if blocks is None else int(blocks)
         t_score = time.perf_counter()

@@ -22,9 +22,13 @@ class TrapezoidReference:
     When the distance is too short to reach vmax the profile is triangular. t0 is the time the
     profile starts at (s on the caller's clock): a goal given at run time starts a new reference
     from where the vehicle is, at the time it arrived; before t0 the reference rests at start.
+    velocity: the vehicle's (3,) where the reference takes over in motion (the guide rebuilt on
+    the sensed map, control/map_replan.py): the profile starts at its speed along the path, not
+    at rest (a rebuild every few metres would otherwise brake the vehicle each time).
     """
 
-    def __init__(self, start, goal, accel: float, vmax: float, t0: float = 0.0):
+    def __init__(self, start, goal, accel: float, vmax: float, t0: float = 0.0,
+                 velocity=None):
         self.t0 = float(t0)
         self.start = np.asarray(start, dtype=float)
         self.goal = np.asarray(goal, dtype=float)
@@ -33,11 +37,20 @@ class TrapezoidReference:
         self.direction = delta / self.length if self.length > 0 else np.zeros(3)
         self.accel = accel
         self.vmax = vmax
-        self.vpeak = min(vmax, math.sqrt(accel * self.length))
-        self.t_ramp = self.vpeak / accel
-        d_ramp = 0.5 * accel * self.t_ramp ** 2
-        self.t_cruise = (self.length - 2 * d_ramp) / self.vpeak if self.vpeak > 0 else 0.0
-        self.t_end = 2 * self.t_ramp + self.t_cruise
+        self._set_speeds(0.0 if velocity is None else float(np.dot(velocity, self.direction)))
+
+    def _set_speeds(self, v0: float):
+        """The profile over self.length from speed v0 (the vehicle's along the path where a
+        reference takes over in motion; at most vmax, and what still stops at the goal)."""
+        a, length = self.accel, self.length
+        self.v0 = min(max(v0, 0.0), self.vmax, math.sqrt(2.0 * a * length))
+        self.vpeak = min(self.vmax, math.sqrt(a * length + 0.5 * self.v0 ** 2))
+        self.t_up = (self.vpeak - self.v0) / a
+        self.t_ramp = self.vpeak / a     # the ramp down (and up, from rest)
+        d_up = 0.5 * a * self.t_up ** 2 + self.v0 * self.t_up
+        d_down = 0.5 * a * self.t_ramp ** 2
+        self.t_cruise = (length - (d_up + d_down)) / self.vpeak if self.vpeak > 0 else 0.0
+        self.t_end = self.t_up + self.t_cruise + self.t_ramp
 
     def start_at(self, t0: float) -> "TrapezoidReference":
         """Start the profile at t0 (s) instead: a reference built ahead of time takes over then."""
@@ -47,12 +60,12 @@ class TrapezoidReference:
     def arc(self, t):
         """Distance s(t) and speed v(t) along the line, vectorised over t."""
         t = np.clip(np.asarray(t, dtype=float) - self.t0, 0.0, self.t_end)
-        a, v, tr, tc = self.accel, self.vpeak, self.t_ramp, self.t_cruise
-        t2 = t - tr - tc
-        s = np.where(t < tr, 0.5 * a * t ** 2,
-                     np.where(t < tr + tc, 0.5 * a * tr ** 2 + v * (t - tr),
+        a, v, v0, tu, tr, tc = self.accel, self.vpeak, self.v0, self.t_up, self.t_ramp, self.t_cruise
+        t2 = t - tu - tc
+        s = np.where(t < tu, 0.5 * a * t ** 2 + v0 * t,
+                     np.where(t < tu + tc, 0.5 * a * tu ** 2 + v0 * tu + v * (t - tu),
                               self.length - 0.5 * a * (tr - t2) ** 2))
-        speed = np.where(t < tr, a * t, np.where(t < tr + tc, v, a * (tr - t2)))
+        speed = np.where(t < tu, v0 + a * t, np.where(t < tu + tc, v, a * (tr - t2)))
         return s, np.maximum(speed, 0.0)
 
     def sample(self, t):

@@ -97,6 +97,67 @@ def _row(impl, K, T, times):
             "ns_per_sample_step": round(p["p50"] * 1e6 / (K * T), 2), "repeats": len(times)}
 
 
+def sensed_planners(K, T, threads=0, precision="float64"):
+    """(name, planner) at K, T: without a map; with the default sensed map (12 x 12 x 3 m at
+    0.1 m) holding a wall with a gap across the paper scenario's path and a post field; and
+    with that map and two tracked movers crossing the path (issue 32: the map's cost)."""
+    from ..model.occupancy import OccupancyConfig, OccupancyMap
+    cfg = grid_config(K, T, threads, precision)
+    m = OccupancyMap(OccupancyConfig(), 0.4, center=(0.0, 0.0, 0.0))
+    ij = lambda x, y: tuple(np.floor((np.array([x, y]) - m.origin[:2]) / m.resolution).astype(int))  # noqa: E731
+    (i0, j0), (i1, j1) = ij(2.5, -3.0), ij(2.7, 0.2)
+    m.blocked[i0:i1, j0:j1, :] = 1
+    (i0, j0), (i1, j1) = ij(2.5, 0.8), ij(2.7, 3.0)
+    m.blocked[i0:i1, j0:j1, :] = 1
+    for x, y in ((1.0, 1.0), (1.2, -0.6), (3.5, 0.4), (4.0, -1.0)):
+        (i0, j0), (i1, j1) = ij(x - 0.4, y - 0.4), ij(x + 0.4, y + 0.4)
+        m.blocked[i0:i1, j0:j1, :] = 1
+    out = []
+    for name in ("no map", "map", "map + 2 movers"):
+        p = Planner(cfg)
+        if name != "no map":
+            p.set_map(m.blocked, m.origin, m.resolution)
+        if name.endswith("movers"):
+            p.set_movers([(1.5, 2.0, 0.0, -1.2, 0.6), (2.0, -2.0, 0.0, 1.0, 0.6)])
+        out.append((name, p))
+    return out
+
+
+def time_sensed(K, T, repeats, threads=0, precision="float64"):
+    """Round-robin timing of sensed_planners: one row each, with its ratio to "no map"."""
+    named = sensed_planners(K, T, threads, precision)
+    for _, p in named:
+        p.warmup()
+        for i in range(WARMUP_STEPS):
+            x, t = STATES[i % len(STATES)]
+            p.plan(x, t, i)
+    times = [[] for _ in named]
+    for i in range(repeats):
+        x, t = STATES[i % len(STATES)]
+        for n, (_, p) in enumerate(named):
+            t0 = time.perf_counter()
+            p.plan(x, t, WARMUP_STEPS + i)
+            times[n].append(time.perf_counter() - t0)
+    rows = [{**_row("numba", K, T, ts), "sensing": name, "threads": p.threads}
+            for (name, p), ts in zip(named, times)]
+    for r in rows:
+        r["vs_no_map"] = round(r["p50_ms"] / rows[0]["p50_ms"], 3)
+    return rows
+
+
+def main_sensed(args) -> int:
+    rows = time_sensed(1500, 100, args.repeats, args.threads, args.precision)
+    if args.json:
+        print(json.dumps(rows, indent=1))
+        return 0
+    print(f"planning step with the sensed map, K=1500 T=100, {rows[0]['threads']} numba threads, "
+          f"{os.cpu_count()} cpus, {platform.machine()}, {time.strftime('%Y-%m-%d %H:%M')}")
+    for r in rows:
+        print(f"{r['sensing']:<16} p50 {r['p50_ms']:8.3f} ms  p99 {r['p99_ms']:8.3f} ms  "
+              f"x{r['vs_no_map']:.2f} of no map (medians)")
+    return 0
+
+
 def run_bench(repeats=30, quick=False, threads=0, precision="float64"):
     grid_k = (500, 1500) if quick else GRID_K
     grid_t = (50,) if quick else GRID_T
@@ -107,6 +168,8 @@ def run_bench(repeats=30, quick=False, threads=0, precision="float64"):
 
 
 def main_bench(args) -> int:
+    if getattr(args, "sensing", False):
+        return main_sensed(args)
     rows = run_bench(args.repeats, args.quick, args.threads, args.precision)
     if args.json:
         print(json.dumps(rows, indent=1))

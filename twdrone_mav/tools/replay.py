@@ -182,6 +182,7 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
             rep.skipped_null += 1
             if rec.sensing is not None:   # its frames went into the map all the same
                 cycle.sensing.insert_rows(rec.sensing.frames)
+                cycle.sensing.insert_depth_rows(rec.sensing.depth)
             continue
         x, t_plan = planned_from
         change = rec.reference_change
@@ -214,7 +215,8 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
         expected = cycle.plan(x, t_plan, int(rec.replay.step), dist=dist,
                               blocks=int(blocks) if isinstance(blocks, int) else None,
                               late_of=late_of, flown=logged,
-                              logged_frames=rec.sensing.frames if rec.sensing is not None else []).u
+                              logged_sensing=rec.sensing if rec.sensing is not None else False,
+                              t_measured=rec.t_sim).u
         rep.replayed += 1
         if np.array_equal(_bits(logged), _bits(expected)):
             rep.matched += 1

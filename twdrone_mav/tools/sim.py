@@ -23,7 +23,7 @@ from pathlib import Path
 
 from ..errors import SitlError
 from ..evidence.run_folders import new_run_folder
-from ..control.session import exit_code, load_run_config, print_summary, run_session
+from ..control.session import exit_code, load_run_config, print_summary, run_session, udp_depth_source
 
 SITL_START_TIMEOUT_S = 30.0
 LOG_TAIL_LINES = 15
@@ -43,8 +43,9 @@ def stop_process(proc, timeout: float = 10.0) -> None:
 class SitlProcess:
     """The bundled SITL as a child process; a context manager that always stops it."""
 
-    def __init__(self, args, out: Path, lockstep: bool, nice: int = 0):
-        """nice: the SITL's nice value (`--nice`; sitl_nice() chooses it for `twdrone sim`)."""
+    def __init__(self, args, out: Path, lockstep: bool, nice: int = 0, extra=()):
+        """nice: the SITL's nice value (`--nice`; sitl_nice() chooses it for `twdrone sim`);
+        extra: --set items after the user's (sim_depth's wiring)."""
         out = Path(out).resolve()
         self.truth_path = out / "sitl_truth.json"
         self.log_path = out / "sitl.log"
@@ -52,7 +53,7 @@ class SitlProcess:
                "--truth", str(self.truth_path), "--parent", str(os.getpid())]
         if args.config:
             cmd += ["--config", str(Path(args.config).resolve())]
-        for item in args.overrides:
+        for item in [*args.overrides, *extra]:
             cmd += ["--set", item]
         if lockstep:
             cmd.append("--lockstep")
@@ -146,13 +147,37 @@ def sitl_nice(cfg, lockstep: bool) -> int:
     return cfg.planner.realtime_nice if not lockstep and cfg.sitl.sim_nice else 0
 
 
+def sim_depth(cfg):
+    """(source, SITL overrides, companion overrides) wiring the SITL's depth camera to the
+    companion: with sitl.depth_camera.enabled and sensing.enabled (and sensing.depth.source
+    "none" or "sitl"), a UdpDepthSource on a free loopback port, which the SITL sends to;
+    otherwise no source, and a camera the companion does not read sends nothing."""
+    if not cfg.sitl.depth_camera.enabled:
+        return None, (), ()
+    if not cfg.sensing.enabled or cfg.sensing.depth.source not in ("none", "sitl"):
+        return None, ("sitl.depth_camera.port=0",), ()
+    source = udp_depth_source("127.0.0.1", 0)
+    return source, ('sitl.depth_camera.address="127.0.0.1"', f"sitl.depth_camera.port={source.port}"), \
+        ('sensing.depth.source="sitl"', 'sensing.depth.address="127.0.0.1"',
+         f"sensing.depth.port={source.port}")
+
+
 def main_sim(args) -> int:
     lockstep = not args.realtime
     cfg = load_run_config(args)
     out = new_run_folder(args.out, cfg).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    with SitlProcess(args, out, lockstep, nice=sitl_nice(cfg, lockstep)) as sitl:
-        cfg = load_run_config(args, connect=sitl.url)
+    depth, to_sitl, to_companion = sim_depth(cfg)
+    try:
+        return _fly(args, out, lockstep, cfg, depth, to_sitl, to_companion)
+    finally:
+        if depth is not None:
+            depth.close()
+
+
+def _fly(args, out, lockstep, cfg, depth, to_sitl, to_companion) -> int:
+    with SitlProcess(args, out, lockstep, nice=sitl_nice(cfg, lockstep), extra=to_sitl) as sitl:
+        cfg = load_run_config(args, connect=sitl.url, extra=to_companion)
         died = []
 
         def truth():
@@ -162,7 +187,7 @@ def main_sim(args) -> int:
 
         try:
             summary, out = run_session(args, sitl.url, lockstep, cfg=cfg, truth_reader=truth,
-                                       land_at_end=not lockstep, out=out,
+                                       land_at_end=not lockstep, out=out, depth=depth,
                                        write_figures=not getattr(args, "no_plots", False))
         except Exception as exc:
             error = sitl.early_exit_error(exc)

@@ -1,0 +1,146 @@
+"""The guide rebuilt on the sensed map when the map blocks its path (issue 32, [sensing] replan).
+
+The guide's path (planner/guide.py) is found once, on the obstacles the companion was told; in
+a world it was not told about, it runs through what the sensors then see, and MPPI, exploring
+about two seconds around it, stops in front (measured: most failures of the first sensing part
+were the vehicle stuck before a wall it saw). So each planned cycle, at most every
+`sensing.replan_period` s, the path ahead of the vehicle (from its nearest point, less the first
+SKIP_M) is checked against the map's blocked cells; where it enters one, the guide is built again
+from the planned-from position to the same goal, on the config's obstacles and a snapshot of the
+map (planner/guide_map.py), and flown from the cycle it is ready on:
+
+- in real time off the control thread (the search takes tens of ms, its numba kernels release
+  the GIL), handed over on the first cycle after it is done;
+- in lockstep and in process at once, on the cycle it was asked for.
+
+A build for another goal than the one flown by then (a goal given at run time, the set-down) is
+dropped. One that finds no path on the map (a goal the map proves enclosed) is said once per
+reason on stderr, counted, and the reference flown stays: the planner's kernels keep the vehicle
+out of the blocked cells whatever its reference.
+
+The evidence: the cycle whose map was copied says so (`SensingRecord.map_taken`), the cycle the
+new reference takes over logs it (`SensingRecord.replan`, a ReferenceChange of purpose "map"), so
+a replay copies the map it rebuilt at the first and builds the same reference at the second.
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import logging
+import math
+import time
+
+import numpy as np
+
+from ..evidence.record import ReferenceChange, vec
+from ..planner.guide_map import MapSnapshot
+from . import goals as run_goals
+
+log = logging.getLogger(__name__)
+
+SKIP_M = 0.3        # m of the path next to the vehicle not checked: the planner's own business
+SAME_GOAL_M = 1e-6  # a build is for the goal flown when its goal lies this close to it
+
+
+class MapReplanner:
+    def __init__(self, cfg, planner, background: bool):
+        self.cfg, self.planner = cfg, planner
+        self.period = cfg.sensing.replan_period
+        self.builder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="map-replan") \
+            if background else None
+        self._building = None        # (future, start, goal, velocity) of the build under way
+        self._t_last = -math.inf     # t_plan of the last check that asked for a build
+        self._snapshot = None        # replay: the map copied at the cycle the log says
+        self.asked = self.replans = self.failed = self.dropped = 0
+        self.build_ms_max = 0.0
+        self._said = set()
+
+    def step(self, occupancy_map, x, t_plan) -> tuple[ReferenceChange | None, bool]:
+        """This cycle's part (before the plan): (the new reference's record, whether this cycle's
+        map was copied for a build). A build ready now is flown from t_plan; else, the path ahead
+        blocked and none under way, one is asked for."""
+        if self._building is not None and (self.builder is None or self._building[0].done()):
+            return self._take(t_plan), False
+        if self._building is not None or t_plan - self._t_last < self.period:
+            return None, False
+        if not self._blocked_ahead(occupancy_map, x):
+            return None, False
+        self._t_last, self.asked = t_plan, self.asked + 1
+        snapshot = MapSnapshot.of(occupancy_map)
+        start, goal, velocity = vec(x[0:3]), vec(self.planner.reference.goal), vec(x[6:9])
+        job = (start, goal, velocity, snapshot)
+        if self.builder is None:
+            self._building = (_done(self._build, *job), start, goal, velocity)
+            return self._take(t_plan), True
+        self._building = (self.builder.submit(self._build, *job), start, goal, velocity)
+        return None, True
+
+    def replay(self, occupancy_map, map_taken: bool, change: ReferenceChange | None):
+        """A log's cycle (tools/replay.py): the map copied where the run copied it, the reference
+        it built set where the run set it."""
+        if map_taken:
+            self._snapshot = MapSnapshot.of(occupancy_map)
+        if change is not None:
+            self.planner.set_reference(run_goals.reference_to(
+                change.goal, change.start, change.t0, self.cfg, self.planner.obstacles,
+                self.planner.fence, sensed=self._snapshot, velocity=change.velocity))
+
+    def close(self):
+        if self.builder is not None:
+            self.builder.shutdown(wait=False, cancel_futures=True)
+
+    def summary(self) -> dict:
+        return {"replans": self.replans, "replans_asked": self.asked,
+                "replans_failed": self.failed, "replans_dropped": self.dropped,
+                "replan_ms_max": round(self.build_ms_max, 3)}
+
+    def _blocked_ahead(self, occupancy_map, x) -> bool:
+        path = getattr(self.planner.reference, "path", None)   # the paper's line has none
+        if path is None or len(path) < 2:
+            return False
+        s = self.planner.reference.s_path
+        near = int(np.argmin(np.sum((path - x[0:3]) ** 2, axis=1)))
+        ahead = path[near:][s[near:] - s[near] >= SKIP_M]
+        return bool(len(ahead)) and bool(MapSnapshot.of(occupancy_map, copy=False).blocked_along(ahead).any())
+
+    def _build(self, start, goal, velocity, snapshot):
+        t0 = time.perf_counter()
+        reference = run_goals.reference_to(goal, start, 0.0, self.cfg, self.planner.obstacles,
+                                           self.planner.fence, sensed=snapshot, velocity=velocity)
+        return reference, 1e3 * (time.perf_counter() - t0)
+
+    def _take(self, t_plan) -> ReferenceChange | None:
+        future, start, goal, velocity = self._building
+        self._building = None
+        try:
+            reference, ms = future.result()
+        except Exception as exc:  # noqa: BLE001 - the reference flown stays
+            self._fail(f"{type(exc).__name__}: {exc}")
+            return None
+        self.build_ms_max = max(self.build_ms_max, ms)
+        if np.max(np.abs(np.asarray(goal) - np.asarray(self.planner.reference.goal))) > SAME_GOAL_M:
+            self.dropped += 1   # the goal changed while it was built
+            return None
+        why = run_goals.unplannable(reference)
+        if why is not None:
+            self._fail(why)
+            return None
+        self.planner.set_reference(reference.start_at(t_plan))
+        self.replans += 1
+        return ReferenceChange(start=start, goal=goal, t0=t_plan, purpose="map", velocity=velocity)
+
+    def _fail(self, why: str):
+        self.failed += 1
+        if why not in self._said:
+            self._said.add(why)
+            log.warning("twdrone: the sensed map blocks the guide's path and no other was found "
+                        "(%s): flying on around what it saw", why)
+
+
+def _done(fn, *args) -> concurrent.futures.Future:
+    """fn(*args) run here, read as a future is (lockstep: the build on the control thread)."""
+    future = concurrent.futures.Future()
+    try:
+        future.set_result(fn(*args))
+    except Exception as exc:  # noqa: BLE001 - _take says it
+        future.set_exception(exc)
+    return future
