@@ -401,7 +401,27 @@ def set_down(name):
          "armed (truth)", "parameters as before"], cells)
 
 
-KINDS = {"set_down": set_down, "sweep": sweep, "robustness": robustness, "bench": bench, "bench_runs": bench_runs,
+def sensing_timing(name):
+    """benchmarks/sensing_timing.sh's rows: the planning step with the sensed map against without
+    it (medians of three runs on 1 and 2 threads), and the map's update per depth frame."""
+    cells = []
+    for threads in (1, 2):
+        runs = [load(f"{name}/bench_threads{threads}_run{i}.json") for i in (1, 2, 3)]
+        for k, row in enumerate(runs[0]):
+            p50 = [r[k]["p50_ms"] for r in runs]
+            cells.append((threads, row["sensing"], " / ".join(f"{v:.3f}" for v in p50),
+                          f"{statistics.median(r[k]['vs_no_map'] for r in runs):.2f}x"))
+    occ = load(f"{name}/occupancy.json")
+    return provenance(name) + "\n\n" + table(
+        ["numba threads", "planner", "p50 ms (three runs)", "median ratio to no map"], cells) + (
+        f"\n\nThe map's update per depth frame ({occ['rays']} rays, {occ['hits_in_a_frame']} hits, "
+        f"the default map; median of {occ['passes']} passes of {occ['frames']} frames): insert "
+        f"{occ['ms']['insert']:.2f} ms (decay {occ['ms']['decay']:.2f}, cast {occ['ms']['cast']:.2f}); "
+        f"a frame whose rays all run 6 m {occ['ms']['open']:.2f} ms; the window moved "
+        f"{occ['ms']['recentre']:.2f} ms.")
+
+
+KINDS = {"sensing_timing": sensing_timing, "set_down": set_down, "sweep": sweep, "robustness": robustness, "bench": bench, "bench_runs": bench_runs,
          "planner_cost": planner_cost, "kernel_parts": kernel_parts, "precision": precision,
          "kernel_asm": kernel_asm, "under_load": under_load, "log_jitter": log_jitter,
          "log_size": log_size, "live_jitter": live_jitter, "planners": planners, "index": index,
