@@ -20,7 +20,7 @@ from helpers.childenv import untraced_env
 
 # every command and its flags before issue 33; `run` gained --seed and --no-plots (as sim's)
 FLAGS = {
-    "bench": ["--json", "--precision", "--quick", "--repeats", "--threads"],
+    "bench": ["--json", "--precision", "--quick", "--repeats", "--sensing", "--threads"],
     "check": ["--config", "--connect", "--set", "--window"],
     "courses": ["--n", "--out", "--seed"],
     "goal": ["--component-id", "--connect", "--source-system", "--system-id", "--timeout",
