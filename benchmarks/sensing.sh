@@ -23,6 +23,10 @@ sweep benchmarks/results/sensing_courses_1000 --scenarios "$TMP/1000" --seeds 0-
 cp "$TMP/1000/courses.json" benchmarks/results/sensing_courses_1000/
 sweep benchmarks/results/sensing_library --scenarios config/scenarios --seeds 0-9 --workers "$WORKERS" \
     "${HIDDEN[@]}" "${VARIANTS[@]}"
+# the library again with 15 s instead of the paper's 10 (every library scenario extends paper.toml):
+# told nothing, the companion explores; run after the 10 s rows were seen, as a figure, not tuned on
+sweep benchmarks/results/sensing_library_15s --scenarios config/scenarios --seeds 0-9 --workers "$WORKERS" \
+    "${HIDDEN[@]}" --variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true,scenario.duration=15'
 $PY benchmarks/crossing.py --seed 0 --n 20 --out "$TMP/crossing" > /dev/null
 sweep benchmarks/results/sensing_crossing --scenarios "$TMP/crossing" --seeds 0-0 --workers "$WORKERS" \
     --variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true' \
