@@ -45,8 +45,8 @@ class MapReplanner:
     def __init__(self, cfg, planner, background: bool):
         self.cfg, self.planner = cfg, planner
         self.period = cfg.sensing.replan_period
-        self.builder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="map-replan") \
-            if background else None
+        self.wait = not background   # lockstep: each build is waited for, as goals.py's are
+        self.builder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="map-replan")
         self._building = None        # (future, start, goal, velocity) of the build under way
         self._t_last = -math.inf     # t_plan of the last check that asked for a build
         self._snapshot = None        # replay: the map copied at the cycle the log says
@@ -58,7 +58,7 @@ class MapReplanner:
         """This cycle's part (before the plan): (the new reference's record, whether this cycle's
         map was copied for a build). A build ready now is flown from t_plan; else, the path ahead
         blocked and none under way, one is asked for."""
-        if self._building is not None and (self.builder is None or self._building[0].done()):
+        if self._building is not None and (self.wait or self._building[0].done()):
             return self._take(t_plan), False
         if self._building is not None or t_plan - self._t_last < self.period:
             return None, False
@@ -67,12 +67,9 @@ class MapReplanner:
         self._t_last, self.asked = t_plan, self.asked + 1
         snapshot = MapSnapshot.of(occupancy_map)
         start, goal, velocity = vec(x[0:3]), vec(self.planner.reference.goal), vec(x[6:9])
-        job = (start, goal, velocity, snapshot)
-        if self.builder is None:
-            self._building = (_done(self._build, *job), start, goal, velocity)
-            return self._take(t_plan), True
-        self._building = (self.builder.submit(self._build, *job), start, goal, velocity)
-        return None, True
+        self._building = (self.builder.submit(self._build, start, goal, velocity, snapshot), start,
+                          goal, velocity)
+        return (self._take(t_plan) if self.wait else None), True
 
     def replay(self, occupancy_map, map_taken: bool, change: ReferenceChange | None):
         """A log's cycle (tools/replay.py): the map copied where the run copied it, the reference
@@ -85,8 +82,7 @@ class MapReplanner:
                 self.planner.fence, sensed=self._snapshot, velocity=change.velocity))
 
     def close(self):
-        if self.builder is not None:
-            self.builder.shutdown(wait=False, cancel_futures=True)
+        self.builder.shutdown(wait=False, cancel_futures=True)
 
     def summary(self) -> dict:
         return {"replans": self.replans, "replans_asked": self.asked,
@@ -134,13 +130,3 @@ class MapReplanner:
             self._said.add(why)
             log.warning("twdrone: the sensed map blocks the guide's path and no other was found "
                         "(%s): flying on around what it saw", why)
-
-
-def _done(fn, *args) -> concurrent.futures.Future:
-    """fn(*args) run here, read as a future is (lockstep: the build on the control thread)."""
-    future = concurrent.futures.Future()
-    try:
-        future.set_result(fn(*args))
-    except Exception as exc:  # noqa: BLE001 - _take says it
-        future.set_exception(exc)
-    return future

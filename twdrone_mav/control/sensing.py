@@ -99,9 +99,7 @@ class Sensing:
         change, taken = self.replanner.step(self.map, x, t_plan)
         if change is None and not taken:
             return sensed
-        sensed = sensed if sensed is not None else SensingRecord(frames=[])
-        sensed.replan, sensed.map_taken = change, taken
-        return sensed
+        return _with(sensed, replan=change, map_taken=taken)
 
     def track(self, sensed, t=None):
         """The tracked movers (model/tracks.py) placed at vehicle time t (default: the last ring
@@ -114,9 +112,7 @@ class Sensing:
                                  for _, x, y, vx, vy, w in movers])
         if not movers:
             return sensed
-        sensed = sensed if sensed is not None else SensingRecord(frames=[])
-        sensed.tracks = [[float(v) for v in m] for m in movers]
-        return sensed
+        return _with(sensed, tracks=[[float(v) for v in m] for m in movers])
 
     def replay(self, logged):
         """A log's SensingRecord after its frames are in: its map copy and its rebuilt guide."""
@@ -198,6 +194,14 @@ class Sensing:
                 "map_cells": int(np.prod(self.map.shape)), "resolution": self.map.resolution,
                 **(self.replanner.summary() if self.replanner is not None else {}),
                 **({"movers_max": self.movers_max} if self.tracker is not None else {})}
+
+
+def _with(sensed, **fields) -> SensingRecord:
+    """The cycle's record (a new one where no frame came) with fields set."""
+    sensed = sensed if sensed is not None else SensingRecord(frames=[])
+    for k, v in fields.items():
+        setattr(sensed, k, v)
+    return sensed
 
 
 def warm_up(m):
