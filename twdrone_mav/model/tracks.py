@@ -109,17 +109,15 @@ class Tracker:
         self._next_id = 0
 
     def update(self, ends, hit, t: float, origin=None, increment: float = 0.0, tilt: float = 0.0,
-               floor_z: float = -math.inf, was_free=None) -> np.ndarray:
+               floor_z: float = -math.inf, was_free=None) -> None:
         """One ring frame: its ray ends (N, 3) world NWU in sector order, which hit, its time,
         the ring's origin (3,) and sector increment (rad), its tilt from level (rad) and the
         floor's height (hits near it are not tracked); was_free (N,): whether each end lay in
-        space the map had seen free before this frame (None: all did). Returns (N,) which hits are of movers
-        A tilted frame is not read, and its tracks coast on at their velocity: it drops no track
+        space the map had seen free before this frame (None: all did). A tilted frame is not read, and its tracks coast on at their velocity: it drops no track
         either."""
-        ends = np.asarray(ends, dtype=float)
-        of_movers = np.zeros(len(ends), dtype=bool)
         if abs(tilt) > MAX_TILT_RAD:
-            return of_movers
+            return
+        ends = np.asarray(ends, dtype=float)
         self.tracks = [k for k in self.tracks if t - k.t <= LOST_S]   # unseen for too long
         hit = np.asarray(hit, dtype=bool) & (ends[:, 2] > floor_z + FLOOR_CLEARANCE_M)
         gap = np.full(len(ends), SEGMENT_GAP_M)
@@ -144,8 +142,6 @@ class Tracker:
                 best.correct(t, centroid, width)
             best.into_free += bool(was_free is None or np.any(np.asarray(was_free)[rays]))
             taken.add(best.id)
-            of_movers[rays] = best.moving()
-        return of_movers
 
     def movers(self, t: float) -> list[tuple]:
         """(id, x, y, vx, vy, half width) of the moving tracks, placed at time t."""
