@@ -26,8 +26,8 @@ from twdrone_mav.evidence.repair import repair_log
 from twdrone_mav.evidence.schema import CYCLE_SCHEMA, MAVLINK_SCHEMA
 from twdrone_mav.evidence.writer import McapLogger
 from twdrone_mav.model.dynamics import rotation
-from twdrone_mav.evidence.plots import (_arrays, _attitude, _position, _thrust, main_plot,
-                                        write_plots)
+from twdrone_mav.evidence.plots import _arrays, _attitude, _position, _thrust, write_plots
+from twdrone_mav.tools.plot import main_plot
 from twdrone_mav.evidence.record import CYCLE_TOPIC
 
 N = 200

@@ -5,6 +5,7 @@ user is DESCRIPTION and EPILOG below, not this docstring."""
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -48,6 +49,17 @@ class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
         return text
 
 
+def _seconds(text: str) -> float:
+    """A --duration: a finite number of seconds >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0 (got {text!r})")
+    return value
+
+
 def _add_live_argument(p):
     p.add_argument("--live", default=None, metavar="HOST:PORT",
                    help="serve the run live to Foxglove (WebSocket) on HOST:PORT, e.g. 127.0.0.1:8765 "
@@ -84,8 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_arguments(p)
     p.add_argument("--connect", required=True, help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or /dev/tty*:BAUD")
     _add_run_output_arguments(p)
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="seconds of control cycles (default: scenario.duration of the config)")
+    p.add_argument("--duration", type=_seconds, default=None, metavar="S",
+                   help="seconds of control cycles (default: scenario.duration of the config); 0: "
+                        "until stopped (Ctrl-C, SIGTERM), the battery ends it or the pilot takes over")
     p.add_argument("--wait-vehicle", type=float, default=None, metavar="S",
                    help="wait up to S s (0: for ever) for the serial device to appear and the vehicle's "
                         "HEARTBEAT, saying what is missing every 30 s (a companion that boots first)")
@@ -111,12 +124,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds to wait for the companion to report the goal")
 
     p = command("replay", "re-run the planner on a logged run; repair a truncated log")
-    p.add_argument("log", help="an MCAP log written by twdrone sim/run")
+    p.add_argument("log", help="an MCAP log written by twdrone sim/run, or its run folder (every segment)")
     p.add_argument("--check", action="store_true", help="exit non-zero unless every command matches bit for bit")
     p.add_argument("--repair", default=None, metavar="OUT.mcap", help="write a repaired copy of a truncated log")
 
     p = command("plot", "the paper's figures from a log, as PNG")
-    p.add_argument("log", help="a twdrone MCAP log, or a PX4 ULog, ArduPilot DataFlash .bin or MAVLink .tlog")
+    p.add_argument("log", help="a twdrone MCAP log or run folder, or a PX4 ULog, ArduPilot DataFlash .bin "
+                                "or MAVLink .tlog")
     add_config_arguments(p)   # for an autopilot's log only (an MCAP log carries its config)
     p.add_argument("--out", default=None, help="output directory (default: beside the log)")
 
@@ -212,7 +226,7 @@ def main(argv=None) -> int:
             from .tools.replay import main_replay
             return main_replay(args)
         if args.command == "plot":
-            from .evidence.plots import main_plot
+            from .tools.plot import main_plot
             return main_plot(args)
         if args.command == "bench":
             from .tools.bench import main_bench

@@ -164,11 +164,20 @@ class Log:
     chunk_size: int = 262144
     raw_mavlink: bool = True
     keep_mb: float = 0.0      # with "{time}" in dir: older runs beside it are deleted down to this (0: keep all)
+    # the log rolls to a new file (log.0002.mcap ...) after this long (s) or this size (MB); 0:
+    # never. Each file is complete; the writer's index of the open one grows with it (~5 MB/h)
+    segment_s: float = 600.0
+    segment_mb: float = 0.0
+    segment_on_goal: bool = False   # a goal taken at run time (a mission's next leg) starts a file
 
     def check(self):
         positive(self, "log", "queue_size", "chunk_size")
         in_range("log.flush_interval", self.flush_interval, 0.01, 1.0)
-        nonneg(self, "log", "keep_mb")
+        nonneg(self, "log", "keep_mb", "segment_s", "segment_mb")
+        if 0 < self.segment_s < 1.0 or 0 < self.segment_mb < 1.0:
+            raise ConfigError(f"log.segment_s must be 0 (off) or >= 1 s, log.segment_mb 0 or >= 1 MB "
+                              f"(got {self.segment_s:g} s, {self.segment_mb:g} MB): every segment "
+                              f"repeats the config and schemas (~80 kB)")
         if self.keep_mb > 0 and "{time}" not in self.dir:
             raise ConfigError(f"log.keep_mb = {self.keep_mb:g} needs a log.dir with {{time}} in its last "
                               f"part (one folder per run, e.g. \"/var/lib/twdrone/runs/{{time}}\"); got {self.dir!r}")

@@ -10,6 +10,8 @@ autopilot's parameters are put back, and a crash the companion can see is said.
 from __future__ import annotations
 
 import logging
+import math
+import sys
 
 import numpy as np
 
@@ -20,6 +22,11 @@ log = logging.getLogger(__name__)
 
 STOPPED = "stopped"
 RETURNING = "duration (on the way back to the start: low battery)"
+
+
+def cycles_of(duration: float, dt: float) -> int:
+    """The cycles a run's duration allows (math.inf: until something else ends it)."""
+    return int(round(duration / dt)) if math.isfinite(duration) else sys.maxsize
 
 
 def stop_reason(stopped_by: str, stop_asked: bool, going_home: bool) -> str:

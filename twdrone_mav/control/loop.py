@@ -77,15 +77,14 @@ class CompanionLoop:
         self.lockstep = lockstep
         self.logger = logger
         self.status = status
-        self.duration = cfg.scenario.duration if duration is None else duration
+        self.duration = cfg.scenario.duration if duration is None else (duration or math.inf)   # 0: until stopped
         self.land_at_end = land_at_end
         self.preflight = preflight   # preflight(link) -> its facts, before arming; raises VehicleRefused
         # real time on planner.realtime_threads: a parallel step waits for its slowest thread, on
         # a shared machine for a core that another process holds (docs/results.md, "Real time under load")
         with run_goals.said_if_slow(cfg.scenario.goal):   # the guide's search for the scenario's goal
             self.planner = Planner(cfg, seed=seed, threads=None if lockstep else (cfg.planner.realtime_threads or None))
-        self.dt = cfg.planner.dt
-        self.hover = cfg.vehicle.m * cfg.vehicle.g
+        self.dt, self.hover = cfg.planner.dt, cfg.vehicle.m * cfg.vehicle.g
         self._stop, self._abort = threading.Event(), threading.Event()   # abort: a second stop
         self._escalated = None            # the event kind of bad telemetry or overruns that ended it
         self._step, self._deadline, self._first = 0, 0.0, None   # the cycles' schedule
@@ -100,7 +99,8 @@ class CompanionLoop:
         self.pacing = Pacing(cfg.planner, self.planner, link)   # real time: budget, timing
         # real time: tell the log's writer (McapLogger.pace) when this thread sleeps
         self._pace = None if lockstep else getattr(logger, "pace", None)
-        self.goals = RunTimeGoals(cfg, link, lockstep)
+        self.goals = RunTimeGoals(cfg, link, lockstep, on_leg=getattr(logger, "roll", None)
+                                  if cfg.log.segment_on_goal else None)
         self.mode_name = dialect_for(cfg.link.autopilot).mode_name
         self.phase = phases.RunPhase()
         self.next_reference = None   # (start, reference, purpose) for the next planned cycle
@@ -110,7 +110,7 @@ class CompanionLoop:
         self.escalation = Escalation(cfg)
         self.battery = BatteryMeter()
         self.levels = BatteryLevels(cfg.safety)
-        self.home = None          # the run's start: where safety.battery_return goes back to
+        self.home = None          # the run's start: safety.battery_return's way back
         search = getattr(self.planner.reference, "search", None)
         self.guide = search.summary() if search is not None else None
         self._fence_to_log = None   # the fence in force, for the first planned cycle's record
@@ -242,7 +242,7 @@ class CompanionLoop:
         self.t_last = sample.t_vehicle
         self._t0 = res.t_vehicle_start = sample.t_vehicle
         self._step = 0
-        ended = self.run_cycles(res, int(round(self.duration / self.dt)))
+        ended = self.run_cycles(res, ending.cycles_of(self.duration, self.dt))
         dead = self._escalated if ended else None
         res.stopped_by = ending.stop_reason(res.stopped_by, self._stop.is_set(),
                                             self.goals.home is not None)

@@ -15,8 +15,10 @@ from . import goals as run_goals
 class RunTimeGoals:
     """goal: the goal flown; wanted: the last one accepted (its reference may still be building)."""
 
-    def __init__(self, cfg, link, lockstep: bool):
+    def __init__(self, cfg, link, lockstep: bool, on_leg=None):
         self.cfg, self.link, self.lockstep = cfg, link, lockstep
+        self.on_leg = on_leg         # on_leg(why) as a goal takes effect (log.segment_on_goal)
+        self.legs = 0                # goals given at run time that took effect
         self.goal = np.asarray(cfg.scenario.goal, dtype=float)
         self.wanted = self.goal
         self._building = None      # (start, goal, future, request) of a reference being built
@@ -123,4 +125,8 @@ class RunTimeGoals:
             self.goal = np.asarray(goal, dtype=float)
             self.link.set_reported_goal(self.goal)
             change = ReferenceChange(start=start, goal=goal, t0=t_plan)
+            if req is not None:   # a new leg (the way home is the same leg's end)
+                self.legs += 1
+                if self.on_leg is not None:   # before this cycle's record is logged: it starts the segment
+                    self.on_leg(f"goal {','.join(f'{c:.2f}' for c in goal)}")
         return handled or None, change

@@ -18,7 +18,7 @@ from pathlib import Path
 from .. import __version__
 from ..errors import GuideRefused, LinkError, TwdroneError, VehicleRefused
 from ..evidence.live import LiveView
-from ..evidence.run_folders import new_run_folder
+from ..evidence.run_folders import FIRST_SEGMENT, new_run_folder, prune_segments
 from ..evidence.writer import McapLogger
 from ..evidence.record import CycleRecord
 from ..link.arrival import open_when_present
@@ -48,8 +48,8 @@ def main_run(args) -> int:
 def draw_figures(out: Path, cfg) -> list:
     """The run's figures, drawn from its log (the run and its link are closed by then)."""
     from ..evidence.plots import write_plots
-    from ..evidence.reader import read_cycles
-    return write_plots(read_cycles(out / "log.mcap"), cfg, out)
+    from ..evidence.reader import iter_cycle_records
+    return write_plots(iter_cycle_records(out), cfg, out)   # every segment, read once, decimated
 
 
 def exit_code(summary: dict) -> int:
@@ -83,10 +83,10 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     live = LiveView(args.live, cfg) if getattr(args, "live", None) else None
     out = new_run_folder(out or getattr(args, "out", None), cfg).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    log_path = out / "log.mcap"
-    logger = McapLogger.from_config(log_path, cfg, {
+    logger = McapLogger.from_config(out / FIRST_SEGMENT, cfg, {
         "command": " ".join(sys.argv), "lockstep": lockstep, "connect": connect,
-        "seed": cfg.planner.seed, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}).start()
+        "seed": cfg.planner.seed, "started": time.strftime("%Y-%m-%dT%H:%M:%S")},
+        on_segment=_pruning(cfg, out)).start()
     on_raw = logger.log_mavlink if cfg.log.raw_mavlink else None
     link = Link(cfg.link, cfg.vehicle, on_raw=on_raw)
     link.params.journal = Journal(out, cfg.link.connection, cfg.link.system_id).write
@@ -153,6 +153,15 @@ def run_session(args, connect: str, lockstep: bool, cfg=None, truth_reader=None,
     if write_figures and summary.get("cycles"):
         summary["plots"] = draw_figures(out, cfg)
     return summary, out
+
+
+def _pruning(cfg, out: Path):
+    """log.keep_mb during the run: at each new segment, the finished runs' oldest segments go
+    (run_folders.prune_segments, on the writer's thread), or None."""
+    if cfg.log.keep_mb <= 0 or "{time}" not in cfg.log.dir:
+        return None
+    return lambda closed: prune_segments(cfg.log.dir, cfg.log.keep_mb, out,
+                                         lambda line: log.warning("%s", line))
 
 
 def depth_source(cfg):

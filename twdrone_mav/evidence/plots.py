@@ -6,9 +6,12 @@ path_top.png  x-y path with the obstacles     path_side.png x-z path with the ob
 battery.png   pack voltage and remaining charge (with safety.battery_return / battery_land),
               only where the log has the vehicle's battery (the per-cycle ``battery``)
 disturbance.png  the disturbance estimate (only for logs that have it: disturbance.enabled)
-Time is the vehicle time t_sim from the first record. Modes have one colour each everywhere:
-the path is drawn in the colour of the mode it was flown in, time plots shade the non-O-Ground
-spans.
+Time is the vehicle time t_sim from the first record, in minutes for a run over LONG_S. Modes
+have one colour each everywhere: the path is drawn in the colour of the mode it was flown in,
+time plots shade the non-O-Ground spans and mark each new leg (a goal given at run time).
+
+A long run is drawn from a decimated stream of its records (decimation.py): an hour's log is
+read once and never held whole.
 """
 from __future__ import annotations
 
@@ -22,44 +25,26 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
 from ..model.obstacles import box_axes, inflation as obstacle_inflation
+from .decimation import decimate
 from .record import CycleRecord
 
 MODES = ("O-Ground", "N-Ground", "Flight")
 MODE_COLORS = {"O-Ground": "tab:blue", "N-Ground": "tab:orange", "Flight": "tab:red"}
 _AXES = "xyz"
-
-
-def main_plot(args) -> int:
-    """``twdrone plot LOG [--out DIR]``: writes the figures beside the log (or in DIR). LOG: a
-    twdrone MCAP log, or an autopilot's (ULog, DataFlash, tlog), read against --config."""
-    from .autopilot_logs import read_autopilot_log, records as autopilot_records, sniff
-    from .reader import read_config, read_cycle_records
-
-    if sniff(args.log) == "mcap":
-        records = read_cycle_records(args.log)
-        config = read_config(args.log)
-    else:
-        from ..settings import load_config, to_plain
-        cfg = load_config(getattr(args, "config", None), getattr(args, "overrides", ()))
-        records = autopilot_records(read_autopilot_log(args.log), cfg.planner.dt, cfg.vehicle.thrust_max)
-        config = {"vehicle": to_plain(cfg.vehicle), "scenario": {"obstacles": []}}
-    out = args.out or os.path.dirname(os.path.abspath(args.log))
-    for path in write_plots(records, config, out):
-        print(path)
-    return 0
+LONG_S = 600.0      # a run longer than this (s) has its time axes in minutes
 
 
 def write_plots(records, obstacles_or_config, out_dir) -> list[str]:
-    """Write the figures of ``records`` (CycleRecords, or their logged dicts) to ``out_dir``;
-    returns the paths.
+    """Write the figures of ``records`` (CycleRecords, or their logged dicts; any iterable, read
+    once and decimated) to ``out_dir``; returns the paths.
 
     ``obstacles_or_config``: a config dict (as in the log's metadata), a params.Config, or a list
     of obstacles (config Obstacle dataclasses or dicts with center, axis, radius, length).
     """
+    records = decimate(records)
     if not records:
         raise ValueError("no cycle records to plot")
     obstacles, scenario, inflation = _scene(obstacles_or_config)
-    records = [CycleRecord.coerce(r) for r in records]
     d = _arrays(records)
     os.makedirs(out_dir, exist_ok=True)
     figures = {
@@ -123,8 +108,14 @@ def _arrays(records) -> dict:
     command = [r.command for r in records]
     battery = [r.battery for r in records]
     t_sim = np.array([_num(r.t_sim) for r in records])
+    t = t_sim - t_sim[0]
+    minutes = bool(np.nanmax(t, initial=0.0) > LONG_S)
     return {
-        "t": t_sim - t_sim[0],
+        "t": t / 60.0 if minutes else t,
+        "t_label": "t [min]" if minutes else "t [s]",
+        # where each leg began (a goal given at run time took over)
+        "legs": [i for i, r in enumerate(records)
+                 if r.reference_change is not None and r.reference_change.purpose is None],
         "xi": np.array([_vec(None if s is None else s.xi) for s in state]),
         "eta": np.array([_vec(None if s is None else s.eta) for s in state]),
         "xi_d": np.array([_vec(None if r.reference is None else r.reference.xi_d) for r in records]),
@@ -154,11 +145,15 @@ def _shade_modes(ax, d):
         if mode != "O-Ground":
             ax.axvspan(t[a], t[min(b + 1, len(t) - 1)], color=MODE_COLORS.get(mode, "grey"),
                        alpha=0.12, lw=0)
+    for i in d["legs"]:
+        ax.axvline(t[i], color="tab:purple", lw=0.8, ls=":")
 
 
 def _mode_legend():
     from matplotlib.patches import Patch
-    return [Patch(color=MODE_COLORS[m], alpha=0.3, label=m) for m in MODES[1:]]
+    from matplotlib.lines import Line2D
+    return [*(Patch(color=MODE_COLORS[m], alpha=0.3, label=m) for m in MODES[1:]),
+            Line2D([], [], color="tab:purple", lw=0.8, ls=":", label="new goal")]
 
 
 def _traces(d, actual, desired, labels, unit, title, desired_label):
@@ -172,7 +167,7 @@ def _traces(d, actual, desired, labels, unit, title, desired_label):
         ax.grid(alpha=0.3)
         ax.legend(handles=ax.get_legend_handles_labels()[0] + _mode_legend(),
                   loc="upper left", fontsize=7, ncol=4)
-    axes[-1].set_xlabel("t [s]")
+    axes[-1].set_xlabel(d["t_label"])
     axes[0].set_title(title)
     fig.tight_layout()
     return fig
@@ -192,7 +187,7 @@ def _thrust(d):
     ax = fig.subplots()
     _shade_modes(ax, d)
     ax.plot(d["t"], d["f"], color="k", lw=1.2)
-    ax.set_xlabel("t [s]")
+    ax.set_xlabel(d["t_label"])
     ax.set_ylabel("f [N]")
     ax.set_title("Thrust")
     ax.grid(alpha=0.3)
@@ -219,7 +214,7 @@ def _disturbance(d, records):
         ax.grid(alpha=0.3)
         ax.legend(loc="upper left", fontsize=7, ncol=5)
     axes[0].set_title("Disturbance estimate (unmodelled acceleration, world frame)")
-    axes[-1].set_xlabel("t [s]")
+    axes[-1].set_xlabel(d["t_label"])
     fig.tight_layout()
     return fig
 
@@ -235,7 +230,7 @@ def _modes(d):
     ax.set_yticks(range(len(MODES)), MODES)
     ax.set_ylim(-0.6, len(MODES) - 0.4)
     ax.set_xlim(t[0], t[-1] if t[-1] > t[0] else t[0] + 1)
-    ax.set_xlabel("t [s]")
+    ax.set_xlabel(d["t_label"])
     ax.set_title("Mode (eq. 4)")
     ax.grid(alpha=0.3, axis="x")
     fig.tight_layout()
@@ -255,7 +250,7 @@ def _battery(d, levels):
         axes[1].axhline(100.0 * level, color=color, ls="--", lw=1.0, label=f"battery_{label}")
     axes[1].legend(handles=axes[1].get_legend_handles_labels()[0] + _mode_legend(),
                    loc="upper right", fontsize=7, ncol=4)
-    axes[1].set_xlabel("t [s]")
+    axes[1].set_xlabel(d["t_label"])
     axes[0].set_title("Battery (as the vehicle reports it)")
     fig.tight_layout()
     return fig

@@ -8,6 +8,10 @@ from ``iter_cycle_records`` / ``read_cycle_records``, or with the log's metadata
 completeness from ``read_run``; an older log's missing keys read as None, and
 ``LoggedRun.logged_fields`` tells such a key from a logged null. ``read_cycles`` gives the
 records as the logged dicts.
+
+Every function that takes a log's path also takes a run folder: its segments (log.mcap,
+log.0002.mcap ..., run_folders.segments) are read as one log, in order; their metadata is the
+first's, but for ``twdrone.stats`` and ``twdrone.segment``, the last's.
 """
 from __future__ import annotations
 
@@ -24,6 +28,7 @@ from mcap.stream_reader import StreamReader
 
 from ..errors import LogError
 from .record import CYCLE_TOPIC, CycleRecord
+from .run_folders import segments
 from .schema import MAVLINK_TOPICS
 
 _TRUNCATION_ERRORS = (EndOfFile, McapError, struct.error, ValueError, EOFError)
@@ -72,11 +77,15 @@ class RecordScan:
 
 
 def log_is_complete(path) -> bool:
-    """True when the log ends with its footer (closed cleanly); False when it was cut short."""
-    scan = RecordScan(path, emit_chunks=True)  # no decompression: only whether the footer is there
-    for _ in scan:
-        pass
-    return scan.complete
+    """True when the log (each of a folder's segments) ends with its footer (closed cleanly);
+    False when it was cut short."""
+    for f in segments(path):
+        scan = RecordScan(f, emit_chunks=True)  # no decompression: only whether the footer is there
+        for _ in scan:
+            pass
+        if not scan.complete:
+            return False
+    return True
 
 
 def _decode(channel: Channel, data: bytes):
@@ -89,12 +98,17 @@ def _decode(channel: Channel, data: bytes):
 
 
 def read_metadata(path) -> dict:
-    """Every metadata record readable in the log: {name: {key: value}} (strings, as stored)."""
+    """Every metadata record readable in the log: {name: {key: value}} (strings, as stored); of
+    a run folder, the first segment's but for the last's stats and segment records."""
     out = {}
-    for rec in RecordScan(path, emit_chunks=True):
-        if isinstance(rec, Metadata):
-            out[rec.name] = dict(rec.metadata)
+    for i, f in enumerate(segments(path)):
+        for rec in RecordScan(f, emit_chunks=True):
+            if isinstance(rec, Metadata) and (i == 0 or rec.name in _PER_SEGMENT):
+                out[rec.name] = dict(rec.metadata)
     return out
+
+
+_PER_SEGMENT = ("twdrone.stats", "twdrone.segment")
 
 
 def read_log(path):
@@ -111,13 +125,14 @@ def read_log(path):
 
 
 def _messages(path):
-    channels = {}
-    for rec in RecordScan(path):
-        if isinstance(rec, Channel):
-            channels[rec.id] = rec
-        elif isinstance(rec, Message) and rec.channel_id in channels:
-            ch = channels[rec.channel_id]
-            yield ch.topic, rec.log_time, _decode(ch, rec.data)
+    for f in segments(path):
+        channels = {}   # each segment registers its own
+        for rec in RecordScan(f):
+            if isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Message) and rec.channel_id in channels:
+                ch = channels[rec.channel_id]
+                yield ch.topic, rec.log_time, _decode(ch, rec.data)
 
 
 def read_config(path) -> dict:
@@ -194,7 +209,7 @@ def read_run(path) -> LoggedRun:
     path = os.fspath(path)
     if not os.path.exists(path):
         raise LogError(f"{path}: no such log")
-    meta, messages = read_log(path)
+    meta, messages = read_log(path)   # LogError now for a folder without a log
     records, fields = [], set()
     for topic, _, m in messages:
         if topic == CYCLE_TOPIC and isinstance(m, dict):

@@ -4,6 +4,11 @@ The control thread only appends to a bounded queue; a writer thread encodes and 
 schemas and metadata: schema.py). Durability: the writer ends the open chunk and flushes the file
 at least every ``flush_interval`` s, so a writer killed outright (kill -9, power kept) loses at
 most the last interval; reader.py and repair.py read such a file up to its last complete record.
+
+Segments: on ``segment_s`` / ``segment_mb`` or ``roll()`` (a mission's new leg) the writer ends
+the file before the next cycle record and goes on in the next (log.0002.mcap ...), a complete
+MCAP file with the run's metadata, a ``twdrone.segment`` record and at its end ``twdrone.stats``
+(the run's counts so far): a long run's files stay small, and the writer's index with them.
 """
 from __future__ import annotations
 
@@ -26,6 +31,7 @@ from ..errors import LogError
 from ..model.obstacles import inflation as obstacle_inflation
 from .encoding import encode_json, plain, t_ns
 from .record import CYCLE_TOPIC
+from .run_folders import segment_path
 from .schema import (CYCLE_SCHEMA, CYCLE_SCHEMA_NAME, FOXGLOVE_TOPICS, MAVLINK_SCHEMA,
                      MAVLINK_SCHEMA_NAME, MAVLINK_TOPICS, PROFILE, SCENE_TOPIC)
 
@@ -79,12 +85,18 @@ class McapLogger:
 
     def __init__(self, path, config: dict, metadata: dict | None = None, obstacles=(),
                  queue_size: int = 4096, flush_interval: float = 0.5, chunk_size: int = 262144,
-                 inflation: float | None = None):
+                 inflation: float | None = None, segment_s: float = 0.0, segment_mb: float = 0.0,
+                 on_segment=None):
         if not 0 < flush_interval <= 1.0:
             raise ValueError(f"flush_interval must be in (0, 1] s (got {flush_interval})")
         if queue_size < 2:
             raise ValueError(f"queue_size must be >= 2 (got {queue_size})")
-        self.path = os.fspath(path)
+        self.path = os.fspath(path)   # the first segment's (log.mcap)
+        self._paths = [self.path]     # every segment's, in order
+        self._segment_s, self._segment_bytes = float(segment_s), float(segment_mb) * 1e6
+        self._segment_t0 = 0.0        # monotonic: when the open segment began
+        self._roll_wanted: str | None = None   # roll(): why the next cycle starts a segment
+        self._on_segment = on_segment  # on_segment(closed path), on the writer's thread (pruning)
         self._config = config
         self._metadata = dict(metadata or {})
         self._obstacles = list(obstacles)
@@ -119,11 +131,12 @@ class McapLogger:
         self._item_s = 0.0             # what encoding an item has taken lately (s)
 
     @classmethod
-    def from_config(cls, path, cfg, metadata: dict | None = None) -> "McapLogger":
+    def from_config(cls, path, cfg, metadata: dict | None = None, on_segment=None) -> "McapLogger":
         """A logger set up from a params.Config (its [log] section and scenario obstacles)."""
         return cls(path, cfg.to_dict(), metadata, cfg.scenario.obstacles,
                    queue_size=cfg.log.queue_size, flush_interval=cfg.log.flush_interval,
-                   chunk_size=cfg.log.chunk_size)
+                   chunk_size=cfg.log.chunk_size, segment_s=cfg.log.segment_s,
+                   segment_mb=cfg.log.segment_mb, on_segment=on_segment)
 
     # ---- control-thread side -------------------------------------------------------------
     def start(self) -> "McapLogger":
@@ -134,7 +147,7 @@ class McapLogger:
             os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
             self._file = open(self.path, "wb")
             self._t_start = time.time()
-            self._open_writer()
+            self._open_writer("start")
         except OSError as exc:
             if self._file is not None:
                 self._file.close()
@@ -150,6 +163,10 @@ class McapLogger:
         and the control thread, woken or back from a nogil kernel, would wait for it."""
         self._quiet_until = time.monotonic() + quiet_for
         self._paced.set()
+
+    def roll(self, why: str) -> None:
+        """Start a new segment with the next cycle record (a mission's new leg); why: logged."""
+        self._roll_wanted = why
 
     def log_cycle(self, record: dict) -> bool:
         """Queue one cycle record; False (counted as dropped) if the queue is full."""
@@ -181,13 +198,13 @@ class McapLogger:
         the queue is drained, so whatever was offered and not written counts as dropped."""
         if self._stats is not None:
             return dict(self._stats)
-        size = os.path.getsize(self.path) if os.path.exists(self.path) else 0
+        size = sum(os.path.getsize(p) for p in self._paths if os.path.exists(p))
         if final:
             lost = {k: self._offered[k] - self._written[k] for k in self._offered}
         else:
             lost = {k: self._dropped[k] + self._unencodable[k] for k in self._dropped}
         return {
-            "path": self.path,
+            "path": self.path, "segments": [os.path.basename(p) for p in self._paths],
             "written": sum(self._written.values()), "dropped": sum(lost.values()),
             "cycles_offered": self._offered["cycle"], "cycles_written": self._written["cycle"],
             "cycles_dropped": lost["cycle"],
@@ -234,13 +251,16 @@ class McapLogger:
         self.close()
 
     # ---- writer-thread side ----------------------------------------------------------------
-    def _open_writer(self):
+    def _open_writer(self, why: str):
         w = Writer(self._file, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
         w.start(profile=PROFILE, library=f"twdrone-mav {__version__}")
         w.add_metadata("twdrone.config", {"json": json.dumps(plain(self._config or {}))})
         w.add_metadata("twdrone.versions", versions())
         w.add_metadata("twdrone.run", {str(k): v if isinstance(v, str) else json.dumps(plain(v))
                                        for k, v in self._metadata.items()})
+        w.add_metadata("twdrone.segment", {"index": str(len(self._paths)), "why": why,
+                                           "started": time.strftime("%Y-%m-%dT%H:%M:%S")})
+        self._segment_t0 = time.monotonic()
         schemas = {CYCLE_SCHEMA_NAME: json.dumps(CYCLE_SCHEMA).encode(),
                    MAVLINK_SCHEMA_NAME: json.dumps(MAVLINK_SCHEMA).encode()}
         for name in sorted(set(FOXGLOVE_TOPICS.values())):   # sorted: schema ids independent of PYTHONHASHSEED
@@ -250,9 +270,9 @@ class McapLogger:
                   **FOXGLOVE_TOPICS}
         self._channels = {t: w.register_channel(t, "json", ids[s]) for t, s in topics.items()}
         self._writer = w
-        if self._obstacles:
-            self._add(SCENE_TOPIC, t_ns(self._t_start),
-                      fg.scene_update(self._obstacles, t_ns(self._t_start), self._inflation))
+        if self._obstacles:   # each segment shows the scene from its start
+            t = t_ns(self._t_start if len(self._paths) == 1 else time.time())
+            self._add(SCENE_TOPIC, t, fg.scene_update(self._obstacles, t, self._inflation))
         w.flush()
 
     def _add(self, topic: str, t: int, msg) -> None:
@@ -322,6 +342,8 @@ class McapLogger:
         kind = item[0]
         try:
             if kind == "cycle":
+                if why := self._roll_due():
+                    self._roll(why)
                 self._write_cycle(item[1])
             else:
                 self._write_mavlink(kind, item[1], item[2])
@@ -345,8 +367,32 @@ class McapLogger:
                **head, "name": self._names.get(head["msgid"])}
         self._add(MAVLINK_TOPICS[direction], t_ns(t_wall), msg)
 
-    def _finish(self):
-        stats = self.stats(final=True)
+    def _roll_due(self) -> str | None:
+        """Why the next cycle starts a new segment (roll(), segment_s, segment_mb), or None."""
+        why, self._roll_wanted = self._roll_wanted, None
+        if why is None and self._segment_s and time.monotonic() - self._segment_t0 >= self._segment_s:
+            why = f"log.segment_s = {self._segment_s:g}"
+        if why is None and self._segment_bytes and self._file.tell() >= self._segment_bytes:
+            why = f"log.segment_mb = {self._segment_bytes / 1e6:g}"
+        return why
+
+    def _roll(self, why: str):
+        """End this segment as a complete file and go on in the next (a failure to open it ends
+        the writer as any write failure does: counted in the stats, the loop goes on)."""
+        closed = self._paths[-1]
+        self._finish(final=False)
+        path = os.fspath(segment_path(os.path.dirname(self.path), len(self._paths) + 1))
+        self._file = open(path, "wb")
+        self._paths.append(path)
+        self._open_writer(why)
+        if self._on_segment is not None:
+            try:
+                self._on_segment(closed)
+            except Exception as exc:   # pruning old runs must not end the log
+                _LOG.warning("%s: after a new log segment: %s: %s", path, type(exc).__name__, exc)
+
+    def _finish(self, final: bool = True):
+        stats = self.stats(final=final)
         keep = ("cycles_offered", "cycles_written", "cycles_dropped", "mavlink_offered",
                 "mavlink_written", "mavlink_dropped", "unencodable", "messages", "queue_max")
         self._writer.add_metadata("twdrone.stats", {k: str(stats[k]) for k in keep})

@@ -34,12 +34,16 @@ from __future__ import annotations
 import math
 from collections import Counter
 
+import os
+
 import numpy as np
 
 from ..control.cycle import ControlCycle
 from ..control.disturbance import DisturbanceEstimator
 from ..control.goals import reference_to
-from ..evidence.reader import LoggedRun, read_run
+from ..errors import LogError
+from ..evidence.reader import LoggedRun, log_is_complete, read_run
+from ..evidence.run_folders import segment_index, segments
 from ..evidence.repair import repair_log
 from ..evidence.record import CycleRecord
 from ..model.fence import Fence
@@ -279,6 +283,14 @@ def replay_log(path):
     return run, summary, report
 
 
+def _segments_beside(path) -> list[str]:
+    """The segments of the run folder that the log file ``path`` is one of ([] for another file)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if segment_index(os.path.basename(path)) is None:
+        return []
+    return segments(folder)
+
+
 def main_replay(args) -> int:
     """`twdrone replay LOG [--check] [--repair OUT.mcap]`."""
     run = load_log(args.log)
@@ -287,7 +299,16 @@ def main_replay(args) -> int:
     if not run.complete:
         print(f"  note: the log has no footer (cut short); {len(run.records)} cycle records "
               "recovered up to its last complete chunk")
+    if os.path.isdir(run.path):
+        print(f"  segments: {', '.join(os.path.basename(f) for f in segments(run.path))}")
+    elif len(siblings := _segments_beside(run.path)) > 1:
+        print(f"  note: one segment of {len(siblings)}; give the folder for the whole run "
+              f"(a later segment alone does not replay from its warm start)")
     if getattr(args, "repair", None):
+        if os.path.isdir(run.path):
+            bad = [f for f in segments(run.path) if not log_is_complete(f)]
+            raise LogError(f"{run.path}: --repair takes one segment's file; "
+                           + (f"the one cut short: {bad[0]}" if bad else "every segment is complete"))
         res = repair_log(run.path, args.repair)
         print(f"  repaired copy: {res['path']} ({res['cycles']} cycle records, {res['messages']} "
               f"messages, {res['metadata']} metadata records; source "

@@ -1,12 +1,16 @@
 """`twdrone service unit|setup`: a companion computer that boots into the controller.
 
-    twdrone service unit  [--config PATH] [--connect URL] [--user NAME]   a systemd unit, on stdout
+    twdrone service unit  [--config PATH] [--connect URL] [--user NAME] [--mission]   a systemd unit
     twdrone service setup [--connect URL]                                 the config and PX4 parameters
 
 The unit runs `twdrone run --wait-vehicle 0` once per boot: it waits (saying so in the journal
 every 30 s) for the serial device and the flight controller's HEARTBEAT, flies the config's
 scenario, and exits; a run that fails (exit 1: refused, or an error) is retried after
-RESTART_S. Its logs go to a folder per run under /var/lib/twdrone/runs, capped by log.keep_mb
+RESTART_S. With --mission it adds `--duration 0`: after the scenario's goal the vehicle holds
+there and flies each goal a GCS sends (`twdrone goal`, checked as every run-time goal is), for as
+long as nobody stops it (systemctl stop), the pilot does not take it, and the battery allows
+(safety.battery_return: back to the start, then the run ends). With log.segment_on_goal each
+leg is a log segment of the one run. Its logs go to a folder per run under /var/lib/twdrone/runs, capped by log.keep_mb
 (evidence/run_folders.py). README, "A companion computer that boots into it", walks through it.
 """
 from __future__ import annotations
@@ -30,6 +34,8 @@ def add_arguments(p) -> None:
     u.add_argument("--connect", default=DEFAULT_CONNECT, help=f"the flight controller's link (default {DEFAULT_CONNECT})")
     u.add_argument("--user", default="twdrone", help="the account it runs as (in group dialout)")
     u.add_argument("--exe", default=None, help="the twdrone executable (default: this one)")
+    u.add_argument("--mission", action="store_true",
+                   help="stay up after the scenario's goal and fly the goals a GCS sends, until stopped")
     s = sub.add_parser("setup", help="print the vehicle config and the PX4 parameters for a companion on TELEM2")
     s.add_argument("--connect", default=DEFAULT_CONNECT, help=f"the flight controller's link (default {DEFAULT_CONNECT})")
 
@@ -42,8 +48,9 @@ def executable() -> str:
     return shutil.which("twdrone") or "/usr/local/bin/twdrone"
 
 
-def unit_text(config: str, connect: str, user: str, exe: str) -> str:
+def unit_text(config: str, connect: str, user: str, exe: str, mission: bool = False) -> str:
     parse_connection(connect)   # a wrong URL is an error now, not at boot
+    until = " --duration 0" if mission else ""
     return f"""\
 # twdrone-mav: the companion controller at boot. Install:
 #   twdrone service unit > /etc/systemd/system/twdrone.service
@@ -59,7 +66,7 @@ StartLimitIntervalSec=0
 Type=exec
 User={user}
 SupplementaryGroups=dialout
-ExecStart={exe} run --config {config} --connect {connect} --wait-vehicle 0
+ExecStart={exe} run --config {config} --connect {connect} --wait-vehicle 0{until}
 # once per boot: a completed run exits 0 and stays done; a refused or failed one is retried
 Restart=on-failure
 RestartSec={RESTART_S}
@@ -94,7 +101,9 @@ configure_autopilot = false        # refuse, naming each parameter, instead of s
 
 [log]
 dir = "{STATE_DIR}/runs/{{time}}"      # one folder per run
-keep_mb = 2000                     # older runs are deleted down to this before a run starts
+keep_mb = 2000                     # older runs' logs are deleted down to this (before and during a run)
+segment_s = 600                    # a new log file every 10 min: a crash costs one file's tail
+segment_on_goal = true             # (service unit --mission) and one per goal a GCS sends
 
 # PX4 parameters for a companion on TELEM2 (set in QGroundControl, then reboot the autopilot):
 #   MAV_1_CONFIG  = 102     (TELEM 2)
@@ -109,7 +118,8 @@ keep_mb = 2000                     # older runs are deleted down to this before 
 
 def main_service(args) -> int:
     if args.service_command == "unit":
-        print(unit_text(args.unit_config, args.connect, args.user, args.exe or executable()), end="")
+        print(unit_text(args.unit_config, args.connect, args.user, args.exe or executable(),
+                        args.mission), end="")
     else:
         print(setup_text(args.connect), end="")
     return 0
