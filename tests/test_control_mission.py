@@ -212,4 +212,4 @@ def test_the_mission_unit_runs_until_stopped():
     plain = unit_text("/etc/twdrone/vehicle.toml", "/dev/ttyAMA0:921600", "pilot", "/opt/twdrone")
     assert "--wait-vehicle 0\n" in plain and "--duration" not in plain
     text = unit_text("/etc/twdrone/vehicle.toml", "/dev/ttyAMA0:921600", "pilot", "/opt/twdrone", mission=True)
-    assert "run --config /etc/twdrone/vehicle.toml --connect /dev/ttyAMA0:921600 --wait-vehicle 0 --duration 0\n" in text
+    assert "run --config /etc/twdrone/vehicle.toml --connect /dev/ttyAMA0:921600 --wait-vehicle 0 --duration 0 --no-plots\n" in text

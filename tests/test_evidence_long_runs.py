@@ -81,3 +81,4 @@ def test_a_run_folder_is_plotted_whole_from_its_segments(tmp_path, capsys):
     from twdrone_mav.evidence.reader import iter_cycle_records
     d = _arrays(decimate(iter_cycle_records(tmp_path)))
     assert len(d["t"]) == 400 and np.isclose(d["t"][-1], 399 * 0.02)
+

@@ -126,6 +126,29 @@ def test_sitl_flight_with_thrust_scale_0_9(cfg):
     assert np.allclose(out["k_eta_dot"], c.attitude.k_eta_dot, rtol=0.2), out
 
 
+def test_a_run_folder_in_segments_is_identified_as_the_one_log_it_holds(cfg, tmp_path, capsys):
+    from twdrone_mav.cli import main
+    from twdrone_mav.evidence.writer import McapLogger
+    recs = synthetic_cycles(cfg, np.full(3, 150.0), np.full(3, 20.0), delay=0.03, scale=0.8, n=400)
+    outs = []
+    for folder, roll_at in ((tmp_path / "one", None), (tmp_path / "three", (130, 260))):
+        logger = McapLogger(folder / "log.mcap", cfg.to_dict(), {}, cfg.scenario.obstacles).start()
+        for i, r in enumerate(recs):
+            if roll_at and i in roll_at:
+                logger.roll("a new leg")
+            logger.log_cycle(r)
+        logger.close()
+        assert main(["identify", str(folder), "--json"]) == 0
+        outs.append(json.loads(capsys.readouterr().out))
+    assert len(list((tmp_path / "three").glob("log*.mcap"))) == 3
+    assert outs[0] == outs[1] and outs[1]["samples"]["cycles"] == 400
+    assert main(["identify", str(tmp_path / "three" / "log.0002.mcap"), "--json"]) == 0   # one alone
+    assert json.loads(capsys.readouterr().out)["samples"]["cycles"] == 130
+    (tmp_path / "empty").mkdir()
+    assert main(["identify", str(tmp_path / "empty")]) == 1
+    assert "a folder with no twdrone log in it" in capsys.readouterr().err
+
+
 def test_cli_on_a_logged_run(cfg, tmp_path, capsys):
     from twdrone_mav.cli import main
     from twdrone_mav.evidence.writer import McapLogger

@@ -212,4 +212,6 @@ def prepare(loop, res):
         res.stopped_by = refuse(link, refused)
         return None
     prepare_autopilot(link)
+    if not loop.lockstep:   # compiled and checked: the collector never walks that heap again
+        loop.heap.freeze()
     return first

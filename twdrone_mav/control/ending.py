@@ -44,6 +44,8 @@ def finish(loop, res, att_thread) -> None:
     the battery's last reading is kept, then the vehicle is landed and disarmed where the run
     asks for it and nobody else holds it."""
     loop.stop()
+    if (pauses := loop.heap.thaw()) is not None and res.realtime is not None:
+        res.realtime["gc"] = pauses   # the collector's pauses during the cycles (heap.py)
     loop.goals.close()
     loop.cycle.sensing.close()
     res.references_failed = loop.goals.references_failed

@@ -51,6 +51,7 @@ from .cycle import ControlCycle
 from .disturbance import DisturbanceEstimator
 from .escalation import Escalation
 from .handback import HandBack
+from .heap import HeapWatch
 from .output import LOCKSTEP_STEP_TIMEOUT_S, Output, sleep_until
 from .pacing import Pacing, next_deadline
 from .phases import Action, Phase
@@ -107,9 +108,8 @@ class CompanionLoop:
         self.handback = HandBack(self.goals, self.planner, link, lockstep)
         self._silent = threading.Event()   # nothing more may be sent (the pilot has the vehicle)
         self.output = Output(cfg, link, lockstep, self._stop, self._silent)
-        self.escalation = Escalation(cfg)
-        self.battery = BatteryMeter()
-        self.levels = BatteryLevels(cfg.safety)
+        self.escalation, self.heap = Escalation(cfg), HeapWatch()   # heap: gc in real time
+        self.battery, self.levels = BatteryMeter(), BatteryLevels(cfg.safety)
         self.home = None          # the run's start: safety.battery_return's way back
         search = getattr(self.planner.reference, "search", None)
         self.guide = search.summary() if search is not None else None

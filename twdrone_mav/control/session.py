@@ -48,8 +48,8 @@ def main_run(args) -> int:
 def draw_figures(out: Path, cfg) -> list:
     """The run's figures, drawn from its log (the run and its link are closed by then)."""
     from ..evidence.plots import write_plots
-    from ..evidence.reader import iter_cycle_records
-    return write_plots(iter_cycle_records(out), cfg, out)   # every segment, read once, decimated
+    from ..evidence.reader import iter_cycles
+    return write_plots(iter_cycles(out), cfg, out)   # every segment, read once, decimated
 
 
 def exit_code(summary: dict) -> int:

@@ -47,8 +47,11 @@ LANDED_STATE_ON_GROUND = 1           # MAV_LANDED_STATE_ON_GROUND
 
 
 def sniff(path) -> str:
-    """The log's format by content: "mcap", "ulog", "dataflash" or "tlog"; LogError otherwise."""
+    """The log's format by content: "mcap", "ulog", "dataflash" or "tlog"; LogError otherwise. A
+    folder is a twdrone run's, its log in segments (the reader says if it holds none)."""
     path = os.fspath(path)
+    if os.path.isdir(path):
+        return "mcap"
     try:
         with open(path, "rb") as f:
             head = f.read(16)

@@ -12,10 +12,20 @@ from .record import CycleRecord
 MAX_POINTS = 3000   # records a figure keeps at least (up to twice as many)
 
 
-def _marks(rec: CycleRecord, previous: CycleRecord | None) -> bool:
+def _facts(rec) -> tuple:
+    """(mode, has an event, starts a leg) of a record, a CycleRecord or its logged dict (a dict
+    is typed only if it is kept: typing is most of the cost of reading a long log)."""
+    if isinstance(rec, dict):
+        change = rec.get("reference_change")
+        return (rec.get("mode"), rec.get("event") is not None,
+                isinstance(change, dict) and change.get("purpose") is None)
+    change = rec.reference_change
+    return rec.mode, rec.event is not None, change is not None and change.purpose is None
+
+
+def _marks(facts: tuple, previous: tuple | None) -> bool:
     """Whether a record is kept whatever the stride: a new leg, a mode change, an event."""
-    return (previous is None or rec.mode != previous.mode or rec.event is not None
-            or (rec.reference_change is not None and rec.reference_change.purpose is None))
+    return previous is None or facts[0] != previous[0] or facts[1] or facts[2]
 
 
 def decimate(records, max_points: int = MAX_POINTS) -> list[CycleRecord]:
@@ -24,9 +34,9 @@ def decimate(records, max_points: int = MAX_POINTS) -> list[CycleRecord]:
     kept, the stride thins them too): memory bounded whatever the run's length."""
     kept, stride, previous = [], 1, None   # kept: [(index, marked, record)]
     for i, rec in enumerate(records):
-        rec = CycleRecord.coerce(rec)
-        marked = _marks(rec, previous)
-        previous = rec
+        facts = _facts(rec)
+        marked = _marks(facts, previous)
+        previous = facts
         if i % stride == 0 or marked:
             kept.append((i, marked, rec))
         while len(kept) >= 2 * max_points:
@@ -34,4 +44,4 @@ def decimate(records, max_points: int = MAX_POINTS) -> list[CycleRecord]:
             marks = sum(m for _, m, _ in kept)
             kept = [(j, m, r) for j, m, r in kept
                     if j % stride == 0 or (m and marks < max_points)]
-    return [r for _, _, r in kept]
+    return [CycleRecord.coerce(r) for _, _, r in kept]

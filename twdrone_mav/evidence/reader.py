@@ -22,6 +22,7 @@ import struct
 from dataclasses import dataclass
 from typing import Iterator
 
+import orjson
 from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
@@ -91,7 +92,10 @@ def log_is_complete(path) -> bool:
 def _decode(channel: Channel, data: bytes):
     if channel.message_encoding != "json":
         return data
-    msg = json.loads(data)
+    try:
+        msg = orjson.loads(data)   # a fifth of json's time: an hour's log is 180 000 records
+    except orjson.JSONDecodeError:   # what orjson refuses (NaN from another writer): json's rules
+        msg = json.loads(data)
     if channel.topic in MAVLINK_TOPICS.values() and isinstance(msg, dict) and "data" in msg:
         msg["raw"] = base64.b64decode(msg["data"])
     return msg
@@ -124,7 +128,9 @@ def read_log(path):
     return meta, _messages(path)
 
 
-def _messages(path):
+def _messages(path, topic: str | None = None):
+    """(topic, log_time, message) of every message, or of one topic's only (the others are not
+    decoded)."""
     for f in segments(path):
         channels = {}   # each segment registers its own
         for rec in RecordScan(f):
@@ -132,7 +138,8 @@ def _messages(path):
                 channels[rec.id] = rec
             elif isinstance(rec, Message) and rec.channel_id in channels:
                 ch = channels[rec.channel_id]
-                yield ch.topic, rec.log_time, _decode(ch, rec.data)
+                if topic is None or ch.topic == topic:
+                    yield ch.topic, rec.log_time, _decode(ch, rec.data)
 
 
 def read_config(path) -> dict:
@@ -151,6 +158,13 @@ def read_cycles(path) -> list[dict]:
     if not cycles:
         raise LogError(f"{os.fspath(path)}: no {CYCLE_TOPIC} records in the log")
     return cycles
+
+
+def iter_cycles(path) -> Iterator[dict]:
+    """The cycle records of a log as the logged dicts, lazily, in order (a long log's figures:
+    decimation.py types only what it keeps). LogError (at once) if it is not a twdrone log."""
+    read_log(path)   # LogError now, not at the first next()
+    return (m for _, _, m in _messages(path, CYCLE_TOPIC) if isinstance(m, dict))
 
 
 # ---------------------------------------------------------------------------------- typed

@@ -5,10 +5,9 @@ schemas and metadata: schema.py). Durability: the writer ends the open chunk and
 at least every ``flush_interval`` s, so a writer killed outright (kill -9, power kept) loses at
 most the last interval; reader.py and repair.py read such a file up to its last complete record.
 
-Segments: on ``segment_s`` / ``segment_mb`` or ``roll()`` (a mission's new leg) the writer ends
-the file before the next cycle record and goes on in the next (log.0002.mcap ...), a complete
-MCAP file with the run's metadata, a ``twdrone.segment`` record and at its end ``twdrone.stats``
-(the run's counts so far): a long run's files stay small, and the writer's index with them.
+Segments: on ``segment_s`` / ``segment_mb`` or ``roll()`` (a new leg) the writer ends the file
+before the next cycle record and goes on in the next, a complete MCAP file with the run's
+metadata (docs/logging.md, "Segments"): a long run's files stay small, and the writer's index.
 """
 from __future__ import annotations
 
@@ -93,9 +92,8 @@ class McapLogger:
             raise ValueError(f"queue_size must be >= 2 (got {queue_size})")
         self.path = os.fspath(path)   # the first segment's (log.mcap)
         self._paths = [self.path]     # every segment's, in order
-        self._segment_s, self._segment_bytes = float(segment_s), float(segment_mb) * 1e6
-        self._segment_t0 = 0.0        # monotonic: when the open segment began
-        self._roll_wanted: str | None = None   # roll(): why the next cycle starts a segment
+        self._segment_s, self._segment_bytes, self._segment_t0 = float(segment_s), float(segment_mb) * 1e6, 0.0
+        self._roll_wanted: str | None = None   # a roll() taken off the queue: the next cycle rolls
         self._on_segment = on_segment  # on_segment(closed path), on the writer's thread (pruning)
         self._config = config
         self._metadata = dict(metadata or {})
@@ -166,7 +164,8 @@ class McapLogger:
 
     def roll(self, why: str) -> None:
         """Start a new segment with the next cycle record (a mission's new leg); why: logged."""
-        self._roll_wanted = why
+        if self._thread is not None and not self._closed:   # in the queue: in order with the cycles
+            self._queue.append(("roll", why))
 
     def log_cycle(self, record: dict) -> bool:
         """Queue one cycle record; False (counted as dropped) if the queue is full."""
@@ -340,6 +339,9 @@ class McapLogger:
 
     def _handle(self, item):
         kind = item[0]
+        if kind == "roll":
+            self._roll_wanted = item[1]
+            return
         try:
             if kind == "cycle":
                 if why := self._roll_due():
@@ -377,9 +379,7 @@ class McapLogger:
         return why
 
     def _roll(self, why: str):
-        """End this segment as a complete file and go on in the next (a failure to open it ends
-        the writer as any write failure does: counted in the stats, the loop goes on)."""
-        closed = self._paths[-1]
+        """End this segment as a complete file, go on in the next (failing: as any write fails)."""
         self._finish(final=False)
         path = os.fspath(segment_path(os.path.dirname(self.path), len(self._paths) + 1))
         self._file = open(path, "wb")
@@ -387,7 +387,7 @@ class McapLogger:
         self._open_writer(why)
         if self._on_segment is not None:
             try:
-                self._on_segment(closed)
+                self._on_segment(self._paths[-2])   # the one just closed
             except Exception as exc:   # pruning old runs must not end the log
                 _LOG.warning("%s: after a new log segment: %s: %s", path, type(exc).__name__, exc)
 

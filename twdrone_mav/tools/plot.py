@@ -11,10 +11,10 @@ def main_plot(args) -> int:
     """``twdrone plot LOG [--out DIR]``: writes the figures beside the log (or in DIR). LOG: a
     twdrone MCAP log, or an autopilot's (ULog, DataFlash, tlog), read against --config."""
     from ..evidence.autopilot_logs import read_autopilot_log, records as autopilot_records, sniff
-    from ..evidence.reader import iter_cycle_records, read_config
+    from ..evidence.reader import iter_cycles, read_config
 
-    if os.path.isdir(args.log) or sniff(args.log) == "mcap":   # a run folder: all its segments
-        records = iter_cycle_records(args.log)
+    if sniff(args.log) == "mcap":   # a file, or a run folder: all its segments
+        records = iter_cycles(args.log)
         config = read_config(args.log)
     else:
         from ..settings import load_config, to_plain

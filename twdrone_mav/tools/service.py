@@ -50,7 +50,9 @@ def executable() -> str:
 
 def unit_text(config: str, connect: str, user: str, exe: str, mission: bool = False) -> str:
     parse_connection(connect)   # a wrong URL is an error now, not at boot
-    until = " --duration 0" if mission else ""
+    # a mission's figures: `twdrone plot RUN_FOLDER` later (an hour's take a minute to draw,
+    # longer than systemd waits after a stop)
+    until = " --duration 0 --no-plots" if mission else ""
     return f"""\
 # twdrone-mav: the companion controller at boot. Install:
 #   twdrone service unit > /etc/systemd/system/twdrone.service
