@@ -14,12 +14,15 @@ from .vehicle_io import _NAN3, HOME_LAT_LON_ALT, RETURN_REACHED_M, TAKEOFF_DONE_
 class Commander:
     """Vehicle's arming and mode logic (a mixin: Vehicle holds the state it reads and writes)."""
 
-    def _refuse(self, text: str) -> Result:
+    def _refuse(self, text: str, result: Result = Result.TEMPORARILY_REJECTED) -> Result:
         self.last_refusal = text
-        return Result.TEMPORARILY_REJECTED
+        return result
 
     def arming_refusal(self, now: float) -> str | None:
-        """Why arming would be refused now (PX4's pre-arm checks as emulated); None if it can."""
+        """Why arming would be refused now (PX4's pre-arm checks as emulated, or ArduCopter's:
+        sitl/ardupilot.py); None if it can."""
+        if self.ap is not None:
+            return self.ap.arming_failure(self)
         if reason := self.vehicle_refusal():
             return reason
         if not self.mode.armable:
@@ -41,10 +44,13 @@ class Commander:
     def can_arm(self, now: float) -> bool:
         return not self.armed and self.arming_refusal(now) is None
 
-    def arm(self, now: float) -> Result:
+    def arm(self, now: float, force: bool = False) -> Result:
+        """force (ArduPilot's magic param2): arm without the checks."""
         if self.armed:
             return Result.ACCEPTED
-        reason = self.arming_refusal(now)
+        reason = None if force and self.ap is not None else self.arming_refusal(now)
+        if reason and self.ap is not None:   # AP_Arming: "Arm: ..." while arming, MAV_RESULT_FAILED
+            return self._refuse(f"Arm: {reason}", Result.FAILED)
         if reason:
             return self._refuse(reason)
         self.armed = True
@@ -55,6 +61,8 @@ class Commander:
         self._stale = True
         if self.cascade is not None:
             self.cascade.reset()
+        if self.ap is not None:
+            self.ap.on_arm(self)
         self.counters["arms"] += 1
         if self.mode.is_auto:
             self._enter(self.mode)   # Takeoff / Hold start from here
@@ -64,6 +72,8 @@ class Commander:
         if not self.armed:
             return Result.ACCEPTED
         if not self.plant.on_ground and not force:
+            if self.ap is not None:   # AP_Arming_Copter::disarm: not from a GCS in flight, silently
+                return self._refuse("", Result.FAILED)
             return self._refuse("Disarming denied: not landed")
         self._disarm()
         return Result.ACCEPTED
@@ -72,7 +82,8 @@ class Commander:
         self.armed = False
         self.failsafe = False
         self.counters["disarms"] += 1
-        self._set_mode(Mode.MANUAL)
+        if self.ap is None:   # PX4 here: back to Manual; ArduCopter keeps its mode
+            self._set_mode(Mode.MANUAL)
 
     def request_mode(self, mode: Mode, now: float) -> Result:
         if mode is self.mode:

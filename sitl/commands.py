@@ -8,7 +8,7 @@ from twdrone_mav.link.encoding import px4_mode_of
 
 from .mav2 import mavlink
 from .modes import Mode, not_available, px4_mode_name
-from .telemetry import _NAME_BY_ID, HEARTBEAT_PERIOD, SIM_STREAMS, STREAM_IDS
+from .telemetry import HEARTBEAT_PERIOD, SIM_STREAMS
 from .vehicle_io import FORCE_DISARM_MAGIC, Result
 
 
@@ -30,7 +30,7 @@ class CommandService:
         """Execute and acknowledge. Commands are idempotent, so a retry gets the same ACK again.
         A refusal sends PX4's reason as STATUSTEXT first (PX4 logs it before answering)."""
         self.counters["commands"] += 1
-        handler = _COMMANDS.get(command)
+        handler = (_COMMANDS if self.vehicle.ap is None else _AP_COMMANDS).get(command)
         self.vehicle.last_refusal = ""
         result, follow_up = (Result.UNSUPPORTED, None) if handler is None else handler(self, params)
         self._refusal_text(result)
@@ -126,25 +126,30 @@ class CommandService:
         streams = self.sim_streams if name in SIM_STREAMS else self.wall_streams
         interval = streams.interval[name]
         us = -1 if interval is None else int(round(interval * 1e6))
-        return Result.ACCEPTED, lambda: self.mav.message_interval_send(STREAM_IDS[name], us)
+        return Result.ACCEPTED, lambda: self.mav.message_interval_send(self.stream_ids[name], us)
 
     def _cmd_request_message(self, p):
-        name = _NAME_BY_ID.get(int(p[0])) if math.isfinite(p[0]) else None
+        name = self._requestable_name(p[0])
         if name is None:
             return Result.DENIED, None
         return Result.ACCEPTED, lambda: self._send_named(name)
 
     def _cmd_request_autopilot_version(self, p):
-        return Result.ACCEPTED, self._send_autopilot_version
+        return Result.ACCEPTED, lambda: self._send_named("AUTOPILOT_VERSION")
 
     def _cmd_get_home_position(self, p):
         return Result.ACCEPTED, self._send_home_position
 
-    def _stream_name(self, msg_id):
+    def _requestable_name(self, msg_id):
         if not math.isfinite(msg_id):
             return None
-        name = _NAME_BY_ID.get(int(msg_id))
-        return name if name in STREAM_IDS else None
+        return next((n for n, i in self.requestable.items() if i == int(msg_id)), None)
+
+    def _stream_name(self, msg_id):
+        """The stream of this personality with that message id (self.stream_ids), or None."""
+        if not math.isfinite(msg_id):
+            return None
+        return next((n for n, i in self.stream_ids.items() if i == int(msg_id)), None)
 
     def _on_set_mode(self, msg):
         if msg.target_system not in (0, self.system_id):
@@ -153,6 +158,11 @@ class CommandService:
         self.counters["commands"] += 1
         cm = msg.custom_mode
         self.vehicle.last_refusal = ""
+        if self.vehicle.ap is not None:   # ArduPilot acks SET_MODE with command 11 (its message id)
+            result, _ = self._ap_cmd_set_mode((msg.base_mode, cm))
+            self.mav.command_ack_send(mavlink.MAVLINK_MSG_ID_SET_MODE, int(result), 0, 0,
+                                      msg.get_srcSystem(), msg.get_srcComponent())
+            return
         result = self._set_mode(msg.base_mode, *px4_mode_of(cm))
         self._refusal_text(result)
         self.mav.command_ack_send(mavlink.MAV_CMD_DO_SET_MODE, int(result), 0, 0,
@@ -171,4 +181,18 @@ _COMMANDS = {
     mavlink.MAV_CMD_REQUEST_MESSAGE: CommandService._cmd_request_message,
     mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: CommandService._cmd_request_autopilot_version,
     mavlink.MAV_CMD_GET_HOME_POSITION: CommandService._cmd_get_home_position,
+}
+
+# ArduCopter's (sitl.autopilot = "ardupilot"; sitl/ardupilot.py ArduPilotService)
+_AP_COMMANDS = {
+    **_COMMANDS,
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: lambda self, p: self._ap_cmd_arm_disarm(p),
+    mavlink.MAV_CMD_DO_SET_MODE: lambda self, p: self._ap_cmd_set_mode(p),
+    mavlink.MAV_CMD_RUN_PREARM_CHECKS: lambda self, p: self._ap_cmd_run_prearm_checks(p),
+    mavlink.MAV_CMD_NAV_LAND: lambda self, p: self._ap_cmd_land(p),
+    mavlink.MAV_CMD_NAV_TAKEOFF: lambda self, p: self._ap_cmd_takeoff(p),
+    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda self, p: self._ap_cmd_return(p),
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: lambda self, p: self._ap_cmd_set_message_interval(p),
+    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: lambda self, p: self._ap_cmd_get_message_interval(p),
+    mavlink.MAV_CMD_REQUEST_MESSAGE: lambda self, p: self._ap_cmd_request_message(p),
 }

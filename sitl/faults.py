@@ -36,7 +36,8 @@ from .vehicle_io import Event, Result
 
 log = logging.getLogger(__name__)
 
-STATE_STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY")
+STATE_STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY",
+                 "GLOBAL_POSITION_INT")
 _BY_NAME = {m.px4_name: m for m in Mode}
 _EPS = 1e-9
 
@@ -119,6 +120,12 @@ class Faults:
         return []
 
     def _start_mode(self, vehicle, fault):
+        if vehicle.ap is not None:   # ArduCopter's mode name (sitl/ardupilot.py), its rules
+            from .ardupilot import NUMBER
+            result, text = vehicle.ap.set_mode(vehicle, NUMBER[fault.mode], vehicle.wall_clock())
+            if result is not Result.ACCEPTED:
+                return [Event("refusal", text)]
+            return [Event("status", f"mode {fault.mode} (a pilot's switch)")]
         mode = _BY_NAME[fault.mode]
         if vehicle.request_mode(mode, vehicle.wall_clock()) is not Result.ACCEPTED:
             return [Event("refusal", vehicle.last_refusal)]
@@ -126,7 +133,7 @@ class Faults:
 
     def _start_disarm(self, vehicle, fault):
         if vehicle.disarm() is not Result.ACCEPTED:
-            return [Event("refusal", vehicle.last_refusal)]
+            return [Event("refusal", vehicle.last_refusal)] if vehicle.last_refusal else []
         return [Event("status", "disarmed (a pilot's switch)")]
 
     def _start_rc_kill(self, vehicle, fault):

@@ -40,8 +40,10 @@ class FlightControl:
             if isinstance(sp, TorqueSetpoint):
                 return sp
             if isinstance(sp, AttitudeSetpoint):
-                return self._attitude_demand(sp)
+                return self._attitude_demand(sp) if self.ap is None else self.ap.attitude_demand(self, sp)
             return self._position_demand(sp.target, sp.yaw_rate)
+        if self.ap is not None and self.mode is Mode.AUTO_LOITER and self.ap.level_hold(self):
+            return self.ap.level_demand(self)   # ArduCopter's ALT_HOLD
         if self.mode.is_auto and self._nav is not None:
             if self.plant.on_ground and (self.landing() or self._rtl_phase == "landed"
                                          and self.mode is Mode.AUTO_RTL):

@@ -72,15 +72,22 @@ def specs(cfg) -> tuple[Spec, ...]:
 
 
 class Params:
-    """Name -> value, in table order; set() clamps to the spec's range."""
+    """Name -> value, in table order; set() clamps to the spec's range.
 
-    def __init__(self, cfg):
-        self.specs = specs(cfg)
+    `table` replaces PX4's (another autopilot's parameters: sitl/ardupilot.py); `derived` maps the
+    PX4 names the vehicle's code reads (COM_OF_LOSS_T, MPC_LAND_SPEED, ...) to a function of the
+    table's values, in PX4's units, so one commander serves both personalities."""
+
+    def __init__(self, cfg, table=None, derived=None):
+        self.specs = specs(cfg) if table is None else tuple(table)
         self.index = {sp.name: i for i, sp in enumerate(self.specs)}
         self.values = {sp.name: float(sp.default) for sp in self.specs}
+        self.derived = dict(derived or {})
 
     def __getitem__(self, name: str) -> float:
-        return self.values[name]
+        if name in self.values:
+            return self.values[name]
+        return self.derived[name](self.values)
 
     def __len__(self) -> int:
         return len(self.specs)
@@ -96,7 +103,7 @@ class Params:
         if not math.isfinite(value):
             raise ValueError(f"{name}: {value} is not finite")
         v = min(max(float(value), sp.lo), sp.hi)
-        if sp.kind == INT32:
+        if sp.kind != REAL32:   # INT32 (PX4), INT8 / INT16 / INT32 (ArduPilot)
             v = float(int(round(v)))
         self.values[name] = v
         return v

@@ -21,13 +21,15 @@ from collections import Counter
 
 from twdrone_mav.settings_loader import ConfigError
 
-from . import links, services
+from . import ardupilot_service, links, services
+from .ardupilot_service import ArduPilotService
 from .depth_link import depth_sender
 from .commands import CommandService
 from .mav2 import AUTOPILOT_COMPONENT, mavlink
 from .setpoints import SetpointService
-from .telemetry import (BATTERY_STATUS_HZ, EXTENDED_SYS_STATE_HZ, HEARTBEAT_PERIOD, SIM_STREAMS, STREAM_IDS, SYS_STATUS_HZ,  # noqa: F401
-                        WALL_DEFAULTS, WALL_STREAMS, TelemetryService)   # (the streams: also the server's API)
+from .telemetry import (BATTERY_STATUS_HZ, EXTENDED_SYS_STATE_HZ, HEARTBEAT_PERIOD, REQUESTABLE_IDS,  # noqa: F401
+                        SIM_STREAMS, STREAM_IDS, SYS_STATUS_HZ, WALL_DEFAULTS, WALL_STREAMS,
+                        TelemetryService, message_ids)   # (the streams: also the server's API)
 from .settings import REALTIME_FAULTS
 from .vehicle import Vehicle, steps_per
 
@@ -80,7 +82,7 @@ def _signing_state(mav, key: bytes) -> None:
     mav.signing.timestamp = int((max(time.time(), epoch_2015) - epoch_2015) * 100_000)
 
 
-class SitlServer(CommandService, SetpointService, TelemetryService):
+class SitlServer(CommandService, SetpointService, TelemetryService, ArduPilotService):
     """One MAVLink vehicle on one or more links. `serve(should_stop)` runs until should_stop()."""
 
     mavlink = mavlink
@@ -125,9 +127,19 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         self.attitude_steps = steps_per(cfg.planner.dt, dt)
         self.torque_steps = steps_per(1.0 / cfg.link.torque_rate_hz, dt)
         tel = 1.0 / cfg.sitl.telemetry_hz
-        self.sim_streams = Streams({name: 1.0 / EXTENDED_SYS_STATE_HZ if name == "EXTENDED_SYS_STATE"
-                                    else tel for name in SIM_STREAMS})
-        self.wall_streams = Streams(WALL_DEFAULTS)
+        if self.vehicle.ap is None:   # PX4
+            self.sim_names, self.lockstep_always = SIM_STREAMS, ()
+            self.sim_streams = Streams({name: 1.0 / EXTENDED_SYS_STATE_HZ if name == "EXTENDED_SYS_STATE"
+                                        else tel for name in SIM_STREAMS})
+            self.wall_streams = Streams(WALL_DEFAULTS)
+            self.stream_ids, self.requestable = STREAM_IDS, REQUESTABLE_IDS
+        else:                         # ArduCopter's stream groups (SR0_*), sitl/ardupilot_service.py
+            sim, wall = ardupilot_service.stream_defaults(cfg)
+            self.sim_names, self.lockstep_always = ardupilot_service.SIM_STREAMS, ardupilot_service.LOCKSTEP_ALWAYS
+            self.sim_streams, self.wall_streams = Streams(sim), Streams(wall)
+            self.stream_ids = message_ids(ardupilot_service.SIM_STREAMS + ardupilot_service.WALL_STREAMS)
+            self.requestable = {**self.stream_ids, **message_ids(("HEARTBEAT", "AUTOPILOT_VERSION"))}
+        self._prearm_failing, self._prearm_said = False, -math.inf
         self.ring = None   # [sitl.range_ring] (sitl/sensors.py), on its own clock of vehicle time
         if cfg.sitl.range_ring.enabled:
             from .sensors import RangeRing
@@ -165,7 +177,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         """Real time unless lockstep; lockstep runs in real time while the autopilot itself flies
         (armed in Hold, Takeoff, Land, Return: nobody streams setpoints then)."""
         v = self.vehicle
-        return not self.lockstep or (v.armed and v.mode.is_auto)
+        return not self.lockstep or (v.armed and (v.mode.is_auto or (v.ap is not None and v.ap.timed_out)))
 
     def serve(self, should_stop, on_tick=None) -> None:
         self._stall_mark = self.clock()   # stalls are watched while it serves
@@ -211,6 +223,8 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         if self._stall_mark is not None:
             self._watch_stalls(now)
         self._announce(self.vehicle.update(now))
+        if self.vehicle.ap is not None:
+            self._ap_prearm(now)
         self._send_periodic(now)
 
     def _run_realtime(self, now):
@@ -293,6 +307,8 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
     def apply_param(self, name: str) -> None:
         """A PARAM_SET took effect: settings the server itself holds."""
         params = self.vehicle.params
+        if self.vehicle.ap is not None:
+            self._ap_apply_param(name)
         if name == "SITL_TELEM_HZ":
             for stream in SIM_STREAMS:
                 if stream != "EXTENDED_SYS_STATE":
@@ -311,8 +327,8 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
         """One lockstep telemetry set, stamped with the current sim time (a sensor frame due
         first: a lockstep companion has it when its set is complete)."""
         self._send_sensors()
-        for name in SIM_STREAMS:
-            if self.sim_streams.enabled(name):
+        for name in self.sim_names:
+            if self.sim_streams.enabled(name) or name in self.lockstep_always:
                 self._send_stream(name)
 
 
@@ -348,6 +364,9 @@ class SitlServer(CommandService, SetpointService, TelemetryService):
             "armed": bool(v.armed),
             "crashed": v.crashed or None,   # why (tipped over, diverged), None if it did not
             "mode": v.mode.name,
+            # whose personality (sitl.autopilot) and its name of the mode (PX4's, or ArduCopter's)
+            "autopilot": self.cfg.sitl.autopilot,
+            "autopilot_mode": v.mode.px4_name if v.ap is None else v.ap.mode_name(v),
             "lockstep": self.lockstep,
             "params": dict(v.params.values),
             "counters": counters,
@@ -365,4 +384,5 @@ _HANDLERS = {
     "SET_ATTITUDE_TARGET": SitlServer._on_attitude_target,
     "SET_POSITION_TARGET_LOCAL_NED": SitlServer._on_position_target,
     "SET_ACTUATOR_CONTROL_TARGET": SitlServer._on_actuator_target,
+    "REQUEST_DATA_STREAM": SitlServer._on_request_data_stream,
 }

@@ -10,6 +10,8 @@ Each handler takes (server, msg). They answer as PX4 does:
 """
 from __future__ import annotations
 
+import math
+
 from twdrone_mav.link.encoding import param_from_wire, param_name, param_to_wire
 
 
@@ -20,8 +22,9 @@ def _targets_me(server, msg) -> bool:
 def send_param(server, name: str) -> None:
     params = server.vehicle.params
     sp = params.spec(name)
-    server.mav.param_value_send(name.encode(), param_to_wire(params[name], sp.kind), sp.kind,
-                                len(params), params.index[name])
+    # PX4: INT32 bytewise; ArduPilot: every type C-cast into the float (sitl/ardupilot.py)
+    value = param_to_wire(params[name], sp.kind) if server.vehicle.ap is None else float(params[name])
+    server.mav.param_value_send(name.encode(), value, sp.kind, len(params), params.index[name])
 
 
 def on_param_request_list(server, msg):
@@ -40,7 +43,8 @@ def on_param_request_read(server, msg):
         return
     name = param_name(msg.param_id)
     if params.spec(name) is None:
-        server.statustext(server.mavlink.MAV_SEVERITY_INFO, f"[pm] unknown param: {name}")
+        if server.vehicle.ap is None:   # ArduPilot does not answer
+            server.statustext(server.mavlink.MAV_SEVERITY_INFO, f"[pm] unknown param: {name}")
         return
     send_param(server, name)
 
@@ -50,6 +54,9 @@ def on_param_set(server, msg):
         return
     name = param_name(msg.param_id)
     params = server.vehicle.params
+    if server.vehicle.ap is not None:
+        _ardupilot_param_set(server, msg, name)
+        return
     if params.spec(name) is None:
         server.statustext(server.mavlink.MAV_SEVERITY_INFO, f"[pm] unknown param: {name}")
         return
@@ -60,6 +67,25 @@ def on_param_set(server, msg):
     server.counters["param_sets"] += 1
     server.apply_param(name)
     send_param(server, name)   # the echo, also for a rejected or clamped value
+
+
+def _ardupilot_param_set(server, msg, name):
+    """GCS_MAVLINK::handle_param_set: an unknown name or a non-finite value is dropped without a
+    word; a read-only one gets "Param write denied (NAME)" and its value; else stored (the value
+    is the float, C-cast) and echoed."""
+    from .ardupilot import READ_ONLY
+    params, value = server.vehicle.params, float(msg.param_value)
+    if params.spec(name) is None or not math.isfinite(value):
+        server.counters["param_sets_dropped"] += 1
+        return
+    if name in READ_ONLY:
+        server.statustext(server.mavlink.MAV_SEVERITY_WARNING, f"Param write denied ({name})")
+        send_param(server, name)
+        return
+    params.set(name, value)
+    server.counters["param_sets"] += 1
+    server.apply_param(name)
+    send_param(server, name)
 
 
 def on_mission_request_list(server, msg):

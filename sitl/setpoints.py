@@ -25,6 +25,9 @@ class SetpointService:
     def _on_attitude_target(self, msg):
         if not self._for_me(msg):
             return
+        if self.vehicle.ap is not None:   # ArduCopter's reading (sitl/ardupilot.py)
+            self._ap_attitude_target(msg)
+            return
         v = self.vehicle
         prev = v.setpoint if isinstance(v.setpoint, AttitudeSetpoint) else None
         mask = msg.type_mask
@@ -88,7 +91,13 @@ class SetpointService:
             vel, acc = rot @ vel, rot @ acc
         target = Target(frames.vec_ned_to_nwu(pos), frames.vec_ned_to_nwu(vel), frames.vec_ned_to_nwu(acc),
                         yaw=-yaw if math.isfinite(yaw) else math.nan)
+        if v.ap is not None and not v.ap.takes_position(v):   # ArduCopter: GUIDED only
+            self.counters["ignored"] += 1
+            self._lockstep_advance(self.attitude_steps)
+            return
         v.set_position_target(target, self.clock(), yaw_rate=-yaw_rate if math.isfinite(yaw_rate) else math.nan)
+        if v.ap is not None:
+            v.ap.guided_setpoint(v)
         self._lockstep_advance(self.attitude_steps)
 
     def _on_actuator_target(self, msg):

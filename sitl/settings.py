@@ -91,6 +91,12 @@ FAULT_KEYS = {
     "link_cut": ("duration",),                      # every link dead both ways for duration s
 }
 FAULT_MODES = ("Manual", "Offboard", "Hold", "Takeoff", "Land", "Return")   # sitl/modes.py's names
+# sitl.autopilot = "ardupilot": ArduCopter's names of the modes the SITL flies (sitl/ardupilot.py)
+FAULT_MODES_ARDUPILOT = ("STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "RTL", "LAND", "BRAKE",
+                         "GUIDED_NOGPS")
+# sitl.autopilot: whose MAVLink personality the SITL has -> the names of its modes for a `mode` fault
+AUTOPILOT_MODES = {"px4": FAULT_MODES, "ardupilot": FAULT_MODES_ARDUPILOT}
+AUTOPILOTS = tuple(AUTOPILOT_MODES)
 REALTIME_FAULTS = ("telemetry_freeze", "telemetry_flap", "link_cut")
 
 
@@ -127,9 +133,11 @@ class Fault:
         getattr(self, f"_check_{self.kind}", lambda key: None)(key)
 
     def _check_mode(self, key):
-        if self.mode not in FAULT_MODES:
+        if self.mode not in FAULT_MODES + FAULT_MODES_ARDUPILOT:
             raise ConfigError(f"{key}.mode must be a mode the SITL flies: {', '.join(FAULT_MODES)} "
-                              f"(got {self.mode!r}; PX4's Position, Altitude, ... need an RC)")
+                              f"(sitl.autopilot = \"px4\"), {', '.join(FAULT_MODES_ARDUPILOT)} "
+                              f"(\"ardupilot\") (got {self.mode!r}; PX4's Position, Altitude, ... "
+                              f"need an RC)")
 
     def _check_battery_sag(self, key):
         if not self.volts >= 0:
@@ -232,6 +240,9 @@ class SitlConfig:
     plant_dt: float = 0.001
     telemetry_hz: float = 100.0
     setpoint_timeout: float = 0.5
+    # whose MAVLink personality the vehicle has: "px4" (PX4 1.14, sitl/modes.py ...) or
+    # "ardupilot" (ArduCopter 4.5: its modes, parameters, wording and streams, sitl/ardupilot.py)
+    autopilot: str = "px4"
     accept_system_id: int = 0  # 0: commands and setpoints from any system id; else only this one
     lockstep_stall_timeout: float = 5.0  # s of wall time without a setpoint before a lockstep failsafe
     sim_nice: bool = False     # `twdrone sim --realtime`: the SITL at planner.realtime_nice (false: at 0)
@@ -274,6 +285,9 @@ class SitlConfig:
         in_range("sitl.accept_system_id", self.accept_system_id, 0, 255)
         if self.plant_dt > 0.001:
             raise ConfigError(f"sitl.plant_dt must be <= 0.001 s (1 kHz or finer; got {self.plant_dt})")
+        if self.autopilot not in AUTOPILOTS:
+            raise ConfigError(f"sitl.autopilot must be \"px4\" or \"ardupilot\" (the personality "
+                              f"the bundled SITL plays; got {self.autopilot!r})")
         if self.profile not in PROFILES:
             raise ConfigError(f"sitl.profile must be \"ideal\" or \"realistic\" (got {self.profile!r})")
         if self.attitude_control not in ("paper", "px4"):
@@ -296,6 +310,10 @@ class SitlConfig:
         self.depth_camera.check()
         for i, fault in enumerate(self.faults):
             fault.check(f"sitl.faults[{i}]")
+            names = AUTOPILOT_MODES[self.autopilot]
+            if fault.kind == "mode" and fault.mode not in names:
+                raise ConfigError(f"sitl.faults[{i}].mode: {fault.mode!r} is not a mode of "
+                                  f"sitl.autopilot = \"{self.autopilot}\" ({', '.join(names)})")
             if fault.kind == "battery_sag" and not self.battery.enabled:
                 raise ConfigError(f"sitl.faults[{i}]: battery_sag needs sitl.battery.enabled = true")
         for i, ob in enumerate(self.world):

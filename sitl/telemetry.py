@@ -33,6 +33,11 @@ REQUESTABLE_IDS = {**STREAM_IDS, "HEARTBEAT": mavlink.MAVLINK_MSG_ID_HEARTBEAT,
                    "AUTOPILOT_VERSION": mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
 _NAME_BY_ID = {v: k for k, v in REQUESTABLE_IDS.items()}
 
+
+def message_ids(names) -> dict[str, int]:
+    """{name: MAVLink message id} (a personality's streams: sitl/ardupilot.py)."""
+    return {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in names}
+
 _SYS_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                 | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
                 | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
@@ -87,8 +92,13 @@ class TelemetryService:
             self._send_stream(name)
 
     def send_heartbeat(self):
-        """PX4's HEARTBEAT: base_mode as its get_mavlink_navigation_mode() builds it."""
+        """PX4's HEARTBEAT: base_mode as its get_mavlink_navigation_mode() builds it (ArduCopter's:
+        sitl/ardupilot.py)."""
         v = self.vehicle
+        if v.ap is not None:
+            self.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                    v.ap.base_mode(v), v.ap.custom_mode(v), v.ap.system_status(v))
+            return
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         base |= _MANUAL_FLAGS if v.mode is Mode.MANUAL else _AUTO_FLAGS
         if v.armed:
@@ -108,7 +118,7 @@ class TelemetryService:
         if name == "HEARTBEAT":
             self.send_heartbeat()
         elif name == "AUTOPILOT_VERSION":
-            self._send_autopilot_version()
+            (self._send_autopilot_version if self.vehicle.ap is None else self._ap_send_autopilot_version)()
         else:
             self._send_stream(name)
 
@@ -169,6 +179,24 @@ class TelemetryService:
                                mavlink.MAV_FRAME_BODY_FRD, *p, list(q), *vb, *w,
                                unknown, unknown, 0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
 
+    def _home_lla(self):
+        v = self.vehicle
+        return HOME_LAT_LON_ALT if v.ap is None else v.ap.home_lla
+
+    def _send_global_position(self):
+        """GLOBAL_POSITION_INT: the local position from the origin (world 0) at the home
+        location's latitude, longitude and altitude; relative_alt above home."""
+        x = self.vehicle.plant.telemetry()[0]
+        lat0, lon0, alt0 = self._home_lla()
+        lat = lat0 + math.degrees(x[0] / EARTH_RADIUS)
+        lon = lon0 - math.degrees(x[1] / (EARTH_RADIUS * math.cos(math.radians(lat0))))
+        vel = frames.vec_nwu_to_ned(x[6:9])
+        hdg = int(round(math.degrees(wrap_angle(-x[3])) * 100)) % 36000
+        self.mav.global_position_int_send(
+            self._times()[1], int(round(lat * 1e7)), int(round(lon * 1e7)),
+            int(round((alt0 + x[2]) * 1000)), int(round((x[2] - self.vehicle.home[2]) * 1000)),
+            *(int(round(c * 100)) for c in vel), hdg)
+
     def landed_state(self) -> int:
         v = self.vehicle
         if v.plant.on_ground:
@@ -206,6 +234,9 @@ class TelemetryService:
         bat = self.vehicle.battery
         if bat is None:
             return
+        if self.vehicle.ap is not None:
+            self._ap_send_battery_status()
+            return
         mv, ca, remaining = _battery_fields(bat)
         cell = min(int(round(bat.cell_voltage() * 1000)), 0xFFFE)
         # PX4 reports an even split of the pack voltage when cells are not measured one by one
@@ -217,7 +248,7 @@ class TelemetryService:
 
     def _send_home_position(self):
         home = self.vehicle.home
-        lat0, lon0, alt0 = HOME_LAT_LON_ALT
+        lat0, lon0, alt0 = self._home_lla()
         lat = lat0 + math.degrees(home[0] / EARTH_RADIUS)
         lon = lon0 - math.degrees(home[1] / (EARTH_RADIUS * math.cos(math.radians(lat0))))
         x, y, z = frames.vec_nwu_to_ned(home)
@@ -243,6 +274,8 @@ class TelemetryService:
                                         mavlink.MAV_COLLISION_THREAT_LEVEL_HIGH,
                                         0.0, 0.0, ev.clearance)
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, ev.text)
+            elif ev.kind == "crash" and self.vehicle.ap is not None:   # Copter's crash_check
+                self.statustext(mavlink.MAV_SEVERITY_EMERGENCY, ev.text)
             elif ev.kind in ("failsafe", "kill", "refusal", "crash"):
                 self.statustext(mavlink.MAV_SEVERITY_CRITICAL, ev.text)
             elif ev.kind == "status":   # a fault changed the vehicle's status: say so at once
@@ -266,4 +299,6 @@ _SENDERS = {
     "HOME_POSITION": TelemetryService._send_home_position,
     "SYSTEM_TIME": TelemetryService._send_system_time,
     "BATTERY_STATUS": TelemetryService._send_battery_status,
+    "GLOBAL_POSITION_INT": TelemetryService._send_global_position,
+    "EKF_STATUS_REPORT": lambda self: self._ap_send_ekf_status(),
 }

@@ -46,11 +46,16 @@ from .modes import Mode
 from .param_table import Params
 from .plant import Plant
 from .world import WorldMotion, world_obstacles
+from .ardupilot import ArduCopter
 from .vehicle_io import (FORCE_DISARM_MAGIC, HOME_LAT_LON_ALT, POSITION_PERIOD, TIPPED_OVER_RAD,
                          AttitudeSetpoint, Event, PositionSetpoint, Result, TorqueSetpoint)
 
 __all__ = ["Mode", "Result", "Vehicle", "Event", "AttitudeSetpoint", "TorqueSetpoint",
            "PositionSetpoint", "FORCE_DISARM_MAGIC", "HOME_LAT_LON_ALT", "steps_per", "make_plant"]
+
+# sitl.autopilot -> the rules on top of PX4's (None: PX4's own)
+PERSONALITIES = {"px4": None, "ardupilot": ArduCopter}
+
 
 class Vehicle(Commander, FlightControl):
     """The vehicle: the plant plus armed state, mode, setpoints, navigation and the failsafes."""
@@ -66,7 +71,11 @@ class Vehicle(Commander, FlightControl):
         self.cascade = Px4Cascade(cfg) if cfg.sitl.attitude_control == "px4" else None
         b = cfg.sitl.battery
         self.battery = Battery(b, cfg.sitl.air_density) if b.enabled else None
-        self.params = Params(cfg)
+        # the MAVLink personality: None for PX4 (sitl/modes.py ...), else ArduCopter's rules
+        # (sitl.autopilot = "ardupilot", sitl/ardupilot.py) over the same plant and commander
+        personality = PERSONALITIES[cfg.sitl.autopilot]
+        self.ap = None if personality is None else personality(cfg)
+        self.params = Params(cfg) if self.ap is None else self.ap.params(cfg)
         self.home = self.plant.x[0:3].copy()
         self.J = np.array(veh.J, dtype=float)
         self.k_eta = np.array(cfg.attitude.k_eta, dtype=float)
@@ -110,16 +119,18 @@ class Vehicle(Commander, FlightControl):
 
     # -- setpoints -------------------------------------------------------------------------
     def set_attitude_target(self, eta_d, thrust: float, now: float, rates=None,
-                            attitude: bool = True) -> None:
+                            attitude: bool = True, climb: float = math.nan) -> None:
         """A finite attitude setpoint (paper frame), thrust (N) and optional body rates (FLU),
-        received at wall time `now`. attitude=False: follow the rates from the current attitude."""
+        received at wall time `now`. attitude=False: follow the rates from the current attitude.
+        climb (ArduPilot): the climb rate asked for instead of a thrust (m/s up)."""
         prev = self.setpoint
         if not (isinstance(prev, AttitudeSetpoint) and prev.rates is not None and not prev.attitude):
             self._eta_ref = self.plant.x[3:6].copy()   # a rate stream starts from where we are
         if not isinstance(prev, AttitudeSetpoint):
             self._stale = True
         r = None if rates is None else np.array(rates, dtype=float)
-        self.setpoint = AttitudeSetpoint(np.array(eta_d, dtype=float), float(thrust), r, attitude)
+        self.setpoint = AttitudeSetpoint(np.array(eta_d, dtype=float), float(thrust), r, attitude,
+                                         float(climb))
         self._touch(now)
 
     def set_torque_target(self, tau, thrust: float, now: float) -> None:
@@ -146,6 +157,10 @@ class Vehicle(Commander, FlightControl):
     def update(self, now: float) -> list[Event]:
         """Wall-clock checks (the setpoint-loss failsafe), plus anything queued by a command."""
         events, self._events = self._events, []
+        if self.ap is not None:   # ArduCopter: GUID_TIMEOUT levels and holds altitude, no mode change
+            if self.armed and self.mode is Mode.OFFBOARD and not self.stream_live(now):
+                self.ap.timed_out = True
+            return events
         if self.armed and self.mode is Mode.OFFBOARD and not self.stream_live(now):
             self._enter(Mode.AUTO_LAND)
             self.failsafe = True
@@ -192,6 +207,10 @@ class Vehicle(Commander, FlightControl):
             x = before
         self.plant.come_to_rest(x)
         self.counters["crashes"] += 1
+        if self.ap is not None:   # Copter's crash_check: one STATUSTEXT, motors off
+            if self.armed:
+                self._disarm()
+            return [Event("crash", "Crash: Disarming")]
         events = [Event("crash", self.crashed)]
         if self.armed:
             self._disarm()
@@ -202,6 +221,8 @@ class Vehicle(Commander, FlightControl):
         p = self.plant
         if not p.on_ground:
             self.taken_off = True
+        if self.ap is not None:
+            return self.ap.after_step(self)
         if self.faults.killed and p.t - self.faults.killed_at >= self.params["COM_KILL_DISARM"] - 1e-9:
             return self._auto_disarm("Disarmed by kill-switch") + [Event("status", "")]
         if self.mode.is_auto and p.steps % self.pos_div == 0:

@@ -38,6 +38,9 @@ class AttitudeSetpoint:
     thrust: float                   # N
     rates: np.ndarray | None = None  # (3,) body rates FLU rad/s, None = not given
     attitude: bool = True           # False: follow `rates` from wherever the vehicle is
+    # ArduPilot (sitl/ardupilot.py): the climb rate (m/s up) the thrust field asked for with
+    # GUID_OPTIONS bit 3 clear; NaN: `thrust` is the thrust
+    climb: float = math.nan
 
 
 @dataclass(frozen=True)

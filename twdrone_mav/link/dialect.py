@@ -18,14 +18,8 @@ from typing import Callable, NamedTuple
 
 from ..errors import LinkError
 from . import encoding
-
-ARDUCOPTER_MODE_GUIDED_NOGPS = 20
-ARDUCOPTER_MODE_LAND = 9
-ARDUCOPTER_MODE_NAMES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
-                         6: "RTL", 7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP",
-                         15: "AUTOTUNE", 16: "POSHOLD", 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB",
-                         20: "GUIDED_NOGPS", 21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW",
-                         24: "ZIGZAG", 25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL"}
+# ArduCopter's mode numbers live in encoding.py (the SITL reads them too); named here as before
+from .encoding import ARDUCOPTER_MODE_GUIDED_NOGPS, ARDUCOPTER_MODE_LAND, ARDUCOPTER_MODE_NAMES
 
 # COM_OF_LOSS_T (PX4's setpoint-stream timeout) must lie between the longest stall the companion
 # rides out without stopping its stream (its safe action still sends setpoints; 0.2 s is the
@@ -71,6 +65,9 @@ ARDUPILOT_RULES = (
               "ArduCopter disarms this many seconds after landing; this vehicle drives on the ground"),
     ParamRule("GUID_OPTIONS", lambda v: int(v) & 8 != 0, lambda v: float(int(v) | 8), "bit 3 set",
               "bit 3 makes SET_ATTITUDE_TARGET's thrust a thrust, not a climb rate"),
+    ParamRule("ATC_ANGLE_BOOST", lambda v: v == 0, lambda v: 0.0, "0 (off)",
+              "ArduCopter raises a thrust-as-thrust setpoint by 1 / cos(tilt) (angle boost); the "
+              "planner's thrust is along the body already"),
     ParamRule("GUID_TIMEOUT", lambda v: 0 < v <= OFFBOARD_LOSS_RANGE_S[1], lambda v: OFFBOARD_LOSS_SET_S,
               f"0 < value <= {OFFBOARD_LOSS_RANGE_S[1]:g} s",
               "the setpoint-loss timeout of GUIDED_NOGPS (default 3 s): longer flies the last "

@@ -1,4 +1,5 @@
-"""PX4's wire encodings, the one copy that the companion's link and the bundled SITL both import.
+"""PX4's wire encodings, the one copy that the companion's link and the bundled SITL both import
+(and ArduCopter's mode numbers, which both also read: link/dialect.py, sitl/ardupilot.py).
 
 custom_mode. HEARTBEAT.custom_mode (and SET_MODE's) is PX4's `union px4_custom_mode`
 (src/modules/commander/px4_custom_mode.h): byte 2 holds main_mode and byte 3 sub_mode, so
@@ -17,6 +18,15 @@ import struct
 
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = range(1, 8)
 SUB_AUTO_READY, SUB_AUTO_TAKEOFF, SUB_AUTO_LOITER, SUB_AUTO_MISSION, SUB_AUTO_RTL, SUB_AUTO_LAND = range(1, 7)
+
+# ArduCopter: HEARTBEAT.custom_mode is the mode number (ArduCopter/mode.h Mode::Number)
+ARDUCOPTER_MODE_GUIDED_NOGPS = 20
+ARDUCOPTER_MODE_LAND = 9
+ARDUCOPTER_MODE_NAMES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
+                         6: "RTL", 7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP",
+                         15: "AUTOTUNE", 16: "POSHOLD", 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB",
+                         20: "GUIDED_NOGPS", 21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW",
+                         24: "ZIGZAG", 25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL"}
 
 PARAM_TYPE_INT32 = 6                    # MAV_PARAM_TYPE_INT32
 PARAM_TYPE_REAL32 = 9                   # MAV_PARAM_TYPE_REAL32
