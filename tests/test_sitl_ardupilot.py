@@ -10,7 +10,7 @@ import math
 import pytest
 
 from helpers.childenv import lockstep_sim
-from helpers.mavlink_peers import QUICK, Client, Sitl, mavlink, udpout
+from helpers.mavlink_peers import QUICK, mavlink, peers
 from pymavlink import mavutil
 from twdrone_mav.settings import load_config
 from twdrone_mav.settings_loader import ConfigError
@@ -24,17 +24,10 @@ G = 9.81
 @pytest.fixture
 def make():
     """make(*overrides, lockstep=True) -> (Sitl, Client) of an ArduPilot SITL; closed at the end."""
-    made = []
-
-    def _make(*overrides, lockstep=True):
-        s = Sitl(load_config(None, [AP, *overrides]), lockstep=lockstep)
-        c = Client(udpout(s.port()), waits=QUICK)
-        made.append((s, c))
-        return s, c
-    yield _make
-    for s, c in made:
-        c.close()
-        s.stop()
+    peers_of = peers(QUICK)
+    make_peer = next(peers_of)
+    yield lambda *overrides, lockstep=True: make_peer(load_config(None, [AP, *overrides]), lockstep=lockstep)
+    next(peers_of, None)
 
 
 def mode(c, number):
@@ -244,5 +237,7 @@ def test_the_companion_on_ardupilot_flies_the_paper_scenario(tmp_path):
     assert summary["stopped_by"] == "duration" and summary["flight_time_s"] > 0
     for name in ("GUID_OPTIONS 0 -> 8", "DISARM_DELAY 10 -> 0", "ATC_ANGLE_BOOST 1 -> 0"):
         assert name in done.stderr
+    restored = {r["name"]: (r["set"], r["read_back"], r["restored"]) for r in summary["params_restored"]}
+    assert restored["GUID_OPTIONS"] == (8.0, 0.0, True) and restored["DISARM_DELAY"] == (0.0, 10.0, True)
     print(f"ArduPilot personality: reached, final distance {summary['final_distance_m']:.4f} m, "
           f"max altitude {summary['max_altitude_m']:.3f} m")
