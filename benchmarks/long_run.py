@@ -128,6 +128,7 @@ def main(argv=None) -> int:
         "rss_mb_end": after_minute[-1] if after_minute else None,
         "rss_growth_after_first_minute_mb": (max(after_minute) - after_minute[0]) if after_minute else None,
         "cycles": summary["cycles"], "overruns": summary["overruns"],
+        "gc": (summary.get("realtime") or {}).get("gc"), "loop_jitter_ms": summary.get("loop_jitter_ms"),
         "overrun_fraction": summary["overruns"] / max(summary["cycles"], 1),
         "log": summary["log"], "goals_sent": len(rows["goals"]), "goal_changes": summary.get("goal_changes"),
         "goals_refused": summary.get("goals_refused"), "stopped_by": summary["stopped_by"],
