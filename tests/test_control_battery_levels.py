@@ -1,8 +1,9 @@
 """The battery levels that act mid-run (safety.battery_return / battery_land,
 control/battery_levels.py): their validation, the filter that keeps one low reading from turning
 the vehicle, the loop's actions on a fake clock (the land happens, GCS goals are refused once
-it returns), and end to end over MAVLink in lockstep against the SITL's battery: a return to
-the start driven on a drive-only course, a landing where the vehicle is."""
+it returns), and end to end over MAVLink in lockstep against the SITL's battery (PX4's and
+ArduCopter's personality): a return to the start driven on a drive-only course, a landing where
+the vehicle is."""
 from __future__ import annotations
 
 import numpy as np
@@ -143,6 +144,9 @@ def test_battery_return_turns_back_and_refuses_gcs_goals(monkeypatch):
 
 # -- end to end over MAVLink, in lockstep ----------------------------------------------------
 SMALL = ("planner.K=256", "planner.k_aux=64", "safety.min_battery_start=0")
+# the SITL's personalities: PX4 (the bundled SITL's default), ArduCopter (its battery: BATT_*)
+PERSONALITIES = {"px4": (), "ardupilot": ('sitl.autopilot="ardupilot"', 'link.autopilot="ardupilot"',
+                                          "link.configure_autopilot=true")}
 
 
 def fly(*overrides):
@@ -167,9 +171,11 @@ def fly(*overrides):
     return res, rec.records, make_summary(cfg, counted, res, truth, {}, {}), truth, cfg
 
 
-def test_a_battery_at_the_return_level_drives_back_to_the_start():
+@pytest.mark.parametrize("autopilot", PERSONALITIES)
+def test_a_battery_at_the_return_level_drives_back_to_the_start(autopilot):
     res, records, summary, truth, cfg = fly(
-        "sitl.battery.initial_soc=0.16", "sitl.battery.capacity_ah=0.05", "scenario.duration=25")
+        *PERSONALITIES[autopilot], "sitl.battery.initial_soc=0.16", "sitl.battery.capacity_ah=0.05",
+        "scenario.duration=25")
     kinds = [e["kind"] for e in summary["events"]]
     assert kinds == ["battery_return"], summary["events"]
     turned = next(r for r in records if "event" in r)
@@ -184,9 +190,11 @@ def test_a_battery_at_the_return_level_drives_back_to_the_start():
     assert replay_cycles(records, cfg, seed=cfg.planner.seed).ok
 
 
-def test_a_battery_at_the_land_level_lands_where_it_is():
+@pytest.mark.parametrize("autopilot", PERSONALITIES)
+def test_a_battery_at_the_land_level_lands_where_it_is(autopilot):
     res, records, summary, truth, cfg = fly(
-        "sitl.battery.initial_soc=0.09", "sitl.battery.capacity_ah=0.05", "safety.battery_return=0")
+        *PERSONALITIES[autopilot], "sitl.battery.initial_soc=0.09", "sitl.battery.capacity_ah=0.05",
+        "safety.battery_return=0")
     assert [e["kind"] for e in summary["events"]] == ["battery_land"]
     assert summary["stopped_by"].endswith("landing where it is"), summary["stopped_by"]
     assert summary["battery"]["land_at"] <= 0.08

@@ -91,23 +91,43 @@ def check_yielded(summary, records, messages, why):
 
 
 # -- lockstep ------------------------------------------------------------------------------
-def test_a_pilots_mode_switch_mid_run_is_a_takeover_at_that_step_and_a_sag_shows_in_the_battery(tmp_path):
-    faults = ('{at=1.0, kind="battery_sag", volts=1.5}, {at=2.0, kind="mode", mode="Hold"}')
-    summary, records, truth, messages = sim(tmp_path, faults, 6.0)
-    taken = check_yielded(summary, records, messages, "pilot took control: mode AUTO.LOITER")
+AP = ('sitl.autopilot="ardupilot"', 'link.autopilot="ardupilot"', "link.configure_autopilot=true")
+# a pilot's switch, per personality: its --set, the mode as the fault (and the autopilot) names
+# it, the behaviour the SITL flies there, the companion's name of it (link/dialect.py)
+SWITCHES = {"px4-Hold": ((), "Hold", "AUTO_LOITER", "AUTO.LOITER"),
+            "ardupilot-LOITER": (AP, "LOITER", "AUTO_LOITER", "LOITER"),
+            "ardupilot-BRAKE": (AP, "BRAKE", "AUTO_LOITER", "BRAKE"),
+            "ardupilot-LAND": (AP, "LAND", "AUTO_LAND", "LAND")}
+
+
+@pytest.mark.parametrize("switch", SWITCHES)
+def test_a_pilots_mode_switch_mid_run_is_a_takeover_at_that_step_and_a_sag_shows_in_the_battery(tmp_path, switch):
+    """PX4's Hold; ArduCopter's LOITER, BRAKE and LAND (a GCS or an RC mode switch out of
+    GUIDED_NOGPS): the companion yields on the first cycle after it, sends nothing more, never
+    lands (no NAV_LAND, no switch to LAND of its own) or disarms; the SITL is in the pilot's mode."""
+    personality, mode, behaviour, named = SWITCHES[switch]
+    faults = f'{{at=1.0, kind="battery_sag", volts=1.5}}, {{at=2.0, kind="mode", mode="{mode}"}}'
+    summary, records, truth, messages = sim(tmp_path, faults, 6.0, *personality)
+    taken = check_yielded(summary, records, messages, f"pilot took control: mode {named}")
     # seen on the first cycle whose telemetry set came after the switch (the SITL sends its
     # HEARTBEAT at once, before that set): deterministic in lockstep
     assert taken["t_sim"] >= 2.0 > records[-2]["t_sim"], (records[-2]["t_sim"], taken["t_sim"])
     assert all(r["planner"] is not None for r in records[:-1])
-    assert truth["mode"] == "AUTO_LOITER" and truth["armed"]
+    assert truth["mode"] == behaviour and truth["autopilot_mode"] == mode and truth["armed"]
+    assert truth["autopilot"] == ("ardupilot" if personality else "px4")
     assert [(f["kind"], f["at"]) for f in truth["faults"]] == [("battery_sag", 1.0), ("mode", 2.0)]
     assert truth["faults"][1]["t"] == pytest.approx(2.0, abs=1e-3)
     assert summary["battery"]["min_V"] < truth["battery"]["voltage"] + 0.1 < 12.6 - 1.4, summary["battery"]
 
 
-def test_with_on_takeover_wait_a_pilot_who_switches_back_to_offboard_hands_the_vehicle_back(tmp_path):
-    faults = '{at=2.0, kind="mode", mode="Hold"}, {at=3.0, kind="mode", mode="Offboard"}'
-    summary, records, truth, messages = sim(tmp_path, faults, 8.0, 'link.on_takeover="wait"')
+@pytest.mark.parametrize("autopilot, hold, back", [("px4", "Hold", "Offboard"),
+                                                   ("ardupilot", "LOITER", "GUIDED_NOGPS")],
+                         ids=["px4", "ardupilot"])
+def test_with_on_takeover_wait_a_pilot_who_switches_back_to_offboard_hands_the_vehicle_back(
+        tmp_path, autopilot, hold, back):
+    faults = f'{{at=2.0, kind="mode", mode="{hold}"}}, {{at=3.0, kind="mode", mode="{back}"}}'
+    summary, records, truth, messages = sim(tmp_path, faults, 8.0, 'link.on_takeover="wait"',
+                                            *(AP if autopilot == "ardupilot" else ()))
     taken, resumed = event_cycle(records, "takeover"), event_cycle(records, "resume")
     assert taken["t_sim"] >= 2.0 and resumed["t_sim"] >= 3.0
     assert resumed["planner"] is not None and resumed["reference_change"] is not None
@@ -119,8 +139,10 @@ def test_with_on_takeover_wait_a_pilot_who_switches_back_to_offboard_hands_the_v
     assert [f["kind"] for f in truth["faults"]] == ["mode", "mode"] and truth["mode"] == "OFFBOARD"
 
 
-def test_a_bad_estimator_is_the_safe_action_then_ends_the_run_as_estimator_bad(tmp_path):
-    summary, records, truth, messages = sim(tmp_path, '{at=2.0, kind="estimator_bad"}', 8.0)
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_a_bad_estimator_is_the_safe_action_then_ends_the_run_as_estimator_bad(tmp_path, autopilot):
+    summary, records, truth, messages = sim(tmp_path, '{at=2.0, kind="estimator_bad"}', 8.0,
+                                            *(AP if autopilot == "ardupilot" else ()))
     ended = event_cycle(records, "estimator_bad")
     assert ended is records[-1]
     assert summary["stopped_by"] == ended["event"]["text"] == (
@@ -146,12 +168,17 @@ def test_a_battery_that_dropped_before_the_start_is_refused(tmp_path):
 
 
 
-def test_a_vehicle_that_refuses_to_arm_leaves_a_summary_in_its_words(tmp_path):
-    """The vehicle's own pre-arm check says no (PX4's kill switch engaged before the start):
-    exit 1 with the vehicle's words, and summary.json says the same; nothing was flown."""
-    summary, records, truth, messages = sim(tmp_path, '{at=0.0, kind="rc_kill"}', 4.0, expect_rc=1)
+@pytest.mark.parametrize("autopilot, said", [("px4", "Arming denied: kill-switch engaged"),
+                                              ("ardupilot", "Arm: Motors Emergency Stopped")],
+                         ids=["px4", "ardupilot"])
+def test_a_vehicle_that_refuses_to_arm_leaves_a_summary_in_its_words(tmp_path, autopilot, said):
+    """The vehicle's own pre-arm check says no (PX4's kill switch, ArduCopter's motor emergency
+    stop, engaged before the start): exit 1 with the vehicle's words, and summary.json says the
+    same; nothing was flown."""
+    summary, records, truth, messages = sim(tmp_path, '{at=0.0, kind="rc_kill"}', 4.0,
+                                            *(AP if autopilot == "ardupilot" else ()), expect_rc=1)
     assert summary["stopped_by"].startswith("refused to arm: vehicle 1 on "), summary["stopped_by"]
-    assert summary["stopped_by"].endswith("it said: Arming denied: kill-switch engaged"), summary["stopped_by"]
+    assert summary["stopped_by"].endswith(f"it said: {said}"), summary["stopped_by"]
     assert summary["cycles"] == 0 and not truth["armed"] and truth["counters"]["arms"] == 0
 
 # -- real time -----------------------------------------------------------------------------

@@ -1,12 +1,14 @@
 """The fence in the loop (control/fence.py, loop.py): a breach holds or lands; end to end over
 MAVLink against the bundled SITL in lockstep: a course whose straight line leaves the fence is
 flown inside it, a goal outside it is refused, a planner that ignores it drives out and is held,
-and the autopilot's GF_MAX_HOR_DIST / GF_MAX_VER_DIST are read and tightened."""
+and the autopilot's geofence (PX4's GF_MAX_HOR_DIST / GF_MAX_VER_DIST, ArduCopter's FENCE_*)
+is read and tightened."""
 from __future__ import annotations
 
 import argparse
 
 import numpy as np
+import pytest
 
 from helpers.clocks import FakeClock
 from helpers.inprocess import DrivingVehicle, realtime_loop, small_config
@@ -124,27 +126,39 @@ def test_a_planner_that_ignores_the_fence_drives_out_and_is_held(tmp_path):
     assert report.ok, report.diagnosis()
 
 
-def test_the_autopilots_geofence_is_read_and_a_goal_beyond_it_refused(tmp_path):
-    """GF_MAX_HOR_DIST = 1 m and GF_MAX_VER_DIST = 0.5 m set in the SITL (PARAM_SET over
-    MAVLink): the companion reads both, the fence in force is the circle around home and the
-    0.5 m ceiling, and the paper's goal 3 m away is refused before arming, naming the limit."""
-    overrides = ["planner.K=64", "planner.k_aux=16", "scenario.duration=1"]
+# each autopilot's names for a 1 m circle around home and a 0.5 m ceiling, and the source named
+GEOFENCES = {
+    "px4": ((), {"GF_MAX_HOR_DIST": 1.0, "GF_MAX_VER_DIST": 0.5}, "GF_MAX_HOR_DIST = 1 m around home"),
+    "ardupilot": (('sitl.autopilot="ardupilot"', 'link.autopilot="ardupilot"'),
+                  {"FENCE_ENABLE": 1.0, "FENCE_TYPE": 3.0, "FENCE_RADIUS": 1.0, "FENCE_ALT_MAX": 0.5},
+                  "FENCE_RADIUS = 1 m around home")}
+
+
+@pytest.mark.parametrize("autopilot", GEOFENCES)
+def test_the_autopilots_geofence_is_read_and_a_goal_beyond_it_refused(tmp_path, autopilot):
+    """A 1 m circle and a 0.5 m ceiling set in the SITL (PARAM_SET over MAVLink: PX4's
+    GF_MAX_HOR_DIST / GF_MAX_VER_DIST, ArduCopter's FENCE_ENABLE, FENCE_TYPE circle + maximum
+    altitude, FENCE_RADIUS, FENCE_ALT_MAX): the companion reads them, the fence in force is the
+    circle around home and the 0.5 m ceiling, and the paper's goal 3 m away is refused before
+    arming, naming the limit."""
+    personality, params, named = GEOFENCES[autopilot]
+    overrides = ["planner.K=64", "planner.k_aux=16", "scenario.duration=1", *personality]
     args = argparse.Namespace(config=None, overrides=overrides)
     with SitlProcess(args, tmp_path, lockstep=True) as sitl:
         cfg = load_config(None, [*overrides, f'link.connection="{sitl.url}"'])
         link = Link(cfg.link, cfg.vehicle)
         link.open()
         try:
-            assert link.read_param("GF_MAX_HOR_DIST") == 0.0   # PX4's default: off
-            link.set_param("GF_MAX_HOR_DIST", 1.0)
-            link.set_param("GF_MAX_VER_DIST", 0.5)
+            assert not link.read_param(next(iter(params)))   # the defaults: off
+            for name, value in params.items():
+                link.set_param(name, value)
             res = CompanionLoop(cfg, link, lockstep=True).run()
         finally:
             link.close()
         sitl.stop()
         truth = sitl.truth()
     assert res.stopped_by.startswith("refused to arm: scenario.goal [3.0, 0.5, 0.0] lies outside")
-    assert "GF_MAX_HOR_DIST = 1 m around home" in res.stopped_by
+    assert named in res.stopped_by
     assert res.fence["circle"] == [0.0, 0.0, 1.0] and res.fence["ceiling_m"] == 0.5
     assert truth["counters"]["arms"] == 0
 

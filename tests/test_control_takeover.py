@@ -19,7 +19,7 @@ import pytest
 
 from helpers.clocks import FakeClock
 from helpers.inprocess import DrivingVehicle, realtime_loop, small_config, tally
-from helpers.mavlink_peers import Client, Waits, mavlink, udpout
+from helpers.mavlink_peers import CUSTOM, Client, Waits, mavlink, udpout
 from twdrone_mav.control.loop import CompanionLoop
 from twdrone_mav.link.connection import Link
 from twdrone_mav.settings import load_config
@@ -181,26 +181,33 @@ QUICK = ["planner.K=256", "planner.k_aux=64", "planner.threads=1", "scenario.goa
 GCS_WAITS = Waits(recv=3.0, command=3.0, heartbeat=3.0, step=3.0)
 
 
-def fly_and_take_over(tmp_path, overrides, pilot):
-    """The SITL (real time) on two links; the companion loop in process on the first; a GCS
-    Client on the second, whose pilot(gcs, records) acts mid-run. Returns (loop result, cycle
-    records, [(time.time(), message)] the companion sent, the SITL's truth, what pilot returned,
-    time.time() when the loop returned)."""
+def fly_and_take_over(tmp_path, overrides, pilot, sitl_sets=()):
+    """The SITL (real time, with --set sitl_sets) on two links; the companion loop in process on
+    the first; a GCS Client on the second, whose pilot(gcs, records) acts mid-run. Returns (loop
+    result, cycle records, [(time.time(), message)] the companion sent, the SITL's truth, what
+    pilot returned, time.time() when the loop returned, the GCS's last autopilot HEARTBEAT,
+    [(time.time(), HEARTBEAT)] the companion's link took in from the autopilot)."""
     truth_path = tmp_path / "truth.json"
     sitl = subprocess.Popen([*CLI, "sitl", "--listen", "udpin:127.0.0.1:0", "--listen",
-                             "udpin:127.0.0.1:0", "--truth", str(truth_path)],
+                             "udpin:127.0.0.1:0", "--truth", str(truth_path),
+                             *(a for kv in sitl_sets for a in ("--set", kv))],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     gcs = link = None
-    box, records, sent = {}, [], []
+    box, records, sent, heard = {}, [], [], []
     try:
         ports = [int(p) for p in re.findall(r"udpin:127\.0\.0\.1:(\d+)", sitl.stdout.readline())]
         assert len(ports) == 2
         cfg = load_config(None, [*overrides, f'link.connection="udpout:127.0.0.1:{ports[0]}"'])
-        parser = mavlink.MAVLink(None)
+        parser, rx_parser = mavlink.MAVLink(None), mavlink.MAVLink(None)
 
         def tap(direction, t_wall, raw):
             if direction == "tx":
                 sent.extend((time.time(), m) for m in parser.parse_buffer(raw) or [])
+            elif raw[:1] == b"\xfd" and raw[7:10] == b"\x00\x00\x00":   # a HEARTBEAT (MAVLink 2)
+                # the link's I/O thread taps under its lock, before it takes the status in: a
+                # cycle begun after this time reads that status
+                heard.extend((time.time(), m) for m in rx_parser.parse_buffer(raw) or []
+                             if m.get_srcComponent() == 1)
 
         link = Link(cfg.link, cfg.vehicle, on_raw=tap).open()
         loop = CompanionLoop(cfg, link, lockstep=False, status=lambda r: records.append(r.to_dict()))
@@ -228,7 +235,8 @@ def fly_and_take_over(tmp_path, overrides, pilot):
         sitl.wait(timeout=30)
     assert "result" in box, f"the loop failed: {box.get('error')!r}"
     truth = json.loads(truth_path.read_text())
-    return box["result"], records, sent, truth, box["pilot"], box["ended"], box["last_heartbeat"]
+    return (box["result"], records, sent, truth, box["pilot"], box["ended"], box["last_heartbeat"],
+            heard)
 
 
 def wait_for_cycles(records, flying, n, timeout=90.0):
@@ -260,26 +268,69 @@ def check_yielded(result, records, sent, t_ack, ended, why):
     assert ended - t_ack < 1.0 + result.at_rest["waited_s"]
 
 
-def test_a_gcs_switching_to_hold_takes_the_vehicle_and_the_companion_yields(tmp_path):
+AP_SITL = ('sitl.autopilot="ardupilot"',)
+AP_LINK = ('link.autopilot="ardupilot"', "link.configure_autopilot=true")
+ARDUCOPTER_LOITER = 5
+# per personality: (the SITL's --set, the companion's, the GCS's switch to a hold, the custom
+# mode HEARTBEAT then shows, the companion's name of it, the SITL's name of it)
+PERSONALITIES = {
+    "px4": ((), (), lambda gcs: gcs.set_mode(Mode.AUTO_LOITER), Mode.AUTO_LOITER.custom_mode,
+            "AUTO.LOITER", "Hold"),
+    "ardupilot": (AP_SITL, AP_LINK, lambda gcs: gcs.command(mavlink.MAV_CMD_DO_SET_MODE, CUSTOM,
+                                                            ARDUCOPTER_LOITER),
+                  ARDUCOPTER_LOITER, "LOITER", "LOITER")}
+
+
+def yielded_at_the_next_cycle(records, t_seen, t_ack):
+    """t_seen: when the companion's link took in the HEARTBEAT that ended its control; every cycle
+    begun after it sent nothing (the first one yielded). Returns ms from the GCS's ACK to it."""
+    late = [r["cycle"] for r in records if r["t_wall"] > t_seen and r["command"] is not None]
+    assert not late, f"cycles {late} planned after the HEARTBEAT that ended the companion's control"
+    return 1e3 * (t_seen - t_ack)
+
+
+def first_disarmed(heard):
+    """When the first HEARTBEAT without SAFETY_ARMED after an armed one came in."""
+    armed = [m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED != 0 for _, m in heard]
+    return next(heard[i][0] for i in range(1, len(heard)) if armed[i - 1] and not armed[i])
+
+
+@pytest.mark.parametrize("autopilot", PERSONALITIES)
+def test_a_gcs_switching_to_hold_takes_the_vehicle_and_the_companion_yields(tmp_path, autopilot):
+    """PX4: Hold; ArduCopter: LOITER, out of GUIDED_NOGPS. The companion yields at the first
+    cycle begun after the HEARTBEAT in the new mode reached its link."""
+    sitl_sets, link_sets, switch, custom_mode, named, truth_name = PERSONALITIES[autopilot]
+
     def pilot(gcs, records, flying):
         wait_for_cycles(records, flying, 75)
-        assert gcs.set_mode(Mode.AUTO_LOITER) == Result.ACCEPTED
+        assert switch(gcs) == Result.ACCEPTED
         return time.time()
 
-    result, records, sent, truth, t_ack, ended, hb = fly_and_take_over(tmp_path, QUICK, pilot)
-    check_yielded(result, records, sent, t_ack, ended, "pilot took control: mode AUTO.LOITER")
+    result, records, sent, truth, t_ack, ended, hb, heard = fly_and_take_over(
+        tmp_path, [*QUICK, *link_sets], pilot, sitl_sets)
+    check_yielded(result, records, sent, t_ack, ended, f"pilot took control: mode {named}")
+    t_seen = next(t for t, m in heard if m.custom_mode == custom_mode)
+    ms = yielded_at_the_next_cycle(records, t_seen, t_ack)
+    print(f"{autopilot}: the HEARTBEAT in {named} reached the companion {ms:.0f} ms after the ACK")
     assert truth["mode"] == "AUTO_LOITER" and truth["armed"]      # still in the pilot's Hold
-    assert hb.custom_mode == Mode.AUTO_LOITER.custom_mode
+    assert truth["autopilot_mode"] == truth_name
+    assert hb.custom_mode == custom_mode
 
 
-def test_a_gcs_disarming_the_vehicle_ends_the_run_without_a_command(tmp_path):
+@pytest.mark.parametrize("autopilot", PERSONALITIES)
+def test_a_gcs_disarming_the_vehicle_ends_the_run_without_a_command(tmp_path, autopilot):
+    sitl_sets, link_sets = PERSONALITIES[autopilot][:2]
+
     def pilot(gcs, records, flying):
         wait_for_cycles(records, flying, 75)
         assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE) == Result.ACCEPTED
         return time.time()
 
-    result, records, sent, truth, t_ack, ended, hb = fly_and_take_over(tmp_path, QUICK, pilot)
+    result, records, sent, truth, t_ack, ended, hb, heard = fly_and_take_over(
+        tmp_path, [*QUICK, *link_sets], pilot, sitl_sets)
     check_yielded(result, records, sent, t_ack, ended, "vehicle disarmed by the pilot or the autopilot")
+    ms = yielded_at_the_next_cycle(records, first_disarmed(heard), t_ack)
+    print(f"{autopilot}: the disarmed HEARTBEAT reached the companion {ms:.0f} ms after the ACK")
     assert not truth["armed"] and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
@@ -292,7 +343,7 @@ def test_on_takeover_wait_resumes_when_the_gcs_hands_back_and_reaches_the_goal(t
         assert gcs.set_mode(Mode.OFFBOARD) == Result.ACCEPTED  # the standby stream keeps it live
         return time.time()
 
-    result, records, sent, truth, t_back, ended, hb = fly_and_take_over(
+    result, records, sent, truth, t_back, ended, hb, _ = fly_and_take_over(
         tmp_path, [*QUICK, 'link.on_takeover="wait"'], pilot)
     kinds = [r["event"]["kind"] for r in records if r.get("event")]
     assert kinds == ["takeover", "resume"], kinds

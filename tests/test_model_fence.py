@@ -183,8 +183,20 @@ def test_the_autopilots_geofence_tightens_the_companions():
     assert looser.circle is None and looser.ceiling == 2.0 and "above safety.ceiling" in notes[0]
     _, notes = run_fence.with_autopilot(own, "px4", lambda name: None, (0, 0, 0))
     assert len(notes) == 2 and "GF_MAX_HOR_DIST could not be read" in notes[0]
-    same, notes = run_fence.with_autopilot(own, "ardupilot", params.get, (0, 0, 0))
-    assert same == own and "not read" in notes[0]
+    # ArduCopter's: nothing unless FENCE_ENABLE; FENCE_TYPE's circle (2) and maximum altitude (1)
+    ap = {"FENCE_ENABLE": 0.0, "FENCE_TYPE": 7.0, "FENCE_RADIUS": 3.0, "FENCE_ALT_MAX": 1.5}
+    same, notes = run_fence.with_autopilot(own, "ardupilot", ap.get, (0.5, 0.0, 0.0))
+    assert same == own and notes == []
+    ap["FENCE_ENABLE"] = 1.0
+    tight, notes = run_fence.with_autopilot(own, "ardupilot", ap.get, (0.5, 0.0, 0.0))
+    assert tight.circle == (0.5, 0.0, 3.0) and tight.ceiling == 1.5
+    assert "FENCE_RADIUS = 3 m around home" in tight.sources and "FENCE_ALT_MAX = 1.5 m" in tight.sources
+    assert notes == ["the autopilot's fence has its polygon (FENCE_TYPE 4: the points are not read): "
+                     "keep it wider than the companion's"]
+    circle, notes = run_fence.with_autopilot(own, "ardupilot", {**ap, "FENCE_TYPE": 2.0}.get, (0, 0, 0))
+    assert circle.circle == (0.0, 0.0, 3.0) and circle.ceiling == 2.0 and notes == []
+    _, notes = run_fence.with_autopilot(own, "ardupilot", params.get, (0, 0, 0))   # PX4's names
+    assert notes == ["FENCE_ENABLE could not be read: the autopilot's fence is not known"]
     # a goal outside the autopilot's circle cannot be flown
     assert "scenario.goal" in run_fence.outside_problem(fence, (0, 0, 0), (3.0, 2.5, 0.0))
     assert run_fence.outside_problem(fence, (0, 0, 0), (3.0, 0.0, 0.0)) is None

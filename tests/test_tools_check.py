@@ -82,7 +82,7 @@ def test_a_wrong_parameter_fails_with_its_fix_or_warns_when_run_sets_it():
     assert "will be set to 0.5" in [i for i in evaluate(loss) if i.level == WARN][0].text
 
 
-def test_the_autopilots_geofence_is_said_and_an_unknown_one_warns():
+def test_the_autopilots_geofence_is_said_and_an_unreadable_one_warns():
     off = only(GOOD, "geofence")
     assert off.level == OK and off.text == "GF_MAX_HOR_DIST = 0 (off), GF_MAX_VER_DIST = 0 (off)"
     on = only(replace(GOOD, geofence={"GF_MAX_HOR_DIST": 50.0, "GF_MAX_VER_DIST": 10.0}), "geofence")
@@ -90,11 +90,30 @@ def test_the_autopilots_geofence_is_said_and_an_unknown_one_warns():
     assert "GF_MAX_VER_DIST = 10 m above home" in on.text and "plans inside them" in on.text
     unread = only(replace(GOOD, geofence={"GF_MAX_HOR_DIST": 50.0}), "geofence")
     assert unread.level == WARN and unread.text.startswith("GF_MAX_VER_DIST could not be read")
-    ardupilot = replace(GOOD, autopilot_setting="ardupilot", autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                        geofence={})
-    item = only(ardupilot, "geofence")
-    assert item.level == WARN and "ardupilot geofence parameters are not read" in item.text
     assert verdict(evaluate(replace(GOOD, geofence={}))) == "ready"   # a WARN is flown with
+
+
+AP_FENCE = {"FENCE_ENABLE": 1.0, "FENCE_TYPE": 3.0, "FENCE_RADIUS": 50.0, "FENCE_ALT_MAX": 10.0}
+
+
+@pytest.mark.parametrize("fence, level, text", [
+    ({**AP_FENCE, "FENCE_ENABLE": 0.0}, OK, "FENCE_ENABLE = 0 (off)"),
+    (AP_FENCE, OK, "FENCE_ENABLE = 1, FENCE_TYPE = 3, FENCE_RADIUS = 50 m around home, "
+                   "FENCE_ALT_MAX = 10 m above home; twdrone run plans inside them"),
+    ({**AP_FENCE, "FENCE_TYPE": 2.0}, OK, "FENCE_ENABLE = 1, FENCE_TYPE = 2, FENCE_RADIUS = 50 m "
+                                          "around home; twdrone run plans inside them"),
+    ({**AP_FENCE, "FENCE_TYPE": 7.0}, WARN, "FENCE_ALT_MAX = 10 m above home; twdrone run plans inside "
+                                            "them; the autopilot's fence also has its polygon (FENCE_TYPE 4"),
+    ({**AP_FENCE, "FENCE_RADIUS": None}, WARN, "FENCE_RADIUS could not be read (no PARAM_VALUE)"),
+    ({}, WARN, "FENCE_ENABLE could not be read")],
+    ids=["off", "circle-and-ceiling", "circle", "polygon-not-read", "radius-unread", "unread"])
+def test_ardupilots_fence_is_read_as_px4s_gf_is(fence, level, text):
+    """FENCE_ENABLE, FENCE_TYPE (1 maximum altitude, 2 circle, 4 polygon), FENCE_RADIUS and
+    FENCE_ALT_MAX, as GF_MAX_HOR_DIST / GF_MAX_VER_DIST are for PX4; a polygon's points are not read."""
+    ardupilot = replace(GOOD, autopilot_setting="ardupilot", autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                        rules=(), geofence=fence)
+    item = only(ardupilot, "geofence")
+    assert item.level == level and text in item.text, item
 
 
 @pytest.mark.parametrize("rates, level", [
@@ -176,11 +195,17 @@ def twdrone(*args, timeout=120):
 
 
 @pytest.fixture
-def sitl():
-    """The SITL on two links: 0 for the command under test, 1 for a GCS."""
-    s = Sitl(load_config(), listen=("udpin:127.0.0.1:0", "udpin:127.0.0.1:0"))
+def sitl(request):
+    """The SITL on two links: 0 for the command under test, 1 for a GCS; request.param (indirect):
+    its --set overrides (sitl.autopilot)."""
+    s = Sitl(load_config(None, list(getattr(request, "param", ()))),
+             listen=("udpin:127.0.0.1:0", "udpin:127.0.0.1:0"))
     yield s
     s.stop()
+
+
+AP_SITL = ('sitl.autopilot="ardupilot"',)
+AP_LINK = ("--set", 'link.autopilot="ardupilot"')
 
 
 def test_check_against_the_bundled_sitl_is_ready(sitl):
@@ -196,20 +221,39 @@ def test_check_against_the_bundled_sitl_is_ready(sitl):
     assert sitl.server.vehicle.counters["arms"] == 0 and sitl.server.vehicle.params["COM_DISARM_LAND"] == 2.0
 
 
-def test_com_disarm_land_2_is_named_with_its_fix_by_check_and_run(sitl, tmp_path):
+# per personality: the link's --set, the parameters a GCS sets right (and their types), the one
+# left wrong, the FAIL line's start and its fix
+WRONG_PARAMETER = {
+    "px4": ((), {"COM_DISARM_PRFLT": (-1.0, mavlink.MAV_PARAM_TYPE_REAL32),
+                 "COM_DISARM_LAND": (2.0, mavlink.MAV_PARAM_TYPE_REAL32)},
+            "FAIL  parameter: COM_DISARM_LAND = 2: ", "set COM_DISARM_LAND = -1"),
+    "ardupilot": (AP_LINK, {"DISARM_DELAY": (0.0, mavlink.MAV_PARAM_TYPE_INT16),
+                            "ATC_ANGLE_BOOST": (0.0, mavlink.MAV_PARAM_TYPE_INT8),
+                            "GUID_TIMEOUT": (0.5, mavlink.MAV_PARAM_TYPE_REAL32)},
+                  "FAIL  parameter: GUID_OPTIONS = 0: bit 3 makes SET_ATTITUDE_TARGET's thrust a thrust",
+                  "set GUID_OPTIONS = 8 (needs bit 3 set)")}
+
+
+@pytest.mark.parametrize("sitl, autopilot", [((), "px4"), (AP_SITL, "ardupilot")], indirect=["sitl"],
+                         ids=["px4", "ardupilot"])
+def test_a_wrong_parameter_is_named_with_its_fix_by_check_and_run(sitl, tmp_path, autopilot):
+    """PX4: only COM_DISARM_LAND wrong (2, as a GCS left it); ArduCopter: only GUID_OPTIONS (0,
+    its default: bit 3 clear, SET_ATTITUDE_TARGET's thrust a climb rate). `twdrone check` fails
+    naming it and what to set; `twdrone run` refuses in the same words and arms nothing."""
+    link_sets, right, fail_start, fix = WRONG_PARAMETER[autopilot]
     gcs = Client(udpout(sitl.port(1)), waits=QUICK)
-    try:            # only COM_DISARM_LAND wrong, as a GCS left it
-        assert gcs.param_set("COM_DISARM_PRFLT", -1.0).param_value == -1.0
-        assert gcs.param_set("COM_DISARM_LAND", 2.0).param_value == 2.0
+    try:
+        for name, (value, ptype) in right.items():
+            assert gcs.param_set(name, value, ptype).param_value == value, name
     finally:
         gcs.close()
-    url, off = udpout(sitl.port()), ("--set", "link.configure_autopilot=false")
+    url, off = udpout(sitl.port()), ("--set", "link.configure_autopilot=false", *link_sets)
     proc = twdrone("check", "--connect", url, *off)
     assert proc.returncode == 1, proc.stdout + proc.stderr[-2000:]
     lines = proc.stdout.strip().splitlines()
-    assert lines[-1] == "not ready: 1 problem"
+    assert lines[-1] == "not ready: 1 problem", proc.stdout
     (fail,) = [line for line in lines if line.startswith("FAIL")]
-    assert fail.startswith("FAIL  parameter: COM_DISARM_LAND = 2: ") and "set COM_DISARM_LAND = -1" in fail
+    assert fail.startswith(fail_start) and fix in fail, fail
     run = twdrone("run", "--connect", url, "--quiet", "--out", str(tmp_path), *off, timeout=240)
     assert run.returncode == 1, run.stderr[-2000:]
     refusal = run.stderr.strip().splitlines()[-1]
@@ -220,6 +264,24 @@ def test_com_disarm_land_2_is_named_with_its_fix_by_check_and_run(sitl, tmp_path
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["stopped_by"] == "refused to arm: " + refusal[len("VehicleRefused: "):], summary["stopped_by"]
     assert summary["cycles"] == 0 and summary["stop"] is None
+
+
+@pytest.mark.parametrize("sitl", [AP_SITL], indirect=True, ids=["ardupilot"])
+def test_check_against_the_ardupilot_sitl_names_what_run_will_set(sitl):
+    """ArduCopter's defaults (DISARM_DELAY 10, GUID_OPTIONS 0, ATC_ANGLE_BOOST 1, GUID_TIMEOUT 3):
+    with link.configure_autopilot = true each is a WARN that twdrone run sets it; ready. Its
+    fence (FENCE_ENABLE 0) is read and said."""
+    proc = twdrone("check", "--connect", udpout(sitl.port()), *AP_LINK,
+                   "--set", "link.configure_autopilot=true")
+    assert proc.returncode == 0 and proc.stdout.strip().splitlines()[-1] == "ready", proc.stdout
+    text = proc.stdout
+    assert "OK    autopilot: ArduPilot 4.5.7 (link.autopilot = ardupilot)" in text
+    assert "WARN  parameter: GUID_OPTIONS = 0: bit 3 makes" in text and "will be set to 8 by twdrone run" in text
+    for name, fixed in (("DISARM_DELAY = 10", "0"), ("ATC_ANGLE_BOOST = 1", "0"), ("GUID_TIMEOUT = 3", "0.5")):
+        assert f"WARN  parameter: {name}: " in text and f"will be set to {fixed} by twdrone run" in text, name
+    assert "OK    geofence: FENCE_ENABLE = 0 (off)" in text
+    assert "OK    vehicle: disarmed, mode STABILIZE, on the ground" in text
+    assert sitl.server.vehicle.params["GUID_OPTIONS"] == 0.0 and sitl.server.vehicle.counters["arms"] == 0
 
 
 def test_an_armed_vehicle_is_not_ready(sitl):

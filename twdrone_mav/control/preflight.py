@@ -12,8 +12,9 @@ Only a FAIL makes the vehicle "not ready"; a WARN is said and flown with. What e
   a WARN when twdrone run will set it (link.configure_autopilot, "auto" = the dialect's default:
   on for the bundled SITL, off for px4 / ardupilot), else a FAIL with the value to set.
 - geofence: the autopilot's geofence parameters (control/fence.py GEOFENCE_PARAMS: PX4's
-  GF_MAX_HOR_DIST, GF_MAX_VER_DIST), which twdrone run plans inside; unreadable, or an autopilot
-  whose fence is not read (ArduPilot's FENCE_*): WARN, the companion's own fence applies.
+  GF_MAX_HOR_DIST, GF_MAX_VER_DIST; ArduPilot's FENCE_ENABLE, FENCE_TYPE, FENCE_RADIUS,
+  FENCE_ALT_MAX), which twdrone run plans inside; unreadable, or a limit of it that is not read
+  (ArduPilot's polygon, its minimum altitude): WARN, the companion's own fence applies.
 - telemetry: the state's arrivals over window_s after MAV_CMD_SET_MESSAGE_INTERVAL (ODOMETRY, or
   LOCAL_POSITION_NED with ATTITUDE / ATTITUDE_QUATERNION): FAIL below 1 / link.telemetry_timeout
   (the loop would sit in its safe action), WARN below 1 / planner.dt (cycles reuse a state).
@@ -39,7 +40,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from ..errors import LinkTimeout, VehicleRefused
 from ..link.probe import TimeSync, sensor_names
 from . import param_journal
-from .fence import GEOFENCE_PARAMS, read_geofence
+from .fence import limits, read_geofence
 
 WINDOW_S = 1.0                      # s of telemetry counted
 VERSION_TIMEOUT_S = 0.5
@@ -152,20 +153,21 @@ def param_items(f: Facts) -> list[Item]:
 
 
 def geofence_item(f: Facts) -> Item:
-    names = GEOFENCE_PARAMS.get(f.autopilot_setting)
-    if names is None:
-        return Item(WARN, "geofence", f"the {f.autopilot_setting} geofence parameters are not read "
-                    f"(only PX4's): twdrone run plans inside its own fence only (safety.fence, "
-                    f"safety.ceiling); keep the autopilot's fence wider than it")
-    unread = [n for n in names if f.geofence.get(n) is None]
-    if unread:
-        return Item(WARN, "geofence", f"{', '.join(unread)} could not be read (no PARAM_VALUE): the "
+    lim = limits(f.autopilot_setting, f.geofence)
+    if lim is None:
+        return Item(WARN, "geofence", f"the {f.autopilot_setting} geofence parameters are not read: "
+                    f"twdrone run plans inside its own fence only (safety.fence, safety.ceiling); "
+                    f"keep the autopilot's fence wider than it")
+    if lim.unread:
+        return Item(WARN, "geofence", f"{', '.join(lim.unread)} could not be read (no PARAM_VALUE): the "
                     f"autopilot's fence is not known, twdrone run plans inside its own only")
-    horizontal, vertical = (f.geofence[n] for n in names)
-    said = [f"{names[0]} = {horizontal:g} m around home" if horizontal > 0 else f"{names[0]} = {horizontal:g} (off)",
-            f"{names[1]} = {vertical:g} m above home" if vertical > 0 else f"{names[1]} = {vertical:g} (off)"]
-    return Item(OK, "geofence", ", ".join(said) + ("; twdrone run plans inside them"
-                                                  if horizontal > 0 or vertical > 0 else ""))
+    text = ", ".join(lim.said) + ("; twdrone run plans inside them"
+                                  if lim.radius is not None or lim.height is not None else "")
+    if lim.not_taken:   # a limit the companion does not know: it may plan across it
+        return Item(WARN, "geofence", f"{text}; the autopilot's fence also has "
+                    f"{' and '.join(lim.not_taken)}: keep it wider than the companion's own "
+                    f"(safety.fence, safety.ceiling)")
+    return Item(OK, "geofence", text)
 
 
 def state_rate(rates: dict) -> float:
