@@ -421,7 +421,32 @@ def sensing_timing(name):
         f"{occ['ms']['recentre']:.2f} ms.")
 
 
-KINDS = {"sensing_timing": sensing_timing, "set_down": set_down, "sweep": sweep, "robustness": robustness, "bench": bench, "bench_runs": bench_runs,
+def long_run(name):
+    """benchmarks/long_run.py's result: an hour of real time with a GCS goal every few seconds."""
+    r = load(f"{name}/result.json")
+    segs = r["segments"]
+    rep = r.get("replay") or {}
+    gc = r.get("gc") or (load(f"{name}/summary.json").get("realtime") or {}).get("gc") or {}
+    cells = [("run", f"{r['minutes']:.1f} min, {r['cycles']} cycles, a goal every {r['goal_every_s']:g} s: "
+                     f"{r['goal_changes']} flown, {r['goals_refused']} refused; stopped by {r['stopped_by']}"),
+             ("records dropped", str(r["log"]["cycles_dropped"] + r["log"]["mavlink_dropped"])),
+             ("RSS after the first minute", f"{r['rss_mb_first_minute_end']:.1f} MB, then "
+                                            f"+{r['rss_growth_after_first_minute_mb']:.2f} MB at most"),
+             ("overruns", f"{r['overruns']} ({100 * r['overrun_fraction']:.2f} %)"),
+             ("collector (gen 0/1/2)", "-" if not gc else
+              f"{'/'.join(map(str, gc['collections']))} collections, max "
+              f"{'/'.join(f'{m:.0f}' for m in gc['max_ms'])} ms"),
+             ("segments", f"{len(segs)}, {sum(s['complete'] for s in segs)} complete, "
+                          f"{sum(s['bytes'] for s in segs) / 1e6:.0f} MB"),
+             ("summary after the last cycle", f"{r['summary_after_last_cycle_s']:.2f} s"),
+             ("replay --check of the folder", "not run" if not rep else
+              f"{'OK' if rep['ok'] else 'FAILED'} in {rep['s'] / 60:.0f} min"),
+             ("truth at the end", f"on the ground {r['truth']['on_ground']}, armed {r['truth']['armed']}, "
+                                  f"collisions {r['truth']['collisions']}")]
+    return provenance(name) + "\n\n" + table(["", ""], cells)
+
+
+KINDS = {"long_run": long_run, "sensing_timing": sensing_timing, "set_down": set_down, "sweep": sweep, "robustness": robustness, "bench": bench, "bench_runs": bench_runs,
          "planner_cost": planner_cost, "kernel_parts": kernel_parts, "precision": precision,
          "kernel_asm": kernel_asm, "under_load": under_load, "log_jitter": log_jitter,
          "log_size": log_size, "live_jitter": live_jitter, "planners": planners, "index": index,
