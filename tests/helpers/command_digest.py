@@ -25,23 +25,26 @@ def paper_mavlink_digest(workdir: Path, seed: int = 0) -> str:
     subprocess.run([sys.executable, "-m", "twdrone_mav.cli", "sim", "--out", str(out),
                     "--seed", str(seed), "--set", "sitl.lockstep_stall_timeout=600"],   # no cold compile reaches it (COM_OF_LOSS_T is rewritten by the companion)
                    check=True, capture_output=True, timeout=900)
-    return log_command_digest(out / "log.mcap")
+    return log_command_digest(out)   # the folder: a slow machine's run passes log.segment_s
 
 
 def log_command_digest(path) -> str:
+    """The digest of a log file, or of a run folder's segments in order."""
     from mcap.reader import make_reader
+    from twdrone_mav.evidence.run_folders import segments
     h = hashlib.sha256()
     n = 0
-    with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(topics=["/twdrone/cycle"]):
-            rec = json.loads(message.data)
-            cmd = rec["command"]
-            if cmd is None:   # a cycle that sent nothing: the vehicle left the companion's mode
-                raise AssertionError(f"cycle {rec['cycle']} sent no command (event {rec.get('event')})")
-            h.update(struct.pack("<4d", cmd["f"], *cmd["eta_d"]))
-            for p in (rec.get("plan") or {}).get("positions", []):
-                h.update(struct.pack("<3d", *p))
-            n += 1
+    for segment in segments(path):
+        with open(segment, "rb") as f:
+            for _, channel, message in make_reader(f).iter_messages(topics=["/twdrone/cycle"]):
+                rec = json.loads(message.data)
+                cmd = rec["command"]
+                if cmd is None:   # a cycle that sent nothing: the vehicle left the companion's mode
+                    raise AssertionError(f"cycle {rec['cycle']} sent no command (event {rec.get('event')})")
+                h.update(struct.pack("<4d", cmd["f"], *cmd["eta_d"]))
+                for p in (rec.get("plan") or {}).get("positions", []):
+                    h.update(struct.pack("<3d", *p))
+                n += 1
     return f"{h.hexdigest()}:{n}"
 
 
