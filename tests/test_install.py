@@ -75,7 +75,9 @@ def test_sim_from_another_directory_names_a_sitl_that_died(tmp_path):
     proc = subprocess.run([*CLI, "sim", "--out", "runs/x", *QUICK], cwd=tmp_path,
                           capture_output=True, text=True, timeout=240)
     assert proc.returncode == 1, proc.stderr[-3000:]
-    err = proc.stderr
+    # the error is the first line that is not progress ("twdrone: still searching ...", when the
+    # guide's search is slow on a loaded machine)
+    err = "\n".join(line for line in proc.stderr.splitlines() if not line.startswith("twdrone: "))
     assert err.startswith("SitlError: the bundled SITL exited early with code 1"), err[-3000:]
     assert "IsADirectoryError" in err and str(tmp_path / "runs" / "x" / "sitl.log") in err, err
 
