@@ -5,13 +5,15 @@
 For each sweep folder there (ardupilot_paper, _library, _px4_paper, _px4_library) and each scenario: runs,
 how many reached the goal, collided, crashed, errored, from the rows (results.jsonl) and, for
 the outcome's source, each run's summary.json (its figures are the SITL's ground truth: "sitl
-ground truth", where the runs/ folders are still there). Prints it; --json OUT writes it too.
+ground truth", where the runs/ folders are still there). Prints it; --json OUT writes it too, with its provenance.
 """
 from __future__ import annotations
 
 import argparse
 import json
 from pathlib import Path
+
+from report import write_json
 
 
 def tally(folder: Path) -> dict:
@@ -49,8 +51,7 @@ def main():
         prov = args.results / name / "provenance.json"
         if prov.exists():
             report[name]["provenance"] = json.loads(prov.read_text())
-    if args.json is not None:
-        args.json.write_text(json.dumps(report, indent=1) + "\n")
+    write_json(args.json, report)   # stamped with this run's provenance; nothing without --json
     print(json.dumps({k: {"total": v["total"], **{sc: f"{c['reached']}/{c['runs']} reached, "
                                                       f"{c['collided']} collided"
                                                   for sc, c in v["scenarios"].items()}}

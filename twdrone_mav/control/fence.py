@@ -51,11 +51,13 @@ def read_geofence(autopilot: str, read_param) -> dict | None:
 def limits(autopilot: str, read: dict) -> Limits | None:
     """What the geofence parameters read (read_geofence's dict) put in force; None for an
     autopilot whose are not read."""
-    if autopilot not in GEOFENCE_PARAMS:
-        return None
-    if autopilot == "ardupilot":
-        return _ardupilot_limits(read)
-    horizontal, vertical = GEOFENCE_PARAMS[autopilot]
+    reader = _LIMITS_READERS.get(autopilot)
+    return None if reader is None else reader(read)
+
+
+def _px4_limits(read: dict) -> Limits:
+    """PX4's Geofence: GF_MAX_HOR_DIST's circle and GF_MAX_VER_DIST's ceiling, each off at <= 0."""
+    horizontal, vertical = GEOFENCE_PARAMS["px4"]
     r, h = read.get(horizontal), read.get(vertical)
     said = [f"{n} = {v:g} m {where}" if v > 0 else f"{n} = {v:g} (off)"
             for n, v, where in ((horizontal, r, "around home"), (vertical, h, "above home")) if v is not None]
@@ -91,6 +93,10 @@ def _ardupilot_limits(read: dict) -> Limits:
         (TYPE_POLYGON, "its polygon (FENCE_TYPE 4: the points are not read)"),
         (TYPE_ALT_MIN, "its minimum altitude (FENCE_TYPE 8, FENCE_ALT_MIN: not read)")) if kind & bit)
     return Limits(radius=radius, height=height, said=tuple(said), not_taken=not_taken)
+
+
+# how each autopilot's geofence parameters read (the keys of GEOFENCE_PARAMS)
+_LIMITS_READERS = {"px4": _px4_limits, "sitl": _px4_limits, "ardupilot": _ardupilot_limits}
 
 
 def with_autopilot(fence: Fence, autopilot: str, read_param, home) -> tuple[Fence, list[str]]:
