@@ -8,7 +8,8 @@ stopped with SIGINT, as systemd stops the service. Measured:
 - the companion's RSS (/proc/PID/status VmRSS) every 10 s; growth after the first minute;
 - overruns, records dropped, goals accepted (its summary.json);
 - how long after the SIGINT the summary was written (summary.json's mtime) and the process ended;
-- the log's segments: each a complete MCAP file, and `twdrone replay FOLDER --check` over all;
+- the log's segments: each a complete MCAP file, and `twdrone replay FOLDER --check` over all
+  (its time and its own peak RSS: the records are streamed, twice);
 - the SITL's truth after the end (where the vehicle is, armed or not, collisions).
 
     .venv/bin/python benchmarks/long_run.py [--minutes 60] [--goal-every 15] [--out DIR]
@@ -144,9 +145,13 @@ def main(argv=None) -> int:
     }
     if not args.no_replay:
         t = time.monotonic()
-        check = subprocess.run([*CLI, "replay", run_dir, "--check"], capture_output=True, text=True)
-        result["replay"] = {"ok": check.returncode == 0 and "check: OK" in check.stdout,
-                            "s": round(time.monotonic() - t, 1), "tail": check.stdout[-600:]}
+        check = subprocess.Popen([*CLI, "replay", run_dir, "--check"], stdout=subprocess.PIPE,
+                                 stderr=subprocess.STDOUT, text=True)
+        out = check.stdout.read()
+        _, status, usage = os.wait4(check.pid, 0)   # this child's own peak RSS (Linux: kB)
+        result["replay"] = {"ok": os.waitstatus_to_exitcode(status) == 0 and "check: OK" in out,
+                            "s": round(time.monotonic() - t, 1), "max_rss_mb": round(usage.ru_maxrss / 1024, 1),
+                            "tail": out[-600:]}
     result = stamp(result)
     with open(os.path.join(args.out, "result.json"), "w") as f:
         json.dump(result, f, indent=1)

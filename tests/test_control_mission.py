@@ -112,7 +112,7 @@ def test_three_gcs_goals_in_a_row_each_a_leg_and_a_segment_until_told_to_stop(tm
                                                                   for i in range(3)]
     assert read_metadata(files[1])["twdrone.segment"]["why"].startswith("goal 1.00,-0.40")
     run, log_summary, report = replay_log(tmp_path)
-    assert len(run.records) == len(records) and run.complete
+    assert log_summary["cycles"] == sum(1 for _ in run.records) == len(records) and run.complete
     assert report.ok and report.replayed == sum(r.replay is not None for r in records), report.diagnosis()
     assert log_summary["goal_changes"] == 3
 

@@ -82,3 +82,43 @@ def test_a_run_folder_is_plotted_whole_from_its_segments(tmp_path, capsys):
     d = _arrays(decimate(iter_cycle_records(tmp_path)))
     assert len(d["t"]) == 400 and np.isclose(d["t"][-1], 399 * 0.02)
 
+
+
+def _synthetic_folder(folder, n, legs=(), roll_every=500):
+    cfg = load_config(None, [])
+    logger = McapLogger(folder / "log.mcap", cfg.to_dict(), {}, cfg.scenario.obstacles).start()
+    for i, rec in enumerate(_stream(n, legs)):
+        if i and i % roll_every == 0:
+            logger.roll("size")
+        assert logger.log_cycle(rec)
+    logger.close()
+    return folder
+
+
+def test_a_replays_summary_streams_the_folder_in_bounded_memory(tmp_path):
+    """`twdrone replay FOLDER` summarises from a stream (reader.stream_run): its peak memory does not
+    grow with the run's length (read whole, an hour's log took 4.4 GB), and it counts what the
+    whole read counts."""
+    import tracemalloc
+    from twdrone_mav.evidence.reader import read_run, stream_run
+    from twdrone_mav.tools.replay import log_summary
+
+    def peak(run_of, folder):
+        tracemalloc.start()
+        try:
+            run = run_of(folder)
+            summary = log_summary(run, run.build_config())
+            return summary, tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+
+    (tmp_path / "short").mkdir(), (tmp_path / "long").mkdir()
+    short = _synthetic_folder(tmp_path / "short", 500)
+    long = _synthetic_folder(tmp_path / "long", 4000, legs=(1200, 3100))
+    (s_short, p_short), (s_long, p_long) = peak(stream_run, short), peak(stream_run, long)
+    whole, p_whole = peak(read_run, long)
+    assert s_long["cycles"] == whole["cycles"] == 4000 and s_long["goal_changes"] == 2
+    assert s_long == whole
+    print(f"\npeak: {p_short / 1e6:.1f} MB (500 records), {p_long / 1e6:.1f} MB (4000), read whole {p_whole / 1e6:.1f} MB")
+    assert p_long < 1.5 * p_short + 2e6, (p_short, p_long)   # 8x the records, about the same peak
+    assert p_whole > 3 * p_long, (p_long, p_whole)           # what the whole read holds (the test can fail)

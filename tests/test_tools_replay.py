@@ -346,6 +346,29 @@ def test_a_changed_config_or_seed_is_diagnosed_at_the_first_cycle(lockstep_run):
         assert f"the warm start differs from cycle {d + 1} on" in rep.diagnosis()
 
 
+def test_the_replay_plans_each_record_as_it_is_read(lockstep_run):
+    """replay_cycles consumes its records one at a time (a streamed run folder is never held
+    whole): the first plan is made before the second record is read."""
+    from twdrone_mav.planner.planner import Planner
+    run, cfg, cycles = _first_cycles(lockstep_run[0], n=12)
+    events = []
+
+    def reading():
+        for i, c in enumerate(cycles):
+            events.append(("read", i))
+            yield c
+
+    class Watched(Planner):
+        def plan(self, x, t, step, **kw):
+            events.append(("plan", step))
+            return super().plan(x, t, step, **kw)
+
+    seed = logged_seed(run, cfg)
+    assert replay_cycles(reading(), cfg, seed, planner=Watched(cfg, seed=seed)).ok
+    first_plan = next(i for i, e in enumerate(events) if e[0] == "plan")
+    assert sum(e[0] == "read" for e in events[:first_plan]) <= 2, events[:first_plan + 1]
+
+
 def test_a_changed_planner_is_diagnosed(lockstep_run):
     from twdrone_mav.planner.planner import Planner
     run, cfg, cycles = _first_cycles(lockstep_run[0])

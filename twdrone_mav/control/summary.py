@@ -81,7 +81,8 @@ class RunTally:
         self.contact_cooled += bool(p.contact_cooled)
         self.plan_ms.add(p.plan_ms)
         self.quality.add((rec.command.f, *rec.command.eta_d), measured.xi[2], p.ess)
-        self.samples_used.add(p.samples_used)
+        if p.samples_used is not None:   # a log from before the anytime planner has none
+            self.samples_used.add(p.samples_used)
         if rec.latency_s:
             self.latency_ms.add(1e3 * rec.latency_s)
         if rec.timing is not None:

@@ -5,7 +5,7 @@ last complete record is read, and ``log_is_complete`` tells the two apart.
 
 The cycle records come typed (record.py `CycleRecord`: ``rec.state.vector()``, ``rec.command.f``)
 from ``iter_cycle_records`` / ``read_cycle_records``, or with the log's metadata, config and
-completeness from ``read_run``; an older log's missing keys read as None, and
+completeness from ``read_run`` (all records held) or ``stream_run`` (read again at each pass); an older log's missing keys read as None, and
 ``LoggedRun.logged_fields`` tells such a key from a logged null. ``read_cycles`` gives the
 records as the logged dicts.
 
@@ -186,11 +186,12 @@ def read_cycle_records(path) -> list[CycleRecord]:
 
 @dataclass
 class LoggedRun:
-    """A twdrone log read whole (read_run): what a replay, identify or the plots need of it."""
+    """A twdrone log read whole (read_run) or streamed (stream_run): what a replay, identify or
+    the plots need of it."""
     path: str
     metadata: dict               # {name: {key: value}}, as read_metadata gives it
     config: dict                 # the resolved config the run used (twdrone.config), as logged
-    records: list[CycleRecord]   # the cycle records, in order
+    records: list[CycleRecord] | StreamedRecords   # the cycle records, in order
     complete: bool               # the file has its footer (closed cleanly)
     stats: dict | None           # the logger's twdrone.stats metadata (written at close), if any
     # the keys the cycle records hold, top level and one below ("planner.late"), in any record:
@@ -237,6 +238,35 @@ def read_run(path) -> LoggedRun:
         raise LogError(f"{path}: the twdrone.config metadata is missing or not JSON") from None
     return LoggedRun(path, meta, config, records, log_is_complete(path), meta.get("twdrone.stats"),
                      frozenset(fields))
+
+
+class StreamedRecords:
+    """A log's cycle records, read from the file again at each iteration and typed one at a time:
+    an hour's 180 000 records never held at once (a replay over a run folder)."""
+
+    def __init__(self, path: str):
+        self.path = path
+
+    def __iter__(self) -> Iterator[CycleRecord]:
+        return (CycleRecord.from_dict(m) for _, _, m in _messages(self.path, CYCLE_TOPIC)
+                if isinstance(m, dict))
+
+
+def stream_run(path) -> LoggedRun:
+    """read_run's LoggedRun, but its records streamed (StreamedRecords: each pass reads the log
+    again) and no logged_fields; the same LogErrors, at once."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise LogError(f"{path}: no such log")
+    meta, _ = read_log(path)
+    records = StreamedRecords(path)
+    if next(iter(records), None) is None:
+        raise LogError(f"{path}: no {CYCLE_TOPIC} records in the log")
+    try:
+        config = json.loads(meta["twdrone.config"]["json"])
+    except (KeyError, ValueError):
+        raise LogError(f"{path}: the twdrone.config metadata is missing or not JSON") from None
+    return LoggedRun(path, meta, config, records, log_is_complete(path), meta.get("twdrone.stats"))
 
 
 def _keys(d: dict):

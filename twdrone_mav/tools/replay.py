@@ -42,7 +42,7 @@ from ..control.cycle import ControlCycle
 from ..control.disturbance import DisturbanceEstimator
 from ..control.goals import reference_to
 from ..errors import LogError
-from ..evidence.reader import LoggedRun, log_is_complete, read_run
+from ..evidence.reader import LoggedRun, log_is_complete, read_run, stream_run
 from ..evidence.run_folders import segment_index, segments
 from ..evidence.repair import repair_log
 from ..evidence.record import CycleRecord
@@ -77,13 +77,20 @@ def log_summary(run: LoggedRun, cfg) -> dict:
     """The run's summary from the log alone (telemetry the planner saw, not ground truth), in
     one pass over the cycle records; the figures a live run's summary also has come from the
     same tally (control/summary.RunTally)."""
-    records = [CycleRecord.coerce(r) for r in run.records]
-    tally = RunTally.of(cfg, records)
-    shifted = null_states = 0
+    tally = RunTally(cfg)
+    shifted = null_states = count = 0
     modes, safety, seen = Counter(), Counter(), set()
     last_state, max_alt = None, None
-    stamps = [r.t_sim for r in records if isinstance(r.t_sim, (int, float))]
-    for rec in records:
+    first = last = None
+    t_first = t_last = None
+    for rec in map(CycleRecord.coerce, run.records):   # one pass: a streamed run is read once here
+        tally.add(rec)
+        count += 1
+        first = rec if first is None else first
+        last = rec
+        if isinstance(rec.t_sim, (int, float)):
+            t_first = rec.t_sim if t_first is None else t_first
+            t_last = rec.t_sim
         if rec.replay is not None:
             shifted += rec.planner is not None and rec.planner.late is not None
         x = None if rec.state is None else rec.state.vector()
@@ -107,8 +114,8 @@ def log_summary(run: LoggedRun, cfg) -> dict:
         "log": run.path,
         "complete": run.complete,
         "truncated": not run.complete,
-        "cycles": len(records),
-        "first_cycle": records[0].cycle, "last_cycle": records[-1].cycle,
+        "cycles": count,
+        "first_cycle": first.cycle, "last_cycle": last.cycle,
         "missing_cycles": _gaps(seen),
         "planned_cycles": tally.planned,
         "overruns": tally.overruns,
@@ -125,8 +132,8 @@ def log_summary(run: LoggedRun, cfg) -> dict:
         "flight_cycles": modes.get("Flight", 0),
         "modes": dict(modes),
         "plan_ms": p50_p99_max(tally.plan_ms) if tally.plan_ms else None,
-        "duration_s": (stamps[-1] - stamps[0]) if len(stamps) > 1 else 0.0,
-        "t_wall_last": records[-1].t_wall,
+        "duration_s": (t_last - t_first) if t_first is not None else 0.0,
+        "t_wall_last": last.t_wall,
         "seed": logged_seed(run, cfg),
     }
 
@@ -165,12 +172,14 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
     """Re-run a fresh Planner(cfg, seed) over the cycle records (CycleRecords or their logged
     dicts) through the loop's own cycle (control/cycle.py) and compare every command."""
     from ..planner.planner import Planner
-    records = [CycleRecord.coerce(r) for r in cycles]
     cycle = ControlCycle(planner or Planner(cfg, seed=seed), cfg,
                          DisturbanceEstimator(cfg) if cfg.disturbance.enabled else None)
     planner = cycle.planner
-    rep = ReplayReport(seed=seed, missing_cycles=missing_cycles(records))
-    for rec in records:
+    rep = ReplayReport(seed=seed)
+    seen = set()
+    for rec in map(CycleRecord.coerce, cycles):   # one at a time: a streamed run is never held
+        if isinstance(rec.cycle, int):
+            seen.add(rec.cycle)
         if rec.fence is not None:   # the fence in force (the autopilot's limits were read at run time)
             planner.set_fence(Fence.from_description(rec.fence.to_dict()))
         if rec.event is not None and rec.event.kind == "resume":   # handed back: a fresh planner
@@ -234,6 +243,7 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
         rep.max_deta = _nanmax(rep.max_deta, diff.deta)
         if len(rep.diffs) < rep.MAX_DIFFS:
             rep.diffs.append(diff)
+    rep.missing_cycles = _gaps(seen)
     return rep
 
 
@@ -275,8 +285,9 @@ def _infer_late(prev_seq, logged) -> int | None:
 
 
 def replay_log(path):
-    """(run, summary, report) for one log: read, summarise, re-plan and compare."""
-    run = load_log(path)
+    """(run, summary, report) for one log or run folder: summarise, re-plan and compare, in two
+    passes over its records (streamed: none held)."""
+    run = stream_run(path)
     cfg = rebuild_config(run)
     summary = log_summary(run, cfg)
     report = replay_cycles(run.records, cfg, summary["seed"])
@@ -292,12 +303,18 @@ def _segments_beside(path) -> list[str]:
 
 
 def main_replay(args) -> int:
-    """`twdrone replay LOG [--check] [--repair OUT.mcap]`."""
-    run = load_log(args.log)
+    """`twdrone replay LOG [--check] [--repair OUT.mcap]`: the records streamed twice (the
+    summary's pass, the replay's), so an hour's log replays in bounded memory."""
+    run = stream_run(args.log)
     cfg = rebuild_config(run)
     print(f"{run.path}:")
+    if getattr(args, "repair", None) and os.path.isdir(run.path):
+        bad = [f for f in segments(run.path) if not log_is_complete(f)]
+        raise LogError(f"{run.path}: --repair takes one segment's file; "
+                       + (f"the one cut short: {bad[0]}" if bad else "every segment is complete"))
+    summary = log_summary(run, cfg)
     if not run.complete:
-        print(f"  note: the log has no footer (cut short); {len(run.records)} cycle records "
+        print(f"  note: the log has no footer (cut short); {summary['cycles']} cycle records "
               "recovered up to its last complete chunk")
     if os.path.isdir(run.path):
         print(f"  segments: {', '.join(os.path.basename(f) for f in segments(run.path))}")
@@ -305,15 +322,10 @@ def main_replay(args) -> int:
         print(f"  note: one segment of {len(siblings)}; give the folder for the whole run "
               f"(a later segment alone does not replay from its warm start)")
     if getattr(args, "repair", None):
-        if os.path.isdir(run.path):
-            bad = [f for f in segments(run.path) if not log_is_complete(f)]
-            raise LogError(f"{run.path}: --repair takes one segment's file; "
-                           + (f"the one cut short: {bad[0]}" if bad else "every segment is complete"))
         res = repair_log(run.path, args.repair)
         print(f"  repaired copy: {res['path']} ({res['cycles']} cycle records, {res['messages']} "
               f"messages, {res['metadata']} metadata records; source "
               f"{'truncated' if res['truncated'] else 'complete'})")
-    summary = log_summary(run, cfg)
     print_log_summary(summary)
     print("replay:")
     report = replay_cycles(run.records, cfg, summary["seed"])
