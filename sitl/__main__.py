@@ -84,7 +84,9 @@ def make_server(args, cfg=None):
     from .server import SitlServer
     cfg = cfg or load_config(args.config, args.overrides)
     key = load_signing_key(cfg.link.signing_key_file) if cfg.link.signing_key_file else None
-    return SitlServer(cfg, listen_urls(args), lockstep=args.lockstep, key=key)
+    truth = getattr(args, "truth", None)   # sitl.dataflash = true writes sitl.bin beside it
+    return SitlServer(cfg, listen_urls(args), lockstep=args.lockstep, key=key,
+                      log_dir=Path(truth).resolve().parent if truth else None)
 
 
 class _TruthWriter:

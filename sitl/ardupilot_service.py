@@ -73,6 +73,9 @@ class ArduPilotService:
             streams.set_interval(name, None if interval is None else max(interval, self.dt))
 
     def _ap_apply_param(self, name: str) -> None:
+        if self.vehicle.log is not None:   # ArduPilot logs each change as a PARM
+            p = self.vehicle.params
+            self.vehicle.log.param(self.vehicle.plant.t, name, p[name], p.spec(name).default)
         if name.startswith("SR0_"):
             self._ap_set_group(name[4:], self.vehicle.params[name])
 
@@ -125,11 +128,17 @@ class ArduPilotService:
             return Result.DENIED, None
         if not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return Result.DENIED, None
+        self._ap_log_gcs_mode()
         result, text = self.vehicle.ap.set_mode(self.vehicle, int(p[1]), self.clock())
         self._ap_text(text)
         return result, None
 
+    def _ap_log_gcs_mode(self):
+        if self.vehicle.log is not None:   # the log's MODE says why: a GCS's command
+            self.vehicle.log.commanded_mode()
+
     def _ap_mode_command(self, number):
+        self._ap_log_gcs_mode()
         result, text = self.vehicle.ap.set_mode(self.vehicle, number, self.clock())
         self._ap_text(text)
         return result, None

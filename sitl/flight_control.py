@@ -22,6 +22,7 @@ class FlightControl:
 
     def command(self) -> tuple[float, np.ndarray]:
         """(thrust N, body torque FLU N m) for the next plant step."""
+        self.flown = None   # (eta_d, eta_dot_d) of an attitude demand (the DataFlash log's target)
         if not self.armed or self.faults.killed:   # the RC kill switch: motors off
             return 0.0, _ZERO3
         demand = self._demand()
@@ -30,6 +31,7 @@ class FlightControl:
         if isinstance(demand, TorqueSetpoint):
             return demand.thrust, demand.tau
         f, eta_d, eta_dot_d = demand
+        self.flown = (eta_d, eta_dot_d)
         return f, self._attitude_law(eta_d, eta_dot_d)
 
     def _demand(self):

@@ -22,6 +22,7 @@ from collections import Counter
 from twdrone_mav.settings_loader import ConfigError
 
 from . import ardupilot_service, links, services
+from .ardupilot_log import open_log
 from .ardupilot_service import ArduPilotService
 from .depth_link import depth_sender
 from .commands import CommandService
@@ -88,7 +89,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService, ArduPilotSer
     mavlink = mavlink
 
     def __init__(self, cfg, listen: str | list[str] | tuple[str, ...], lockstep: bool = False,
-                 key: bytes | None = None, clock=time.monotonic):
+                 key: bytes | None = None, clock=time.monotonic, log_dir=None):
         self.cfg = cfg
         realtime_only = [f.kind for f in cfg.sitl.faults if f.kind in REALTIME_FAULTS]
         if lockstep and realtime_only:   # the companion would wait for the withheld set, not go stale
@@ -96,6 +97,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService, ArduPilotSer
                               "twdrone sitl without --lockstep): in lockstep the companion waits for "
                               "each telemetry set")
         self.vehicle = Vehicle(cfg)
+        self.vehicle.log = open_log(cfg, self.vehicle, log_dir)   # sitl.dataflash: true -> log_dir/sitl.bin
         self.vehicle.wall_clock = clock
         if lockstep:
             self.vehicle.min_timeout = cfg.sitl.lockstep_stall_timeout
@@ -255,6 +257,8 @@ class SitlServer(CommandService, SetpointService, TelemetryService, ArduPilotSer
     def close(self) -> None:
         for p in self.router.ports:
             p.close()
+        if self.vehicle.log is not None:   # flushed: the .bin is whole
+            self.vehicle.log.close()
         if self.depth is not None:
             self.depth.close()
 

@@ -97,6 +97,7 @@ FAULT_MODES_ARDUPILOT = ("STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "RTL", "LA
 # sitl.autopilot: whose MAVLink personality the SITL has -> the names of its modes for a `mode` fault
 AUTOPILOT_MODES = {"px4": FAULT_MODES, "ardupilot": FAULT_MODES_ARDUPILOT}
 AUTOPILOTS = tuple(AUTOPILOT_MODES)
+DATAFLASH_AUTOPILOTS = ("ardupilot",)   # the personalities that write a DataFlash log
 REALTIME_FAULTS = ("telemetry_freeze", "telemetry_flap", "link_cut")
 
 
@@ -244,6 +245,7 @@ class SitlConfig:
     # "ardupilot" (ArduCopter 4.5: its modes, parameters, wording and streams, sitl/ardupilot.py)
     autopilot: str = "px4"
     accept_system_id: int = 0  # 0: commands and setpoints from any system id; else only this one
+    dataflash: bool | str = False   # ArduPilot's .bin log: true (sitl.bin beside --truth), a path, false
     lockstep_stall_timeout: float = 5.0  # s of wall time without a setpoint before a lockstep failsafe
     sim_nice: bool = False     # `twdrone sim --realtime`: the SITL at planner.realtime_nice (false: at 0)
     # The vehicle's realism (docs/sitl.md). "ideal": the paper's plant and attitude law, exact
@@ -288,6 +290,12 @@ class SitlConfig:
         if self.autopilot not in AUTOPILOTS:
             raise ConfigError(f"sitl.autopilot must be \"px4\" or \"ardupilot\" (the personality "
                               f"the bundled SITL plays; got {self.autopilot!r})")
+        if self.dataflash is not False and self.autopilot not in DATAFLASH_AUTOPILOTS:
+            raise ConfigError(f"sitl.dataflash: a DataFlash log is ArduPilot's; it needs "
+                              f"sitl.autopilot = \"ardupilot\" (got {self.autopilot!r})")
+        if isinstance(self.dataflash, str) and not self.dataflash.lower().endswith(".bin"):
+            raise ConfigError(f"sitl.dataflash must be false, true or a path ending in .bin (got "
+                              f"{self.dataflash!r})")
         if self.profile not in PROFILES:
             raise ConfigError(f"sitl.profile must be \"ideal\" or \"realistic\" (got {self.profile!r})")
         if self.attitude_control not in ("paper", "px4"):

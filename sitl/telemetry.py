@@ -285,6 +285,8 @@ class TelemetryService:
                 self.statustext(mavlink.MAV_SEVERITY_INFO, ev.text)
 
     def statustext(self, severity, text):
+        if self.vehicle.log is not None:   # ArduPilot logs each STATUSTEXT as a MSG
+            self.vehicle.log.message(self.vehicle.plant.t, text)
         self._status_id = self._status_id % 0xFFFF + 1
         self.mav.statustext_send(severity, text.encode()[:50], self._status_id, 0)
 

@@ -47,8 +47,8 @@ from .param_table import Params
 from .plant import Plant
 from .world import WorldMotion, world_obstacles
 from .ardupilot import ArduCopter
-from .vehicle_io import (FORCE_DISARM_MAGIC, HOME_LAT_LON_ALT, POSITION_PERIOD, TIPPED_OVER_RAD,
-                         AttitudeSetpoint, Event, PositionSetpoint, Result, TorqueSetpoint)
+from .vehicle_io import (_ZERO3, FORCE_DISARM_MAGIC, HOME_LAT_LON_ALT, POSITION_PERIOD,
+                         TIPPED_OVER_RAD, AttitudeSetpoint, Event, PositionSetpoint, Result, TorqueSetpoint)
 
 __all__ = ["Mode", "Result", "Vehicle", "Event", "AttitudeSetpoint", "TorqueSetpoint",
            "PositionSetpoint", "FORCE_DISARM_MAGIC", "HOME_LAT_LON_ALT", "steps_per", "make_plant"]
@@ -107,6 +107,8 @@ class Vehicle(Commander, FlightControl):
                          "auto_disarms": 0, "crashes": 0}
         self.wall_clock = time.monotonic  # the server's clock: a fault's switch to Offboard asks it
         self.faults = Faults(cfg.sitl.faults)   # [[sitl.faults]]; those at 0 s apply before any step
+        self.log = None                   # the DataFlash log (sitl.dataflash; the server opens it)
+        self.flown = None
         self._events += self.faults.update(self, 0.0)
 
     @property
@@ -173,10 +175,14 @@ class Vehicle(Commander, FlightControl):
         events, self._events = self._events, []
         for _ in range(steps):
             if self.crashed:
+                if self.log is not None:
+                    self.log.on_step(self, 0.0, _ZERO3, None)
                 self.plant.rest()
                 continue
             before = self.plant.x
             f, tau = self.command()
+            if self.log is not None:   # the state now and what the loop flies from now on
+                self.log.on_step(self, f, tau, self.flown)
             if self.plant.step(f, tau):
                 events.extend(self._collision_events())
             if not self._upright(self.plant.x):
