@@ -64,6 +64,9 @@ class SensingConfig:
     replan: bool = True          # rebuild the guide on the map when it blocks the path (map_replan.py)
     replan_period: float = 0.5   # s of vehicle time between two checks of the path ahead, at least
     track: bool = True           # track what moves in the ring's returns, predicted (model/tracks.py)
+    # "centres": a cell is blocked within margin + the inflation of an occupied cell's centre;
+    # "cells": of any point of it (no pair of points missed by the voxels; larger: docs/sensing.md)
+    inflation: str = "centres"
     map: OccupancyConfig = field(default_factory=OccupancyConfig)
     depth: DepthSourceConfig = field(default_factory=DepthSourceConfig)
 
@@ -71,5 +74,8 @@ class SensingConfig:
         in_range("sensing.ring_height", self.ring_height, -1.0, 1.0)
         in_range("sensing.margin", self.margin, 0.0, 1.0)
         in_range("sensing.replan_period", self.replan_period, 0.02, 60.0)
+        if self.inflation not in ("centres", "cells"):
+            raise ConfigError(f"sensing.inflation must be 'centres' or 'cells' "
+                              f"(got {self.inflation!r})")
         self.map.check()
         self.depth.check()

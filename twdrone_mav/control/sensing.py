@@ -51,9 +51,10 @@ class Sensing:
             self.floor_z = s.map.min_hit_z   # what the map calls the floor, the tracker too
             # an 8-voxel window: the kernels compile for the types, not the size
             r = s.map.resolution
+            cells = s.inflation == "cells"   # docs/sensing.md, "The beam"
             warm_up(OccupancyMap(dataclasses.replace(s.map, size=(8 * r, 8 * r, 8 * r), below=r,
-                                                     recentre_distance=r), pad))
-            self.map = OccupancyMap(s.map, pad, center=cfg.scenario.start)
+                                                     recentre_distance=r), pad, whole_cells=cells))
+            self.map = OccupancyMap(s.map, pad, center=cfg.scenario.start, whole_cells=cells)
             planner.set_map(self.map.blocked, self.map.origin, self.map.resolution)
             if s.replan:
                 self.replanner = MapReplanner(cfg, planner, background)

@@ -12,7 +12,8 @@ space seen free long ago becomes unknown again.
 What the planner reads, as plain arrays (C-ordered (nx, ny, nz), index (i, j, k) along world x,
 y, z) beside `origin` (3,) float64, the world NWU corner of cell (0, 0, 0), and `resolution`:
     blocked    uint8: 1 within the inflation radius of an occupied cell (centre to centre: a
-               sphere, or a vertical cylinder when a half height is given), kept up to date
+               sphere, or a vertical cylinder when a half height is given; or of the cell's
+               nearest point, whole_cells: sensing.inflation = "cells"), kept up to date
                incrementally around the cells that changed; read with blocked_at(...)
     known      uint8: 1 where the cell was seen free (L <= free_threshold) or occupied
                (L >= occupied_threshold); 0 unknown, where the planner may slow down; known_at
@@ -34,20 +35,30 @@ __all__ = ["OccupancyConfig", "OccupancyMap", "structuring_element", "blocked_at
            "logodds_at"]
 
 
-def structuring_element(radius: float, resolution: float, half_height: float | None = None):
+def structuring_element(radius: float, resolution: float, half_height: float | None = None,
+                        whole_cells: bool = False):
     """(M, 3) int64 cell offsets within radius of a cell's centre, centre to centre: a sphere,
-    or (half_height given) a vertical cylinder of that radius reaching half_height up and down."""
+    or (half_height given) a vertical cylinder of that radius reaching half_height up and down.
+    whole_cells: within radius of the cell's nearest point instead (the sphere only): an
+    occupied cell says a surface lies somewhere in it and the lookup's point lies anywhere in
+    its own cell, so centre to centre misses pairs up to a cell closer than their centres (the
+    beam's underside above a vehicle's top: docs/sensing.md)."""
     if not radius >= 0 or (half_height is not None and not half_height >= 0):
         raise ValueError(f"inflation radius and half height must be >= 0 (got {radius}, "
                          f"{half_height})")
+    if whole_cells and half_height is not None:
+        raise ValueError("whole_cells inflates a sphere: no half height")
     eps = 1e-9
     r = radius / resolution
-    n = int(math.floor(r + eps))
+    n = int(math.floor(r + eps)) + (1 if whole_cells else 0)
     h = n if half_height is None else int(math.floor(half_height / resolution + eps))
     d = np.arange(-n, n + 1)
     dz = np.arange(-h, h + 1)
     i, j, k = (a.ravel() for a in np.meshgrid(d, d, dz, indexing="ij"))
-    if half_height is None:
+    if whole_cells:   # the gap between the two cells along each axis: |d| - 1 cells, at least 0
+        gi, gj, gk = (np.maximum(np.abs(a) - 1, 0) for a in (i, j, k))
+        keep = gi * gi + gj * gj + gk * gk <= r * r + eps
+    elif half_height is None:
         keep = i * i + j * j + k * k <= r * r + eps
     else:
         keep = i * i + j * j <= r * r + eps
@@ -59,17 +70,20 @@ class OccupancyMap:
 
     cfg: OccupancyConfig; inflation_radius (m): how far around an occupied cell the planner's
     point is blocked (the vehicle's footprint, e.g. obstacles.inflation(d, l) + a margin);
-    inflation_half_height (m) makes the element a vertical cylinder; center: where the vehicle
-    is (world NWU); t: the clock the half-life runs on (s).
+    inflation_half_height (m) makes the element a vertical cylinder; whole_cells: blocked within
+    the radius of any point of an occupied cell, not of its centre (structuring_element);
+    center: where the vehicle is (world NWU); t: the clock the half-life runs on (s).
     """
 
     def __init__(self, cfg: OccupancyConfig, inflation_radius: float,
-                 inflation_half_height: float | None = None, center=(0.0, 0.0, 0.0), t=0.0):
+                 inflation_half_height: float | None = None, center=(0.0, 0.0, 0.0), t=0.0,
+                 whole_cells: bool = False):
         self.cfg = cfg.check()
         self.resolution = float(cfg.resolution)
         self.shape = cfg.cells()
         n = int(np.prod(self.shape))
-        self.offsets = structuring_element(inflation_radius, self.resolution, inflation_half_height)
+        self.offsets = structuring_element(inflation_radius, self.resolution, inflation_half_height,
+                                           whole_cells)
         if len(self.offsets) >= np.iinfo(np.uint16).max:
             raise ValueError(f"inflation radius {inflation_radius} m is {len(self.offsets)} cells "
                              f"at {self.resolution} m: too many for the map's uint16 counts")
