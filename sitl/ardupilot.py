@@ -33,6 +33,7 @@ import numpy as np
 
 from twdrone_mav.link.encoding import ARDUCOPTER_MODE_NAMES
 
+from .ardupilot_rc import RC_HZ, rc_specs
 from .mav2 import mavlink
 from .modes import Mode
 from .param_table import Params, Spec
@@ -104,7 +105,7 @@ def specs(cfg) -> tuple[Spec, ...]:
     sent (ints rounded), whatever its documentation's range."""
     s, b = cfg.sitl, cfg.sitl.battery
     hz = int(round(s.telemetry_hz))
-    sr0 = {"RAW_SENS": 0, "EXT_STAT": 2, "RC_CHAN": 0, "RAW_CTRL": 0, "POSITION": hz, "EXTRA1": hz,
+    sr0 = {"RAW_SENS": 0, "EXT_STAT": 2, "RC_CHAN": RC_HZ, "RAW_CTRL": 0, "POSITION": hz, "EXTRA1": hz,
            "EXTRA2": 0, "EXTRA3": 1, "PARAMS": 10, "ADSB": 0}
     return (
         _p("SYSID_THISMAV", INT16, cfg.link.system_id, "this vehicle's system id (read only here)"),
@@ -145,6 +146,7 @@ def specs(cfg) -> tuple[Spec, ...]:
         _p("FENCE_MARGIN", REAL32, 2.0, "m"),
         *(_p(f"SR0_{g}", INT16, sr0[g], "Hz of the stream group (ArduCopter: 0, a GCS asks; the SITL "
              "streams unasked, docs/sitl.md)") for g in SR0_GROUPS),
+        *rc_specs(),
         Spec("SITL_ACCEPT_SYS", INT32, s.accept_system_id, 0, 255,
              "0: commands from any system; else only this one (sitl.accept_system_id)"),
         Spec("SITL_PLANT_DT", REAL32, s.plant_dt, s.plant_dt, s.plant_dt, "s plant step (read only)"),

@@ -19,6 +19,7 @@ from .vehicle_io import AttitudeSetpoint, Result
 
 # the messages of each SRn_ stream group this SITL sends (ArduCopter's GCS_Mavlink.cpp lists more)
 STREAM_GROUPS = {"EXT_STAT": ("SYS_STATUS",), "POSITION": ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
+                 "RC_CHAN": ("RC_CHANNELS",),   # (and SERVO_OUTPUT_RAW, not sent here)
                  "EXTRA1": ("ATTITUDE",), "EXTRA3": ("SYSTEM_TIME", "BATTERY_STATUS", "EKF_STATUS_REPORT")}
 # REQUEST_DATA_STREAM's MAV_DATA_STREAM -> SRn_ group
 DATA_STREAMS = {mavlink.MAV_DATA_STREAM_RAW_SENSORS: "RAW_SENS",
@@ -27,8 +28,9 @@ DATA_STREAMS = {mavlink.MAV_DATA_STREAM_RAW_SENSORS: "RAW_SENS",
                 mavlink.MAV_DATA_STREAM_RAW_CONTROLLER: "RAW_CTRL",
                 mavlink.MAV_DATA_STREAM_POSITION: "POSITION", mavlink.MAV_DATA_STREAM_EXTRA1: "EXTRA1",
                 mavlink.MAV_DATA_STREAM_EXTRA2: "EXTRA2", mavlink.MAV_DATA_STREAM_EXTRA3: "EXTRA3"}
-SIM_STREAMS = ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ATTITUDE", "ATTITUDE_QUATERNION",
-               "EXTENDED_SYS_STATE")
+# (RC_CHANNELS first: a lockstep companion has it before its state is complete)
+SIM_STREAMS = ("RC_CHANNELS", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ATTITUDE",
+               "ATTITUDE_QUATERNION", "EXTENDED_SYS_STATE")
 WALL_STREAMS = ("SYS_STATUS", "SYSTEM_TIME", "BATTERY_STATUS", "EKF_STATUS_REPORT", "HOME_POSITION")
 LOCKSTEP_ALWAYS = ("EXTENDED_SYS_STATE",)   # in every lockstep set (the companion never asks for it there)
 _CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
@@ -227,6 +229,10 @@ class ArduPilotService:
                                      0x7FFF, cells, min(int(round(bat.current * 100)), 0x7FFF),
                                      int(round(bat.charge_c / 3.6)), int(round(bat.energy_j / 100.0)),
                                      int(round(bat.soc * 100)), 0, state)
+
+    def _ap_send_rc_channels(self):
+        """GCS_MAVLINK::send_rc_channels: the RC input (sitl/ardupilot_rc.py)."""
+        self.vehicle.faults.rc.send(self.mav, self._times()[1])
 
     def _ap_send_ekf_status(self):
         ok = self.vehicle.faults.estimator_ok

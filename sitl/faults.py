@@ -10,7 +10,9 @@ meets each at the same plant step every time.
     rc_kill           the RC kill switch, as PX4 1.14 does it (Commander: manual_lockdown): motors
                       off at once, still armed and in its mode, HEARTBEAT system_status
                       MAV_STATE_FLIGHT_TERMINATION, "Kill-switch engaged"; disarmed after
-                      COM_KILL_DISARM s ("Disarmed by kill-switch"); arming refused while engaged
+                      COM_KILL_DISARM s ("Disarmed by kill-switch"); arming refused while engaged.
+                      ArduCopter: the switch of RCn_OPTION 31 / 165 moves (RC_CHANNELS), the motor
+                      emergency stop follows its debounce (sitl/ardupilot_rc.py)
     battery_sag       the pack's open-circuit voltage drops by `volts` (for `duration`, 0: for
                       good) and/or its charge drops to `remaining` (for good)
     telemetry_freeze  the state messages (ODOMETRY, LOCAL_POSITION_NED, ATTITUDE[_QUATERNION])
@@ -53,10 +55,11 @@ class Faults:
         self.killed = False
         self.killed_at = 0.0
         self.estimator_ok = True
+        self.rc = None                 # ArduCopter's RC input (sitl/ardupilot_rc.py), set by the vehicle
 
     @property
     def busy(self) -> bool:
-        return bool(self._pending or self._active)
+        return bool(self._pending or self._active or self.rc is not None and self.rc.debouncing)
 
     def update(self, vehicle, t: float) -> list[Event]:
         """Start the faults due at vehicle time t and end those whose duration is over."""
@@ -67,6 +70,8 @@ class Faults:
         for entry in [e for e in self._active if t >= e[1] - _EPS]:
             self._active.remove(entry)
             events += self._end(vehicle, entry[0], t)
+        if self.rc is not None:        # a kill switch's debounce (ArduCopter)
+            events += self.rc.update(vehicle, t)
         return events
 
     def armed(self, t: float) -> None:
@@ -99,7 +104,7 @@ class Faults:
         if fault.duration > 0 and fault.kind != "mode":
             self._active.append((fault, t + fault.duration))
         events = getattr(self, f"_start_{fault.kind}")(vehicle, fault)
-        entry["text"] = "; ".join(e.text for e in events if e.text) or fault.kind
+        entry["text"] = "; ".join(e.text for e in events if e.text) or entry.get("text") or fault.kind
         log.info("sitl: fault %s at %.3f s: %s", fault.kind, t, entry["text"])
         return events
 
@@ -108,6 +113,8 @@ class Faults:
             if entry["kind"] == fault.kind and entry["at"] == fault.at and "ended" not in entry:
                 entry["ended"] = t
                 break
+        if fault.kind == "rc_kill" and self.rc is not None:
+            return self.rc.flip(vehicle, False, t)
         if fault.kind == "rc_kill":
             self.killed = False
             return [Event("info", "Kill-switch disengaged"), Event("status", "")]
@@ -137,6 +144,8 @@ class Faults:
         return [Event("status", "disarmed (a pilot's switch)")]
 
     def _start_rc_kill(self, vehicle, fault):
+        if self.rc is not None:        # ArduCopter: its RC switch, debounced (sitl/ardupilot_rc.py)
+            return self.rc.flip(vehicle, True, vehicle.plant.t)
         if not self.killed:
             self.killed, self.killed_at = True, vehicle.plant.t
         return [Event("kill", "Kill-switch engaged"), Event("status", "")]

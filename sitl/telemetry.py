@@ -303,4 +303,5 @@ _SENDERS = {
     "BATTERY_STATUS": TelemetryService._send_battery_status,
     "GLOBAL_POSITION_INT": TelemetryService._send_global_position,
     "EKF_STATUS_REPORT": lambda self: self._ap_send_ekf_status(),
+    "RC_CHANNELS": lambda self: self._ap_send_rc_channels(),
 }

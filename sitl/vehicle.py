@@ -109,6 +109,9 @@ class Vehicle(Commander, FlightControl):
         self.faults = Faults(cfg.sitl.faults)   # [[sitl.faults]]; those at 0 s apply before any step
         self.log = None                   # the DataFlash log (sitl.dataflash; the server opens it)
         self.flown = None
+        if self.ap is not None:   # ArduCopter's RC input: RC_CHANNELS, its kill switch
+            from .ardupilot_rc import RcInput
+            self.faults.rc = RcInput(self.params)
         self._events += self.faults.update(self, 0.0)
 
     @property

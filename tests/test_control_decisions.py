@@ -157,6 +157,11 @@ def test_an_rc_kill_is_a_takeover_never_handed_back_while_it_lasts_and_a_bad_est
     assert d.takeover(terminated, 5, name) == "flight terminated: mode MANUAL"
     assert d.takeover(dataclasses.replace(killed, armed=False), 5, name).startswith("vehicle disarmed")
     assert not d.handed_back(killed, 3)
+    # ArduCopter's motor emergency stop: RC_CHANNELS (link/rc_kill.py), no newer HEARTBEAT needed
+    why = "RC kill switch engaged: RC8 HIGH (2000 us; RC8_OPTION 31, motor emergency stop; RC_CHANNELS)"
+    estop = dataclasses.replace(_status(5), rc_kill=why)
+    assert d.takeover(estop, 5, name) == why and d.takeover(_status(5), 5, name) is None
+    assert not d.handed_back(dataclasses.replace(estop, heartbeats=6), 5)
     x = np.zeros(12)
     assert d.safety_problem(True, x, 0.01, TIMEOUT, estimator_ok=False) == d.ESTIMATOR_BAD
     assert d.safety_problem(True, x, 0.01, TIMEOUT, estimator_ok=None) is None   # not reported

@@ -181,18 +181,58 @@ def test_a_vehicle_that_refuses_to_arm_leaves_a_summary_in_its_words(tmp_path, a
     assert summary["stopped_by"].endswith(f"it said: {said}"), summary["stopped_by"]
     assert summary["cycles"] == 0 and not truth["armed"] and truth["counters"]["arms"] == 0
 
+AP_KILLED = "RC kill switch engaged: RC8 HIGH (2000 us; RC8_OPTION 31, motor emergency stop; RC_CHANNELS)"
+
+
+def test_arducopters_motor_emergency_stop_is_a_takeover_at_the_first_rc_channels_that_shows_it(tmp_path):
+    """Lockstep: the pilot's e-stop switch (RC8_OPTION 31, read before arming) goes HIGH; the
+    companion yields on the first cycle whose telemetry set carries it (RC_CHANNELS comes first in
+    the set), before the vehicle's 200 ms debounce has stopped the motors; HEARTBEAT never changed."""
+    summary, records, truth, messages = sim(tmp_path, '{at=1.5, kind="rc_kill", since="arming"}', 6.0, *AP)
+    taken = check_yielded(summary, records, messages, AP_KILLED)
+    fault = truth["faults"][0]
+    assert taken["t_sim"] >= fault["t"] > records[-2]["t_sim"], (records[-2]["t_sim"], fault["t"])
+    assert taken["t_sim"] < fault["t"] + 0.2 and "engaged" not in fault   # the SITL stops with the run
+    assert fault["text"] == "RC8 HIGH (RC8_OPTION 31)" and truth["armed"] and truth["autopilot_mode"] == "GUIDED_NOGPS"
+    reads = [m.param_id for _, m in messages if m.get_type() == "PARAM_REQUEST_READ"]
+    assert {f"RC{n}_OPTION" for n in range(1, 17)} <= set(reads)
+
+
 # -- real time -----------------------------------------------------------------------------
-def test_an_rc_kill_is_a_takeover_and_nothing_lands_or_disarms_afterwards(tmp_path):
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_an_rc_kill_is_a_takeover_and_nothing_lands_or_disarms_afterwards(tmp_path, autopilot):
+    """PX4's kill switch (HEARTBEAT: flight termination) and ArduCopter's motor emergency stop
+    (RC_CHANNELS, RC8_OPTION 31): a takeover, nothing sent after it; the companion watches the
+    vehicle to rest (rolling resistance stops it), and its summary agrees with the SITL's truth
+    then: the motors stopped, at rest where it rolled, tipped over or not (armed unless the crash
+    check disarmed it: the autopilot's own kill disarm comes 5 s later), no collision."""
+    ap = autopilot == "ardupilot"
     summary, records, truth, messages = sim(tmp_path, '{at=1.5, kind="rc_kill", since="arming"}', 8.0,
+                                            "sitl.rolling_resistance=0.1", *(AP if ap else ()),
                                             realtime=True)
-    taken = check_yielded(summary, records, messages, KILLED)
-    assert taken["t_sim"] >= truth["faults"][0]["t"] - 0.05 and truth["faults"][0]["t"] > 1.5
-    assert truth["faults"][0]["kind"] == "rc_kill" and truth["faults"][0]["text"] == "Kill-switch engaged"
+    taken = check_yielded(summary, records, messages, AP_KILLED if ap else KILLED)
+    fault = truth["faults"][0]
+    assert taken["t_sim"] >= fault["t"] - 0.05 and fault["t"] > 1.5 and fault["kind"] == "rc_kill"
+    if ap:   # seen in RC_CHANNELS before the vehicle's debounce stopped the motors
+        assert fault["text"] == "RC8 HIGH (RC8_OPTION 31)" and fault["said"] == ["RC8: MotorEStop HIGH"]
+        assert fault["engaged"] == pytest.approx(fault["t"] + 0.2) and taken["t_sim"] < fault["engaged"]
+        assert truth["params"]["DISARM_DELAY"] == 10.0   # put back at the yield
+    else:
+        assert fault["text"] == "Kill-switch engaged"
+    assert summary["at_rest"]["at_rest"], summary["at_rest"]
+    assert max(abs(v) for v in truth["state"][6:9]) < 0.02, truth["state"]
+    # motors off on two wheels: it may tip over (then the crash check disarmed it), or come to
+    # rest leaning; whichever, the companion's summary says what the SITL's truth says
+    assert summary["crashed"] == truth["crashed"], (summary["crashed"], truth["crashed"])
+    assert truth["armed"] == (truth["crashed"] is None)
+    assert truth["collisions"] == 0 and (not ap or truth["autopilot_mode"] == "GUIDED_NOGPS")
 
 
-def test_a_telemetry_freeze_is_the_safe_action_then_lost_telemetry(tmp_path):
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_a_telemetry_freeze_is_the_safe_action_then_lost_telemetry(tmp_path, autopilot):
     summary, records, truth, messages = sim(
-        tmp_path, '{at=1.5, kind="telemetry_freeze", duration=2.0, since="arming"}', 10.0, realtime=True)
+        tmp_path, '{at=1.5, kind="telemetry_freeze", duration=2.0, since="arming"}', 10.0,
+        *(AP if autopilot == "ardupilot" else ()), realtime=True)
     ended = event_cycle(records, "telemetry_lost")
     assert summary["stopped_by"] == "telemetry lost (stale telemetry)"
     # the freeze ends: the companion, streaming the safe action, sees its telemetry again and
@@ -215,12 +255,26 @@ def test_a_telemetry_freeze_is_the_safe_action_then_lost_telemetry(tmp_path):
     assert TELEMETRY_LOST_S - 0.05 < span < TELEMETRY_LOST_S + 0.5, span
     assert summary["stop"]["landed"] and summary["stop"]["disarmed"], summary["stop"]
     assert truth["counters"]["telemetry_withheld"] > 0
+    check_settled(summary, truth)
 
 
-def test_a_flapping_link_ends_the_run_on_the_window(tmp_path):
+def check_settled(summary, truth):
+    """The SITL's truth once the companion has watched the vehicle to rest, and the summary
+    saying the same: down, disarmed, still, no crash, no collision."""
+    speed = max(abs(v) for v in truth["state"][6:9])
+    print(f"truth: armed {truth['armed']}, on ground {truth['on_ground']}, speed {speed:.3f} m/s, "
+          f"crashed {truth['crashed']}, collisions {truth['collisions']}; summary at_rest {summary['at_rest']}")
+    assert truth["on_ground"] and not truth["armed"] and speed < 0.05, truth
+    assert summary["at_rest"]["at_rest"], summary["at_rest"]
+    assert truth["crashed"] is None and summary["crashed"] is None
+    assert truth["collisions"] == 0 and summary["collisions"] == 0
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_a_flapping_link_ends_the_run_on_the_window(tmp_path, autopilot):
     summary, records, truth, messages = sim(
         tmp_path, '{at=1.5, kind="telemetry_flap", duration=10.0, period=1.0, duty=0.2, since="arming"}',
-        14.0, realtime=True)
+        14.0, *(AP if autopilot == "ardupilot" else ()), realtime=True)
     ended = event_cycle(records, "bad_telemetry")
     assert ended is records[-1]   # a flapping link: the autopilot lands it, no set-down
     assert summary["set_down"] is None
@@ -233,6 +287,7 @@ def test_a_flapping_link_ends_the_run_on_the_window(tmp_path):
     assert planned_after, "no good samples between the flaps"
     assert ended["t_sim"] < t_flap + 4.0
     assert summary["stop"]["landed"], summary["stop"]
+    check_settled(summary, truth)
 
 
 def test_twdrone_check_names_a_bad_estimator_and_twdrone_run_refuses_in_its_words(tmp_path):

@@ -79,7 +79,8 @@ NOT_THE_COMPANIONS = {"pilot's Land in flight": "pilot took control",
                       "pilot's Return in flight": "pilot took control",
                       "pilot's Hold while driving": "pilot took control",
                       "pilot's disarm while driving": "vehicle disarmed by the pilot",
-                      "link cut while driving": "telemetry lost"}
+                      "link cut while driving": "telemetry lost",
+                      "link cut while driving, ArduCopter": "telemetry lost"}
 # the pilot's disarm while it drives: PX4 takes a disarm on the ground at once, and a two-wheeled
 # drone balanced on its thrust, pitched to drive, falls over (seen on 2026-12-24: pitch -85 deg
 # 1 s later); nothing the companion can do, but it must say so: its summary's `crashed` agrees
@@ -116,6 +117,15 @@ CASES = {
     # companion ends its run and waits (link.restore_wait) for the link to put auto-disarm back
     "link cut while driving": (_faults('{at=1.0, since="arming", kind="link_cut", duration=8.0}'),
                                ("--duration", "10.0"), False),
+    # the same against the ArduCopter personality: GUID_TIMEOUT levels it and holds its altitude
+    # (on the ground: motors idle), DISARM_DELAY, put back once the link is, disarms it. Unlike
+    # PX4's Land, nothing brakes it: without rolling resistance it rolled on at 0.47 m/s into a
+    # post (2026-12-24; docs/safety.md), so here the ground has some (0.1), as real ground has
+    "link cut while driving, ArduCopter": (
+        ("--set", 'sitl.autopilot="ardupilot"', "--set", "sitl.rolling_resistance=0.1",
+         *_faults('{at=1.0, since="arming", kind="link_cut", duration=8.0}')),
+        ("--duration", "10.0", "--set", 'link.autopilot="ardupilot"', "--set", "link.configure_autopilot=true"),
+        False),
     # a planner that ignores the fence drives out of the L (test_control_fence.py); "land": the
     # companion brakes and disarms where it is
     "fence breach while driving": (FENCED, ("--duration", "10.0", *FENCED,
@@ -160,7 +170,8 @@ def test_every_end_leaves_the_vehicle_safe_and_says_so(tmp_path, case):
         # what the companion says agrees with it
         assert summary["crashed"] is None and summary["collisions"] == 0
         assert summary["params_restored"] and all(r["restored"] for r in summary["params_restored"])
-        assert {r["name"] for r in summary["params_restored"]} >= {"COM_DISARM_LAND", "COM_DISARM_PRFLT"}
+        assert {r["name"] for r in summary["params_restored"]} >= (
+            {"DISARM_DELAY", "GUID_TIMEOUT"} if "ArduCopter" in case else {"COM_DISARM_LAND", "COM_DISARM_PRFLT"})
         if sets_down:
             sd = summary["set_down"]
             assert sd["settled"] and sd["distance_m"] < 0.1, sd

@@ -226,6 +226,58 @@ def test_streams_are_arducopters_and_odometry_is_refused(make):
     assert s.server.vehicle.params["SR0_POSITION"] == 0.0
 
 
+def rc_set(c, thrust, steps):
+    """Lockstep steps at thrust; each set's RC_CHANNELS (it comes first in the set)."""
+    out = []
+    for _ in range(steps):
+        c.attitude(thrust)
+        while (m := c.recv(["RC_CHANNELS", "EXTENDED_SYS_STATE"], timeout=5.0)).get_type() == "RC_CHANNELS":
+            out.append(m)
+    return out
+
+
+def test_the_motor_emergency_stop_is_an_rc_switch_that_only_rc_channels_shows(make):
+    """ArduCopter's motor emergency stop (RC8_OPTION 31 here): an `rc_kill` fault moves channel 8
+    HIGH at once in RC_CHANNELS (SR0_RC_CHAN); 200 ms later (the switch's debounce) the motors stop
+    and the vehicle says "RC8: MotorEStop HIGH" (INFO); HEARTBEAT (armed, GUIDED_NOGPS, ACTIVE in
+    the air) and SYS_STATUS do not change. The switch LOW frees them ("RC8: MotorEStop LOW"). With
+    RC8_OPTION 0 no switch stops anything, and the fault's record says so."""
+    s, c = make('sitl.faults=[{at=0.5, kind="rc_kill", since="arming", duration=0.6}]')
+    v = s.server.vehicle
+    assert mode(c, GUIDED_NOGPS) == mavlink.MAV_RESULT_ACCEPTED
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    sets = rc_set(c, 0.7, 40)                                          # 0.8 s: climbing
+    armed_at = v.faults.armed_at
+    assert all(m.chancount == 16 and m.chan3_raw == 1000 and m.rssi == 255 for m in sets)
+    flip = next(i for i, m in enumerate(sets) if m.chan8_raw == 2000)
+    assert all(m.chan8_raw == 1000 for m in sets[:flip]) and sets[flip].time_boot_ms * 1e-3 >= armed_at + 0.5
+    record = v.faults.record[0]
+    assert record["text"] == "RC8 HIGH (RC8_OPTION 31)" and record["engaged"] == pytest.approx(record["t"] + 0.2)
+    assert v.faults.killed and v.armed and v.plant.thrust == 0.0
+    text = c.wait_text("MotorEStop", 1.0)
+    assert (text.text, text.severity) == ("RC8: MotorEStop HIGH", mavlink.MAV_SEVERITY_INFO)
+    hb = c.heartbeat()
+    assert hb.custom_mode == GUIDED_NOGPS and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.system_status == mavlink.MAV_STATE_ACTIVE and not c.wait_text("Kill", 0.2)
+    status = c.recv("SYS_STATUS", timeout=2.0)
+    assert status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    sets = rc_set(c, 0.7, 30)                                          # the switch back LOW at 1.1 s
+    assert sets[-1].chan8_raw == 1000 and not v.faults.killed and record["released"] > record["ended"]
+    assert c.wait_text("RC8: MotorEStop LOW", 1.0) is not None
+    assert v.ap.custom_mode(v) == GUIDED_NOGPS and v.armed
+
+
+def test_an_rc_kill_with_no_kill_switch_set_up_stops_nothing(make):
+    s, c = make('sitl.faults=[{at=0.2, kind="rc_kill", since="arming"}]')
+    assert c.param_set("RC8_OPTION", 0.0, mavlink.MAV_PARAM_TYPE_INT16).param_value == 0.0
+    assert mode(c, GUIDED_NOGPS) == mavlink.MAV_RESULT_ACCEPTED
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    sets = rc_set(c, 0.7, 30)
+    v = s.server.vehicle
+    assert all(m.chan8_raw == 1000 for m in sets) and not v.faults.killed and v.plant.thrust > 0
+    assert v.faults.record[0]["text"] == "no RCn_OPTION is 31 or 165: no switch stops the motors"
+
+
 def test_the_companion_on_ardupilot_flies_the_paper_scenario(tmp_path):
     """link.autopilot = "ardupilot" against sitl.autopilot = "ardupilot", lockstep over MAVLink:
     the companion sets DISARM_DELAY, GUID_OPTIONS, ATC_ANGLE_BOOST and GUID_TIMEOUT, flies

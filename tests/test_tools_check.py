@@ -322,3 +322,58 @@ def test_a_vehicle_that_reports_a_crash_is_not_ready_and_says_why():
     assert items["vehicle"].level == FAIL and "tipped over" in items["vehicle"].text
     assert verdict(evaluate(crashed)) != verdict(evaluate(GOOD))
     assert {i.what: i for i in evaluate(GOOD)}["vehicle"].level == OK
+
+
+def test_arducopters_kill_switch_is_read_from_rcn_option_and_one_unread_or_none_is_said():
+    """link/rc_kill.py: RC1..16_OPTION; 31 stops HIGH, 165 LOW; an unread one or none found is a
+    WARN naming it (the pilot's switch would not be seen), PX4 has no such line."""
+    import dataclasses
+
+    from twdrone_mav.link.rc_kill import ARDUPILOT_KILL_OPTIONS, read_switches
+    values = {"RC8_OPTION": 31.0, "RC5_OPTION": 165.0, "RC3_OPTION": None}
+    found = read_switches(ARDUPILOT_KILL_OPTIONS, lambda n: values.get(n, 0.0))
+    assert [(s.channel, s.option, s.stops) for s in found.switches] == [(5, 165, "LOW"), (8, 31, "HIGH")]
+    assert found.unread == ("RC3_OPTION",)
+    s8 = found.switches[1]
+    assert [s8.position(p) for p in (0, 1000, 1500, 1900, 2200)] == [None, "LOW", "MIDDLE", "HIGH", None]
+    item = only(dataclasses.replace(GOOD, kill_switches=found), "kill switch")
+    assert item.level == WARN and "RC3_OPTION could not be read" in item.text and "RC8_OPTION = 31" in item.text
+    one = read_switches(ARDUPILOT_KILL_OPTIONS, lambda n: 31.0 if n == "RC8_OPTION" else 0.0)
+    item = only(dataclasses.replace(GOOD, kill_switches=one), "kill switch")
+    assert item.level == OK and item.text.startswith("RC8_OPTION = 31 (motor emergency stop: HIGH stops")
+    none = read_switches(ARDUPILOT_KILL_OPTIONS, lambda n: 0.0)
+    item = only(dataclasses.replace(GOOD, kill_switches=none), "kill switch")
+    assert item.level == WARN and item.text.startswith("no RCn_OPTION is 31 or 165: ")
+    assert not [i for i in evaluate(GOOD) if i.what == "kill switch"]      # PX4: HEARTBEAT shows it
+
+
+def test_rc_channels_engage_and_release_the_kill_switch_and_a_switch_not_seen_is_said():
+    import types
+
+    from twdrone_mav.control.arming import watch_kill_switches
+    from twdrone_mav.link.rc_kill import ARDUPILOT_KILL_OPTIONS, RcKill, read_switches
+    transport = types.SimpleNamespace(handlers={})
+    rc = RcKill(transport)
+    rc.watch(read_switches(ARDUPILOT_KILL_OPTIONS, lambda n: 31.0 if n == "RC8_OPTION" else 0.0).switches)
+
+    def channels(ch8, count=16):
+        return types.SimpleNamespace(chancount=count, **{f"chan{n}_raw": ch8 if n == 8 else 1000
+                                                         for n in range(1, 19)})
+    on = transport.handlers["RC_CHANNELS"]
+    on(channels(1000), 0.0)
+    assert rc.engaged is None
+    on(channels(1900), 0.1)
+    assert rc.engaged.startswith("RC kill switch engaged: RC8 HIGH (1900 us; RC8_OPTION 31")
+    on(channels(0), 0.2)                        # no reading (the receiver lost): it stays engaged
+    on(channels(2000, count=7), 0.3)            # a receiver with fewer channels: not read
+    assert rc.engaged is not None
+    on(channels(1000), 0.4)
+    assert rc.engaged is None and rc.messages == 5
+
+    texts = []
+    link = types.SimpleNamespace(send_statustext=lambda text, warning=False: texts.append((text, warning)),
+                                 watch_kill_switches=lambda found: read_switches(
+                                     ARDUPILOT_KILL_OPTIONS, lambda n: None if n == "RC2_OPTION" else 0.0))
+    watch_kill_switches(link, None)
+    assert texts == [("twdrone: RC kill switch not seen: no RCn_OPTION is 31 or 165; RC2_OPTION "
+                      "could not be read (no PARAM_VALUE)", True)]

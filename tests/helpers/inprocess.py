@@ -88,6 +88,9 @@ class ScriptedLink:
     def prepare_autopilot(self):
         return []
 
+    def watch_kill_switches(self, found=None):   # PX4's: its kill switch shows in HEARTBEAT
+        return None
+
     def crash_report(self):
         return None
 

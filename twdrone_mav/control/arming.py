@@ -97,6 +97,18 @@ def refuse(link, why: str) -> str:
     return f"refused to arm: {why}"
 
 
+def watch_kill_switches(link, facts):
+    """ArduCopter's RC kill switches (link/rc_kill.py), from the preflight's reads (twdrone run)
+    or read now, watched in RC_CHANNELS; none found, or an RCn_OPTION unread, is said (stderr
+    and the GCS), then flown with: the pilot's switch would not be seen."""
+    found = link.watch_kill_switches(facts.kill_switches if facts is not None else None)
+    if found is None:   # PX4: its kill switch shows in HEARTBEAT
+        return
+    log.info("twdrone: RC kill switch: %s", found.said())
+    if not found.switches or found.unread:
+        link.send_statustext(f"twdrone: RC kill switch not seen: {found.said()}", warning=True)
+
+
 def prepare_autopilot(link):
     for change in link.prepare_autopilot():  # auto-disarm would stop a driving vehicle
         log.info("twdrone: autopilot parameter %s", change)
@@ -211,6 +223,7 @@ def prepare(loop, res):
     if refused:
         res.stopped_by = refuse(link, refused)
         return None
+    watch_kill_switches(link, facts)
     prepare_autopilot(link)
     if not loop.lockstep:   # compiled and checked: the collector never walks that heap again
         loop.heap.freeze()

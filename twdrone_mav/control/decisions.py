@@ -9,7 +9,8 @@ harness use the same ones, so a rule is written once and tested beside itself).
   there under the commands already sent (`predict_through`);
 - goals at run time: ignore, accept or refuse a requested goal (`judge_goal`);
 - yield: the pilot (or anyone else) took the vehicle (`takeover`: another mode, the autopilot's
-  own failsafe, disarmed, or PX4's RC kill switch) or handed it back (`handed_back`);
+  own failsafe, disarmed, PX4's RC kill switch, or ArduCopter's in RC_CHANNELS) or handed it back
+  (`handed_back`);
 - fence: the vehicle outside the fence in force (`fence_breach`);
 - escalation: bad telemetry over a sliding window (`bad_window_exceeded`) and overruns in a row
   (`overruns_exceeded`) end the run as lost telemetry does.
@@ -102,7 +103,11 @@ def takeover(status, engaged_heartbeats: int, mode_name) -> str | None:
     vehicle in its mode and armed it. Only a HEARTBEAT received after that counts (right after
     an accepted command the status is the command's, assumed; an older HEARTBEAT must not read as
     a takeover). mode_name(custom_mode) -> the mode in words (the autopilot's dialect)."""
-    if status is None or status.heartbeats <= engaged_heartbeats:
+    if status is None:
+        return None
+    if status.rc_kill:   # ArduCopter's motor e-stop: RC_CHANNELS, no HEARTBEAT needed
+        return status.rc_kill
+    if status.heartbeats <= engaged_heartbeats:
         return None
     if not status.armed:
         return "vehicle disarmed by the pilot or the autopilot"
@@ -123,7 +128,7 @@ def handed_back(status, since_heartbeats: int) -> bool:
     """The pilot gave the vehicle back (link.on_takeover = "wait"): a HEARTBEAT received after
     the takeover (since_heartbeats: the count then) says armed and in the companion's mode."""
     return (status is not None and status.heartbeats > since_heartbeats and status.armed
-            and status.offboard and not status.flight_terminated)
+            and status.offboard and not status.flight_terminated and not status.rc_kill)
 
 
 # ---------------------------------------------------------------------------------- overrun

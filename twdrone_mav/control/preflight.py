@@ -25,6 +25,9 @@ Only a FAIL makes the vehicle "not ready"; a WARN is said and flown with. What e
 - vehicle: its mode (HEARTBEAT), armed already (FAIL: a preflight is for a disarmed vehicle), a
   crash it reports (HEARTBEAT system_status CRITICAL / EMERGENCY, or its STATUSTEXT: FAIL),
   landed state (EXTENDED_SYS_STATE).
+- kill switch (a dialect whose kill switch HEARTBEAT does not show: ArduCopter): RC1_OPTION ..
+  RC16_OPTION (link/rc_kill.py); the motor emergency stop's channel: OK; none, or one unreadable:
+  WARN (the pilot's switch would not be seen, the companion flies on against stopped motors).
 - signing: whether this end signs (link.signing_key_file; unsigned: WARN) and rejected messages.
 - clock: a TIMESYNC round trip; the offset is told, not judged (the loop times by the vehicle's
   stamps); no answer or a round trip over planner.dt: WARN.
@@ -39,6 +42,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkTimeout, VehicleRefused
 from ..link.probe import TimeSync, sensor_names
+from ..link.rc_kill import read_switches
 from . import param_journal
 from .fence import limits, read_geofence
 
@@ -90,6 +94,7 @@ class Facts:
     timesync: TimeSync | None = None
     prearm_fail: tuple = ()                     # the vehicle's "Preflight Fail" texts (RUN_PREARM_CHECKS)
     left_behind: tuple = ()                     # (param_journal.describe, {name: value now}) per record
+    kill_switches: object = None                # rc_kill.Switches; None: the dialect has none to read
 
 
 # ---------------------------------------------------------------- evaluation (pure)
@@ -101,8 +106,21 @@ def evaluate(f: Facts) -> list[Item]:
                      f"link.system_id the vehicle's system id? Nothing else can be checked")]
     return [Item(OK, "heartbeat", f"first HEARTBEAT {f.heartbeat_s:.2f} s after opening {f.who}"),
             autopilot_item(f), *param_items(f), geofence_item(f), telemetry_item(f), estimator_item(f),
-            battery_item(f), vehicle_item(f), signing_item(f), clock_item(f),
+            battery_item(f), vehicle_item(f), *kill_switch_items(f), signing_item(f), clock_item(f),
             *left_behind_items(f)]
+
+
+def kill_switch_items(f: Facts) -> list[Item]:
+    """ArduCopter's motor emergency stop: which RC channel, so that RC_CHANNELS shows it."""
+    found = f.kill_switches
+    if found is None:
+        return []
+    if found.switches and not found.unread:
+        return [Item(OK, "kill switch", f"{found.said()}: twdrone run yields when RC_CHANNELS "
+                     f"shows it")]
+    return [Item(WARN, "kill switch", f"{found.said()}: twdrone run would not see the pilot's "
+                 f"kill switch there and fly on against stopped motors; set RCn_OPTION = 31 on "
+                 f"its channel")]
 
 
 def left_behind_items(f: Facts) -> list[Item]:
@@ -287,6 +305,8 @@ def gather(link, cfg, window_s: float = WINDOW_S, request_rates: bool = True) ->
     version = None if av is None else tuple((av.flight_sw_version >> s) & 0xFF for s in (24, 16, 8))
     params = {rule.name: link.read_param(rule.name) for rule in link.dialect.rules}
     geofence = read_geofence(lc.autopilot, link.read_param) or {}
+    options = link.dialect.kill_options
+    kill_switches = read_switches(options, link.read_param) if options else None
     timesync = probe.timesync()
     _, prearm_fail = link.commands.prearm_report()
     left_behind = tuple((param_journal.describe(record),
@@ -314,7 +334,7 @@ def gather(link, cfg, window_s: float = WINDOW_S, request_rates: bool = True) ->
         battery_min_pct=100.0 * cfg.safety.min_battery_start,
         armed=st.armed, mode=link.dialect.mode_name(st.custom_mode), landed_state=st.landed_state,
         crash=link.crash_report(), signing=probe.signing(), timesync=timesync,
-        prearm_fail=tuple(prearm_fail), left_behind=left_behind)
+        prearm_fail=tuple(prearm_fail), left_behind=left_behind, kill_switches=kill_switches)
 
 
 def _battery(ss) -> tuple:

@@ -27,6 +27,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..settings import LinkConfig
 from ..settings import VehicleConfig
+from . import rc_kill
 from .action import Action, link_lost
 from .action import StopReport
 from .commands import Commands, enum_name
@@ -58,7 +59,7 @@ class Link:
         self.transport = Transport(link_cfg, on_raw)
         self.opened_at = None   # time.monotonic() of open()
         self.commands = Commands(self.transport)
-        self.telemetry = Telemetry(self.transport, self.commands, self.dialect)
+        self.telemetry = Telemetry(self.transport, self.commands, self.dialect, rc_kill.RcKill(self.transport))
         self.action = Action(self.transport, self.commands, self.telemetry, self.dialect)
         self.offboard = Offboard(self.transport, self.action, vehicle_cfg)
         self.params = Parameters(self.transport, self.dialect)
@@ -179,6 +180,16 @@ class Link:
 
     def read_param(self, name: str, **kw) -> float | None:
         return self.params.read_param(name, **kw)
+
+    def watch_kill_switches(self, found=None):
+        """The dialect's RC kill switches (rc_kill.py: ArduCopter's RCn_OPTION 31 / 165) watched
+        in RC_CHANNELS from now on: `found` (a preflight's read_switches) or read now. Returns
+        what was found; None for a dialect whose kill switch shows in HEARTBEAT (PX4)."""
+        if not self.dialect.kill_options:
+            return None
+        found = found or rc_kill.read_switches(self.dialect.kill_options, self.read_param)
+        self.telemetry.rc_kill.watch(found.switches)
+        return found
 
     def set_param(self, name: str, value: float, **kw) -> float:
         return self.params.set_param(name, value, **kw)

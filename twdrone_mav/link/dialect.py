@@ -20,6 +20,7 @@ from ..errors import LinkError
 from . import encoding
 # ArduCopter's mode numbers live in encoding.py (the SITL reads them too); named here as before
 from .encoding import ARDUCOPTER_MODE_GUIDED_NOGPS, ARDUCOPTER_MODE_LAND, ARDUCOPTER_MODE_NAMES
+from .rc_kill import ARDUPILOT_KILL_OPTIONS
 
 # COM_OF_LOSS_T (PX4's setpoint-stream timeout) must lie between the longest stall the companion
 # rides out without stopping its stream (its safe action still sends setpoints; 0.2 s is the
@@ -83,6 +84,8 @@ class Px4:
     offboard_mode = ModeSwitch("switch to OFFBOARD", encoding.MAIN_OFFBOARD, 0)
     land_mode = None                        # lands with MAV_CMD_NAV_LAND, not a mode switch
     rules = PX4_RULES
+    kill_options = {}                       # its kill switch shows in HEARTBEAT (flight termination)
+    rc_messages = ()
 
     @staticmethod
     def custom_mode(main: int, sub: int) -> int:
@@ -113,6 +116,8 @@ class ArduPilot:
     offboard_mode = ModeSwitch("switch to GUIDED_NOGPS", ARDUCOPTER_MODE_GUIDED_NOGPS, 0)
     land_mode = ModeSwitch("switch to LAND", ARDUCOPTER_MODE_LAND, 0)
     rules = ARDUPILOT_RULES
+    kill_options = ARDUPILOT_KILL_OPTIONS   # the motor emergency stop: RCn_OPTION, RC_CHANNELS (rc_kill.py)
+    rc_messages = ("RC_CHANNELS",)          # asked for with the state messages, at their rate
 
     @staticmethod
     def custom_mode(main: int, sub: int) -> int:

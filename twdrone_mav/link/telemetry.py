@@ -56,6 +56,7 @@ class VehicleStatus:
     # SYS_STATUS's MAV_SYS_STATUS_AHRS health where present and enabled (PX4 fills it from its
     # estimator's attitude / local position health); None: not reported
     estimator_ok: bool | None = None
+    rc_kill: str | None = None   # a kill switch in RC_CHANNELS in its stopping position (rc_kill.py)
 
     @property
     def on_ground(self) -> bool:
@@ -98,7 +99,7 @@ class _Part:
 class Telemetry:
     """The state and status as last received (under the transport's lock)."""
 
-    def __init__(self, transport: Transport, commands: Commands, dialect):
+    def __init__(self, transport: Transport, commands: Commands, dialect, rc_kill):
         self._t = transport
         self._commands = commands
         self._dialect = dialect
@@ -111,6 +112,7 @@ class Telemetry:
         self._landed_state = 0
         self._estimator_ok = None
         self._battery = None     # BatterySample once a battery field arrived
+        self.rc_kill = rc_kill   # link/rc_kill.RcKill: RC_CHANNELS against the dialect's kill switches
         transport.handlers.update({
             "HEARTBEAT": self._on_heartbeat,
             "LOCAL_POSITION_NED": self._on_local_position,
@@ -188,7 +190,7 @@ class Telemetry:
             base_mode=self._base_mode, custom_mode=self._custom_mode,
             system_status=self._system_status,
             offboard=custom_enabled and self._dialect.is_offboard(self._custom_mode),
-            landed_state=self._landed_state, estimator_ok=self._estimator_ok)
+            landed_state=self._landed_state, estimator_ok=self._estimator_ok, rc_kill=self.rc_kill.engaged)
 
     def battery(self) -> BatterySample | None:
         """The battery as last reported, or None while the vehicle has reported none."""
@@ -278,8 +280,8 @@ class Telemetry:
         if not hz > 0:
             raise ValueError(f"telemetry rate must be > 0 Hz (got {hz})")
         out = {}
-        for name in STATE_MESSAGES + STATUS_MESSAGES:
-            if name == "ODOMETRY":
+        for name in STATE_MESSAGES + STATUS_MESSAGES + self._dialect.rc_messages:   # (a kill switch: at hz)
+            if name in ("ODOMETRY", "RC_CHANNELS"):
                 rate = hz
             elif name in STATE_MESSAGES:
                 rate = min(hz, BACKUP_RATE_HZ) if out["ODOMETRY"] == "MAV_RESULT_ACCEPTED" else hz
