@@ -217,7 +217,7 @@ def test_check_against_the_bundled_sitl_is_ready(sitl):
     assert "WARN  parameter: COM_DISARM_LAND = 2" in text and "will be set to -1 by twdrone run" in text
     assert "OK    battery: " in text and "OK    clock: TIMESYNC round trip" in text   # the SITL has one
     assert "OK    vehicle: disarmed, mode MANUAL, on the ground" in text
-    assert "OK    telemetry: state" in text
+    assert "OK    telemetry: state" in text and "kill switch" not in text   # PX4's: in HEARTBEAT
     assert sitl.server.vehicle.counters["arms"] == 0 and sitl.server.vehicle.params["COM_DISARM_LAND"] == 2.0
 
 
@@ -281,7 +281,17 @@ def test_check_against_the_ardupilot_sitl_names_what_run_will_set(sitl):
         assert f"WARN  parameter: {name}: " in text and f"will be set to {fixed} by twdrone run" in text, name
     assert "OK    geofence: FENCE_ENABLE = 0 (off)" in text
     assert "OK    vehicle: disarmed, mode STABILIZE, on the ground" in text
+    assert ("OK    kill switch: RC8_OPTION = 31 (motor emergency stop: HIGH stops the motors): "
+            "twdrone run yields when RC_CHANNELS shows it") in text
     assert sitl.server.vehicle.params["GUID_OPTIONS"] == 0.0 and sitl.server.vehicle.counters["arms"] == 0
+    gcs = Client(udpout(sitl.port(1)), waits=QUICK)   # no kill switch set up: said, not ignored
+    try:
+        assert gcs.param_set("RC8_OPTION", 0.0, mavlink.MAV_PARAM_TYPE_INT16).param_value == 0.0
+    finally:
+        gcs.close()
+    proc = twdrone("check", "--connect", udpout(sitl.port()), *AP_LINK, "--set", "link.configure_autopilot=true")
+    assert proc.returncode == 0, proc.stdout
+    assert "WARN  kill switch: no RCn_OPTION is 31 or 165: twdrone run would not see" in proc.stdout, proc.stdout
 
 
 def test_an_armed_vehicle_is_not_ready(sitl):
