@@ -217,6 +217,9 @@ def test_an_rc_kill_is_a_takeover_and_nothing_lands_or_disarms_afterwards(tmp_pa
         assert fault["text"] == "RC8 HIGH (RC8_OPTION 31)" and fault["said"] == ["RC8: MotorEStop HIGH"]
         assert fault["engaged"] == pytest.approx(fault["t"] + 0.2) and taken["t_sim"] < fault["engaged"]
         assert truth["params"]["DISARM_DELAY"] == 10.0   # put back at the yield
+        asked = [m for _, m in messages if m.get_type() == "COMMAND_LONG" and m.param1 == mavlink.MAVLINK_MSG_ID_RC_CHANNELS
+                 and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
+        assert asked and asked[0].param2 <= 20_000, asked   # at the telemetry rate, not SR0_RC_CHAN's 10 Hz
     else:
         assert fault["text"] == "Kill-switch engaged"
     assert summary["at_rest"]["at_rest"], summary["at_rest"]
