@@ -768,3 +768,30 @@ def test_tcpin_accepts_the_next_client_after_one_leaves():
             finally:
                 client.close()
         assert lk.vehicle_status().heartbeats == 2
+
+
+def _odometry_at(fake, t_us, x):
+    nan21 = [math.nan] * 21
+    fake.send(fake.mav.odometry_encode(t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                                       x, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                       nan21, nan21, 0, 0, 100))
+
+
+def test_odometry_is_left_only_when_the_rest_is_newer_by_wall_time_and_by_its_stamps(fake, link, monkeypatch):
+    """A lockstep step of over ODOMETRY_PREFERENCE_S: the next set's LOCAL_POSITION_NED and ATTITUDE
+    arrive before its ODOMETRY. They are newer by wall time only, so the state stays ODOMETRY's;
+    once ODOMETRY stops and the others' stamps are that much later too, they take over."""
+    from twdrone_mav.link import telemetry
+    monkeypatch.setattr(telemetry, "ODOMETRY_PREFERENCE_S", 0.2)
+    _odometry_at(fake, 2_000_000, 1.0)                  # ODOMETRY x = 1 m
+    s = link.wait_state_after(None, 1.0)
+    assert s.x[0] == pytest.approx(1.0)
+    time.sleep(0.35)                                  # a long planning step (wall time)
+    fake.lpn(2020, (5.0, 0, 0), (0, 0, 0))            # the next set: 20 ms later by the vehicle's clock
+    fake.attitude(2020, (0, 0, 0), (0, 0, 0))
+    assert wait_until(lambda: link.wait_state_after(None, 1.0).t_vehicle >= 2.0)
+    time.sleep(0.1)                                   # both parsed
+    assert link.wait_state_after(None, 1.0).x[0] == pytest.approx(1.0)   # still ODOMETRY's
+    fake.lpn(2500, (5.0, 0, 0), (0, 0, 0))            # ODOMETRY gone: 0.48 s later by the stamps
+    fake.attitude(2500, (0, 0, 0), (0, 0, 0))
+    assert wait_until(lambda: link.wait_state_after(None, 1.0).x[0] == pytest.approx(5.0), timeout=2.0)

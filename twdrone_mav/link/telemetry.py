@@ -22,7 +22,11 @@ from ..model import frames
 from .commands import Commands, enum_name
 from .transport import Transport
 
-ODOMETRY_PREFERENCE_S = 1.0             # ODOMETRY wins unless the other parts are this much newer
+# ODOMETRY wins unless the other parts are this much newer, both by when they arrived and by their
+# stamps: in lockstep a planning step of over a second lets the next set's LOCAL_POSITION_NED and
+# ATTITUDE arrive just before its ODOMETRY, newer by wall time but not by the vehicle's clock
+ODOMETRY_PREFERENCE_S = 1.0
+EPOCH_STAMP_S = 1e9                     # an ODOMETRY.time_usec this large is UNIX time, not boot time
 STATE_MESSAGES = ("ODOMETRY", "LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION")
 # HEARTBEAT too: its mode and armed flag tell the loop that a pilot took over (PX4 sends it at
 # 1 Hz unless asked; an autopilot that refuses leaves the loop to notice within its own period)
@@ -32,6 +36,15 @@ STATUS_RATE_MAX_HZ = 10.0
 # (three more messages per state, 10-30 us each here, 4x that on a slow companion computer) is
 # work the control thread waits for through the GIL.
 BACKUP_RATE_HZ = STATUS_RATE_MAX_HZ
+
+
+def _odometry_stale(o, p, a) -> bool:
+    """The other parts arrived ODOMETRY_PREFERENCE_S after ODOMETRY did and are stamped that much
+    later (the stamps only where both are boot times: MAVLink lets time_usec be UNIX time)."""
+    later = min(p.rx, a.rx) > o.rx + ODOMETRY_PREFERENCE_S
+    if o.t < EPOCH_STAMP_S:
+        later = later and min(p.t, a.t) > o.t + ODOMETRY_PREFERENCE_S
+    return later
 
 
 class StateSample(NamedTuple):
@@ -232,8 +245,7 @@ class Telemetry:
 
     def _compose_locked(self) -> StateSample | None:
         o, p, a = self._odom, self._pos, self._att
-        use_odom = o.a is not None and not (
-            p.a is not None and a.a is not None and min(p.rx, a.rx) > o.rx + ODOMETRY_PREFERENCE_S)
+        use_odom = o.a is not None and not (p.a is not None and a.a is not None and _odometry_stale(o, p, a))
         if use_odom:
             t, rx, finite = o.t, o.rx, o.finite
             xi, xi_dot, (eta, omega) = o.a[0], o.b[0], (o.a[1], o.b[1])
