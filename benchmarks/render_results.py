@@ -440,7 +440,8 @@ def long_run(name):
                           f"{sum(s['bytes'] for s in segs) / 1e6:.0f} MB"),
              ("summary after the last cycle", f"{r['summary_after_last_cycle_s']:.2f} s"),
              ("replay --check of the folder", "not run" if not rep else
-              f"{'OK' if rep['ok'] else 'FAILED'} in {rep['s'] / 60:.0f} min"),
+              f"{'OK' if rep['ok'] else 'FAILED'} in {rep['s'] / 60:.0f} min"
+              + (f", its peak RSS {rep['max_rss_mb']:.0f} MB" if "max_rss_mb" in rep else "")),
              ("truth at the end", f"on the ground {r['truth']['on_ground']}, armed {r['truth']['armed']}, "
                                   f"collisions {r['truth']['collisions']}")]
     return provenance(name) + "\n\n" + table(["", ""], cells)
