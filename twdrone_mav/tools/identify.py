@@ -24,6 +24,7 @@ fragment then keeps the logged config's value for it, with a comment, and the co
 """
 from __future__ import annotations
 
+import itertools
 import json
 import sys
 
@@ -33,7 +34,7 @@ from ..errors import LogError
 from ..evidence.autopilot_logs import read_autopilot_log, records, sniff
 from ..evidence.fits import (AIRBORNE_Z, AXES, WINDOW, identify_air_drag, identify_attitude,
                              identify_ground, identify_thrust)
-from ..evidence.reader import read_run
+from ..evidence.reader import stream_run
 from ..evidence.record import CycleRecord
 from ..settings import load_config
 
@@ -49,7 +50,7 @@ def log_arrays(cycles, thrust_max, airborne=None):
     airborne: a flag per record where the log says when the vehicle is landed (an autopilot's),
     else the measured height above AIRBORNE_Z."""
     t, xs, eta_d, f, air = [], [], [], [], []
-    flags = airborne if airborne is not None else [None] * len(cycles)
+    flags = airborne if airborne is not None else itertools.repeat(None)
     for rec, flag in zip(cycles, flags):
         rec = CycleRecord.coerce(rec)
         st, cmd = rec.measured_state, rec.command
@@ -76,8 +77,8 @@ def log_arrays(cycles, thrust_max, airborne=None):
 # ----------------------------------------------------------------------------- the whole
 def identify_cycles(cycles, cfg, ground_axes=("psi", "theta"), airborne=None) -> dict:
     """The estimates of a run's cycle records (CycleRecords, or their logged dicts; see the
-    module docstring) as one dict. airborne: as log_arrays takes it."""
-    cycles = [CycleRecord.coerce(rec) for rec in cycles]
+    module docstring) as one dict. airborne: as log_arrays takes it. cycles is read twice (the
+    arrays, the latency): a list, or a streamed run's records (reader.stream_run)."""
     dt = cfg.planner.dt
     t, x, eta_d, f, airborne = log_arrays(cycles, cfg.vehicle.thrust_max, airborne)
     # the torque limit as an angular-acceleration limit per eta axis: psi ~ z, theta ~ y, phi ~ x
@@ -133,7 +134,7 @@ def identify_cycles(cycles, cfg, ground_axes=("psi", "theta"), airborne=None) ->
 def measured_latency(cycles, cfg) -> float:
     """Median of the latency the loop measured and compensated itself (real time; 0 in lockstep):
     the logged latency_s less the model.delay_s it included."""
-    lat = [r.latency_s - cfg.model.delay_s for r in cycles
+    lat = [r.latency_s - cfg.model.delay_s for r in map(CycleRecord.coerce, cycles)
            if isinstance(r.latency_s, (int, float)) and r.replay is not None]
     return max(float(np.median(lat)), 0.0) if lat else 0.0
 
@@ -143,7 +144,7 @@ def identify_log(path, config=None, overrides=()) -> tuple[dict, object]:
     (ULog, DataFlash, tlog: evidence/autopilot_logs.py) is read against `config` (a path or a
     bundled name; default paper.toml) and fitted as a multicopter's: every axis in flight only."""
     if sniff(path) == "mcap":
-        run = read_run(path)
+        run = stream_run(path)   # an hour's records are 4.6 GB held; their arrays, 20 MB
         cfg = run.build_config()
         return identify_cycles(run.records, cfg), cfg
     cfg = load_config(config, overrides)
