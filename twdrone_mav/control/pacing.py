@@ -59,7 +59,7 @@ class Pacing:
 
     def timing(self, stats, t_pre, t_planned, reserve, overrun) -> TimingRecord:
         """A planned cycle's TimingRecord, once its command is sent (the budget is fed first)."""
-        t_sent = time.monotonic()
+        t_sent, cpu_sent = time.monotonic(), time.thread_time()   # one interval: busy and cpu
         send = t_sent - t_planned
         self._budget_after(1e-3 * stats["after_ms"] + send, overrun, t_sent)
         woke, cpu0, late = self.wake
@@ -67,7 +67,7 @@ class Pacing:
         return TimingRecord(wake_late=r(1e3 * late), pre=r(1e3 * (t_pre - woke)),
                             prep=r(stats["prep_ms"]), score=r(stats["score_ms"]),
                             after=r(stats["after_ms"]), send=r(1e3 * send),
-                            busy=r(1e3 * (t_sent - woke)), cpu=r(1e3 * (time.thread_time() - cpu0)),
+                            busy=r(1e3 * (t_sent - woke)), cpu=r(1e3 * (cpu_sent - cpu0)),
                             reserve=r(1e3 * reserve), prev_log=r(self.prev_log_ms))
 
     def _budget_after(self, after_s, overrun, now):
