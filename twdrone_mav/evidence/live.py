@@ -10,6 +10,8 @@
     /reference/pose   foxglove.PoseInFrame     the reference xi_d
     /planner/path     foxglove.PosesInFrame    the optimal trajectory
     /twdrone/cycle    twdrone.Cycle            the cycle record itself, less its planned path
+    /sensing/points   foxglove.PointCloud      the returns that hit since the last record sent
+    /sensing/map      foxglove.PointCloud      the map's occupied cells, every SCENE_PERIOD_S
 
 The control thread only appends the record to a bounded deque (`publish`: O(1), never blocks;
 a full deque drops its oldest record). A publisher thread sends at most RATE_HZ records a second,
@@ -20,6 +22,12 @@ with the whole record and path; the record's 101 planned positions (half of it) 
 /twdrone/cycle and the path is drawn from every PATH_STRIDE-th of them (a picture: the log keeps
 the exact path), and 25 Hz instead of the loop's 50 halves the rest. The server keeps a bounded backlog per client and drops a slow client's
 oldest messages, so no client can hold the publisher up either.
+
+With [sensing] enabled the publisher also feeds every record it takes, the skipped ones too,
+to a mirror of the map (foxglove_sensing.py says why a mirror: the control thread never hands
+its map over or waits on it), whether or not a client is connected, so a late joiner sees the
+whole map; about 0.75 ms per ring frame, off the control thread. Records the full queue
+dropped are missing from the mirror.
 """
 from __future__ import annotations
 
@@ -28,12 +36,14 @@ import re
 import threading
 import time
 
-from . import foxglove as fg
+import numpy as np
+
+from . import foxglove as fg, foxglove_sensing
 from ..errors import TwdroneError
 from ..model.obstacles import inflation
 from .encoding import encode_json, t_ns
 from .record import CYCLE_TOPIC
-from .schema import CYCLE_SCHEMA, CYCLE_SCHEMA_NAME, FOXGLOVE_TOPICS, SCENE_TOPIC
+from .schema import CYCLE_SCHEMA, CYCLE_SCHEMA_NAME, FOXGLOVE_TOPICS, MAP_TOPIC, POINTS_TOPIC, SCENE_TOPIC
 
 SCENE_PERIOD_S = 1.0
 RATE_HZ = 25.0            # records sent per second at most
@@ -69,6 +79,9 @@ class LiveView:
         self.host, self.port = parse_live(address)
         self._obstacles = cfg.scenario.obstacles
         self._inflation = inflation(cfg.vehicle.d, cfg.vehicle.l)
+        self._sensing = foxglove_sensing.SensingTopics(cfg.to_dict(), SCENE_PERIOD_S) \
+            if cfg.sensing.enabled else None
+        self._seen = []   # the points of the records taken since the last one sent
         self._queue: collections.deque = collections.deque(maxlen=queue_size)
         self._stop = threading.Event()
         self._scene_wanted = threading.Event()
@@ -152,7 +165,23 @@ class LiveView:
             if record is not None:
                 self.skipped += 1
             record = self._queue.popleft()
+            if self._sensing is not None:   # every record's frames, for the map and the points
+                points = self._sensing.take(record)
+                if points is not None:
+                    self._seen.append(points)
+                time.sleep(0)
         return record
+
+    def sensing_messages(self, t: int):
+        """(topic, message) pairs: the points seen since the last call, the map when due."""
+        if self._sensing is None:
+            return
+        seen, self._seen = self._seen, []
+        if seen:
+            yield POINTS_TOPIC, foxglove_sensing.point_cloud(np.concatenate(seen), t)
+        channel = self._channels.get(MAP_TOPIC)
+        if channel is not None and channel.has_sinks() and self._sensing.map_due(t):
+            yield MAP_TOPIC, foxglove_sensing.map_cloud(self._sensing.map, t)
 
     def _run(self):
         next_scene = next_record = 0.0
@@ -172,9 +201,11 @@ class LiveView:
                 if self._watched():
                     t_wall = record.get("t_wall")
                     t = t_ns(t_wall if isinstance(t_wall, (int, float)) else time.time())
-                    for topic, msg in cycle_messages(record, t):
+                    for topic, msg in [*cycle_messages(record, t), *self.sensing_messages(t)]:
                         self._send(topic, msg, t)
                         time.sleep(0)  # give the interpreter back between messages
+                else:
+                    self._seen = []   # nobody saw them
                 self.published += 1
         except Exception as exc:  # noqa: BLE001 - the run goes on without its live view
             self.error = f"{type(exc).__name__}: {exc}"

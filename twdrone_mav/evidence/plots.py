@@ -6,6 +6,7 @@ path_top.png  x-y path with the obstacles     path_side.png x-z path with the ob
 battery.png   pack voltage and remaining charge (with safety.battery_return / battery_land),
               only where the log has the vehicle's battery (the per-cycle ``battery``)
 disturbance.png  the disturbance estimate (only for logs that have it: disturbance.enabled)
+sensing.png   what the range sensors saw, top and side, over the path (sensed runs: sensing_plot.py)
 Time is the vehicle time t_sim from the first record, in minutes for a run over LONG_S. Modes
 have one colour each everywhere: the path is drawn in the colour of the mode it was flown in,
 time plots shade the non-O-Ground spans and mark each new leg (a goal given at run time).
@@ -27,6 +28,7 @@ from matplotlib.patches import Circle, Polygon
 from ..model.obstacles import box_axes, inflation as obstacle_inflation
 from .decimation import decimate
 from .record import CycleRecord
+from .sensing_plot import SeenPoints, sensing_figure
 
 MODES = ("O-Ground", "N-Ground", "Flight")
 MODE_COLORS = {"O-Ground": "tab:blue", "N-Ground": "tab:orange", "Flight": "tab:red"}
@@ -41,7 +43,8 @@ def write_plots(records, obstacles_or_config, out_dir) -> list[str]:
     ``obstacles_or_config``: a config dict (as in the log's metadata), a params.Config, or a list
     of obstacles (config Obstacle dataclasses or dicts with center, axis, radius, length).
     """
-    records = decimate(records)
+    seen = SeenPoints(obstacles_or_config)   # every record's frames, before the decimation
+    records = decimate(seen.collect(records))
     if not records:
         raise ValueError("no cycle records to plot")
     obstacles, scenario, inflation = _scene(obstacles_or_config)
@@ -59,6 +62,8 @@ def write_plots(records, obstacles_or_config, out_dir) -> list[str]:
         figures["battery.png"] = _battery(d, _levels(obstacles_or_config))
     if any(r.disturbance is not None for r in records):
         figures["disturbance.png"] = _disturbance(d, records)
+    if len(seen):
+        figures["sensing.png"] = sensing_figure(seen.points(), d["xi"])
     paths = []
     for name, fig in figures.items():
         path = os.path.join(out_dir, name)

@@ -10,6 +10,9 @@ Topics (every message JSON-encoded, ``message_encoding = "json"``, ``schema enco
     /vehicle/pose     foxglove.PoseInFrame     the state the planner saw, every cycle
     /reference/pose   foxglove.PoseInFrame     the reference xi_d, every cycle
     /planner/path     foxglove.PosesInFrame    the optimal trajectory (record["plan"]["positions"])
+    /sensing/points   foxglove.PointCloud      the range returns that hit, each cycle with frames
+    /sensing/map      foxglove.PointCloud      the map's occupied cell centres, at 1 Hz (both:
+                                               [sensing] enabled; foxglove_sensing.py)
 
 Time: every message's log_time and publish_time is its ``t_wall`` (time.time() of the cycle, or
 of the MAVLink send/receive) in integer nanoseconds, and the Foxglove messages carry the same
@@ -27,10 +30,12 @@ from .record import CYCLE_SCHEMA_NAME, cycle_schema  # noqa: F401  (the name is 
 MAVLINK_TOPICS = {"rx": "/mavlink/rx", "tx": "/mavlink/tx"}
 SCENE_TOPIC, TF_TOPIC = "/scene/obstacles", "/tf"
 POSE_TOPIC, REFERENCE_TOPIC, PATH_TOPIC = "/vehicle/pose", "/reference/pose", "/planner/path"
+POINTS_TOPIC, MAP_TOPIC = "/sensing/points", "/sensing/map"
 MAVLINK_SCHEMA_NAME = "twdrone.MavlinkRaw"
 FOXGLOVE_TOPICS = {SCENE_TOPIC: "foxglove.SceneUpdate", TF_TOPIC: "foxglove.FrameTransform",
                    POSE_TOPIC: "foxglove.PoseInFrame", REFERENCE_TOPIC: "foxglove.PoseInFrame",
-                   PATH_TOPIC: "foxglove.PosesInFrame"}
+                   PATH_TOPIC: "foxglove.PosesInFrame", POINTS_TOPIC: "foxglove.PointCloud",
+                   MAP_TOPIC: "foxglove.PointCloud"}
 PROFILE = "twdrone"
 
 # The cycle record's schema is derived from the dataclass that the loop fills (record.py).

@@ -25,7 +25,7 @@ from importlib import metadata as _pkg_metadata
 from mcap.writer import CompressionType, Writer
 
 from .. import __version__
-from . import foxglove as fg
+from . import foxglove as fg, foxglove_sensing
 from ..errors import LogError
 from ..model.obstacles import inflation as obstacle_inflation
 from .encoding import encode_json, plain, t_ns
@@ -114,8 +114,8 @@ class McapLogger:
         self._messages = 0
         self._queue_max = 0
         self._catch_ups = 0   # times the writer stopped waiting for a quiet window (MAX_DEFER_S)
-        self._failed = False
-        self._closed = False
+        self._failed = self._closed = False
+        self._sensing = foxglove_sensing.SensingTopics(config)   # its map mirror: fed on the writer thread
         self._error: str | None = None
         self._thread: threading.Thread | None = None
         self._file = None
@@ -359,7 +359,7 @@ class McapLogger:
         t_wall = rec.get("t_wall")
         t = t_ns(t_wall) if isinstance(t_wall, (int, float)) and math.isfinite(t_wall) else t_ns(time.time())
         self._add(CYCLE_TOPIC, t, rec)
-        for topic, msg in fg.from_cycle(rec, t):
+        for topic, msg in [*fg.from_cycle(rec, t), *self._sensing.messages(rec, t)]:
             time.sleep(0)  # give the interpreter back between messages: at most one encoding waits
             self._add(topic, t, msg)
 

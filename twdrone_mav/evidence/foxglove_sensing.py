@@ -1,0 +1,149 @@
+"""What the range sensors saw and the map they built, as Foxglove point clouds (issue 32).
+
+    /sensing/points  foxglove.PointCloud  the returns that hit, world frame: a cycle's frames
+                                          (its SensingRecord rows), every cycle that took some
+    /sensing/map     foxglove.PointCloud  the map's occupied cells, their centres, world frame,
+                                          every MAP_PERIOD_S of the log's clock (t_wall)
+
+The points are rebuilt from the record's rows with the very functions the map takes them with
+(frames.obstacle_distance_rays as Sensing.insert_rows calls it, depth_wire.from_log_row and
+depth_camera.frame_points as Sensing.insert_depth_rows does), so they are where the map put them.
+
+Why the map is rebuilt here and not read from the planner's: the writer and the live view get
+cycle records, never the map, and reading the planner's map would put work (or a lock) on the
+control thread, or read arrays the control thread is writing. Instead each of them keeps a
+mirror (SensingTopics), an OccupancyMap built from the run's config and fed every record's
+rows in order, on its own thread: the same inserts in the same order as the run's map and as
+`twdrone replay`, so the same occupied cells (the mirror has no inflation: it draws `occupied`,
+which does not depend on it). Its cost is the map's (about 0.75 ms a ring frame at the default
+432k cells, the decay over the window), off the control thread; the cells are listed (a 2 ms
+np.nonzero) only every MAP_PERIOD_S. A record the log or the view dropped leaves the mirror
+behind the run's map until the cells it held fade or are seen again.
+"""
+from __future__ import annotations
+
+import base64
+import dataclasses
+
+import numpy as np
+
+from ..model import depth_wire, frames
+from ..model.depth_camera import frame_points
+from ..model.occupancy import OccupancyConfig, OccupancyMap
+from .schema import MAP_TOPIC, POINTS_TOPIC
+
+WORLD_FRAME = "world"
+MAP_PERIOD_S = 1.0
+FLOAT32 = 7   # foxglove.NumericType
+POINT_FIELDS = [{"name": n, "offset": 4 * i, "type": FLOAT32} for i, n in enumerate("xyz")]
+POINT_STRIDE = 12
+_ORIGIN_POSE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+
+
+def point_cloud(points, t_ns: int) -> dict:
+    """foxglove.PointCloud of (N, 3) world points: x, y, z float32 little-endian, base64."""
+    p = np.ascontiguousarray(np.asarray(points, dtype=float).reshape(-1, 3), dtype="<f4")
+    return {"timestamp": {"sec": int(t_ns // 1_000_000_000), "nsec": int(t_ns % 1_000_000_000)},
+            "frame_id": WORLD_FRAME, "pose": _ORIGIN_POSE, "point_stride": POINT_STRIDE,
+            "fields": POINT_FIELDS, "data": base64.b64encode(p.tobytes()).decode("ascii")}
+
+
+def cloud_points(msg: dict) -> np.ndarray:
+    """(N, 3) float32 points of a point_cloud message (its inverse, for readers and tests)."""
+    return np.frombuffer(base64.b64decode(msg["data"]), dtype="<f4").reshape(-1, 3)
+
+
+def ring_rays(row, ring_height: float):
+    """(position (3,), origin, ends (N, 3), hit (N,), t s) of one logged ring frame (frame_row),
+    as Sensing.insert_rows places it."""
+    t_usec, inc, offset, min_cm, max_cm, frame = row[0:6]
+    pose, distances = np.asarray(row[6:12], dtype=float), row[12:]
+    origin, ends, hit = frames.obstacle_distance_rays(
+        distances, inc, offset, min_cm, max_cm, int(frame), pose[3:6], pose[0:3], (0.0, 0.0, ring_height))
+    return pose[0:3], origin, ends, hit, t_usec * 1e-6
+
+
+def depth_rays(row):
+    """The same of one logged depth image (depth_wire.log_row), as Sensing.insert_depth_rows."""
+    f, pose = depth_wire.from_log_row(row)
+    return (pose[0:3], *frame_points(f, pose[3:6], pose[0:3]), f.time_usec * 1e-6)
+
+
+def frame_rays(sensing, ring_height: float):
+    """Every frame of a cycle's SensingRecord (its dict or the record) as ring_rays gives it:
+    its ring frames, then its depth images (the order the map takes them in)."""
+    get = sensing.get if isinstance(sensing, dict) else lambda k: getattr(sensing, k, None)
+    for row in get("frames") or ():
+        yield ring_rays(row, ring_height)
+    for row in get("depth") or ():
+        yield depth_rays(row)
+
+
+def seen_points(sensing, ring_height: float) -> np.ndarray:
+    """(N, 3) the returns that hit, world NWU, of a cycle's SensingRecord."""
+    hits = [ends[hit] for _, _, ends, hit, _ in frame_rays(sensing, ring_height)]
+    return np.concatenate(hits) if hits else np.zeros((0, 3))
+
+
+def cell_centres(occupied, origin, resolution: float) -> np.ndarray:
+    """(N, 3) world centres of the nonzero cells of a C-ordered (nx, ny, nz) grid."""
+    idx = np.argwhere(np.asarray(occupied) != 0)
+    return np.asarray(origin, dtype=float) + (idx + 0.5) * float(resolution)
+
+
+def map_cloud(occupancy_map, t_ns: int) -> dict:
+    """foxglove.PointCloud of a map's occupied cells (anything with occupied, origin, resolution)."""
+    m = occupancy_map
+    return point_cloud(cell_centres(m.occupied, m.origin, m.resolution), t_ns)
+
+
+class SensingTopics:
+    """The sensing topics of one run, from its cycle records in order (the writer's thread or
+    the live view's). config: the run's config as a dict (cfg.to_dict(), the log's metadata);
+    without [sensing] enabled it makes nothing."""
+
+    def __init__(self, config: dict | None, map_period_s: float = MAP_PERIOD_S):
+        sensing = (config or {}).get("sensing") or {}
+        self.enabled = bool(sensing.get("enabled"))
+        self.ring_height = float(sensing.get("ring_height", 0.1))
+        self.map_period_ns = int(map_period_s * 1e9)
+        self.map = None
+        self.errors = 0          # records whose rows could not be rebuilt (left out)
+        self._next_map = None    # t_ns the next map message is due at
+        if self.enabled:
+            fields = {f.name for f in dataclasses.fields(OccupancyConfig)}
+            cfg = OccupancyConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                     for k, v in (sensing.get("map") or {}).items() if k in fields})
+            start = ((config.get("scenario") or {}).get("start")) or (0.0, 0.0, 0.0)
+            self.map = OccupancyMap(cfg, 0.0, center=start)   # control/sensing.py's window
+
+    def take(self, rec: dict) -> np.ndarray | None:
+        """One cycle record's frames into the mirror; the points that hit (None: no frames)."""
+        sensing = rec.get("sensing") if self.enabled else None
+        if not sensing:
+            return None
+        hits = []
+        try:
+            for position, origin, ends, hit, t in frame_rays(sensing, self.ring_height):
+                self.map.follow(position)   # what Sensing._insert does, in its order
+                self.map.insert(origin, ends, hit, t)
+                hits.append(ends[hit])
+        except (TypeError, ValueError, IndexError, KeyError):   # a bad row: the rest goes on
+            self.errors += 1
+        return np.concatenate(hits) if hits else None
+
+    def map_due(self, t_ns: int) -> bool:
+        """Whether the map is due at t_ns (the first cycle, then every map period)."""
+        if self.map is None or (self._next_map is not None and t_ns < self._next_map):
+            return False
+        self._next_map = t_ns + self.map_period_ns
+        return True
+
+    def messages(self, rec: dict, t_ns: int):
+        """(topic, message) pairs for one cycle record: its points, the map when due."""
+        points = self.take(rec)
+        if points is not None and len(points):
+            yield POINTS_TOPIC, point_cloud(points, t_ns)
+        if self.map_due(t_ns):
+            yield MAP_TOPIC, map_cloud(self.map, t_ns)
