@@ -63,7 +63,7 @@ def write_plots(records, obstacles_or_config, out_dir) -> list[str]:
     if any(r.disturbance is not None for r in records):
         figures["disturbance.png"] = _disturbance(d, records)
     if len(seen):
-        figures["sensing.png"] = sensing_figure(seen.points(), d["xi"])
+        figures["sensing.png"] = sensing_figure(seen.points(), d["xi"], seen.floor_z)
     paths = []
     for name, fig in figures.items():
         path = os.path.join(out_dir, name)
