@@ -98,6 +98,7 @@ def test_a_point_cloud_follows_the_official_schema_and_decodes():
     assert [(f["name"], f["offset"], f["type"]) for f in msg["fields"]] == [("x", 0, 7), ("y", 4, 7), ("z", 8, 7)]
     assert msg["timestamp"] == {"sec": 1_700_000_000, "nsec": 123_456_789}
     np.testing.assert_array_equal(cloud_points(msg), pts.astype(np.float32))
+    np.testing.assert_array_equal(cloud_points(point_cloud([[0.12345, 0, 0]], 0)), [[np.float32(0.123), 0, 0]])
     assert cloud_points(point_cloud(np.zeros((0, 3)), 0)).shape == (0, 3)
 
 
@@ -152,11 +153,11 @@ def test_the_log_has_what_was_seen_and_the_map(tmp_path):
         if topic in got:
             jsonschema.validate(msg, POINT_CLOUD_SCHEMA)
             got[topic].append((t, msg))
-    # each cycle's points, where the map took them (float32 in the message)
+    # each cycle's points, where the map took them (to 1 mm, as float32, in the message)
     assert len(got["/sensing/points"]) == len(records)
     for (t, msg), rec in zip(got["/sensing/points"], records):
         assert t == int(round(rec["t_wall"] * 1e9))
-        np.testing.assert_allclose(cloud_points(msg), seen_points(rec["sensing"], 0.1), atol=1e-5)
+        np.testing.assert_allclose(cloud_points(msg), seen_points(rec["sensing"], 0.1), atol=6e-4)
     # the map, once a second of the log's clock (here: every record); the last is the run's map
     assert len(got["/sensing/map"]) == len(records)
     last = cloud_points(got["/sensing/map"][-1][1])

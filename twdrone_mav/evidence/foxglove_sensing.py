@@ -42,8 +42,12 @@ _ORIGIN_POSE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
 
 
 def point_cloud(points, t_ns: int) -> dict:
-    """foxglove.PointCloud of (N, 3) world points: x, y, z float32 little-endian, base64."""
-    p = np.ascontiguousarray(np.asarray(points, dtype=float).reshape(-1, 3), dtype="<f4")
+    """foxglove.PointCloud of (N, 3) world points: x, y, z float32 little-endian, base64,
+    rounded to 1 mm: a picture (the exact frames are in the cycle record), and float32s of whole
+    mm compress to 60 % of the unrounded ones in the zstd log (a depth camera's points: a
+    quarter of a sensed run's log unrounded)."""
+    p = np.round(np.asarray(points, dtype=float).reshape(-1, 3), 3)
+    p = np.ascontiguousarray(p, dtype="<f4")
     return {"timestamp": {"sec": int(t_ns // 1_000_000_000), "nsec": int(t_ns % 1_000_000_000)},
             "frame_id": WORLD_FRAME, "pose": _ORIGIN_POSE, "point_stride": POINT_STRIDE,
             "fields": POINT_FIELDS, "data": base64.b64encode(p.tobytes()).decode("ascii")}
