@@ -144,8 +144,10 @@ class SensingTopics:
         self._next_map = t_ns + self.map_period_ns
         return True
 
-    def messages(self, rec: dict, t_ns: int):
-        """(topic, message) pairs for one cycle record: its points, the map when due."""
+    def messages(self, rec: dict, t_ns: int, before=()):
+        """(topic, message) pairs for one cycle record: those of before (the writer's other
+        topics, still lazy: built as they are written), its points, the map when due."""
+        yield from before
         points = self.take(rec)
         if points is not None and len(points):
             yield POINTS_TOPIC, point_cloud(points, t_ns)

@@ -359,7 +359,7 @@ class McapLogger:
         t_wall = rec.get("t_wall")
         t = t_ns(t_wall) if isinstance(t_wall, (int, float)) and math.isfinite(t_wall) else t_ns(time.time())
         self._add(CYCLE_TOPIC, t, rec)
-        for topic, msg in [*fg.from_cycle(rec, t), *self._sensing.messages(rec, t)]:
+        for topic, msg in self._sensing.messages(rec, t, fg.from_cycle(rec, t)):
             time.sleep(0)  # give the interpreter back between messages: at most one encoding waits
             self._add(topic, t, msg)
 
