@@ -95,7 +95,7 @@ CTL = LAM / (2 * SIGMA)
 
 def score(x0, u_aux, u_prev, k_aux, obstacles, att=INSTANT_ATTITUDE, w_energy=0.0,
           w_du=(0.0, 0.0, 0.0, 0.0), u_last=np.zeros(4), drive=1.0, fence=Fence(), dist=np.zeros(5),
-          grid=NO_MAP, grid_geom=NO_MAP_GEOM):
+          grid=NO_MAP, grid_geom=NO_MAP_GEOM, w_reverse=0.0):
     """score_samples with no noise (std = 0) for one block of LANES samples; ref fixed at (1, 0, 0).
     fence: a model.fence.Fence (default none); grid, grid_geom: a sensed map (default none)."""
     edges, bounds = pack_fence(fence)
@@ -103,7 +103,7 @@ def score(x0, u_aux, u_prev, k_aux, obstacles, att=INSTANT_ATTITUDE, w_energy=0.
     ref = np.zeros((T + 1, 7))
     ref[:, 0] = 1.0
     ref[:, 6] = drive   # 1: the reference drives, the energy term applies
-    w = np.array([*W_XI, *W_XI_DOT, *W_TERM, *W_DTERM, *W_U, W_OBS, w_energy, *w_du])
+    w = np.array([*W_XI, *W_XI_DOT, *W_TERM, *W_DTERM, *W_U, W_OBS, w_energy, *w_du, w_reverse])
     assert len(w) == N_WEIGHTS
     phys = np.array([M, G, E, DT, REST, *CTL, 1.0 / (M * G)])
     lo = np.array([0.0, -1.0, -0.6, 0.0])
@@ -174,6 +174,24 @@ def test_collision_term_counts_every_running_step():
     clear = 0.05 + inflation(0.28, 0.35) + 1e-6
     costs, terms = score(state(y=clear), np.zeros((T, 4)), np.zeros((T, 4)), 16, obstacles)
     assert np.all(terms[:, COLLISION_TERM] == 0.0)
+
+
+@pytest.mark.parametrize("psi, vx, vy, backwards", [
+    (0.0, -0.5, 0.0, 0.5), (0.0, 0.5, 0.0, 0.0), (0.9, -0.5 * math.cos(0.9), -0.5 * math.sin(0.9), 0.5),
+    (-0.9, 0.5 * math.cos(0.9), -0.5 * math.sin(0.9), 0.0)])
+def test_driving_backwards_costs_w_reverse_times_its_speed_squared(psi, vx, vy, backwards):
+    """On the ground with no thrust and level, the vehicle rolls on at constant velocity: each
+    running step's velocity term is w_xi_dot vx^2 plus w_reverse (the speed backwards along the
+    heading)^2, in both kernels (score() checks they agree); forwards it adds nothing."""
+    T, w_rev = T_SMALL, 100.0
+    x0 = state(psi=psi, vx=vx, vy=vy)
+    u = np.zeros((T, 4))
+    u[:, 1] = psi                 # hold the heading
+    _, terms = score(x0, u, u, 16, np.zeros((0, 9)), w_reverse=w_rev)
+    _, plain = score(x0, u, u, 16, np.zeros((0, 9)))
+    extra = terms[:, 1] - plain[:, 1]
+    np.testing.assert_allclose(extra, T * w_rev * backwards ** 2, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(np.delete(terms, 1, axis=1), np.delete(plain, 1, axis=1), rtol=0)
 
 
 def test_a_blocked_cell_of_the_sensed_map_costs_as_an_obstacle_does():
@@ -720,7 +738,8 @@ def test_packing_lays_the_arrays_out_as_documented(cfg):
     p, v = cfg.planner, cfg.vehicle
     sigma = np.asarray(p.sigma, dtype=float)
     np.testing.assert_array_equal(pack_weights(p), np.concatenate(
-        [p.w_xi, p.w_xi_dot, p.w_xi_term, p.w_xi_dot_term, p.w_u, [p.w_obs, p.w_energy], p.w_du]))
+        [p.w_xi, p.w_xi_dot, p.w_xi_term, p.w_xi_dot_term, p.w_u, [p.w_obs, p.w_energy], p.w_du,
+         [0.0]]))   # w_reverse: 0 unless Planner.set_forward
     np.testing.assert_array_equal(pack_phys(v, p, p.lambda_, sigma), np.array(
         [v.m, v.g, v.e, p.dt, v.g * p.dt, *(p.lambda_ / (2.0 * sigma)), 1.0 / (v.m * v.g)]))
     a = p.noise_corr

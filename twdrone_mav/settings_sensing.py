@@ -67,6 +67,10 @@ class SensingConfig:
     # "centres": a cell is blocked within margin + the inflation of an occupied cell's centre;
     # "cells": of any point of it (no pair of points missed by the voxels; larger: docs/sensing.md)
     inflation: str = "centres"
+    # per step, (m/s)^2 driven backwards on the ground (the camera looks ahead, the body's top
+    # is seen nowhere else), and the prior turns round instead of reversing; 0: neither
+    # (docs/sensing.md, "Driving where it looks")
+    reverse_weight: float = 5000.0
     map: OccupancyConfig = field(default_factory=OccupancyConfig)
     depth: DepthSourceConfig = field(default_factory=DepthSourceConfig)
 
@@ -74,6 +78,7 @@ class SensingConfig:
         in_range("sensing.ring_height", self.ring_height, -1.0, 1.0)
         in_range("sensing.margin", self.margin, 0.0, 1.0)
         in_range("sensing.replan_period", self.replan_period, 0.02, 60.0)
+        in_range("sensing.reverse_weight", self.reverse_weight, 0.0, 1e6)
         if self.inflation not in ("centres", "cells"):
             raise ConfigError(f"sensing.inflation must be 'centres' or 'cells' "
                               f"(got {self.inflation!r})")

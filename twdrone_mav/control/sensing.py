@@ -56,6 +56,7 @@ class Sensing:
                                                      recentre_distance=r), pad, whole_cells=cells))
             self.map = OccupancyMap(s.map, pad, center=cfg.scenario.start, whole_cells=cells)
             planner.set_map(self.map.blocked, self.map.origin, self.map.resolution)
+            planner.set_forward(s.reverse_weight)
             if s.replan:
                 self.replanner = MapReplanner(cfg, planner, background)
             if s.track:

@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..model.dynamics import FAST, predict
+from ..model.dynamics import FAST, angle_trig, predict
 from ..model.obstacles import (KIND_BOX, KIND_CYLINDER, KIND_SPHERE, OB_AXIS, OB_CENTER, OB_HALF,
                                OB_HALF_LENGTH, OB_KIND, OB_PAD, OB_RADIUS, OB_REACH, OB_XAXIS,
                                OBSTACLE_COLUMNS, box_inside, box_y_axis, cylinder_inside,
@@ -32,7 +32,7 @@ from .packing import (BOUND_CENTER, BOUND_CEILING, BOUND_MARGIN2, BOUND_ON, BOUN
                       FE_D, FE_INV_DY, FE_INV_LEN2, FE_X, FENCE_COLUMNS, N_BOUNDS, NO_LIMIT,
                       N_REF, N_WEIGHTS, NOISE_A, NOISE_B, NOISE_STD, PHYS_CONTROL, PHYS_DT,
                       PHYS_E, PHYS_G, PHYS_INV_WEIGHT, PHYS_M, PHYS_REST_SPEED, REF_DRIVE,
-                      REF_XI, REF_XI_DOT, W_DU, W_ENERGY, W_OBS, W_U, W_XI, W_XI_DOT,
+                      REF_XI, REF_XI_DOT, W_DU, W_ENERGY, W_OBS, W_REVERSE, W_U, W_XI, W_XI_DOT,
                       W_XI_DOT_TERM, W_XI_TERM)
 
 # no sensed map (score_samples' grid and grid_geom): nothing is blocked
@@ -136,6 +136,15 @@ def running_cost(w, phys, e0, e1, e2, d0, d1, d2, uf, up, ut, ur, qf, qp, qt, qr
             + phys[PHYS_CONTROL + 2] * ut * ut + phys[PHYS_CONTROL + 3] * ur * ur,
             w[W_ENERGY] * x * math.sqrt(x),
             w[W_DU] * rf * rf + w[W_DU + 1] * rp * rp + w[W_DU + 2] * rt * rt + w[W_DU + 3] * rr * rr)
+
+
+@njit(cache=True, fastmath=FAST, inline="always")
+def reverse_cost(w, vx, vy, psi, psi0, c0, s0, ft=np.float64):
+    """w_reverse (the speed backwards along the heading)^2: driving where a forward camera does
+    not look (sensing on: Planner.set_forward; 0 otherwise). Part of the velocity term."""
+    c, s = angle_trig(psi, psi0, c0, s0, np.float64)
+    back = max(-(vx * ft(c) + vy * ft(s)), ft(0.0))
+    return w[W_REVERSE] * back * back
 
 
 @njit(cache=True, fastmath=FAST, inline="always")
@@ -244,6 +253,7 @@ def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, grid, grid_g
                          uph, qf, qp, qt, qr, ref[j, REF_DRIVE])
         for t in range(RUNNING_TERMS):
             terms[t] += c[t]
+        terms[1] += reverse_cost(w, vx, vy, psi, psi0, c0, s0)
         if in_collision(px, py, pz, obstacles) or outside_fence(px, py, pz, fence, bounds) or (
                 grid.shape[0] > 0 and blocked_at(grid, grid_geom[0:3], grid_geom[3], px, py, pz)) or (
                 near_mover(px, py, j * dt, grid_geom)):
@@ -306,7 +316,7 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
     # and past LLVM's limit of 8 the loop stays scalar); each tuple has its array's layout
     w = (ft(w[0]), ft(w[1]), ft(w[2]), ft(w[3]), ft(w[4]), ft(w[5]), ft(w[6]), ft(w[7]),
          ft(w[8]), ft(w[9]), ft(w[10]), ft(w[11]), ft(w[12]), ft(w[13]), ft(w[14]), ft(w[15]),
-         ft(w[16]), ft(w[17]), ft(w[18]), ft(w[19]), ft(w[20]), ft(w[21]))
+         ft(w[16]), ft(w[17]), ft(w[18]), ft(w[19]), ft(w[20]), ft(w[21]), ft(w[22]))
     phys = (m, g, e, dt, rest, ft(phys[PHYS_CONTROL]), ft(phys[PHYS_CONTROL + 1]),
             ft(phys[PHYS_CONTROL + 2]), ft(phys[PHYS_CONTROL + 3]), ft(phys[PHYS_INV_WEIGHT]))
     att = ((ft(att[0, 0]), ft(att[0, 1]), ft(att[0, 2]), ft(att[0, 3]), ft(att[0, 4])),
@@ -455,7 +465,8 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
                              uf, up, ut, ur, X[ROW_U * L + b], X[(ROW_U + 1) * L + b],
                              X[(ROW_U + 2) * L + b], X[(ROW_U + 3) * L + b], drive, ft)
             X[ROW_C * L + b] += c[0]
-            X[(ROW_C + 1) * L + b] += c[1]
+            X[(ROW_C + 1) * L + b] += c[1] + reverse_cost(w, vx, vy, X[6 * L + b], psi0, c0,
+                                                          s0, ft)
             X[(ROW_C + 2) * L + b] += c[2]
             X[(ROW_C + 3) * L + b] += c[3]
             X[(ROW_C + 4) * L + b] += c[4]

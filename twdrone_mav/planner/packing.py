@@ -23,7 +23,8 @@ W_U = 12            # w_u (4): the input
 W_OBS = 16          # w_obs: per step inside an obstacle
 W_ENERGY = 17       # w_energy: the rotor energy where the reference drives
 W_DU = 18           # w_du (4): the input's change from the previous step
-N_WEIGHTS = 22
+W_REVERSE = 22      # per step, (m/s)^2 of driving backwards on the ground (Planner.set_forward)
+N_WEIGHTS = 23
 
 # phys: the model's constants and the control term's weights
 PHYS_M = 0          # vehicle.m
@@ -59,6 +60,7 @@ def pack_weights(p) -> np.ndarray:
     w[W_OBS] = p.w_obs
     w[W_ENERGY] = p.w_energy
     w[W_DU:W_DU + 4] = p.w_du
+    w[W_REVERSE] = 0.0   # reversing costs nothing unless a forward sensor asks (set_forward)
     return w
 
 

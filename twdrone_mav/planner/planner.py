@@ -28,8 +28,8 @@ from .temperature import TEMPERATURE_RULES, choose_temperature, softmax_weights 
 from .kernels import (ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, MOVER_COLUMNS, N_TERMS, NO_MAP, NO_MAP_GEOM, TERM_NAMES,
                       interleaved_blocks, noise_offsets, noise_pool, sample_inputs, score_samples,
                       weighted_update)
-from .packing import (PHYS_E, PHYS_REST_SPEED, REF_XI, pack_disturbance, pack_fence, pack_noise, pack_phys,
-                      pack_reference, pack_weights)
+from .packing import (PHYS_E, PHYS_REST_SPEED, REF_XI, W_REVERSE, pack_disturbance, pack_fence,
+                      pack_noise, pack_phys, pack_reference, pack_weights)
 from .transition import attitude_transition, expm2  # noqa: F401
 from .warm_start import near_yaw, shift
 
@@ -64,6 +64,7 @@ class Planner(AnytimeScoring, ContactGuard):
         # a rebound slower than g dt would touch down again within one step: it rests instead
         self.phys = pack_phys(v, p, self.lam, sigma)
         self.w = pack_weights(p)
+        self.reverse_weight = 0.0   # set_forward
         self.temperature = TEMPERATURE_RULES.index(p.temperature)
         self.ess_target = p.ess_target * p.K
         self.lam_bounds = (p.lambda_min, p.lambda_max)
@@ -145,6 +146,14 @@ class Planner(AnytimeScoring, ContactGuard):
         self.map_grid = grid
         self.map_geom = np.array([*np.asarray(origin, dtype=float), float(resolution)])
 
+    def set_forward(self, reverse_weight: float):
+        """Drive where a forward sensor looks (sensing on): on the ground a step driven backwards
+        at v costs reverse_weight v^2 (kernels.reverse_cost), and the prior turns toward a demand
+        behind instead of reversing (prior.aux_input). 0: neither (the default)."""
+        if not reverse_weight >= 0:
+            raise ValueError(f"reverse weight must be >= 0 (got {reverse_weight})")
+        self.reverse_weight = float(reverse_weight)
+
     def set_movers(self, rows):
         """Plan around tracked movers from the next plan() on: rows (M, MOVER_COLUMNS) [x, y at
         the plan's start, vx, vy, radius with the vehicle's inflation] (model/tracks.py); each
@@ -184,9 +193,11 @@ class Planner(AnytimeScoring, ContactGuard):
         dist = self._no_disturbance if disturbance is None else np.asarray(disturbance, dtype=float)
         u_prev = np.clip(near_yaw(self.u_prev, x[3]), lo, hi)
         u_last = near_yaw(self.u_last, x[3])
+        forward = space == GROUND_SPACE and self.reverse_weight > 0
+        self.w[W_REVERSE] = self.reverse_weight if forward else 0.0
         aux_rollout(x, ref, self.k_xi, self.k_xi_dot, space, self.att, self.m, self.g,
                     self.phys[PHYS_E], self.dt, self.phys[PHYS_REST_SPEED], lo, hi, self.u_aux,
-                    dist)
+                    dist, forward)
         offsets = noise_offsets(self.seed, step, self.K_pad, self.span)
         args = (x, self.u_aux, u_prev, self.k_aux, self.pool, offsets, self.noise, u_last, lo, hi,
                 ref, self.w, self.obstacles, self.map_grid, self._sensed_geom(), self.fence_edges,

@@ -30,9 +30,10 @@ STEER_DEADBAND = 0.02  # m/s^2 of horizontal demand below which the ground law h
 
 
 @njit(cache=True)
-def aux_input(x, ref, k_xi, k_xi_dot, space, m, g, u):
+def aux_input(x, ref, k_xi, k_xi_dot, space, m, g, u, turn_round=False):
     """The auxiliary controller's input for state x (12,) and a reference row (packing.REF_*)
-    -> u (4,)."""
+    -> u (4,). turn_round: on the ground, turn toward a demand behind rather than reverse (a
+    forward camera then looks where the vehicle goes: Planner.set_forward)."""
     mx = -k_xi[0] * (x[0] - ref[REF_XI]) - k_xi_dot[0] * (x[6] - ref[REF_XI_DOT])
     my = -k_xi[1] * (x[1] - ref[REF_XI + 1]) - k_xi_dot[1] * (x[7] - ref[REF_XI_DOT + 1])
     mz = -k_xi[2] * (x[2] - ref[REF_XI + 2]) - k_xi_dot[2] * (x[8] - ref[REF_XI_DOT + 2])
@@ -47,10 +48,11 @@ def aux_input(x, ref, k_xi, k_xi_dot, space, m, g, u):
         turn = 0.0
         if math.hypot(mx, my) > STEER_DEADBAND:
             turn = wrap_angle(math.atan2(my, mx) - psi)
-            if turn > 0.5 * math.pi:      # demand behind: reverse instead of turning round
-                turn -= math.pi
-            elif turn < -0.5 * math.pi:
-                turn += math.pi
+            if not turn_round:   # demand behind: reverse instead of turning round
+                if turn > 0.5 * math.pi:
+                    turn -= math.pi
+                elif turn < -0.5 * math.pi:
+                    turn += math.pi
         fwd = math.cos(psi) * mx + math.sin(psi) * my
         u[1] = psi + turn
         u[2] = math.atan(fwd / (mz + g))
@@ -59,20 +61,20 @@ def aux_input(x, ref, k_xi, k_xi_dot, space, m, g, u):
 
 @njit(cache=True, nogil=True)
 def aux_rollout(x0, ref, k_xi, k_xi_dot, space, att, m, g, e, dt, rest_speed, lo, hi, out_u,
-                dist=None):
+                dist=None, turn_round=False):
     """Roll the auxiliary controller out over the horizon with the prediction model F.
 
     ref: (T+1, N_REF) the reference (packing.pack_reference); att: the attitude part of F
     (model.dynamics.predict); lo/hi: (4,) input limits (yaw limits relative to x0's yaw);
     out_u: (T, 4) the auxiliary input sequence u_aux, clipped to the limits. dist: the external
-    acceleration the model adds (packing.pack_disturbance), None for none.
+    acceleration the model adds (packing.pack_disturbance), None for none. turn_round: aux_input's.
     """
     T = out_u.shape[0]
     x = x0.copy()
     xn = np.empty(12)
     u = np.empty(4)
     for j in range(T):
-        aux_input(x, ref[j], k_xi, k_xi_dot, space, m, g, u)
+        aux_input(x, ref[j], k_xi, k_xi_dot, space, m, g, u, turn_round)
         for i in range(4):
             u[i] = min(max(u[i], lo[i]), hi[i])
         out_u[j, :] = u
