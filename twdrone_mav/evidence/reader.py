@@ -218,24 +218,35 @@ class LoggedRun:
             return default
 
 
-def read_run(path) -> LoggedRun:
-    """Read a complete or truncated twdrone log; LogError if it is missing, not a twdrone log, has
-    no cycle records or no readable config."""
+def _run_header(path):
+    """(path, metadata, config, messages) of a twdrone log, or the LogError read_run and
+    stream_run share: missing, not a twdrone log, no readable config."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise LogError(f"{path}: no such log")
     meta, messages = read_log(path)   # LogError now for a folder without a log
+    try:
+        config = json.loads(meta["twdrone.config"]["json"])
+    except (KeyError, ValueError):
+        raise LogError(f"{path}: the twdrone.config metadata is missing or not JSON") from None
+    return path, meta, config, messages
+
+
+def _no_records(path):
+    return LogError(f"{path}: no {CYCLE_TOPIC} records in the log")
+
+
+def read_run(path) -> LoggedRun:
+    """Read a complete or truncated twdrone log; LogError if it is missing, not a twdrone log, has
+    no cycle records or no readable config."""
+    path, meta, config, messages = _run_header(path)
     records, fields = [], set()
     for topic, _, m in messages:
         if topic == CYCLE_TOPIC and isinstance(m, dict):
             records.append(CycleRecord.from_dict(m))
             fields.update(_keys(m))
     if not records:
-        raise LogError(f"{path}: no {CYCLE_TOPIC} records in the log")
-    try:
-        config = json.loads(meta["twdrone.config"]["json"])
-    except (KeyError, ValueError):
-        raise LogError(f"{path}: the twdrone.config metadata is missing or not JSON") from None
+        raise _no_records(path)
     return LoggedRun(path, meta, config, records, log_is_complete(path), meta.get("twdrone.stats"),
                      frozenset(fields))
 
@@ -255,17 +266,10 @@ class StreamedRecords:
 def stream_run(path) -> LoggedRun:
     """read_run's LoggedRun, but its records streamed (StreamedRecords: each pass reads the log
     again) and no logged_fields; the same LogErrors, at once."""
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise LogError(f"{path}: no such log")
-    meta, _ = read_log(path)
+    path, meta, config, _ = _run_header(path)
     records = StreamedRecords(path)
     if next(iter(records), None) is None:
-        raise LogError(f"{path}: no {CYCLE_TOPIC} records in the log")
-    try:
-        config = json.loads(meta["twdrone.config"]["json"])
-    except (KeyError, ValueError):
-        raise LogError(f"{path}: the twdrone.config metadata is missing or not JSON") from None
+        raise _no_records(path)
     return LoggedRun(path, meta, config, records, log_is_complete(path), meta.get("twdrone.stats"))
 
 
