@@ -14,6 +14,9 @@ cd "$(dirname "$0")/.."
 WORKERS=${WORKERS:-2}
 N=${N:-100}
 TMP=$(mktemp -d)
+# twdrone sweep resumes a folder (keeps its rows): these tables are made whole, at one commit
+rm -rf benchmarks/results/sensing_courses_1000 benchmarks/results/sensing_library \
+       benchmarks/results/sensing_library_15s benchmarks/results/sensing_crossing
 HIDDEN=(--set sitl.hide_scenario_obstacles=true)
 VARIANTS=(--variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true'
           --variant 'ring:sensing.enabled=true' --variant 'blind:sensing.enabled=false')
