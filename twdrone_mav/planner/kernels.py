@@ -253,7 +253,8 @@ def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, grid, grid_g
                          uph, qf, qp, qt, qr, ref[j, REF_DRIVE])
         for t in range(RUNNING_TERMS):
             terms[t] += c[t]
-        terms[1] += reverse_cost(w, vx, vy, psi, psi0, c0, s0)
+        if w[W_REVERSE] > 0.0:
+            terms[1] += reverse_cost(w, vx, vy, psi, psi0, c0, s0)
         if in_collision(px, py, pz, obstacles) or outside_fence(px, py, pz, fence, bounds) or (
                 grid.shape[0] > 0 and blocked_at(grid, grid_geom[0:3], grid_geom[3], px, py, pz)) or (
                 near_mover(px, py, j * dt, grid_geom)):
@@ -324,6 +325,7 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
            (ft(att[2, 0]), ft(att[2, 1]), ft(att[2, 2]), ft(att[2, 3]), ft(att[2, 4])))
     dist = (ft(dist[0]), ft(dist[1]), ft(dist[2]), ft(dist[3]), ft(dist[4]))
     w_obs = w[W_OBS]
+    reverse = w[W_REVERSE] > ft(0.0)
     one, zero = ft(1.0), ft(0.0)
     n_edges, bounded = fence.shape[0], bounds[BOUND_ON] > 0.5
     ceiling, fr2 = ft(bounds[BOUND_CEILING]), ft(bounds[BOUND_RADIUS2])
@@ -447,6 +449,13 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
             for b in range(L):
                 out = (X[ROW_ODD * L + b] < ft(0.5)) | (X[ROW_D2 * L + b] < margin2)
                 X[ROW_HIT * L + b] = one if out else X[ROW_HIT * L + b]
+        # driving backwards (reverse_cost), on the state the input is applied to; a loop of its
+        # own, run only with a weight: the main loop's roundings stay those of before it existed
+        # (fast-math contracts c[1] + w v^2 otherwise: sensing off would not plan the same bits)
+        if reverse:
+            for b in range(L):
+                X[(ROW_C + 1) * L + b] += reverse_cost(w, X[3 * L + b], X[4 * L + b], X[6 * L + b],
+                                                      psi0, c0, s0, ft)
         for b in range(L):
             n0 = ca * X[ROW_N * L + b] + cb * ft(nj[b])
             n1 = ca * X[(ROW_N + 1) * L + b] + cb * ft(nj[L + b])
@@ -465,8 +474,7 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
                              uf, up, ut, ur, X[ROW_U * L + b], X[(ROW_U + 1) * L + b],
                              X[(ROW_U + 2) * L + b], X[(ROW_U + 3) * L + b], drive, ft)
             X[ROW_C * L + b] += c[0]
-            X[(ROW_C + 1) * L + b] += c[1] + reverse_cost(w, vx, vy, X[6 * L + b], psi0, c0,
-                                                          s0, ft)
+            X[(ROW_C + 1) * L + b] += c[1]
             X[(ROW_C + 2) * L + b] += c[2]
             X[(ROW_C + 3) * L + b] += c[3]
             X[(ROW_C + 4) * L + b] += c[4]
