@@ -25,6 +25,7 @@ from . import ardupilot_service, links, services
 from .ardupilot_log import open_log
 from .ardupilot_service import ArduPilotService
 from .depth_link import depth_sender
+from .rangefinder import rangefinder_on
 from .commands import CommandService
 from .mav2 import AUTOPILOT_COMPONENT, mavlink
 from .setpoints import SetpointService
@@ -147,6 +148,7 @@ class SitlServer(CommandService, SetpointService, TelemetryService, ArduPilotSer
             from .sensors import RangeRing
             self.ring = RangeRing(cfg.sitl.range_ring, cfg.vehicle, cfg.sitl.seed)
         self.depth = depth_sender(cfg, self.counters)   # [sitl.depth_camera] over UDP, or None
+        self.rangefinder = rangefinder_on(cfg)   # [sitl.rangefinder] as DISTANCE_SENSOR, or None
         if self.vehicle.battery is None:   # sitl.battery.enabled = false: no BATTERY_STATUS
             self.wall_streams.set_interval("BATTERY_STATUS", None)
         self._next_heartbeat = 0.0

@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 
 from twdrone_mav.model.depth_wire import MAX_PIXELS
 from twdrone_mav.settings import register_section
+from .rangefinder import RangefinderConfig
 from .world import WorldObstacle, companion_view
-from twdrone_mav.settings_loader import (ConfigError, Vec3, all_nonneg, all_positive, in_range,
-                                         nonneg, positive)
+from twdrone_mav.settings_loader import ConfigError, Vec3, all_nonneg, all_positive, in_range, nonneg, positive
 
 
 @dataclass(frozen=True)
@@ -279,6 +279,7 @@ class SitlConfig:
     hide_scenario_obstacles: bool = False
     range_ring: RangeRingConfig = field(default_factory=RangeRingConfig)
     depth_camera: DepthCameraConfig = field(default_factory=DepthCameraConfig)
+    rangefinder: RangefinderConfig = field(default_factory=RangefinderConfig)   # sitl/rangefinder.py
 
     def check(self):
         positive(self, "sitl", "plant_dt", "telemetry_hz", "setpoint_timeout",
@@ -314,8 +315,8 @@ class SitlConfig:
         in_range("sitl.rolling_resistance", self.rolling_resistance, 0.0, 1.0)
         self.px4.check()
         self.battery.check()
-        self.range_ring.check()
-        self.depth_camera.check()
+        for sensor in (self.range_ring, self.depth_camera, self.rangefinder):
+            sensor.check()
         for i, fault in enumerate(self.faults):
             fault.check(f"sitl.faults[{i}]")
             names = AUTOPILOT_MODES[self.autopilot]

@@ -129,20 +129,23 @@ class TelemetryService:
         _SENDERS[name](self)
 
     def _send_sensors(self):
-        """The range ring's frame when one is due (OBSTACLE_DISTANCE; sitl/sensors.py), and the
-        depth camera's (over UDP, sitl/depth_link.py): what the sensors on the true body see of
-        the true world."""
+        """The range ring's frame when one is due (OBSTACLE_DISTANCE; sitl/sensors.py), the
+        depth camera's (over UDP, sitl/depth_link.py), then the rangefinder's reading
+        (DISTANCE_SENSOR; sitl/rangefinder.py): what the sensors on the true body see of the
+        true world, in this order each time."""
         p = self.vehicle.plant
         if self.depth is not None:
             self.depth.send_due(p)
-        if self.ring is None or not self.ring.due(p.t):
-            return
-        f = self.ring.frame(p.x, p.world_rows, p.t)
-        self.mav.obstacle_distance_send(self._times()[0], mavlink.MAV_DISTANCE_SENSOR_LASER,
-                                        f["distances"], f["increment"], f["min_distance"],
-                                        f["max_distance"], f["increment_f"], f["angle_offset"],
-                                        f["frame"])
-        self.counters["sensor_frames"] += 1
+        if self.ring is not None and self.ring.due(p.t):
+            f = self.ring.frame(p.x, p.world_rows, p.t)
+            self.mav.obstacle_distance_send(self._times()[0], mavlink.MAV_DISTANCE_SENSOR_LASER,
+                                            f["distances"], f["increment"], f["min_distance"],
+                                            f["max_distance"], f["increment_f"], f["angle_offset"],
+                                            f["frame"])
+            self.counters["sensor_frames"] += 1
+        if self.rangefinder is not None and self.rangefinder.due(p.t):
+            self.mav.distance_sensor_send(*self.rangefinder.reading(p.x, p.world_rows, p.t))
+            self.counters["distance_readings_sent"] += 1
 
     def _times(self):
         usec = int(round(self.vehicle.plant.t * 1e6))

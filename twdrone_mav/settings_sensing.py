@@ -55,11 +55,14 @@ class DepthSourceConfig:
 @dataclass(frozen=True)
 class SensingConfig:
     """Off by default: the companion plans on the obstacles it was told only. On: every range
-    frame the vehicle sends (OBSTACLE_DISTANCE) goes into a 3-D occupancy map around it
-    ([sensing.map], model/occupancy.py) that the planner's obstacle cost reads every cycle
-    (control/sensing.py), besides the obstacles of the config."""
+    frame the vehicle sends (OBSTACLE_DISTANCE, DISTANCE_SENSOR; a depth camera's) goes into a
+    3-D occupancy map around it ([sensing.map], model/occupancy.py) that the planner's obstacle
+    cost reads every cycle (control/sensing.py), besides the obstacles of the config."""
     enabled: bool = False
     ring_height: float = 0.1     # m: the range ring's height above the CoG (body z), where it sits
+    # m, body FLU: where the rangefinders (DISTANCE_SENSOR) sit, all of them (the messages do not
+    # say); by default where the ring sits, as the SITL's [sitl.rangefinder] does
+    rangefinder_mount: Vec3 = (0.0, 0.0, 0.1)
     margin: float = 0.05         # m added to the vehicle's inflation around a sensed cell
     replan: bool = True          # rebuild the guide on the map when it blocks the path (map_replan.py)
     replan_period: float = 0.5   # s of vehicle time between two checks of the path ahead, at least
@@ -77,6 +80,9 @@ class SensingConfig:
     def check(self):
         in_range("sensing.ring_height", self.ring_height, -1.0, 1.0)
         in_range("sensing.margin", self.margin, 0.0, 1.0)
+        if not all(math.isfinite(v) and abs(v) <= 2.0 for v in self.rangefinder_mount):
+            raise ConfigError("sensing.rangefinder_mount must be within 2 m of the CoG "
+                              f"(got {self.rangefinder_mount})")
         in_range("sensing.replan_period", self.replan_period, 0.02, 60.0)
         in_range("sensing.reverse_weight", self.reverse_weight, 0.0, 1e6)
         if self.inflation not in ("centres", "cells"):

@@ -91,6 +91,7 @@ class ControlCycle:
             if logged_sensing is not False:
                 self.sensing.insert_rows(logged_sensing.frames)
                 self.sensing.insert_depth_rows(logged_sensing.depth)   # after the ring's, as live
+                self.sensing.insert_distance_rows(logged_sensing.distances)   # then the rangefinders'
                 self.sensing.replay(logged_sensing)
             self.sensing.track(None, t_measured)
             sensed = None

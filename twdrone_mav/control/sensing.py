@@ -1,7 +1,8 @@
 """What the vehicle's range sensors saw, in the planner's map (issue 32, [sensing]).
 
 Each planned cycle takes the range frames that arrived since the last one (link/ranges.py; a
-depth camera's images, link/depth_source.py), places each with the measured pose of the cycle
+depth camera's images, link/depth_source.py; a rangefinder's DISTANCE_SENSOR readings, one ray
+each from sensing.rangefinder_mount), places each with the measured pose of the cycle
 (the ring is body-fixed: its rays turn with the whole attitude, so a ring pitched to drive sees
 the floor, which the map then clears) and inserts it into the occupancy map
 (model/occupancy.py); the planner's kernels read the map's blocked cells from then on
@@ -22,6 +23,7 @@ import time
 import numpy as np
 
 from ..evidence.record import SensingRecord
+from ..link.ranges import DistanceReading
 from ..model import depth_wire, frames
 from ..model.depth_camera import DepthFrame, frame_points
 from ..model.obstacles import inflation
@@ -62,6 +64,7 @@ class Sensing:
             if s.track:
                 self.tracker = Tracker()
         self.frames = self.points = self.stale = self.movers_max = 0
+        self.readings = self.reading_hits = 0   # DISTANCE_SENSOR readings placed, and their hits
         self._t_frame = None        # the last ring frame's vehicle time (movers: where they are then)
         self.update_ms_sum = self.update_ms_max = 0.0
         self._t_first = None        # the first cycle's vehicle time, for the "no frames" warning
@@ -83,15 +86,20 @@ class Sensing:
         if not range_frames or not np.all(np.isfinite(x[0:6])):
             return None
         t0 = time.perf_counter()
-        # the ring's frames, then the depth images (as mm: the map takes what the log holds)
+        # the ring's frames, the depth images (as mm: the map takes what the log holds), then
+        # the rangefinders' readings
         depth = [depth_wire.log_row(f, x) for f in range_frames if isinstance(f, DepthFrame)]
-        rows = [frame_row(f, x) for f in range_frames if not isinstance(f, DepthFrame)]
-        n_points = self.insert_rows(rows) + self.insert_depth_rows(depth)
+        readings = [distance_row(f, x) for f in range_frames if isinstance(f, DistanceReading)]
+        rows = [frame_row(f, x) for f in range_frames
+                if not isinstance(f, (DepthFrame, DistanceReading))]
+        n_points = (self.insert_rows(rows) + self.insert_depth_rows(depth)
+                    + self.insert_distance_rows(readings))
         ms = 1e3 * (time.perf_counter() - t0)
         self.update_ms_sum += ms
         self.update_ms_max = max(self.update_ms_max, ms)
         return SensingRecord(frames=rows, points=n_points, update_ms=round(ms, 3),
-                             depth_frames=len(depth), depth=depth or None)
+                             depth_frames=len(depth), depth=depth or None,
+                             distances=readings or None)
 
     def replan(self, sensed, x, t_plan):
         """After the cycle's frames are in: the guide rebuilt where the map blocks its path
@@ -156,6 +164,27 @@ class Sensing:
                                      f.time_usec * 1e-6)
         return n_points
 
+    def insert_distance_rows(self, rows) -> int:
+        """Logged DISTANCE_SENSOR readings (distance_row: the reading and the pose that placed
+        it) into the map, in order, after the cycle's ring frames and depth images: what
+        update() does with the readings it takes and a replay with the log's
+        (SensingRecord.distances). One ray each, from sensing.rangefinder_mount (the readings
+        say nothing of where their sensor sits); below min_distance a reading says nothing and
+        is not inserted. Returns the points that hit something."""
+        n_points = 0
+        for row in rows or ():
+            t_usec, _, orientation, min_cm, max_cm, current_cm, quality = row[0:7]
+            pose, q = np.asarray(row[7:13], dtype=float), row[13:17]
+            origin, ends, hit = frames.distance_sensor_points(
+                current_cm, min_cm, max_cm, quality, frames.distance_sensor_ray(orientation, q),
+                pose[3:6], pose[0:3], self.cfg.rangefinder_mount)
+            if len(ends):
+                n = self._insert(pose[0:3], origin, ends, hit, t_usec * 1e-6, count=False)
+                self.readings += 1
+                self.reading_hits += n
+                n_points += n
+        return n_points
+
     def _seen_free(self, points) -> np.ndarray:
         """(N,) whether each point lies in a cell the map holds as seen free (before the frame
         that saw it there goes in: the tracker's evidence that something walked into it)."""
@@ -167,13 +196,14 @@ class Sensing:
         out[inside] = m.logodds[i[:, 0], i[:, 1], i[:, 2]] <= m.cfg.free_threshold
         return out
 
-    def _insert(self, position, origin, ends, hit, t) -> int:
+    def _insert(self, position, origin, ends, hit, t, count=True) -> int:
         """One frame's rays into the map, its window first moved to follow the vehicle at
-        position (whole voxels; the planner is given the new corner); the points that hit."""
+        position (whole voxels; the planner is given the new corner); the points that hit.
+        count: a frame (the ring's, a depth image), not a rangefinder's reading."""
         if self.map.follow(position):
             self.planner.set_map(self.map.blocked, self.map.origin, self.map.resolution)
         self.map.insert(origin, ends, hit, t)
-        self.frames += 1
+        self.frames += count
         self.points += int(hit.sum())
         return int(hit.sum())
 
@@ -181,19 +211,22 @@ class Sensing:
         """Sensing on and no frame in NO_FRAMES_S of vehicle time: said once (the vehicle may
         not send OBSTACLE_DISTANCE at all, or not from its autopilot's component)."""
         self._t_first = t if self._t_first is None else self._t_first
-        if not self.frames and not self._said_none and t - self._t_first > NO_FRAMES_S:
+        if not (self.frames or self.readings) and not self._said_none \
+                and t - self._t_first > NO_FRAMES_S:
             self._said_none = True
             log.warning("twdrone: sensing.enabled, but no OBSTACLE_DISTANCE from the vehicle in "
                         "%g s: planning on the config's obstacles only", NO_FRAMES_S)
 
     def summary(self) -> dict | None:
-        """summary.json `sensing`: frames, points, map update ms (mean, max); None when off."""
+        """summary.json `sensing`: frames, points (the readings' hits too), map update ms (mean,
+        max), DISTANCE_SENSOR readings placed and their hits; None when off."""
         if self.map is None:
             return None
         return {"frames": self.frames, "stale_frames_dropped": self.stale, "points": self.points,
                 "update_ms_mean": round(self.update_ms_sum / self.frames, 3) if self.frames else None,
                 "update_ms_max": round(self.update_ms_max, 3),
                 "map_cells": int(np.prod(self.map.shape)), "resolution": self.map.resolution,
+                "distance_readings": self.readings, "distance_hits": self.reading_hits,
                 **(self.replanner.summary() if self.replanner is not None else {}),
                 **({"movers_max": self.movers_max} if self.tracker is not None else {})}
 
@@ -219,3 +252,11 @@ def frame_row(f, x) -> list:
     the pose it was placed with (x, y, z, psi, theta, phi), then its distances]."""
     return [f.time_usec, f.increment_deg, f.angle_offset_deg, f.min_cm, f.max_cm, f.frame,
             *(float(v) for v in x[0:6]), *f.distances]
+
+
+def distance_row(f, x) -> list:
+    """One DISTANCE_SENSOR reading as logged: [time_usec, id, orientation, min_cm, max_cm,
+    current_cm, signal_quality, the pose it was placed with (x, y, z, psi, theta, phi), then its
+    quaternion (w, x, y, z; zeros but for CUSTOM)]."""
+    return [f.time_usec, f.sensor_id, f.orientation, f.min_cm, f.max_cm, f.current_cm, f.quality,
+            *(float(v) for v in x[0:6]), *(float(v) for v in f.quaternion)]

@@ -225,3 +225,74 @@ def camera_flu_to_optical(v) -> np.ndarray:
     """(..., 3) vectors in a camera's FLU (x forward, y left, z up) -> its optical frame."""
     v = np.asarray(v, dtype=float)
     return np.stack([-v[..., 1], -v[..., 2], v[..., 0]], axis=-1)
+
+
+# -- DISTANCE_SENSOR (MAVLink message 132): one rangefinder's beam ------------------------------
+# MAV_SENSOR_ORIENTATION: the sensor's rotation from the body's forward axis, (roll, pitch, yaw)
+# in degrees as common.xml describes each value, applied as R = Rz(yaw) Ry(pitch) Rx(roll) in
+# body FRD (PX4's src/lib/conversion/rotation.h rot_lookup table through get_rot_matrix, and
+# ArduPilot's Vector3::rotate in libraries/AP_Math/vector3.cpp, which rotates (1, 0, 0) by
+# PITCH_90 to (0, 0, -1): up, by PITCH_270 to (0, 0, 1): down, by YAW_90 to (0, 1, 0): right).
+# The beam is the sensor's x axis, R (1, 0, 0) = (cos p cos y, cos p sin y, -sin p): its roll
+# does not turn it. ROLL_90_PITCH_68_YAW_293 (38) is left out: common.xml's rounded angles and
+# ArduPilot's matrix for it differ by half a degree; it reads as an unknown orientation.
+MAV_SENSOR_ROTATION_CUSTOM = 100
+SENSOR_ORIENTATIONS = {
+    0: (0, 0, 0), 1: (0, 0, 45), 2: (0, 0, 90), 3: (0, 0, 135), 4: (0, 0, 180), 5: (0, 0, 225),
+    6: (0, 0, 270), 7: (0, 0, 315), 8: (180, 0, 0), 9: (180, 0, 45), 10: (180, 0, 90),
+    11: (180, 0, 135), 12: (0, 180, 0), 13: (180, 0, 225), 14: (180, 0, 270), 15: (180, 0, 315),
+    16: (90, 0, 0), 17: (90, 0, 45), 18: (90, 0, 90), 19: (90, 0, 135), 20: (270, 0, 0),
+    21: (270, 0, 45), 22: (270, 0, 90), 23: (270, 0, 135), 24: (0, 90, 0), 25: (0, 270, 0),
+    26: (0, 180, 90), 27: (0, 180, 270), 28: (90, 90, 0), 29: (180, 90, 0), 30: (270, 90, 0),
+    31: (90, 180, 0), 32: (270, 180, 0), 33: (90, 270, 0), 34: (180, 270, 0), 35: (270, 270, 0),
+    36: (90, 180, 90), 37: (90, 0, 270), 39: (0, 315, 0), 40: (90, 315, 0),
+}
+
+
+def distance_sensor_ray(orientation, quaternion=None) -> np.ndarray:
+    """A DISTANCE_SENSOR's orientation -> its beam, a unit vector in body FLU. orientation: a
+    MAV_SENSOR_ORIENTATION of SENSOR_ORIENTATIONS, or MAV_SENSOR_ROTATION_CUSTOM (100) with
+    quaternion [w, x, y, z], the sensor's rotation in body FRD (common.xml: zero rotation along
+    the body's x axis; all zeros when invalid). ValueError for another orientation, or CUSTOM
+    without a unit quaternion (a norm off 1 by more than 0.1, or not finite)."""
+    orientation = int(orientation)
+    if orientation == MAV_SENSOR_ROTATION_CUSTOM:
+        q = np.asarray(quaternion if quaternion is not None else (0.0, 0.0, 0.0, 0.0), dtype=float)
+        n = float(np.linalg.norm(q)) if q.shape == (4,) else math.nan
+        if not abs(n - 1.0) <= 0.1:
+            raise ValueError(f"DISTANCE_SENSOR orientation CUSTOM without a unit quaternion "
+                             f"(got {quaternion!r})")
+        frd = quaternion_to_rotation(q)[:, 0]
+    elif orientation in SENSOR_ORIENTATIONS:
+        _, pitch, yaw = (math.radians(a) for a in SENSOR_ORIENTATIONS[orientation])
+        frd = np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw),
+                        -math.sin(pitch)])
+        frd[np.abs(frd) < 1e-12] = 0.0   # cos(90 deg) is 6e-17 in floats: the axes exactly
+    else:
+        raise ValueError(f"DISTANCE_SENSOR orientation {orientation} is not one this companion "
+                         f"knows (MAV_SENSOR_ORIENTATION 0-37, 39, 40, or 100 with a quaternion)")
+    return frd * _S + 0.0   # + 0.0: no -0.0 in the log
+
+
+def distance_sensor_points(current, min_distance, max_distance, quality, ray, eta, position,
+                           mount=(0.0, 0.0, 0.0)):
+    """One DISTANCE_SENSOR reading -> (origin (3,), ends (N, 3), hit (N,)) in world NWU for
+    OccupancyMap.insert, N 0 or 1. current, min_distance, max_distance: the message's cm; ray:
+    distance_sensor_ray's beam (body FLU), from mount (body FLU, m), both turned by the body's
+    attitude eta = [psi, theta, phi] (NWU) at position. What a reading says:
+        current >= max_distance      nothing within range (ArduPilot's drivers report no return
+                                     as max + 1 m, PX4's as out of range): free to max_distance
+        min .. below max, > 0        a surface at current: a hit (unless quality is 1, MAVLink's
+                                     "invalid signal", which PX4 sends for a bad return: nothing)
+        below min_distance, or 0     nothing: the sensor cannot measure there
+    quality: signal_quality (0 unknown, 1 invalid, 2-100 the signal's quality)."""
+    R = rotation(np.asarray(eta, dtype=float))
+    origin = np.asarray(position, dtype=float).reshape(3) + R @ np.asarray(mount, dtype=float)
+    if current >= max_distance:
+        r, hit = max_distance, False
+    elif current >= min_distance and current > 0 and quality != 1:
+        r, hit = current, True
+    else:
+        return origin, np.zeros((0, 3)), np.zeros(0, dtype=bool)
+    end = origin + (R @ np.asarray(ray, dtype=float)) * (r * 0.01)
+    return origin, end.reshape(1, 3), np.array([hit])

@@ -134,14 +134,16 @@ def fly(cfg, seed=None, duration=None, planner=None, *, sitl_profile: bool) -> R
 def sensors_in_process(cfg):
     """With [sensing] on: frames(plant) -> what the SITL's sensors would have sent since the
     last call: the ring's RangeFrames ([sitl.range_ring], turned on if the config has it off),
-    as the link receives them, and with [sitl.depth_camera] on its DepthFrames; None with
-    sensing off."""
+    as the link receives them, and with [sitl.depth_camera] on its DepthFrames, with
+    [sitl.rangefinder] on its DistanceReadings; None with sensing off."""
     if not cfg.sensing.enabled:
         return None
-    from ..link.ranges import RangeFrame
+    from ..link.ranges import DistanceReading, RangeFrame
+    from ..sitl.rangefinder import rangefinder_on
     from ..sitl.sensors import DepthCamera, RangeRing
     ring = RangeRing(dataclasses.replace(cfg.sitl.range_ring, enabled=True), cfg.vehicle, cfg.sitl.seed)
     camera = DepthCamera(cfg.sitl.depth_camera, cfg.vehicle, cfg.sitl.seed)
+    rangefinder = rangefinder_on(cfg)
 
     def frames(plant):
         out = []
@@ -152,6 +154,9 @@ def sensors_in_process(cfg):
                                   f["max_distance"], f["frame"]))
         if camera.due(plant.t):
             out.append(camera.frame(plant.x, plant.world_rows, plant.t))
+        if rangefinder is not None and rangefinder.due(plant.t):
+            r = rangefinder.reading(plant.x, plant.world_rows, plant.t)   # the link's reading of it
+            out.append(DistanceReading(0.0, r[0] * 1000, *r[5:7], *r[1:4], r[11], r[10]))
         return out
     return frames
 

@@ -196,6 +196,7 @@ def replay_cycles(cycles, cfg, seed: int, planner=None) -> ReplayReport:
             if rec.sensing is not None:   # its frames went into the map all the same
                 cycle.sensing.insert_rows(rec.sensing.frames)
                 cycle.sensing.insert_depth_rows(rec.sensing.depth)
+                cycle.sensing.insert_distance_rows(rec.sensing.distances)
             continue
         x, t_plan = planned_from
         change = rec.reference_change
