@@ -22,7 +22,7 @@ from twdrone_mav.evidence.foxglove_sensing import (SensingTopics, cell_centres, 
 from twdrone_mav.evidence.plots import write_plots
 from twdrone_mav.evidence.reader import read_log
 from twdrone_mav.evidence.writer import McapLogger
-from twdrone_mav.link.ranges import RangeFrame
+from twdrone_mav.link.ranges import DistanceReading, RangeFrame
 from twdrone_mav.model import depth_wire
 from twdrone_mav.model.depth_camera import DepthFrame
 from twdrone_mav.model.obstacles import pack_obstacles
@@ -126,6 +126,30 @@ def test_the_mirror_holds_the_very_map_the_run_built():
     # without [sensing] nothing is made
     off = SensingTopics(load_config(None).to_dict())
     assert off.map is None and list(off.messages(records[0], 0)) == []
+
+
+def test_the_mirror_takes_the_rangefinders_readings_too():
+    """A forward rangefinder mounted 0.3 m above the ring sees the wall in cells the ring does
+    not: the mirror, fed the logged records, holds them as the run's map does."""
+    cfg = load_config(None, SENSED + ["sensing.rangefinder_mount=[0.0, 0.0, 0.4]"])
+    sensing = Sensing(cfg, Planner(cfg))
+    topics, records = SensingTopics(cfg.to_dict()), []
+    for i in range(20):
+        rec = make_record(i, 20, t_wall=T0 + i)
+        x = np.concatenate([rec["state"][k] for k in ("xi", "eta", "xi_dot", "eta_dot")])
+        t = 0.1 * (i + 1)
+        reading = DistanceReading(0.0, int(round(t * 1e6)), 0, 0, 5, 800, 150, 0, (0.0,) * 4)
+        got = sensing.update([_frame(x, t), reading], x)
+        rec["sensing"] = json.loads(json.dumps(got.to_dict()))
+        records.append(rec)
+    assert all(r["sensing"]["distances"] for r in records)
+    for rec in records:
+        topics.take(rec)
+    np.testing.assert_array_equal(topics.map.occupied, sensing.map.occupied)
+    ring_only = SensingTopics(cfg.to_dict())
+    for rec in records:
+        ring_only.take({**rec, "sensing": {**rec["sensing"], "distances": None}})
+    assert ring_only.map.occupied.sum() < sensing.map.occupied.sum()   # the readings count
 
 
 def _channels(path):

@@ -74,19 +74,36 @@ def depth_rays(row):
     return (pose[0:3], *frame_points(f, pose[3:6], pose[0:3]), f.time_usec * 1e-6)
 
 
-def frame_rays(sensing, ring_height: float):
+def distance_rays(row, mount):
+    """The same of one logged DISTANCE_SENSOR reading (Sensing.distance_row), as
+    Sensing.insert_distance_rows places it; None for one that says nothing (below min)."""
+    t_usec, _, orientation, min_cm, max_cm, current_cm, quality = row[0:7]
+    pose, q = np.asarray(row[7:13], dtype=float), row[13:17]
+    origin, ends, hit = frames.distance_sensor_points(
+        current_cm, min_cm, max_cm, quality, frames.distance_sensor_ray(orientation, q),
+        pose[3:6], pose[0:3], mount)
+    return (pose[0:3], origin, ends, hit, t_usec * 1e-6) if len(ends) else None
+
+
+def frame_rays(sensing, ring_height: float, rangefinder_mount=(0.0, 0.0, 0.1)):
     """Every frame of a cycle's SensingRecord (its dict or the record) as ring_rays gives it:
-    its ring frames, then its depth images (the order the map takes them in)."""
+    its ring frames, its depth images, then its rangefinder readings (the order the map takes
+    them in)."""
     get = sensing.get if isinstance(sensing, dict) else lambda k: getattr(sensing, k, None)
     for row in get("frames") or ():
         yield ring_rays(row, ring_height)
     for row in get("depth") or ():
         yield depth_rays(row)
+    for row in get("distances") or ():
+        rays = distance_rays(row, rangefinder_mount)
+        if rays is not None:
+            yield rays
 
 
-def seen_points(sensing, ring_height: float) -> np.ndarray:
+def seen_points(sensing, ring_height: float, rangefinder_mount=(0.0, 0.0, 0.1)) -> np.ndarray:
     """(N, 3) the returns that hit, world NWU, of a cycle's SensingRecord."""
-    hits = [ends[hit] for _, _, ends, hit, _ in frame_rays(sensing, ring_height)]
+    hits = [ends[hit] for _, _, ends, hit, _ in frame_rays(sensing, ring_height,
+                                                          rangefinder_mount)]
     return np.concatenate(hits) if hits else np.zeros((0, 3))
 
 
@@ -111,6 +128,7 @@ class SensingTopics:
         sensing = (config or {}).get("sensing") or {}
         self.enabled = bool(sensing.get("enabled"))
         self.ring_height = float(sensing.get("ring_height", 0.1))
+        self.mount = tuple(sensing.get("rangefinder_mount", (0.0, 0.0, 0.1)))
         self.map_period_ns = int(map_period_s * 1e9)
         self.map = None
         self.errors = 0          # records whose rows could not be rebuilt (left out)
@@ -129,7 +147,8 @@ class SensingTopics:
             return None
         hits = []
         try:
-            for position, origin, ends, hit, t in frame_rays(sensing, self.ring_height):
+            for position, origin, ends, hit, t in frame_rays(sensing, self.ring_height,
+                                                             self.mount):
                 self.map.follow(position)   # what Sensing._insert does, in its order
                 self.map.insert(origin, ends, hit, t)
                 hits.append(ends[hit])
