@@ -3,15 +3,14 @@
 the reading placed in the map (control/sensing.py) and replayed from the log."""
 from __future__ import annotations
 
-import collections
 import json
 import math
-import threading
 import types
 
 import numpy as np
 import pytest
 
+from helpers.fake_transport import FakeTransport, message
 from helpers.childenv import lockstep_sim
 from twdrone_mav.control.sensing import Sensing, distance_row
 from twdrone_mav.errors import ConfigError
@@ -88,18 +87,12 @@ def test_a_custom_orientation_is_its_body_frd_quaternion_and_the_rest_are_refuse
 
 
 # -- the link -------------------------------------------------------------------------------
-class FakeTransport:
-    def __init__(self):
-        self.lock = threading.Lock()
-        self.counts = collections.Counter()
-        self.handlers = {}
+_FIELDS = dict(time_boot_ms=7, min_distance=5, max_distance=800, current_distance=150, type=0,
+               id=1, orientation=0, covariance=0, quaternion=[0.0] * 4, signal_quality=0)
 
 
 def _msg(**kw):
-    fields = dict(time_boot_ms=7, min_distance=5, max_distance=800, current_distance=150, type=0,
-                  id=1, orientation=0, covariance=0, quaternion=[0.0] * 4, signal_quality=0)
-    fields.update(kw)
-    return types.SimpleNamespace(**fields)
+    return message(_FIELDS, **kw)
 
 
 def test_readings_are_kept_after_the_rings_frames_and_bad_ones_counted_not_raised():

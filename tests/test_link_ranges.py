@@ -1,10 +1,7 @@
 """The vehicle's range frames on the companion's link (link/ranges.py, issue 32)."""
 from __future__ import annotations
 
-import collections
-import threading
-import types
-
+from helpers.fake_transport import FakeTransport, message
 from helpers.mavlink_peers import Sitl
 from helpers.polling import wait_until
 from twdrone_mav.link.connection import Link
@@ -13,18 +10,12 @@ from twdrone_mav.settings import load_config
 from twdrone_mav.sitl.mav2 import mavlink
 
 
-class FakeTransport:
-    def __init__(self):
-        self.lock = threading.Lock()
-        self.counts = collections.Counter()
-        self.handlers = {}
+_FIELDS = dict(time_usec=5, distances=[100] * 72, increment=5, increment_f=0.0, angle_offset=0.0,
+               min_distance=20, max_distance=1200, frame=mavlink.MAV_FRAME_BODY_FRD)
 
 
 def _msg(**kw):
-    fields = dict(time_usec=5, distances=[100] * 72, increment=5, increment_f=0.0, angle_offset=0.0,
-                  min_distance=20, max_distance=1200, frame=mavlink.MAV_FRAME_BODY_FRD)
-    fields.update(kw)
-    return types.SimpleNamespace(**fields)
+    return message(_FIELDS, **kw)
 
 
 def test_frames_are_kept_in_order_bounded_and_bad_ones_counted():
