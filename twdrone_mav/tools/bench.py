@@ -100,7 +100,8 @@ def _row(impl, K, T, times):
 def sensed_planners(K, T, threads=0, precision="float64"):
     """(name, planner) at K, T: without a map; with the default sensed map (12 x 12 x 3 m at
     0.1 m) holding a wall with a gap across the paper scenario's path and a post field; and
-    with that map and two tracked movers crossing the path (issue 32: the map's cost)."""
+    with that map and two tracked movers crossing the path (issue 32: the map's cost). The
+    sensed ones drive where the camera looks, as a sensed run does (sensing.reverse_weight)."""
     from ..model.occupancy import OccupancyConfig, OccupancyMap
     cfg = grid_config(K, T, threads, precision)
     m = OccupancyMap(OccupancyConfig(), 0.4, center=(0.0, 0.0, 0.0))
@@ -117,6 +118,7 @@ def sensed_planners(K, T, threads=0, precision="float64"):
         p = Planner(cfg)
         if name != "no map":
             p.set_map(m.blocked, m.origin, m.resolution)
+            p.set_forward(cfg.sensing.reverse_weight)
         if name.endswith("movers"):
             p.set_movers([(1.5, 2.0, 0.0, -1.2, 0.6), (2.0, -2.0, 0.0, 1.0, 0.6)])
         out.append((name, p))
