@@ -231,7 +231,8 @@ def test_the_foxglove_layout_shows_only_topics_we_serve():
         used |= {p["value"].split(".")[0] for p in config.get("paths", [])}
         if "topicPath" in config:
             used.add(config["topicPath"].split(".")[0])
-    assert used <= set(TOPICS), used - set(TOPICS)
+    served = set(TOPICS) | {"/sensing/points", "/sensing/map"}   # the sensing ones: sensed runs
+    assert used <= served, used - served
     # every plotted field exists in a cycle record
     rec = {**cycle_record(1, 0.0), "planner": {"plan_ms": 1.0, "ess": 2.0}}
     for config in panels.values():
