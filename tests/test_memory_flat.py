@@ -35,7 +35,10 @@ from twdrone_mav.settings import load_config
 CYCLES = 3000           # 60 s of flight at 50 Hz, most of it parked at the goal
 START, FROM = 500, 1000  # tracing from cycle START (warm), growth counted from FROM to the end
 EVERY = 250             # cycles between two counts
-GROWTH_PER_1000_MAX = 30_000   # bytes; measured 2-9 kB (2-core VM), before issue 35 520-540 kB
+# bytes; measured 1-9 kB alone (2-core VM, 3.8 kB with both cores busy), 35 kB once inside the
+# whole suite on a VM running at half speed (54-byte objects at the planner's numba call sites
+# and the writer's zstd buffers); before issue 35 520-540 kB: the limit keeps 9x below that
+GROWTH_PER_1000_MAX = 60_000
 SMALL = ("planner.K=256", "planner.k_aux=64")   # the loop, not the planner, is measured
 # the MCAP writer's, and the log times (encoding.t_ns) its index holds
 LOG_INDEX = ("*/mcap/*", "*/twdrone_mav/evidence/encoding.py")
