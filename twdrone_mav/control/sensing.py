@@ -24,8 +24,8 @@ import numpy as np
 
 from ..evidence.record import SensingRecord
 from ..link.ranges import DistanceReading
-from ..model import depth_wire, frames
-from ..model.depth_camera import DepthFrame, frame_points
+from ..model import depth_wire, sensor_rows
+from ..model.depth_camera import DepthFrame
 from ..model.obstacles import inflation
 from ..model.occupancy import OccupancyMap
 from ..model.tracks import Tracker
@@ -139,17 +139,13 @@ class Sensing:
         points that hit something."""
         n_points = 0
         for row in rows:
-            t_usec, inc, offset, min_cm, max_cm, frame = row[0:6]
-            pose, distances = np.asarray(row[6:12], dtype=float), row[12:]
-            origin, ends, hit = frames.obstacle_distance_rays(
-                distances, inc, offset, min_cm, max_cm, int(frame), pose[3:6], pose[0:3],
-                (0.0, 0.0, self.cfg.ring_height))
+            pose, origin, ends, hit, t = sensor_rows.ring_rays(row, self.cfg.ring_height)
             if self.tracker is not None:   # the ring's tilt from level: acos(cos theta cos phi)
                 tilt = math.acos(min(1.0, math.cos(pose[4]) * math.cos(pose[5])))
-                self.tracker.update(ends, hit, t_usec * 1e-6, origin, math.radians(inc), tilt,
+                self.tracker.update(ends, hit, t, origin, math.radians(row[1]), tilt,
                                     self.floor_z, self._seen_free(ends))
-            n_points += self._insert(pose[0:3], origin, ends, hit, t_usec * 1e-6)
-            self._t_frame = t_usec * 1e-6
+            n_points += self._insert(pose[0:3], origin, ends, hit, t)
+            self._t_frame = t
         return n_points
 
     def insert_depth_rows(self, rows) -> int:
@@ -159,9 +155,8 @@ class Sensing:
         the points that hit something."""
         n_points = 0
         for row in rows or ():
-            f, pose = depth_wire.from_log_row(row)
-            n_points += self._insert(pose[0:3], *frame_points(f, pose[3:6], pose[0:3]),
-                                     f.time_usec * 1e-6)
+            pose, origin, ends, hit, t = sensor_rows.depth_rays(row)
+            n_points += self._insert(pose[0:3], origin, ends, hit, t)
         return n_points
 
     def insert_distance_rows(self, rows) -> int:
@@ -173,13 +168,9 @@ class Sensing:
         is not inserted. Returns the points that hit something."""
         n_points = 0
         for row in rows or ():
-            t_usec, _, orientation, min_cm, max_cm, current_cm, quality = row[0:7]
-            pose, q = np.asarray(row[7:13], dtype=float), row[13:17]
-            origin, ends, hit = frames.distance_sensor_points(
-                current_cm, min_cm, max_cm, quality, frames.distance_sensor_ray(orientation, q),
-                pose[3:6], pose[0:3], self.cfg.rangefinder_mount)
+            pose, origin, ends, hit, t = sensor_rows.distance_rays(row, self.cfg.rangefinder_mount)
             if len(ends):
-                n = self._insert(pose[0:3], origin, ends, hit, t_usec * 1e-6, count=False)
+                n = self._insert(pose[0:3], origin, ends, hit, t, count=False)
                 self.readings += 1
                 self.reading_hits += n
                 n_points += n

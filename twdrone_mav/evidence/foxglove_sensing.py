@@ -6,8 +6,8 @@
                                           every MAP_PERIOD_S of the log's clock (t_wall)
 
 The points are rebuilt from the record's rows with the very functions the map takes them with
-(frames.obstacle_distance_rays as Sensing.insert_rows calls it, depth_wire.from_log_row and
-depth_camera.frame_points as Sensing.insert_depth_rows does), so they are where the map put them.
+(model/sensor_rows.py, which Sensing.insert_rows, insert_depth_rows and insert_distance_rows
+call), so they are where the map put them.
 
 Why the map is rebuilt here and not read from the planner's: the writer and the live view get
 cycle records, never the map, and reading the planner's map would put work (or a lock) on the
@@ -27,8 +27,7 @@ import dataclasses
 
 import numpy as np
 
-from ..model import depth_wire, frames
-from ..model.depth_camera import frame_points
+from ..model import sensor_rows
 from ..model.occupancy import OccupancyConfig, OccupancyMap
 from .schema import MAP_TOPIC, POINTS_TOPIC
 
@@ -58,45 +57,19 @@ def cloud_points(msg: dict) -> np.ndarray:
     return np.frombuffer(base64.b64decode(msg["data"]), dtype="<f4").reshape(-1, 3)
 
 
-def ring_rays(row, ring_height: float):
-    """(position (3,), origin, ends (N, 3), hit (N,), t s) of one logged ring frame (frame_row),
-    as Sensing.insert_rows places it."""
-    t_usec, inc, offset, min_cm, max_cm, frame = row[0:6]
-    pose, distances = np.asarray(row[6:12], dtype=float), row[12:]
-    origin, ends, hit = frames.obstacle_distance_rays(
-        distances, inc, offset, min_cm, max_cm, int(frame), pose[3:6], pose[0:3], (0.0, 0.0, ring_height))
-    return pose[0:3], origin, ends, hit, t_usec * 1e-6
-
-
-def depth_rays(row):
-    """The same of one logged depth image (depth_wire.log_row), as Sensing.insert_depth_rows."""
-    f, pose = depth_wire.from_log_row(row)
-    return (pose[0:3], *frame_points(f, pose[3:6], pose[0:3]), f.time_usec * 1e-6)
-
-
-def distance_rays(row, mount):
-    """The same of one logged DISTANCE_SENSOR reading (Sensing.distance_row), as
-    Sensing.insert_distance_rows places it; None for one that says nothing (below min)."""
-    t_usec, _, orientation, min_cm, max_cm, current_cm, quality = row[0:7]
-    pose, q = np.asarray(row[7:13], dtype=float), row[13:17]
-    origin, ends, hit = frames.distance_sensor_points(
-        current_cm, min_cm, max_cm, quality, frames.distance_sensor_ray(orientation, q),
-        pose[3:6], pose[0:3], mount)
-    return (pose[0:3], origin, ends, hit, t_usec * 1e-6) if len(ends) else None
-
-
 def frame_rays(sensing, ring_height: float, rangefinder_mount=(0.0, 0.0, 0.1)):
-    """Every frame of a cycle's SensingRecord (its dict or the record) as ring_rays gives it:
+    """Every frame of a cycle's SensingRecord (its dict or the record) as model/sensor_rows.py
+    gives it (pose, origin, ends, hit, t):
     its ring frames, its depth images, then its rangefinder readings (the order the map takes
     them in)."""
     get = sensing.get if isinstance(sensing, dict) else lambda k: getattr(sensing, k, None)
     for row in get("frames") or ():
-        yield ring_rays(row, ring_height)
+        yield sensor_rows.ring_rays(row, ring_height)
     for row in get("depth") or ():
-        yield depth_rays(row)
+        yield sensor_rows.depth_rays(row)
     for row in get("distances") or ():
-        rays = distance_rays(row, rangefinder_mount)
-        if rays is not None:
+        rays = sensor_rows.distance_rays(row, rangefinder_mount)
+        if len(rays[2]):   # a reading that says nothing is not inserted (Sensing does the same)
             yield rays
 
 
@@ -147,9 +120,8 @@ class SensingTopics:
             return None
         hits = []
         try:
-            for position, origin, ends, hit, t in frame_rays(sensing, self.ring_height,
-                                                             self.mount):
-                self.map.follow(position)   # what Sensing._insert does, in its order
+            for pose, origin, ends, hit, t in frame_rays(sensing, self.ring_height, self.mount):
+                self.map.follow(pose[0:3])   # what Sensing._insert does, in its order
                 self.map.insert(origin, ends, hit, t)
                 hits.append(ends[hit])
         except (TypeError, ValueError, IndexError, KeyError):   # a bad row: the rest goes on

@@ -31,6 +31,12 @@ def ring_height(config) -> float:
     return SensingConfig.ring_height if value is None else float(value)
 
 
+def rangefinder_mount(config) -> tuple:
+    """sensing.rangefinder_mount of a config dict or Config (the default for anything else)."""
+    value = _get(_get(config, "sensing"), "rangefinder_mount")
+    return SensingConfig.rangefinder_mount if value is None else tuple(float(v) for v in value)
+
+
 def floor_z(config) -> float:
     """sensing.map.min_hit_z: below it a hit is the floor's (the default for anything else)."""
     value = _get(_get(_get(config, "sensing"), "map"), "min_hit_z")
@@ -42,6 +48,7 @@ class SeenPoints:
 
     def __init__(self, config):
         self.ring_height, self.floor_z = ring_height(config), floor_z(config)
+        self.mount = rangefinder_mount(config)
         self._cells = np.zeros((0, 3), dtype=np.int64)
         self._points = np.zeros((0, 3))
         self._new: list[np.ndarray] = []
@@ -52,7 +59,7 @@ class SeenPoints:
         for r in records:
             sensing = r.get("sensing") if isinstance(r, dict) else getattr(r, "sensing", None)
             if sensing:
-                p = seen_points(sensing, self.ring_height)
+                p = seen_points(sensing, self.ring_height, self.mount)
                 p = p[np.all(np.isfinite(p), axis=1)]
                 if len(p):
                     self._new.append(p)
