@@ -47,7 +47,7 @@ def test_a_wall_seen_ahead_blocks_the_cells_there_and_the_planner_reads_them():
     rec = s.update([_frame(np.zeros(12), [WALL])], np.zeros(12))
     assert rec.points > 0 and len(rec.frames) == 1
     m = s.map
-    assert planner.map_grid is m.blocked
+    assert planner.map_grid is m.flags
     assert m.blocked_at(1.95, 0.0, 0.1)        # on the wall's face, at the ring's height
     assert m.blocked_at(1.7, 0.0, 0.1)         # within the vehicle's inflation of it
     assert not m.blocked_at(1.0, 0.0, 0.1)     # seen free, between the vehicle and the wall

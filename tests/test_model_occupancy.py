@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from twdrone_mav.model.occupancy import (OccupancyConfig, OccupancyMap, blocked_at, known_at,
-                                         structuring_element)
+from twdrone_mav.model.occupancy import (FLAG_BLOCKED, FLAG_UNKNOWN, OccupancyConfig,
+                                         OccupancyMap, blocked_at, known_at, structuring_element)
 from twdrone_mav.settings_loader import ConfigError
 
 SMALL = OccupancyConfig(size=(4.0, 4.0, 2.0), below=0.5, min_hit_z=-1e9)
@@ -166,6 +166,35 @@ def test_recentring_keeps_a_world_fixed_obstacle_in_place_and_drops_what_left():
     assert m.logodds_at(x, y, z) == 0.0 and not m.known_at(x, y, z) and not m.blocked.any()
 
 
+def planner_flags(m):
+    """What the planner's flags must say, from blocked and known: FLAG_BLOCKED | FLAG_UNKNOWN."""
+    return (m.blocked.astype(np.uint8) * FLAG_BLOCKED) | np.where(m.known == 0, FLAG_UNKNOWN, 0)
+
+
+def test_the_planners_flags_say_blocked_and_unknown_after_every_change():
+    """flags, the one byte the planner's kernels read, is blocked | unknown after a frame, after
+    a decay that makes seen cells unknown again, after the window moves; and outside the window
+    a point is unknown, not blocked."""
+    cfg = OccupancyConfig(size=(4.0, 4.0, 2.0), below=0.5, min_hit_z=-1e9, half_life=0.5)
+    m = OccupancyMap(cfg, 0.25)
+    assert np.all(m.flags == FLAG_UNKNOWN)                       # nothing seen yet
+    o = np.array([0.0, 0.0, 0.5])
+    post = wall(1.25, -0.3, 0.3, 0.0, 1.2)
+    for n in range(3):
+        m.insert(o, post, np.ones(len(post), bool), 0.1 * n)
+    assert m.blocked.any() and m.known.any()
+    assert np.array_equal(m.flags, planner_flags(m))
+    x, y, z = post[0]
+    assert m.flags_at(x, y, z) & FLAG_BLOCKED and not m.flags_at(x, y, z) & FLAG_UNKNOWN
+    assert m.flags_at(0.6, 0.0, 0.5) == 0                       # seen free, on the rays
+    seen = m.known.sum()
+    m.decay_to(10.0)                                            # 20 half-lives: unseen again
+    assert m.known.sum() < seen and np.array_equal(m.flags, planner_flags(m))
+    m.insert(o, post, np.ones(len(post), bool), 10.0)
+    assert m.follow([1.37, 0.0, 0.0]) and np.array_equal(m.flags, planner_flags(m))
+    assert m.flags_at(100.0, 0.0, 0.5) == FLAG_UNKNOWN          # outside the window
+
+
 def test_memory_is_constant_across_ten_thousand_inserts_along_a_long_path():
     m = OccupancyMap(SMALL, 0.3)
     arrays = m.arrays()
@@ -179,6 +208,8 @@ def test_memory_is_constant_across_ten_thousand_inserts_along_a_long_path():
         moved += m.follow(pos)
         r = rng.uniform(0.2, 3.0, len(dirs))
         m.insert(pos, pos + dirs * r[:, None], r < 2.5, n / 15.0)
+        if n % 997 == 0:
+            assert np.array_equal(m.flags, planner_flags(m))
     assert moved > 400 and m.occupied.any()
     assert all(m.arrays()[k] is a for k, a in arrays.items())          # the same buffers
     assert {k: a.nbytes for k, a in m.arrays().items()} == nbytes

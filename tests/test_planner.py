@@ -20,6 +20,7 @@ from twdrone_mav.planner.kernels import (COLLISION_TERM, LANES, N_TERMS, N_WEIGH
 from twdrone_mav.planner.temperature import softmax_weights
 from twdrone_mav.planner.planner import Planner, attitude_transition, expm2, shift
 from twdrone_mav.model.obstacles import inflation, pack_obstacles
+from twdrone_mav.model.occupancy_kernels import FLAG_UNKNOWN
 from twdrone_mav.model.fence import Fence
 from twdrone_mav.planner.packing import (PHYS_E, PHYS_REST_SPEED, pack_fence, pack_noise, pack_phys,
                                          pack_reference, pack_weights)
@@ -95,7 +96,7 @@ CTL = LAM / (2 * SIGMA)
 
 def score(x0, u_aux, u_prev, k_aux, obstacles, att=INSTANT_ATTITUDE, w_energy=0.0,
           w_du=(0.0, 0.0, 0.0, 0.0), u_last=np.zeros(4), drive=1.0, fence=Fence(), dist=np.zeros(5),
-          grid=NO_MAP, grid_geom=NO_MAP_GEOM, w_reverse=0.0):
+          grid=NO_MAP, grid_geom=NO_MAP_GEOM, w_reverse=0.0, w_unknown=0.0, v_unknown=0.0):
     """score_samples with no noise (std = 0) for one block of LANES samples; ref fixed at (1, 0, 0).
     fence: a model.fence.Fence (default none); grid, grid_geom: a sensed map (default none)."""
     edges, bounds = pack_fence(fence)
@@ -103,7 +104,8 @@ def score(x0, u_aux, u_prev, k_aux, obstacles, att=INSTANT_ATTITUDE, w_energy=0.
     ref = np.zeros((T + 1, 7))
     ref[:, 0] = 1.0
     ref[:, 6] = drive   # 1: the reference drives, the energy term applies
-    w = np.array([*W_XI, *W_XI_DOT, *W_TERM, *W_DTERM, *W_U, W_OBS, w_energy, *w_du, w_reverse])
+    w = np.array([*W_XI, *W_XI_DOT, *W_TERM, *W_DTERM, *W_U, W_OBS, w_energy, *w_du, w_reverse,
+                  w_unknown, v_unknown])
     assert len(w) == N_WEIGHTS
     phys = np.array([M, G, E, DT, REST, *CTL, 1.0 / (M * G)])
     lo = np.array([0.0, -1.0, -0.6, 0.0])
@@ -192,6 +194,30 @@ def test_driving_backwards_costs_w_reverse_times_its_speed_squared(psi, vx, vy, 
     extra = terms[:, 1] - plain[:, 1]
     np.testing.assert_allclose(extra, T * w_rev * backwards ** 2, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(np.delete(terms, 1, axis=1), np.delete(plain, 1, axis=1), rtol=0)
+
+
+@pytest.mark.parametrize("vx, vy, unseen", [(0.9, 0.0, True), (0.3, -0.4, True), (0.3, 0.0, True),
+                                             (0.9, 0.0, False)])
+def test_speed_in_unseen_space_costs_w_unknown_times_its_excess_squared(vx, vy, unseen):
+    """On the ground with no thrust the vehicle rolls on at constant velocity v: each running
+    step in a cell of the sensed map flagged unknown adds w_unknown max(|v| - v_unknown, 0)^2 to
+    the velocity term, in both kernels (score() checks they agree); at or below v_unknown, or in
+    a cell seen free, nothing; and no other term changes."""
+    T, w_unk, v_unk = T_SMALL, 300.0, 0.4
+    grid = np.zeros((40, 40, 4), dtype=np.uint8)          # seen free everywhere ...
+    geom = np.array([-2.0, -2.0, -0.2, 0.1])
+    if unseen:
+        grid[:] = FLAG_UNKNOWN                              # ... or nowhere
+    x0 = state(vx=vx, vy=vy)
+    u = np.zeros((T, 4))
+    _, terms = score(x0, u, u, 16, np.zeros((0, 9)), grid=grid, grid_geom=geom, w_unknown=w_unk,
+                     v_unknown=v_unk)
+    _, plain = score(x0, u, u, 16, np.zeros((0, 9)), grid=grid, grid_geom=geom)
+    speed = math.hypot(vx, vy)
+    expect = T * w_unk * max(speed - v_unk, 0.0) ** 2 if unseen else 0.0
+    np.testing.assert_allclose(terms[:, 1] - plain[:, 1], expect, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(np.delete(terms, 1, axis=1), np.delete(plain, 1, axis=1), rtol=0)
+    assert np.all(terms[:, COLLISION_TERM] == 0.0)        # unknown is not blocked
 
 
 def test_a_blocked_cell_of_the_sensed_map_costs_as_an_obstacle_does():
@@ -739,7 +765,7 @@ def test_packing_lays_the_arrays_out_as_documented(cfg):
     sigma = np.asarray(p.sigma, dtype=float)
     np.testing.assert_array_equal(pack_weights(p), np.concatenate(
         [p.w_xi, p.w_xi_dot, p.w_xi_term, p.w_xi_dot_term, p.w_u, [p.w_obs, p.w_energy], p.w_du,
-         [0.0]]))   # w_reverse: 0 unless Planner.set_forward
+         [0.0, 0.0, 0.0]]))   # w_reverse, w_unknown and its speed: 0 unless set_forward, set_unknown
     np.testing.assert_array_equal(pack_phys(v, p, p.lambda_, sigma), np.array(
         [v.m, v.g, v.e, p.dt, v.g * p.dt, *(p.lambda_ / (2.0 * sigma)), 1.0 / (v.m * v.g)]))
     a = p.noise_corr

@@ -14,7 +14,7 @@ import pytest
 
 from twdrone_mav.control.sensing import Sensing
 from twdrone_mav.model.obstacles import clearance, inflation, pack_obstacles
-from twdrone_mav.model.occupancy_kernels import blocked_at
+from twdrone_mav.model.occupancy_kernels import FLAG_BLOCKED, flags_at
 from twdrone_mav.planner.planner import Planner
 from twdrone_mav.settings import Obstacle, load_config
 from twdrone_mav.settings_loader import ConfigError
@@ -28,14 +28,14 @@ BEAM = Obstacle(type="cylinder", center=(1.6, 0.0, 0.35), axis=(0.0, 1.0, 0.0), 
 def _sensed(cfg):
     planner = Planner(cfg)
     s = Sensing(cfg, planner)
-    assert planner.map_grid is s.map.blocked
+    assert planner.map_grid is s.map.flags
     return planner, s
 
 
 def _kernel_blocked(planner, q) -> bool:
     """What the planner's kernels read at the CoG q: its sensed grid, as score_block does."""
     g = planner.map_geom
-    return bool(blocked_at(planner.map_grid, g[0:3], g[3], q[0], q[1], q[2]))
+    return bool(flags_at(planner.map_grid, g[0:3], g[3], q[0], q[1], q[2]) & FLAG_BLOCKED)
 
 
 @pytest.mark.parametrize("mode", ["cells", "centres"])

@@ -74,6 +74,10 @@ class SensingConfig:
     # is seen nowhere else), and the prior turns round instead of reversing; 0: neither
     # (docs/sensing.md, "Driving where it looks")
     reverse_weight: float = 5000.0
+    # per step, (m/s)^2 of speed above unknown_speed in a cell of the map neither seen free nor
+    # occupied: unseen space is allowed, slowly; 0: off (docs/sensing.md, "Unseen space")
+    unknown_weight: float = 0.0
+    unknown_speed: float = 0.5   # m/s
     map: OccupancyConfig = field(default_factory=OccupancyConfig)
     depth: DepthSourceConfig = field(default_factory=DepthSourceConfig)
 
@@ -85,6 +89,8 @@ class SensingConfig:
                               f"(got {self.rangefinder_mount})")
         in_range("sensing.replan_period", self.replan_period, 0.02, 60.0)
         in_range("sensing.reverse_weight", self.reverse_weight, 0.0, 1e6)
+        in_range("sensing.unknown_weight", self.unknown_weight, 0.0, 1e6)
+        in_range("sensing.unknown_speed", self.unknown_speed, 0.0, 10.0)
         if self.inflation not in ("centres", "cells"):
             raise ConfigError(f"sensing.inflation must be 'centres' or 'cells' "
                               f"(got {self.inflation!r})")

@@ -5,7 +5,7 @@ depth camera's images, link/depth_source.py; a rangefinder's DISTANCE_SENSOR rea
 each from sensing.rangefinder_mount), places each with the measured pose of the cycle
 (the ring is body-fixed: its rays turn with the whole attitude, so a ring pitched to drive sees
 the floor, which the map then clears) and inserts it into the occupancy map
-(model/occupancy.py); the planner's kernels read the map's blocked cells from then on
+(model/occupancy.py); the planner's kernels read the map's blocked and unknown cells from then on
 (Planner.set_map). The frames and poses are logged in the cycle's record (`sensing`; a depth
 image as the whole millimetres the map took, model/depth_wire.py), so a replay rebuilds the
 very map each plan saw.
@@ -57,8 +57,9 @@ class Sensing:
             warm_up(OccupancyMap(dataclasses.replace(s.map, size=(8 * r, 8 * r, 8 * r), below=r,
                                                      recentre_distance=r), pad, whole_cells=cells))
             self.map = OccupancyMap(s.map, pad, center=cfg.scenario.start, whole_cells=cells)
-            planner.set_map(self.map.blocked, self.map.origin, self.map.resolution)
+            planner.set_map(self.map.flags, self.map.origin, self.map.resolution)
             planner.set_forward(s.reverse_weight)
+            planner.set_unknown(s.unknown_weight, s.unknown_speed)
             if s.replan:
                 self.replanner = MapReplanner(cfg, planner, background)
             if s.track:
@@ -192,7 +193,7 @@ class Sensing:
         position (whole voxels; the planner is given the new corner); the points that hit.
         count: a frame (the ring's, a depth image), not a rangefinder's reading."""
         if self.map.follow(position):
-            self.planner.set_map(self.map.blocked, self.map.origin, self.map.resolution)
+            self.planner.set_map(self.map.flags, self.map.origin, self.map.resolution)
         self.map.insert(origin, ends, hit, t)
         self.frames += count
         self.points += int(hit.sum())

@@ -16,7 +16,10 @@ y, z) beside `origin` (3,) float64, the world NWU corner of cell (0, 0, 0), and 
                nearest point, whole_cells: sensing.inflation = "cells"), kept up to date
                incrementally around the cells that changed; read with blocked_at(...)
     known      uint8: 1 where the cell was seen free (L <= free_threshold) or occupied
-               (L >= occupied_threshold); 0 unknown, where the planner may slow down; known_at
+               (L >= occupied_threshold); 0 unknown; known_at
+    flags      uint8: what the planner's kernels read, blocked and unknown in one byte
+               (FLAG_BLOCKED, FLAG_UNKNOWN: one gather per lookup), refreshed after each change;
+               read with flags_at(...) (outside the window: unknown)
     logodds    float32 log-odds, and occupied uint8 (L >= occupied_threshold)
 The jitted lookups blocked_at / known_at / logodds_at(grid, origin, res, x, y, z) are re-exported
 here for the planner's kernels; outside the window a point is not blocked and not known.
@@ -27,12 +30,13 @@ import math
 
 import numpy as np
 
-from .occupancy_kernels import (apply_updates, blocked_at, cast_rays, decay, known_at,  # noqa: F401
-                                logodds_at, rebuild, restamp, shift)
+from .occupancy_kernels import (FLAG_BLOCKED, FLAG_UNKNOWN, apply_updates, blocked_at,  # noqa: F401
+                                cast_rays, decay, flags_at, known_at, logodds_at, rebuild,
+                                refresh_flags, restamp, shift)
 from .occupancy_settings import OccupancyConfig
 
 __all__ = ["OccupancyConfig", "OccupancyMap", "structuring_element", "blocked_at", "known_at",
-           "logodds_at"]
+           "logodds_at", "flags_at", "FLAG_BLOCKED", "FLAG_UNKNOWN"]
 
 
 def structuring_element(radius: float, resolution: float, half_height: float | None = None,
@@ -91,12 +95,14 @@ class OccupancyMap:
         self.known = np.zeros(self.shape, dtype=np.uint8)
         self.occupied = np.zeros(self.shape, dtype=np.uint8)
         self.blocked = np.zeros(self.shape, dtype=np.uint8)
+        self.flags = np.full(self.shape, FLAG_UNKNOWN, dtype=np.uint8)
         self._count = np.zeros(self.shape, dtype=np.uint16)  # occupied cells whose element holds it
         self._touched = np.zeros(n, dtype=np.uint8)          # one frame's marks (cleared after)
         self._cells = np.empty(n, dtype=np.int32)            # the cells one frame marked
         self._changes = np.empty(n, dtype=np.int32)          # the cells decay unoccupied
         self._flat = tuple(a.reshape(-1) for a in (self.logodds, self.known, self.occupied,
                                                    self.blocked, self._count))
+        self._flat_flags = self.flags.reshape(-1)
         size = np.array(self.shape, dtype=float) * self.resolution
         self._anchor = np.array([0.5 * size[0], 0.5 * size[1], cfg.below])  # vehicle - corner
         sz = size[2]
@@ -130,12 +136,18 @@ class OccupancyMap:
         self.origin = self.index * self.resolution
         nx, ny, nz = self.shape
         rebuild(self._flat[2], self.offsets, nx, ny, nz, self._flat[4], self._flat[3])
+        self.refresh_flags()
         return True
 
     # -- sensing ------------------------------------------------------------------------------
     def decay_to(self, t: float) -> int:
         """Every cell's log-odds relaxed toward 0 over t - self.t (none if t is not later);
         returns how many cells stopped being occupied (the inflation follows)."""
+        n = self._decay(t)
+        self.refresh_flags()
+        return n
+
+    def _decay(self, t: float) -> int:
         dt = float(t) - self.t
         if not dt > 0:
             return 0
@@ -163,7 +175,7 @@ class OccupancyMap:
                              f"{hit.shape}")
         if not np.all(np.isfinite(sensor)):
             raise ValueError(f"sensor origin is not finite: {sensor!r}")
-        self.decay_to(t)
+        self._decay(t)
         cfg = self.cfg
         nx, ny, nz = self.shape
         L, known, occ, blocked, count = self._flat
@@ -173,12 +185,19 @@ class OccupancyMap:
                       cfg.clamp_max, cfg.free_threshold, cfg.occupied_threshold)
         restamp(L, occ, cfg.occupied_threshold, self._cells, n, self.offsets, nx, ny, nz, count,
                 blocked)
+        self.refresh_flags()
         return n
 
     def rebuild_blocked(self):
         """The inflation from scratch (what restamp keeps incrementally; for checks and tests)."""
         nx, ny, nz = self.shape
         rebuild(self._flat[2], self.offsets, nx, ny, nz, self._flat[4], self._flat[3])
+        self.refresh_flags()
+
+    def refresh_flags(self):
+        """flags from blocked and known, after any change to either (a pass over the window;
+        the map's own calls do it: for arrays changed from outside, as the bench does)."""
+        refresh_flags(self._flat[3], self._flat[1], self._flat_flags)
 
     # -- lookups (Python side; the kernels call blocked_at / known_at directly) ---------------
     def blocked_at(self, x, y, z) -> bool:
@@ -187,11 +206,15 @@ class OccupancyMap:
     def known_at(self, x, y, z) -> bool:
         return bool(known_at(self.known, self.origin, self.resolution, x, y, z))
 
+    def flags_at(self, x, y, z) -> int:
+        return int(flags_at(self.flags, self.origin, self.resolution, x, y, z))
+
     def logodds_at(self, x, y, z) -> float:
         return float(logodds_at(self.logodds, self.origin, self.resolution, x, y, z))
 
     def arrays(self) -> dict:
         """Every array the map holds (their nbytes are fixed when the map is built)."""
         return {"logodds": self.logodds, "known": self.known, "occupied": self.occupied,
-                "blocked": self.blocked, "count": self._count, "touched": self._touched,
+                "blocked": self.blocked, "flags": self.flags, "count": self._count,
+                "touched": self._touched,
                 "cells": self._cells, "changes": self._changes, "offsets": self.offsets}

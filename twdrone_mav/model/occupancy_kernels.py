@@ -26,6 +26,10 @@ END_HIT = 4      # a hit ray already ended in this cell this frame: later ones a
 END_FREE = 8     # likewise a free ray (a max-range return, or one that leaves the window)
 END_FLOOR = 16   # likewise a hit below min_hit_z (clears its ray, marks nothing at its end)
 
+# the planner's flags (OccupancyMap.flags, refresh_flags): one gather gives both
+FLAG_BLOCKED = 1  # within the inflation of an occupied cell (`blocked`)
+FLAG_UNKNOWN = 2  # neither seen free nor occupied (not `known`); outside the window too
+
 
 @njit(cache=True, inline="always")
 def _mark(touched, cells, n, f, bit):
@@ -244,6 +248,28 @@ def shift(grid, di, dj, dk, fill):
                     grid[i, j, k] = grid[a, b, c]
                 else:
                     grid[i, j, k] = fill
+
+
+@njit(cache=True)
+def refresh_flags(blocked, known, flags):
+    """flags (flat uint8) from blocked and known (flat): FLAG_BLOCKED where blocked, FLAG_UNKNOWN
+    where not known. A pass over the window (432 000 cells by default), after each change."""
+    for f in range(flags.shape[0]):
+        flags[f] = blocked[f] | (np.uint8(FLAG_UNKNOWN) if known[f] == 0 else np.uint8(0))
+
+
+@njit(cache=True, inline="always")
+def flags_at(grid, origin, res, x, y, z):
+    """The planner's flags (FLAG_*) of the cell holding the world point (grid: the map's
+    `flags`); FLAG_UNKNOWN outside the window (NaN included): not blocked, not seen."""
+    fx = (x - origin[0]) / res
+    fy = (y - origin[1]) / res
+    fz = (z - origin[2]) / res
+    if fx >= 0.0 and fy >= 0.0 and fz >= 0.0:
+        i, j, k = int(fx), int(fy), int(fz)
+        if i < grid.shape[0] and j < grid.shape[1] and k < grid.shape[2]:
+            return np.int64(grid[i, j, k])
+    return np.int64(FLAG_UNKNOWN)
 
 
 @njit(cache=True, inline="always")

@@ -27,13 +27,13 @@ from ..model.obstacles import (KIND_BOX, KIND_CYLINDER, KIND_SPHERE, OB_AXIS, OB
                                OB_HALF_LENGTH, OB_KIND, OB_PAD, OB_RADIUS, OB_REACH, OB_XAXIS,
                                OBSTACLE_COLUMNS, box_inside, box_y_axis, cylinder_inside,
                                in_collision, sphere_inside)
-from ..model.occupancy_kernels import blocked_at
+from ..model.occupancy_kernels import FLAG_BLOCKED, FLAG_UNKNOWN, flags_at
 from .packing import (BOUND_CENTER, BOUND_CEILING, BOUND_MARGIN2, BOUND_ON, BOUND_RADIUS2,
                       FE_D, FE_INV_DY, FE_INV_LEN2, FE_X, FENCE_COLUMNS, N_BOUNDS, NO_LIMIT,
                       N_REF, N_WEIGHTS, NOISE_A, NOISE_B, NOISE_STD, PHYS_CONTROL, PHYS_DT,
                       PHYS_E, PHYS_G, PHYS_INV_WEIGHT, PHYS_M, PHYS_REST_SPEED, REF_DRIVE,
-                      REF_XI, REF_XI_DOT, W_DU, W_ENERGY, W_OBS, W_REVERSE, W_U, W_XI, W_XI_DOT,
-                      W_XI_DOT_TERM, W_XI_TERM)
+                      REF_XI, REF_XI_DOT, W_DU, W_ENERGY, W_OBS, W_REVERSE, W_U, W_UNKNOWN,
+                      W_UNKNOWN_SPEED, W_XI, W_XI_DOT, W_XI_DOT_TERM, W_XI_TERM)
 
 # no sensed map (score_samples' grid and grid_geom): nothing is blocked
 NO_MAP = np.zeros((0, 0, 0), dtype=np.uint8)
@@ -148,6 +148,15 @@ def reverse_cost(w, vx, vy, psi, psi0, c0, s0, ft=np.float64):
 
 
 @njit(cache=True, fastmath=FAST, inline="always")
+def unknown_cost(w, vx, vy, vz, ft=np.float64):
+    """w_unknown (the speed above w_unknown_speed)^2, for a step in a cell of the sensed map
+    neither seen free nor occupied (Planner.set_map's unknown_weight; 0 otherwise): unseen
+    space is allowed, slowly. Part of the velocity term."""
+    over = max(math.sqrt(vx * vx + vy * vy + vz * vz) - w[W_UNKNOWN_SPEED], ft(0.0))
+    return w[W_UNKNOWN] * over * over
+
+
+@njit(cache=True, fastmath=FAST, inline="always")
 def terminal_cost(w, e0, e1, e2, d0, d1, d2):
     return (w[W_XI_TERM] * e0 * e0 + w[W_XI_TERM + 1] * e1 * e1 + w[W_XI_TERM + 2] * e2 * e2
             + w[W_XI_DOT_TERM] * d0 * d0 + w[W_XI_DOT_TERM + 1] * d1 * d1
@@ -222,9 +231,10 @@ def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, grid, grid_g
     weights, phys: (N_PHYS,) the model's constants (packing.pack_weights, pack_phys).
     fence, bounds: the fence (packing.pack_fence); a step outside it costs w_obs, as one in an
     obstacle does (the collision term, once per step), and so does one in a blocked cell of the
-    sensed map: grid (nx, ny, nz) uint8 (model.occupancy's `blocked`; shape (0, 0, 0): no map),
+    sensed map: grid (nx, ny, nz) uint8 (model.occupancy's `flags`; shape (0, 0, 0): no map),
     grid_geom (MAP_GEOM + MOVER_COLUMNS M,) [origin x, y, z, resolution, then the M tracked
-    movers]; a step within a mover's radius of where it will be then counts likewise.
+    movers]; a step within a mover's radius of where it will be then counts likewise. A step in
+    the map's unknown space adds unknown_cost to the velocity term.
     att: (3, 5) the attitude part of F (model.dynamics.INSTANT_ATTITUDE, attitude_transition).
     dist: (N_DIST,) the external acceleration (model.dynamics DIST_*; packing.pack_disturbance).
     positions: (T+1, 3) to record the trajectory into, or (0, 3) not to.
@@ -255,9 +265,11 @@ def rollout_cost(x0, prior, eps, u_last, lo, hi, ref, w, obstacles, grid, grid_g
             terms[t] += c[t]
         if w[W_REVERSE] > 0.0:
             terms[1] += reverse_cost(w, vx, vy, psi, psi0, c0, s0)
+        flags = flags_at(grid, grid_geom[0:3], grid_geom[3], px, py, pz) if grid.shape[0] > 0 else 0
+        if w[W_UNKNOWN] > 0.0 and (flags & FLAG_UNKNOWN) != 0:
+            terms[1] += unknown_cost(w, vx, vy, vz)
         if in_collision(px, py, pz, obstacles) or outside_fence(px, py, pz, fence, bounds) or (
-                grid.shape[0] > 0 and blocked_at(grid, grid_geom[0:3], grid_geom[3], px, py, pz)) or (
-                near_mover(px, py, j * dt, grid_geom)):
+                (flags & FLAG_BLOCKED) != 0) or near_mover(px, py, j * dt, grid_geom):
             terms[COLLISION_TERM] += w[W_OBS]
         qf, qp, qt, qr = f, upsi, uth, uph
         px, py, pz, vx, vy, vz, psi, th, ph, psi_r, th_r, ph_r = predict(
@@ -283,7 +295,8 @@ STATE_ORDER = (0, 1, 2, 6, 7, 8, 3, 4, 5, 9, 10, 11)
 
 # scratch rows of score_block: one flat array, row r of lane b at r * LANES + b
 ROW_STATE, ROW_U, ROW_N, ROW_C, ROW_HIT, ROW_AUX, ROW_ODD, ROW_D2 = 0, 12, 16, 20, 28, 29, 30, 31
-SCRATCH_ROWS = 32
+ROW_UNKNOWN = 32
+SCRATCH_ROWS = 33
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
@@ -317,7 +330,8 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
     # and past LLVM's limit of 8 the loop stays scalar); each tuple has its array's layout
     w = (ft(w[0]), ft(w[1]), ft(w[2]), ft(w[3]), ft(w[4]), ft(w[5]), ft(w[6]), ft(w[7]),
          ft(w[8]), ft(w[9]), ft(w[10]), ft(w[11]), ft(w[12]), ft(w[13]), ft(w[14]), ft(w[15]),
-         ft(w[16]), ft(w[17]), ft(w[18]), ft(w[19]), ft(w[20]), ft(w[21]), ft(w[22]))
+         ft(w[16]), ft(w[17]), ft(w[18]), ft(w[19]), ft(w[20]), ft(w[21]), ft(w[22]), ft(w[23]),
+         ft(w[24]))
     phys = (m, g, e, dt, rest, ft(phys[PHYS_CONTROL]), ft(phys[PHYS_CONTROL + 1]),
             ft(phys[PHYS_CONTROL + 2]), ft(phys[PHYS_CONTROL + 3]), ft(phys[PHYS_INV_WEIGHT]))
     att = ((ft(att[0, 0]), ft(att[0, 1]), ft(att[0, 2]), ft(att[0, 3]), ft(att[0, 4])),
@@ -333,6 +347,7 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
     margin2, far = ft(bounds[BOUND_MARGIN2]), ft(NO_LIMIT)
     X = np.zeros(SCRATCH_ROWS * L, dtype=ft)
     has_map, map_origin, map_res = grid.shape[0] > 0, grid_geom[0:3], grid_geom[3]
+    unknown = has_map and w[W_UNKNOWN] > ft(0.0)
     n_movers = (grid_geom.shape[0] - MAP_GEOM) // MOVER_COLUMNS
     # the leading cylinders are tested as before the other kinds; the rest (the planner puts
     # spheres and boxes last: obstacles.cylinders_first) by kind, skipped when out of reach
@@ -416,8 +431,9 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
         # the sensed map (rollout_cost's grid): a gather per lane, so this loop stays scalar
         if has_map:
             for b in range(L):
-                blocked = blocked_at(grid, map_origin, map_res, X[b], X[L + b], X[2 * L + b])
-                X[ROW_HIT * L + b] = one if blocked else X[ROW_HIT * L + b]
+                flags = flags_at(grid, map_origin, map_res, X[b], X[L + b], X[2 * L + b])
+                X[ROW_HIT * L + b] = one if (flags & FLAG_BLOCKED) != 0 else X[ROW_HIT * L + b]
+                X[ROW_UNKNOWN * L + b] = one if (flags & FLAG_UNKNOWN) != 0 else zero
         # the tracked movers where they will be at this step (near_mover), lane loops on X only
         tj = ft(j) * dt
         for q in range(n_movers):
@@ -456,6 +472,11 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
             for b in range(L):
                 X[(ROW_C + 1) * L + b] += reverse_cost(w, X[3 * L + b], X[4 * L + b], X[6 * L + b],
                                                       psi0, c0, s0, ft)
+        # unseen space (unknown_cost), on the same state; its own loop, as the reverse cost's
+        if unknown:
+            for b in range(L):
+                X[(ROW_C + 1) * L + b] += X[ROW_UNKNOWN * L + b] * unknown_cost(
+                    w, X[3 * L + b], X[4 * L + b], X[5 * L + b], ft)
         for b in range(L):
             n0 = ca * X[ROW_N * L + b] + cb * ft(nj[b])
             n1 = ca * X[(ROW_N + 1) * L + b] + cb * ft(nj[L + b])

@@ -24,7 +24,9 @@ W_OBS = 16          # w_obs: per step inside an obstacle
 W_ENERGY = 17       # w_energy: the rotor energy where the reference drives
 W_DU = 18           # w_du (4): the input's change from the previous step
 W_REVERSE = 22      # per step, (m/s)^2 of driving backwards on the ground (Planner.set_forward)
-N_WEIGHTS = 23
+W_UNKNOWN = 23      # per step, (m/s)^2 of speed above W_UNKNOWN_SPEED in unseen space (set_map)
+W_UNKNOWN_SPEED = 24  # m/s: the speed unseen space allows for free
+N_WEIGHTS = 25
 
 # phys: the model's constants and the control term's weights
 PHYS_M = 0          # vehicle.m
@@ -61,6 +63,7 @@ def pack_weights(p) -> np.ndarray:
     w[W_ENERGY] = p.w_energy
     w[W_DU:W_DU + 4] = p.w_du
     w[W_REVERSE] = 0.0   # reversing costs nothing unless a forward sensor asks (set_forward)
+    w[W_UNKNOWN] = w[W_UNKNOWN_SPEED] = 0.0   # nor unseen space, without a map (set_map)
     return w
 
 

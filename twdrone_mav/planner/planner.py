@@ -28,7 +28,8 @@ from .temperature import TEMPERATURE_RULES, choose_temperature, softmax_weights 
 from .kernels import (ANYTIME_MIN_FRACTION, COLLISION_TERM, LANES, MOVER_COLUMNS, N_TERMS, NO_MAP, NO_MAP_GEOM, TERM_NAMES,
                       interleaved_blocks, noise_offsets, noise_pool, sample_inputs, score_samples,
                       weighted_update)
-from .packing import (PHYS_E, PHYS_REST_SPEED, REF_XI, W_REVERSE, pack_disturbance, pack_fence,
+from .packing import (PHYS_E, PHYS_REST_SPEED, REF_XI, W_REVERSE, W_UNKNOWN,
+                      W_UNKNOWN_SPEED, pack_disturbance, pack_fence,
                       pack_noise, pack_phys, pack_reference, pack_weights)
 from .transition import attitude_transition, expm2  # noqa: F401
 from .warm_start import near_yaw, shift
@@ -137,14 +138,23 @@ class Planner(AnytimeScoring, ContactGuard):
         return np.concatenate([self.map_geom, self.movers.ravel()])
 
     def set_map(self, grid, origin, resolution):
-        """Plan around the sensed map from the next plan() on (model.occupancy's `blocked`,
-        uint8 (nx, ny, nz), its world corner and voxel size; kept by reference: the map updates
-        it in place between plans); set_map(None, ...) plans without one."""
+        """Plan around the sensed map from the next plan() on (model.occupancy's `flags`, uint8
+        (nx, ny, nz): blocked and unknown cells; its world corner and voxel size; kept by
+        reference: the map updates it in place between plans); set_map(None, ...) plans
+        without one."""
         if grid is None:
             self.map_grid, self.map_geom = NO_MAP, NO_MAP_GEOM
             return
         self.map_grid = grid
         self.map_geom = np.array([*np.asarray(origin, dtype=float), float(resolution)])
+
+    def set_unknown(self, weight: float, speed: float):
+        """Slow down in the map's unknown space (sensing on): a step in a cell neither seen free
+        nor occupied at a speed v above `speed` (m/s) costs weight (v - speed)^2
+        (kernels.unknown_cost). weight 0: nothing (the default)."""
+        if not (weight >= 0 and speed >= 0):
+            raise ValueError(f"unknown weight and speed must be >= 0 (got {weight}, {speed})")
+        self.w[W_UNKNOWN], self.w[W_UNKNOWN_SPEED] = float(weight), float(speed)
 
     def set_forward(self, reverse_weight: float):
         """Drive where a forward sensor looks (sensing on): on the ground a step driven backwards

@@ -101,7 +101,8 @@ def sensed_planners(K, T, threads=0, precision="float64"):
     """(name, planner) at K, T: without a map; with the default sensed map (12 x 12 x 3 m at
     0.1 m) holding a wall with a gap across the paper scenario's path and a post field; and
     with that map and two tracked movers crossing the path (issue 32: the map's cost). The
-    sensed ones drive where the camera looks, as a sensed run does (sensing.reverse_weight)."""
+    sensed ones drive where the camera looks and slow down in unseen space (seen up to 3 m
+    ahead), as a sensed run does (sensing.reverse_weight, unknown_*)."""
     from ..model.occupancy import OccupancyConfig, OccupancyMap
     cfg = grid_config(K, T, threads, precision)
     m = OccupancyMap(OccupancyConfig(), 0.4, center=(0.0, 0.0, 0.0))
@@ -113,12 +114,15 @@ def sensed_planners(K, T, threads=0, precision="float64"):
     for x, y in ((1.0, 1.0), (1.2, -0.6), (3.5, 0.4), (4.0, -1.0)):
         (i0, j0), (i1, j1) = ij(x - 0.4, y - 0.4), ij(x + 0.4, y + 0.4)
         m.blocked[i0:i1, j0:j1, :] = 1
+    m.known[:ij(3.0, 0.0)[0]] = 1   # seen up to 3 m ahead, unknown beyond (sensing.unknown_*)
+    m.refresh_flags()
     out = []
     for name in ("no map", "map", "map + 2 movers"):
         p = Planner(cfg)
         if name != "no map":
-            p.set_map(m.blocked, m.origin, m.resolution)
+            p.set_map(m.flags, m.origin, m.resolution)
             p.set_forward(cfg.sensing.reverse_weight)
+            p.set_unknown(cfg.sensing.unknown_weight, cfg.sensing.unknown_speed)
         if name.endswith("movers"):
             p.set_movers([(1.5, 2.0, 0.0, -1.2, 0.6), (2.0, -2.0, 0.0, 1.0, 0.6)])
         out.append((name, p))
