@@ -126,3 +126,36 @@ def test_frames_older_than_their_cycle_are_dropped_and_no_frames_is_said(caplog)
         quiet.update([], np.zeros(12), t=0.02 * k)
     assert caplog.text.count("no OBSTACLE_DISTANCE from the vehicle in 2 s") == 1
     assert quiet.summary()["frames"] == 0 and s.summary()["stale_frames_dropped"] == 1
+
+
+def _post_row_and_walker(walker: bool):
+    """The movers Sensing tracks while the vehicle drives 0.5 m/s along a row of thin posts
+    (r 0.05 m, 0.3 m apart, 1 m to its side: a courses' "wall") for 6 s, ring frames at 10 Hz;
+    with walker, a person-sized post also crosses the free space ahead of it at 1.2 m/s."""
+    cfg = load_config(None, SENSED)
+    s = Sensing(cfg, Planner(cfg))
+    posts = [Obstacle(type="cylinder", center=(1.9, y, 0.0), axis=(0, 0, 1), radius=0.05)
+             for y in np.arange(-4.0, 4.01, 0.3)]
+    seen = []
+    for k in range(60):
+        t = 0.1 * k
+        x = np.zeros(12)
+        x[1], x[7] = -1.5 + 0.5 * t, 0.5
+        x[3] = math.pi / 2                       # heading along the row (+y)
+        world = list(posts)
+        if walker:
+            world.append(Obstacle(type="cylinder", center=(-1.5 + 1.2 * t, 2.0, 0.0),
+                                  axis=(0, 0, 1), radius=0.25))
+        s.update([_frame(x, world, t)], x, t)
+        s.track(None, t)
+        seen.append(len(s.planner.movers))
+    return seen
+
+
+def test_a_row_of_posts_driven_past_is_no_mover_and_a_walker_beside_it_is_one():
+    """The ring's returns off a row of thin posts slide along it as the vehicle moves (each
+    sector reports its nearest return at the sector's centre, which lands in the free cells
+    between the posts): the tracker must not take that for a walker (a false mover blocks the
+    way: the tuning courses' wall collisions), yet still track one crossing in free space."""
+    assert max(_post_row_and_walker(False)) == 0
+    assert max(_post_row_and_walker(True)[20:]) >= 1

@@ -38,6 +38,8 @@ MOVER_SIDE = 1.5    # a mover's radius: this times its widest half width seen (t
                     # near side, whose centroid lies in front of its axis) ...
 MOVER_MIN_M = 0.2   # ... and at least this (a far one is one or two returns), plus the inflation
 NO_FRAMES_S = 2.0   # s of vehicle time without any frame: said once
+STRUCTURE_L = 2.0   # log-odds: a cell seen occupied this often is structure (_seen_free); a
+                    # walker's cells get a hit or two (0.85 each) as it passes
 
 
 class Sensing:
@@ -178,14 +180,27 @@ class Sensing:
         return n_points
 
     def _seen_free(self, points) -> np.ndarray:
-        """(N,) whether each point lies in a cell the map holds as seen free (before the frame
-        that saw it there goes in: the tracker's evidence that something walked into it)."""
+        """(N,) whether each point lies in a cell the map holds as seen free, with no cell beside
+        it (the 3 x 3 around it, at its height) seen occupied again and again (log-odds at least
+        STRUCTURE_L), before the frame that saw it there goes in: the tracker's evidence that
+        something walked into it. A walker leaves a cell or two a hit or two behind it; a row of
+        posts seen for seconds holds the clamp, and the ring's returns off it, placed at their
+        sectors' centres, land in the free cells between its posts and slide along it as the
+        vehicle moves (a false mover: docs/sensing.md)."""
         m = self.map
         idx = np.floor((np.asarray(points, dtype=float) - m.origin) / m.resolution).astype(np.int64)
-        inside = np.all((idx >= 0) & (idx < np.array(m.shape)), axis=1)
+        shape = np.array(m.shape)
+        inside = np.all((idx >= 0) & (idx < shape), axis=1)
         out = np.zeros(len(idx), dtype=bool)
         i = idx[inside]
-        out[inside] = m.logodds[i[:, 0], i[:, 1], i[:, 2]] <= m.cfg.free_threshold
+        free = m.logodds[i[:, 0], i[:, 1], i[:, 2]] <= m.cfg.free_threshold
+        beside = np.zeros(len(i), dtype=bool)
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                a = np.clip(i[:, 0] + di, 0, shape[0] - 1)
+                b = np.clip(i[:, 1] + dj, 0, shape[1] - 1)
+                beside |= m.logodds[a, b, i[:, 2]] >= STRUCTURE_L
+        out[inside] = free & ~beside
         return out
 
     def _insert(self, position, origin, ends, hit, t, count=True) -> int:

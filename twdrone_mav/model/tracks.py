@@ -37,10 +37,16 @@ CONFIRM = 4             # frames before a track may count as a mover
 INTO_FREE = 2           # ... of which this many found it where the map had seen free space: a
                         # post, a wall, a bar never stand in space seen free, however their
                         # returns slide as the vehicle moves and tilts
+INTO_FREE_SHARE = 0.5   # ... and at least this share of its frames (a post's flickering returns
+                        # land in the free cells beside it now and then, a walker's mostly)
 MIN_SPAN_S = 0.25       # s its frames must span
 MIN_SPEED_M_S = 0.4     # slower is standing (noise on a post's centroid is centimetres)
-MAX_SPEED_M_S = 4.0     # faster is a mismatch, not a walker
+MAX_SPEED_M_S = 2.0     # faster is a mismatch, not a walker (issue 32's walkers: 1.0-1.5 m/s; a
+                        # post row's flickering returns give 2.3-3.8 m/s: docs/sensing.md)
 LOST_S = 1.0            # s unseen (in frames level enough to see it) before a track is dropped
+UNSEEN_S = 0.25         # s unseen in the frames read before a track stops counting as a mover
+                        # (it coasts on, kept for LOST_S): a thin post's sparse returns flicker
+                        # between frames, and a track matched to them once in a while is none
 MAX_TRACKS = 64
 MIN_RETURNS = 2         # a segment of one return is a far edge or a floor speck: not tracked
 MAX_TILT_RAD = 0.3      # a ring tilted more cuts a bar or the floor in a short sliding segment
@@ -99,7 +105,7 @@ class Track:
         speed = math.hypot(self.x[2], self.x[3])
         sd = math.sqrt(max(0.5 * (self.P[2, 2] + self.P[3, 3]), 0.0))
         return (self.seen >= CONFIRM and self.t - self.t_first >= MIN_SPAN_S
-                and self.into_free >= INTO_FREE
+                and self.into_free >= max(INTO_FREE, INTO_FREE_SHARE * self.seen)
                 and MIN_SPEED_M_S <= speed <= MAX_SPEED_M_S and speed > 2.0 * sd)
 
 
@@ -107,6 +113,7 @@ class Tracker:
     def __init__(self):
         self.tracks: list[Track] = []
         self._next_id = 0
+        self._t_read = -math.inf   # the last frame read (level enough)
 
     def update(self, ends, hit, t: float, origin=None, increment: float = 0.0, tilt: float = 0.0,
                floor_z: float = -math.inf, was_free=None) -> None:
@@ -117,6 +124,7 @@ class Tracker:
         either."""
         if abs(tilt) > MAX_TILT_RAD:
             return
+        self._t_read = t
         ends = np.asarray(ends, dtype=float)
         self.tracks = [k for k in self.tracks if t - k.t <= LOST_S]   # unseen for too long
         hit = np.asarray(hit, dtype=bool) & (ends[:, 2] > floor_z + FLOOR_CLEARANCE_M)
@@ -144,10 +152,11 @@ class Tracker:
             taken.add(best.id)
 
     def movers(self, t: float) -> list[tuple]:
-        """(id, x, y, vx, vy, half width) of the moving tracks, placed at time t."""
+        """(id, x, y, vx, vy, half width) of the moving tracks seen in the last UNSEEN_S of the
+        frames read, placed at time t."""
         out = []
         for k in self.tracks:
-            if k.moving():
+            if k.moving() and k.t >= self._t_read - UNSEEN_S:
                 x, y = k.position(t)
                 vx, vy = k.velocity()
                 out.append((k.id, x, y, vx, vy, 0.5 * k.width))
