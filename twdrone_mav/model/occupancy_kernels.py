@@ -259,32 +259,32 @@ def refresh_flags(blocked, known, flags):
 
 
 @njit(cache=True, inline="always")
-def flags_at(grid, origin, res, x, y, z):
-    """The planner's flags (FLAG_*) of the cell holding the world point (grid: the map's
-    `flags`); FLAG_UNKNOWN outside the window (NaN included): not blocked, not seen."""
+def value_at(grid, origin, res, x, y, z, outside):
+    """grid's value in the cell holding the world point; `outside` outside the window (NaN
+    included). Written without a helper returning (i, j, k): a tuple-returning helper made each
+    lookup 4x slower (benchmarks/occupancy_bench.py lookup)."""
     fx = (x - origin[0]) / res
     fy = (y - origin[1]) / res
     fz = (z - origin[2]) / res
     if fx >= 0.0 and fy >= 0.0 and fz >= 0.0:
         i, j, k = int(fx), int(fy), int(fz)
         if i < grid.shape[0] and j < grid.shape[1] and k < grid.shape[2]:
-            return np.int64(grid[i, j, k])
-    return np.int64(FLAG_UNKNOWN)
+            return grid[i, j, k]
+    return outside
+
+
+@njit(cache=True, inline="always")
+def flags_at(grid, origin, res, x, y, z):
+    """The planner's flags (FLAG_*) of the cell holding the world point (grid: the map's
+    `flags`); FLAG_UNKNOWN outside the window: not blocked, not seen."""
+    return np.int64(value_at(grid, origin, res, x, y, z, np.uint8(FLAG_UNKNOWN)))
 
 
 @njit(cache=True, inline="always")
 def flag_at(grid, origin, res, x, y, z):
-    """Whether the cell of grid (any (nx, ny, nz) array) holding the world point is non-zero;
-    False outside the window (NaN included). Written without a helper returning (i, j, k): a
-    tuple-returning helper made each lookup 4x slower (benchmarks/occupancy_bench.py lookup)."""
-    fx = (x - origin[0]) / res
-    fy = (y - origin[1]) / res
-    fz = (z - origin[2]) / res
-    if fx >= 0.0 and fy >= 0.0 and fz >= 0.0:
-        i, j, k = int(fx), int(fy), int(fz)
-        if i < grid.shape[0] and j < grid.shape[1] and k < grid.shape[2]:
-            return grid[i, j, k] != 0
-    return False
+    """Whether the cell of grid (any (nx, ny, nz) uint8 array) holding the world point is
+    non-zero; False outside the window."""
+    return value_at(grid, origin, res, x, y, z, np.uint8(0)) != 0
 
 
 @njit(cache=True, inline="always")
@@ -304,11 +304,4 @@ def known_at(grid, origin, res, x, y, z):
 @njit(cache=True, inline="always")
 def logodds_at(grid, origin, res, x, y, z):
     """The log-odds of the cell holding the world point; 0.0 (unknown) outside the window."""
-    fx = (x - origin[0]) / res
-    fy = (y - origin[1]) / res
-    fz = (z - origin[2]) / res
-    if fx >= 0.0 and fy >= 0.0 and fz >= 0.0:
-        i, j, k = int(fx), int(fy), int(fz)
-        if i < grid.shape[0] and j < grid.shape[1] and k < grid.shape[2]:
-            return grid[i, j, k]
-    return np.float32(0.0)
+    return value_at(grid, origin, res, x, y, z, np.float32(0.0))
