@@ -1,0 +1,16 @@
+#!/bin/bash
+# Issue 32's "real time on the defaults holds as today", with sensing on: `twdrone sim --realtime`
+# (wall clock, anytime planning, over MAVLink) on the paper scenario told nothing, seeing with
+# the SITL's ring and camera, 15 s, seeds 0-4, one run at a time; and the same runs with sensing
+# off and the scenario told, the baseline. Rows (overruns, samples_used, plan ms, sensing figures,
+# success) in OUT/results.jsonl, the table in OUT/results.md, the run's provenance beside them.
+# Run it on a quiet machine: its figures are the machine's.
+#   bash benchmarks/realtime_sensing.sh [OUT]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+. benchmarks/provenance.sh
+OUT=${1:-benchmarks/results/realtime_sensing}
+rm -rf "$OUT"   # twdrone sweep resumes a folder: this table is made whole, at one commit
+sweep "$OUT" --mavlink --realtime --seeds 0-4 --workers 1 --set scenario.duration=15 \
+    --variant 'sensed:sensing.enabled=true,sitl.hide_scenario_obstacles=true,sitl.range_ring.enabled=true,sitl.depth_camera.enabled=true' \
+    --variant 'told:sensing.enabled=false'
