@@ -3,7 +3,9 @@ topics in the MCAP log and the live view (foxglove_sensing.py), and sensing.png 
 """
 from __future__ import annotations
 
+import copy
 import json
+import logging
 import math
 import time
 from pathlib import Path
@@ -188,6 +190,22 @@ def test_the_log_has_what_was_seen_and_the_map(tmp_path):
     expected = cell_centres(sensing.map.occupied, sensing.map.origin, sensing.map.resolution)
     assert len(expected) > 10
     np.testing.assert_allclose(last, expected, atol=1e-5)
+
+
+def test_a_sensing_row_the_drawn_map_cannot_take_is_counted_and_said(tmp_path, caplog):
+    """A record whose sensing rows cannot be rebuilt (here a ring row cut short) is still logged,
+    left out of the drawn map, counted in the writer's stats and said on close: never silent."""
+    cfg = load_config(None, SENSED)
+    records, _ = _sensed_records(cfg)
+    bad = copy.deepcopy(next(r for r in records if (r.get("sensing") or {}).get("frames")))
+    bad["sensing"]["frames"][0] = bad["sensing"]["frames"][0][:3]
+    logger = McapLogger.from_config(tmp_path / "log.mcap", cfg, {"command": "pytest"}).start()
+    for rec in (*records[:2], bad):
+        assert logger.log_cycle(rec)
+    with caplog.at_level(logging.WARNING, logger="twdrone_mav.evidence.writer"):
+        stats = logger.close()
+    assert stats["cycles_written"] == 3 and stats["sensing_rows_undrawn"] == 1
+    assert "could not be drawn" in caplog.text
 
 
 def test_the_log_of_a_run_without_sensing_has_no_sensing_messages(tmp_path):

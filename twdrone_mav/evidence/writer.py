@@ -214,6 +214,8 @@ class McapLogger:
             "messages": self._messages, "bytes": size, "queue_max": self._queue_max,
             # times the writer stopped waiting for the control thread to sleep (MAX_DEFER_S)
             "catch_ups": self._catch_ups,
+            # cycle records whose sensing rows the drawn map could not take (foxglove_sensing)
+            "sensing_rows_undrawn": self._sensing.errors,
             "duration_s": (time.time() - self._t_start) if self._t_start else 0.0,
             "error": self._error,
         }
@@ -241,6 +243,10 @@ class McapLogger:
                          "writer failed)", self.path, stats["cycles_dropped"], stats["mavlink_dropped"])
         if stats["error"]:
             _LOG.warning("%s: log writer failed: %s", self.path, stats["error"])
+        if stats["sensing_rows_undrawn"]:
+            _LOG.warning("%s: %d cycle records' sensing rows could not be drawn (left out of "
+                         "/sensing/points and /sensing/map; the records themselves are logged)",
+                         self.path, stats["sensing_rows_undrawn"])
         return dict(stats)
 
     def __enter__(self):
@@ -394,7 +400,8 @@ class McapLogger:
     def _finish(self, final: bool = True):
         stats = self.stats(final=final)
         keep = ("cycles_offered", "cycles_written", "cycles_dropped", "mavlink_offered",
-                "mavlink_written", "mavlink_dropped", "unencodable", "messages", "queue_max")
+                "mavlink_written", "mavlink_dropped", "unencodable", "messages", "queue_max",
+                "sensing_rows_undrawn")
         self._writer.add_metadata("twdrone.stats", {k: str(stats[k]) for k in keep})
         self._writer.finish()
         self._file.close()

@@ -150,7 +150,7 @@ def reverse_cost(w, vx, vy, psi, psi0, c0, s0, ft=np.float64):
 @njit(cache=True, fastmath=FAST, inline="always")
 def unknown_cost(w, vx, vy, vz, ft=np.float64):
     """w_unknown (the speed above w_unknown_speed)^2, for a step in a cell of the sensed map
-    neither seen free nor occupied (Planner.set_map's unknown_weight; 0 otherwise): unseen
+    neither seen free nor occupied (Planner.set_unknown; 0 otherwise): unseen
     space is allowed, slowly. Part of the velocity term."""
     over = max(math.sqrt(vx * vx + vy * vy + vz * vz) - w[W_UNKNOWN_SPEED], ft(0.0))
     return w[W_UNKNOWN] * over * over
