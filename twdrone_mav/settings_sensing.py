@@ -73,7 +73,7 @@ class SensingConfig:
     # per step, (m/s)^2 driven backwards on the ground (the camera looks ahead, the body's top
     # is seen nowhere else), and the prior turns round instead of reversing; 0: neither
     # (docs/sensing.md, "Driving where it looks")
-    reverse_weight: float = 5000.0
+    reverse_weight: float = 30000.0
     # per step, (m/s)^2 of speed above unknown_speed in a cell of the map neither seen free nor
     # occupied: unseen space is allowed, slowly; 0: off (docs/sensing.md, "Unseen space")
     unknown_weight: float = 0.0
