@@ -429,11 +429,16 @@ def score_block(x0, u_aux, u_prev, k_aux, pool, offsets, base, noise, u_last, lo
                                                  az, rad, half, pad, ft)
                         X[ROW_HIT * L + b] = one if inside else X[ROW_HIT * L + b]
         # the sensed map (rollout_cost's grid): a gather per lane, so this loop stays scalar
-        if has_map:
+        # (unknown space read only with its cost on: the map's loop is the kernel's costliest)
+        if unknown:
             for b in range(L):
                 flags = flags_at(grid, map_origin, map_res, X[b], X[L + b], X[2 * L + b])
                 X[ROW_HIT * L + b] = one if (flags & FLAG_BLOCKED) != 0 else X[ROW_HIT * L + b]
                 X[ROW_UNKNOWN * L + b] = one if (flags & FLAG_UNKNOWN) != 0 else zero
+        elif has_map:
+            for b in range(L):
+                flags = flags_at(grid, map_origin, map_res, X[b], X[L + b], X[2 * L + b])
+                X[ROW_HIT * L + b] = one if (flags & FLAG_BLOCKED) != 0 else X[ROW_HIT * L + b]
         # the tracked movers where they will be at this step (near_mover), lane loops on X only
         tj = ft(j) * dt
         for q in range(n_movers):
