@@ -10,7 +10,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 . benchmarks/provenance.sh
 OUT=${1:-benchmarks/results/realtime_sensing}
-rm -rf "$OUT"   # twdrone sweep resumes a folder: this table is made whole, at one commit
+rm -rf "$OUT"   # a sweep resumes its folder: this table is made whole, at one commit
 sweep "$OUT" --mavlink --realtime --seeds 0-4 --workers 1 --set scenario.duration=15 \
     --variant 'sensed:sensing.enabled=true,sitl.hide_scenario_obstacles=true,sitl.range_ring.enabled=true,sitl.depth_camera.enabled=true' \
     --variant 'told:sensing.enabled=false'
