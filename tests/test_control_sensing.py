@@ -159,3 +159,25 @@ def test_a_row_of_posts_driven_past_is_no_mover_and_a_walker_beside_it_is_one():
     way: the tuning courses' wall collisions), yet still track one crossing in free space."""
     assert max(_post_row_and_walker(False)) == 0
     assert max(_post_row_and_walker(True)[20:]) >= 1
+
+
+def test_the_maps_warm_up_compiles_every_kernel_a_run_then_calls():
+    """A kernel first compiled in flight outlasts the autopilot's setpoint timeout (a fresh
+    install's first sensed real-time run was landed by PX4's offboard-loss failsafe: the decay
+    was compiled at the first frame after the first). After Sensing's warm-up, frames at later
+    times (the decay), a hit that later fades, and a move of the window compile nothing new."""
+    from numba.core.registry import CPUDispatcher
+    from twdrone_mav.model import occupancy_kernels
+    cfg = load_config(None, SENSED)
+    s = Sensing(cfg, Planner(cfg))           # warms the map's kernels up
+
+    def signatures():
+        return {n: len(d.signatures) for n, d in vars(occupancy_kernels).items()
+                if isinstance(d, CPUDispatcher)}
+    before = signatures()
+    for k in range(1, 30):
+        x = np.zeros(12)
+        x[0] = 0.2 * k                      # 5.8 m: the window moves
+        s.update([_frame(x, [WALL], 0.5 * k)], x, 0.5 * k)
+    assert s.summary()["frames"] == 29
+    assert signatures() == before, {n: (before.get(n), c) for n, c in signatures().items()}

@@ -247,10 +247,14 @@ def _with(sensed, **fields) -> SensingRecord:
 
 
 def warm_up(m):
-    """Compile the map's kernels (a frame, a move of its window) before the vehicle is armed:
-    on the first frame in flight a compile would outlast the autopilot's setpoint timeout."""
+    """Compile the map's kernels (a frame, a later one that decays the first, a move of its
+    window) before the vehicle is armed: on the first frame in flight a compile would outlast
+    the autopilot's setpoint timeout (measured: a fresh install's first sensed real-time run
+    met PX4's offboard-loss failsafe in its first cycles when the decay was left to compile
+    there)."""
     ends = np.array([[1.0, 0.0, 0.1], [0.0, 1.0, 0.1]])
-    m.insert(np.array([0.0, 0.0, 0.1]), ends, np.array([True, False]), 0.0)
+    for t in (0.0, 1.0):
+        m.insert(np.array([0.0, 0.0, 0.1]), ends, np.array([True, False]), t)
     m.follow((5.0, 5.0, 0.0))
 
 
