@@ -165,7 +165,9 @@ def test_the_maps_warm_up_compiles_every_kernel_a_run_then_calls():
     """A kernel first compiled in flight outlasts the autopilot's setpoint timeout (a fresh
     install's first sensed real-time run was landed by PX4's offboard-loss failsafe: the decay
     was compiled at the first frame after the first). After Sensing's warm-up, frames at later
-    times (the decay), a hit that later fades, and a move of the window compile nothing new."""
+    times (the decay), a hit that later fades, and a move of the window compile nothing new, nor
+    does the guide's rebuild on the map (the replanner's warm-up: a first rebuild in flight took
+    2.2 s on a cold cache)."""
     from numba.core.registry import CPUDispatcher
     from twdrone_mav.model import occupancy_kernels
     cfg = load_config(None, SENSED)
@@ -175,9 +177,19 @@ def test_the_maps_warm_up_compiles_every_kernel_a_run_then_calls():
         return {n: len(d.signatures) for n, d in vars(occupancy_kernels).items()
                 if isinstance(d, CPUDispatcher)}
     before = signatures()
+    from twdrone_mav.planner import guide_grid, guide_map, guide_search
+    guides = lambda: {f"{m.__name__}.{n}": len(d.signatures)  # noqa: E731 - the guide's own kernels
+                      for m in (guide_map, guide_search, guide_grid) for n, d in vars(m).items()
+                      if isinstance(d, CPUDispatcher) and d.py_func.__module__ == m.__name__}
+    guides_before = guides()
     for k in range(1, 30):
         x = np.zeros(12)
         x[0] = 0.2 * k                      # 5.8 m: the window moves
         s.update([_frame(x, [WALL], 0.5 * k)], x, 0.5 * k)
     assert s.summary()["frames"] == 29
+    from twdrone_mav.planner.guide_map import MapSnapshot
+    reference, _ = s.replanner._build(np.array([5.8, 0.0, 0.0]), np.array([9.0, 0.0, 0.0]),
+                                      np.zeros(3), MapSnapshot.of(s.map))   # round the wall
+    assert reference is not None
     assert signatures() == before, {n: (before.get(n), c) for n, c in signatures().items()}
+    assert guides() == guides_before, {n: (guides_before.get(n), c) for n, c in guides().items()}

@@ -54,6 +54,23 @@ class MapReplanner:
         self.build_ms_max = 0.0
         self._said = set()
 
+    def warm_up(self, occupancy_map):
+        """One build, its result dropped, before the vehicle is armed, on a copy of the map seen
+        free but for a block halfway to the goal (what a rebuild goes round): a first build in
+        flight would compile the guide's map kernels there (measured: a fresh install's first
+        sensed real-time run took 2.2 s for its first rebuild). A build that finds no path is as
+        good a warm-up."""
+        start, goal = vec(self.cfg.scenario.start), vec(self.cfg.scenario.goal)
+        snapshot = MapSnapshot.of(occupancy_map)
+        snapshot.known[:] = 1
+        i, j, _ = np.floor((0.5 * (np.asarray(start) + np.asarray(goal)) - snapshot.origin)
+                           / snapshot.resolution).astype(int)
+        snapshot.blocked[max(i - 2, 0):i + 3, max(j - 2, 0):j + 3, :] = 1
+        try:
+            self._build(start, goal, np.zeros(3), snapshot)
+        except Exception as exc:  # noqa: BLE001 - a warm-up only: the run's builds say their own
+            log.debug("map replanner warm-up: %s: %s", type(exc).__name__, exc)
+
     def step(self, occupancy_map, x, t_plan) -> tuple[ReferenceChange | None, bool]:
         """This cycle's part (before the plan): (the new reference's record, whether this cycle's
         map was copied for a build). A build ready now is flown from t_plan; else, the path ahead

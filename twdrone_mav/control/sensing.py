@@ -64,6 +64,7 @@ class Sensing:
             planner.set_unknown(s.unknown_weight, s.unknown_speed)
             if s.replan:
                 self.replanner = MapReplanner(cfg, planner, background)
+                self.replanner.warm_up(self.map)
             if s.track:
                 self.tracker = Tracker()
         self.frames = self.points = self.stale = self.movers_max = 0
