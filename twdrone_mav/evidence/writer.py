@@ -183,10 +183,7 @@ class McapLogger:
         return self._put(direction, (direction, t_wall, bytes(raw)))
 
     def _put(self, kind, item) -> bool:
-        if self._failed or self._closed or self._thread is None:
-            self._dropped[kind] += 1
-            return False
-        if len(self._queue) >= self._queue_size:
+        if self._failed or self._closed or self._thread is None or len(self._queue) >= self._queue_size:
             self._dropped[kind] += 1
             return False
         self._queue.append(item)  # atomic; with several producers the bound may be passed by one each
@@ -214,18 +211,15 @@ class McapLogger:
             "messages": self._messages, "bytes": size, "queue_max": self._queue_max,
             # times the writer stopped waiting for the control thread to sleep (MAX_DEFER_S)
             "catch_ups": self._catch_ups,
-            # cycle records whose sensing rows the drawn map could not take (foxglove_sensing)
-            "sensing_rows_undrawn": self._sensing.errors,
+            "sensing_rows_undrawn": self._sensing.errors,   # records the drawn map could not take
             "duration_s": (time.time() - self._t_start) if self._t_start else 0.0,
             "error": self._error,
         }
 
     def close(self, timeout: float = 30.0) -> dict:
-        """Drain the queue, write the summary and close the file; returns the stats.
-
-        Drops are reported here as a warning on the ``twdrone_mav.evidence.writer`` logger as well as in the
-        stats (and in the file, as the ``twdrone.stats`` metadata record).
-        """
+        """Drain the queue, write the summary and close the file; returns the stats. Drops (and
+        undrawn sensing rows) are said as warnings here, and kept in the stats and the file's
+        ``twdrone.stats`` metadata record."""
         if self._stats is not None:
             return dict(self._stats)
         self._closed = True
@@ -243,9 +237,8 @@ class McapLogger:
                          "writer failed)", self.path, stats["cycles_dropped"], stats["mavlink_dropped"])
         if stats["error"]:
             _LOG.warning("%s: log writer failed: %s", self.path, stats["error"])
-        if stats["sensing_rows_undrawn"]:
-            _LOG.warning("%s: %d cycle records' sensing rows could not be drawn (left out of "
-                         "/sensing/points and /sensing/map; the records themselves are logged)",
+        if stats["sensing_rows_undrawn"]:   # the records are logged whole: only the drawing lacks them
+            _LOG.warning("%s: %d cycle records' sensing rows could not be drawn (/sensing/*)",
                          self.path, stats["sensing_rows_undrawn"])
         return dict(stats)
 
@@ -399,9 +392,8 @@ class McapLogger:
 
     def _finish(self, final: bool = True):
         stats = self.stats(final=final)
-        keep = ("cycles_offered", "cycles_written", "cycles_dropped", "mavlink_offered",
-                "mavlink_written", "mavlink_dropped", "unencodable", "messages", "queue_max",
-                "sensing_rows_undrawn")
+        keep = ("cycles_offered", "cycles_written", "cycles_dropped", "mavlink_offered", "mavlink_written",
+                "mavlink_dropped", "unencodable", "messages", "queue_max", "sensing_rows_undrawn")
         self._writer.add_metadata("twdrone.stats", {k: str(stats[k]) for k in keep})
         self._writer.finish()
         self._file.close()
