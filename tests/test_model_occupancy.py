@@ -195,6 +195,17 @@ def test_the_planners_flags_say_blocked_and_unknown_after_every_change():
     assert m.flags_at(100.0, 0.0, 0.5) == FLAG_UNKNOWN          # outside the window
 
 
+def test_a_map_no_planner_reads_keeps_no_flags_and_the_same_cells():
+    """planner_flags False (the drawn map's mirror): the same cells as the planner's map, and no
+    pass over the window for flags, which stay all unknown."""
+    a, b = OccupancyMap(SMALL, 0.25), OccupancyMap(SMALL, 0.25, planner_flags=False)
+    post = wall(1.25, -0.3, 0.3, 0.0, 1.2)
+    for m in (a, b):
+        m.insert(np.array([0.0, 0.0, 0.5]), post, np.ones(len(post), bool), 0.0)
+    assert np.array_equal(a.occupied, b.occupied) and np.array_equal(a.blocked, b.blocked)
+    assert np.array_equal(a.flags, planner_flags(a)) and np.all(b.flags == FLAG_UNKNOWN)
+
+
 def test_memory_is_constant_across_ten_thousand_inserts_along_a_long_path():
     m = OccupancyMap(SMALL, 0.3)
     arrays = m.arrays()

@@ -111,7 +111,8 @@ class SensingTopics:
             cfg = OccupancyConfig(**{k: tuple(v) if isinstance(v, list) else v
                                      for k, v in (sensing.get("map") or {}).items() if k in fields})
             start = ((config.get("scenario") or {}).get("start")) or (0.0, 0.0, 0.0)
-            self.map = OccupancyMap(cfg, 0.0, center=start)   # control/sensing.py's window
+            # control/sensing.py's window; no planner reads it: no flags pass per frame
+            self.map = OccupancyMap(cfg, 0.0, center=start, planner_flags=False)
 
     def take(self, rec: dict) -> np.ndarray | None:
         """One cycle record's frames into the mirror; the points that hit (None: no frames)."""

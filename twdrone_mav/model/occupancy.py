@@ -76,13 +76,16 @@ class OccupancyMap:
     point is blocked (the vehicle's footprint, e.g. obstacles.inflation(d, l) + a margin);
     inflation_half_height (m) makes the element a vertical cylinder; whole_cells: blocked within
     the radius of any point of an occupied cell, not of its centre (structuring_element);
-    center: where the vehicle is (world NWU); t: the clock the half-life runs on (s).
+    center: where the vehicle is (world NWU); t: the clock the half-life runs on (s);
+    planner_flags: keep `flags` for the planner's kernels (False: a map only drawn, the log's and
+    the live view's mirrors, spares the pass over the window per frame; its flags stay unknown).
     """
 
     def __init__(self, cfg: OccupancyConfig, inflation_radius: float,
                  inflation_half_height: float | None = None, center=(0.0, 0.0, 0.0), t=0.0,
-                 whole_cells: bool = False):
+                 whole_cells: bool = False, planner_flags: bool = True):
         self.cfg = cfg.check()
+        self.planner_flags = planner_flags
         self.resolution = float(cfg.resolution)
         self.shape = cfg.cells()
         n = int(np.prod(self.shape))
@@ -196,8 +199,10 @@ class OccupancyMap:
 
     def refresh_flags(self):
         """flags from blocked and known, after any change to either (a pass over the window;
-        the map's own calls do it: for arrays changed from outside, as the bench does)."""
-        refresh_flags(self._flat[3], self._flat[1], self._flat_flags)
+        the map's own calls do it: for arrays changed from outside, as the bench does); none
+        for a map built with planner_flags False (a drawing's mirror)."""
+        if self.planner_flags:
+            refresh_flags(self._flat[3], self._flat[1], self._flat_flags)
 
     # -- lookups (Python side; the kernels call blocked_at / known_at directly) ---------------
     def blocked_at(self, x, y, z) -> bool:
