@@ -4,8 +4,9 @@ Each effect is a small object with its own test against first principles (tests/
 
 - `Actuators`: saturation, the thrust scale (thrust made per unit commanded) and a first-order lag
   of thrust and torque (motor spin-up), discretised exactly for an input held over a step;
-- `ground_drag`: rolling resistance (Coulomb: at most c N against the motion, holding the vehicle
-  at rest unless the drive exceeds it) and viscous wheel drag, along the heading, on the ground;
+- `ground_drag`: rolling resistance (Coulomb: at most c N / 2 against each wheel's rolling,
+  holding the vehicle at rest unless the drive exceeds it) and viscous wheel drag, on the ground:
+  along the heading, and against turning (the wheels roll opposite ways when it turns in place);
 - `Wind`: a steady air velocity plus Ornstein-Uhlenbeck gusts (exact discretisation, started in
   its stationary distribution); the body's quadratic drag in the relative air stream;
 - `Estimator`: the telemetry the autopilot reports: the true state `delay` ago plus white
@@ -23,7 +24,7 @@ import math
 
 import numpy as np
 
-from twdrone_mav.model.dynamics import psi_matrix, rotation
+from twdrone_mav.model.dynamics import coriolis_matrix, psi_matrix, rotation
 
 WIND_STREAM, NOISE_STREAM = 1, 2
 GUST_BLOCK = 4096  # gust innovations drawn at a time
@@ -57,23 +58,43 @@ class Actuators:
         return f_mean, tau_mean
 
 
-def ground_drag(x, force, m, g, c_rr, b, h):
-    """World-frame force (3,) of rolling resistance and wheel drag on the ground.
+def ground_drag(x, force, tau, m, g, J, l, c_rr, b, h):
+    """(world-frame force (3,), world-z torque) of rolling resistance and wheel drag on the ground.
 
-    force: every other force on the body (thrust, wind; gravity excluded), world frame. The normal
-    load is what gravity presses down beyond that; the Coulomb part is the force that would stop
-    the wheels within this step h, capped at c_rr times the normal load (so a coasting vehicle
-    decelerates at exactly c_rr g + b v / m and then stays at rest).
+    Each wheel (l / 2 either side of the CoG along the axle) carries half the normal load and
+    rolls at v +- (l / 2) psi_dot: its Coulomb force is at most c N / 2 against its own rolling,
+    its viscous drag b / 2 times its speed. So a vehicle coasting straight decelerates at
+    c g + b v / m, and one turning in place (the wheels rolling opposite ways) feels a yaw torque
+    c N l / 2 and no force. While a wheel can be stopped within this step h it sticks: the pair
+    then exerts the force and torque that stop the vehicle's speed and yaw rate within the step
+    (capped), so a vehicle at rest stays at rest unless the drive exceeds the cap.
+
+    force: every other force on the body (thrust, wind; gravity excluded), world frame; tau: the
+    body torque (FLU) delivered this step; J: the inertia's diagonal.
     """
     c, s = math.cos(x[3]), math.sin(x[3])
-    v = c * x[6] + s * x[7]
+    v, yaw_rate = c * x[6] + s * x[7], x[9]
     normal = max(m * g - force[2], 0.0)
-    drive = c * force[0] + s * force[1]
-    viscous = -b * v
-    cap = c_rr * normal
-    rolling = min(max(-(drive + viscous + m * v / h), -cap), cap)
-    along = viscous + rolling
-    return np.array([along * c, along * s, 0.0])
+    viscous_f, viscous_t = -b * v, -b * l * l / 4.0 * yaw_rate
+    # on the ground (roll 0) the mass matrix's yaw row is (Jx sin^2 + Jz cos^2, 0, ..): a world-z
+    # torque T is the generalized force (T, 0), so 1 / that is the yaw rate's gain per torque
+    sth, cth = math.sin(x[4]), math.cos(x[4])
+    per_torque = 1.0 / (J[0] * sth * sth + J[2] * cth * cth)
+    drive = -sth * tau[0] + cth * tau[2] - coriolis_matrix(x[3:6], x[9:12], J)[0] @ x[9:12]
+    yaw_acc = per_torque * drive          # without any drag
+    # what stops speed and yaw rate within the step, split between the wheels
+    stop_f = -(c * force[0] + s * force[1] + viscous_f + m * v / h)
+    stop_t = -(viscous_t + (yaw_rate / h + yaw_acc) / per_torque)
+    cap = 0.5 * c_rr * normal
+    wheels = ((v + 0.5 * l * yaw_rate, 0.5 * stop_f + stop_t / l),    # right (-y)
+              (v - 0.5 * l * yaw_rate, 0.5 * stop_f - stop_t / l))    # left (+y)
+    one_step = cap * h * (1.0 / m + l * l / 4.0 * per_torque)   # speed the cap changes in a step
+    sticks = all(abs(want) <= cap for _, want in wheels)
+    right, left = (want if sticks or abs(speed) <= one_step else -math.copysign(cap, speed)
+                   for speed, want in wheels)
+    right, left = (min(max(f, -cap), cap) for f in (right, left))
+    along = viscous_f + right + left
+    return np.array([along * c, along * s, 0.0]), viscous_t + 0.5 * l * (right - left)
 
 
 class Wind:
@@ -150,7 +171,7 @@ class Effects:
         self.actuators = Actuators(v.thrust_max, v.torque_max, s.motor_tau, s.thrust_scale, dt)
         self.wind = Wind(s.wind, s.gust_std, s.gust_tau, dt, s.seed)
         self.rho_cda = (s.air_density, s.drag_area)
-        self.c_rr, self.wheel_drag = s.rolling_resistance, s.wheel_drag
+        self.c_rr, self.wheel_drag, self.axle = s.rolling_resistance, s.wheel_drag, v.l
         self.estimator = Estimator(int(round(s.telemetry_delay / dt)), s.position_noise,
                                    s.velocity_noise, s.attitude_noise, s.rate_noise, s.seed)
         self.dt = dt
@@ -167,9 +188,11 @@ class Effects:
             f_ext += air_drag(x[6:9], self.wind.velocity(), *self.rho_cda)
         self.wind.advance()
         if plant.on_ground and (self.c_rr > 0.0 or self.wheel_drag > 0.0):
-            thrust = f * rotation(x[3:6])[:, 2]
-            f_ext += ground_drag(x, thrust + f_ext, plant.m, plant.g, self.c_rr, self.wheel_drag,
-                                 self.dt)
+            R = rotation(x[3:6])
+            drag, yaw_torque = ground_drag(x, f * R[:, 2] + f_ext, tau, plant.m, plant.g,
+                                           plant.J, self.axle, self.c_rr, self.wheel_drag, self.dt)
+            f_ext += drag
+            tau = tau + R[2] * yaw_torque   # the world-z torque in the body frame: R^T e_z T
         return f, tau, f_ext
 
     def record(self, plant):

@@ -191,6 +191,62 @@ def test_wheel_drag_decays_exponentially(cfg):
     assert speed(p) == pytest.approx(v0 * math.exp(-b * p.t / c.vehicle.m), rel=1e-3)
 
 
+def spinning(cfg, v0, yaw_rate, **kw):
+    c, p = coasting(cfg, v0, **kw)
+    p.x[9] = yaw_rate
+    return c, p
+
+
+def test_rolling_resistance_stops_a_turn_in_place_at_c_n_l_over_2_jz(cfg):
+    # the wheels roll opposite ways at (l / 2) psi_dot: each one's c N / 2 at l / 2 is a yaw
+    # torque c m g l / 2 against the turn, and no force (the vehicle stays where it is)
+    c_rr, r0 = 0.05, 2.0
+    c, p = spinning(cfg, 0.0, r0, rolling_resistance=c_rr)
+    v = c.vehicle
+    decel = c_rr * v.m * v.g * v.l / 2 / v.J[2]   # upright: the yaw inertia is Jz
+    t_stop = r0 / decel
+    while p.t < 0.5 * t_stop:
+        p.step(0.0, Z3)
+    assert p.x[9] == pytest.approx(r0 - decel * p.t, abs=1e-6)
+    while p.t < t_stop + 0.5:
+        p.step(0.0, Z3)
+    assert abs(p.x[9]) < 1e-9 and math.hypot(p.x[0], p.x[1]) < 1e-12 and p.on_ground
+    assert p.x[3] == pytest.approx(0.7 + r0 ** 2 / (2 * decel), rel=1e-3)   # the angle turned
+
+
+def test_a_turn_while_both_wheels_roll_forwards_keeps_its_rate(cfg):
+    # v 0.5 m/s, psi_dot 1 rad/s: the wheels roll at 0.5 -+ 0.175 m/s, both forwards, both
+    # braked by c N / 2: no torque, the speed falls at c g as when driving straight
+    c_rr, v0, r0 = 0.05, 0.5, 1.0
+    c, p = spinning(cfg, v0, r0, rolling_resistance=c_rr)
+    while p.t < 0.3:
+        p.step(0.0, Z3)
+    assert p.x[9] == pytest.approx(r0, abs=1e-12)
+    assert speed(p) == pytest.approx(v0 - c_rr * c.vehicle.g * p.t, abs=1e-7)   # RK4 on a turn
+
+
+def test_wheel_drag_damps_a_turn_in_place_at_b_l2_over_4_jz(cfg):
+    b, r0 = 0.3, 1.5
+    c, p = spinning(cfg, 0.0, r0, wheel_drag=b)
+    v = c.vehicle
+    while p.t < 1.0 - 1e-9:
+        p.step(0.0, Z3)
+    assert p.x[9] == pytest.approx(r0 * math.exp(-b * v.l ** 2 / 4 / v.J[2] * p.t), rel=1e-3)
+
+
+def test_rolling_resistance_holds_a_small_yaw_torque_and_yields_to_a_large_one(cfg):
+    c_rr = 0.05
+    c, p = spinning(cfg, 0.0, 0.0, rolling_resistance=c_rr)
+    v = c.vehicle
+    cap = c_rr * v.m * v.g * v.l / 2
+    for _ in range(200):
+        p.step(0.0, np.array([0.0, 0.0, 0.5 * cap]))
+    assert abs(p.x[9]) < 1e-12 and p.x[3] == 0.7
+    for _ in range(200):
+        p.step(0.0, np.array([0.0, 0.0, 3.0 * cap]))
+    assert p.x[9] == pytest.approx(2.0 * cap / v.J[2] * 0.2, rel=1e-6)
+
+
 # -- wind ---------------------------------------------------------------------------------------
 def test_gust_process_mean_variance_and_correlation():
     std, tau, dt = np.array([0.5, 0.3, 0.1]), 0.05, 0.001

@@ -20,8 +20,9 @@ its estimate or, refused, a reason string naming what it lacked:
   a grid; R^2 is against "the vertical velocity does not change";
 - `identify_ground` (on the wheels, moving): over windows of THRUST_WINDOW cycles, the impulse
   along the heading that the thrust does not explain, m dv - f cos(phi) sin(theta) dt (the
-  identified thrust scale, the config's m), regressed on -N sign(v) dt and -v dt (N = m g - f
-  cos(theta) cos(phi), the normal load): the rolling-resistance coefficient and the wheel drag
+  identified thrust scale, the config's m), regressed on -N (sign(v_r) + sign(v_l)) / 2 dt (each
+  wheel's rolling, v +- l / 2 psi_dot) and -v dt (N = m g - f cos(theta) cos(phi), the normal
+  load): the rolling-resistance coefficient and the wheel drag
   (N s/m), as the SITL's plant models them (sitl/effects.py ground_drag); R^2 against "nothing
   unexplained";
 - `identify_air_drag` (in flight): the horizontal impulse the thrust does not explain, regressed
@@ -303,11 +304,14 @@ def _lstsq(A, b):
     return coef, (1.0 - sse / tot if tot > 0 else -math.inf)
 
 
-def identify_ground(t, x, f, dt, m, g, scale, delay):
-    """(rolling_resistance, wheel_drag, r2, windows) or a reason string."""
+def identify_ground(t, x, f, dt, m, g, scale, delay, axle):
+    """(rolling_resistance, wheel_drag, r2, windows) or a reason string. axle: the wheels'
+    spacing (m); each wheel's rolling resistance acts against its own rolling (v +- axle / 2
+    psi_dot), so a wheel that rolls backwards in a tight turn pushes the vehicle on."""
     j = int(round(delay / dt))
     c, s_ = np.cos(x[:, 3]), np.sin(x[:, 3])
     v = c * x[:, 6] + s_ * x[:, 7]
+    wheels = 0.5 * (np.sign(v + 0.5 * axle * x[:, 9]) + np.sign(v - 0.5 * axle * x[:, 9]))
     ok = (x[:, 2] <= AIRBORNE_Z) & (np.abs(v) > MIN_SPEED)
     rows, b = [], []
     for s0 in contiguous_starts(t, dt, THRUST_WINDOW + 1, ok):
@@ -319,7 +323,7 @@ def identify_ground(t, x, f, dt, m, g, scale, delay):
         drive = thrust * np.cos(ph) * np.sin(th)
         normal = np.maximum(m * g - thrust * np.cos(th) * np.cos(ph), 0.0)
         b.append(m * (v[s0 + THRUST_WINDOW] - v[s0]) - np.sum(drive) * dt)
-        rows.append([-np.sum(normal * np.sign(v[n])) * dt, -np.sum(v[n]) * dt])
+        rows.append([-np.sum(normal * wheels[n]) * dt, -np.sum(v[n]) * dt])
     rows, b = _finite_windows(rows, b)
     if len(rows) < MIN_FLIGHT_WINDOWS:
         return (f"ground resistance needs at least {MIN_FLIGHT_WINDOWS} windows of "

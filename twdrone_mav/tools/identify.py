@@ -109,7 +109,7 @@ def identify_cycles(cycles, cfg, ground_axes=("psi", "theta"), airborne=None) ->
         delay = max(delay - measured_latency(cycles, cfg), 0.0)
     made = scale if scale is not None else cfg.model.thrust_scale
     lag = thrust_delay if thrust_delay is not None else (delay or 0.0)
-    ground = identify_ground(t, x, f, dt, cfg.vehicle.m, cfg.vehicle.g, made, lag)
+    ground = identify_ground(t, x, f, dt, cfg.vehicle.m, cfg.vehicle.g, made, lag, cfg.vehicle.l)
     air = identify_air_drag(t, x, f, dt, cfg.vehicle.m, made, lag, cfg.sitl.air_density)
     # not identified is said, but is no refusal (exit status): nothing the companion assumes
     resistance, unknown = {}, {}
