@@ -51,12 +51,15 @@ def cast(origin, dirs, rows, floor_z, max_range, out):
         out[i] = hit
 
 
-def ring_directions(sectors: int, eta) -> np.ndarray:
-    """(sectors, 3) world unit vectors of a ring in the body's x-y plane, sector k at k * 360 /
-    sectors degrees clockwise from forward (OBSTACLE_DISTANCE's order in body FRD): it tilts
-    with the body, as a lidar on it does."""
-    a = np.radians(np.arange(sectors) * 360.0 / sectors)
-    body = np.column_stack([np.cos(a), -np.sin(a), np.zeros(sectors)])   # clockwise: to the right (-y FLU)
+def ring_directions(sectors: int, eta, per_sector: int = 1) -> np.ndarray:
+    """(sectors * per_sector, 3) world unit vectors of a ring in the body's x-y plane, sector k
+    centred at k * 360 / sectors degrees clockwise from forward (OBSTACLE_DISTANCE's order in
+    body FRD), its per_sector rays spread evenly across it (sector by sector): it tilts with the
+    body, as a lidar on it does."""
+    step = 360.0 / sectors
+    a = np.radians((np.arange(sectors)[:, None] * step
+                    + ((np.arange(per_sector) + 0.5) / per_sector - 0.5) * step).ravel())
+    body = np.column_stack([np.cos(a), -np.sin(a), np.zeros(len(a))])   # clockwise: to the right (-y FLU)
     return body @ rotation(np.asarray(eta, dtype=float)).T
 
 
@@ -69,19 +72,22 @@ class RangeRing:
         self.floor_z = -0.5 * vehicle_cfg.d
         self.rng = np.random.default_rng(seed)
         self.next_t = 0.0
-        self._out = np.empty(ring_cfg.sectors)
+        self._out = np.empty(ring_cfg.sectors * ring_cfg.rays_per_sector)
         self.frames = 0
 
     def due(self, t: float) -> bool:
         return self.cfg.enabled and t >= self.next_t - 1e-9
 
     def ranges(self, x, rows) -> np.ndarray:
-        """(sectors,) m, inf for nothing within max_range; noise and dropouts (nan) applied."""
+        """(sectors,) m: each sector's nearest return over its rays (a lidar's scan binned, as
+        its driver fills OBSTACLE_DISTANCE), inf for nothing within max_range; noise and
+        dropouts (nan) applied."""
         c = self.cfg
         eta = x[3:6]
         origin = np.asarray(x[0:3], dtype=float) + rotation(np.asarray(eta, dtype=float)) @ np.array([0.0, 0.0, c.height])
-        cast(origin, ring_directions(c.sectors, eta), rows, self.floor_z, c.max_range, self._out)
-        r = self._out.copy()
+        cast(origin, ring_directions(c.sectors, eta, c.rays_per_sector), rows, self.floor_z,
+             c.max_range, self._out)
+        r = self._out.reshape(c.sectors, c.rays_per_sector).min(axis=1)
         if c.noise > 0:
             hit = np.isfinite(r)
             r[hit] += self.rng.normal(0.0, 1.0, int(hit.sum())) * c.noise * r[hit]

@@ -172,6 +172,8 @@ class RangeRingConfig:
     the body), sent as OBSTACLE_DISTANCE (sitl/sensors.py). Off in the ideal profile."""
     enabled: bool = False
     sectors: int = 72            # over 360 degrees, clockwise from forward (at most 72)
+    rays_per_sector: int = 1     # rays cast across each sector, the nearest sent (a lidar's
+                                 # scan is finer than OBSTACLE_DISTANCE's 5-degree bins)
     rate_hz: float = 10.0        # frames per second of vehicle time
     min_range: float = 0.2       # m
     max_range: float = 12.0      # m: farther is "nothing within range"
@@ -181,6 +183,7 @@ class RangeRingConfig:
 
     def check(self):
         in_range("sitl.range_ring.sectors", self.sectors, 4, 72)
+        in_range("sitl.range_ring.rays_per_sector", self.rays_per_sector, 1, 64)
         positive(self, "sitl.range_ring", "rate_hz", "min_range", "max_range")
         if not self.max_range > self.min_range:
             raise ConfigError(f"sitl.range_ring.max_range ({self.max_range:g}) must be above "

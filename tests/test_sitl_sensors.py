@@ -56,6 +56,27 @@ def test_the_ring_goes_clockwise_from_forward_and_tilts_with_the_body():
     assert d[0][2] == pytest.approx(-math.sin(0.3)) and d[1][2] == pytest.approx(0.0, abs=1e-12)
 
 
+def test_a_sector_sends_the_nearest_of_its_rays():
+    # a thin post (r 5 cm) 2 m off, 2 degrees right of forward: sector 0's centre ray passes it
+    # 7 cm off its axis; the sector's five rays (every degree, as a lidar's scan) find it
+    a = math.radians(-2.0)
+    post = Obstacle(type="cylinder", center=(2.0 * math.cos(a), 2.0 * math.sin(a), 0.0),
+                    axis=(0.0, 0.0, 1.0), radius=0.05)
+    rows = pack_obstacles([post], 0.0, 0.0)
+    one, _ = _ring(enabled="true")
+    five, _ = _ring(enabled="true", rays_per_sector=5)
+    assert one.frame(np.zeros(12), rows, 0.0)["distances"][0] == 1201   # missed: max_range + 1
+    d = five.frame(np.zeros(12), rows, 0.0)["distances"]
+    # the nearest ray, at -2 degrees, meets the post's face 2 m - r from the ring's axis
+    assert d[0] == round(100 * (2.0 - 0.05)) and d[71] == 1201
+    assert d[0] < d[1] < 1201   # sector 1's ray at 3 degrees grazes it, 1 degree off its axis
+    # sector k's rays span its 5 degrees about k * 5, clockwise
+    dirs = ring_directions(72, (0.0, 0.0, 0.0), 5)
+    az = -np.degrees(np.arctan2(dirs[:, 1], dirs[:, 0]))
+    assert az[0:5] == pytest.approx([-2.0, -1.0, 0.0, 1.0, 2.0])
+    assert az[5:10] == pytest.approx([3.0, 4.0, 5.0, 6.0, 7.0])
+
+
 def _ring(**kw):
     cfg = load_config(None, [f"sitl.range_ring.{k}={v}" for k, v in kw.items()])
     return RangeRing(cfg.sitl.range_ring, cfg.vehicle, seed=3), cfg
