@@ -2,9 +2,8 @@
 (PX4's attitude cascade), [sitl.battery] and [[sitl.faults]], with the "realistic" profile's values.
 
 Part of the config the companion loads (settings.Config.sitl); read by the SITL only. The core
-config does not import this module: this module registers SitlConfig as the [sitl] section (at
-its end, settings.register_section), and settings imports it by name the first time a Config
-needs it (settings.SECTION_PROVIDERS; the reason is in settings.py's docstring).
+config does not import this module: it registers SitlConfig as the [sitl] section at its end
+(settings.register_section), imported by name when a Config first needs it (settings.py says why).
 """
 from __future__ import annotations
 
@@ -172,8 +171,7 @@ class RangeRingConfig:
     the body), sent as OBSTACLE_DISTANCE (sitl/sensors.py). Off in the ideal profile."""
     enabled: bool = False
     sectors: int = 72            # over 360 degrees, clockwise from forward (at most 72)
-    rays_per_sector: int = 1     # rays cast across each sector, the nearest sent (a lidar's
-                                 # scan is finer than OBSTACLE_DISTANCE's 5-degree bins)
+    rays_per_sector: int = 5     # rays across a sector, the nearest sent (a 1-degree scan, binned)
     rate_hz: float = 10.0        # frames per second of vehicle time
     min_range: float = 0.2       # m
     max_range: float = 12.0      # m: farther is "nothing within range"

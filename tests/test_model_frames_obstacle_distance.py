@@ -145,3 +145,35 @@ def test_a_message_through_pymavlink_into_the_map():
     assert m.occupied.sum() >= 15
     assert np.allclose(((np.argwhere(m.occupied)[:, 1] + 0.5) * 0.1 + m.origin[1]), -2.05)
     assert m.known_at(4.9, 0.0, 0.4) and not m.blocked_at(4.9, 0.0, 0.4)  # ahead: seen free
+
+
+def test_a_tilted_rings_hit_that_may_be_the_floor_is_a_free_ray():
+    """Pitched 0.4 rad nose down: sector 17 (85 degrees right) hits at 4.89 m. Along its centre
+    the ray is then 0.166 m below the ring; its rays span 82.5 to 87.5 degrees, and the one at
+    82.5 descends most (elevation -sin(0.4) cos(82.5 deg)): 0.248 m below at that range. With
+    the floor 0.2 m below the ring the return may be the floor's: a free ray to 4.89 m along the
+    centre; with the floor farther down (0.3 m) a hit there. Dead ahead (3 m, 1.17 m down) the
+    centre ray is the sector's lowest: a hit, below the floor or above it (the map takes one
+    below as floor); a level ring's side sectors stay level: hits, whatever the floor."""
+    eta = (0.0, 0.4, 0.0)
+    R = rotation(np.asarray(eta))
+    d = ring({17: 489, 0: 300, 30: MAX_CM + 1})
+
+    def direction(deg):
+        return R @ [math.cos(math.radians(deg)), -math.sin(math.radians(deg)), 0.0]
+
+    def rays(floor_z, eta=eta):
+        return frames.obstacle_distance_rays(d, 5.0, 0.0, MIN_CM, MAX_CM, MAV_FRAME_BODY_FRD,
+                                             eta, (0.0, 0.0, 0.0), floor_z=floor_z)
+
+    lowest = 4.89 * -math.sin(0.4) * math.cos(math.radians(82.5))
+    assert lowest == pytest.approx(min(4.89 * direction(85 + e)[2] for e in (-2.5, 0, 2.5)))
+    assert lowest < -0.2 < 4.89 * direction(85)[2] and -0.3 < lowest
+    for floor_z, hits in ((-0.2, [True, False, False]), (-0.3, [True, True, False])):
+        _, ends, hit = rays(floor_z)
+        assert hit.tolist() == hits
+        assert ends[0] == pytest.approx(3.0 * direction(0), abs=1e-9)   # the ends never move
+        assert ends[1] == pytest.approx(4.89 * direction(85), abs=1e-9)
+        assert ends[2] == pytest.approx(MAX_CM * 0.01 * direction(150), abs=1e-9)
+    _, level, hit = rays(-0.05, eta=(0.3, 0.0, 0.0))
+    assert level[:, 2] == pytest.approx(0.0, abs=1e-12) and hit.tolist() == [True, True, False]

@@ -63,8 +63,8 @@ def test_a_sector_sends_the_nearest_of_its_rays():
     post = Obstacle(type="cylinder", center=(2.0 * math.cos(a), 2.0 * math.sin(a), 0.0),
                     axis=(0.0, 0.0, 1.0), radius=0.05)
     rows = pack_obstacles([post], 0.0, 0.0)
-    one, _ = _ring(enabled="true")
-    five, _ = _ring(enabled="true", rays_per_sector=5)
+    one, _ = _ring(enabled="true", rays_per_sector=1)
+    five, _ = _ring(enabled="true")   # the default
     assert one.frame(np.zeros(12), rows, 0.0)["distances"][0] == 1201   # missed: max_range + 1
     d = five.frame(np.zeros(12), rows, 0.0)["distances"]
     # the nearest ray, at -2 degrees, meets the post's face 2 m - r from the ring's axis
@@ -91,7 +91,8 @@ def test_a_frame_is_obstacle_distance_in_cm():
     assert f["frame"] == mavlink.MAV_FRAME_BODY_FRD and f["max_distance"] == 500
     assert d[0] == 190                    # the wall's face dead ahead, from 0.1 m above the CoG
     assert d[36] == 501                   # behind: nothing within range (max_distance + 1)
-    assert d[9] == round(190 / math.cos(math.radians(45)))   # 45 degrees to the right
+    # 45 degrees to the right: the nearest of the sector's rays (43-47 degrees) is its first
+    assert d[9] == round(190 / math.cos(math.radians(43)))
     assert not ring.due(0.05) and ring.due(0.1)   # 10 Hz of vehicle time
 
 

@@ -143,7 +143,8 @@ class Sensing:
         points that hit something."""
         n_points = 0
         for row in rows:
-            pose, origin, ends, hit, t = sensor_rows.ring_rays(row, self.cfg.ring_height)
+            pose, origin, ends, hit, t = sensor_rows.ring_rays(row, self.cfg.ring_height,
+                                                                   self.floor_z)
             if self.tracker is not None:   # the ring's tilt from level: acos(cos theta cos phi)
                 tilt = math.acos(min(1.0, math.cos(pose[4]) * math.cos(pose[5])))
                 self.tracker.update(ends, hit, t, origin, math.radians(row[1]), tilt,

@@ -57,14 +57,15 @@ def cloud_points(msg: dict) -> np.ndarray:
     return np.frombuffer(base64.b64decode(msg["data"]), dtype="<f4").reshape(-1, 3)
 
 
-def frame_rays(sensing, ring_height: float, rangefinder_mount=(0.0, 0.0, 0.1)):
+def frame_rays(sensing, ring_height: float, rangefinder_mount=(0.0, 0.0, 0.1),
+               floor_z: float = OccupancyConfig.min_hit_z):
     """Every frame of a cycle's SensingRecord (its dict or the record) as model/sensor_rows.py
-    gives it (pose, origin, ends, hit, t):
+    gives it (pose, origin, ends, hit, t), floor_z the map's min_hit_z:
     its ring frames, its depth images, then its rangefinder readings (the order the map takes
     them in)."""
     get = sensing.get if isinstance(sensing, dict) else lambda k: getattr(sensing, k, None)
     for row in get("frames") or ():
-        yield sensor_rows.ring_rays(row, ring_height)
+        yield sensor_rows.ring_rays(row, ring_height, floor_z)
     for row in get("depth") or ():
         yield sensor_rows.depth_rays(row)
     for row in get("distances") or ():
@@ -73,10 +74,11 @@ def frame_rays(sensing, ring_height: float, rangefinder_mount=(0.0, 0.0, 0.1)):
             yield rays
 
 
-def seen_points(sensing, ring_height: float, rangefinder_mount=(0.0, 0.0, 0.1)) -> np.ndarray:
+def seen_points(sensing, ring_height: float, rangefinder_mount=(0.0, 0.0, 0.1),
+                floor_z: float = OccupancyConfig.min_hit_z) -> np.ndarray:
     """(N, 3) the returns that hit, world NWU, of a cycle's SensingRecord."""
     hits = [ends[hit] for _, _, ends, hit, _ in frame_rays(sensing, ring_height,
-                                                          rangefinder_mount)]
+                                                          rangefinder_mount, floor_z)]
     return np.concatenate(hits) if hits else np.zeros((0, 3))
 
 
@@ -121,7 +123,8 @@ class SensingTopics:
             return None
         hits = []
         try:
-            for pose, origin, ends, hit, t in frame_rays(sensing, self.ring_height, self.mount):
+            for pose, origin, ends, hit, t in frame_rays(sensing, self.ring_height, self.mount,
+                                                         self.map.cfg.min_hit_z):
                 self.map.follow(pose[0:3])   # what Sensing._insert does, in its order
                 self.map.insert(origin, ends, hit, t)
                 hits.append(ends[hit])

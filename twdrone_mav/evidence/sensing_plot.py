@@ -59,7 +59,7 @@ class SeenPoints:
         for r in records:
             sensing = r.get("sensing") if isinstance(r, dict) else getattr(r, "sensing", None)
             if sensing:
-                p = seen_points(sensing, self.ring_height, self.mount)
+                p = seen_points(sensing, self.ring_height, self.mount, self.floor_z)
                 p = p[np.all(np.isfinite(p), axis=1)]
                 if len(p):
                     self._new.append(p)

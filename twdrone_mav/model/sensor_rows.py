@@ -14,14 +14,15 @@ from . import depth_wire, frames
 from .depth_camera import frame_points
 
 
-def ring_rays(row, ring_height: float):
+def ring_rays(row, ring_height: float, floor_z: float = -np.inf):
     """One ring frame (frame_row: [time_usec, increment, offset, min_cm, max_cm, frame, pose,
-    distances]), the ring ring_height above the CoG."""
+    distances]), the ring ring_height above the CoG; a hit its sector may have met below floor_z
+    (the map's min_hit_z) is the floor's: a free ray (frames.obstacle_distance_rays)."""
     t_usec, inc, offset, min_cm, max_cm, frame = row[0:6]
     pose, distances = np.asarray(row[6:12], dtype=float), row[12:]
     origin, ends, hit = frames.obstacle_distance_rays(
         distances, inc, offset, min_cm, max_cm, int(frame), pose[3:6], pose[0:3],
-        (0.0, 0.0, ring_height))
+        (0.0, 0.0, ring_height), floor_z)
     return pose, origin, ends, hit, t_usec * 1e-6
 
 

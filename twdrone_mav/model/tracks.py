@@ -46,9 +46,11 @@ MIN_SPEED_M_S = 0.4     # slower is standing (noise on a post's centroid is cent
 MAX_SPEED_M_S = 2.0     # faster is a mismatch, not a walker (issue 32's walkers: 1.0-1.5 m/s; a
                         # post row's flickering returns give 2.3-3.8 m/s: docs/sensing.md)
 LOST_S = 1.0            # s unseen (in frames level enough to see it) before a track is dropped
-UNSEEN_S = 0.25         # s unseen in the frames read before a track stops counting as a mover
-                        # (it coasts on, kept for LOST_S): a thin post's sparse returns flicker
-                        # between frames, and a track matched to them once in a while is none
+UNSEEN_S = 1.0          # s unseen in the frames read before a track stops counting as a mover
+                        # (it coasts on, kept for LOST_S): a walker missed for a few frames
+                        # (the vehicle turning, braking, hopping) is still where it walks; 0.25
+                        # while the SITL's ring cast one ray per sector and a thin post's
+                        # returns flickered (docs/sensing.md, "False movers")
 MAX_TRACKS = 64
 MIN_RETURNS = 2         # a segment of one return is a far edge or a floor speck: not tracked
 MAX_TILT_RAD = 0.3      # a ring tilted more cuts a bar or the floor in a short sliding segment
