@@ -216,11 +216,11 @@ def obstacle_distance_rays(distances, increment_deg, angle_offset, min_distance,
     bins its scan so), placed along the sector's centre, and every ray of the sector is free up
     to it. A tilted ring's rays across a sector lie at different heights: a hit that some ray of
     its sector would meet below floor_z (world z) at its distance, its centre above, may be the
-    floor's, and is returned as a free ray to that distance along the centre (hit False), which the centre ray
-    was: at 5 m off a side sector of a ring pitched 0.4 rad an edge ray lies 8 cm below the
-    centre, and the floor it met would be marked as a wall at the centre's end. It is not moved
-    down to the floor: a ray there would clear cells no ray of the sector crossed, a low bar's
-    among them."""
+    floor's, and is returned as a free ray to that distance along the centre (hit False), which
+    the centre ray was: at 5 m off a side sector of a ring pitched 0.4 rad an edge ray lies 8 cm
+    below the centre, and the floor it met would be marked as a wall at the centre's end. It is
+    not moved down to the floor: a ray there would clear cells no ray of the sector crossed, a
+    low bar's among them."""
     _, ends, hit = obstacle_distance_points(distances, increment_deg, increment_deg, angle_offset,
                                             min_distance, max_distance, frame, 0.0, (0.0, 0.0, 0.0))
     R = rotation(np.asarray(eta, dtype=float))
@@ -230,10 +230,8 @@ def obstacle_distance_rays(distances, increment_deg, angle_offset, min_distance,
     world = ends @ R.T                # (psi 0 above: the rays as the body sees them, FLU)
     lowest = world[:, 2].copy()
     half = 0.5 * math.radians(abs(float(increment_deg)))
-    for a in (half, -half):           # the sector's edges: about the body's z
-        turn = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0],
-                         [0.0, 0.0, 1.0]])
-        lowest = np.minimum(lowest, (ends @ turn.T @ R.T)[:, 2])
+    for a in (half, -half):           # the sector's edges: turned about the body's z
+        lowest = np.minimum(lowest, (ends @ (R @ rotation((a, 0.0, 0.0))).T)[:, 2])
     centre = origin[2] + world[:, 2]   # below floor_z: the map takes it as floor already
     return origin, origin + world, hit & ~((origin[2] + lowest < floor_z) & (centre >= floor_z))
 
