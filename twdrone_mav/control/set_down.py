@@ -7,7 +7,8 @@ below, with nothing to brake a rolling vehicle). It chooses a spot (ending.set_d
 the vehicle if clear, else the nearest clear point of the way it flies, else of rings around
 it), plans to it on the ground with its own planner (a reference change of purpose "set down",
 logged and replayed; the run's goal stays what it was), and keeps cycling until the vehicle is
-still: planned to the spot until it has arrived (wheels down and slow, for a dwell), then at
+still: planned to the spot until it has arrived (wheels down and slow, for a dwell; stopped
+short of it, out of reach, it chooses a spot again from there, SPOT_CHOICES times at most), then at
 rest (no thrust, level at its heading: the planner's small attitude corrections would keep it
 rocking) until model.settle.still says its attitude rates have settled too. Then the run ends,
 and ending.finish disarms it (the vehicle reports ON_GROUND by then). Given up after
@@ -30,6 +31,8 @@ log = logging.getLogger(__name__)
 PATH_SAMPLES = 80    # points of the reference's path searched for a clear spot ...
 PATH_SPAN_S = 20.0   # ... over its first seconds (a reference holds its goal after its end)
 BUILD_WAIT_S = 2.0   # the spot's reference (the guide's search) ready within this, or no set-down
+SPOT_REACHED_M = 0.1   # m: stopped this near its spot, it has reached it
+SPOT_CHOICES = 3     # stopped farther off: the spot is chosen again from there, this often at most
 
 
 def fly(loop, res) -> None:
@@ -50,38 +53,12 @@ def fly(loop, res) -> None:
         return
     start = vec(x[0:3])
     loop.goals.end_of_run("the run is ending")   # first: no goal's build queues ahead of it
-    build = loop.goals.builder.submit(run_goals.reference_to, list(spot), start, 0.0, loop.cfg,
-                                      planner.obstacles, planner.fence)
     loop.phase = phases.ending(loop.phase)
     t0 = time.monotonic()
     box = {"x": x, "cycles": 0}   # what the cycles of the set-down saw, and how many they were
-
-    def built(sample, status):
-        box["cycles"] += 1
-        return build.done()
-
-    if not loop.lockstep:   # the guide searches off this thread; the mission's plan flies on
-        loop.run_cycles(res, int(round(BUILD_WAIT_S / loop.dt)), built)
-    if phases.left_yielded(loop.phase):   # the pilot took it meanwhile
-        build.cancel()
-        return
-    try:
-        reference = build.result(timeout=0.0 if not loop.lockstep else None)
-    except Exception as exc:  # noqa: BLE001 - no way there: the autopilot lands it, and says so
-        why = f"no reference to the spot ({type(exc).__name__}: {exc})"
-        res.set_down = {"spot": [float(c) for c in spot], "settled": False, "why": why,
-                        "cycles": box["cycles"]}
-        loop.link.send_statustext("twdrone: set-down failed: autopilot lands", warning=True)
-        log.info("twdrone: set-down failed (%s): the autopilot lands it", why)
-        return
-    loop.goals.goal = loop.goals.wanted = spot
-    loop.link.set_reported_goal(spot)
-    loop.next_reference = (start, reference, "set down")
-    text = f"setting down at {spot[0]:.2f}, {spot[1]:.2f}"
-    loop.link.send_statustext(f"twdrone: {text}")
-    log.info("twdrone: %s (%s)", text, res.stopped_by)
     reason = res.stopped_by
     limit = int(round(loop.cfg.safety.set_down_timeout / loop.dt))
+    first_spot = None
 
     def watch(settle, rule):
         def until(sample, status):
@@ -91,10 +68,45 @@ def fly(loop, res) -> None:
             return box["done"]
         return until
 
-    # 1. planned to the spot until it has arrived (wheels down, slow, for a dwell)
-    box["done"] = False
-    cut = loop.run_cycles(res, max(1, limit - box["cycles"]), watch(Settle(), arrived))
-    arrived_ok = box["done"] and not cut
+    for choice in range(1, SPOT_CHOICES + 1):
+        reference, why = _reference_to(loop, res, spot, start, box)
+        if phases.left_yielded(loop.phase):   # the pilot took it meanwhile
+            return
+        if reference is None and choice == 1:   # no way there: the autopilot lands it, and says so
+            res.set_down = {"spot": [float(c) for c in spot], "settled": False, "why": why,
+                            "cycles": box["cycles"]}
+            loop.link.send_statustext("twdrone: set-down failed: autopilot lands", warning=True)
+            log.info("twdrone: set-down failed (%s): the autopilot lands it", why)
+            return
+        if reference is None:   # stopped on its wheels already: it rests where it is
+            log.info("twdrone: set-down: no way to the spot chosen again (%s)", why)
+            spot, start = previous
+            first_spot = None if spot is first_spot else first_spot
+            break
+        loop.goals.goal = loop.goals.wanted = spot
+        loop.link.set_reported_goal(spot)
+        loop.next_reference = (start, reference, "set down")
+        text = f"setting down at {spot[0]:.2f}, {spot[1]:.2f}"
+        loop.link.send_statustext(f"twdrone: {text}")
+        log.info("twdrone: %s (%s)", text, res.stopped_by)
+        # 1. planned to the spot until it has arrived (wheels down, slow, for a dwell)
+        box["done"] = False
+        cut = loop.run_cycles(res, max(1, limit - box["cycles"]), watch(Settle(), arrived))
+        arrived_ok = box["done"] and not cut
+        off = _distance(box["x"], spot)
+        if not arrived_ok or off is None or off <= SPOT_REACHED_M or choice == SPOT_CHOICES:
+            break
+        # stopped on its wheels short of the spot, out of its reach there (flown on by its
+        # momentum, down beyond the bar with the spot behind it): the nearest clear spot from
+        # where it is now, no longer one behind the bar
+        again = ending.set_down_spot(box["x"], planner.obstacles, (), planner.fence)
+        if again is None:
+            break
+        text = f"stopped {off:.2f} m from the spot: choosing again"
+        loop.link.send_statustext(f"twdrone: {text}", warning=True)
+        log.info("twdrone: set-down: %s", text)
+        first_spot = spot if first_spot is None else first_spot
+        previous, spot, start = (spot, start), again, vec(box["x"][0:3])
     # 2. at rest (no thrust, level) until it is still: its attitude rates settle too
     done = False
     if arrived_ok and not phases.left_yielded(loop.phase):
@@ -104,10 +116,11 @@ def fly(loop, res) -> None:
         done = box["done"] and not cut
     last = box["x"]
     res.set_down = {
-        "spot": [float(c) for c in spot], "from": start, "settled": bool(done),
+        "spot": [float(c) for c in spot], "from": start, "chosen": choice, "settled": bool(done),
         "time_s": round(time.monotonic() - t0, 3), "cycles": box["cycles"],
-        "distance_m": float(np.linalg.norm(last[0:2] - spot[0:2])) if np.all(np.isfinite(last))
-        else None}
+        "distance_m": _distance(last, spot)}
+    if first_spot is not None:
+        res.set_down["first_spot"] = [float(c) for c in first_spot]
     if not done:
         why = (res.stopped_by if cut and res.stopped_by != reason else
                "stopped again" if loop.aborted() else
@@ -154,6 +167,32 @@ def arrived(x, on_ground) -> bool:
     rateless = np.array(x, dtype=float)
     rateless[9:12] = 0.0
     return still(rateless, on_ground) and float(np.linalg.norm(rateless[6:9])) < ARRIVED_SPEED
+
+
+def _reference_to(loop, res, spot, start, box):
+    """The spot's reference, built off the control thread while the mission's plan flies on
+    (lockstep: built on this thread's time); (reference, None) or (None, why)."""
+    build = loop.goals.builder.submit(run_goals.reference_to, list(spot), start, 0.0, loop.cfg,
+                                      loop.planner.obstacles, loop.planner.fence)
+
+    def built(sample, status):
+        box["cycles"] += 1
+        return build.done()
+
+    if not loop.lockstep:
+        loop.run_cycles(res, int(round(BUILD_WAIT_S / loop.dt)), built)
+    if phases.left_yielded(loop.phase):
+        build.cancel()
+        return None, "taken over"
+    try:
+        return build.result(timeout=0.0 if not loop.lockstep else None), None
+    except Exception as exc:  # noqa: BLE001 - said by the caller
+        return None, f"no reference to the spot ({type(exc).__name__}: {exc})"
+
+
+def _distance(x, spot):
+    """Horizontal metres from x to the spot, None without a finite position."""
+    return float(np.linalg.norm(x[0:2] - spot[0:2])) if np.all(np.isfinite(x[0:2])) else None
 
 
 def _path(reference):
