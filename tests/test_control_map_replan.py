@@ -130,8 +130,26 @@ def test_a_walker_crossing_gets_its_velocity_and_a_post_none():
     assert len(movers) == 1
     _, x, y, vx, vy, half = movers[0]
     assert math.hypot(vx - 0.0, vy + 1.2) < 0.25
-    assert math.hypot(x - 2.0, y - (1.5 - 1.2 * 1.1)) < 0.35   # the near side's centroid
+    assert math.hypot(x - 2.0, y - (1.5 - 1.2 * 1.1)) < 0.15   # on its axis, not the side seen
     assert 0.1 < half < 0.3
+
+
+def test_a_track_stands_on_the_axis_behind_the_side_the_ring_sees():
+    """A person-sized cylinder (r 0.25 m) seen by a finely scanned ring (1 degree) from 0.8 to
+    5 m, on any bearing: its track starts within 5 cm of the axis, 8 cm at 5 m where six rays
+    measure its width short (the returns' centroid lies 0.8-0.9 r in front of it)."""
+    origin = np.array([0.3, -0.2, 0.1])
+    for distance in (0.8, 1.5, 3.0, 5.0):
+        for bearing in (0.0, 1.0, 2.5, -2.0):
+            centre = origin[0:2] + distance * np.array([math.cos(bearing), math.sin(bearing)])
+            ends, hit = ring_frame(origin, centre, 0.25, n=360)
+            seen = ends[hit, 0:2].mean(axis=0)
+            assert np.hypot(*(seen - centre)) > 0.18          # the side seen, in front of it
+            tracker = Tracker()
+            tracker.update(ends, hit, 0.0, origin, math.radians(1.0), 0.0)
+            (track,) = tracker.tracks
+            off = np.hypot(*(track.position(0.0) - centre))
+            assert off < (0.05 if distance <= 3.0 else 0.08), (distance, bearing, off)
 
 
 def test_what_never_stands_in_space_seen_free_is_not_a_mover():

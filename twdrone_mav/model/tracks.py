@@ -16,8 +16,12 @@ keeps clear of the column it sweeps at constant velocity over its horizon (`move
 keeps every return (a false mover must not hide a wall). Tracks unseen for LOST_S are dropped,
 so memory stays bounded (at most MAX_TRACKS).
 
-The centroid is of the side the ring sees (a cylinder's near arc lies about half a radius in
-front of its axis); the mover's radius is the widest segment seen, so the column covers it.
+A segment is the side the ring sees: its returns' centroid lies in front of the object's axis
+(a cylinder's near side, sampled at even bearings, is 0.80 of its half width in front at 6 m,
+0.84 at 2 m, 0.90 at 1 m, 1.0 at 0.6 m), so each centroid is moved AXIS_BEHIND of its half width
+away from the ring, onto the axis: else the column planned around sits about 0.2 m
+short of a person and follows the side seen as the vehicle moves round it (a velocity it does
+not have). The mover's radius is the widest segment seen, so the column covers it.
 Pure arithmetic on the frames given: a replay feeding the logged frames gets the same tracks.
 """
 from __future__ import annotations
@@ -55,6 +59,8 @@ MAX_TRACKS = 64
 MIN_RETURNS = 2         # a segment of one return is a far edge or a floor speck: not tracked
 MAX_TILT_RAD = 0.3      # a ring tilted more cuts a bar or the floor in a short sliding segment
                         # that looks like a walker: such frames are not tracked
+AXIS_BEHIND = 0.9       # of a segment's half width: its axis behind its centroid (above; the
+                        # value at 1 m, where a walker matters)
 FLOOR_CLEARANCE_M = 0.0  # hits at most this above the floor (the map's min_hit_z) are not tracked
 
 
@@ -137,6 +143,9 @@ class Tracker:
             gap = np.maximum(gap, GAP_SECTORS * increment * np.linalg.norm(ends - origin, axis=1))
         taken = set()
         for centroid, width, rays in segments(ends, hit, gap):
+            if origin is not None:   # onto the axis behind the side seen
+                ray = centroid - np.asarray(origin, dtype=float)[0:2]
+                centroid = centroid + AXIS_BEHIND * 0.5 * width * ray / max(np.hypot(*ray), 1e-9)
             best, best_d = None, GATE2
             for k in self.tracks:
                 if k.id in taken:
