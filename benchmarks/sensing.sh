@@ -13,25 +13,38 @@ cd "$(dirname "$0")/.."
 . benchmarks/provenance.sh
 WORKERS=${WORKERS:-2}
 N=${N:-100}
+# TABLES: which tables to make (default all four; e.g. TABLES=crossing for the walker's alone)
+TABLES=${TABLES:-"courses library library_15s crossing"}
+want() { [[ " $TABLES " == *" $1 "* ]]; }
 TMP=$(mktemp -d)
-# twdrone sweep resumes a folder (keeps its rows): these tables are made whole, at one commit
-rm -rf benchmarks/results/sensing_courses_1000 benchmarks/results/sensing_library \
-       benchmarks/results/sensing_library_15s benchmarks/results/sensing_crossing
 HIDDEN=(--set sitl.hide_scenario_obstacles=true)
 VARIANTS=(--variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true'
           --variant 'ring:sensing.enabled=true' --variant 'blind:sensing.enabled=false')
-$TW courses --seed 1000 --n "$N" --out "$TMP/1000"
-sweep benchmarks/results/sensing_courses_1000 --scenarios "$TMP/1000" --seeds 0-0 --workers "$WORKERS" \
-    "${HIDDEN[@]}" "${VARIANTS[@]}"
-cp "$TMP/1000/courses.json" benchmarks/results/sensing_courses_1000/
-sweep benchmarks/results/sensing_library --scenarios config/scenarios --seeds 0-9 --workers "$WORKERS" \
-    "${HIDDEN[@]}" "${VARIANTS[@]}"
+# twdrone sweep resumes a folder (keeps its rows): each table is made whole, at one commit
+if want courses; then
+    rm -rf benchmarks/results/sensing_courses_1000
+    $TW courses --seed 1000 --n "$N" --out "$TMP/1000"
+    sweep benchmarks/results/sensing_courses_1000 --scenarios "$TMP/1000" --seeds 0-0 --workers "$WORKERS" \
+        "${HIDDEN[@]}" "${VARIANTS[@]}"
+    cp "$TMP/1000/courses.json" benchmarks/results/sensing_courses_1000/
+fi
+if want library; then
+    rm -rf benchmarks/results/sensing_library
+    sweep benchmarks/results/sensing_library --scenarios config/scenarios --seeds 0-9 --workers "$WORKERS" \
+        "${HIDDEN[@]}" "${VARIANTS[@]}"
+fi
 # the library again with 15 s instead of the paper's 10 (every library scenario extends paper.toml):
 # told nothing, the companion explores; run after the 10 s rows were seen, as a figure, not tuned on
-sweep benchmarks/results/sensing_library_15s --scenarios config/scenarios --seeds 0-9 --workers "$WORKERS" \
-    "${HIDDEN[@]}" --variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true,scenario.duration=15'
-$PY benchmarks/crossing.py --seed 0 --n 20 --out "$TMP/crossing" > /dev/null
-sweep benchmarks/results/sensing_crossing --scenarios "$TMP/crossing" --seeds 0-0 --workers "$WORKERS" \
-    --variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true' \
-    --variant 'untracked:sensing.enabled=true,sitl.depth_camera.enabled=true,sensing.track=false'
+if want library_15s; then
+    rm -rf benchmarks/results/sensing_library_15s
+    sweep benchmarks/results/sensing_library_15s --scenarios config/scenarios --seeds 0-9 --workers "$WORKERS" \
+        "${HIDDEN[@]}" --variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true,scenario.duration=15'
+fi
+if want crossing; then
+    rm -rf benchmarks/results/sensing_crossing
+    $PY benchmarks/crossing.py --seed 0 --n 20 --out "$TMP/crossing" > /dev/null
+    sweep benchmarks/results/sensing_crossing --scenarios "$TMP/crossing" --seeds 0-0 --workers "$WORKERS" \
+        --variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true' \
+        --variant 'untracked:sensing.enabled=true,sitl.depth_camera.enabled=true,sensing.track=false'
+fi
 rm -rf "$TMP"
