@@ -16,6 +16,11 @@ N=${N:-100}
 # TABLES: which tables to make (default all four; e.g. TABLES=crossing for the walker's alone)
 TABLES=${TABLES:-"courses library library_15s crossing"}
 want() { [[ " $TABLES " == *" $1 "* ]]; }
+for t in $TABLES; do
+    case $t in courses|library|library_15s|crossing) ;;
+    *) echo "sensing.sh: no table '$t' (courses, library, library_15s, crossing)" >&2; exit 2 ;;
+    esac
+done
 TMP=$(mktemp -d)
 HIDDEN=(--set sitl.hide_scenario_obstacles=true)
 VARIANTS=(--variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true'

@@ -162,6 +162,25 @@ def test_what_never_stands_in_space_seen_free_is_not_a_mover():
     assert tracker.movers(1.1) == []
 
 
+def test_a_walker_that_continues_a_posts_track_becomes_a_mover_on_its_recent_frames():
+    """A walker passing a post merges with it in the ring's returns and continues the post's
+    track (seen standing for 5 s, never in space seen free); once it walks on into space seen
+    free it is a mover within a second: the evidence is its last frames, not its whole life."""
+    tracker = Tracker()
+    origin = np.array([0.0, 0.0, 0.1])
+    for k in range(50):   # 5 s: the post at (2, 0), its returns never in free space
+        ends, hit = ring_frame(origin, (2.0, 0.0), 0.25)
+        tracker.update(ends, hit, 0.1 * k, origin, math.radians(5.0), 0.0, -0.09,
+                       np.zeros(len(ends), bool))
+    assert tracker.movers(4.9) == []
+    for k in range(50, 62):   # then it walks off along -y at 1.2 m/s, into space seen free
+        t = 0.1 * k
+        ends, hit = ring_frame(origin, (2.0, -1.2 * (t - 4.9)), 0.25)
+        tracker.update(ends, hit, t, origin, math.radians(5.0), 0.0, -0.09, None)
+    movers = tracker.movers(6.1)
+    assert len(movers) == 1 and math.hypot(movers[0][3], movers[0][4] + 1.2) < 0.3, movers
+
+
 def test_a_tilted_ring_is_not_read_and_the_tracks_coast():
     tracker = Tracker()
     origin = np.array([0.0, 0.0, 0.1])

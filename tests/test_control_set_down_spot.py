@@ -37,7 +37,7 @@ class _Loop:
     """What set_down.fly uses of the control loop; each cycle's state is where(spot, n): the
     vehicle's answer, after n cycles, to being planned to `spot`."""
 
-    def __init__(self, where, start):
+    def __init__(self, where, start, fail_after=None):
         cfg = load_config(None)
         self.cfg, self.dt, self.lockstep = cfg, DT, False
         self.planner = _Planner(pack_obstacles(cfg.scenario.obstacles, cfg.vehicle.d,
@@ -49,10 +49,15 @@ class _Loop:
                                     set_reported_goal=lambda g: self.spots.append(np.array(g)))
         self.goals = SimpleNamespace(end_of_run=lambda why: None, builder=self)
         self.next_reference = None
+        self.builds, self.fail_after = 0, fail_after   # builds after fail_after raise
 
     def submit(self, fn, spot, *args):   # the goal builder: done at once, the spot its reference
         done = concurrent.futures.Future()
-        done.set_result(("reference to", tuple(spot)))
+        self.builds += 1
+        if self.fail_after is not None and self.builds > self.fail_after:
+            done.set_exception(RuntimeError("no path"))
+        else:
+            done.set_result(("reference to", tuple(spot)))
         return done
 
     def run_cycles(self, res, n_cycles, until=None):
@@ -69,8 +74,8 @@ class _Loop:
         return False
 
 
-def _fly(where, start):
-    loop = _Loop(where, start)
+def _fly(where, start, fail_after=None):
+    loop = _Loop(where, start, fail_after)
     res = SimpleNamespace(stopped_by="duration", set_down=None)
     set_down.fly(loop, res)
     return loop, res.set_down
@@ -102,11 +107,36 @@ def test_a_vehicle_that_reaches_its_spot_chooses_once():
     assert not any("choosing again" in t for t in loop.texts)
 
 
-def test_a_vehicle_that_never_reaches_any_spot_stops_choosing_and_says_how_far_it_is():
-    # stuck where it is whatever the spot: chosen SPOT_CHOICES times, then rested there, and the
-    # summary gives the distance from the last spot (the choice from a stuck vehicle is nearby)
+def test_a_vehicle_stuck_short_of_every_spot_stops_choosing_and_says_how_far_it_is():
+    # stuck against the bar whatever the spot: the spot chosen from there is flown to once; the
+    # same spot again is not chosen, and the summary gives the distance from it
     stuck = _state(2.24, 0.54)
     loop, sd = _fly(lambda spot, n: stuck, start=_state(1.67, 0.54, 0.36))
-    assert len(loop.spots) == set_down.SPOT_CHOICES == sd["chosen"]
+    assert len(loop.spots) == 2 == sd["chosen"] and loop.builds == 2
     assert sd["settled"] and sd["distance_m"] > set_down.SPOT_REACHED_M
     assert "first_spot" in sd
+
+
+def test_a_vehicle_stopped_short_on_clear_ground_rests_there_without_a_second_flight():
+    # set down over open ground; it stops 0.13 m short of its spot, where the ground is clear
+    first = []
+
+    def where(spot, n):   # short of the first spot, and stays there (at rest nothing moves it)
+        if spot is not None and not first:
+            first.append(spot)
+        return _state(1.0, -0.5) if not first else _state(first[0][0] - 0.13, first[0][1])
+    loop, sd = _fly(where, start=_state(1.0, -0.5, 0.4))
+    assert loop.builds == 1 and sd["chosen"] == 2 and sd["settled"]
+    np.testing.assert_allclose(sd["spot"], [1.0 - 0.13, -0.5, 0.0], atol=1e-9)
+    np.testing.assert_allclose(sd["first_spot"], [1.0, -0.5, 0.0], atol=1e-9)
+    assert sd["distance_m"] < 1e-9
+    assert any("setting down there" in t for t in loop.texts), loop.texts
+
+
+def test_no_way_to_the_spot_chosen_again_leaves_it_resting_where_it_stopped_and_says_so():
+    stuck = _state(2.24, 0.54)
+    loop, sd = _fly(lambda spot, n: stuck, start=_state(1.67, 0.54, 0.36), fail_after=1)
+    assert loop.builds == 2 and sd["chosen"] == 1 and "first_spot" not in sd
+    np.testing.assert_allclose(sd["spot"], loop.spots[0])   # the spot flown to, still
+    assert sd["settled"] and sd["distance_m"] > set_down.SPOT_REACHED_M
+    assert any("no way to the new spot" in t for t in loop.texts), loop.texts

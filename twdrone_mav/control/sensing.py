@@ -34,8 +34,9 @@ from .map_replan import MapReplanner
 log = logging.getLogger(__name__)
 
 STALE_S = 0.25      # s of vehicle time: a frame older than this at its cycle is not placed
-MOVER_SIDE = 1.5    # a mover's radius: this times its widest half width seen (the ring sees its
-                    # near side, whose centroid lies in front of its axis) ...
+MOVER_SIDE = 1.5    # a mover's radius: this times its widest half width seen (tracks.py places
+                    # it on its axis; the chord the ring sees of a round thing is short of its
+                    # diameter, and the axis is an estimate) ...
 MOVER_MIN_M = 0.2   # ... and at least this (a far one is one or two returns), plus the inflation
 NO_FRAMES_S = 2.0   # s of vehicle time without any frame: said once
 STRUCTURE_L = 2.0   # log-odds: a cell seen occupied this often is structure (_seen_free); a

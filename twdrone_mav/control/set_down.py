@@ -1,17 +1,18 @@
 """The end of a run in the companion's hands: set the vehicle down, still, on a clear spot.
 
 When the cycles end (the duration, a stop, a battery land, a fence breach "land", back at the
-start) with the vehicle the companion's and its link and planner working, the companion does
-not hand the landing to the autopilot (MAV_CMD_NAV_LAND where the vehicle is: onto the obstacle
+start) with the vehicle the companion's and its link and planner working, the companion does not
+hand the landing to the autopilot (MAV_CMD_NAV_LAND where the vehicle is: onto the obstacle
 below, with nothing to brake a rolling vehicle). It chooses a spot (ending.set_down_spot: below
 the vehicle if clear, else the nearest clear point of the way it flies, else of rings around
 it), plans to it on the ground with its own planner (a reference change of purpose "set down",
 logged and replayed; the run's goal stays what it was), and keeps cycling until the vehicle is
 still: planned to the spot until it has arrived (wheels down and slow, for a dwell; stopped
-short of it, out of reach, it chooses a spot again from there, SPOT_CHOICES times at most), then at
-rest (no thrust, level at its heading: the planner's small attitude corrections would keep it
-rocking) until model.settle.still says its attitude rates have settled too. Then the run ends,
-and ending.finish disarms it (the vehicle reports ON_GROUND by then). Given up after
+farther than SPOT_REACHED_M off, it rests there if that is clear, else flies to the nearest
+clear spot from there, SPOT_CHOICES flights at most), then at rest (no thrust, level at its
+heading: the planner's small attitude corrections would keep it rocking) until
+model.settle.still says its attitude rates have settled too. Then the run ends, and
+ending.finish disarms it (the vehicle reports ON_GROUND by then). Given up after
 safety.set_down_timeout, on a second stop, or when bad telemetry ends it: the autopilot lands
 it, and the summary's `set_down` says why.
 """
@@ -32,7 +33,7 @@ PATH_SAMPLES = 80    # points of the reference's path searched for a clear spot 
 PATH_SPAN_S = 20.0   # ... over its first seconds (a reference holds its goal after its end)
 BUILD_WAIT_S = 2.0   # the spot's reference (the guide's search) ready within this, or no set-down
 SPOT_REACHED_M = 0.1   # m: stopped this near its spot, it has reached it
-SPOT_CHOICES = 3     # stopped farther off: the spot is chosen again from there, this often at most
+SPOT_CHOICES = 3     # spots flown to at most (stopped short of one that is not clear: the next)
 
 
 def fly(loop, res) -> None:
@@ -68,9 +69,10 @@ def fly(loop, res) -> None:
             return box["done"]
         return until
 
+    chosen = 0   # the spots chosen: each flown to, and the last maybe where it stopped
     for choice in range(1, SPOT_CHOICES + 1):
         reference, why = _reference_to(loop, res, spot, start, box)
-        if phases.left_yielded(loop.phase):   # the pilot took it meanwhile
+        if choice == 1 and phases.left_yielded(loop.phase):   # the pilot took it meanwhile
             return
         if reference is None and choice == 1:   # no way there: the autopilot lands it, and says so
             res.set_down = {"spot": [float(c) for c in spot], "settled": False, "why": why,
@@ -78,11 +80,15 @@ def fly(loop, res) -> None:
             loop.link.send_statustext("twdrone: set-down failed: autopilot lands", warning=True)
             log.info("twdrone: set-down failed (%s): the autopilot lands it", why)
             return
-        if reference is None:   # stopped on its wheels already: it rests where it is
-            log.info("twdrone: set-down: no way to the spot chosen again (%s)", why)
+        if reference is None:   # taken over meanwhile, or no way to the new spot: it stays
             spot, start = previous
             first_spot = None if spot is first_spot else first_spot
+            if not phases.left_yielded(loop.phase):
+                loop.link.send_statustext("twdrone: no way to the new spot: resting where it is",
+                                          warning=True)
+                log.info("twdrone: set-down: no way to the spot chosen again (%s)", why)
             break
+        chosen += 1
         loop.goals.goal = loop.goals.wanted = spot
         loop.link.set_reported_goal(spot)
         loop.next_reference = (start, reference, "set down")
@@ -94,19 +100,30 @@ def fly(loop, res) -> None:
         cut = loop.run_cycles(res, max(1, limit - box["cycles"]), watch(Settle(), arrived))
         arrived_ok = box["done"] and not cut
         off = _distance(box["x"], spot)
-        if not arrived_ok or off is None or off <= SPOT_REACHED_M or choice == SPOT_CHOICES:
+        if not arrived_ok or off is None or off <= SPOT_REACHED_M:
             break
-        # stopped on its wheels short of the spot, out of its reach there (flown on by its
-        # momentum, down beyond the bar with the spot behind it): the nearest clear spot from
-        # where it is now, no longer one behind the bar
-        again = ending.set_down_spot(box["x"], planner.obstacles, (), planner.fence)
-        if again is None:
+        # stopped on its wheels farther off (flown on by its momentum, down beyond the bar
+        # with the spot behind it, out of reach there): on clear ground it rests where it is,
+        # else the nearest clear spot from there is flown to, no longer one behind the bar
+        here = np.array([box["x"][0], box["x"][1], 0.0])
+        again = here if ending.spot_is_clear(here, planner.obstacles, planner.fence) else (
+            None if choice == SPOT_CHOICES else
+            ending.set_down_spot(box["x"], planner.obstacles, (), planner.fence))
+        if again is None or _distance(again, spot) <= SPOT_REACHED_M:
             break
-        text = f"stopped {off:.2f} m from the spot: choosing again"
-        loop.link.send_statustext(f"twdrone: {text}", warning=True)
-        log.info("twdrone: set-down: %s", text)
         first_spot = spot if first_spot is None else first_spot
         previous, spot, start = (spot, start), again, vec(box["x"][0:3])
+        if again is here:
+            chosen += 1
+            loop.goals.goal = loop.goals.wanted = spot
+            loop.link.set_reported_goal(spot)
+            text = f"stopped {off:.2f} m from the spot, on clear ground: setting down there"
+            loop.link.send_statustext(f"twdrone: {text}", warning=True)
+            log.info("twdrone: set-down: %s", text)
+            break
+        text = f"stopped {off:.2f} m from the spot, not clear there: choosing again"
+        loop.link.send_statustext(f"twdrone: {text}", warning=True)
+        log.info("twdrone: set-down: %s", text)
     # 2. at rest (no thrust, level) until it is still: its attitude rates settle too
     done = False
     if arrived_ok and not phases.left_yielded(loop.phase):
@@ -116,13 +133,13 @@ def fly(loop, res) -> None:
         done = box["done"] and not cut
     last = box["x"]
     res.set_down = {
-        "spot": [float(c) for c in spot], "from": start, "chosen": choice, "settled": bool(done),
+        "spot": [float(c) for c in spot], "from": start, "chosen": chosen, "settled": bool(done),
         "time_s": round(time.monotonic() - t0, 3), "cycles": box["cycles"],
         "distance_m": _distance(last, spot)}
     if first_spot is not None:
         res.set_down["first_spot"] = [float(c) for c in first_spot]
     if not done:
-        why = (res.stopped_by if cut and res.stopped_by != reason else
+        why = (res.stopped_by if res.stopped_by != reason else
                "stopped again" if loop.aborted() else
                f"not still within safety.set_down_timeout = {loop.cfg.safety.set_down_timeout:g} s")
         res.set_down["why"] = why

@@ -7,8 +7,8 @@ each other, or than GAP_SECTORS sectors' arc at their range (a 2-D lidar's scan 
 that may move (a wall is not tracked: it does not walk). Each is matched to the nearest track
 predicted to that frame's time within a gate, else starts one; a track is a constant-velocity
 Kalman filter on its centroids. A track is a mover once seen in CONFIRM frames spanning at
-least MIN_SPAN_S, found INTO_FREE times and in INTO_FREE_SHARE of its frames where the map had
-seen free space with no structure beside it (what walks, walks into space seen empty; the
+least MIN_SPAN_S, found INTO_FREE times and in INTO_FREE_SHARE of its last RECENT frames where
+the map had seen free space with no structure beside it (what walks, walks into space seen empty; the
 returns of a post or a bar slide over it as the vehicle moves, but stay on it or beside it:
 control/sensing.py `_seen_free`), between MIN_SPEED_M_S and MAX_SPEED_M_S (and faster than twice
 its speed's uncertainty), and while seen in the last UNSEEN_S of the frames read; the planner then
@@ -21,11 +21,15 @@ A segment is the side the ring sees: its returns' centroid lies in front of the 
 0.84 at 2 m, 0.90 at 1 m, 1.0 at 0.6 m), so each centroid is moved AXIS_BEHIND of its half width
 away from the ring, onto the axis: else the column planned around sits about 0.2 m
 short of a person and follows the side seen as the vehicle moves round it (a velocity it does
-not have). The mover's radius is the widest segment seen, so the column covers it.
+not have). The mover's radius is set from the widest segment seen (control/sensing.py
+MOVER_SIDE). A binned ring (the nearest of each 5-degree sector, placed at its centre) places
+the axis less well than a fine scan: 0.08-0.14 m off at 1-3 m on some bearings, against 0.2 m
+and more without the shift.
 Pure arithmetic on the frames given: a replay feeding the logged frames gets the same tracks.
 """
 from __future__ import annotations
 
+import collections
 import math
 
 import numpy as np
@@ -43,8 +47,12 @@ CONFIRM = 4             # frames before a track may count as a mover
 INTO_FREE = 2           # ... of which this many found it where the map had seen free space: a
                         # post, a wall, a bar never stand in space seen free, however their
                         # returns slide as the vehicle moves and tilts
-INTO_FREE_SHARE = 0.5   # ... and at least this share of its frames (a post's flickering returns
-                        # land in the free cells beside it now and then, a walker's mostly)
+INTO_FREE_SHARE = 0.5   # ... and at least this share of its last RECENT frames (a post's
+                        # flickering returns land in the free cells beside it now and then, a
+                        # walker's mostly)
+RECENT = 10             # frames: the evidence is recent (1 s of the ring's 10 Hz): a walker
+                        # whose returns were a post's while it passed the post continues the
+                        # post's track, and its seconds as a post must not outvote its walking
 MIN_SPAN_S = 0.25       # s its frames must span
 MIN_SPEED_M_S = 0.4     # slower is standing (noise on a post's centroid is centimetres)
 MAX_SPEED_M_S = 2.0     # faster is a mismatch, not a walker (issue 32's walkers: 1.0-1.5 m/s; a
@@ -76,7 +84,8 @@ class Track:
         self.width = width
         self.seen = 1
         self.t_first = t
-        self.into_free = 0    # frames in which it stood where the map had seen free space
+        self.recent = collections.deque(maxlen=RECENT)   # its last frames: stood where the
+        #                                                  map had seen free space
 
     def predicted(self, t: float):
         """(state, covariance) at time t under constant velocity, with the process noise."""
@@ -115,7 +124,7 @@ class Track:
         speed = math.hypot(self.x[2], self.x[3])
         sd = math.sqrt(max(0.5 * (self.P[2, 2] + self.P[3, 3]), 0.0))
         return (self.seen >= CONFIRM and self.t - self.t_first >= MIN_SPAN_S
-                and self.into_free >= max(INTO_FREE, INTO_FREE_SHARE * self.seen)
+                and sum(self.recent) >= max(INTO_FREE, INTO_FREE_SHARE * len(self.recent))
                 and MIN_SPEED_M_S <= speed <= MAX_SPEED_M_S and speed > 2.0 * sd)
 
 
@@ -161,7 +170,7 @@ class Tracker:
                 self.tracks.append(best)
             else:
                 best.correct(t, centroid, width)
-            best.into_free += bool(was_free is None or np.any(np.asarray(was_free)[rays]))
+            best.recent.append(bool(was_free is None or np.any(np.asarray(was_free)[rays])))
             taken.add(best.id)
 
     def movers(self, t: float) -> list[tuple]:
