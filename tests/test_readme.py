@@ -320,6 +320,9 @@ def test_the_checks_find_a_broken_readme():
     assert any("--turbo" in p for p in commands_problems(
         text.replace("(`--threads`, `--precision`", "(`--turbo`, `--precision`")))
     assert any("1.57" in p for p in results_problems(text.replace("1.47 ms", "1.57 ms")))
-    assert any("74/80" in p for p in results_problems(text.replace("80/80 reached", "74/80 reached")))
+    # a figure that no result holds (74/80 came to be one: a library table's expectations met)
+    held = (REPO / "docs" / "results.md").read_text()
+    wrong = next(f"{n}/80" for n in range(79, 0, -1) if f"{n}/80" not in held)
+    assert any(wrong in p for p in results_problems(text.replace("80/80 reached", f"{wrong} reached")))
     assert any("not three" in p for p in results_problems(text.replace("\n- A plan of K", "\nA plan of K")))
     assert any("pyulog" in p for p in dependency_problems(text.replace("| pyulog |", "| ulog |")))
