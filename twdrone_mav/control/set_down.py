@@ -31,8 +31,12 @@ log = logging.getLogger(__name__)
 
 PATH_SAMPLES = 80    # points of the reference's path searched for a clear spot ...
 PATH_SPAN_S = 20.0   # ... over its first seconds (a reference holds its goal after its end)
-BUILD_WAIT_S = 2.0   # the spot's reference (the guide's search) ready within this, or no set-down
-SPOT_REACHED_M = 0.1   # m: stopped this near its spot, it has reached it
+BUILD_WAIT_S = 5.0   # the spot's reference (the guide's search) ready within this, or no set-down
+#                      (the mission's plan flies on meanwhile; a search of 0.3 s took over 2 s
+#                      on the 2-core VM with a sweep and CI beside it)
+SPOT_REACHED_M = 0.05  # m: stopped this near its spot, it has reached it (farther, on clear
+#                        ground, the spot is where it stopped: what the summary says of the spot
+#                        stays within the telemetry's error of the truth)
 SPOT_CHOICES = 3     # spots flown to at most (stopped short of one that is not clear: the next)
 
 
@@ -118,7 +122,7 @@ def fly(loop, res) -> None:
             loop.goals.goal = loop.goals.wanted = spot
             loop.link.set_reported_goal(spot)
             text = f"stopped {off:.2f} m from the spot, on clear ground: setting down there"
-            loop.link.send_statustext(f"twdrone: {text}", warning=True)
+            loop.link.send_statustext(f"twdrone: {text}")
             log.info("twdrone: set-down: %s", text)
             break
         text = f"stopped {off:.2f} m from the spot, not clear there: choosing again"
