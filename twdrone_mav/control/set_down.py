@@ -93,12 +93,8 @@ def fly(loop, res) -> None:
                 log.info("twdrone: set-down: no way to the spot chosen again (%s)", why)
             break
         chosen += 1
-        loop.goals.goal = loop.goals.wanted = spot
-        loop.link.set_reported_goal(spot)
         loop.next_reference = (start, reference, "set down")
-        text = f"setting down at {spot[0]:.2f}, {spot[1]:.2f}"
-        loop.link.send_statustext(f"twdrone: {text}")
-        log.info("twdrone: %s (%s)", text, res.stopped_by)
+        _aim(loop, spot, f"setting down at {spot[0]:.2f}, {spot[1]:.2f}", f" ({res.stopped_by})")
         # 1. planned to the spot until it has arrived (wheels down, slow, for a dwell)
         box["done"] = False
         cut = loop.run_cycles(res, max(1, limit - box["cycles"]), watch(Settle(), arrived))
@@ -119,11 +115,8 @@ def fly(loop, res) -> None:
         previous, spot, start = (spot, start), again, vec(box["x"][0:3])
         if again is here:
             chosen += 1
-            loop.goals.goal = loop.goals.wanted = spot
-            loop.link.set_reported_goal(spot)
-            text = f"stopped {off:.2f} m from the spot, on clear ground: setting down there"
-            loop.link.send_statustext(f"twdrone: {text}")
-            log.info("twdrone: set-down: %s", text)
+            _aim(loop, spot, f"stopped {off:.2f} m from the spot, on clear ground: setting "
+                             "down there")
             break
         text = f"stopped {off:.2f} m from the spot, not clear there: choosing again"
         loop.link.send_statustext(f"twdrone: {text}", warning=True)
@@ -188,6 +181,15 @@ def arrived(x, on_ground) -> bool:
     rateless = np.array(x, dtype=float)
     rateless[9:12] = 0.0
     return still(rateless, on_ground) and float(np.linalg.norm(rateless[6:9])) < ARRIVED_SPEED
+
+
+def _aim(loop, spot, text, why=""):
+    """The spot is the goal flown to and reported (POSITION_TARGET_LOCAL_NED), and said (the
+    log adds why)."""
+    loop.goals.goal = loop.goals.wanted = spot
+    loop.link.set_reported_goal(spot)
+    loop.link.send_statustext(f"twdrone: {text}")
+    log.info("twdrone: %s%s", text, why)
 
 
 def _reference_to(loop, res, spot, start, box):

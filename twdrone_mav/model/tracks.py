@@ -6,15 +6,15 @@ sector order) are split into segments where neighbouring returns lie within SEGM
 each other, or than GAP_SECTORS sectors' arc at their range (a 2-D lidar's scan segmentation); a segment at most MAX_WIDTH_M across is an object
 that may move (a wall is not tracked: it does not walk). Each is matched to the nearest track
 predicted to that frame's time within a gate, else starts one; a track is a constant-velocity
-Kalman filter on its centroids. A track is a mover once seen in CONFIRM frames spanning at
-least MIN_SPAN_S, found INTO_FREE times and in INTO_FREE_SHARE of its last RECENT frames where
-the map had seen free space with no structure beside it (what walks, walks into space seen empty; the
+Kalman filter on its centroids. A track is a mover once seen in CONFIRM frames spanning at least
+MIN_SPAN_S, found INTO_FREE times and in INTO_FREE_SHARE of its last RECENT frames where the map
+had seen free space with no structure beside it (what walks, walks into space seen empty; the
 returns of a post or a bar slide over it as the vehicle moves, but stay on it or beside it:
 control/sensing.py `_seen_free`), between MIN_SPEED_M_S and MAX_SPEED_M_S (and faster than twice
-its speed's uncertainty), and while seen in the last UNSEEN_S of the frames read; the planner then
-keeps clear of the column it sweeps at constant velocity over its horizon (`movers`); the map
-keeps every return (a false mover must not hide a wall). Tracks unseen for LOST_S are dropped,
-so memory stays bounded (at most MAX_TRACKS).
+its speed's uncertainty), and while seen in the last UNSEEN_S of the frames read; the planner
+then keeps clear of the column it sweeps at constant velocity over its horizon (`movers`); the
+map keeps every return (a false mover must not hide a wall). Tracks unseen for LOST_S are
+dropped, so memory stays bounded (at most MAX_TRACKS).
 
 A segment is the side the ring sees: its returns' centroid lies in front of the object's axis
 (a cylinder's near side, sampled at even bearings, is 0.80 of its half width in front at 6 m,
