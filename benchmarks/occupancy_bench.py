@@ -1,7 +1,7 @@
 """Occupancy map update time per depth frame (issue 32's target: <= 2 ms per frame).
 
-A D435-like depth camera (87 x 58 deg, 160 x 120 rays, 0.2-6 m, beyond 6 m a max-range ray that
-only clears) on a vehicle driving a loop through a 10 x 8 m room with a few boxes and posts at
+A D435-like depth camera (87 x 58 deg, 160 x 120 rays by default, --rays 32x24 the SITL's and
+the companion's default camera; 0.2-6 m, beyond 6 m a max-range ray that only clears) on a vehicle driving a loop through a 10 x 8 m room with a few boxes and posts at
 15 Hz (0.05 m and a few degrees of yaw per frame), on the default map (12 x 12 x 3 m at 0.1 m,
 inflation 0.3 m). Rays are cast analytically against the room (numpy, not timed). Timed, each the
 median over the frames of a pass, then the median of the passes:
@@ -10,11 +10,12 @@ median over the frames of a pass, then the median of the passes:
     cast       the ray cast and log-odds update (insert at the same t: no decay)
     rebuild    the inflation from scratch (what the incremental update avoids)
     recentre   map.follow() when the window moves (shift + rebuild)
-    open       insert of a frame whose 19 200 rays all run 6 m (the longest rays there are)
+    open       insert of a frame whose rays all run 6 m (the longest rays there are)
     lookup     150 000 blocked_at + known_at lookups (K = 1500 samples x T = 100 steps: what
                one planning step would ask) at random points in the window, one thread
 
-Run: .venv/bin/python benchmarks/occupancy_bench.py [--frames 150] [--passes 5] [--json]
+Run: .venv/bin/python benchmarks/occupancy_bench.py [--frames 150] [--passes 5] [--rays WxH]
+     [--json]
 """
 import argparse
 import json
@@ -30,7 +31,7 @@ from twdrone_mav.model.occupancy import OccupancyConfig, OccupancyMap, blocked_a
 
 from provenance import stamp   # benchmarks/provenance.py: the row says where it was measured
 
-W, H, HFOV, VFOV, RMIN, RMAX, HZ = 160, 120, math.radians(87), math.radians(58), 0.2, 6.0, 15.0
+HFOV, VFOV, RMIN, RMAX, HZ = math.radians(87), math.radians(58), 0.2, 6.0, 15.0
 FLOOR = -0.14
 # axis-aligned boxes (lo, hi): the room's walls and what stands in it
 BOXES = np.array([
@@ -41,7 +42,7 @@ BOXES = np.array([
 ])
 
 
-def camera_rays():
+def camera_rays(W=160, H=120):
     """(H W, 3) unit directions in the camera's body frame (FLU: x forward, y left, z up)."""
     u = (2 * (np.arange(W) + 0.5) / W - 1) * math.tan(HFOV / 2)
     v = (2 * (np.arange(H) + 0.5) / H - 1) * math.tan(VFOV / 2)
@@ -135,14 +136,22 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--passes", type=int, default=5)
+    ap.add_argument("--rays", default="160x120", help="WxH: the camera's rays across and down")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    try:
+        w, h = (int(v) for v in args.rays.lower().split("x"))
+        if w < 2 or h < 2:
+            raise ValueError
+    except ValueError:
+        ap.error(f"--rays must be WxH, both at least 2 (got {args.rays!r})")
     rng = np.random.default_rng(0)
-    dirs = camera_rays()
+    dirs = camera_rays(w, h)
     passes = [one_pass(args.frames, dirs, rng) for _ in range(args.passes)]
     medians = {k: float(np.median([p[0][k] for p in passes])) for k in passes[0][0]}
     hits = frame(args.frames // 2, dirs, rng)[2]
     row = {"ms": medians, "frames": args.frames, "passes": args.passes, "rays": len(dirs),
+           "camera": [w, h],
            "hits_in_a_frame": int(hits.sum()), **passes[-1][1], "machine": platform.node(),
            "cpus": __import__("os").cpu_count()}
     if args.json:

@@ -418,7 +418,20 @@ def sensing_timing(name):
         f"the default map; median of {occ['passes']} passes of {occ['frames']} frames): insert "
         f"{occ['ms']['insert']:.2f} ms (decay {occ['ms']['decay']:.2f}, cast {occ['ms']['cast']:.2f}); "
         f"a frame whose rays all run 6 m {occ['ms']['open']:.2f} ms; the window moved "
-        f"{occ['ms']['recentre']:.2f} ms.")
+        f"{occ['ms']['recentre']:.2f} ms." + _default_camera(name))
+
+
+def _default_camera(name):
+    """The map's update per frame of the default camera (32 x 24 rays), where it was measured."""
+    try:
+        occ = load(f"{name}/occupancy_default_camera.json")
+    except FileNotFoundError:
+        return ""
+    w, h = occ["camera"]
+    return (f" The default camera's {w} x {h} rays ({occ['hits_in_a_frame']} hits): insert "
+            f"{occ['ms']['insert']:.2f} ms (decay {occ['ms']['decay']:.2f}, cast "
+            f"{occ['ms']['cast']:.2f}); all 6 m {occ['ms']['open']:.2f} ms; the window moved "
+            f"{occ['ms']['recentre']:.2f} ms.")
 
 
 def long_run(name):

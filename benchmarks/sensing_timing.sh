@@ -2,7 +2,8 @@
 # Issue 32's timing targets, on a quiet machine: the planning step with the sensed map against
 # without it (`twdrone bench --sensing`: K = 1500, T = 100, no map / the default map with a wall
 # and posts / the map and two movers; three runs each on 1 and on 2 numba threads) and the map's
-# update per depth frame (benchmarks/occupancy_bench.py: 160 x 120 rays, the default map).
+# update per depth frame (benchmarks/occupancy_bench.py: 160 x 120 rays, and the default camera's
+# 32 x 24; the default map).
 # Rows in benchmarks/results/sensing_timing/, the run's provenance beside them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,3 +17,5 @@ for threads in 1 2; do
     done
 done
 "$PY" benchmarks/occupancy_bench.py --frames 150 --passes 5 --json > "$OUT/occupancy.json"
+# the SITL's and the companion's default camera, 32 x 24 rays (the row above: 160 x 120)
+"$PY" benchmarks/occupancy_bench.py --frames 150 --passes 5 --rays 32x24 --json > "$OUT/occupancy_default_camera.json"
