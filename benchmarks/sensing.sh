@@ -3,7 +3,8 @@
 # hidden from the companion (sitl.hide_scenario_obstacles), flown in process on what it sees:
 # "sensed" (the SITL's range ring and depth camera into the map), "ring" (the ring alone),
 # "blind" (no sensing: the baseline); and a person crossing the paper scenario's path
-# (benchmarks/crossing.py), "sensed" with and without tracking. Tuned on: courses --seed 2000
+# (benchmarks/crossing.py), "sensed" with and without tracking; the first 20 of the courses again,
+# sensed, over MAVLink in lockstep (courses_mavlink). Tuned on: courses --seed 2000
 # --n 40 and crossing --seed 100 (the guide's rebuild on the map, the seen-free rule for lifts,
 # the tracker's constants); held out: courses --seed 1000 --n 100, the library's 8 scenarios x
 # seeds 0-9 and crossing --seed 0. Rows in benchmarks/results/sensing_*/, each run's provenance
@@ -13,12 +14,13 @@ cd "$(dirname "$0")/.."
 . benchmarks/provenance.sh
 WORKERS=${WORKERS:-2}
 N=${N:-100}
-# TABLES: which tables to make (default all four; e.g. TABLES=crossing for the walker's alone)
-TABLES=${TABLES:-"courses library library_15s crossing"}
+# TABLES: which tables to make (default all five; e.g. TABLES=crossing for the walker's alone)
+TABLES=${TABLES:-"courses courses_mavlink library library_15s crossing"}
 want() { [[ " $TABLES " == *" $1 "* ]]; }
 for t in $TABLES; do
-    case $t in courses|library|library_15s|crossing) ;;
-    *) echo "sensing.sh: no table '$t' (courses, library, library_15s, crossing)" >&2; exit 2 ;;
+    case $t in courses|courses_mavlink|library|library_15s|crossing) ;;
+    *) echo "sensing.sh: no table '$t' (courses, courses_mavlink, library, library_15s, crossing)" >&2
+       exit 2 ;;
     esac
 done
 TMP=$(mktemp -d)
@@ -32,6 +34,16 @@ if want courses; then
     sweep benchmarks/results/sensing_courses_1000 --scenarios "$TMP/1000" --seeds 0-0 --workers "$WORKERS" \
         "${HIDDEN[@]}" "${VARIANTS[@]}"
     cp "$TMP/1000/courses.json" benchmarks/results/sensing_courses_1000/
+fi
+# the first N_MAVLINK of the same held-out courses (the same files: a course depends on the seed
+# and its index only), sensed, each as `twdrone sim` over MAVLink in lockstep
+if want courses_mavlink; then
+    rm -rf benchmarks/results/sensing_courses_1000_mavlink
+    $TW courses --seed 1000 --n "${N_MAVLINK:-20}" --out "$TMP/1000_mavlink" > /dev/null
+    sweep benchmarks/results/sensing_courses_1000_mavlink --scenarios "$TMP/1000_mavlink" --seeds 0-0 \
+        --workers "$WORKERS" --mavlink "${HIDDEN[@]}" \
+        --variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true'
+    cp "$TMP/1000_mavlink/courses.json" benchmarks/results/sensing_courses_1000_mavlink/
 fi
 if want library; then
     rm -rf benchmarks/results/sensing_library
