@@ -4,12 +4,22 @@
 # the SITL's ring and camera, 15 s, seeds 0-4, one run at a time; and the same runs with sensing
 # off and the scenario told, the baseline. Rows (overruns, samples_used, plan ms, sensing figures,
 # success) in OUT/results.jsonl, the table in OUT/results.md, the run's provenance beside them.
-# Run it on a quiet machine: its figures are the machine's.
-#   bash benchmarks/realtime_sensing.sh [OUT]
+# Run it on a quiet machine: its figures are the machine's. ONECORE=1: the whole run pinned to
+# core 0 with a busy loop pinned there beside it (a slow, shared companion; default OUT then
+# benchmarks/results/realtime_sensing_onecore).
+#   [ONECORE=1] bash benchmarks/realtime_sensing.sh [OUT]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . benchmarks/provenance.sh
-OUT=${1:-benchmarks/results/realtime_sensing}
+if [ "${ONECORE:-0}" = 1 ]; then
+    OUT=${1:-benchmarks/results/realtime_sensing_onecore}
+    taskset -cp 0 $$ > /dev/null   # this shell, so everything it starts from here (provenance too)
+    "$PY" -c 'while True: pass' &
+    BUSY=$!
+    trap 'kill $BUSY' EXIT
+else
+    OUT=${1:-benchmarks/results/realtime_sensing}
+fi
 rm -rf "$OUT"   # a sweep resumes its folder: this table is made whole, at one commit
 sweep "$OUT" --mavlink --realtime --seeds 0-4 --workers 1 --set scenario.duration=15 \
     --variant 'sensed:sensing.enabled=true,sitl.hide_scenario_obstacles=true,sitl.range_ring.enabled=true,sitl.depth_camera.enabled=true' \
