@@ -99,6 +99,39 @@ def test_a_goal_the_map_encloses_is_said_and_the_reference_flown_stays(caplog):
     assert time.monotonic() - start < 30
 
 
+def test_a_low_wall_round_the_goal_seen_only_from_below_is_flown_over_through_unseen_space(
+        caplog):
+    """A wall 0.3 m high round the goal, nothing seen above it: with lifts only through space
+    seen free the goal is enclosed (a false proof: what lies above was never seen), so the
+    rebuild asks again with lifts through unseen space; that is flown, counted and said once,
+    not a failure. A replay of the cycle builds the same reference."""
+    planner = PlannerStub(CFG)
+    r = MapReplanner(CFG, planner, background=False)
+    m = OccupancyMap(OccupancyConfig(), 0.3, center=(0.0, 0.0, 0.0))
+    gx, gy, _ = np.floor((np.array(CFG.scenario.goal) - m.origin) / m.resolution).astype(int)
+    _, _, k1 = np.floor((np.array([0.0, 0.0, 0.3]) - m.origin) / m.resolution).astype(int)
+    for grid in (m.blocked, m.known):
+        grid[gx - 8:gx + 9, gy - 8:gy + 9, :k1] = 1
+        grid[gx - 6:gx + 7, gy - 6:gy + 7, :k1] = 0
+    m.known[:, :, :k1] = 1                                   # the ground around seen free
+    change, taken = r.step(m, np.zeros(12), 1.0)
+    assert taken and change is not None
+    s = r.summary()
+    assert s["replans"] == 1 and s["replans_failed"] == 0 and s["replans_through_unseen"] == 1
+    assert "climbs through space not seen yet" in caplog.text
+    path = planner.reference.path
+    assert path[:, 2].max() > 0.3                            # over the wall, not through it
+    assert not MapSnapshot.of(m).blocked_along(path).any()
+    again = MapReplanner(CFG, PlannerStub(CFG), background=False)
+    again.replay(m, True, change)
+    np.testing.assert_array_equal(again.planner.reference.path, path)
+    m.known[:] = 1                                           # seen to the top: enclosed indeed
+    m.blocked[gx - 8:gx + 9, gy - 8:gy + 9, :] = m.blocked[gx - 8:gx + 9, gy - 8:gy + 9, :1]
+    r2 = MapReplanner(CFG, PlannerStub(CFG), background=False)
+    change, taken = r2.step(m, np.zeros(12), 1.0)
+    assert taken and change is None and r2.summary()["replans_failed"] == 1
+
+
 def ring_frame(origin, centre, radius, n=72, far=12.0):
     """A level ring at origin seeing a vertical cylinder: (ends (n, 3), hit (n,)) in sector order."""
     ends, hit = np.zeros((n, 3)), np.zeros(n, bool)

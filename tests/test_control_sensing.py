@@ -188,8 +188,8 @@ def test_the_maps_warm_up_compiles_every_kernel_a_run_then_calls():
         s.update([_frame(x, [WALL], 0.5 * k)], x, 0.5 * k)
     assert s.summary()["frames"] == 29
     from twdrone_mav.planner.guide_map import MapSnapshot
-    reference, _ = s.replanner._build(np.array([5.8, 0.0, 0.0]), np.array([9.0, 0.0, 0.0]),
-                                      np.zeros(3), MapSnapshot.of(s.map))   # round the wall
+    reference, _, _ = s.replanner._build(np.array([5.8, 0.0, 0.0]), np.array([9.0, 0.0, 0.0]),
+                                         np.zeros(3), MapSnapshot.of(s.map))   # round the wall
     assert reference is not None
     assert signatures() == before, {n: (before.get(n), c) for n, c in signatures().items()}
     assert guides() == guides_before, {n: (guides_before.get(n), c) for n, c in guides().items()}

@@ -68,6 +68,21 @@ def test_a_wall_whose_top_was_never_seen_is_not_flown_over():
     assert 1.1 <= lift < 1.4
 
 
+def test_on_the_second_ask_a_wall_whose_top_was_never_seen_is_flown_over_just_clear_of_it():
+    """unseen_lifts (the rebuild's second ask, where the first found no way): a lift may climb
+    through unknown space, and is the lowest that keeps the margin from the wall's seen cells,
+    as over a wall seen over."""
+    import dataclasses
+    m = snapshot()
+    wall(m, 1.0, 1.2, 0.6, seen_above=False)
+    unseen = dataclasses.replace(m, unseen_lifts=True)
+    lift = unseen.lift(np.array([[1.1, 0.0, 0.0]]), 0.1, 2.0)[0]
+    top = m.origin[2] + cell(m, 1.1, 0.0, 0.6)[2] * RES
+    assert m.lift(np.array([[1.1, 0.0, 0.0]]), 0.1, 2.0)[0] == BLOCKED
+    assert lift != BLOCKED and top + 0.1 <= lift < top + 0.1 + RES
+    assert unseen.lift(np.array([[0.5, 0.0, 0.0]]), 0.1, 2.0)[0] == 0.0
+
+
 def test_the_guide_goes_round_a_sensed_wall_through_its_gap():
     m = snapshot()
     wall(m, 1.0, 1.2, 3.0, y0=-2.0, y1=0.3)      # a wall to the window's top, gap above y 0.3

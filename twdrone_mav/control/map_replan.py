@@ -14,9 +14,11 @@ map (planner/guide_map.py), and flown from the cycle it is ready on:
 - in lockstep and in process at once, on the cycle it was asked for.
 
 A build for another goal than the one flown by then (a goal given at run time, the set-down) is
-dropped. One that finds no path on the map (a goal the map proves enclosed) is said once per
-reason on stderr, counted, and the reference flown stays: the planner's kernels keep the vehicle
-out of the blocked cells whatever its reference.
+dropped. A build whose lifts through space seen free find no way asks once more with lifts
+through unseen space too (guide_map.py: what was never seen may be the way out), said once on
+stderr and counted. One that finds no path even so (a goal the map proves enclosed) is said
+once per reason on stderr, counted, and the reference flown stays: the planner's kernels keep
+the vehicle out of the blocked cells whatever its reference.
 
 The evidence: the cycle whose map was copied says so (`SensingRecord.map_taken`), the cycle the
 new reference takes over logs it (`SensingRecord.replan`, a ReferenceChange of purpose "map"), so
@@ -25,6 +27,7 @@ a replay copies the map it rebuilt at the first and builds the same reference at
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import logging
 import math
 import time
@@ -50,7 +53,8 @@ class MapReplanner:
         self._building = None        # (future, start, goal, velocity) of the build under way
         self._t_last = -math.inf     # t_plan of the last check that asked for a build
         self._snapshot = None        # replay: the map copied at the cycle the log says
-        self.asked = self.replans = self.failed = self.dropped = 0
+        self.asked = self.replans = self.failed = self.dropped = self.unseen = 0
+        self._said_unseen = False
         self.build_ms_max = 0.0
         self._said = set()
 
@@ -94,9 +98,8 @@ class MapReplanner:
         if map_taken:
             self._snapshot = MapSnapshot.of(occupancy_map)
         if change is not None:
-            self.planner.set_reference(run_goals.reference_to(
-                change.goal, change.start, change.t0, self.cfg, self.planner.obstacles,
-                self.planner.fence, sensed=self._snapshot, velocity=change.velocity))
+            self.planner.set_reference(self._reference(change.start, change.goal, change.t0,
+                                                       change.velocity, self._snapshot)[0])
 
     def close(self):
         self.builder.shutdown(wait=False, cancel_futures=True)
@@ -104,6 +107,7 @@ class MapReplanner:
     def summary(self) -> dict:
         return {"replans": self.replans, "replans_asked": self.asked,
                 "replans_failed": self.failed, "replans_dropped": self.dropped,
+                "replans_through_unseen": self.unseen,
                 "replan_ms_max": round(self.build_ms_max, 3)}
 
     def _blocked_ahead(self, occupancy_map, x) -> bool:
@@ -116,16 +120,27 @@ class MapReplanner:
         return bool(len(ahead)) and bool(MapSnapshot.of(occupancy_map, copy=False).blocked_along(ahead).any())
 
     def _build(self, start, goal, velocity, snapshot):
+        """The reference on the map, lifts only through space seen free; where that finds no way,
+        once more with lifts through unseen space too (planner/guide_map.py): (reference, ms,
+        whether it took the second ask)."""
         t0 = time.perf_counter()
-        reference = run_goals.reference_to(goal, start, 0.0, self.cfg, self.planner.obstacles,
-                                           self.planner.fence, sensed=snapshot, velocity=velocity)
-        return reference, 1e3 * (time.perf_counter() - t0)
+        reference, unseen = self._reference(start, goal, 0.0, velocity, snapshot)
+        return reference, 1e3 * (time.perf_counter() - t0), unseen
+
+    def _reference(self, start, goal, t0, velocity, snapshot):
+        def build(sensed):
+            return run_goals.reference_to(goal, start, t0, self.cfg, self.planner.obstacles,
+                                          self.planner.fence, sensed=sensed, velocity=velocity)
+        reference = build(snapshot)
+        if snapshot is None or run_goals.unplannable(reference) is None:
+            return reference, False
+        return build(dataclasses.replace(snapshot, unseen_lifts=True)), True
 
     def _take(self, t_plan) -> ReferenceChange | None:
         future, start, goal, velocity = self._building
         self._building = None
         try:
-            reference, ms = future.result()
+            reference, ms, unseen = future.result()
         except Exception as exc:  # noqa: BLE001 - the reference flown stays
             self._fail(f"{type(exc).__name__}: {exc}")
             return None
@@ -137,6 +152,12 @@ class MapReplanner:
         if why is not None:
             self._fail(why)
             return None
+        if unseen:
+            self.unseen += 1
+            if not self._said_unseen:
+                self._said_unseen = True
+                log.warning("twdrone: no way through what the map saw free: the guide climbs "
+                            "through space not seen yet (the map will say what is there)")
         self.planner.set_reference(reference.start_at(t_plan))
         self.replans += 1
         return ReferenceChange(start=start, goal=goal, t0=t_plan, purpose="map", velocity=velocity)

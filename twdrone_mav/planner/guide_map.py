@@ -14,7 +14,11 @@ lift is only flown through space seen free (`known`): a wall seen to 1.2 m has a
 have not seen, and climbing at it to where its seen part ends flies into the rest (measured: the
 courses' 2.2 m walls and endless rows of posts, every collision of the tuning set). So a column
 whose clear height is unknown asks for the next height seen free above it, or is BLOCKED: the
-guide goes round a wall until it has seen over it.
+guide goes round a wall until it has seen over it. Where that finds no way at all (a wall or a
+bar across the whole window, seen only from below its top), the rebuild asks once more with
+`unseen_lifts` (control/map_replan.py): a lift may then climb through unknown space, as the
+ground does, and the map then says what is there (the planner's kernels keep out of what it
+blocks). The map proves a goal enclosed only so: what it has not seen may be open.
 """
 from __future__ import annotations
 
@@ -38,6 +42,7 @@ class MapSnapshot:
     known: np.ndarray
     origin: np.ndarray
     resolution: float
+    unseen_lifts: bool = False   # a lift may climb through unknown space too (the second ask)
 
     @classmethod
     def of(cls, occupancy_map, copy: bool = True) -> "MapSnapshot":
@@ -49,7 +54,8 @@ class MapSnapshot:
     def lift(self, points, margin: float, max_height: float):
         """(N,) map_lift of the ground points (N, 3)."""
         return map_lift(np.ascontiguousarray(points, dtype=float), self.blocked, self.known,
-                        self.origin, self.resolution, float(margin), float(max_height))
+                        self.origin, self.resolution, float(margin), float(max_height),
+                        not self.unseen_lifts)
 
     def blocked_along(self, points) -> np.ndarray:
         """(N,) whether each point (N, 3) lies in a blocked cell."""
@@ -86,10 +92,10 @@ def _seen(known, origin, res, x, y, z):
 
 
 @njit(cache=True, nogil=True)
-def map_lift(points, grid, known, origin, res, margin, max_height):
+def map_lift(points, grid, known, origin, res, margin, max_height, need_seen=True):
     """(N,) lowest lift in [0, max_height] (steps of half a voxel) above each point at which the
-    CoG is clear of the map's blocked cells by margin, and (a lift above 0) seen free; BLOCKED
-    where no lift up to max_height is."""
+    CoG is clear of the map's blocked cells by margin, and (a lift above 0, need_seen) seen free;
+    BLOCKED where no lift up to max_height is."""
     out = np.full(points.shape[0], BLOCKED)
     dz = 0.5 * res
     n_z = int(max_height / dz + 1e-9) + 1
@@ -97,7 +103,8 @@ def map_lift(points, grid, known, origin, res, margin, max_height):
         x, y, z0 = points[i, 0], points[i, 1], points[i, 2]
         for q in range(n_z):
             z = z0 + q * dz
-            if _clear(grid, origin, res, x, y, z, margin) and (q == 0 or _seen(known, origin, res, x, y, z)):
+            if _clear(grid, origin, res, x, y, z, margin) and \
+                    (q == 0 or not need_seen or _seen(known, origin, res, x, y, z)):
                 out[i] = q * dz
                 break
     return out
