@@ -1,10 +1,11 @@
 """Occupancy map update time per depth frame (issue 32's target: <= 2 ms per frame).
 
 A D435-like depth camera (87 x 58 deg, 160 x 120 rays by default, --rays 32x24 the SITL's and
-the companion's default camera; 0.2-6 m, beyond 6 m a max-range ray that only clears) on a vehicle driving a loop through a 10 x 8 m room with a few boxes and posts at
-15 Hz (0.05 m and a few degrees of yaw per frame), on the default map (12 x 12 x 3 m at 0.1 m,
-inflation 0.3 m). Rays are cast analytically against the room (numpy, not timed). Timed, each the
-median over the frames of a pass, then the median of the passes:
+the companion's default camera; 0.2-6 m, beyond 6 m a max-range ray that only clears) on a
+vehicle driving a loop through a 10 x 8 m room with a few boxes and posts at 15 Hz (0.05 m and
+a few degrees of yaw per frame), on the default map (12 x 12 x 3 m at 0.1 m, inflation 0.3 m).
+Rays are cast analytically against the room (numpy, not timed). Timed, each the median over the
+frames of a pass, then the median of the passes:
     insert     map.insert(...): decay + ray cast + log-odds update + incremental inflation
     decay      the decay pass alone (every cell)
     cast       the ray cast and log-odds update (insert at the same t: no decay)

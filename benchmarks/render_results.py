@@ -415,10 +415,16 @@ def sensing_timing(name):
     return provenance(name) + "\n\n" + table(
         ["numba threads", "planner", "p50 ms (three runs)", "median ratio to no map"], cells) + (
         f"\n\nThe map's update per depth frame ({occ['rays']} rays, {occ['hits_in_a_frame']} hits, "
-        f"the default map; median of {occ['passes']} passes of {occ['frames']} frames): insert "
-        f"{occ['ms']['insert']:.2f} ms (decay {occ['ms']['decay']:.2f}, cast {occ['ms']['cast']:.2f}); "
-        f"a frame whose rays all run 6 m {occ['ms']['open']:.2f} ms; the window moved "
-        f"{occ['ms']['recentre']:.2f} ms." + _default_camera(name))
+        f"the default map; median of {occ['passes']} passes of {occ['frames']} frames): "
+        f"{_map_update(occ)}" + _default_camera(name))
+
+
+def _map_update(occ):
+    """One occupancy_bench.py row's times, said."""
+    ms = occ["ms"]
+    return (f"insert {ms['insert']:.2f} ms (decay {ms['decay']:.2f}, cast {ms['cast']:.2f}); a "
+            f"frame whose rays all run 6 m {ms['open']:.2f} ms; the window moved "
+            f"{ms['recentre']:.2f} ms.")
 
 
 def _default_camera(name):
@@ -428,10 +434,8 @@ def _default_camera(name):
     except FileNotFoundError:
         return ""
     w, h = occ["camera"]
-    return (f" The default camera's {w} x {h} rays ({occ['hits_in_a_frame']} hits): insert "
-            f"{occ['ms']['insert']:.2f} ms (decay {occ['ms']['decay']:.2f}, cast "
-            f"{occ['ms']['cast']:.2f}); all 6 m {occ['ms']['open']:.2f} ms; the window moved "
-            f"{occ['ms']['recentre']:.2f} ms.")
+    return (f" The default camera's {w} x {h} rays ({occ['hits_in_a_frame']} hits): "
+            + _map_update(occ))
 
 
 def long_run(name):

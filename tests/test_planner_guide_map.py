@@ -3,6 +3,7 @@
 trapezoid's kinematics."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -72,7 +73,6 @@ def test_on_the_second_ask_a_wall_whose_top_was_never_seen_is_flown_over_just_cl
     """unseen_lifts (the rebuild's second ask, where the first found no way): a lift may climb
     through unknown space, and is the lowest that keeps the margin from the wall's seen cells,
     as over a wall seen over."""
-    import dataclasses
     m = snapshot()
     wall(m, 1.0, 1.2, 0.6, seen_above=False)
     unseen = dataclasses.replace(m, unseen_lifts=True)
