@@ -14,12 +14,13 @@ cd "$(dirname "$0")/.."
 . benchmarks/provenance.sh
 WORKERS=${WORKERS:-2}
 N=${N:-100}
-# TABLES: which tables to make (default all five; e.g. TABLES=crossing for the walker's alone)
-TABLES=${TABLES:-"courses courses_mavlink library library_15s crossing"}
+# TABLES: which tables to make (default all seven; e.g. TABLES=crossing for the walker's alone)
+ALL="courses courses_mavlink library library_15s crossing library_unseen_cost crossing_unseen_cost"
+TABLES=${TABLES:-$ALL}
 want() { [[ " $TABLES " == *" $1 "* ]]; }
 for t in $TABLES; do
-    case $t in courses|courses_mavlink|library|library_15s|crossing) ;;
-    *) echo "sensing.sh: no table '$t' (courses, courses_mavlink, library, library_15s, crossing)" >&2
+    case " $ALL " in *" $t "*) ;;
+    *) echo "sensing.sh: no table '$t' ($ALL)" >&2
        exit 2 ;;
     esac
 done
@@ -63,5 +64,19 @@ if want crossing; then
     sweep benchmarks/results/sensing_crossing --scenarios "$TMP/crossing" --seeds 0-0 --workers "$WORKERS" \
         --variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true' \
         --variant 'untracked:sensing.enabled=true,sitl.depth_camera.enabled=true,sensing.track=false'
+fi
+# the opt-in sensing.unseen_lift_cost (2, tuned on the library's seeds 100-104 and crossing
+# --seed 100..500) on the held-out library and crossing, sensed
+UNSEEN='sensed:sensing.enabled=true,sitl.depth_camera.enabled=true,sensing.unseen_lift_cost=2'
+if want library_unseen_cost; then
+    rm -rf benchmarks/results/sensing_library_unseen_cost
+    sweep benchmarks/results/sensing_library_unseen_cost --scenarios config/scenarios --seeds 0-9 \
+        --workers "$WORKERS" "${HIDDEN[@]}" --variant "$UNSEEN"
+fi
+if want crossing_unseen_cost; then
+    rm -rf benchmarks/results/sensing_crossing_unseen_cost
+    $PY benchmarks/crossing.py --seed 0 --n 20 --out "$TMP/crossing_unseen" > /dev/null
+    sweep benchmarks/results/sensing_crossing_unseen_cost --scenarios "$TMP/crossing_unseen" --seeds 0-0 \
+        --workers "$WORKERS" --variant "$UNSEEN"
 fi
 rm -rf "$TMP"

@@ -126,3 +126,52 @@ def test_a_reference_from_rest_is_the_paper_s_trapezoid():
     s, v = ref.arc(np.array([0.5, 1.0, ref.t_end]))
     np.testing.assert_allclose(s, [0.0625, 0.25, L])
     np.testing.assert_allclose(v, [0.25, 0.5, 0.0], atol=1e-12)
+
+
+def test_a_low_wall_whose_top_was_never_seen_is_flown_over_at_a_cost_on_the_first_ask():
+    """unseen_cost (sensing.unseen_lift_cost): where no lift through space seen free clears, a
+    lift through unknown space up to unseen_top is taken, just clear of the seen cells by the
+    margin as on the second ask, and its cell costs unseen_cost times more; a higher one stays
+    BLOCKED (a tall wall's top is left to the second ask), and a lift seen free costs 1."""
+    m = snapshot()
+    wall(m, 1.0, 1.2, 0.6, seen_above=False)
+    costly = dataclasses.replace(m, unseen_cost=2.0, unseen_top=1.0)
+    pts = np.array([[1.1, 0.0, 0.0], [0.5, 0.0, 0.0]])
+    lift, factor = costly.lifts(pts, 0.1, 2.0)
+    top = m.origin[2] + cell(m, 1.1, 0.0, 0.6)[2] * RES
+    assert top + 0.1 <= lift[0] < top + 0.1 + RES and lift[1] == 0.0
+    np.testing.assert_array_equal(factor, [2.0, 1.0])
+    assert m.lifts(pts, 0.1, 2.0)[0][0] == BLOCKED                       # off: as before
+    low_top = dataclasses.replace(costly, unseen_top=0.5)                # 0.7 needed: too high
+    assert low_top.lifts(pts, 0.1, 2.0)[0][0] == BLOCKED
+    seen = snapshot()
+    wall(seen, 1.0, 1.2, 0.6)                                            # seen over: no cost
+    lift, factor = dataclasses.replace(seen, unseen_cost=2.0, unseen_top=1.0).lifts(pts, 0.1, 2.0)
+    assert lift[0] != BLOCKED and factor[0] == 1.0
+
+
+def _ground_length(ref):
+    return float(np.sum(np.linalg.norm(np.diff(ref.path[:, :2], axis=0), axis=1)))
+
+
+def test_the_guide_weighs_flying_over_an_unseen_top_against_the_way_round():
+    """A low wall seen only from below, with a gap at its end: on the first ask the guide goes
+    round it through the gap (the only way without a lift through unseen space); with a cost
+    for unseen lifts it flies over where going round is longer than that cost makes the
+    flight, and goes round again where the cost is high."""
+    def world():
+        m = snapshot()
+        wall(m, 1.0, 1.2, 0.3, y0=-2.0, y1=1.2, seen_above=False)   # gap above y 1.2
+        return m
+    args = ([0.0, 0.0, 0.0], [2.5, 0.0, 0.0], 0.5, 0.5, np.zeros((0, 9)), 0.1, 1.0, 1.0, 2.0)
+    round_it = GuideReference(*args, sensed=world())
+    over = GuideReference(*args, sensed=dataclasses.replace(world(), unseen_cost=1.5,
+                                                              unseen_top=1.0))
+    dear = GuideReference(*args, sensed=dataclasses.replace(world(), unseen_cost=20.0,
+                                                              unseen_top=1.0))
+    assert round_it.found and over.found and dear.found
+    assert round_it.path[np.argmin(np.abs(round_it.path[:, 0] - 1.1)), 1] > 1.2   # the gap
+    crossing = over.path[np.argmin(np.abs(over.path[:, 0] - 1.1))]
+    assert abs(crossing[1]) < 0.5 and crossing[2] > 0.3                          # over it
+    assert _ground_length(over) < _ground_length(round_it) - 1.0
+    assert dear.path[np.argmin(np.abs(dear.path[:, 0] - 1.1)), 1] > 1.2          # round again

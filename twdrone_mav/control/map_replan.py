@@ -131,6 +131,10 @@ class MapReplanner:
         def build(sensed):
             return run_goals.reference_to(goal, start, t0, self.cfg, self.planner.obstacles,
                                           self.planner.fence, sensed=sensed, velocity=velocity)
+        if snapshot is not None:   # sensing.unseen_lift_cost: the first ask's price of one
+            s = self.cfg.sensing
+            snapshot = dataclasses.replace(snapshot, unseen_cost=s.unseen_lift_cost,
+                                           unseen_top=s.unseen_lift_top)
         reference = build(snapshot)
         if snapshot is None or run_goals.unplannable(reference) is None:
             return reference, False

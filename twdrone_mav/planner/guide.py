@@ -72,22 +72,28 @@ class GuideReference(TrapezoidReference):
 
         bounds = plan_bounds(obstacles)
 
-        def lift_at(points):
+        def lift_and_cost(points):
+            """(lift or BLOCKED, cost factor) of each ground point: the config's obstacles, the
+            sensed map's (a lift only through unseen space costs more: guide_map.py), the fence."""
             lift = required_lift(points, obstacles, clearance_m, top, HEIGHT_STEP_M, bounds)
+            factor = np.ones(len(points))
             if sensed is not None:   # the higher of the two lifts (either BLOCKED: blocked)
-                seen = sensed.lift(points, clearance_m, top)
+                seen, factor = sensed.lifts(points, clearance_m, top)
                 lift = np.where((lift == BLOCKED) | (seen == BLOCKED), BLOCKED, np.maximum(lift, seen))
             if fence is None or not fence.active:
-                return lift
+                return lift, factor
             # outside the fence (less its margin and the guide's clearance) is blocked
             outside = fence.horizontal_clearance(points) < fence.margin + clearance_m
-            return np.where(outside, BLOCKED, lift)
+            return np.where(outside, BLOCKED, lift), factor
+
+        def lift_at(points):
+            return lift_and_cost(points)[0]
 
         problem = goal_problem(self.goal, obstacles)
         if problem is not None:
             search = GuideSearch(None, False, problem, 0.0, 0.0)
         elif self.length > 0:
-            search = grid_path(self.start, self.goal, lift_at, fly_cost, guide_range,
+            search = grid_path(self.start, self.goal, lift_and_cost, fly_cost, guide_range,
                                high_above=max_height)
         else:
             search = GuideSearch(np.stack([self.start[:2], self.goal[:2]]), True, None, 0.0, 0.0)

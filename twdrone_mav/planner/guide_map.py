@@ -19,6 +19,11 @@ bar across the whole window, seen only from below its top), the rebuild asks onc
 `unseen_lifts` (control/map_replan.py): a lift may then climb through unknown space, as the
 ground does, and the map then says what is there (the planner's kernels keep out of what it
 blocks). The map proves a goal enclosed only so: what it has not seen may be open.
+
+Opt-in (`sensing.unseen_lift_cost`, `unseen_cost` here): the first ask may already climb
+through unknown space, up to `unseen_top`, at that many times a flight's cost per metre, so the
+guide weighs flying over a low bar seen only from below against driving round to where its
+seen part ends (measured on the library: most sensed timeouts were that detour).
 """
 from __future__ import annotations
 
@@ -43,6 +48,8 @@ class MapSnapshot:
     origin: np.ndarray
     resolution: float
     unseen_lifts: bool = False   # a lift may climb through unknown space too (the second ask)
+    unseen_cost: float = math.inf   # first ask: a lift only through unknown space costs this more
+    unseen_top: float = math.inf    # ... up to this lift (m); higher ones wait for the second ask
 
     @classmethod
     def of(cls, occupancy_map, copy: bool = True) -> "MapSnapshot":
@@ -53,9 +60,22 @@ class MapSnapshot:
 
     def lift(self, points, margin: float, max_height: float):
         """(N,) map_lift of the ground points (N, 3)."""
-        return map_lift(np.ascontiguousarray(points, dtype=float), self.blocked, self.known,
-                        self.origin, self.resolution, float(margin), float(max_height),
-                        not self.unseen_lifts)
+        return self.lifts(points, margin, max_height)[0]
+
+    def lifts(self, points, margin: float, max_height: float):
+        """((N,) map_lift of the ground points (N, 3), (N,) cost factor of each: unseen_cost
+        where only a lift through unknown space clears, else 1)."""
+        pts = np.ascontiguousarray(points, dtype=float)
+        lift = map_lift(pts, self.blocked, self.known, self.origin, self.resolution,
+                        float(margin), float(max_height), not self.unseen_lifts)
+        factor = np.ones(len(pts))
+        if self.unseen_lifts or not math.isfinite(self.unseen_cost):
+            return lift, factor
+        unseen = map_lift(pts, self.blocked, self.known, self.origin, self.resolution,
+                          float(margin), float(max_height), False)
+        only_unseen = (lift == BLOCKED) & (unseen != BLOCKED) & (unseen <= self.unseen_top)
+        factor[only_unseen] = self.unseen_cost
+        return np.where(only_unseen, unseen, lift), factor
 
     def blocked_along(self, points) -> np.ndarray:
         """(N,) whether each point (N, 3) lies in a blocked cell."""

@@ -91,9 +91,10 @@ def grid_path(start, goal, lift_at, fly_cost: float, guide_range: float = GUIDE_
               step: float = GRID_STEP_M, high_above: float = math.inf) -> GuideSearch:
     """Cheapest 8-connected path over the grid from start to goal (xy).
 
-    lift_at(points (N, 3)) -> (N,) required lift or BLOCKED. Cost per metre: 1 on the ground,
-    1 + fly_cost where a lift is needed, HIGH_FLIGHT_FACTOR times that where the lift is above
-    high_above (guide_max_height: flown over only where going round is much longer). The start
+    lift_at(points (N, 3)) -> (N,) required lift or BLOCKED, or (that, (N,) cost factor of each
+    point). Cost per metre: 1 on the ground, 1 + fly_cost where a lift is needed,
+    HIGH_FLIGHT_FACTOR times that where the lift is above high_above (guide_max_height: flown
+    over only where going round is much longer), all times the point's factor. The start
     and goal cells are always enterable. The grid
     first reaches GRID_MARGIN_M beyond the start-goal box (the library's courses are found
     there); where it finds no path it doubles that margin, up to guide_range, and stops early
@@ -122,9 +123,10 @@ def _search(start, goal, lift_at, fly_cost, margin, step, high_above=math.inf):
     xs, ys = lo[0] + step * np.arange(nx), lo[1] + step * np.arange(ny)
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
     cells = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
-    lift = lift_at(cells).reshape(nx, ny)
+    lift, extra = _lift_and_cost(lift_at, cells)
+    lift, extra = lift.reshape(nx, ny), extra.reshape(nx, ny)
     factor = np.where(lift > 0.0, 1.0 + fly_cost, 1.0)
-    factor = np.where(lift > high_above, HIGH_FLIGHT_FACTOR * (1.0 + fly_cost), factor)
+    factor = extra * np.where(lift > high_above, HIGH_FLIGHT_FACTOR * (1.0 + fly_cost), factor)
     s = tuple(np.clip(np.round((start[:2] - lo) / step).astype(int), 0, [nx - 1, ny - 1]))
     g = tuple(np.clip(np.round((goal[:2] - lo) / step).astype(int), 0, [nx - 1, ny - 1]))
     factor[s] = factor[g] = 1.0
@@ -145,6 +147,11 @@ def _search(start, goal, lift_at, fly_cost, margin, step, high_above=math.inf):
     pts = np.stack([xs[idx[:, 0]], ys[idx[:, 1]]], axis=1)
     pts[0], pts[-1] = start[:2], goal[:2]
     return pts, None
+
+
+def _lift_and_cost(lift_at, cells):
+    got = lift_at(cells)
+    return got if isinstance(got, tuple) else (got, np.ones(len(cells)))
 
 
 def _touches_border(mask) -> bool:
