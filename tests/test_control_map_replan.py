@@ -91,12 +91,22 @@ def test_a_goal_the_map_encloses_is_said_and_the_reference_flown_stays(caplog):
     m.blocked[gx - 6:gx + 7, gy - 6:gy + 7, :] = 1       # a box round the goal, to the top
     m.blocked[gx - 4:gx + 5, gy - 4:gy + 5, :] = 0
     m.known[:] = 1
+    said = []
+    r.say = said.append
     first = planner.reference
     start = time.monotonic()
     change, taken = r.step(m, np.zeros(12), 1.0)
     assert taken and change is None and planner.reference is first
     assert r.summary()["replans_failed"] == 1 and "enclosed" in caplog.text
     assert time.monotonic() - start < 30
+    # said to the ground station once, in a STATUSTEXT's room, and left in the cycle's record
+    assert r.failed_now == "goal enclosed" and said == ["twdrone: map replan failed: goal enclosed"]
+    assert len(said[0]) <= 50
+    r.step(m, np.zeros(12), 1.1)                     # the next cycle: nothing failed in it
+    assert r.failed_now is None
+    r.step(m, np.zeros(12), 2.0)                     # asked again, failed again: not said again
+    assert r.failed_now == "goal enclosed" and len(said) == 1
+    assert r.summary()["replan_failures"] == {"goal enclosed": 2}
 
 
 def test_a_low_wall_round_the_goal_seen_only_from_below_is_flown_over_through_unseen_space(

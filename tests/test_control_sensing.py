@@ -193,3 +193,24 @@ def test_the_maps_warm_up_compiles_every_kernel_a_run_then_calls():
     assert reference is not None
     assert signatures() == before, {n: (before.get(n), c) for n, c in signatures().items()}
     assert guides() == guides_before, {n: (guides_before.get(n), c) for n, c in guides().items()}
+
+
+def test_a_rebuild_that_failed_is_written_in_its_cycles_record():
+    """The reason a rebuild on the map found no path goes into that cycle's SensingRecord (the
+    MCAP log keeps why, not only the count), and reads back from the log's dict."""
+    from twdrone_mav.evidence.record import SensingRecord
+    cfg = load_config(None, SENSED)
+    s = Sensing(cfg, Planner(cfg))
+
+    def failing_step(occupancy_map, x, t_plan):
+        s.replanner.failed_now = "goal enclosed"
+        return None, True
+    s.replanner.step = failing_step
+    rec = s.replan(None, np.zeros(12), 1.0)
+    assert rec.replan_failed == "goal enclosed" and rec.map_taken and rec.replan is None
+    assert SensingRecord.from_dict(json.loads(json.dumps(rec.to_dict()))).replan_failed == \
+        "goal enclosed"
+    s.replanner.step = lambda occupancy_map, x, t_plan: (None, False)
+    s.replanner.failed_now = None
+    assert s.replan(None, np.zeros(12), 1.5) is None     # nothing happened: no record
+    s.close()

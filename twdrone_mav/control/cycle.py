@@ -50,14 +50,15 @@ class ControlCycle:
     background: work that may wait (the guide's rebuild on the sensed map) runs off this thread
     (real time); else at once."""
 
-    def __init__(self, planner, cfg, disturbance=None, background: bool = False):
+    def __init__(self, planner, cfg, disturbance=None, background: bool = False, say=None):
         self.planner = planner
         self.cfg = cfg
         self.disturbance = disturbance
         self.history = collections.deque([np.zeros(4)], maxlen=HISTORY)   # sent, newest last
         self.prev_seq = None   # the previous plan's inputs (T, 4)
         self.unplanned = 0     # cycles sent without planning since it (held)
-        self.sensing = Sensing(cfg, planner, background)   # the sensed map ([sensing]; off: nothing)
+        # the sensed map ([sensing]; off: nothing); say(text): its news as a STATUSTEXT
+        self.sensing = Sensing(cfg, planner, background, say)
 
     def estimate(self, x, t):
         """(DisturbanceRecord, the planner's vector) from the telemetry (x, t); (None, None)

@@ -15,10 +15,12 @@ map (planner/guide_map.py), and flown from the cycle it is ready on:
 
 A build for another goal than the one flown by then (a goal given at run time, the set-down) is
 dropped. A build whose lifts through space seen free find no way asks once more with lifts
-through unseen space too (guide_map.py: what was never seen may be the way out), said once on
-stderr and counted. One that finds no path even so (a goal the map proves enclosed) is said
-once per reason on stderr, counted, and the reference flown stays: the planner's kernels keep
-the vehicle out of the blocked cells whatever its reference.
+through unseen space too (guide_map.py: what was never seen may be the way out), said once and
+counted. One that finds no path even so (a goal the map proves enclosed) is said once per
+reason, counted per reason, written in the cycle's record (`SensingRecord.replan_failed`), and
+the reference flown stays: the planner's kernels keep the vehicle out of the blocked cells
+whatever its reference. "Said" is stderr and, where the loop gives one (`say`), a STATUSTEXT
+for the ground station.
 
 The evidence: the cycle whose map was copied says so (`SensingRecord.map_taken`), the cycle the
 new reference takes over logs it (`SensingRecord.replan`, a ReferenceChange of purpose "map"), so
@@ -26,6 +28,7 @@ a replay copies the map it rebuilt at the first and builds the same reference at
 """
 from __future__ import annotations
 
+import collections
 import concurrent.futures
 import dataclasses
 import logging
@@ -53,10 +56,12 @@ class MapReplanner:
         self._building = None        # (future, start, goal, velocity) of the build under way
         self._t_last = -math.inf     # t_plan of the last check that asked for a build
         self._snapshot = None        # replay: the map copied at the cycle the log says
-        self.asked = self.replans = self.failed = self.dropped = self.unseen = 0
+        self.asked = self.replans = self.dropped = self.unseen = 0
         self._said_unseen = False
         self.build_ms_max = 0.0
-        self._said = set()
+        self.failures = collections.Counter()   # reason -> builds that found no path for it
+        self.failed_now = None       # the reason of a build that failed this cycle (its record)
+        self.say = None              # say(text): a STATUSTEXT (the loop's link), besides stderr
 
     def warm_up(self, occupancy_map):
         """One build, its result dropped, before the vehicle is armed, on a copy of the map seen
@@ -78,7 +83,9 @@ class MapReplanner:
     def step(self, occupancy_map, x, t_plan) -> tuple[ReferenceChange | None, bool]:
         """This cycle's part (before the plan): (the new reference's record, whether this cycle's
         map was copied for a build). A build ready now is flown from t_plan; else, the path ahead
-        blocked and none under way, one is asked for."""
+        blocked and none under way, one is asked for. A build that failed this cycle leaves its
+        reason in failed_now."""
+        self.failed_now = None
         if self._building is not None and (self.wait or self._building[0].done()):
             return self._take(t_plan), False
         if self._building is not None or t_plan - self._t_last < self.period:
@@ -106,8 +113,9 @@ class MapReplanner:
 
     def summary(self) -> dict:
         return {"replans": self.replans, "replans_asked": self.asked,
-                "replans_failed": self.failed, "replans_dropped": self.dropped,
+                "replans_failed": sum(self.failures.values()), "replans_dropped": self.dropped,
                 "replans_through_unseen": self.unseen,
+                "replan_failures": dict(self.failures),
                 "replan_ms_max": round(self.build_ms_max, 3)}
 
     def _blocked_ahead(self, occupancy_map, x) -> bool:
@@ -160,15 +168,22 @@ class MapReplanner:
             self.unseen += 1
             if not self._said_unseen:
                 self._said_unseen = True
-                log.warning("twdrone: no way through what the map saw free: the guide climbs "
-                            "through space not seen yet (the map will say what is there)")
+                self._say("no way through what the map saw free: the guide climbs through space "
+                          "not seen yet (the map will say what is there)",
+                          "guide climbs through unseen space")
         self.planner.set_reference(reference.start_at(t_plan))
         self.replans += 1
         return ReferenceChange(start=start, goal=goal, t0=t_plan, purpose="map", velocity=velocity)
 
     def _fail(self, why: str):
-        self.failed += 1
-        if why not in self._said:
-            self._said.add(why)
-            log.warning("twdrone: the sensed map blocks the guide's path and no other was found "
-                        "(%s): flying on around what it saw", why)
+        self.failures[why] += 1
+        self.failed_now = why
+        if self.failures[why] == 1:
+            self._say(f"the sensed map blocks the guide's path and no other was found ({why}): "
+                      "flying on around what it saw", f"map replan failed: {why}")
+
+    def _say(self, text: str, short: str):
+        """text on stderr; short (a STATUSTEXT's 50 characters, less "twdrone: ") to say()."""
+        log.warning("twdrone: %s", text)
+        if self.say is not None:
+            self.say(f"twdrone: {short}")

@@ -44,9 +44,10 @@ STRUCTURE_L = 2.0   # log-odds: a cell seen occupied this often is structure (_s
 
 
 class Sensing:
-    """background: the guide's rebuilds on the map run off the control thread (real time)."""
+    """background: the guide's rebuilds on the map run off the control thread (real time);
+    say(text): what they could not do as a STATUSTEXT (the loop's link; None: stderr only)."""
 
-    def __init__(self, cfg, planner, background: bool = False):
+    def __init__(self, cfg, planner, background: bool = False, say=None):
         s = cfg.sensing
         self.cfg, self.planner = s, planner
         self.map = self.replanner = self.tracker = None
@@ -65,6 +66,7 @@ class Sensing:
             planner.set_unknown(s.unknown_weight, s.unknown_speed)
             if s.replan:
                 self.replanner = MapReplanner(cfg, planner, background)
+                self.replanner.say = say
                 self.replanner.warm_up(self.map)
             if s.track:
                 self.tracker = Tracker()
@@ -112,9 +114,10 @@ class Sensing:
         if self.replanner is None:
             return sensed
         change, taken = self.replanner.step(self.map, x, t_plan)
-        if change is None and not taken:
+        failed = self.replanner.failed_now
+        if change is None and not taken and failed is None:
             return sensed
-        return _with(sensed, replan=change, map_taken=taken)
+        return _with(sensed, replan=change, map_taken=taken, replan_failed=failed)
 
     def track(self, sensed, t=None):
         """The tracked movers (model/tracks.py) placed at vehicle time t (default: the last ring

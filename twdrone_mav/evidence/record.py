@@ -225,6 +225,7 @@ class SensingRecord(Record):
     depth: list[list] | None = None
     map_taken: bool = False   # the map was copied for the guide's rebuild (control/map_replan.py)
     replan: ReferenceChange | None = None   # the guide rebuilt on the map flown from this cycle
+    replan_failed: str | None = None   # why a rebuild done this cycle found no path (the old flies on)
     tracks: list[list[float]] | None = None   # the movers planned around: [id, x, y, vx, vy, half width]
     distances: list[list[float]] | None = None   # DISTANCE_SENSOR readings (sensing.distance_row)
 
