@@ -220,3 +220,14 @@ def test_a_scenario_goal_beyond_goals_max_distance_is_refused_with_the_way_to_ra
         load_config(None, ["scenario.goal=[500.0, 0.0, 0.0]"])
     assert load_config(None, ["scenario.goal=[500.0, 0.0, 0.0]", "goals.max_distance=600",
                               "planner.guide=false"]).scenario.goal[0] == 500.0
+
+
+def test_an_unseen_lift_cost_is_off_or_at_least_one():
+    """sensing.unseen_lift_cost: 0 is off (the default), a factor below 1 would make a flight
+    through unseen space cheaper than one seen free: refused, as a cap below the ground is."""
+    assert load_config(None).sensing.unseen_lift_cost == 0.0
+    assert load_config(None, ["sensing.unseen_lift_cost=2"]).sensing.unseen_lift_cost == 2.0
+    for bad in ("sensing.unseen_lift_cost=0.5", "sensing.unseen_lift_cost=-1",
+                "sensing.unseen_lift_top=-0.1"):
+        with pytest.raises(ConfigError, match=bad.split("=")[0]):
+            load_config(None, [bad])

@@ -81,8 +81,8 @@ class SensingConfig:
     # opt-in: the guide's rebuild may fly over what it saw only from below (a lift through
     # unseen space up to unseen_lift_top m) at this times a flight's cost per metre, instead of
     # only where no way round is left (planner/guide_map.py; docs/sensing.md, "Over an unseen
-    # top"); inf: off (the default: on the tuning set it hit the walker more often)
-    unseen_lift_cost: float = math.inf
+    # top"); 0: off (the default: on the tuning set it hit the walker more often), else >= 1
+    unseen_lift_cost: float = 0.0
     unseen_lift_top: float = 1.0   # m
     map: OccupancyConfig = field(default_factory=OccupancyConfig)
     depth: DepthSourceConfig = field(default_factory=DepthSourceConfig)
@@ -97,9 +97,8 @@ class SensingConfig:
         in_range("sensing.reverse_weight", self.reverse_weight, 0.0, 1e6)
         in_range("sensing.unknown_weight", self.unknown_weight, 0.0, 1e6)
         in_range("sensing.unknown_speed", self.unknown_speed, 0.0, 10.0)
-        if not self.unseen_lift_cost >= 1.0:   # NaN fails too; inf is off
-            raise ConfigError("sensing.unseen_lift_cost must be at least 1 (inf: off; got "
-                              f"{self.unseen_lift_cost})")
+        if self.unseen_lift_cost != 0.0:
+            in_range("sensing.unseen_lift_cost", self.unseen_lift_cost, 1.0, 1e6)
         in_range("sensing.unseen_lift_top", self.unseen_lift_top, 0.0, 10.0)
         if self.inflation not in ("centres", "cells"):
             raise ConfigError(f"sensing.inflation must be 'centres' or 'cells' "

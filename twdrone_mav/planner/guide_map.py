@@ -48,8 +48,10 @@ class MapSnapshot:
     origin: np.ndarray
     resolution: float
     unseen_lifts: bool = False   # a lift may climb through unknown space too (the second ask)
-    unseen_cost: float = math.inf   # first ask: a lift only through unknown space costs this more
-    unseen_top: float = math.inf    # ... up to this lift (m); higher ones wait for the second ask
+    # the first ask: a lift only through unseen space costs unseen_cost more (0: none), up to
+    # unseen_top m; higher ones wait for the second ask (sensing.unseen_lift_cost)
+    unseen_cost: float = 0.0
+    unseen_top: float = math.inf
 
     @classmethod
     def of(cls, occupancy_map, copy: bool = True) -> "MapSnapshot":
@@ -69,7 +71,7 @@ class MapSnapshot:
         lift = map_lift(pts, self.blocked, self.known, self.origin, self.resolution,
                         float(margin), float(max_height), not self.unseen_lifts)
         factor = np.ones(len(pts))
-        if self.unseen_lifts or not math.isfinite(self.unseen_cost):
+        if self.unseen_lifts or self.unseen_cost == 0.0:
             return lift, factor
         unseen = map_lift(pts, self.blocked, self.known, self.origin, self.resolution,
                           float(margin), float(max_height), False)
