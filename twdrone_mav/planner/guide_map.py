@@ -23,7 +23,7 @@ blocks). The map proves a goal enclosed only so: what it has not seen may be ope
 Opt-in (`sensing.unseen_lift_cost`, `unseen_cost` here): the first ask may already climb
 through unknown space, up to `unseen_top`, at that many times a flight's cost per metre, so the
 guide weighs flying over a low bar seen only from below against driving round to where its
-seen part ends (measured on the library: most sensed timeouts were that detour).
+seen part ends (traced on the library's paper scenario; held out it reached 66/80, 53/80 off).
 """
 from __future__ import annotations
 
