@@ -14,8 +14,8 @@ cd "$(dirname "$0")/.."
 . benchmarks/provenance.sh
 WORKERS=${WORKERS:-2}
 N=${N:-100}
-# TABLES: which tables to make (default all seven; e.g. TABLES=crossing for the walker's alone)
-ALL="courses courses_mavlink library library_15s crossing library_unseen_cost crossing_unseen_cost"
+# TABLES: which tables to make (default all eight; e.g. TABLES=crossing for the walker's alone)
+ALL="courses courses_mavlink library library_15s crossing courses_unseen_cost library_unseen_cost crossing_unseen_cost"
 TABLES=${TABLES:-$ALL}
 want() { [[ " $TABLES " == *" $1 "* ]]; }
 for t in $TABLES; do
@@ -65,9 +65,16 @@ if want crossing; then
         --variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true' \
         --variant 'untracked:sensing.enabled=true,sitl.depth_camera.enabled=true,sensing.track=false'
 fi
-# the opt-in sensing.unseen_lift_cost (2, tuned on the library's seeds 100-104 and crossing
-# --seed 100..500) on the held-out library and crossing, sensed
+# the opt-in sensing.unseen_lift_cost (2, tuned on the library's seeds 100-104, crossing
+# --seed 100..500 and courses --seed 2000, 4000) on the held-out courses, library and crossing
 UNSEEN='sensed:sensing.enabled=true,sitl.depth_camera.enabled=true,sensing.unseen_lift_cost=2'
+if want courses_unseen_cost; then
+    rm -rf benchmarks/results/sensing_courses_1000_unseen_cost
+    $TW courses --seed 1000 --n "$N" --out "$TMP/1000_unseen" > /dev/null
+    sweep benchmarks/results/sensing_courses_1000_unseen_cost --scenarios "$TMP/1000_unseen" --seeds 0-0 \
+        --workers "$WORKERS" "${HIDDEN[@]}" --variant "$UNSEEN"
+    cp "$TMP/1000_unseen/courses.json" benchmarks/results/sensing_courses_1000_unseen_cost/
+fi
 if want library_unseen_cost; then
     rm -rf benchmarks/results/sensing_library_unseen_cost
     sweep benchmarks/results/sensing_library_unseen_cost --scenarios config/scenarios --seeds 0-9 \
