@@ -6,8 +6,9 @@
 # success) in OUT/results.jsonl, the table in OUT/results.md, the run's provenance beside them.
 # Run it on a quiet machine: its figures are the machine's. ONECORE=1: the whole run pinned to
 # core 0 with a busy loop pinned there beside it (a slow, shared companion; default OUT then
-# benchmarks/results/realtime_sensing_onecore).
-#   [ONECORE=1] bash benchmarks/realtime_sensing.sh [OUT]
+# benchmarks/results/realtime_sensing_onecore). SENSED_SET: more settings of the sensed
+# variant, e.g. ',sensing.unseen_lift_cost=2' (its leading comma included).
+#   [ONECORE=1] [SENSED_SET=,...] bash benchmarks/realtime_sensing.sh [OUT]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . benchmarks/provenance.sh
@@ -22,5 +23,5 @@ else
 fi
 rm -rf "$OUT"   # a sweep resumes its folder: this table is made whole, at one commit
 sweep "$OUT" --mavlink --realtime --seeds 0-4 --workers 1 --set scenario.duration=15 \
-    --variant 'sensed:sensing.enabled=true,sitl.hide_scenario_obstacles=true,sitl.range_ring.enabled=true,sitl.depth_camera.enabled=true' \
+    --variant "sensed:sensing.enabled=true,sitl.hide_scenario_obstacles=true,sitl.range_ring.enabled=true,sitl.depth_camera.enabled=true${SENSED_SET:-}" \
     --variant 'told:sensing.enabled=false'
