@@ -128,3 +128,30 @@ def test_bench_quick_prints_a_table(capsys):
                                                        ["numpy", "500", "50"]]
     assert all(float(v) > 0 for line in out[2:5] for v in line.split()[3:8])
     assert out[5].startswith("numba / numpy speed-up at K=500, T=50: ") and out[5].endswith("x (medians)")
+
+
+def test_the_printed_summary_says_what_the_map_took_and_why_a_rebuild_found_no_way(cfg):
+    """summary.json's sensing in the printed summary: frames, points, the map's update, the
+    rebuilds and each failure's reason (none of it silent); no row with sensing off."""
+    sensing = {"frames": 150, "points": 9000, "update_ms_mean": 0.75, "update_ms_max": 1.5,
+               "replans": 3, "replans_asked": 5, "replans_failed": 2, "replans_through_unseen": 1,
+               "replan_failures": {"goal enclosed": 2}, "movers_max": 1}
+    line = session._sensing_line(sensing)
+    assert line == ("150 frames, 9000 points; map update 0.75 / 1.50 ms mean / max; rebuilds 3 "
+                    "of 5 asked, 1 through unseen space (no way: goal enclosed x2); movers at "
+                    "most 1")
+    quiet = dict(sensing, frames=0, points=0, update_ms_mean=None, replans=0, replans_asked=0,
+                 replans_through_unseen=0, replan_failures={}, movers_max=0)
+    assert session._sensing_line(quiet) == ("0 frames, 0 points; no map update; rebuilds 0 of 0 "
+                                            "asked")
+    tally, result = _run(cfg, np.zeros(12))
+    s = make_summary(cfg, tally, result, None, {"path": "log.mcap", "cycles_written": 10}, {})
+
+    def rows():
+        buf = io.StringIO()
+        session.print_summary(s, "out", file=buf)
+        return dict(re.split(r"\s{2,}", line.strip(), maxsplit=1)
+                    for line in buf.getvalue().splitlines())
+    assert s["sensing"] is None and "sensing" not in rows()         # sensing off: no row
+    s["sensing"] = sensing
+    assert rows()["sensing"] == line

@@ -239,6 +239,7 @@ def print_summary(summary: dict, out: Path, file=sys.stdout):
             **summary["roughness"])),
         ("energy vs hover", f"{summary['energy_vs_hover']:.3f}"),
         *([("fence", "; ".join(summary["fence"]["sources"]))] if summary.get("fence") else []),
+        *([("sensing", _sensing_line(summary["sensing"]))] if summary.get("sensing") else []),
         ("stopped by", summary["stopped_by"]),
         *([("stop problems", " | ".join(summary["stop"]["problems"]))]
           if summary.get("stop") and summary["stop"]["problems"] else []),
@@ -247,6 +248,25 @@ def print_summary(summary: dict, out: Path, file=sys.stdout):
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
         print(f"  {k:<{width}}  {v}", file=file)
+
+
+def _sensing_line(s: dict) -> str:
+    """summary.json `sensing` in one line: what the map took, and the guide's rebuilds on it
+    (each failure's reason: a rebuild that found no way is not silent)."""
+    mean = s.get("update_ms_mean")
+    parts = [f"{s['frames']} frames, {s['points']} points",
+             f"map update {mean:.2f} / {s['update_ms_max']:.2f} ms mean / max" if mean is not None
+             else "no map update"]
+    if "replans" in s:
+        failures = s.get("replan_failures") or {}
+        parts.append(f"rebuilds {s['replans']} of {s['replans_asked']} asked"
+                     + (f", {s['replans_through_unseen']} through unseen space"
+                        if s.get("replans_through_unseen") else "")
+                     + (" (no way: " + ", ".join(f"{why} x{n}" for why, n in failures.items()) + ")"
+                        if failures else ""))
+    if s.get("movers_max"):
+        parts.append(f"movers at most {s['movers_max']}")
+    return "; ".join(parts)
 
 
 def _realtime_line(summary: dict) -> str:
