@@ -92,7 +92,7 @@ def test_a_goal_the_map_encloses_is_said_and_the_reference_flown_stays(caplog):
     m.blocked[gx - 4:gx + 5, gy - 4:gy + 5, :] = 0
     m.known[:] = 1
     said = []
-    r.say = said.append
+    r.say = lambda text, warning: said.append(text if warning else None)
     first = planner.reference
     start = time.monotonic()
     change, taken = r.step(m, np.zeros(12), 1.0)

@@ -57,7 +57,7 @@ class ControlCycle:
         self.history = collections.deque([np.zeros(4)], maxlen=HISTORY)   # sent, newest last
         self.prev_seq = None   # the previous plan's inputs (T, 4)
         self.unplanned = 0     # cycles sent without planning since it (held)
-        # the sensed map ([sensing]; off: nothing); say(text): its news as a STATUSTEXT
+        # the sensed map ([sensing]; off: nothing); say(text, warning): its news as a STATUSTEXT
         self.sensing = Sensing(cfg, planner, background, say)
 
     def estimate(self, x, t):

@@ -92,8 +92,7 @@ class CompanionLoop:
         self._engaged_at = None   # time.monotonic() when the vehicle became the companion's
         # disturbance.enabled: the unmodelled acceleration the planner's model adds
         self.cycle = ControlCycle(self.planner, cfg, DisturbanceEstimator(cfg) if cfg.disturbance.enabled
-                                  else None, background=not lockstep,
-                                  say=lambda text: link.send_statustext(text, warning=True))
+                                  else None, background=not lockstep, say=link.send_statustext)
         self._plan_s = collections.deque(maxlen=25)   # recent planning times (latency estimate)
         self.t_last = None                            # vehicle stamp of the last state used
         self._t0 = math.nan                           # the vehicle stamp the run's time counts from

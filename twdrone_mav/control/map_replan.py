@@ -61,7 +61,7 @@ class MapReplanner:
         self.build_ms_max = 0.0
         self.failures = collections.Counter()   # reason -> builds that found no path for it
         self.failed_now = None       # the reason of a build that failed this cycle (its record)
-        self.say = None              # say(text): a STATUSTEXT (the loop's link), besides stderr
+        self.say = None              # say(text, warning): a STATUSTEXT (the loop's link)
 
     def warm_up(self, occupancy_map):
         """One build, its result dropped, before the vehicle is armed, on a copy of the map seen
@@ -186,4 +186,4 @@ class MapReplanner:
         """text on stderr; short (a STATUSTEXT's 50 characters, less "twdrone: ") to say()."""
         log.warning("twdrone: %s", text)
         if self.say is not None:
-            self.say(f"twdrone: {short}")
+            self.say(f"twdrone: {short}", warning=True)

@@ -45,7 +45,8 @@ STRUCTURE_L = 2.0   # log-odds: a cell seen occupied this often is structure (_s
 
 class Sensing:
     """background: the guide's rebuilds on the map run off the control thread (real time);
-    say(text): what they could not do as a STATUSTEXT (the loop's link; None: stderr only)."""
+    say(text, warning): what they could not do as a STATUSTEXT (the loop's link's
+    send_statustext; None: stderr only)."""
 
     def __init__(self, cfg, planner, background: bool = False, say=None):
         s = cfg.sensing
