@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from twdrone_mav.planner.guide import GuideReference
-from twdrone_mav.planner.guide_map import MapSnapshot
+from twdrone_mav.planner.guide_map import MapSnapshot, _clear, _seen, map_lift
 from twdrone_mav.planner.guide_search import BLOCKED
 from twdrone_mav.planner.reference import TrapezoidReference
 
@@ -81,6 +81,34 @@ def test_on_the_second_ask_a_wall_whose_top_was_never_seen_is_flown_over_just_cl
     assert m.lift(np.array([[1.1, 0.0, 0.0]]), 0.1, 2.0)[0] == BLOCKED
     assert lift != BLOCKED and top + 0.1 <= lift < top + 0.1 + RES
     assert unseen.lift(np.array([[0.5, 0.0, 0.0]]), 0.1, 2.0)[0] == 0.0
+
+
+def test_both_lifts_of_one_climb_are_the_lowest_heights_that_meet_their_definitions():
+    """map_lift's two outputs from one climb, checked point by point on a random map against
+    the definition, height by height (steps of half a voxel): anywhere is the lowest height
+    clear by the margin; seen the lowest that is also seen free (the ground itself counts as
+    seen); BLOCKED where no height up to max_height is."""
+    rng = np.random.default_rng(7)
+    m = snapshot()
+    m.blocked[...] = rng.random(m.blocked.shape) < 0.15   # dense enough that some columns
+    m.known[...] = rng.random(m.known.shape) < 0.01       # find no lift, or none seen free
+    pts = np.column_stack([rng.uniform(-1.0, 5.0, 200), rng.uniform(-2.0, 2.0, 200),
+                           np.zeros(200)])
+    seen, anywhere = map_lift(pts, m.blocked, m.known, m.origin, RES, 0.1, 1.5)
+    heights = 0.5 * RES * np.arange(int(1.5 / (0.5 * RES) + 1e-9) + 1)
+
+    def lowest(x, y, seen_too):
+        for q, h in enumerate(heights):
+            if _clear(m.blocked, m.origin, RES, x, y, h, 0.1) and \
+                    (not seen_too or q == 0 or _seen(m.known, m.origin, RES, x, y, h)):
+                return h
+        return BLOCKED
+
+    for (x, y, _), s, a in zip(pts, seen, anywhere):
+        assert a == lowest(x, y, False) and s == lowest(x, y, True)
+    both = (seen != BLOCKED)
+    assert (anywhere[both] <= seen[both]).all() and (anywhere != BLOCKED).sum() >= both.sum()
+    assert 0 < both.sum() < (anywhere != BLOCKED).sum() < len(pts)   # every case is met
 
 
 def test_the_guide_goes_round_a_sensed_wall_through_its_gap():

@@ -6,7 +6,8 @@ thread when the guide is to be rebuilt (control/map_replan.py), so the search of
 reads one fixed map. `map_lift` is required_lift's counterpart (guide_search.py): the lowest lift
 above a ground point at which the CoG keeps `margin` from every blocked cell (a blocked cell
 counts as the obstacle's inflated surface, as the packed rows do), BLOCKED where none up to
-max_height does.
+max_height does; it gives two, from one climb up each column: through space seen free, and
+anywhere.
 
 Unknown space on the ground is free: the guide drives through what it has not seen (slowly
 enough to stop, the ring and the camera looking ahead), and replans where the map fills in. A
@@ -68,16 +69,16 @@ class MapSnapshot:
         """((N,) map_lift of the ground points (N, 3), (N,) cost factor of each: unseen_cost
         where only a lift through unknown space clears, else 1)."""
         pts = np.ascontiguousarray(points, dtype=float)
-        lift = map_lift(pts, self.blocked, self.known, self.origin, self.resolution,
-                        float(margin), float(max_height), not self.unseen_lifts)
+        seen, anywhere = map_lift(pts, self.blocked, self.known, self.origin, self.resolution,
+                                  float(margin), float(max_height))
         factor = np.ones(len(pts))
-        if self.unseen_lifts or self.unseen_cost == 0.0:
-            return lift, factor
-        unseen = map_lift(pts, self.blocked, self.known, self.origin, self.resolution,
-                          float(margin), float(max_height), False)
-        only_unseen = (lift == BLOCKED) & (unseen != BLOCKED) & (unseen <= self.unseen_top)
+        if self.unseen_lifts:
+            return anywhere, factor
+        if self.unseen_cost == 0.0:
+            return seen, factor
+        only_unseen = (seen == BLOCKED) & (anywhere != BLOCKED) & (anywhere <= self.unseen_top)
         factor[only_unseen] = self.unseen_cost
-        return np.where(only_unseen, unseen, lift), factor
+        return np.where(only_unseen, anywhere, seen), factor
 
     def blocked_along(self, points) -> np.ndarray:
         """(N,) whether each point (N, 3) lies in a blocked cell."""
@@ -114,22 +115,27 @@ def _seen(known, origin, res, x, y, z):
 
 
 @njit(cache=True, nogil=True)
-def map_lift(points, grid, known, origin, res, margin, max_height, need_seen=True):
-    """(N,) lowest lift in [0, max_height] (steps of half a voxel) above each point at which the
-    CoG is clear of the map's blocked cells by margin, and (a lift above 0, need_seen) seen free;
-    BLOCKED where no lift up to max_height is."""
-    out = np.full(points.shape[0], BLOCKED)
+def map_lift(points, grid, known, origin, res, margin, max_height):
+    """Two (N,) lowest lifts in [0, max_height] (steps of half a voxel) above each point at which
+    the CoG is clear of the map's blocked cells by margin: one (seen) where a lift above 0 is
+    also seen free, one (anywhere) through unknown space too; BLOCKED where none up to
+    max_height is. One climb up each column gives both: anywhere is met first, or with seen."""
+    seen = np.full(points.shape[0], BLOCKED)
+    anywhere = np.full(points.shape[0], BLOCKED)
     dz = 0.5 * res
     n_z = int(max_height / dz + 1e-9) + 1
     for i in range(points.shape[0]):
         x, y, z0 = points[i, 0], points[i, 1], points[i, 2]
         for q in range(n_z):
             z = z0 + q * dz
-            if _clear(grid, origin, res, x, y, z, margin) and \
-                    (q == 0 or not need_seen or _seen(known, origin, res, x, y, z)):
-                out[i] = q * dz
+            if not _clear(grid, origin, res, x, y, z, margin):
+                continue
+            if anywhere[i] == BLOCKED:
+                anywhere[i] = q * dz
+            if q == 0 or _seen(known, origin, res, x, y, z):
+                seen[i] = q * dz
                 break
-    return out
+    return seen, anywhere
 
 
 @njit(cache=True, nogil=True)
