@@ -66,6 +66,11 @@ def old_grid_path(start, goal, lift_at, fly_cost, step=GRID_STEP_M):
     return pts
 
 
+def unit_cost(lift_at):
+    """grid_path's lift_and_cost from a plain lift_at: every point costs its flight or drive."""
+    return lambda points: (lift_at(points), np.ones(len(points)))
+
+
 def course(path, *overrides, obstacles=None):
     """(cfg, the planner's packed obstacles, lift_at, start, goal) of a config file."""
     cfg = load_config(path, list(overrides))
@@ -82,7 +87,7 @@ def course(path, *overrides, obstacles=None):
 @pytest.mark.parametrize("path", LIBRARY, ids=lambda p: p.stem)
 def test_the_library_keeps_its_paths_on_the_first_grid(path):
     cfg, _, lift_at, start, goal = course(path)
-    found = grid_path(start, goal, lift_at, cfg.planner.guide_fly_cost, cfg.planner.guide_range)
+    found = grid_path(start, goal, unit_cost(lift_at), cfg.planner.guide_fly_cost, cfg.planner.guide_range)
     assert found.found and found.reason is None and found.margin_m == GRID_MARGIN_M
     np.testing.assert_array_equal(found.path, old_grid_path(start, goal, lift_at,
                                                             cfg.planner.guide_fly_cost))
@@ -118,7 +123,7 @@ def test_a_wall_with_no_opening_within_guide_range_is_not_found():
                           radius=0.05) for k in range(54))
     cfg, rows, lift_at, start, goal = course(DATA / "wall_opening.toml", "planner.guide_range=4",
                                              obstacles=wall)
-    found = grid_path(start, goal, lift_at, cfg.planner.guide_fly_cost, cfg.planner.guide_range)
+    found = grid_path(start, goal, unit_cost(lift_at), cfg.planner.guide_fly_cost, cfg.planner.guide_range)
     assert not found.found and found.reason == "no path within 4 m" and found.margin_m == 4.0
     assert len("goal refused: " + found.reason) <= 50       # a STATUSTEXT carries it
 

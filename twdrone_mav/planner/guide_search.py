@@ -87,11 +87,11 @@ def goal_problem(goal, obstacles) -> str | None:
     return None
 
 
-def grid_path(start, goal, lift_at, fly_cost: float, guide_range: float = GUIDE_RANGE_M,
+def grid_path(start, goal, lift_and_cost, fly_cost: float, guide_range: float = GUIDE_RANGE_M,
               step: float = GRID_STEP_M, high_above: float = math.inf) -> GuideSearch:
     """Cheapest 8-connected path over the grid from start to goal (xy).
 
-    lift_at(points (N, 3)) -> (N,) required lift or BLOCKED, or (that, (N,) cost factor of each
+    lift_and_cost(points (N, 3)) -> ((N,) required lift or BLOCKED, (N,) cost factor of each
     point). Cost per metre: 1 on the ground, 1 + fly_cost where a lift is needed,
     HIGH_FLIGHT_FACTOR times that where the lift is above high_above (guide_max_height: flown
     over only where going round is much longer), all times the point's factor. The start
@@ -104,7 +104,7 @@ def grid_path(start, goal, lift_at, fly_cost: float, guide_range: float = GUIDE_
     t_start = time.perf_counter()
     margin = min(GRID_MARGIN_M, guide_range)
     while True:
-        pts, enclosed = _search(start, goal, lift_at, fly_cost, margin, step, high_above)
+        pts, enclosed = _search(start, goal, lift_and_cost, fly_cost, margin, step, high_above)
         ms = 1e3 * (time.perf_counter() - t_start)
         if pts is not None:
             return GuideSearch(pts, True, None, ms, margin)
@@ -114,7 +114,7 @@ def grid_path(start, goal, lift_at, fly_cost: float, guide_range: float = GUIDE_
         margin = min(2.0 * margin, guide_range)
 
 
-def _search(start, goal, lift_at, fly_cost, margin, step, high_above=math.inf):
+def _search(start, goal, lift_and_cost, fly_cost, margin, step, high_above=math.inf):
     """One grid reaching margin beyond the start-goal box: (xy path or None, None or which end
     ("start", "goal") is enclosed by blocked cells inside the grid)."""
     lo = np.minimum(start[:2], goal[:2]) - margin
@@ -123,7 +123,7 @@ def _search(start, goal, lift_at, fly_cost, margin, step, high_above=math.inf):
     xs, ys = lo[0] + step * np.arange(nx), lo[1] + step * np.arange(ny)
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
     cells = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
-    lift, extra = _lift_and_cost(lift_at, cells)
+    lift, extra = lift_and_cost(cells)
     lift, extra = lift.reshape(nx, ny), extra.reshape(nx, ny)
     factor = np.where(lift > 0.0, 1.0 + fly_cost, 1.0)
     factor = extra * np.where(lift > high_above, HIGH_FLIGHT_FACTOR * (1.0 + fly_cost), factor)
@@ -147,11 +147,6 @@ def _search(start, goal, lift_at, fly_cost, margin, step, high_above=math.inf):
     pts = np.stack([xs[idx[:, 0]], ys[idx[:, 1]]], axis=1)
     pts[0], pts[-1] = start[:2], goal[:2]
     return pts, None
-
-
-def _lift_and_cost(lift_at, cells):
-    got = lift_at(cells)
-    return got if isinstance(got, tuple) else (got, np.ones(len(cells)))
 
 
 def _touches_border(mask) -> bool:
