@@ -14,8 +14,9 @@ cd "$(dirname "$0")/.."
 . benchmarks/provenance.sh
 WORKERS=${WORKERS:-2}
 N=${N:-100}
-# TABLES: which tables to make (default all eight; e.g. TABLES=crossing for the walker's alone)
-ALL="courses courses_mavlink library library_15s crossing courses_unseen_cost library_unseen_cost crossing_unseen_cost"
+# TABLES: which tables to make (default all eleven; e.g. TABLES=crossing for the walker's alone)
+ALL="courses courses_mavlink library library_15s crossing courses_unseen_cost library_unseen_cost crossing_unseen_cost
+fresh_courses fresh_library fresh_crossing"
 TABLES=${TABLES:-$ALL}
 want() { [[ " $TABLES " == *" $1 "* ]]; }
 for t in $TABLES; do
@@ -65,9 +66,12 @@ if want crossing; then
         --variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true' \
         --variant 'untracked:sensing.enabled=true,sitl.depth_camera.enabled=true,sensing.track=false'
 fi
-# the opt-in sensing.unseen_lift_cost (2, tuned on the library's seeds 100-104, crossing
-# --seed 100..500 and courses --seed 2000, 4000) on the held-out courses, library and crossing
-UNSEEN='sensed:sensing.enabled=true,sitl.depth_camera.enabled=true,sensing.unseen_lift_cost=2'
+# the opt-in sensing.unseen_lift_cost (UNSEEN_COST, default 1: chosen on the library's seeds 100-104,
+# crossing --seed 100..500 and courses --seed 2000, 4000, against 1.5 and 2) on the held-out
+# courses, library and crossing (2 was run on them before: the rows of 2026-12-25 11:39-11:55)
+UNSEEN_COST=${UNSEEN_COST:-1}
+SENSED='sensed:sensing.enabled=true,sitl.depth_camera.enabled=true'
+UNSEEN="$SENSED,sensing.unseen_lift_cost=$UNSEEN_COST"
 if want courses_unseen_cost; then
     rm -rf benchmarks/results/sensing_courses_1000_unseen_cost
     $TW courses --seed 1000 --n "$N" --out "$TMP/1000_unseen" > /dev/null
@@ -85,5 +89,25 @@ if want crossing_unseen_cost; then
     $PY benchmarks/crossing.py --seed 0 --n 20 --out "$TMP/crossing_unseen" > /dev/null
     sweep benchmarks/results/sensing_crossing_unseen_cost --scenarios "$TMP/crossing_unseen" --seeds 0-0 \
         --workers "$WORKERS" --variant "$UNSEEN"
+fi
+# fresh sets, never run before the opt-in's cost was chosen (2026-12-25): the defaults ("sensed")
+# and the opt-in side by side, so neither is judged on sets the other was tuned or looked at on
+if want fresh_courses; then
+    rm -rf benchmarks/results/sensing_fresh_courses_5000
+    $TW courses --seed 5000 --n "$N" --out "$TMP/5000" > /dev/null
+    sweep benchmarks/results/sensing_fresh_courses_5000 --scenarios "$TMP/5000" --seeds 0-0 \
+        --workers "$WORKERS" "${HIDDEN[@]}" --variant "$SENSED" --variant "${UNSEEN/sensed:/unseen_cost:}"
+    cp "$TMP/5000/courses.json" benchmarks/results/sensing_fresh_courses_5000/
+fi
+if want fresh_library; then
+    rm -rf benchmarks/results/sensing_fresh_library
+    sweep benchmarks/results/sensing_fresh_library --scenarios config/scenarios --seeds 10-19 \
+        --workers "$WORKERS" "${HIDDEN[@]}" --variant "$SENSED" --variant "${UNSEEN/sensed:/unseen_cost:}"
+fi
+if want fresh_crossing; then
+    rm -rf benchmarks/results/sensing_fresh_crossing
+    $PY benchmarks/crossing.py --seed 600 --n 20 --out "$TMP/crossing_600" > /dev/null
+    sweep benchmarks/results/sensing_fresh_crossing --scenarios "$TMP/crossing_600" --seeds 0-0 \
+        --workers "$WORKERS" --variant "$SENSED" --variant "${UNSEEN/sensed:/unseen_cost:}"
 fi
 rm -rf "$TMP"
