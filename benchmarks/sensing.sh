@@ -15,8 +15,8 @@ cd "$(dirname "$0")/.."
 WORKERS=${WORKERS:-2}
 N=${N:-100}
 # TABLES: which tables to make (default all eleven; e.g. TABLES=crossing for the walker's alone)
-ALL="courses courses_mavlink library library_15s crossing courses_unseen_cost library_unseen_cost crossing_unseen_cost
-fresh_courses fresh_library fresh_crossing"
+ALL="courses courses_mavlink library library_15s crossing courses_unseen_cost library_unseen_cost crossing_unseen_cost"
+ALL+=" fresh_courses fresh_library fresh_crossing"
 TABLES=${TABLES:-$ALL}
 want() { [[ " $TABLES " == *" $1 "* ]]; }
 for t in $TABLES; do
