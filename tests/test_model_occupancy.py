@@ -166,32 +166,32 @@ def test_recentring_keeps_a_world_fixed_obstacle_in_place_and_drops_what_left():
     assert m.logodds_at(x, y, z) == 0.0 and not m.known_at(x, y, z) and not m.blocked.any()
 
 
-def test_a_flight_within_the_band_keeps_the_floor_and_what_stands_on_it_in_the_window():
+def test_the_window_never_moves_vertically_and_its_top_is_blocked_for_the_planner():
     """The default window (3 m high, `below` 0.5 m): a vehicle that climbs from the ground to
-    2 m and comes down again never moves it vertically, so a bar seen lying on the floor
+    3 m and comes down again never moves it vertically, so a bar seen lying on the floor
     (z 0.1-0.2) is still held when it lands beside it (a window that followed the vehicle up
-    dropped it: the sensed vehicle flew back down into what it had seen). Above the band the
-    window moves up by as little as keeps `below` over the vehicle, and back down once the
-    vehicle is more than a voxel under `below` over the window's floor."""
+    dropped it: the sensed vehicle flew back down into what it had seen); a horizontal move
+    keeps its height. The planner's flags above its top say blocked (the map holds nothing
+    there: the top is the sensed vehicle's ceiling); beside the window and under it, unknown."""
     cfg = OccupancyConfig(min_hit_z=-1e9)
     m = OccupancyMap(cfg, 0.25)
     bar = wall(1.05, -0.5, 0.5, 0.1, 0.2)
     m.insert(np.array([0.0, 0.0, 0.15]), bar, np.ones(len(bar), bool), 0.0)
     x, y, z = bar[0]
     assert m.blocked_at(x, y, z) and m.origin[2] == pytest.approx(-0.5)
-    for h in np.arange(0.0, 2.0 + 1e-9, 0.05):          # up to 2 m: within the band
+    for h in [*np.arange(0.0, 3.0 + 1e-9, 0.05), *np.arange(3.0, -0.1, -0.05)]:
         assert not m.follow([0.0, 0.0, h])
     assert m.blocked_at(x, y, z)
-    assert m.follow([0.0, 0.0, 2.23])                     # above it: the least move
-    top = m.origin[2] + m.shape[2] * RES
-    assert top - 2.23 >= cfg.below - 1e-9 and top - 2.23 < cfg.below + RES
-    assert m.origin[2] == pytest.approx(-0.2)             # the bar (z 0.1) still inside
+    assert m.follow([1.37, 0.0, 2.0]) and m.origin[2] == pytest.approx(-0.5)
     assert m.blocked_at(x, y, z)
-    for h in np.arange(2.2, 0.2, -0.05):                  # down again: stays while in the band
-        assert not m.follow([0.0, 0.0, h])
-    assert m.follow([0.0, 0.0, -0.0])                     # at the ground: back to below 0.5 m
-    assert m.origin[2] == pytest.approx(-0.5) and m.blocked_at(x, y, z)
-    assert m.follow([1.37, 0.0, 0.0]) and m.origin[2] == pytest.approx(-0.5)   # across: z kept
+    top = m.origin[2] + m.shape[2] * RES                  # 2.5 m
+    cx, cy = m.origin[0:2] + 0.5 * np.array(m.shape[0:2]) * RES
+    assert m.flags_at(cx, cy, top - 0.01) & FLAG_BLOCKED == 0
+    assert m.flags_at(cx, cy, top + 0.01) == FLAG_BLOCKED | FLAG_UNKNOWN
+    assert m.flags_at(cx, cy, top + 50.0) == FLAG_BLOCKED | FLAG_UNKNOWN
+    assert m.flags_at(cx + 50.0, cy, 1.0) == FLAG_UNKNOWN          # beside: unknown, as before
+    assert m.flags_at(cx, cy, m.origin[2] - 0.01) == FLAG_UNKNOWN  # under the floor too
+    assert m.flags_at(cx, cy, math.nan) == FLAG_UNKNOWN
 
 
 def planner_flags(m):
@@ -315,7 +315,7 @@ def test_the_structuring_element_and_lookups():
     (dict(size=(12.0, 12.05, 3.0)), "sensing.map.size y = 12.05 m is not a whole number"),
     (dict(size=(12.0, -1.0, 3.0)), r"sensing.map.size\[1\] must be > 0"),
     (dict(resolution=0.01), "voxels, over"),
-    (dict(below=1.6), r"sensing.map.below must be in \[0.0, 1.5\]"),
+    (dict(below=4.0), r"sensing.map.below must be in \[0.0, 3.0\]"),
     (dict(recentre_distance=5.0), r"sensing.map.recentre_distance must be in \[0.1, 3.0\]"),
     (dict(miss=0.4), "sensing.map.miss must be < 0"),
     (dict(free_threshold=0.2), "sensing.map.free_threshold must be in"),

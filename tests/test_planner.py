@@ -243,6 +243,29 @@ def test_a_blocked_cell_of_the_sensed_map_costs_as_an_obstacle_does():
     assert np.all(terms[:, COLLISION_TERM] == 0.0)
 
 
+def test_above_the_sensed_maps_top_every_step_costs_as_an_obstacle_does():
+    """The map's window never moves vertically (model/occupancy.py), so what lies above its top
+    no sensor has mapped: a state there counts the collision term at every running step, in
+    both kernels (score() checks they agree), beside the window too (the top is a ceiling); the
+    same state under the top of a taller window, inside or beside it, counts nothing (unknown
+    beside it, as before)."""
+    T = T_SMALL
+    none = pack_obstacles([], 0.28, 0.35)
+    low = np.zeros((10, 10, 4), dtype=np.uint8)     # z from -0.5 to its top at -0.1: under z 0
+    geom = np.array([-0.5, -0.5, -0.5, 0.1])
+    _, terms = score(state(), np.zeros((T, 4)), np.zeros((T, 4)), 16, none, grid=low, grid_geom=geom)
+    np.testing.assert_allclose(terms[:, COLLISION_TERM], T * W_OBS, rtol=0)
+    tall = np.zeros((10, 10, 10), dtype=np.uint8)   # its top at 0.5
+    _, terms = score(state(), np.zeros((T, 4)), np.zeros((T, 4)), 16, none, grid=tall, grid_geom=geom)
+    assert np.all(terms[:, COLLISION_TERM] == 0.0)
+    _, terms = score(state(x=6.0), np.zeros((T, 4)), np.zeros((T, 4)), 16, none, grid=tall,
+                     grid_geom=geom)                # beside it, under its top: unknown, not blocked
+    assert np.all(terms[:, COLLISION_TERM] == 0.0)
+    _, terms = score(state(x=6.0), np.zeros((T, 4)), np.zeros((T, 4)), 16, none, grid=low,
+                     grid_geom=geom)                # above the top is a ceiling beside it too
+    np.testing.assert_allclose(terms[:, COLLISION_TERM], T * W_OBS, rtol=0)
+
+
 def test_a_tracked_mover_costs_where_it_will_be_not_where_it_is():
     """A tracked mover (issue 32: grid_geom's rows after the map's) is a column moving at
     constant velocity: the collision term counts exactly the steps j whose time j dt puts it

@@ -108,11 +108,11 @@ class OccupancyMap:
         self._flat_flags = self.flags.reshape(-1)
         size = np.array(self.shape, dtype=float) * self.resolution
         self._anchor = np.array([0.5 * size[0], 0.5 * size[1], cfg.below])  # vehicle - corner
-        self._slack = np.array([cfg.recentre_distance, cfg.recentre_distance])
-        # vertically the window keeps at least `below` under the vehicle and above it; it moves
-        # only when the vehicle leaves that band, and no further than back into it: a flight
-        # within the band keeps the floor, and the bars and posts on it, in the map
-        self._band = (cfg.below - self.resolution, size[2] - cfg.below)   # vehicle - corner
+        # horizontally the window follows the vehicle; vertically it stays where it was built
+        # (`below` under the start): a window that followed the vehicle up dropped the floor's
+        # bars and posts from the map, and the vehicle flew back down into them. Its top is the
+        # sensed vehicle's ceiling (occupancy_kernels.flags_at: above it, blocked)
+        self._slack = cfg.recentre_distance
         self.index = self._target(center)                     # corner in voxels from world 0
         self.origin = self.index * self.resolution            # corner, world NWU (m)
         self.t = float(t)
@@ -122,32 +122,18 @@ class OccupancyMap:
         p = np.asarray(position, dtype=float)
         return np.floor((p - self._anchor) / self.resolution + 0.5).astype(np.int64)
 
-    def _target_z(self, z: float) -> int:
-        """The window's corner (voxels) vertically for a vehicle at height z: where it is while
-        the vehicle is within the band, else the nearest corner that holds it in the band."""
-        res, (low, high) = self.resolution, self._band
-        above = z - self.index[2] * res
-        if above < low - 1e-9:
-            return int(np.floor((z - self.cfg.below) / res + 0.5))
-        if above > high + 1e-9:
-            return int(np.ceil((z - high) / res - 1e-9))
-        return int(self.index[2])
-
     def follow(self, position) -> bool:
         """Re-centres the window on the vehicle at position (NWU) once it is more than
-        recentre_distance from the centre horizontally; vertically it moves only when the
-        vehicle leaves the band from `below` over the window's floor to `below` under its top
-        (`_target_z`); returns whether it moved. Moves are whole voxels: a world-fixed obstacle
-        stays in the same world cell."""
+        recentre_distance from the centre horizontally (vertically the window never moves);
+        returns whether it moved. Moves are whole voxels: a world-fixed obstacle stays in the
+        same world cell."""
         if not np.all(np.isfinite(np.asarray(position, dtype=float))):
             raise ValueError(f"vehicle position is not finite: {position!r}")
         target = self._target(position)
-        off = np.abs(target[0:2] - self.index[0:2]) * self.resolution
-        target[2] = self._target_z(float(position[2]))
-        if not (np.any(off > self._slack + 1e-9) or target[2] != self.index[2]):
-            return False
+        target[2] = self.index[2]
+        off = np.abs(target - self.index) * self.resolution
         if not np.any(off > self._slack + 1e-9):
-            target[0:2] = self.index[0:2]   # a vertical move alone: the window keeps its x, y
+            return False
         di, dj, dk = (int(v) for v in target - self.index)
         for grid in (self.logodds, self.known, self.occupied):
             shift(grid, di, dj, dk, grid.dtype.type(0))

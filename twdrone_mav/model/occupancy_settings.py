@@ -21,10 +21,10 @@ MAX_CELLS = 16_000_000   # a window beyond this is a typo, not a map (64 MB of l
 class OccupancyConfig:
     resolution: float = 0.1                 # m: a voxel's edge
     size: Vec3 = (12.0, 12.0, 3.0)          # m: the window's extent along x, y, z (world NWU)
-    below: float = 0.5                      # m: the window reaches at least this far below the
-                                            #    vehicle and above it (at most half its height):
-                                            #    it moves vertically only when the vehicle leaves
-                                            #    that band (a flight to 2 m keeps the floor)
+    below: float = 0.5                      # m: how far the window reaches below the start; it
+                                            #    never moves vertically, and its top (2.5 m above
+                                            #    the start by default) is the sensed vehicle's
+                                            #    ceiling: above it the planner's cost is blocked
     recentre_distance: float = 1.0          # m: the vehicle's offset from the window's centre
                                             #    (any axis) beyond which the window is moved
     hit: float = 0.85                       # log-odds added to a ray's end cell
@@ -63,7 +63,7 @@ class OccupancyConfig:
             if abs(s / self.resolution - round(s / self.resolution)) > 1e-6:
                 raise ConfigError(f"{p}.size {axis} = {s} m is not a whole number of "
                                   f"{p}.resolution = {self.resolution} m voxels")
-        in_range(f"{p}.below", self.below, 0.0, 0.5 * self.size[2])
+        in_range(f"{p}.below", self.below, 0.0, self.size[2])
         half = 0.5 * min(self.size[0], self.size[1])
         in_range(f"{p}.recentre_distance", self.recentre_distance, self.resolution, 0.5 * half)
         if not self.miss < 0:
