@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import types
 from pathlib import Path
 
 import numpy as np
@@ -110,6 +111,32 @@ def test_a_sensed_lockstep_run_replays_bit_for_bit(tmp_path):
     rebuilt = [c for c in run.records if c.sensing is not None and c.sensing.replan is not None]
     assert summary["sensing"]["replans"] == len(rebuilt) >= 1
     assert all(c.sensing.replan.purpose == "map" for c in rebuilt)
+
+
+def test_a_rebuild_that_found_no_way_is_said_over_mavlink_once_and_counted(tmp_path, monkeypatch):
+    """The loop's wiring of a failed rebuild, over MAVLink in lockstep (the companion in process,
+    the SITL a child): every rebuild on the map is made to find no way (the replanner's
+    unplannable says "goal enclosed"; a world whose map proves it in time is not at hand). The
+    companion sends the reason once, as a STATUSTEXT of severity WARNING on its link; each failed
+    rebuild writes it in its cycle's record; the summary counts them per reason, as many as the
+    records say; the reference flown stays the scenario's (no map change is taken)."""
+    from test_control_goals import fly_with_goals
+    from twdrone_mav.control import goals as real_goals, map_replan
+    monkeypatch.setattr(map_replan, "run_goals", types.SimpleNamespace(
+        reference_to=real_goals.reference_to, unplannable=lambda reference: "goal enclosed"))
+    result, counted, records, sent, truth = fly_with_goals(
+        tmp_path, True, ["sitl.hide_scenario_obstacles=true", "sensing.enabled=true",
+                         "sitl.range_ring.enabled=true", "scenario.duration=4"],
+        [(10 ** 9, (0.0, 0.0, 0.0))])                                   # a goal sent after the run
+    said = [m for m in sent if m.get_type() == "STATUSTEXT"
+            and m.text == "twdrone: map replan failed: goal enclosed"]
+    assert len(said) == 1 and said[0].severity == 4                  # MAV_SEVERITY_WARNING
+    failed = [r["sensing"]["replan_failed"] for r in records
+              if (r.get("sensing") or {}).get("replan_failed")]
+    assert len(failed) >= 2 and set(failed) == {"goal enclosed"}     # said once, counted each time
+    assert result.sensing["replan_failures"] == {"goal enclosed": len(failed)}
+    assert result.sensing["replans_failed"] == len(failed) and result.sensing["replans"] == 0
+    assert not any((r.get("sensing") or {}).get("replan") for r in records)
 
 
 def test_frames_older_than_their_cycle_are_dropped_and_no_frames_is_said(caplog):
