@@ -277,10 +277,10 @@ def value_at(grid, origin, res, x, y, z, outside):
 def flags_at(grid, origin, res, x, y, z):
     """The planner's flags (FLAG_*) of the cell holding the world point (grid: the map's
     `flags`); FLAG_UNKNOWN outside the window beside it or under it: not blocked, not seen.
-    Above its top (beside the window too) also FLAG_BLOCKED: the map holds nothing there, and the window never moves
-    vertically (model/occupancy.py), so its top is the sensed vehicle's ceiling (measured: with
-    nothing above the window, the vehicle escaping a walker climbed to 2.4-3.1 m and met the
-    posts' parts no map held)."""
+    Above its top (beside the window too) also FLAG_BLOCKED: the map holds nothing there, and
+    the window never moves vertically (model/occupancy.py), so its top is the sensed vehicle's
+    ceiling (measured: with nothing above the window, the vehicle escaping a walker climbed to
+    2.4-3.1 m and met the posts' parts no map held)."""
     if (z - origin[2]) / res >= grid.shape[2]:
         return np.int64(FLAG_BLOCKED | FLAG_UNKNOWN)
     return np.int64(value_at(grid, origin, res, x, y, z, np.uint8(FLAG_UNKNOWN)))

@@ -26,7 +26,7 @@ class OccupancyConfig:
                                             #    the start by default) is the sensed vehicle's
                                             #    ceiling: above it the planner's cost is blocked
     recentre_distance: float = 1.0          # m: the vehicle's offset from the window's centre
-                                            #    (any axis) beyond which the window is moved
+                                            #    (x or y) beyond which the window is moved
     hit: float = 0.85                       # log-odds added to a ray's end cell
     miss: float = -0.4                      # log-odds added to each cell a ray crosses
     clamp_min: float = -2.0                 # log-odds kept within [clamp_min, clamp_max]
