@@ -27,7 +27,8 @@ for t in $TABLES; do
 done
 TMP=$(mktemp -d)
 HIDDEN=(--set sitl.hide_scenario_obstacles=true)
-VARIANTS=(--variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true'
+SENSED='sensed:sensing.enabled=true,sitl.depth_camera.enabled=true'
+VARIANTS=(--variant "$SENSED"
           --variant 'ring:sensing.enabled=true' --variant 'blind:sensing.enabled=false')
 # twdrone sweep resumes a folder (keeps its rows): each table is made whole, at one commit
 if want courses; then
@@ -44,7 +45,7 @@ if want courses_mavlink; then
     $TW courses --seed 1000 --n "${N_MAVLINK:-20}" --out "$TMP/1000_mavlink" > /dev/null
     sweep benchmarks/results/sensing_courses_1000_mavlink --scenarios "$TMP/1000_mavlink" --seeds 0-0 \
         --workers "$WORKERS" --mavlink "${HIDDEN[@]}" \
-        --variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true'
+        --variant "$SENSED"
     cp "$TMP/1000_mavlink/courses.json" benchmarks/results/sensing_courses_1000_mavlink/
 fi
 if want library; then
@@ -63,15 +64,15 @@ if want crossing; then
     rm -rf benchmarks/results/sensing_crossing
     $PY benchmarks/crossing.py --seed 0 --n 20 --out "$TMP/crossing" > /dev/null
     sweep benchmarks/results/sensing_crossing --scenarios "$TMP/crossing" --seeds 0-0 --workers "$WORKERS" \
-        --variant 'sensed:sensing.enabled=true,sitl.depth_camera.enabled=true' \
+        --variant "$SENSED" \
         --variant 'untracked:sensing.enabled=true,sitl.depth_camera.enabled=true,sensing.track=false'
 fi
 # the opt-in sensing.unseen_lift_cost (UNSEEN_COST, default 1: chosen on the library's seeds 100-104,
 # crossing --seed 100..500 and courses --seed 2000, 4000, against 1.5 and 2) on the held-out
 # courses, library and crossing (2 was run on them before: the rows of 2026-12-25 11:39-11:55)
 UNSEEN_COST=${UNSEEN_COST:-1}
-SENSED='sensed:sensing.enabled=true,sitl.depth_camera.enabled=true'
 UNSEEN="$SENSED,sensing.unseen_lift_cost=$UNSEEN_COST"
+BESIDE=(--variant "$SENSED" --variant "${UNSEEN/sensed:/unseen_cost:}")   # the fresh tables' pair
 if want courses_unseen_cost; then
     rm -rf benchmarks/results/sensing_courses_1000_unseen_cost
     $TW courses --seed 1000 --n "$N" --out "$TMP/1000_unseen" > /dev/null
@@ -96,18 +97,18 @@ if want fresh_courses; then
     rm -rf benchmarks/results/sensing_fresh_courses_5000
     $TW courses --seed 5000 --n "$N" --out "$TMP/5000" > /dev/null
     sweep benchmarks/results/sensing_fresh_courses_5000 --scenarios "$TMP/5000" --seeds 0-0 \
-        --workers "$WORKERS" "${HIDDEN[@]}" --variant "$SENSED" --variant "${UNSEEN/sensed:/unseen_cost:}"
+        --workers "$WORKERS" "${HIDDEN[@]}" "${BESIDE[@]}"
     cp "$TMP/5000/courses.json" benchmarks/results/sensing_fresh_courses_5000/
 fi
 if want fresh_library; then
     rm -rf benchmarks/results/sensing_fresh_library
     sweep benchmarks/results/sensing_fresh_library --scenarios config/scenarios --seeds 10-19 \
-        --workers "$WORKERS" "${HIDDEN[@]}" --variant "$SENSED" --variant "${UNSEEN/sensed:/unseen_cost:}"
+        --workers "$WORKERS" "${HIDDEN[@]}" "${BESIDE[@]}"
 fi
 if want fresh_crossing; then
     rm -rf benchmarks/results/sensing_fresh_crossing
     $PY benchmarks/crossing.py --seed 600 --n 20 --out "$TMP/crossing_600" > /dev/null
     sweep benchmarks/results/sensing_fresh_crossing --scenarios "$TMP/crossing_600" --seeds 0-0 \
-        --workers "$WORKERS" --variant "$SENSED" --variant "${UNSEEN/sensed:/unseen_cost:}"
+        --workers "$WORKERS" "${BESIDE[@]}"
 fi
 rm -rf "$TMP"
